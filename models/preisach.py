@@ -1,0 +1,290 @@
+"""Classical Preisach operator on a tabulated Everett function (paper Eqs 5-9).
+
+The operator maps an input voltage history to an output through the Everett function
+F(alpha, beta): the Preisach mass of the triangle {beta <= b <= a <= alpha} of relays
+(alpha switches up, beta switches down). With relays that take the values 0 and 1 and
+a history starting at the lower limit ``nodes_V[0]`` the output is (Eqs 6-7)
+
+    ascending  (last extremum a minimum m):  y = y(m) + F(u, m)
+    descending (last extremum a maximum M):  y = y(M) - F(M, u)
+
+where y(e) is the output at the moment the extremum e was reached. Keeping that value
+on the memory stack beside each extremum makes one step O(1): only the top of the
+stack is read, and the wiping-out property removes pairs of extrema as the input
+passes them.
+
+Everett interpolation, paper Eqs 8-9: on a square cell of the (alpha, beta) grid
+F = c0 + c1 alpha + c2 beta + c3 alpha beta (bilinear through the four corners); on a
+diagonal triangle F = c4 + c5 alpha + c6 beta (the plane through its three corners,
+two of which lie on the diagonal, where F = 0).
+
+Memory is bounded in two documented ways (both forget the newest minor loop, whose
+Preisach mass is at most F over a dead-band triangle, O(deadband^2)):
+
+* a reversal whose extremum differs from the previous extremum by less than
+  ``deadband_V`` is forgotten together with that previous extremum;
+* the stack never holds more than ``memory_capacity`` extrema.
+
+Input outside ``[input_min_V, input_max_V]`` is clamped, with one ``InputClampWarning``
+per operator; NaN or infinite input raises ``ValueError``. The FMU (``fmus/src``)
+implements the same algorithm in C; the two are compared step by step in the tests.
+"""
+
+from __future__ import annotations
+
+import math
+import warnings
+from bisect import bisect_left, bisect_right
+from dataclasses import dataclass
+
+import numpy as np
+
+__all__ = ["EverettTable", "PreisachOperator", "PreisachState", "InputClampWarning"]
+
+
+class InputClampWarning(UserWarning):
+    """The Preisach input left the identified range and was clamped."""
+
+
+@dataclass(frozen=True)
+class EverettTable:
+    """Tabulated Everett function on a grid shared by alpha and beta.
+
+    Parameters
+    ----------
+    nodes_V : ndarray, shape (m,)
+        Strictly ascending grid, volts. ``nodes_V[0]`` is the lower limit of the
+        Preisach plane; it may lie below ``input_min_V`` (a virtual lower limit
+        that carries the first ascending branch, see ``models.identify``).
+    values_V : ndarray, shape (m, m)
+        ``values_V[i, j] = F(nodes_V[i], nodes_V[j])`` for ``i >= j``, in output
+        units (volts of effective voltage in this project). Diagonal zero; the
+        upper triangle is ignored and stored as zero.
+    input_min_V, input_max_V : float
+        The input range the table was identified on; inputs are clamped to it.
+    """
+
+    nodes_V: np.ndarray
+    values_V: np.ndarray
+    input_min_V: float
+    input_max_V: float
+
+    def __post_init__(self):
+        nodes = np.array(self.nodes_V, dtype=float)
+        values = np.tril(np.array(self.values_V, dtype=float))
+        m = nodes.size
+        if nodes.ndim != 1 or m < 2 or not np.all(np.diff(nodes) > 0):
+            raise ValueError("nodes_V must be a strictly ascending 1-D grid of at least 2 nodes")
+        if values.shape != (m, m):
+            raise ValueError(f"values_V must have shape ({m}, {m}), got {values.shape}")
+        if not np.all(np.isfinite(values)):
+            raise ValueError("values_V must be finite on and below the diagonal")
+        if np.any(np.diag(values) != 0.0):
+            raise ValueError("the Everett function vanishes on the diagonal: values_V[i, i] must be 0")
+        if not (nodes[0] <= self.input_min_V < self.input_max_V <= nodes[-1]):
+            raise ValueError("input range must satisfy nodes_V[0] <= input_min_V < input_max_V <= nodes_V[-1]")
+        nodes.setflags(write=False)
+        values.setflags(write=False)
+        object.__setattr__(self, "nodes_V", nodes)
+        object.__setattr__(self, "values_V", values)
+        object.__setattr__(self, "_nodes", tuple(nodes.tolist()))
+        object.__setattr__(self, "_v", tuple(tuple(r) for r in values.tolist()))
+
+    def _cell(self, x: float) -> int:
+        return min(max(bisect_right(self._nodes, x) - 1, 0), len(self._nodes) - 2)
+
+    def F(self, alpha: float, beta: float) -> float:
+        """Everett function at one point (Eqs 8-9); ``beta > alpha`` is read as ``beta = alpha``."""
+        if beta > alpha:
+            beta = alpha
+        n, v = self._nodes, self._v
+        i, j = self._cell(alpha), self._cell(beta)
+        if i == j:  # diagonal triangle, Eq 9
+            return v[i + 1][i] * (alpha - beta) / (n[i + 1] - n[i])
+        s = (alpha - n[i]) / (n[i + 1] - n[i])
+        t = (beta - n[j]) / (n[j + 1] - n[j])
+        return ((1 - s) * (1 - t) * v[i][j] + s * (1 - t) * v[i + 1][j]
+                + (1 - s) * t * v[i][j + 1] + s * t * v[i + 1][j + 1])  # Eq 8
+
+    def cell_masses(self) -> np.ndarray:
+        """Preisach mass of every grid cell, shape (m-1, m-1), lower triangle.
+
+        ``mass[k, l]`` is the mass of the cell alpha in [n_k, n_k+1], beta in [n_l, n_l+1]
+        (a triangle for k == l). A negative entry is a negative Preisach density.
+        """
+        v = self.values_V
+        m = v.shape[0]
+        mass = np.zeros((m - 1, m - 1))
+        for k in range(m - 1):
+            mass[k, k] = v[k + 1, k]
+            for ell in range(k):
+                mass[k, ell] = v[k + 1, ell] - v[k, ell] - v[k + 1, ell + 1] + v[k, ell + 1]
+        return mass
+
+
+
+@dataclass(frozen=True)
+class PreisachState:
+    """A snapshot of the operator's memory (immutable, cheap to keep)."""
+
+    extrema: tuple[float, ...]
+    outputs: tuple[float, ...]
+    direction: int
+    u: float
+    y: float
+
+
+class PreisachOperator:
+    """Stateful Preisach operator stepping one input sample at a time.
+
+    Parameters
+    ----------
+    everett : EverettTable
+        The identified Everett function.
+    deadband_V : float, optional
+        Minor loops narrower than this (volts) are forgotten, which bounds the memory
+        under a noisy input. Default 1e-3 V (1.7e-5 of a 60 V range).
+    memory_capacity : int, optional
+        Maximum number of extrema on the memory stack, the lower limit included.
+
+    Examples
+    --------
+    >>> op = PreisachOperator(table)            # doctest: +SKIP
+    >>> y = op.step(30.0); y_curve = op.apply(np.linspace(30, 0, 31))   # doctest: +SKIP
+    """
+
+    def __init__(self, everett: EverettTable, deadband_V: float = 1e-3, memory_capacity: int = 64):
+        if not (deadband_V >= 0 and math.isfinite(deadband_V)):
+            raise ValueError(f"deadband_V must be a finite number >= 0, got {deadband_V!r}")
+        if int(memory_capacity) != memory_capacity or memory_capacity < 3:
+            raise ValueError(f"memory_capacity must be an integer >= 3, got {memory_capacity!r}")
+        self.everett = everett
+        self.deadband_V = float(deadband_V)
+        self.memory_capacity = int(memory_capacity)
+        self._warned = False
+        self.reset()
+
+    # -- state ---------------------------------------------------------------------
+    def reset(self) -> None:
+        """Return to the initial state: history at the lower limit, input at ``input_min_V``."""
+        ev = self.everett
+        self._ext = [float(ev.nodes_V[0])]
+        self._out = [0.0]
+        self._dir = 1
+        self._u = float(ev.input_min_V)
+        self._y = ev.F(self._u, self._ext[0])
+
+    @property
+    def output(self) -> float:
+        """Output at the current input."""
+        return self._y
+
+    @property
+    def input(self) -> float:
+        """Current (clamped) input, volts."""
+        return self._u
+
+    @property
+    def memory(self) -> tuple[float, ...]:
+        """The alternating extrema on the memory stack, oldest first (lower limit included)."""
+        return tuple(self._ext)
+
+    def get_state(self) -> PreisachState:
+        return PreisachState(tuple(self._ext), tuple(self._out), self._dir, self._u, self._y)
+
+    def set_state(self, state: PreisachState) -> None:
+        self._ext, self._out = list(state.extrema), list(state.outputs)
+        self._dir, self._u, self._y = state.direction, state.u, state.y
+
+    # -- stepping ------------------------------------------------------------------
+    def _clamp(self, u: float) -> float:
+        if not math.isfinite(u):
+            raise ValueError(f"Preisach input must be finite, got {u!r}")
+        lo, hi = self.everett.input_min_V, self.everett.input_max_V
+        if lo <= u <= hi:
+            return u
+        if not self._warned:
+            warnings.warn(f"Preisach input {u:g} V outside the identified range [{lo:g}, {hi:g}] V: "
+                          "clamped (warned once per operator)", InputClampWarning, stacklevel=3)
+            self._warned = True
+        return min(max(u, lo), hi)
+
+    def _commit(self, ext: list, out: list, e: float, value: float) -> None:
+        ext.append(e)
+        out.append(value)
+        if len(ext) >= 3 and (abs(ext[-1] - ext[-2]) < self.deadband_V or len(ext) > self.memory_capacity):
+            del ext[-2:], out[-2:]
+
+    def _evaluate(self, ext: list, out: list, direction: int, u: float) -> float:
+        """Wipe out the extrema that ``u`` passes, then evaluate the branch (Eqs 6-7)."""
+        while len(ext) >= 3 and (u >= ext[-2] if direction > 0 else u <= ext[-2]):
+            del ext[-2:], out[-2:]
+        if direction > 0:
+            return out[-1] + self.everett.F(u, ext[-1])
+        return out[-1] - self.everett.F(ext[-1], u)
+
+    def step(self, u: float) -> float:
+        """Advance by one input sample and return the output."""
+        u = self._clamp(float(u))
+        if u == self._u:
+            return self._y
+        if (u - self._u) * self._dir < 0:  # reversal: the previous input is an extremum
+            self._commit(self._ext, self._out, self._u, self._y)
+            self._dir = -self._dir
+        self._y = self._evaluate(self._ext, self._out, self._dir, u)
+        self._u = u
+        return self._y
+
+    def apply(self, u: np.ndarray) -> np.ndarray:
+        """Step through a whole input array; returns the outputs, same shape."""
+        u = np.asarray(u, dtype=float)
+        return np.array([self.step(x) for x in u.ravel()]).reshape(u.shape)
+
+    # -- inverse -------------------------------------------------------------------
+    def inverse(self, y_target: float) -> float:
+        """The input that would bring the output to ``y_target`` from the current memory.
+
+        The state is not changed: call ``step`` with the result to move there. Along
+        the path from the current input the output is piecewise linear in the input
+        (breakpoints at grid nodes and at the extrema the input wipes out), so the
+        solution is exact to rounding. Targets beyond the reachable output are
+        clamped to the input range. Used by the hysteresis canceller (Eq 28).
+
+        Parameters
+        ----------
+        y_target : float
+            Wanted output (volts of effective voltage).
+
+        Returns
+        -------
+        float
+            Input voltage in ``[input_min_V, input_max_V]``.
+        """
+        if not math.isfinite(y_target):
+            raise ValueError(f"inverse target must be finite, got {y_target!r}")
+        if y_target == self._y:
+            return self._u
+        direction = 1 if y_target > self._y else -1
+        ext, out = list(self._ext), list(self._out)
+        if direction != self._dir:
+            self._commit(ext, out, self._u, self._y)
+        ev, nodes = self.everett, self.everett._nodes
+        x0 = self._u
+        while True:
+            top, y_top = ext[-1], out[-1]
+            y0 = y_top + ev.F(x0, top) if direction > 0 else y_top - ev.F(top, x0)
+            if (y0 - y_target) * direction >= 0:  # inside the jump left by a forgotten minor loop
+                return x0
+            limit = ext[-2] if len(ext) >= 3 else (ev.input_max_V if direction > 0 else ev.input_min_V)
+            if direction > 0:
+                path = [x for x in nodes[bisect_right(nodes, x0):] if x < limit] + [limit]
+            else:
+                path = [x for x in reversed(nodes[:bisect_left(nodes, x0)]) if x > limit] + [limit]
+            for x1 in path:
+                y1 = y_top + ev.F(x1, top) if direction > 0 else y_top - ev.F(top, x1)
+                if (y1 - y_target) * direction >= 0:
+                    return x0 + (y_target - y0) / (y1 - y0) * (x1 - x0)
+                x0, y0 = x1, y1
+            if len(ext) < 3:
+                return limit
+            del ext[-2:], out[-2:]
