@@ -52,7 +52,7 @@ def test_branches_stay_monotone_so_the_inverse_is_unique():
 
 def test_clip_option_gives_nonnegative_density_at_a_price():
     table = everett_from_forc(FORC, FE_GAIN, negative_density="clip")
-    assert table.cell_masses().min() >= 0
+    assert table.cell_masses().min() >= -1e-12  # zero up to the rounding of the re-summation
     rep = identify(FORC, FE_GAIN, "fe", negative_density="clip").report
     # removing the negative mass (3 x 9.3 um, plus a -0.01 um rounding cell) moves a point
     # by at most the total removed

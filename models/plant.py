@@ -1,0 +1,105 @@
+"""The plant: modal dynamics driven by the Preisach effective voltage (Eqs 23, 26).
+
+``build_plant`` is the one call that turns the data files into everything the FMU and
+the reference model need: FE model -> truncated modal model -> Everett table identified
+from Table 2 through the same static gain. It is also how the testbench builds the
+controllers' *design* model, with fewer modes and an Everett table identified from
+other data (no inverse crime: see ``testbench`` and the scenario files).
+
+Static correction. A truncated modal model misses the static flexibility of the
+dropped modes (0.8 % with 4 modes, 3 % with 2, 11 % with 1: the piezo load is a tip moment; reported as ``dc_truncation_error``). The mode gains
+are scaled by one common factor so the truncated model's DC gain equals the linear gain
+the Everett table was identified with; quasi-static sweeps then reproduce Table 2.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from models.bimorph import BimorphFE
+from models.identify import Identification, identify
+from models.modal import ModalPlant, modal_plant
+from models.preisach import EverettTable
+from models.tables import BimorphSpec, ForcData, load_bimorph, load_forc
+
+__all__ = ["PlantSpec", "build_plant"]
+
+
+@dataclass(frozen=True)
+class PlantSpec:
+    """Everything that defines the plant: what the FMU bakes in.
+
+    Attributes
+    ----------
+    modal : ModalPlant
+        Modal dynamics from V_eff (V) to tip displacement (m).
+    everett : EverettTable
+        Preisach operator V -> V_eff, volts.
+    deadband_V : float
+        Minor loops narrower than this are forgotten (bounded memory), volts.
+    memory_capacity : int
+        Maximum extrema on the Preisach memory stack.
+    gain_reading : str
+        "fe" or "measured" (``models.identify``).
+    dc_truncation_error : float
+        Relative DC-gain error of the truncated modes before the static correction.
+    identification : Identification
+        The identification report.
+    """
+
+    modal: ModalPlant
+    everett: EverettTable
+    deadband_V: float
+    memory_capacity: int
+    gain_reading: str
+    dc_truncation_error: float
+    identification: Identification
+
+    @property
+    def static_gain_m_per_V(self) -> float:
+        return self.modal.static_gain_m_per_V
+
+
+def build_plant(n_modes: int = 4, gain_reading: str = "measured", *, n_elements: int = 16,
+                damping=None, frequencies_hz=None, static_gain_um_per_V=None,
+                forc: ForcData | None = None, bimorph: BimorphSpec | None = None,
+                ep_reading: str = "short_circuit", negative_density: str = "keep",
+                deadband_V: float = 1e-3, memory_capacity: int = 64) -> PlantSpec:
+    """Build the plant from the data files.
+
+    Parameters
+    ----------
+    n_modes : int
+        Bending modes kept (the FMU plant uses 4 by default, design models 1-2).
+    gain_reading : {"measured", "fe"}
+        Linear gain that carries V (``models.identify``); default "measured".
+    n_elements : int
+        FE elements.
+    damping : sequence of float, optional
+        Modal damping ratios (default ``models.modal``'s).
+    frequencies_hz, static_gain_um_per_V : optional
+        Calibrate the modal model to a measured beam (``ModalPlant.calibrated``); the
+        static gain then also is the linear gain of the identification.
+    forc : ForcData, optional
+        FORC data (default Table 2); the design model passes perturbed or coarser data.
+    bimorph : BimorphSpec, optional
+        Geometry and materials (default Table 1).
+    """
+    bimorph = bimorph or load_bimorph()
+    forc = forc or load_forc()
+    fe = BimorphFE(bimorph, n_elements=n_elements, ep_reading=ep_reading)
+    fe_gain = fe.static_tip_per_volt()
+    modal = modal_plant(fe, n_modes=n_modes, damping=damping)
+    dc_error = modal.static_gain_m_per_V / fe_gain - 1.0
+    if static_gain_um_per_V is not None:
+        ident = identify(forc, static_gain_um_per_V * 1e-6, "fe", negative_density)
+        ident = Identification(ident.everett, ident.gain_m_per_V, "calibrated",
+                               {**ident.report, "gain_reading": "calibrated", "fe_gain_um_per_V": fe_gain * 1e6})
+    else:
+        ident = identify(forc, fe_gain, gain_reading, negative_density)
+    if frequencies_hz is not None or damping is not None:
+        modal = modal.calibrated(frequencies_hz=frequencies_hz, damping=damping,
+                                 static_gain_m_per_V=ident.gain_m_per_V)
+    else:
+        modal = modal.with_gain(ident.gain_m_per_V)
+    return PlantSpec(modal, ident.everett, deadband_V, memory_capacity, ident.gain_reading, dc_error, ident)

@@ -1,0 +1,67 @@
+"""Python reference plant: the model the FMU is checked against, step by step.
+
+Each step holds the input voltage V over the step, maps it through the Preisach operator
+to V_eff (Eq 23) and advances the modal state with the exact zero-order-hold solution
+(Eq 26): x+ = Phi x + Gamma V_eff with [[Phi, Gamma], [0, 1]] = expm([[A, B], [0, 0]] h),
+computed here with ``scipy.linalg.expm`` (the C code uses the closed form of each 2x2
+mode block, so the comparison is between two independent derivations).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from scipy.linalg import expm
+
+from models.plant import PlantSpec
+from models.preisach import PreisachOperator
+
+__all__ = ["ReferencePlant"]
+
+
+class ReferencePlant:
+    """Modal dynamics + Preisach, stepped exactly for any step size.
+
+    Parameters
+    ----------
+    spec : PlantSpec
+        The plant.
+    hysteresis : bool
+        With the Preisach operator (True) or V_eff = V clamped to the input range.
+    """
+
+    def __init__(self, spec: PlantSpec, hysteresis: bool = True):
+        self.spec = spec
+        self.hysteresis = hysteresis
+        m = spec.modal
+        self._A, self._B, self._C = np.asarray(m.A), np.asarray(m.B).reshape(-1), np.asarray(m.C).reshape(-1)
+        self._preisach = PreisachOperator(spec.everett, spec.deadband_V, spec.memory_capacity)
+        self._h = None
+        self.reset()
+
+    def reset(self) -> None:
+        """Initial state: at rest, V = 0, Preisach memory at its initial state."""
+        self._x = np.zeros(self._A.shape[0])
+        self._preisach.reset()
+        self.V_eff = 0.0
+        self.tip_m = 0.0
+
+    def _discretise(self, h: float) -> None:
+        n = self._A.shape[0]
+        block = np.zeros((n + 1, n + 1))
+        block[:n, :n], block[:n, n] = self._A * h, self._B * h
+        e = expm(block)
+        self._Phi, self._Gamma, self._h = e[:n, :n], e[:n, n], h
+
+    def do_step(self, V: float, h: float) -> tuple[float, float]:
+        """Advance one step of ``h`` seconds with V held; returns (tip displacement m, V_eff V)."""
+        if not (math.isfinite(V) and math.isfinite(h) and h > 0):
+            raise ValueError(f"need finite V and h > 0, got V={V!r}, h={h!r}")
+        if h != self._h:
+            self._discretise(h)
+        ev = self.spec.everett
+        self.V_eff = self._preisach.step(V) if self.hysteresis else min(max(V, ev.input_min_V), ev.input_max_V)
+        self._x = self._Phi @ self._x + self._Gamma * self.V_eff
+        self.tip_m = float(self._C @ self._x)
+        return self.tip_m, self.V_eff
