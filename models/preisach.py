@@ -89,22 +89,24 @@ class EverettTable:
         object.__setattr__(self, "values_V", values)
         object.__setattr__(self, "_nodes", tuple(nodes.tolist()))
         object.__setattr__(self, "_v", tuple(tuple(r) for r in values.tolist()))
-
-    def _cell(self, x: float) -> int:
-        return min(max(bisect_right(self._nodes, x) - 1, 0), len(self._nodes) - 2)
+        object.__setattr__(self, "_inv_width", tuple((1.0 / np.diff(nodes)).tolist()))
+        object.__setattr__(self, "_last_cell", m - 2)
 
     def F(self, alpha: float, beta: float) -> float:
         """Everett function at one point (Eqs 8-9); ``beta > alpha`` is read as ``beta = alpha``."""
         if beta > alpha:
             beta = alpha
-        n, v = self._nodes, self._v
-        i, j = self._cell(alpha), self._cell(beta)
+        n, v, inv_w, last = self._nodes, self._v, self._inv_width, self._last_cell
+        i = bisect_right(n, alpha) - 1
+        i = last if i > last else (0 if i < 0 else i)
+        j = bisect_right(n, beta) - 1
+        j = last if j > last else (0 if j < 0 else j)
         if i == j:  # diagonal triangle, Eq 9
-            return v[i + 1][i] * (alpha - beta) / (n[i + 1] - n[i])
-        s = (alpha - n[i]) / (n[i + 1] - n[i])
-        t = (beta - n[j]) / (n[j + 1] - n[j])
-        return ((1 - s) * (1 - t) * v[i][j] + s * (1 - t) * v[i + 1][j]
-                + (1 - s) * t * v[i][j + 1] + s * t * v[i + 1][j + 1])  # Eq 8
+            return v[i + 1][i] * (alpha - beta) * inv_w[i]
+        s = (alpha - n[i]) * inv_w[i]
+        t = (beta - n[j]) * inv_w[j]
+        vi, vi1 = v[i], v[i + 1]
+        return (1 - s) * ((1 - t) * vi[j] + t * vi[j + 1]) + s * ((1 - t) * vi1[j] + t * vi1[j + 1])  # Eq 8
 
     def cell_masses(self) -> np.ndarray:
         """Preisach mass of every grid cell, shape (m-1, m-1), lower triangle.
