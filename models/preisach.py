@@ -262,31 +262,62 @@ class PreisachOperator:
         float
             Input voltage in ``[input_min_V, input_max_V]``.
         """
+        return self._solve(y_target)[0]
+
+    def track(self, y_target: float) -> float:
+        """Move to the input whose output is ``y_target`` and return that input.
+
+        Equivalent to ``step(inverse(y_target))`` but in one pass over the memory: the
+        hysteresis canceller calls this once per sample.
+        """
+        u, y, ext, out, direction = self._solve(y_target)
+        if u != self._u:
+            self._ext, self._out, self._dir, self._u, self._y = ext, out, direction, u, y
+        return u
+
+    def _solve(self, y_target: float):
+        """Walk the branches from the current input to ``y_target``: (u, y, ext, out, dir)."""
         if not math.isfinite(y_target):
             raise ValueError(f"inverse target must be finite, got {y_target!r}")
         if y_target == self._y:
-            return self._u
+            return self._u, self._y, self._ext, self._out, self._dir
         direction = 1 if y_target > self._y else -1
         ext, out = list(self._ext), list(self._out)
         if direction != self._dir:
             self._commit(ext, out, self._u, self._y)
         ev, nodes = self.everett, self.everett._nodes
+        F = ev.F
         x0 = self._u
         while True:
             top, y_top = ext[-1], out[-1]
-            y0 = y_top + ev.F(x0, top) if direction > 0 else y_top - ev.F(top, x0)
+            y0 = y_top + F(x0, top) if direction > 0 else y_top - F(top, x0)
             if (y0 - y_target) * direction >= 0:  # inside the jump left by a forgotten minor loop
-                return x0
-            limit = ext[-2] if len(ext) >= 3 else (ev.input_max_V if direction > 0 else ev.input_min_V)
+                return x0, y0, ext, out, direction
             if direction > 0:
-                path = [x for x in nodes[bisect_right(nodes, x0):] if x < limit] + [limit]
+                limit = ext[-2] if len(ext) >= 3 else ev.input_max_V
+                k = bisect_right(nodes, x0)
+                while k < len(nodes) and nodes[k] < limit:
+                    x1 = nodes[k]
+                    y1 = y_top + F(x1, top)
+                    if y1 >= y_target:
+                        return x0 + (y_target - y0) / (y1 - y0) * (x1 - x0), y_target, ext, out, direction
+                    x0, y0, k = x1, y1, k + 1
+                y1 = y_top + F(limit, top)
+                if y1 >= y_target:
+                    return x0 + (y_target - y0) / (y1 - y0) * (limit - x0), y_target, ext, out, direction
             else:
-                path = [x for x in reversed(nodes[:bisect_left(nodes, x0)]) if x > limit] + [limit]
-            for x1 in path:
-                y1 = y_top + ev.F(x1, top) if direction > 0 else y_top - ev.F(top, x1)
-                if (y1 - y_target) * direction >= 0:
-                    return x0 + (y_target - y0) / (y1 - y0) * (x1 - x0)
-                x0, y0 = x1, y1
-            if len(ext) < 3:
-                return limit
+                limit = ext[-2] if len(ext) >= 3 else ev.input_min_V
+                k = bisect_left(nodes, x0) - 1
+                while k >= 0 and nodes[k] > limit:
+                    x1 = nodes[k]
+                    y1 = y_top - F(top, x1)
+                    if y1 <= y_target:
+                        return x0 + (y_target - y0) / (y1 - y0) * (x1 - x0), y_target, ext, out, direction
+                    x0, y0, k = x1, y1, k - 1
+                y1 = y_top - F(top, limit)
+                if y1 <= y_target:
+                    return x0 + (y_target - y0) / (y1 - y0) * (limit - x0), y_target, ext, out, direction
+            if len(ext) < 3:  # beyond reach: the end of the input range
+                return limit, y1, ext, out, direction
+            x0 = limit
             del ext[-2:], out[-2:]

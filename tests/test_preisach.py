@@ -258,3 +258,20 @@ def test_interpolation_matches_paper_forms(table):
     vals = [table.F(x, y) for x, y in pts]
     coef = np.linalg.solve(np.array([[1, x, y] for x, y in pts]), vals)
     assert table.F(37.0, 33.0) == pytest.approx(coef @ [1, 37.0, 33.0], abs=1e-12)
+
+
+@settings(max_examples=200, deadline=None)
+@given(sequences, st.floats(-20.0, 300.0))
+def test_track_equals_step_of_inverse(table, history, target):
+    a = PreisachOperator(table)
+    a.apply(np.array(history))
+    b = PreisachOperator(table)
+    b.set_state(a.get_state())
+    u_a = a.track(target)
+    u_b = b.step(b.inverse(target))
+    assert u_a == pytest.approx(b.input, abs=1e-12)
+    assert a.output == pytest.approx(u_b, abs=1e-9)
+    assert a.memory == pytest.approx(b.memory, abs=1e-12)
+    # and both continue identically
+    np.testing.assert_allclose(a.apply(np.array([25.0, 12.0, 48.0])), b.apply(np.array([25.0, 12.0, 48.0])),
+                               atol=1e-9)
