@@ -1,0 +1,122 @@
+"""Atomic file writes: readers see the old file or the complete new one, never a partial file.
+
+Each writer writes a temporary file in the target's folder (``.<name>.<random>.tmp``, created with the
+usual permissions under the umask), flushes and fsyncs it, then renames it over the target with
+:func:`os.replace`. On any error the temporary file is removed and the old target is left untouched.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import secrets
+from collections.abc import Iterator
+from pathlib import Path
+from typing import IO, Any
+
+__all__ = ["save_figure_atomic", "write_bytes_atomic", "write_csv_atomic", "write_text_atomic"]
+
+
+@contextlib.contextmanager
+def _atomic_open(path: str | Path, mode: str, **open_kwargs: Any) -> Iterator[IO]:
+    """Open a temporary file next to ``path``; replace ``path`` with it on success, remove it on error."""
+    target = Path(path)
+    tmp = target.with_name(f".{target.name}.{secrets.token_hex(6)}.tmp")
+    fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666)
+    try:
+        with open(fd, mode, **open_kwargs) as handle:
+            yield handle
+            handle.flush()
+            os.fsync(handle.fileno())
+        os.replace(tmp, target)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+
+
+def write_bytes_atomic(path: str | Path, data: bytes) -> Path:
+    """Write ``data`` to ``path`` atomically.
+
+    Parameters
+    ----------
+    path : str or pathlib.Path
+        Target file; its folder must exist.
+    data : bytes
+        Content.
+
+    Returns
+    -------
+    pathlib.Path
+        The target.
+    """
+    with _atomic_open(path, "wb") as handle:
+        handle.write(data)
+    return Path(path)
+
+
+def write_text_atomic(path: str | Path, text: str, encoding: str = "utf-8") -> Path:
+    """Write ``text`` to ``path`` atomically (newlines written as ``\\n``).
+
+    Parameters
+    ----------
+    path : str or pathlib.Path
+        Target file; its folder must exist.
+    text : str
+        Content.
+    encoding : str, optional
+        Text encoding (default UTF-8).
+
+    Returns
+    -------
+    pathlib.Path
+        The target.
+    """
+    with _atomic_open(path, "w", encoding=encoding, newline="\n") as handle:
+        handle.write(text)
+    return Path(path)
+
+
+def write_csv_atomic(df: Any, path: str | Path, **to_csv_kwargs: Any) -> Path:
+    """Write a pandas DataFrame as CSV atomically.
+
+    Parameters
+    ----------
+    df : pandas.DataFrame
+        The table.
+    path : str or pathlib.Path
+        Target file; its folder must exist.
+    **to_csv_kwargs
+        Passed to :meth:`pandas.DataFrame.to_csv` (default ``index=False``).
+
+    Returns
+    -------
+    pathlib.Path
+        The target.
+    """
+    to_csv_kwargs.setdefault("index", False)
+    with _atomic_open(path, "w", encoding="utf-8", newline="") as handle:
+        df.to_csv(handle, **to_csv_kwargs)
+    return Path(path)
+
+
+def save_figure_atomic(fig: Any, path: str | Path, **savefig_kwargs: Any) -> Path:
+    """Save a matplotlib figure atomically.
+
+    Parameters
+    ----------
+    fig : matplotlib.figure.Figure
+        The figure.
+    path : str or pathlib.Path
+        Target file; the format follows its suffix (e.g. ``.png``) unless ``format`` is given.
+    **savefig_kwargs
+        Passed to :meth:`matplotlib.figure.Figure.savefig`.
+
+    Returns
+    -------
+    pathlib.Path
+        The target.
+    """
+    savefig_kwargs.setdefault("format", Path(path).suffix.lstrip(".") or "png")
+    with _atomic_open(path, "wb") as handle:
+        fig.savefig(handle, **savefig_kwargs)
+    return Path(path)

@@ -1,0 +1,304 @@
+"""Report of a batch of runs: summary CSV, the paper's figures (Figs 12, 14-19) and a markdown report.
+
+``runs`` arguments map a label (usually the controller id) to a run's DataFrame with columns
+``t_s, r_um, y_um, y_meas_um, V_cmd_V, V_V, V_eff_V``. The summary is a DataFrame with one row per run
+(e.g. columns ``scenario``, ``controller`` and the keys of :func:`testbench.scoring.score_run`).
+Every file is written atomically (:mod:`testbench.atomic`).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402  (the backend must be chosen first)
+import numpy as np  # noqa: E402
+import pandas as pd  # noqa: E402
+
+from testbench.atomic import save_figure_atomic, write_csv_atomic, write_text_atomic  # noqa: E402
+
+__all__ = [
+    "TABLE_COLUMNS",
+    "format_table",
+    "markdown_table",
+    "plot_loops",
+    "plot_robustness",
+    "plot_step",
+    "plot_tracking",
+    "write_report_md",
+    "write_summary",
+]
+
+#: Columns :func:`format_table` shows by default (those present in the summary).
+TABLE_COLUMNS = ("scenario", "controller", "settling_time_s", "overshoot_pct", "steady_state_error_um",
+                 "rms_error_um", "max_error_um", "loop_area_um2", "voltage_loop_area_V_um",
+                 "peak_voltage_V", "peak_slew_V_per_s")
+
+Runs = Mapping[str, pd.DataFrame]
+Window = tuple[float, float] | None
+
+
+def write_summary(df: pd.DataFrame, out_dir: str | Path) -> Path:
+    """Write the summary table as ``out_dir/summary.csv``.
+
+    Parameters
+    ----------
+    df : pandas.DataFrame
+        One row per run.
+    out_dir : str or pathlib.Path
+        Output folder (created if missing).
+
+    Returns
+    -------
+    pathlib.Path
+        The CSV file.
+    """
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    return write_csv_atomic(df, out / "summary.csv")
+
+
+def _select(df: pd.DataFrame, window: Window) -> pd.DataFrame:
+    if window is None:
+        return df
+    t = df["t_s"]
+    return df[(t >= window[0]) & (t < window[1])]
+
+
+def _save(fig: plt.Figure, path: str | Path) -> Path:
+    try:
+        fig.tight_layout()
+        return save_figure_atomic(fig, path, dpi=120)
+    finally:
+        plt.close(fig)
+
+
+def plot_step(runs: Runs, path: str | Path, title: str = "Step response") -> Path:
+    """Step responses (Figs 14-15): (a) tip displacement and command, (b) applied voltage, vs time.
+
+    Parameters
+    ----------
+    runs : mapping of str to pandas.DataFrame
+        Label -> run.
+    path : str or pathlib.Path
+        Output image (PNG).
+    title : str, optional
+        Figure title.
+
+    Returns
+    -------
+    pathlib.Path
+        The image.
+    """
+    fig, (ax_y, ax_v) = plt.subplots(2, 1, figsize=(7, 6), sharex=True)
+    first = next(iter(runs.values()))
+    ax_y.plot(1e3 * first["t_s"], first["r_um"], "k--", lw=1, label="command r")
+    for label, df in runs.items():
+        ax_y.plot(1e3 * df["t_s"], df["y_um"], label=label)
+        ax_v.plot(1e3 * df["t_s"], df["V_V"], label=label)
+    fig.suptitle(title)
+    ax_y.set(ylabel="tip displacement y (um)", title="(a) tip displacement")
+    ax_v.set(xlabel="time t (ms)", ylabel="applied voltage V (V)", title="(b) control effort")
+    for ax in (ax_y, ax_v):
+        ax.grid(True, alpha=0.3)
+        ax.legend(fontsize="small")
+    return _save(fig, path)
+
+
+def plot_tracking(runs: Runs, path: str | Path, window: Window = None, title: str = "Tracking") -> Path:
+    """Periodic tracking (Figs 16-17): (a) command and tip displacement, (b) tracking error, vs time.
+
+    Parameters
+    ----------
+    runs : mapping of str to pandas.DataFrame
+        Label -> run.
+    path : str or pathlib.Path
+        Output image (PNG).
+    window : (float, float) or None, optional
+        Time window ``t0 <= t < t1`` shown, s (e.g. :func:`testbench.scoring.steady_window`); None = all.
+    title : str, optional
+        Figure title.
+
+    Returns
+    -------
+    pathlib.Path
+        The image.
+    """
+    fig, (ax_y, ax_e) = plt.subplots(2, 1, figsize=(7, 6), sharex=True)
+    first = _select(next(iter(runs.values())), window)
+    ax_y.plot(first["t_s"], first["r_um"], "k--", lw=1, label="command r")
+    for label, df in runs.items():
+        df = _select(df, window)
+        ax_y.plot(df["t_s"], df["y_um"], label=label)
+        ax_e.plot(df["t_s"], df["r_um"] - df["y_um"], label=label)
+    fig.suptitle(title)
+    ax_y.set(ylabel="tip displacement y (um)", title="(a) tip displacement")
+    ax_e.set(xlabel="time t (s)", ylabel="tracking error r - y (um)", title="(b) tracking error")
+    for ax in (ax_y, ax_e):
+        ax.grid(True, alpha=0.3)
+        ax.legend(fontsize="small")
+    return _save(fig, path)
+
+
+def plot_loops(runs: Runs, path: str | Path, window: Window = None, title: str = "Hysteresis loops") -> Path:
+    """Steady-state loops (Figs 18-19): (a) displacement vs applied voltage, (b) displacement vs command.
+
+    Parameters
+    ----------
+    runs : mapping of str to pandas.DataFrame
+        Label -> run.
+    path : str or pathlib.Path
+        Output image (PNG).
+    window : (float, float) or None, optional
+        Time window plotted, s (one or more steady-state periods); None = the whole run.
+    title : str, optional
+        Figure title.
+
+    Returns
+    -------
+    pathlib.Path
+        The image.
+    """
+    fig, (ax_v, ax_r) = plt.subplots(1, 2, figsize=(10, 4.5))
+    for label, df in runs.items():
+        df = _select(df, window)
+        ax_v.plot(df["V_V"], df["y_um"], label=label)
+        ax_r.plot(df["r_um"], df["y_um"], label=label)
+    lo = min(float(_select(df, window)["r_um"].min()) for df in runs.values())
+    hi = max(float(_select(df, window)["r_um"].max()) for df in runs.values())
+    ax_r.plot([lo, hi], [lo, hi], "k--", lw=1, label="y = r")
+    fig.suptitle(title)
+    ax_v.set(xlabel="applied voltage V (V)", ylabel="tip displacement y (um)", title="(a) voltage-displacement")
+    ax_r.set(xlabel="command r (um)", ylabel="tip displacement y (um)", title="(b) command-displacement")
+    for ax in (ax_v, ax_r):
+        ax.grid(True, alpha=0.3)
+        ax.legend(fontsize="small")
+    return _save(fig, path)
+
+
+def plot_robustness(freq_hz: np.ndarray, curves: Mapping[str, np.ndarray], path: str | Path,
+                    title: str = "Robust performance and stability") -> Path:
+    """Frequency responses against weight bounds (Fig 12), log-log.
+
+    Parameters
+    ----------
+    freq_hz : array_like
+        Frequencies, Hz.
+    curves : mapping of str to array_like
+        Name -> magnitude (absolute, not dB) at ``freq_hz``, e.g. ``"|S|"``, ``"|KS|"``, ``"1/|We|"``,
+        ``"1/|Wu|"``, ``"1/|Wa|"``. Names starting with ``1/`` (the bounds) are drawn dashed.
+    path : str or pathlib.Path
+        Output image (PNG).
+    title : str, optional
+        Figure title.
+
+    Returns
+    -------
+    pathlib.Path
+        The image.
+    """
+    fig, ax = plt.subplots(figsize=(7, 4.5))
+    for name, magnitude in curves.items():
+        ax.loglog(freq_hz, np.abs(np.asarray(magnitude, float)), "--" if name.startswith("1/") else "-",
+                  label=name)
+    ax.set(xlabel="frequency (Hz)", ylabel="magnitude (abs; |KS| in V/um)", title=title)
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize="small")
+    return _save(fig, path)
+
+
+def _cell(value: object) -> str:
+    if isinstance(value, (float, np.floating)):
+        return "-" if math.isnan(value) else f"{value:.4g}"
+    return str(value)
+
+
+def _cells(summary: pd.DataFrame, columns: Sequence[str] | None) -> tuple[list[str], list[list[str]]]:
+    if columns is None:
+        columns = [c for c in TABLE_COLUMNS if c in summary.columns] or list(summary.columns)
+    rows = [[_cell(v) for v in row] for row in summary[list(columns)].itertuples(index=False)]
+    return list(columns), rows
+
+
+def format_table(summary: pd.DataFrame, columns: Sequence[str] | None = None) -> str:
+    """Plain-text table for the terminal, one line per run.
+
+    Parameters
+    ----------
+    summary : pandas.DataFrame
+        One row per run.
+    columns : sequence of str, optional
+        Columns shown; default the :data:`TABLE_COLUMNS` present in ``summary`` (or all of them if none is).
+
+    Returns
+    -------
+    str
+        Header line, a rule, then one line per run; numbers with 4 significant digits, NaN as ``-``;
+        columns right-aligned except text columns.
+    """
+    header, rows = _cells(summary, columns)
+    widths = [max(len(h), *(len(r[i]) for r in rows)) if rows else len(h) for i, h in enumerate(header)]
+    numeric = [pd.api.types.is_numeric_dtype(summary[h]) for h in header]
+
+    def line(cells: Sequence[str]) -> str:
+        return "  ".join(c.rjust(w) if n else c.ljust(w) for c, w, n in zip(cells, widths, numeric)).rstrip()
+
+    return "\n".join([line(header), "  ".join("-" * w for w in widths)] + [line(r) for r in rows])
+
+
+def markdown_table(summary: pd.DataFrame, columns: Sequence[str] | None = None) -> str:
+    """GitHub-flavoured markdown table of the summary, one row per run.
+
+    Parameters
+    ----------
+    summary : pandas.DataFrame
+        One row per run.
+    columns : sequence of str, optional
+        Columns shown; default all.
+
+    Returns
+    -------
+    str
+        The table (numbers with 4 significant digits, NaN as ``-``, numeric columns right-aligned).
+    """
+    header, rows = _cells(summary, list(summary.columns) if columns is None else columns)
+    align = ["---:" if pd.api.types.is_numeric_dtype(summary[h]) else ":---" for h in header]
+    lines = [header, align] + rows
+    return "\n".join("| " + " | ".join(cell.replace("|", "\\|") for cell in line) + " |" for line in lines)
+
+
+def write_report_md(summary: pd.DataFrame, plots: Mapping[str, str | Path], out_dir: str | Path,
+                    title: str = "piezobench report") -> Path:
+    """Write ``out_dir/report.md``: the score table and the plots.
+
+    Parameters
+    ----------
+    summary : pandas.DataFrame
+        One row per run.
+    plots : mapping of str to path
+        Caption -> image file; embedded with paths relative to ``out_dir``.
+    out_dir : str or pathlib.Path
+        Output folder (created if missing).
+    title : str, optional
+        Report title.
+
+    Returns
+    -------
+    pathlib.Path
+        The markdown file.
+    """
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    parts = [f"# {title}", "", "## Scores", "", markdown_table(summary), "",
+             "Tracking errors are r - y in um; '-' where a metric does not apply to the command.", ""]
+    if plots:
+        parts += ["## Figures", ""]
+    for caption, image in plots.items():
+        rel = Path(os.path.relpath(Path(image).resolve(), out.resolve())).as_posix()
+        parts += [f"### {caption}", "", f"![{caption}]({rel})", ""]
+    return write_text_atomic(out / "report.md", "\n".join(parts))

@@ -1,0 +1,157 @@
+"""Tests of testbench.report and testbench.atomic: files, PNGs, the markdown report, atomic writes."""
+
+from __future__ import annotations
+
+import math
+import os
+import stat
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from testbench.atomic import save_figure_atomic, write_bytes_atomic, write_csv_atomic, write_text_atomic
+from testbench.report import (
+    format_table,
+    markdown_table,
+    plot_loops,
+    plot_robustness,
+    plot_step,
+    plot_tracking,
+    write_report_md,
+    write_summary,
+)
+
+PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
+CONTROLLERS = ("hinf_cancel", "pi_double_lead", "open_loop")
+
+
+def fake_run(lag: float) -> pd.DataFrame:
+    t = np.arange(2001) / 20000.0
+    r = 50.0 * (1 - np.cos(2 * np.pi * 10 * t))
+    y = 50.0 * (1 - np.cos(2 * np.pi * 10 * t - lag))
+    V = y / 14.3
+    return pd.DataFrame({"t_s": t, "r_um": r, "y_um": y, "y_meas_um": y, "V_cmd_V": V, "V_V": V, "V_eff_V": V})
+
+
+@pytest.fixture
+def runs() -> dict[str, pd.DataFrame]:
+    return {name: fake_run(lag) for name, lag in zip(CONTROLLERS, (0.01, 0.1, 0.3))}
+
+
+@pytest.fixture
+def summary() -> pd.DataFrame:
+    return pd.DataFrame({
+        "scenario": ["sine_10hz"] * 3,
+        "controller": list(CONTROLLERS),
+        "rms_error_um": [0.5, 3.25, 12.0],
+        "settling_time_s": [math.nan] * 3,
+        "loop_area_um2": [1.0, 20.0, 300.0],
+    })
+
+
+def is_png(path) -> bool:
+    return path.read_bytes()[:8] == PNG_MAGIC
+
+
+def test_plots_are_pngs(tmp_path, runs):
+    freq = np.logspace(0, 4, 200)
+    s = np.abs(1j * freq / (1j * freq + 100))
+    paths = [
+        plot_step(runs, tmp_path / "step.png"),
+        plot_tracking(runs, tmp_path / "tracking.png", window=(0.0, 0.1)),
+        plot_loops(runs, tmp_path / "loops.png", window=(0.0, 0.1)),
+        plot_robustness(freq, {"|S|": s, "1/|We|": 2 * s, "|KS|": 0.5 * s, "1/|Wu|": np.ones_like(freq)},
+                        tmp_path / "robust.png"),
+    ]
+    for path in paths:
+        assert path.exists() and is_png(path)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["loops.png", "robust.png", "step.png", "tracking.png"]
+
+
+def test_summary_csv_round_trips(tmp_path, summary):
+    path = write_summary(summary, tmp_path / "out")
+    assert path == tmp_path / "out" / "summary.csv"
+    back = pd.read_csv(path)
+    assert list(back.columns) == list(summary.columns)
+    np.testing.assert_allclose(back["rms_error_um"], summary["rms_error_um"])
+
+
+def test_format_table_has_one_row_per_run(summary):
+    lines = format_table(summary).splitlines()
+    assert len(lines) == 2 + len(summary)
+    assert lines[0].split() == ["scenario", "controller", "settling_time_s", "rms_error_um", "loop_area_um2"]
+    assert set(lines[1]) <= {"-", " "}
+    for line, name in zip(lines[2:], CONTROLLERS):
+        assert name in line and line.split()[2] == "-"
+    assert "3.25" in lines[3]
+    assert format_table(summary, columns=["controller"]).splitlines()[2] == "hinf_cancel"
+
+
+def test_report_md_embeds_every_plot_and_the_table(tmp_path, runs, summary):
+    out, figs = tmp_path / "report", tmp_path / "figs"
+    out.mkdir()
+    figs.mkdir()
+    plots = {"Step responses": plot_step(runs, out / "step.png"), "Loops": plot_loops(runs, figs / "loops.png")}
+    path = write_report_md(summary, plots, out)
+    text = path.read_text()
+    assert path == out / "report.md"
+    assert "![Step responses](step.png)" in text
+    assert "![Loops](../figs/loops.png)" in text
+    table = [line for line in text.splitlines() if line.startswith("|")]
+    assert len(table) == 2 + len(summary)
+    assert table[0].startswith("| scenario | controller |")
+    assert markdown_table(summary) in text
+
+
+# ------------------------------------------------------------------ atomic writes
+
+
+class FailingFigure:
+    """Writes part of an image, then fails (a crash mid-write)."""
+
+    def savefig(self, handle, **kwargs):
+        handle.write(PNG_MAGIC + b"partial")
+        raise RuntimeError("disk on fire")
+
+
+class FailingFrame:
+    def to_csv(self, handle, **kwargs):
+        handle.write("a,b\n1,")
+        raise OSError("no space left")
+
+
+def test_failure_mid_write_keeps_the_old_file_and_leaves_no_temp(tmp_path):
+    target = tmp_path / "fig.png"
+    target.write_bytes(b"old")
+    with pytest.raises(RuntimeError, match="disk on fire"):
+        save_figure_atomic(FailingFigure(), target)
+    assert target.read_bytes() == b"old"
+    with pytest.raises(OSError, match="no space"):
+        write_csv_atomic(FailingFrame(), target)
+    assert target.read_bytes() == b"old"
+    with pytest.raises(UnicodeEncodeError):
+        write_text_atomic(target, "ok \udcff", encoding="ascii")
+    assert target.read_bytes() == b"old"
+    assert [p.name for p in tmp_path.iterdir()] == ["fig.png"]
+
+
+def test_atomic_writers_replace_the_file(tmp_path):
+    target = tmp_path / "data.txt"
+    write_text_atomic(target, "one\n")
+    write_text_atomic(target, "two\n")
+    assert target.read_text() == "two\n"
+    write_bytes_atomic(target, b"\x00\x01")
+    assert target.read_bytes() == b"\x00\x01"
+    write_csv_atomic(pd.DataFrame({"a": [1, 2]}), tmp_path / "t.csv")
+    assert (tmp_path / "t.csv").read_text() == "a\n1\n2\n"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["data.txt", "t.csv"]
+
+
+def test_atomic_files_get_the_usual_permissions(tmp_path):
+    umask = os.umask(0o022)
+    try:
+        path = write_bytes_atomic(tmp_path / "x.bin", b"x")
+    finally:
+        os.umask(umask)
+    assert stat.S_IMODE(path.stat().st_mode) == 0o644

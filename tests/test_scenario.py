@@ -1,0 +1,290 @@
+"""Tests of testbench.scenario: the paper scenarios, defaults, command shapes and validation messages."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from testbench.scenario import (
+    DEFAULT_CONTROLLERS,
+    DEFAULT_REACH_UM,
+    Command,
+    ScenarioError,
+    load_scenario,
+    load_scenarios,
+    scenario_from_mapping,
+    validate,
+)
+
+ROOT = Path(__file__).resolve().parents[1]
+PAPER = ROOT / "scenarios" / "paper"
+MINIMAL = '[command]\ntype = "sine"\namplitude_um = 100\nfrequency_hz = 1\n'
+
+
+def write(tmp_path: Path, text: str, name: str = "case.toml") -> Path:
+    path = tmp_path / name
+    path.write_text(text)
+    return path
+
+
+def error_of(tmp_path: Path, text: str) -> ScenarioError:
+    with pytest.raises(ScenarioError) as info:
+        load_scenario(write(tmp_path, text))
+    message = str(info.value)
+    assert "\n" not in message
+    assert message.startswith(str(tmp_path / "case.toml") + ": ")
+    assert ": found " in message and ", expected " in message
+    return info.value
+
+
+# ------------------------------------------------------------------ the shipped scenarios
+
+
+def test_paper_scenarios_load():
+    scenarios = {s.name: s for s in load_scenarios(PAPER)}
+    assert set(scenarios) == {"step_100um", "sine_1hz", "sine_10hz"}
+    for s in scenarios.values():
+        assert s.controllers == ("hinf_cancel", "pi_double_lead", "open_loop")
+        assert s.command.range_um == pytest.approx(100.0)
+        assert s.loop_rate_hz == 20000.0
+        assert s.command.min_um == 0.0 and s.command.max_um == pytest.approx(100.0)
+    assert scenarios["step_100um"].duration_s == pytest.approx(0.1)
+    assert scenarios["sine_1hz"].duration_s == pytest.approx(3.0)
+    assert scenarios["sine_10hz"].duration_s == pytest.approx(0.3)
+
+
+def test_all_shipped_scenarios_load():
+    folders = sorted({p.parent for p in (ROOT / "scenarios").rglob("*.toml")})
+    names = [s.name for s in load_scenarios(folders)]
+    assert {"staircase", "triangle_5hz", "fe_gain", "custom_pi"} <= set(names)
+
+
+def test_folder_expansion_is_sorted_and_stops_at_first_error(tmp_path):
+    write(tmp_path, MINIMAL, "b.toml")
+    write(tmp_path, MINIMAL, "a.toml")
+    assert [s.name for s in load_scenarios(tmp_path)] == ["a", "b"]
+    write(tmp_path, MINIMAL.replace("frequency_hz", "frequency"), "c.toml")
+    with pytest.raises(ScenarioError, match="c.toml: command.frequency: .*'frequency_hz'"):
+        load_scenarios([tmp_path])
+
+
+# ------------------------------------------------------------------ defaults
+
+
+def test_minimal_scenario_defaults(tmp_path):
+    s = load_scenario(write(tmp_path, MINIMAL))
+    assert s.name == "case"
+    assert s.controllers == DEFAULT_CONTROLLERS
+    assert s.loop_rate_hz == 20000.0
+    assert s.duration_s == pytest.approx(3.0)  # start 0 + (1 settle + 2 steady) periods / 1 Hz
+    assert (s.sensor.noise_rms_um, s.sensor.resolution_um, s.sensor.seed, s.sensor.bandwidth_hz) == (0.05, 0.1, 1, None)
+    assert (s.amplifier.min_V, s.amplifier.max_V, s.amplifier.slew_V_per_s) == (0.0, 60.0, None)
+    assert (s.plant.modes, s.plant.hysteresis, s.plant.gain_reading) == (4, True, "measured")
+    assert (s.plant.design.modes, s.plant.design.preisach_data, s.plant.design.perturbation_um) == (2, "holdout20", 3.1)
+    assert (s.scoring.settling_band_pct, s.scoring.steady_periods, s.scoring.settle_periods) == (2.0, 2, 1)
+    assert s.flags == ()
+    assert s.scenario_hash == hashlib.sha256((tmp_path / "case.toml").read_bytes()).hexdigest()
+
+
+def test_step_defaults(tmp_path):
+    s = load_scenario(write(tmp_path, '[command]\ntype = "step"\namplitude_um = 50\n'))
+    assert s.command.start_s == 0.005
+    assert s.duration_s == 0.1
+
+
+def test_periodic_duration_follows_start_and_periods(tmp_path):
+    s = load_scenario(write(tmp_path, MINIMAL.replace("frequency_hz = 1", "frequency_hz = 10\nstart_s = 0.05")
+                            + "[scoring]\nsteady_periods = 3\nsettle_periods = 2\n"))
+    assert s.duration_s == pytest.approx(0.05 + 5 / 10)
+
+
+def test_custom_controllers_join_the_default_list(tmp_path):
+    text = MINIMAL + '[[controller]]\nname = "mine"\nkind = "tf"\nnum = [1.0]\nden = [1.0, 1.0]\n'
+    s = load_scenario(write(tmp_path, text))
+    assert s.controllers == DEFAULT_CONTROLLERS + ("mine",)
+    assert s.controller_spec("mine").den == (1.0, 1.0)
+    assert s.controller_spec("open_loop") is None
+
+
+def test_exact_preisach_is_flagged(tmp_path):
+    s = load_scenario(write(tmp_path, MINIMAL + '[plant.design]\npreisach_data = "exact"\n'))
+    assert any("inverse crime" in f for f in s.flags)
+
+
+def test_to_dict_is_json_and_complete(tmp_path):
+    s = load_scenario(ROOT / "scenarios" / "extra" / "custom_pi.toml")
+    d = json.loads(json.dumps(s.to_dict()))
+    assert d["command"]["frequency_hz"] == 10.0
+    assert d["controllers"] == ["hinf_cancel", "my_pi", "my_pi_cancel"]
+    assert d["custom_controllers"][1]["cancel"] is True
+    assert d["scenario_hash"] == s.scenario_hash
+    assert d["plant"]["design"]["preisach_data"] == "holdout20"
+
+
+def test_scenario_from_mapping():
+    s = scenario_from_mapping({"command": {"type": "step", "amplitude_um": 10.0}}, name="inline")
+    assert s.name == "inline" and s.command.amplitude_um == 10.0
+
+
+# ------------------------------------------------------------------ commands
+
+
+def test_sine_starts_at_offset_with_zero_slope_and_peaks_at_half_period():
+    c = Command(type="sine", amplitude_um=100.0, offset_um=5.0, frequency_hz=2.0)
+    t = np.array([0.0, 1e-6, 0.25, 0.125, 0.5])
+    r = c.reference(t)
+    assert r[0] == 5.0
+    assert (r[1] - r[0]) / 1e-6 == pytest.approx(0.0, abs=1e-2)
+    assert r[2] == pytest.approx(105.0)
+    assert r[3] == pytest.approx(55.0)
+    assert r[4] == pytest.approx(5.0)
+    assert c.range_um == 100.0
+
+
+def test_triangle_shape():
+    c = Command(type="triangle", amplitude_um=80.0, frequency_hz=1.0, start_s=0.1)
+    r = c.reference(np.array([0.0, 0.1, 0.35, 0.6, 0.85, 1.1]))
+    np.testing.assert_allclose(r, [0.0, 0.0, 40.0, 80.0, 40.0, 0.0], atol=1e-9)
+
+
+def test_step_pulse_and_staircase():
+    step = Command(type="step", amplitude_um=100.0, start_s=0.01, duration_s=0.02)
+    np.testing.assert_allclose(step.reference(np.array([0.0, 0.01, 0.029, 0.03])), [0, 100, 100, 0])
+    stairs = Command(type="staircase", levels_um=(10.0, 30.0, 20.0), dwell_s=0.1, offset_um=1.0)
+    np.testing.assert_allclose(stairs.reference(np.array([0.0, 0.15, 0.25, 0.5])), [11, 31, 21, 21])
+    assert stairs.range_um == 20.0  # starts at t = 0 on the first level: the offset is never reached
+
+
+def test_csv_command(tmp_path):
+    (tmp_path / "cmd.csv").write_text("time_s,position_um\n0,0\n0.1,50\n0.2,10\n")
+    s = load_scenario(write(tmp_path, '[command]\ntype = "csv"\nfile = "cmd.csv"\n'))
+    np.testing.assert_allclose(s.command.reference(np.array([0.05, 0.1, 0.15, 0.3])), [25, 50, 30, 10])
+    assert s.duration_s == pytest.approx(0.2)
+    assert s.command.range_um == 50.0
+    assert s.command.file_sha256 == hashlib.sha256((tmp_path / "cmd.csv").read_bytes()).hexdigest()
+    assert "samples_time_s" not in s.to_dict()["command"]
+
+
+@settings(max_examples=50, deadline=None)
+@given(kind=st.sampled_from(["sine", "triangle"]), amplitude=st.floats(1.0, 500.0), offset=st.floats(0.0, 300.0),
+       f=st.floats(0.1, 200.0), t=st.lists(st.floats(0.0, 20.0), min_size=1, max_size=20))
+def test_periodic_reference_stays_in_its_range(kind, amplitude, offset, f, t):
+    c = Command(type=kind, amplitude_um=amplitude, offset_um=offset, frequency_hz=f)
+    r = c.reference(np.array(t))
+    assert np.all(r >= c.min_um - 1e-9) and np.all(r <= c.max_um + 1e-9)
+
+
+# ------------------------------------------------------------------ validation messages
+
+
+@pytest.mark.parametrize("text, key, fragment", [
+    (MINIMAL.replace("amplitude_um", "amplitude"), "command.amplitude", "'amplitude_um' (the unit um"),
+    (MINIMAL.replace("amplitude_um", "amplitude_mm"), "command.amplitude_mm", "unit 'mm', expected 'amplitude_um'"),
+    (MINIMAL.replace("amplitude_um", "amplitud_um"), "command.amplitud_um", "'amplitude_um' (closest valid key)"),
+    (MINIMAL + "[sensor]\nnoise_rms_um = 0.1\nresolutoin_um = 0.1\n", "sensor.resolutoin_um", "'resolution_um'"),
+    ("loop_rate = 10000\n" + MINIMAL, "loop_rate", "'loop_rate_hz'"),
+    ("contollers = ['open_loop']\n" + MINIMAL, "contollers", "'controllers' (closest"),
+    (MINIMAL + "[plant.design]\npreisach = 'exact'\n", "plant.design.preisach", "'preisach_data'"),
+    (MINIMAL + "[sensor]\nnoise = 0.1\n", "sensor.noise", "'noise_rms_um' (closest valid key)"),
+    (MINIMAL.replace('"sine"', '"step"'), "command.frequency_hz", "a step command does not use"),
+])
+def test_unknown_keys_suggest_the_valid_key(tmp_path, text, key, fragment):
+    error = error_of(tmp_path, text)
+    assert error.key == key
+    assert fragment in str(error)
+
+
+@pytest.mark.parametrize("text, key, fragment", [
+    (MINIMAL.replace("100", "true"), "command.amplitude_um", "found true (boolean), expected a number"),
+    (MINIMAL.replace("100", '"100"'), "command.amplitude_um", "(string), expected a number"),
+    (MINIMAL + "[plant]\nmodes = 2.0\n", "plant.modes", "found 2.0 (float), expected an integer"),
+    (MINIMAL + "[plant]\nhysteresis = 1\n", "plant.hysteresis", "expected a boolean"),
+    (MINIMAL + "[plant]\ngain_reading = 'FE'\n", "plant.gain_reading", "one of measured, fe"),
+    ("controllers = 'open_loop'\n" + MINIMAL, "controllers", "array of controller ids"),
+    ("sensor = 3\n" + MINIMAL, "sensor", "expected a table"),
+    (MINIMAL.replace('"sine"', '"sinus"'), "command.type", "('sine'?)"),
+    (MINIMAL + "[plant]\nfrequencies_hz = [100, 'x']\n", "plant.frequencies_hz[1]", "a finite number"),
+])
+def test_wrong_types(tmp_path, text, key, fragment):
+    error = error_of(tmp_path, text)
+    assert error.key == key
+    assert fragment in str(error)
+
+
+@pytest.mark.parametrize("text, key", [
+    ("description = 'no command'\n", "command"),
+    ('[command]\namplitude_um = 1\n', "command.type"),
+    ('[command]\ntype = "sine"\namplitude_um = 100\n', "command.frequency_hz"),
+    ('[command]\ntype = "staircase"\nlevels_um = [1.0]\n', "command.dwell_s"),
+    (MINIMAL + '[[controller]]\nname = "x"\n', "controller[0].kind"),
+    (MINIMAL + '[[controller]]\nname = "x"\nkind = "tf"\nnum = [1.0]\n', "controller[0].den"),
+])
+def test_missing_required_keys(tmp_path, text, key):
+    error = error_of(tmp_path, text)
+    assert error.key == key
+    assert "missing required key" in str(error)
+
+
+@pytest.mark.parametrize("text, key, fragment", [
+    ("duration_s = 0\n" + MINIMAL, "duration_s", "a positive value"),
+    ("loop_rate_hz = -5\n" + MINIMAL, "loop_rate_hz", "a positive value"),
+    (MINIMAL.replace("frequency_hz = 1", "frequency_hz = 0"), "command.frequency_hz", "a positive value"),
+    ("loop_rate_hz = 100\n" + MINIMAL.replace("frequency_hz = 1", "frequency_hz = 50"), "command.frequency_hz",
+     "below half the loop rate (50 Hz)"),
+    (MINIMAL + "[sensor]\nbandwidth_hz = 10000\n", "sensor.bandwidth_hz", "below half the loop rate"),
+    (MINIMAL.replace("100", "900"), "command.amplitude_um", f"at most {DEFAULT_REACH_UM:g} um"),
+    (MINIMAL + "offset_um = -1\n", "command.offset_um", "a command down to -1 um"),
+    ('[command]\ntype = "step"\namplitude_um = -10\n', "command.amplitude_um", "a command down to -10 um"),
+    ('[command]\ntype = "staircase"\nlevels_um = [10, 1000]\ndwell_s = 0.1\n', "command.levels_um", "up to 1000 um"),
+    ("duration_s = 1.5\n" + MINIMAL, "duration_s", "at least 3 s"),
+    (MINIMAL + "[amplifier]\nmin_V = 10\nmax_V = 5\n", "amplifier.max_V", "more than amplifier.min_V"),
+    (MINIMAL + "[plant]\nmodes = 3\nfrequencies_hz = [100, 600]\n", "plant.frequencies_hz", "one per mode"),
+    ("controllers = ['hinf_cancel', 'pi_dobule_lead']\n" + MINIMAL, "controllers[1]", "('pi_double_lead'?)"),
+    ("controllers = ['open_loop', 'open_loop']\n" + MINIMAL, "controllers[1]", "each controller listed once"),
+    (MINIMAL + '[[controller]]\nname = "k"\nkind = "tf"\nnum = [1.0, 0.0, 0.0]\nden = [1.0, 1.0]\n',
+     "controller[0].num", "improper transfer function (deg num 2 > deg den 1)"),
+    (MINIMAL + '[[controller]]\nname = "k"\nkind = "ss_discrete"\nA = [[1.0, 0.0]]\nB = [[1.0]]\n'
+     'C = [[1.0]]\nD = [[0.0]]\n', "controller[0].A", "a square 1x1 matrix"),
+    (MINIMAL + '[[controller]]\nname = "k"\nkind = "ss_discrete"\nA = [[0.5]]\nB = [[1.0], [2.0]]\n'
+     'C = [[1.0]]\nD = [[0.0]]\n', "controller[0].B", "1x1"),
+    (MINIMAL + '[[controller]]\nname = "open_loop"\nkind = "tf"\nnum = [1.0]\nden = [1.0]\n',
+     "controller[0].name", "not a built-in controller id"),
+])
+def test_value_checks(tmp_path, text, key, fragment):
+    error = error_of(tmp_path, text)
+    assert error.key == key
+    assert fragment in str(error)
+
+
+def test_invalid_toml_and_missing_file(tmp_path):
+    assert error_of(tmp_path, "[command\n").key == "(toml)"
+    with pytest.raises(ScenarioError, match="cannot be read"):
+        load_scenario(tmp_path / "nope.toml")
+
+
+def test_missing_csv_file(tmp_path):
+    error = error_of(tmp_path, '[command]\ntype = "csv"\nfile = "absent.csv"\n')
+    assert error.key == "command.file"
+
+
+def test_reach_can_be_a_number_or_a_callable(tmp_path):
+    path = write(tmp_path, MINIMAL)
+    with pytest.raises(ScenarioError, match="at most 50 um"):
+        load_scenario(path, reach_um=50.0)
+    s = load_scenario(path)
+    with pytest.raises(ScenarioError, match="at most 14.3 um"):
+        validate(s, reach_um=lambda sc: 14.3 * sc.amplifier.max_V / 60.0)
+    assert validate(s, reach_um=lambda sc: 14.3 * sc.amplifier.max_V) is s
+    assert math.isfinite(s.duration_s)
+
+
+def test_empty_folder_is_an_error(tmp_path):
+    with pytest.raises(ScenarioError, match=r"\(folder\): found no \*.toml files"):
+        load_scenarios(tmp_path)
