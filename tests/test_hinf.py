@@ -1,0 +1,305 @@
+"""Tests of testbench.hinf (Chao et al. 2011, section 6, Eqs 29-39).
+
+Tolerances are reasoned, not snapshots:
+* norms computed two ways (SLICOT ab13dd via linfnorm vs our own dense grid
+  with a refined peak) must agree to 1 % (the grid is refined around its
+  maximum, so the residual is far below that);
+* the recomputed ||T_zw|| of the central controller at gamma must lie in
+  [gamma_opt, gamma] (up to 1 %): it cannot beat the optimum and the central
+  controller guarantees the level it was solved for;
+* margins of simple loops against closed forms to 1e-6 relative (the
+  crossings are root-refined, far better than the grid spacing).
+"""
+import math
+
+import numpy as np
+import control as ct
+import pytest
+
+from testbench.hinf import (
+    SynthesisError, check_synthesis_conditions, generalized_plant, hinf_design,
+    hinf_norm_grid, is_stable, margins_dense, modal_plant, paper_controller,
+    performance_weight_params, settling_time, weight_a_from_error, weight_a_paper,
+    weight_e, weight_n, weight_u,
+)
+
+F_HZ = (150.1, 940.8)
+ZETA = (0.015, 0.01)
+
+
+def plant(total):
+    """Two-mode beam, mode 2 carrying 3 % of the static gain (um/V)."""
+    return modal_plant(F_HZ, ZETA, (0.97 * total, 0.03 * total))
+
+
+@pytest.fixture(scope="module")
+def measured():
+    return plant(14.26)  # Table 2: 855.76 um / 60 V
+
+
+@pytest.fixture(scope="module")
+def fe():
+    return plant(3.69)   # analytic / FE static gain
+
+
+@pytest.fixture(scope="module")
+def design(measured):
+    return hinf_design(measured)
+
+
+@pytest.fixture(scope="module")
+def design_fe(fe):
+    return hinf_design(fe)
+
+
+def fr(sys, w):
+    """SISO complex response C (xI - A)^-1 B + D by batched direct solves.
+
+    Independent of ``ct.frequency_response`` (SLICOT tb05ad) used inside
+    the package.
+    """
+    sys = ct.ss(sys)
+    A, B, C, D = sys.A, sys.B, sys.C, sys.D
+    w = np.asarray(w, float)
+    x = 1j * w if not sys.isdtime(strict=True) else np.exp(1j * w * sys.dt)
+    n = A.shape[0]
+    if n == 0:
+        return np.full(w.shape, D[0, 0], complex)
+    M = x[:, None, None] * np.eye(n)[None] - A[None]
+    sol = np.linalg.solve(M, np.broadcast_to(B, (w.size, n, 1)))
+    return (C[None] @ sol)[:, 0, 0] + D[0, 0]
+
+
+# --------------------------------------------------------------------------- weights
+
+def test_performance_weight_params_rule():
+    prm = performance_weight_params(2 * math.pi * 40, 0.8)
+    assert prm["wb"] == pytest.approx(2 * math.pi * 40 / math.sqrt(2))
+    # M_s is the peak of |S| = |s (s + 2 zeta wn)| / |s^2 + 2 zeta wn s + wn^2|
+    wn, z = 2 * math.pi * 40, 0.8
+    w = np.geomspace(1, 1e5, 200001)
+    s = 1j * w
+    S = np.abs(s * (s + 2 * z * wn) / (s ** 2 + 2 * z * wn * s + wn ** 2))
+    assert prm["ms"] == pytest.approx(S.max(), rel=1e-6)
+    assert prm["w_max"] == pytest.approx(w[np.argmax(S)], rel=1e-3)
+
+
+def test_weights_shapes():
+    We = weight_e(1.2, 100.0, 1e-3)
+    assert ct.dcgain(We) == pytest.approx(1e3)
+    assert abs(fr(We, np.array([1e9]))[0]) == pytest.approx(1 / 1.2, rel=1e-5)
+    Wu = weight_u()
+    assert ct.dcgain(Wu) == pytest.approx(1 / 60)
+    assert abs(fr(Wu, np.array([1e10]))[0]) == pytest.approx(20.0, rel=1e-5)
+    Wn = weight_n()
+    assert ct.dcgain(Wn) == 0
+    assert abs(fr(Wn, np.array([2 * math.pi * 60]))[0]) == pytest.approx(1 / math.sqrt(2))
+    Wa = weight_a_paper()
+    assert ct.dcgain(Wa) == pytest.approx(3.0795 * 975.2 * 1.593e6 / (7117 * 4.164e5))
+    p = Wa.poles()
+    assert np.max(np.abs(p[np.abs(p.imag) > 0])) / (2 * math.pi) == pytest.approx(102.7, abs=0.1)
+
+
+@pytest.mark.parametrize("bound", [0.1, lambda w: 0.05 + 0.15 * (w / 3000) / (1 + w / 3000)])
+def test_weight_a_from_error_upper_bounds_envelope(measured, bound):
+    Wa = weight_a_from_error(measured, bound)
+    # independent, finer and shifted grid than the fit grid
+    w = np.geomspace(0.37, 3.3e5, 30011)
+    d = bound(w) if callable(bound) else np.full(w.shape, bound)
+    env = np.abs(fr(measured, w)) * d
+    mag = np.abs(fr(Wa, w))
+    assert np.all(mag >= env * (1 - 1e-3))
+    assert is_stable(Wa)
+    z = ct.ss(Wa).zeros()
+    assert np.all(z[np.isfinite(z)].real < 0)  # minimum phase
+    if not callable(bound):  # exact shape: |W_a| = 1.02 * 0.1 * |G0|
+        np.testing.assert_allclose(mag / env, 1.02, rtol=1e-6)
+
+
+# --------------------------------------------------------------------------- ill-posed problems
+
+def test_eps_zero_raise():
+    with pytest.raises(SynthesisError, match="eps_u"):
+        weight_u(eps_u=0.0)
+    with pytest.raises(SynthesisError, match="eps_e"):
+        weight_e(1.2, 100.0, eps_e=0.0)
+
+
+def test_hinf_design_rejects_eps_zero(measured):
+    with pytest.raises(SynthesisError):
+        hinf_design(measured, eps_u=0.0)
+    with pytest.raises(SynthesisError):
+        hinf_design(measured, eps_e=0.0)
+
+
+def test_constant_noise_weight_rejected(measured):
+    # W_e(0) W_n(0) = 1000 >= 1: the case where hinfsyn reported 0.05 for a true 98
+    with pytest.raises(SynthesisError, match="W_e\\(0\\) W_n\\(0\\)"):
+        hinf_design(measured, weights={"Wn": ct.tf([1.0], [1.0])})
+
+
+def test_rank_conditions_named(measured):
+    We, Wn, Wa = weight_e(1.2, 177.0), weight_n(), weight_a_from_error(measured, 0.1)
+    Wu_sp = ct.tf([1.0], [1.0, 1000.0])  # strictly proper W_u -> D12 = 0
+    with pytest.raises(SynthesisError, match="D12 is rank-deficient"):
+        generalized_plant(measured, We, Wu_sp, Wn, Wa)
+    P = generalized_plant(measured, We, Wu_sp, Wn, Wa, check=False)
+    with pytest.raises(SynthesisError, match="D12 is rank-deficient"):
+        check_synthesis_conditions(P)
+    We_int = ct.tf([1 / 1.2, 177.0], [1.0, 0.0])  # eps_e = 0 smuggled in
+    P = generalized_plant(measured, We_int, weight_u(), Wn, Wa, check=False)
+    with pytest.raises(SynthesisError, match="detectable"):
+        check_synthesis_conditions(P)
+
+
+def test_generalized_plant_structure(measured):
+    We, Wu, Wn = weight_e(1.2, 177.0), weight_u(), weight_n()
+    Wa = weight_a_from_error(measured, 0.1)
+    P = generalized_plant(measured, We, Wu, Wn, Wa)
+    assert (P.ninputs, P.noutputs) == (3, 4)
+    w = np.array([3.0, 300.0, 3000.0])
+    H = ct.frequency_response(P, w).complex
+    g, we, wu, wn, wa = (fr(x, w) for x in (measured, We, Wu, Wn, Wa))
+    zero = np.zeros(3)
+    expect = [[zero, zero, wa], [zero, zero, wu], [we, zero, we * g], [-np.ones(3), -wn, -g]]
+    for i in range(4):
+        for j in range(3):
+            np.testing.assert_allclose(H[i, j], expect[i][j], rtol=1e-8, atol=1e-10)
+
+
+# --------------------------------------------------------------------------- synthesis
+
+@pytest.mark.parametrize("which", ["design", "design_fe"])
+def test_gamma_consistent(which, request):
+    d = request.getfixturevalue(which)
+    assert abs(d.gamma_recomputed - d.gamma) <= 0.01 * d.gamma
+    assert d.gamma_recomputed >= d.gamma_opt * 0.99
+    assert d.gamma == pytest.approx(1.03 * d.gamma_opt)
+    cl = d.P.lft(d.K_full)
+    assert float(ct.linfnorm(cl)[0]) == pytest.approx(d.gamma_recomputed, rel=1e-6)
+    assert hinf_norm_grid(cl)[0] == pytest.approx(d.gamma_recomputed, rel=0.01)
+
+
+def test_orders_and_dict(design):
+    dd = design.to_dict()
+    keys = ["gamma", "gamma_recomputed", "order_full", "order_reduced", "robust_stability_norm",
+            "robust_performance_norm", "closed_loop_stable", "crossover_hz",
+            "phase_margin_deg", "gain_margin_db"]
+    assert all(k in dd for k in keys)
+    import json
+    json.dumps(dd)
+    assert dd["order_full"] == design.K_full.nstates == 11  # 4 plant + 1+1+1+4 weights
+    assert dd["order_reduced"] == design.K.nstates == 7
+
+
+@pytest.mark.parametrize("which", ["design", "design_fe"])
+def test_reduced_controller_stabilises(which, request):
+    d = request.getfixturevalue(which)
+    G = d.G0
+    cl = ct.feedback(G * d.K, 1)
+    assert np.all(cl.poles().real < 0)
+    Gd = ct.sample_system(G, 1 / 20000, "zoh")
+    cld = ct.feedback(Gd * d.K_d, 1)
+    assert np.all(np.abs(cld.poles()) < 1)
+    assert d.closed_loop_stable and d.closed_loop_stable_discrete
+    # u = K e convention: unit tracking at DC (K has a near-integrator)
+    assert ct.dcgain(cl) == pytest.approx(1.0, abs=2e-3)
+    # the reduced K reproduces the full one in the loop band (1 Hz - 1 kHz)
+    w = 2 * math.pi * np.geomspace(1, 1000, 400)
+    kf, kr = fr(d.K_full, w), fr(d.K, w)
+    assert np.max(np.abs(kr - kf) / np.abs(kf)) < 0.02
+
+
+def test_eq38_eq39_two_ways(design):
+    d = design
+    w = np.geomspace(0.1, 2e5, 40001)
+    g, k = fr(d.G0, w), fr(d.K, w)
+    S = 1 / (1 + g * k)
+    wa, we, wu = (fr(d.weights[n], w) for n in ("Wa", "We", "Wu"))
+    rs = np.max(np.abs(wa * k * S))
+    rp = np.max(np.sqrt(np.abs(we * S) ** 2 + np.abs(wu * k * S) ** 2))
+    assert d.robust_stability_norm == pytest.approx(rs, rel=0.01)
+    assert d.robust_performance_norm == pytest.approx(rp, rel=0.01)
+    assert d.robust_stability_norm < 1 and d.robust_performance_norm < 1
+
+
+def test_margins_and_settling(design):
+    d = design
+    assert d.phase_margin_deg > 45 and d.gain_margin_db > 6
+    assert 10 < d.crossover_hz < 150
+    # discrete loop margins within a few degrees of the continuous ones
+    assert abs(d.phase_margin_deg - d.margins_continuous.phase_margin_deg) < 3
+    assert d.settling_time_2pct_s < 0.05
+
+
+def test_hinf_effort_not_impulsive(design):
+    # u for a 100 um step: K strictly proper -> no impulse; peak near the final voltage
+    t = np.linspace(0, 0.1, 10001)
+    U = ct.feedback(design.K, design.G0)
+    u = np.squeeze(ct.step_response(100 * U, t).outputs)
+    assert abs(u[0]) < 1e-9
+    assert np.max(np.abs(u)) < 1.2 * abs(100 / ct.dcgain(design.G0))
+
+
+# --------------------------------------------------------------------------- paper controller
+
+def test_paper_controller_facts():
+    K = paper_controller()
+    assert isinstance(K, ct.TransferFunction)
+    assert ct.dcgain(K) == pytest.approx(25.5, abs=0.05)
+    assert np.all(K.poles().real < 0)
+    z = K.zeros()
+    assert np.all(z.real < 0)
+    cz = z[z.imag > 0]
+    f = np.abs(cz) / (2 * math.pi)
+    zeta = -cz.real / np.abs(cz)
+    order = np.argsort(f)
+    assert f[order[0]] == pytest.approx(103.1, abs=0.3)
+    assert zeta[order[0]] == pytest.approx(0.045, abs=0.002)
+    assert f[order[1]] == pytest.approx(647.3, abs=0.5)
+    assert zeta[order[1]] == pytest.approx(0.025, abs=0.002)
+    assert f[order[1]] / f[order[0]] == pytest.approx(6.28, abs=0.02)
+    # the notches are local minima of |K(jw)| on a dense grid
+    for fn in (103.1, 647.3):
+        w = 2 * math.pi * np.linspace(0.7 * fn, 1.3 * fn, 6001)
+        m = np.abs(fr(K, w))
+        fmin = w[np.argmin(m)] / (2 * math.pi)
+        assert fmin == pytest.approx(fn, rel=0.01)
+        assert m.min() < 0.5 * min(m[0], m[-1])
+
+
+# --------------------------------------------------------------------------- margins_dense
+
+@pytest.mark.parametrize("k", [1e-3, 0.5, 4.0, 50.0])
+def test_margins_dense_continuous(k):
+    s = ct.tf("s")
+    m = margins_dense(k / (s * (s + 1)))
+    wc = math.sqrt((-1 + math.sqrt(1 + 4 * k * k)) / 2)
+    assert m.crossover_hz * 2 * math.pi == pytest.approx(wc, rel=1e-8)
+    assert m.phase_margin_deg == pytest.approx(90 - math.degrees(math.atan(wc)), abs=1e-6)
+    assert math.isinf(m.gain_margin_db)
+    # third order: phase crossover at sqrt(2), |L| = k/6 there
+    m3 = margins_dense(k / (s * (s + 1) * (s + 2)))
+    assert m3.phase_crossover_hz * 2 * math.pi == pytest.approx(math.sqrt(2), rel=1e-8)
+    assert m3.gain_margin_db == pytest.approx(20 * math.log10(6 / k), abs=1e-6)
+
+
+@pytest.mark.parametrize("k", [1e-4, 0.1, 0.8, 1.5])
+def test_margins_dense_discrete_integrator(k):
+    fs = 1000.0
+    L = ct.tf([k], [1, -1], 1 / fs)  # L(z) = k / (z - 1)
+    m = margins_dense(L, fs=fs)
+    # Nyquist: L(-1) = -k/2; crossover: 2 sin(theta/2) = k; arg L = -(pi/2 + theta/2)
+    assert m.gain_margin_db == pytest.approx(20 * math.log10(2 / k), abs=1e-6)
+    assert m.phase_crossover_hz == pytest.approx(fs / 2)
+    th = 2 * math.asin(k / 2)
+    assert m.crossover_hz == pytest.approx(th * fs / (2 * math.pi), rel=1e-8)
+    assert m.phase_margin_deg == pytest.approx(90 - math.degrees(th / 2), abs=1e-6)
+    assert is_stable(ct.feedback(L, 1)) == (k < 2)
+
+
+def test_settling_time_first_order():
+    # T = 1/(tau s + 1): 2 % settling at tau ln 50
+    tau = 0.01
+    T = ct.tf([1], [tau, 1])
+    assert settling_time(T, 0.02, t_end=0.2, n=200001) == pytest.approx(tau * math.log(50), rel=1e-3)

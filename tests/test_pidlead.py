@@ -1,0 +1,107 @@
+"""Tests of testbench.pidlead (the paper's PI + double-lead baseline).
+
+Tolerances: the design places |L(j wc)| = 1 and arg L(j wc) = PM - 180 in
+closed form, so the continuous loop must match to ~1e-6; the discrete loop
+(Tustin prewarped at wc, ZOH plant, half-sample delay budgeted) must be
+within 1 deg (the ZOH is a pure half-sample delay only approximately).
+"""
+import math
+
+import numpy as np
+import control as ct
+import pytest
+
+from testbench.hinf import is_stable, margins_dense, modal_plant
+from testbench.pidlead import first_mode_hz, pi_double_lead_design
+
+F_HZ = (150.1, 940.8)
+ZETA = (0.015, 0.01)
+
+
+def plant(total):
+    return modal_plant(F_HZ, ZETA, (0.97 * total, 0.03 * total))
+
+
+@pytest.fixture(scope="module")
+def measured():
+    return plant(14.26)
+
+
+@pytest.fixture(scope="module")
+def design(measured):
+    return pi_double_lead_design(measured)
+
+
+def test_first_mode(measured):
+    assert first_mode_hz(measured) == pytest.approx(150.1, rel=1e-6)
+
+
+def test_default_design_stable_with_documented_pm(design, measured):
+    d = design
+    assert d.closed_loop_stable and d.closed_loop_stable_continuous and d.closed_loop_stable_discrete
+    assert d.design_crossover_hz == pytest.approx(2 * 150.1)
+    assert d.design_phase_margin_deg == 50.0
+    # implemented (discrete) loop: crossover and PM at it
+    assert d.crossover_hz == pytest.approx(d.design_crossover_hz, rel=0.002)
+    assert abs(d.phase_margin_at_crossover_deg - 50.0) < 1.0
+    # independent closed-loop poles
+    Ld = ct.sample_system(measured, 1 / 20000, "zoh") * ct.ss(d.K_d)
+    assert np.all(np.abs(ct.feedback(Ld, 1).poles()) < 1)
+    assert np.all(ct.feedback(measured * ct.ss(d.K), 1).poles().real < 0)
+    # mode 2 is phase-stabilised: extra crossovers on its lobe, smaller PM there
+    assert len(d.margins_discrete.gain_crossovers_hz) == 3
+    assert 15 < d.phase_margin_deg < d.phase_margin_at_crossover_deg
+    assert d.gain_margin_db > 6
+    import json
+    json.dumps(d.to_dict())
+
+
+def test_continuous_design_exact(measured):
+    d = pi_double_lead_design(measured, crossover_hz=350.0, phase_margin_deg=45.0,
+                              include_hold_delay=False)
+    wc = 2 * math.pi * 350.0
+    L = complex(np.squeeze((measured * ct.ss(d.K))(1j * wc)))
+    assert abs(L) == pytest.approx(1.0, rel=1e-9)
+    assert 180 - abs(math.degrees(np.angle(L))) == pytest.approx(45.0, abs=1e-6)
+    m = margins_dense(measured * ct.ss(d.K))
+    assert m.crossover_hz == pytest.approx(350.0, rel=1e-8)
+    assert m.phase_margin_at_crossover_deg == pytest.approx(45.0, abs=1e-6)
+
+
+def test_structure(design):
+    K = design.K
+    p = K.poles()
+    z = K.zeros()
+    assert np.sum(np.abs(p) < 1e-9) == 1          # one integrator (PI)
+    wc = 2 * math.pi * design.design_crossover_hz
+    a = design.lead_ratio
+    np.testing.assert_allclose(np.sort(np.abs(p[np.abs(p) > 1e-9])), [wc * math.sqrt(a)] * 2, rtol=1e-6)
+    np.testing.assert_allclose(np.sort(np.abs(z)),
+                               np.sort([wc / 10] + [wc / math.sqrt(a)] * 2), rtol=1e-6)
+    # lead phase per stage from a: sin(phi) = (a - 1)/(a + 1)
+    assert math.degrees(math.asin((a - 1) / (a + 1))) == pytest.approx(design.lead_phase_deg)
+
+
+def test_impulsive_effort(design, measured):
+    # proper (not strictly proper) K: u(0+) = K(inf) * step, about 10x the final voltage
+    t = np.linspace(0, 0.1, 10001)
+    U = ct.feedback(ct.ss(design.K), measured)
+    u = np.squeeze(ct.step_response(100 * U, t).outputs)
+    u_final = 100 / ct.dcgain(measured)
+    assert u[0] == pytest.approx(100 * design.to_dict()["hf_gain_V_per_um"], rel=1e-6)
+    assert abs(u[0]) > 5 * abs(u_final)
+
+
+def test_gain_scaling_fe_vs_measured(design):
+    d_fe = pi_double_lead_design(plant(3.69))
+    assert d_fe.gain_V_per_um == pytest.approx(design.gain_V_per_um * 14.26 / 3.69, rel=1e-9)
+    assert d_fe.phase_margin_deg == pytest.approx(design.phase_margin_deg, abs=1e-6)
+
+
+def test_bad_requests_raise(measured):
+    with pytest.raises(ValueError, match="mass"):
+        pi_double_lead_design(measured, crossover_hz=40.0)   # below mode 1: no lead needed
+    with pytest.raises(ValueError, match="unstable"):
+        pi_double_lead_design(measured, crossover_hz=600.0)  # too close to the anti-resonance
+    with pytest.raises(ValueError):
+        pi_double_lead_design(measured, phase_margin_deg=120.0)
