@@ -194,7 +194,8 @@ def identify(forc: ForcData, fe_gain_m_per_V: float, gain_reading: str = "fe",
         ``negative_density_cells`` (cells with mass below minus half the data's
         quantisation step, 1.55 um), ``negative_mass_share``, ``branches_monotone``,
         ``holdout_step_V``, ``holdout_max_error_pct``, ``holdout_rms_error_pct``
-        (identified on the sub-grid, predicting the other points, % of the 60 V range).
+        (identified on the sub-grid, predicting the other points, % of the 60 V range;
+        NaN when the data hold no point off the sub-grid).
     """
     g = linear_gain_m_per_V(forc, fe_gain_m_per_V, gain_reading)
     table = everett_from_forc(forc, g, negative_density)
@@ -235,7 +236,7 @@ def identify(forc: ForcData, fe_gain_m_per_V: float, gain_reading: str = "fe",
         "branches_monotone": branches_monotone(table),
         "holdout_step_V": holdout_step_V,
         "holdout_points": int(held_out.sum()),
-        "holdout_max_error_pct": float(np.max(np.abs(holdout_err_pct))),
-        "holdout_rms_error_pct": float(np.sqrt(np.mean(holdout_err_pct ** 2))),
+        "holdout_max_error_pct": float(np.max(np.abs(holdout_err_pct))) if held_out.any() else float("nan"),
+        "holdout_rms_error_pct": float(np.sqrt(np.mean(holdout_err_pct ** 2))) if held_out.any() else float("nan"),
     }
     return Identification(table, g, gain_reading, report)

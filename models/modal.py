@@ -123,23 +123,34 @@ class ModalPlant:
         return C
 
     def state_space(self, unit: str = "m") -> control.StateSpace:
-        """The plant as a continuous-time state-space system.
+        """The plant as a continuous-time state-space system, scaled for numerical work.
+
+        The realization is Eq 27's with the velocity state divided by w_i and both states
+        in the output unit: per mode ``x = [y_i, y_i'/w_i]``, ``A_i = [[0, w_i], [-w_i,
+        -2 zeta_i w_i]]``, ``B_i = [0, w_i g_i]``, ``C_i = [1, 0]``. It has the same
+        transfer function as ``(A, B, C)`` but entries of order w_i instead of w_i^2 and
+        1e6, which the H-infinity rank tests and Riccati solvers need.
 
         Parameters
         ----------
         unit : {"m", "um"}
-            Unit of the output (the tip displacement); "um" scales C by 1e6.
+            Unit of the output (the tip displacement) and of the states.
 
         Returns
         -------
         control.StateSpace
-            States ``[y_1, y_1', ..., y_n, y_n']``, input ``V_eff`` (V), output ``y`` (``unit``).
+            States ``[y_1, y_1'/w_1, ..., y_n, y_n'/w_n]``, input ``V_eff`` (V), output ``y`` (``unit``).
         """
         if unit not in _OUTPUT_SCALE:
             raise ValueError(f"unit must be one of {sorted(_OUTPUT_SCALE)}, got {unit!r}")
-        states = [name for i in range(1, self.n_modes + 1) for name in (f"y{i}", f"y{i}_dot")]
-        return control.ss(self.A, self.B, _OUTPUT_SCALE[unit] * self.C, np.zeros((1, 1)),
-                          inputs=["V_eff"], outputs=["y"], states=states)
+        n = self.n_modes
+        A, B, C = np.zeros((2 * n, 2 * n)), np.zeros((2 * n, 1)), np.zeros((1, 2 * n))
+        for i, (w, zeta, g) in enumerate(zip(self.omega, self.damping, self.mode_gains_m_per_V)):
+            A[2 * i:2 * i + 2, 2 * i:2 * i + 2] = [[0.0, w], [-w, -2 * zeta * w]]
+            B[2 * i + 1, 0] = w * g * _OUTPUT_SCALE[unit]
+            C[0, 2 * i] = 1.0
+        states = [name for i in range(1, n + 1) for name in (f"y{i}", f"y{i}_dot_per_w{i}")]
+        return control.ss(A, B, C, np.zeros((1, 1)), inputs=["V_eff"], outputs=["y"], states=states)
 
     def truncated(self, n: int) -> ModalPlant:
         """The first n modes (1 <= n <= n_modes)."""

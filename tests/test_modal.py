@@ -51,7 +51,11 @@ def test_state_space_dc_gain_and_structure(fe):
     assert sys_m.nstates == 8 and sys_m.ninputs == 1 and sys_m.noutputs == 1
     assert control.dcgain(sys_m) == pytest.approx(plant.static_gain_m_per_V, rel=1e-12)
     assert control.dcgain(sys_um) == pytest.approx(1e6 * plant.static_gain_m_per_V, rel=1e-12)
-    np.testing.assert_array_equal(sys_m.A, plant.A)
+    # the scaled realization has the same transfer function as Eq 27's (A, B, C)
+    eq27 = control.ss(plant.A, plant.B, plant.C, 0)
+    w = 2 * np.pi * np.logspace(0, 4, 50)
+    np.testing.assert_allclose(sys_m(1j * w), eq27(1j * w), rtol=1e-9)
+    assert np.abs(sys_um.A).max() < 10 * np.max(plant.omega)  # entries of order w, not w^2
     poles = np.sort_complex(control.poles(sys_m))
     wn = np.sort(np.abs(poles))
     np.testing.assert_allclose(wn[::2], 2 * np.pi * plant.frequencies_hz, rtol=1e-9)

@@ -1,0 +1,191 @@
+"""From a plant configuration to the truth plant, the design model and the controllers.
+
+No inverse crime. The *truth* is the plant FMU built from ``PlantConfig`` (4 modes by
+default, Everett table from all 28 points of Table 2). The controllers only see a
+*design model*: fewer modes (2 by default) and an Everett table identified from other
+data than the truth's:
+
+* ``holdout20`` (default): the 20 V sub-grid of Table 2 (10 of 28 points; its prediction
+  error on the other 18 points is the identification report's hold-out error, ~2.9 % of
+  range at most);
+* ``perturbed``: all of Table 2 plus seeded Gaussian errors of ``perturbation_um``;
+* ``exact``: the truth's own table: an inverse crime, allowed for studies and flagged in
+  every result (``mismatch`` says so).
+
+The H-infinity controller (``testbench.hinf``) and the PI + double-lead
+(``testbench.pidlead``) are designed on the design model's linear part G0 (um/V); the
+canceller uses the design model's Everett table; ``open_loop`` and ``cancel_only`` use its
+static gain.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from dataclasses import asdict, dataclass, field
+from functools import lru_cache
+
+import control as ct
+
+from models.identify import perturbed, subgrid
+from models.plant import PlantSpec, build_plant
+from models.tables import load_forc
+from testbench.blocks import DiscreteStateSpace
+from testbench.controllers import FeedbackController, FeedforwardController, HysteresisCanceller
+from testbench.hinf import HinfDesign, default_weights, hinf_design, weight_a_paper
+from testbench.pidlead import PIDoubleLeadDesign, pi_double_lead_design
+
+__all__ = ["PlantConfig", "DesignSet", "design_controllers", "PREISACH_DATA", "WEIGHT_SOURCES"]
+
+PREISACH_DATA = ("holdout20", "perturbed", "exact")
+WEIGHT_SOURCES = ("derived", "paper")
+
+
+@dataclass(frozen=True)
+class PlantConfig:
+    """The truth plant and the design model's mismatch (a scenario's ``[plant]`` table).
+
+    Attributes
+    ----------
+    modes : int
+        Bending modes of the truth plant (FMU).
+    hysteresis : bool
+        Preisach term on in the truth plant.
+    gain_reading : {"measured", "fe"}
+        Linear gain carrying V (``models.identify``).
+    frequencies_hz, damping : tuple of float or None
+        Calibration of the modal model to a measured beam (both plant and design model).
+    static_gain_um_per_V : float or None
+        Calibrated linear static gain, um/V.
+    design_modes : int
+        Modes of the design model.
+    preisach_data : {"holdout20", "perturbed", "exact"}
+        Data the canceller's Everett table is identified from.
+    perturbation_um : float
+        RMS error added to Table 2 for ``perturbed``, um.
+    seed : int
+        Seed of that error.
+    weights : {"derived", "paper"}
+        W_a from our own identification error (Eqs 29a-31b) or the paper's Eq 32 verbatim.
+    order : int
+        Reduced H-infinity controller order.
+    """
+
+    modes: int = 4
+    hysteresis: bool = True
+    gain_reading: str = "measured"
+    frequencies_hz: tuple | None = None
+    damping: tuple | None = None
+    static_gain_um_per_V: float | None = None
+    design_modes: int = 2
+    preisach_data: str = "holdout20"
+    perturbation_um: float = 3.1
+    seed: int = 1
+    weights: str = "derived"
+    order: int = 7
+
+    def __post_init__(self):
+        if self.preisach_data not in PREISACH_DATA:
+            raise ValueError(f"preisach_data must be one of {PREISACH_DATA}, got {self.preisach_data!r}")
+        if self.weights not in WEIGHT_SOURCES:
+            raise ValueError(f"weights must be one of {WEIGHT_SOURCES}, got {self.weights!r}")
+        for name in ("frequencies_hz", "damping"):
+            v = getattr(self, name)
+            if v is not None:
+                object.__setattr__(self, name, tuple(float(x) for x in v))
+
+    def plant_kwargs(self, n_modes: int) -> dict:
+        return dict(n_modes=n_modes, gain_reading=self.gain_reading, damping=self.damping,
+                    frequencies_hz=None if self.frequencies_hz is None else self.frequencies_hz[:n_modes],
+                    static_gain_um_per_V=self.static_gain_um_per_V)
+
+    def plant_key(self) -> str:
+        """Hash of what defines the truth plant (the FMU's content)."""
+        d = {k: v for k, v in asdict(self).items()
+             if k in ("modes", "gain_reading", "frequencies_hz", "damping", "static_gain_um_per_V")}
+        return hashlib.sha256(json.dumps(d, sort_keys=True).encode()).hexdigest()[:16]
+
+
+@dataclass(frozen=True)
+class DesignSet:
+    """The truth plant, the design model and the designs made on it."""
+
+    config: PlantConfig
+    truth: PlantSpec
+    model: PlantSpec
+    G0: ct.StateSpace
+    hinf: HinfDesign
+    pid: PIDoubleLeadDesign
+    delta_bound: float
+    mismatch: dict = field(default_factory=dict)
+
+    @property
+    def g0_um_per_V(self) -> float:
+        return self.model.static_gain_m_per_V * 1e6
+
+    def canceller(self) -> HysteresisCanceller:
+        return HysteresisCanceller(self.model.everett, self.model.deadband_V, self.model.memory_capacity)
+
+    def controller(self, name: str):
+        """A fresh controller block by its identifier (``testbench.controllers``)."""
+        if name == "hinf_cancel":
+            return FeedbackController(_discrete_block(self.hinf.K_d), self.canceller())
+        if name == "pi_double_lead":
+            return FeedbackController(_discrete_block(self.pid.K_d))
+        if name == "open_loop":
+            return FeedforwardController(self.g0_um_per_V)
+        if name == "cancel_only":
+            return FeedforwardController(self.g0_um_per_V, self.canceller())
+        raise ValueError(f"unknown controller {name!r}")
+
+
+def _discrete_block(K) -> DiscreteStateSpace:
+    K = ct.ss(K)
+    return DiscreteStateSpace(K.A, K.B, K.C, K.D)
+
+
+def _design_forc(cfg: PlantConfig):
+    forc = load_forc()
+    if cfg.preisach_data == "holdout20":
+        return subgrid(forc, 20.0)
+    if cfg.preisach_data == "perturbed":
+        return perturbed(forc, cfg.perturbation_um, cfg.seed)
+    return forc
+
+
+@lru_cache(maxsize=16)
+def design_controllers(cfg: PlantConfig, fs_hz: float = 20000.0) -> DesignSet:
+    """Build the truth plant and the design model, and design all controllers on the latter.
+
+    Parameters
+    ----------
+    cfg : PlantConfig
+    fs_hz : float
+        Loop (controller sampling) rate, Hz.
+    """
+    truth = build_plant(**cfg.plant_kwargs(cfg.modes))
+    model = build_plant(**cfg.plant_kwargs(cfg.design_modes), forc=_design_forc(cfg))
+    G0 = model.modal.state_space(unit="um")
+    # Eqs 29a-31b: the relative cancellation-error bound from the identification method's
+    # validation on the measured data (Table 2's 20 V hold-out error, % of range), doubled
+    # to refer it to mid-range outputs.
+    validation = build_plant(**cfg.plant_kwargs(cfg.design_modes)).identification.report
+    delta = 2.0 * validation["holdout_max_error_pct"] / 100.0
+    weights, _ = default_weights(G0, delta_bound=delta)
+    if cfg.weights == "paper":
+        weights["Wa"] = weight_a_paper()
+    hinf = hinf_design(G0, weights=weights, order=cfg.order, fs=fs_hz, delta_bound=delta)
+    pid = pi_double_lead_design(G0, fs=fs_hz)
+    mismatch = {
+        "truth_modes": cfg.modes,
+        "design_modes": cfg.design_modes,
+        "preisach_data": cfg.preisach_data,
+        "inverse_crime": cfg.preisach_data == "exact",
+        "gain_reading": truth.gain_reading,
+        "truth_gain_um_per_V": truth.static_gain_m_per_V * 1e6,
+        "design_gain_um_per_V": model.static_gain_m_per_V * 1e6,
+        "identification_holdout_max_error_pct": validation["holdout_max_error_pct"],
+        "weights": cfg.weights,
+    }
+    return DesignSet(cfg, truth, model, G0, hinf, pid, delta, mismatch)
+
