@@ -1,0 +1,784 @@
+/* fmi2_layer.c -- generic FMI 2.0 Co-Simulation layer (model independent).
+ *
+ * Structure modelled on modelica/Reference-FMUs: this file implements every
+ * fmi2 function of the Co-Simulation interface, the state machine, logging,
+ * the value-reference bookkeeping and the FMU state (get/set/serialize);
+ * the model-specific part is reached only through fmu_layer.h.
+ *
+ * Conventions:
+ *  - a rejected call returns fmi2Error, logs why, and leaves the instance
+ *    unchanged (so the importer may fmi2Reset or fmi2FreeInstance it);
+ *  - all memory comes from the importer's allocateMemory/freeMemory;
+ *  - no global mutable state.
+ */
+#include <math.h>
+#include <stdarg.h>
+#include <stdio.h>
+#include <string.h>
+
+#include "fmu_layer.h"
+
+#define STATE_MAGIC 0x53504D42u      /* "BMPS" in memory: live FMU state */
+#define SERIAL_MAGIC 0x5A504D42u     /* "BMPZ": serialized FMU state */
+#define SERIAL_VERSION 1u
+
+static const char *const LOG_CATEGORY_NAMES[LOG_N_CATEGORIES] = {
+    "logEvents", "logStatusWarning", "logStatusError"};
+
+#define ALL_STATES (ST_INSTANTIATED | ST_INIT_MODE | ST_STEP_COMPLETE | ST_STEP_FAILED | ST_TERMINATED)
+#define GET_STATES (ST_INIT_MODE | ST_STEP_COMPLETE | ST_STEP_FAILED | ST_TERMINATED)
+
+/* --------------------------------------------------------------------------
+ * FMU state object (fmi2FMUstate) and its serialized form
+ * ------------------------------------------------------------------------ */
+
+typedef struct {
+    double time;
+    double startTime;
+    int32_t fmuState;
+    int32_t reserved;
+    ModelData data;
+} StatePayload;
+
+typedef struct {
+    uint32_t magic;
+    uint32_t reserved;
+    StatePayload payload;
+} FmuStateObject;
+
+typedef struct {
+    uint32_t magic;
+    uint32_t version;
+    uint64_t totalSize;
+    uint64_t guidHash;
+} SerialHeader;
+
+#define SERIAL_SIZE (sizeof(SerialHeader) + sizeof(StatePayload))
+
+static uint64_t guid_hash(void) {
+    /* FNV-1a 64 of the GUID: a serialized state only loads into the build
+     * (same data + sources) that wrote it */
+    const unsigned char *p = (const unsigned char *)MODEL_GUID;
+    uint64_t h = 1469598103934665603ull;
+    while (*p) {
+        h ^= (uint64_t)*p++;
+        h *= 1099511628211ull;
+    }
+    return h;
+}
+
+/* --------------------------------------------------------------------------
+ * logging
+ * ------------------------------------------------------------------------ */
+
+void fmu_log(ModelInstance *inst, fmi2Status status, LogCategory category,
+             const char *fmt, ...) {
+    char raw[1024];
+    char msg[2048];
+    va_list args;
+    size_t i, k;
+
+    if (inst == NULL || inst->cb.logger == NULL) return;
+    if (status < fmi2Error) {
+        if (!inst->loggingOn) return;
+        if (!(inst->categories & (1u << category))) return;
+    }
+    va_start(args, fmt);
+    vsnprintf(raw, sizeof raw, fmt, args);
+    va_end(args);
+    /* the logger's message is itself a format string: escape '%' */
+    for (i = 0, k = 0; raw[i] != '\0' && k + 2 < sizeof msg; i++) {
+        if (raw[i] == '%') msg[k++] = '%';
+        msg[k++] = raw[i];
+    }
+    msg[k] = '\0';
+    inst->cb.logger(inst->cb.componentEnvironment,
+                    inst->instanceName ? inst->instanceName : "?", status,
+                    LOG_CATEGORY_NAMES[category], msg);
+}
+
+#define LOG_ERR(inst, ...) fmu_log((inst), fmi2Error, LOG_STATUS_ERROR, __VA_ARGS__)
+
+static const char *state_name(FmuState s) {
+    switch (s) {
+    case ST_INSTANTIATED: return "Instantiated";
+    case ST_INIT_MODE: return "InitializationMode";
+    case ST_STEP_COMPLETE: return "StepComplete";
+    case ST_STEP_FAILED: return "StepFailed";
+    case ST_TERMINATED: return "Terminated";
+    }
+    return "?";
+}
+
+/* returns 1 if the call is allowed in the current state, else logs */
+static int check_state(ModelInstance *inst, const char *fname, unsigned allowed) {
+    if (inst == NULL) return 0;
+    if (((unsigned)inst->state & allowed) == 0) {
+        LOG_ERR(inst, "%s: not allowed in state %s.", fname, state_name(inst->state));
+        return 0;
+    }
+    return 1;
+}
+
+static const VarInfo *find_var(fmi2ValueReference vr) {
+    size_t i;
+    for (i = 0; i < MODEL_N_VARIABLES; i++)
+        if (MODEL_VARIABLES[i].vr == vr) return &MODEL_VARIABLES[i];
+    return NULL;
+}
+
+static const char *type_name(VarType t) {
+    return t == VT_REAL ? "Real" : t == VT_INTEGER ? "Integer" : "Boolean";
+}
+
+static const VarInfo *lookup(ModelInstance *inst, const char *fname,
+                             fmi2ValueReference vr, VarType type) {
+    const VarInfo *v = find_var(vr);
+    if (v == NULL) {
+        LOG_ERR(inst, "%s: unknown value reference %u.", fname, (unsigned)vr);
+        return NULL;
+    }
+    if (v->type != type) {
+        LOG_ERR(inst, "%s: value reference %u (%s) is of type %s.", fname,
+                (unsigned)vr, v->name, type_name(v->type));
+        return NULL;
+    }
+    return v;
+}
+
+/* may variable v be set in the current state? */
+static int check_settable(ModelInstance *inst, const char *fname, const VarInfo *v) {
+    unsigned allowed = 0;
+    if (v->causality == VC_INPUT) {
+        allowed = ST_INSTANTIATED | ST_INIT_MODE | ST_STEP_COMPLETE;
+    } else if (v->causality == VC_PARAMETER && v->variability == VV_FIXED) {
+        allowed = ST_INSTANTIATED | ST_INIT_MODE;
+    } else if (v->causality == VC_PARAMETER && v->variability == VV_TUNABLE) {
+        allowed = ST_INSTANTIATED | ST_INIT_MODE | ST_STEP_COMPLETE;
+    } else {
+        LOG_ERR(inst, "%s: variable %s (vr %u) cannot be set (it is not an input or a parameter).",
+                fname, v->name, (unsigned)v->vr);
+        return 0;
+    }
+    if (((unsigned)inst->state & allowed) == 0) {
+        LOG_ERR(inst, "%s: variable %s (vr %u) cannot be set in state %s%s.", fname,
+                v->name, (unsigned)v->vr, state_name(inst->state),
+                v->causality == VC_PARAMETER ? " (fixed parameters only before fmi2ExitInitializationMode)" : "");
+        return 0;
+    }
+    return 1;
+}
+
+static int check_args(ModelInstance *inst, const char *fname, const void *vr,
+                      size_t nvr, const void *value) {
+    if (nvr > 0 && (vr == NULL || value == NULL)) {
+        LOG_ERR(inst, "%s: NULL value reference or value array with nvr = %lu.", fname,
+                (unsigned long)nvr);
+        return 0;
+    }
+    return 1;
+}
+
+/* --------------------------------------------------------------------------
+ * common functions
+ * ------------------------------------------------------------------------ */
+
+const char *fmi2GetTypesPlatform(void) { return fmi2TypesPlatform; }
+
+const char *fmi2GetVersion(void) { return fmi2Version; }
+
+fmi2Status fmi2SetDebugLogging(fmi2Component c, fmi2Boolean loggingOn,
+                               size_t nCategories, const fmi2String categories[]) {
+    ModelInstance *inst = (ModelInstance *)c;
+    unsigned mask = 0;
+    size_t i;
+    int k;
+    if (inst == NULL) return fmi2Error;
+    if (nCategories > 0 && categories == NULL) {
+        LOG_ERR(inst, "fmi2SetDebugLogging: categories is NULL with nCategories = %lu.",
+                (unsigned long)nCategories);
+        return fmi2Error;
+    }
+    for (i = 0; i < nCategories; i++) {
+        int found = 0;
+        for (k = 0; k < LOG_N_CATEGORIES; k++) {
+            if (categories[i] != NULL && strcmp(categories[i], LOG_CATEGORY_NAMES[k]) == 0) {
+                mask |= 1u << k;
+                found = 1;
+            }
+        }
+        if (!found) {
+            LOG_ERR(inst, "fmi2SetDebugLogging: unknown log category \"%s\".",
+                    categories[i] ? categories[i] : "(null)");
+            return fmi2Error;
+        }
+    }
+    inst->loggingOn = loggingOn ? fmi2True : fmi2False;
+    inst->categories = nCategories == 0 ? (1u << LOG_N_CATEGORIES) - 1u : mask;
+    return fmi2OK;
+}
+
+fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType,
+                              fmi2String fmuGUID, fmi2String fmuResourceLocation,
+                              const fmi2CallbackFunctions *functions,
+                              fmi2Boolean visible, fmi2Boolean loggingOn) {
+    ModelInstance tmp;
+    ModelInstance *inst;
+    size_t len;
+    (void)fmuResourceLocation;
+    (void)visible;
+
+    if (functions == NULL || functions->logger == NULL) return NULL; /* nobody to tell */
+
+    /* a stack instance only to route the messages below through fmu_log */
+    memset(&tmp, 0, sizeof tmp);
+    tmp.cb = *functions;
+    tmp.instanceName = (char *)(instanceName ? instanceName : "?");
+
+    if (functions->allocateMemory == NULL || functions->freeMemory == NULL) {
+        LOG_ERR(&tmp, "fmi2Instantiate: allocateMemory and freeMemory callbacks are required.");
+        return NULL;
+    }
+    if (instanceName == NULL || instanceName[0] == '\0') {
+        LOG_ERR(&tmp, "fmi2Instantiate: missing instanceName.");
+        return NULL;
+    }
+    if (fmuType != fmi2CoSimulation) {
+        LOG_ERR(&tmp, "fmi2Instantiate: %s supports Co-Simulation only (fmuType = %d).",
+                MODEL_IDENTIFIER_STR, (int)fmuType);
+        return NULL;
+    }
+    if (fmuGUID == NULL || strcmp(fmuGUID, MODEL_GUID) != 0) {
+        LOG_ERR(&tmp, "fmi2Instantiate: wrong GUID \"%s\", this binary is \"%s\".",
+                fmuGUID ? fmuGUID : "(null)", MODEL_GUID);
+        return NULL;
+    }
+
+    inst = (ModelInstance *)functions->allocateMemory(1, sizeof(ModelInstance));
+    if (inst == NULL) {
+        LOG_ERR(&tmp, "fmi2Instantiate: out of memory.");
+        return NULL;
+    }
+    memset(inst, 0, sizeof *inst);
+    inst->cb = *functions;
+    len = strlen(instanceName);
+    inst->instanceName = (char *)functions->allocateMemory(len + 1, 1);
+    if (inst->instanceName == NULL) {
+        LOG_ERR(&tmp, "fmi2Instantiate: out of memory.");
+        functions->freeMemory(inst);
+        return NULL;
+    }
+    memcpy(inst->instanceName, instanceName, len + 1);
+    inst->loggingOn = loggingOn ? fmi2True : fmi2False;
+    inst->categories = (1u << LOG_N_CATEGORIES) - 1u;
+    inst->state = ST_INSTANTIATED;
+    inst->time = 0.0;
+    inst->startTime = 0.0;
+    inst->warnedFlags = 0;
+    model_set_start_values(inst);
+    model_initialize(inst);
+    fmu_log(inst, fmi2OK, LOG_EVENTS, "fmi2Instantiate: %s instantiated.", MODEL_IDENTIFIER_STR);
+    return (fmi2Component)inst;
+}
+
+void fmi2FreeInstance(fmi2Component c) {
+    ModelInstance *inst = (ModelInstance *)c;
+    fmi2CallbackFreeMemory freeMemory;
+    if (inst == NULL) return;
+    freeMemory = inst->cb.freeMemory;
+    freeMemory(inst->instanceName);
+    inst->instanceName = NULL;
+    freeMemory(inst);
+}
+
+fmi2Status fmi2SetupExperiment(fmi2Component c, fmi2Boolean toleranceDefined,
+                               fmi2Real tolerance, fmi2Real startTime,
+                               fmi2Boolean stopTimeDefined, fmi2Real stopTime) {
+    ModelInstance *inst = (ModelInstance *)c;
+    (void)toleranceDefined;
+    (void)tolerance;
+    if (!check_state(inst, "fmi2SetupExperiment", ST_INSTANTIATED)) return fmi2Error;
+    if (!isfinite(startTime)) {
+        LOG_ERR(inst, "fmi2SetupExperiment: startTime must be finite.");
+        return fmi2Error;
+    }
+    if (stopTimeDefined && !(stopTime >= startTime)) {
+        LOG_ERR(inst, "fmi2SetupExperiment: stopTime < startTime.");
+        return fmi2Error;
+    }
+    inst->startTime = startTime;
+    inst->time = startTime;
+    return fmi2OK;
+}
+
+fmi2Status fmi2EnterInitializationMode(fmi2Component c) {
+    ModelInstance *inst = (ModelInstance *)c;
+    if (!check_state(inst, "fmi2EnterInitializationMode", ST_INSTANTIATED)) return fmi2Error;
+    inst->state = ST_INIT_MODE;
+    inst->time = inst->startTime;
+    model_initialize(inst);
+    return fmi2OK;
+}
+
+fmi2Status fmi2ExitInitializationMode(fmi2Component c) {
+    ModelInstance *inst = (ModelInstance *)c;
+    if (!check_state(inst, "fmi2ExitInitializationMode", ST_INIT_MODE)) return fmi2Error;
+    model_initialize(inst);
+    inst->state = ST_STEP_COMPLETE;
+    return fmi2OK;
+}
+
+fmi2Status fmi2Terminate(fmi2Component c) {
+    ModelInstance *inst = (ModelInstance *)c;
+    if (!check_state(inst, "fmi2Terminate", ST_STEP_COMPLETE | ST_STEP_FAILED)) return fmi2Error;
+    inst->state = ST_TERMINATED;
+    return fmi2OK;
+}
+
+fmi2Status fmi2Reset(fmi2Component c) {
+    ModelInstance *inst = (ModelInstance *)c;
+    if (!check_state(inst, "fmi2Reset", ALL_STATES)) return fmi2Error;
+    inst->state = ST_INSTANTIATED;
+    inst->time = 0.0;
+    inst->startTime = 0.0;
+    inst->warnedFlags = 0;
+    model_set_start_values(inst);
+    model_initialize(inst);
+    return fmi2OK;
+}
+
+/* --------------------------------------------------------------------------
+ * get / set
+ * ------------------------------------------------------------------------ */
+
+fmi2Status fmi2GetReal(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
+                       fmi2Real value[]) {
+    ModelInstance *inst = (ModelInstance *)c;
+    size_t i;
+    if (!check_state(inst, "fmi2GetReal", GET_STATES)) return fmi2Error;
+    if (!check_args(inst, "fmi2GetReal", vr, nvr, value)) return fmi2Error;
+    for (i = 0; i < nvr; i++) {
+        if (!lookup(inst, "fmi2GetReal", vr[i], VT_REAL)) return fmi2Error;
+        if (model_get_real(inst, vr[i], &value[i]) > fmi2Warning) return fmi2Error;
+    }
+    return fmi2OK;
+}
+
+fmi2Status fmi2GetInteger(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
+                          fmi2Integer value[]) {
+    ModelInstance *inst = (ModelInstance *)c;
+    size_t i;
+    if (!check_state(inst, "fmi2GetInteger", GET_STATES)) return fmi2Error;
+    if (!check_args(inst, "fmi2GetInteger", vr, nvr, value)) return fmi2Error;
+    for (i = 0; i < nvr; i++) {
+        if (!lookup(inst, "fmi2GetInteger", vr[i], VT_INTEGER)) return fmi2Error;
+        if (model_get_integer(inst, vr[i], &value[i]) > fmi2Warning) return fmi2Error;
+    }
+    return fmi2OK;
+}
+
+fmi2Status fmi2GetBoolean(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
+                          fmi2Boolean value[]) {
+    ModelInstance *inst = (ModelInstance *)c;
+    size_t i;
+    if (!check_state(inst, "fmi2GetBoolean", GET_STATES)) return fmi2Error;
+    if (!check_args(inst, "fmi2GetBoolean", vr, nvr, value)) return fmi2Error;
+    for (i = 0; i < nvr; i++) {
+        if (!lookup(inst, "fmi2GetBoolean", vr[i], VT_BOOLEAN)) return fmi2Error;
+        if (model_get_boolean(inst, vr[i], &value[i]) > fmi2Warning) return fmi2Error;
+    }
+    return fmi2OK;
+}
+
+fmi2Status fmi2GetString(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
+                         fmi2String value[]) {
+    ModelInstance *inst = (ModelInstance *)c;
+    if (!check_state(inst, "fmi2GetString", GET_STATES)) return fmi2Error;
+    if (!check_args(inst, "fmi2GetString", vr, nvr, value)) return fmi2Error;
+    if (nvr > 0) {
+        LOG_ERR(inst, "fmi2GetString: unknown value reference %u (the model has no String variables).",
+                (unsigned)vr[0]);
+        return fmi2Error;
+    }
+    return fmi2OK;
+}
+
+/* after a parameter changed in initialization mode the initial state is
+ * recomputed so that the outputs seen in initialization mode are consistent */
+static void after_set(ModelInstance *inst, const VarInfo *v) {
+    if (inst->state == ST_INIT_MODE && v->causality == VC_PARAMETER) model_initialize(inst);
+}
+
+fmi2Status fmi2SetReal(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
+                       const fmi2Real value[]) {
+    ModelInstance *inst = (ModelInstance *)c;
+    const VarInfo *v;
+    size_t i;
+    if (!check_state(inst, "fmi2SetReal", ALL_STATES)) return fmi2Error;
+    if (!check_args(inst, "fmi2SetReal", vr, nvr, value)) return fmi2Error;
+    for (i = 0; i < nvr; i++) {
+        v = lookup(inst, "fmi2SetReal", vr[i], VT_REAL);
+        if (v == NULL || !check_settable(inst, "fmi2SetReal", v)) return fmi2Error;
+        if (model_set_real(inst, vr[i], value[i]) > fmi2Warning) return fmi2Error;
+        after_set(inst, v);
+    }
+    return fmi2OK;
+}
+
+fmi2Status fmi2SetInteger(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
+                          const fmi2Integer value[]) {
+    ModelInstance *inst = (ModelInstance *)c;
+    const VarInfo *v;
+    size_t i;
+    if (!check_state(inst, "fmi2SetInteger", ALL_STATES)) return fmi2Error;
+    if (!check_args(inst, "fmi2SetInteger", vr, nvr, value)) return fmi2Error;
+    for (i = 0; i < nvr; i++) {
+        v = lookup(inst, "fmi2SetInteger", vr[i], VT_INTEGER);
+        if (v == NULL || !check_settable(inst, "fmi2SetInteger", v)) return fmi2Error;
+        if (model_set_integer(inst, vr[i], value[i]) > fmi2Warning) return fmi2Error;
+        after_set(inst, v);
+    }
+    return fmi2OK;
+}
+
+fmi2Status fmi2SetBoolean(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
+                          const fmi2Boolean value[]) {
+    ModelInstance *inst = (ModelInstance *)c;
+    const VarInfo *v;
+    size_t i;
+    if (!check_state(inst, "fmi2SetBoolean", ALL_STATES)) return fmi2Error;
+    if (!check_args(inst, "fmi2SetBoolean", vr, nvr, value)) return fmi2Error;
+    for (i = 0; i < nvr; i++) {
+        v = lookup(inst, "fmi2SetBoolean", vr[i], VT_BOOLEAN);
+        if (v == NULL || !check_settable(inst, "fmi2SetBoolean", v)) return fmi2Error;
+        if (model_set_boolean(inst, vr[i], value[i] ? fmi2True : fmi2False) > fmi2Warning)
+            return fmi2Error;
+        after_set(inst, v);
+    }
+    return fmi2OK;
+}
+
+fmi2Status fmi2SetString(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
+                         const fmi2String value[]) {
+    ModelInstance *inst = (ModelInstance *)c;
+    if (!check_state(inst, "fmi2SetString", ALL_STATES)) return fmi2Error;
+    if (!check_args(inst, "fmi2SetString", vr, nvr, value)) return fmi2Error;
+    if (nvr > 0) {
+        LOG_ERR(inst, "fmi2SetString: unknown value reference %u (the model has no String variables).",
+                (unsigned)vr[0]);
+        return fmi2Error;
+    }
+    return fmi2OK;
+}
+
+/* --------------------------------------------------------------------------
+ * FMU state
+ * ------------------------------------------------------------------------ */
+
+static void capture(const ModelInstance *inst, StatePayload *p) {
+    memset(p, 0, sizeof *p);
+    p->time = inst->time;
+    p->startTime = inst->startTime;
+    p->fmuState = (int32_t)inst->state;
+    memcpy(&p->data, &inst->data, sizeof(ModelData));
+}
+
+static fmi2Status check_payload(ModelInstance *inst, const char *fname, const StatePayload *p) {
+    int32_t s = p->fmuState;
+    if (s != ST_INSTANTIATED && s != ST_INIT_MODE && s != ST_STEP_COMPLETE &&
+        s != ST_STEP_FAILED && s != ST_TERMINATED) {
+        LOG_ERR(inst, "%s: corrupt FMU state (state machine value %d).", fname, (int)s);
+        return fmi2Error;
+    }
+    if (!isfinite(p->time) || !isfinite(p->startTime)) {
+        LOG_ERR(inst, "%s: corrupt FMU state (non-finite time).", fname);
+        return fmi2Error;
+    }
+    return model_check_data(inst, &p->data);
+}
+
+static FmuStateObject *as_state(ModelInstance *inst, const char *fname, fmi2FMUstate s) {
+    FmuStateObject *o = (FmuStateObject *)s;
+    if (o == NULL) {
+        LOG_ERR(inst, "%s: FMU state is NULL.", fname);
+        return NULL;
+    }
+    if (o->magic != STATE_MAGIC) {
+        LOG_ERR(inst, "%s: the pointer is not an FMU state of %s.", fname, MODEL_IDENTIFIER_STR);
+        return NULL;
+    }
+    return o;
+}
+
+fmi2Status fmi2GetFMUstate(fmi2Component c, fmi2FMUstate *FMUstate) {
+    ModelInstance *inst = (ModelInstance *)c;
+    FmuStateObject *o;
+    if (!check_state(inst, "fmi2GetFMUstate", ALL_STATES)) return fmi2Error;
+    if (FMUstate == NULL) {
+        LOG_ERR(inst, "fmi2GetFMUstate: FMUstate is NULL.");
+        return fmi2Error;
+    }
+    if (*FMUstate != NULL) {
+        o = as_state(inst, "fmi2GetFMUstate", *FMUstate); /* re-use */
+        if (o == NULL) return fmi2Error;
+    } else {
+        o = (FmuStateObject *)inst->cb.allocateMemory(1, sizeof(FmuStateObject));
+        if (o == NULL) {
+            LOG_ERR(inst, "fmi2GetFMUstate: out of memory.");
+            return fmi2Error;
+        }
+        memset(o, 0, sizeof *o);
+        o->magic = STATE_MAGIC;
+    }
+    capture(inst, &o->payload);
+    *FMUstate = (fmi2FMUstate)o;
+    return fmi2OK;
+}
+
+fmi2Status fmi2SetFMUstate(fmi2Component c, fmi2FMUstate FMUstate) {
+    ModelInstance *inst = (ModelInstance *)c;
+    FmuStateObject *o;
+    if (!check_state(inst, "fmi2SetFMUstate", ALL_STATES)) return fmi2Error;
+    o = as_state(inst, "fmi2SetFMUstate", FMUstate);
+    if (o == NULL) return fmi2Error;
+    if (check_payload(inst, "fmi2SetFMUstate", &o->payload) != fmi2OK) return fmi2Error;
+    inst->time = o->payload.time;
+    inst->startTime = o->payload.startTime;
+    inst->state = (FmuState)o->payload.fmuState;
+    memcpy(&inst->data, &o->payload.data, sizeof(ModelData));
+    model_data_replaced(inst);
+    return fmi2OK;
+}
+
+fmi2Status fmi2FreeFMUstate(fmi2Component c, fmi2FMUstate *FMUstate) {
+    ModelInstance *inst = (ModelInstance *)c;
+    FmuStateObject *o;
+    if (inst == NULL) return fmi2Error;
+    if (FMUstate == NULL) {
+        LOG_ERR(inst, "fmi2FreeFMUstate: FMUstate is NULL.");
+        return fmi2Error;
+    }
+    if (*FMUstate == NULL) return fmi2OK;
+    o = as_state(inst, "fmi2FreeFMUstate", *FMUstate);
+    if (o == NULL) return fmi2Error;
+    o->magic = 0;
+    inst->cb.freeMemory(o);
+    *FMUstate = NULL;
+    return fmi2OK;
+}
+
+fmi2Status fmi2SerializedFMUstateSize(fmi2Component c, fmi2FMUstate FMUstate, size_t *size) {
+    ModelInstance *inst = (ModelInstance *)c;
+    if (!check_state(inst, "fmi2SerializedFMUstateSize", ALL_STATES)) return fmi2Error;
+    if (as_state(inst, "fmi2SerializedFMUstateSize", FMUstate) == NULL) return fmi2Error;
+    if (size == NULL) {
+        LOG_ERR(inst, "fmi2SerializedFMUstateSize: size is NULL.");
+        return fmi2Error;
+    }
+    *size = SERIAL_SIZE;
+    return fmi2OK;
+}
+
+fmi2Status fmi2SerializeFMUstate(fmi2Component c, fmi2FMUstate FMUstate,
+                                 fmi2Byte serializedState[], size_t size) {
+    ModelInstance *inst = (ModelInstance *)c;
+    FmuStateObject *o;
+    SerialHeader h;
+    if (!check_state(inst, "fmi2SerializeFMUstate", ALL_STATES)) return fmi2Error;
+    o = as_state(inst, "fmi2SerializeFMUstate", FMUstate);
+    if (o == NULL) return fmi2Error;
+    if (serializedState == NULL) {
+        LOG_ERR(inst, "fmi2SerializeFMUstate: serializedState is NULL.");
+        return fmi2Error;
+    }
+    if (size < SERIAL_SIZE) {
+        LOG_ERR(inst, "fmi2SerializeFMUstate: buffer of %lu bytes is too small (%lu needed).",
+                (unsigned long)size, (unsigned long)SERIAL_SIZE);
+        return fmi2Error;
+    }
+    memset(&h, 0, sizeof h);
+    h.magic = SERIAL_MAGIC;
+    h.version = SERIAL_VERSION;
+    h.totalSize = (uint64_t)SERIAL_SIZE;
+    h.guidHash = guid_hash();
+    memcpy(serializedState, &h, sizeof h);
+    memcpy(serializedState + sizeof h, &o->payload, sizeof(StatePayload));
+    return fmi2OK;
+}
+
+fmi2Status fmi2DeSerializeFMUstate(fmi2Component c, const fmi2Byte serializedState[],
+                                   size_t size, fmi2FMUstate *FMUstate) {
+    ModelInstance *inst = (ModelInstance *)c;
+    const char *fn = "fmi2DeSerializeFMUstate";
+    SerialHeader h;
+    StatePayload p;
+    FmuStateObject *o;
+    if (!check_state(inst, fn, ALL_STATES)) return fmi2Error;
+    if (serializedState == NULL || FMUstate == NULL) {
+        LOG_ERR(inst, "%s: NULL argument.", fn);
+        return fmi2Error;
+    }
+    if (size != SERIAL_SIZE) {
+        LOG_ERR(inst, "%s: serialized state has %lu bytes, expected %lu.", fn,
+                (unsigned long)size, (unsigned long)SERIAL_SIZE);
+        return fmi2Error;
+    }
+    memcpy(&h, serializedState, sizeof h);
+    if (h.magic != SERIAL_MAGIC) {
+        LOG_ERR(inst, "%s: not a serialized %s state (bad magic).", fn, MODEL_IDENTIFIER_STR);
+        return fmi2Error;
+    }
+    if (h.version != SERIAL_VERSION) {
+        LOG_ERR(inst, "%s: serialized state version %u, this binary reads version %u.", fn,
+                (unsigned)h.version, (unsigned)SERIAL_VERSION);
+        return fmi2Error;
+    }
+    if (h.totalSize != (uint64_t)SERIAL_SIZE) {
+        LOG_ERR(inst, "%s: serialized state declares %lu bytes, expected %lu.", fn,
+                (unsigned long)h.totalSize, (unsigned long)SERIAL_SIZE);
+        return fmi2Error;
+    }
+    if (h.guidHash != guid_hash()) {
+        LOG_ERR(inst, "%s: serialized state was written by a different build (GUID hash mismatch).", fn);
+        return fmi2Error;
+    }
+    memcpy(&p, serializedState + sizeof h, sizeof p);
+    if (check_payload(inst, fn, &p) != fmi2OK) return fmi2Error;
+    if (*FMUstate != NULL) {
+        o = as_state(inst, fn, *FMUstate);
+        if (o == NULL) return fmi2Error;
+    } else {
+        o = (FmuStateObject *)inst->cb.allocateMemory(1, sizeof(FmuStateObject));
+        if (o == NULL) {
+            LOG_ERR(inst, "%s: out of memory.", fn);
+            return fmi2Error;
+        }
+        memset(o, 0, sizeof *o);
+        o->magic = STATE_MAGIC;
+    }
+    memcpy(&o->payload, &p, sizeof p);
+    *FMUstate = (fmi2FMUstate)o;
+    return fmi2OK;
+}
+
+fmi2Status fmi2GetDirectionalDerivative(fmi2Component c, const fmi2ValueReference vUnknown_ref[],
+                                        size_t nUnknown, const fmi2ValueReference vKnown_ref[],
+                                        size_t nKnown, const fmi2Real dvKnown[],
+                                        fmi2Real dvUnknown[]) {
+    ModelInstance *inst = (ModelInstance *)c;
+    (void)vUnknown_ref; (void)nUnknown; (void)vKnown_ref; (void)nKnown; (void)dvKnown; (void)dvUnknown;
+    if (inst == NULL) return fmi2Error;
+    LOG_ERR(inst, "fmi2GetDirectionalDerivative: not supported (providesDirectionalDerivative=false).");
+    return fmi2Error;
+}
+
+/* --------------------------------------------------------------------------
+ * Co-Simulation
+ * ------------------------------------------------------------------------ */
+
+fmi2Status fmi2SetRealInputDerivatives(fmi2Component c, const fmi2ValueReference vr[],
+                                       size_t nvr, const fmi2Integer order[],
+                                       const fmi2Real value[]) {
+    ModelInstance *inst = (ModelInstance *)c;
+    (void)vr; (void)nvr; (void)order; (void)value;
+    if (inst == NULL) return fmi2Error;
+    LOG_ERR(inst, "fmi2SetRealInputDerivatives: not supported (canInterpolateInputs=false).");
+    return fmi2Error;
+}
+
+fmi2Status fmi2GetRealOutputDerivatives(fmi2Component c, const fmi2ValueReference vr[],
+                                        size_t nvr, const fmi2Integer order[],
+                                        fmi2Real value[]) {
+    ModelInstance *inst = (ModelInstance *)c;
+    (void)vr; (void)nvr; (void)order; (void)value;
+    if (inst == NULL) return fmi2Error;
+    LOG_ERR(inst, "fmi2GetRealOutputDerivatives: not supported (maxOutputDerivativeOrder=0).");
+    return fmi2Error;
+}
+
+fmi2Status fmi2DoStep(fmi2Component c, fmi2Real currentCommunicationPoint,
+                      fmi2Real communicationStepSize,
+                      fmi2Boolean noSetFMUStatePriorToCurrentPoint) {
+    ModelInstance *inst = (ModelInstance *)c;
+    fmi2Status status;
+    double t = currentCommunicationPoint;
+    double h = communicationStepSize;
+    (void)noSetFMUStatePriorToCurrentPoint;
+    if (!check_state(inst, "fmi2DoStep", ST_STEP_COMPLETE)) return fmi2Error;
+    if (!isfinite(h) || !(h > 0.0)) {
+        LOG_ERR(inst, "fmi2DoStep: communicationStepSize must be finite and > 0 (got %g).", h);
+        return fmi2Error;
+    }
+    if (!isfinite(t) || fabs(t - inst->time) > 1e-9 * (1.0 + fabs(inst->time))) {
+        LOG_ERR(inst, "fmi2DoStep: currentCommunicationPoint %.17g does not match the FMU time %.17g.",
+                t, inst->time);
+        return fmi2Error;
+    }
+    status = model_do_step(inst, h);
+    if (status > fmi2Warning) {
+        inst->state = ST_STEP_FAILED;
+        return status;
+    }
+    inst->time = t + h;
+    return status;
+}
+
+fmi2Status fmi2CancelStep(fmi2Component c) {
+    ModelInstance *inst = (ModelInstance *)c;
+    if (inst == NULL) return fmi2Error;
+    LOG_ERR(inst, "fmi2CancelStep: not supported (fmi2DoStep is synchronous).");
+    return fmi2Error;
+}
+
+static fmi2Status status_query(ModelInstance *inst, const char *fname, const void *value) {
+    if (!check_state(inst, fname, GET_STATES)) return fmi2Error;
+    if (value == NULL) {
+        LOG_ERR(inst, "%s: value is NULL.", fname);
+        return fmi2Error;
+    }
+    return fmi2OK;
+}
+
+fmi2Status fmi2GetStatus(fmi2Component c, const fmi2StatusKind s, fmi2Status *value) {
+    ModelInstance *inst = (ModelInstance *)c;
+    if (status_query(inst, "fmi2GetStatus", value) != fmi2OK) return fmi2Error;
+    if (s == fmi2DoStepStatus) {
+        *value = inst->state == ST_STEP_FAILED ? fmi2Error : fmi2OK;
+        return fmi2OK;
+    }
+    return fmi2Discard;
+}
+
+fmi2Status fmi2GetRealStatus(fmi2Component c, const fmi2StatusKind s, fmi2Real *value) {
+    ModelInstance *inst = (ModelInstance *)c;
+    if (status_query(inst, "fmi2GetRealStatus", value) != fmi2OK) return fmi2Error;
+    if (s == fmi2LastSuccessfulTime) {
+        *value = inst->time;
+        return fmi2OK;
+    }
+    return fmi2Discard;
+}
+
+fmi2Status fmi2GetIntegerStatus(fmi2Component c, const fmi2StatusKind s, fmi2Integer *value) {
+    ModelInstance *inst = (ModelInstance *)c;
+    (void)s;
+    if (status_query(inst, "fmi2GetIntegerStatus", value) != fmi2OK) return fmi2Error;
+    return fmi2Discard;
+}
+
+fmi2Status fmi2GetBooleanStatus(fmi2Component c, const fmi2StatusKind s, fmi2Boolean *value) {
+    ModelInstance *inst = (ModelInstance *)c;
+    if (status_query(inst, "fmi2GetBooleanStatus", value) != fmi2OK) return fmi2Error;
+    if (s == fmi2Terminated) {
+        *value = fmi2False;
+        return fmi2OK;
+    }
+    return fmi2Discard;
+}
+
+fmi2Status fmi2GetStringStatus(fmi2Component c, const fmi2StatusKind s, fmi2String *value) {
+    ModelInstance *inst = (ModelInstance *)c;
+    (void)s;
+    if (status_query(inst, "fmi2GetStringStatus", value) != fmi2OK) return fmi2Error;
+    return fmi2Discard;
+}

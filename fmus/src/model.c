@@ -1,0 +1,320 @@
+/* model.c -- BimorphPlant physics (Chao et al. 2011): Preisach hysteresis
+ * V -> V_eff (Everett function, paper Eqs 8-9) followed by n decoupled
+ * second-order modes advanced with their exact zero-order-hold solution.
+ *
+ *   y_i'' + 2 zeta_i w_i y_i' + w_i^2 y_i = w_i^2 g_i V_eff,   tip = sum_i y_i
+ *
+ * Each fmi2DoStep(h): V_eff = Preisach(clamp(V)) (held over the step), then
+ * x_i <- Phi_i(h) x_i + Gamma_i(h) V_eff with Phi = e^{A h} and
+ * Gamma = A^{-1}(Phi - I) B in closed form (any zeta >= 0), cached per h.
+ *
+ * The Preisach algorithm is a line-by-line port of models.reference
+ * (ReferencePlant); keep the two in step.
+ */
+#include <math.h>
+#include <string.h>
+
+#include "fmu_layer.h"
+
+#define PLANT_DATA_TABLES
+#include "plant_data.h"
+
+#define TWO_PI 6.283185307179586476925286766559
+
+const VarInfo MODEL_VARIABLES[] = {
+    {VR_V, VT_REAL, VC_INPUT, VV_CONTINUOUS, "V"},
+    {VR_TIP, VT_REAL, VC_OUTPUT, VV_CONTINUOUS, "tip_displacement"},
+    {VR_V_EFF, VT_REAL, VC_OUTPUT, VV_CONTINUOUS, "V_eff"},
+    {VR_POLARIZATION, VT_REAL, VC_OUTPUT, VV_CONTINUOUS, "polarization_term"},
+    {VR_V_APPLIED, VT_REAL, VC_OUTPUT, VV_CONTINUOUS, "V_applied"},
+    {VR_INPUT_MIN, VT_REAL, VC_CALCULATED_PARAMETER, VV_FIXED, "input_min"},
+    {VR_INPUT_MAX, VT_REAL, VC_CALCULATED_PARAMETER, VV_FIXED, "input_max"},
+    {VR_DEADBAND, VT_REAL, VC_CALCULATED_PARAMETER, VV_FIXED, "deadband"},
+    {VR_HYSTERESIS, VT_BOOLEAN, VC_PARAMETER, VV_FIXED, "hysteresis"},
+    {VR_N_MODES, VT_INTEGER, VC_CALCULATED_PARAMETER, VV_FIXED, "n_modes"},
+    {VR_MEMORY_CAPACITY, VT_INTEGER, VC_CALCULATED_PARAMETER, VV_FIXED, "memory_capacity"},
+    {VR_MEMORY_ENTRIES, VT_INTEGER, VC_OUTPUT, VV_DISCRETE, "memory_entries"},
+};
+const size_t MODEL_N_VARIABLES = sizeof MODEL_VARIABLES / sizeof MODEL_VARIABLES[0];
+
+/* --------------------------------------------------------------------------
+ * Everett function F(alpha, beta) on the generated grid
+ * ------------------------------------------------------------------------ */
+
+/* clamp(bisect_right(nodes, a) - 1, 0, m - 2) */
+static int cell_index(double a) {
+    int lo = 0, hi = PLANT_N_NODES, i;
+    while (lo < hi) {
+        int mid = (lo + hi) / 2;
+        if (a < PLANT_EVERETT_NODES_V[mid]) hi = mid;
+        else lo = mid + 1;
+    }
+    i = lo - 1;
+    if (i < 0) i = 0;
+    if (i > PLANT_N_NODES - 2) i = PLANT_N_NODES - 2;
+    return i;
+}
+
+static double everett(double alpha, double beta) {
+    const double *n = PLANT_EVERETT_NODES_V;
+    int i, j;
+    if (beta > alpha) beta = alpha;
+    i = cell_index(alpha);
+    j = cell_index(beta);
+    if (i > j) { /* bilinear, Eq 8 */
+        double s = (alpha - n[i]) / (n[i + 1] - n[i]);
+        double t = (beta - n[j]) / (n[j + 1] - n[j]);
+        return (1.0 - s) * (1.0 - t) * PLANT_EVERETT_VALUES_V[i][j]
+             + s * (1.0 - t) * PLANT_EVERETT_VALUES_V[i + 1][j]
+             + (1.0 - s) * t * PLANT_EVERETT_VALUES_V[i][j + 1]
+             + s * t * PLANT_EVERETT_VALUES_V[i + 1][j + 1];
+    }
+    /* i == j: triangle plane, Eq 9 */
+    return PLANT_EVERETT_VALUES_V[i + 1][i] * (alpha - beta) / (n[i + 1] - n[i]);
+}
+
+/* --------------------------------------------------------------------------
+ * Preisach memory
+ * ------------------------------------------------------------------------ */
+
+static void preisach_reset(ModelData *d) {
+    d->n = 0;
+    memset(d->ext, 0, sizeof d->ext);
+    memset(d->out, 0, sizeof d->out);
+    d->ext[0] = PLANT_EVERETT_NODES_V[0];
+    d->out[0] = 0.0;
+    d->dir = +1;
+    d->u = PLANT_INPUT_MIN_V;
+    d->y = d->out[0] + everett(d->u, d->ext[0]);
+}
+
+static void preisach_commit(ModelData *d, double e, double value) {
+    d->n += 1;
+    d->ext[d->n] = e;
+    d->out[d->n] = value;
+    if (d->n >= 2 && (fabs(d->ext[d->n] - d->ext[d->n - 1]) < PLANT_DEADBAND_V ||
+                      d->n + 1 > PLANT_MEMORY_CAPACITY)) {
+        d->n -= 2; /* forget the newest minor loop */
+    }
+}
+
+/* u_new is finite and already clamped */
+static double preisach_step(ModelData *d, double u_new) {
+    double delta;
+    if (u_new == d->u) return d->y;
+    delta = u_new - d->u;
+    if ((delta > 0.0 && d->dir == -1) || (delta < 0.0 && d->dir == +1)) {
+        preisach_commit(d, d->u, d->y);
+        d->dir = -d->dir;
+    }
+    while (d->n >= 2 && ((d->dir == +1 && u_new >= d->ext[d->n - 1]) ||
+                         (d->dir == -1 && u_new <= d->ext[d->n - 1]))) {
+        d->n -= 2; /* wiping-out */
+    }
+    if (d->dir == +1) d->y = d->out[d->n] + everett(u_new, d->ext[d->n]);
+    else d->y = d->out[d->n] - everett(d->ext[d->n], u_new);
+    d->u = u_new;
+    return d->y;
+}
+
+/* --------------------------------------------------------------------------
+ * exact ZOH discretisation of one mode, any zeta >= 0
+ * ------------------------------------------------------------------------ */
+
+static void discretize_mode(double f_hz, double zeta, double g, double h,
+                            double phi[4], double gam[2]) {
+    const double w = TWO_PI * f_hz;
+    const double sigma = zeta * w;
+    const double q = w * w * (1.0 - zeta) * (1.0 + zeta); /* w_d^2, < 0 if overdamped */
+    const double z = q * h * h;
+    double eC, eS; /* e^{-sigma h} C and e^{-sigma h} S, e^{Ah} = eC I + eS (A + sigma I) */
+    if (fabs(z) < 1e-3) {
+        /* near critical damping: C = cos(sqrt(z)), S = h sin(sqrt(z))/sqrt(z) as series */
+        const double e = exp(-sigma * h);
+        const double C = 1.0 - z / 2.0 * (1.0 - z / 12.0 * (1.0 - z / 30.0 * (1.0 - z / 56.0)));
+        const double S = h * (1.0 - z / 6.0 * (1.0 - z / 20.0 * (1.0 - z / 42.0 * (1.0 - z / 72.0))));
+        eC = e * C;
+        eS = e * S;
+    } else if (q > 0.0) {
+        const double e = exp(-sigma * h);
+        const double wd = sqrt(q);
+        eC = e * cos(wd * h);
+        eS = e * sin(wd * h) / wd;
+    } else {
+        /* overdamped: combine the exponentials so nothing overflows */
+        const double wo = sqrt(-q);
+        const double ep = exp((wo - sigma) * h); /* wo < sigma: <= 1 */
+        const double em = exp(-(wo + sigma) * h);
+        eC = 0.5 * (ep + em);
+        eS = 0.5 * (ep - em) / wo;
+    }
+    phi[0] = eC + sigma * eS;
+    phi[1] = eS;
+    phi[2] = -w * w * eS;
+    phi[3] = eC - sigma * eS;
+    /* Gamma = A^{-1}(Phi - I) B with B = [0, w^2 g] */
+    gam[0] = g * (1.0 - phi[0]);
+    gam[1] = g * w * w * phi[1];
+}
+
+static void ensure_cache(ModelInstance *inst, double h) {
+    int i;
+    if (inst->cache.h == h) return;
+    for (i = 0; i < PLANT_N_MODES; i++)
+        discretize_mode(PLANT_FREQUENCIES_HZ[i], PLANT_DAMPING[i], PLANT_MODE_GAINS_M_PER_V[i], h,
+                        inst->cache.phi[i], inst->cache.gam[i]);
+    inst->cache.h = h;
+}
+
+/* --------------------------------------------------------------------------
+ * model interface
+ * ------------------------------------------------------------------------ */
+
+void model_set_start_values(ModelInstance *inst) {
+    inst->data.hysteresis = PLANT_HYSTERESIS_DEFAULT ? fmi2True : fmi2False;
+    inst->data.V = 0.0;
+}
+
+void model_initialize(ModelInstance *inst) {
+    ModelData *d = &inst->data;
+    memset(d->x, 0, sizeof d->x);
+    preisach_reset(d);
+    d->tip = 0.0;
+    /* at rest, as models.reference.ReferencePlant.reset: V_eff = 0 until the
+     * first step (the Preisach memory itself starts at input_min) */
+    d->V_applied = PLANT_INPUT_MIN_V;
+    d->V_eff = 0.0;
+}
+
+fmi2Status model_get_real(ModelInstance *inst, fmi2ValueReference vr, fmi2Real *value) {
+    const ModelData *d = &inst->data;
+    switch (vr) {
+    case VR_V: *value = d->V; return fmi2OK;
+    case VR_TIP: *value = d->tip; return fmi2OK;
+    case VR_V_EFF: *value = d->V_eff; return fmi2OK;
+    case VR_POLARIZATION: *value = d->V_eff - d->V_applied; return fmi2OK;
+    case VR_V_APPLIED: *value = d->V_applied; return fmi2OK;
+    case VR_INPUT_MIN: *value = PLANT_INPUT_MIN_V; return fmi2OK;
+    case VR_INPUT_MAX: *value = PLANT_INPUT_MAX_V; return fmi2OK;
+    case VR_DEADBAND: *value = PLANT_DEADBAND_V; return fmi2OK;
+    default: break;
+    }
+    fmu_log(inst, fmi2Error, LOG_STATUS_ERROR, "model: no Real variable with vr %u.", (unsigned)vr);
+    return fmi2Error;
+}
+
+fmi2Status model_set_real(ModelInstance *inst, fmi2ValueReference vr, fmi2Real value) {
+    if (vr == VR_V) {
+        if (!isfinite(value)) {
+            fmu_log(inst, fmi2Error, LOG_STATUS_ERROR,
+                    "fmi2SetReal: V must be finite (got %g); the input was not changed.", value);
+            return fmi2Error;
+        }
+        inst->data.V = value;
+        return fmi2OK;
+    }
+    fmu_log(inst, fmi2Error, LOG_STATUS_ERROR, "model: Real vr %u is not settable.", (unsigned)vr);
+    return fmi2Error;
+}
+
+fmi2Status model_get_integer(ModelInstance *inst, fmi2ValueReference vr, fmi2Integer *value) {
+    switch (vr) {
+    case VR_N_MODES: *value = PLANT_N_MODES; return fmi2OK;
+    case VR_MEMORY_CAPACITY: *value = PLANT_MEMORY_CAPACITY; return fmi2OK;
+    case VR_MEMORY_ENTRIES: *value = (fmi2Integer)(inst->data.n + 1); return fmi2OK;
+    default: break;
+    }
+    fmu_log(inst, fmi2Error, LOG_STATUS_ERROR, "model: no Integer variable with vr %u.", (unsigned)vr);
+    return fmi2Error;
+}
+
+fmi2Status model_set_integer(ModelInstance *inst, fmi2ValueReference vr, fmi2Integer value) {
+    (void)value;
+    fmu_log(inst, fmi2Error, LOG_STATUS_ERROR, "model: Integer vr %u is not settable.", (unsigned)vr);
+    return fmi2Error;
+}
+
+fmi2Status model_get_boolean(ModelInstance *inst, fmi2ValueReference vr, fmi2Boolean *value) {
+    if (vr == VR_HYSTERESIS) {
+        *value = inst->data.hysteresis ? fmi2True : fmi2False;
+        return fmi2OK;
+    }
+    fmu_log(inst, fmi2Error, LOG_STATUS_ERROR, "model: no Boolean variable with vr %u.", (unsigned)vr);
+    return fmi2Error;
+}
+
+fmi2Status model_set_boolean(ModelInstance *inst, fmi2ValueReference vr, fmi2Boolean value) {
+    if (vr == VR_HYSTERESIS) {
+        inst->data.hysteresis = value ? fmi2True : fmi2False;
+        return fmi2OK;
+    }
+    fmu_log(inst, fmi2Error, LOG_STATUS_ERROR, "model: Boolean vr %u is not settable.", (unsigned)vr);
+    return fmi2Error;
+}
+
+fmi2Status model_do_step(ModelInstance *inst, double h) {
+    ModelData *d = &inst->data;
+    double v = d->V, v_eff, tip = 0.0;
+    int i;
+
+    if (v < PLANT_INPUT_MIN_V || v > PLANT_INPUT_MAX_V) {
+        if (!(inst->warnedFlags & WARN_CLAMP)) {
+            fmu_log(inst, fmi2Warning, LOG_STATUS_WARNING,
+                    "V = %g V is outside [%g, %g] V and is clamped (reported once per instance).",
+                    v, PLANT_INPUT_MIN_V, PLANT_INPUT_MAX_V);
+            if (inst->loggingOn && (inst->categories & (1u << LOG_STATUS_WARNING)))
+                inst->warnedFlags |= WARN_CLAMP;
+        }
+        v = v < PLANT_INPUT_MIN_V ? PLANT_INPUT_MIN_V : PLANT_INPUT_MAX_V;
+    }
+    v_eff = d->hysteresis ? preisach_step(d, v) : v;
+
+    ensure_cache(inst, h);
+    for (i = 0; i < PLANT_N_MODES; i++) {
+        const double *p = inst->cache.phi[i];
+        const double *g = inst->cache.gam[i];
+        const double y = d->x[2 * i], yd = d->x[2 * i + 1];
+        d->x[2 * i] = p[0] * y + p[1] * yd + g[0] * v_eff;
+        d->x[2 * i + 1] = p[2] * y + p[3] * yd + g[1] * v_eff;
+        tip += d->x[2 * i];
+    }
+    if (!isfinite(tip)) {
+        fmu_log(inst, fmi2Error, LOG_STATUS_ERROR, "fmi2DoStep: non-finite modal state.");
+        return fmi2Error;
+    }
+    d->tip = tip;
+    d->V_eff = v_eff;
+    d->V_applied = v;
+    return fmi2OK;
+}
+
+static int finite_all(const double *a, int n) {
+    int i;
+    for (i = 0; i < n; i++)
+        if (!isfinite(a[i])) return 0;
+    return 1;
+}
+
+fmi2Status model_check_data(ModelInstance *inst, const ModelData *d) {
+    const char *why = NULL;
+    if (d->hysteresis != fmi2True && d->hysteresis != fmi2False) why = "hysteresis flag";
+    else if (!isfinite(d->V) || !isfinite(d->tip) || !isfinite(d->V_eff) || !isfinite(d->V_applied))
+        why = "non-finite input/output";
+    else if (!finite_all(d->x, 2 * PLANT_N_MODES)) why = "non-finite modal state";
+    else if (d->n < 0 || d->n >= STACK_SIZE - 1) why = "Preisach stack depth";
+    else if (!((d->dir == +1 && d->n % 2 == 0) || (d->dir == -1 && d->n % 2 == 1)))
+        why = "Preisach direction";
+    else if (!(d->u >= PLANT_INPUT_MIN_V && d->u <= PLANT_INPUT_MAX_V) || !isfinite(d->y))
+        why = "Preisach input/output";
+    else if (d->ext[0] != PLANT_EVERETT_NODES_V[0] || d->out[0] != 0.0) why = "Preisach base entry";
+    else if (!finite_all(d->ext, d->n + 1) || !finite_all(d->out, d->n + 1)) why = "Preisach stack values";
+    if (why != NULL) {
+        fmu_log(inst, fmi2Error, LOG_STATUS_ERROR, "corrupt FMU state: %s.", why);
+        return fmi2Error;
+    }
+    return fmi2OK;
+}
+
+void model_data_replaced(ModelInstance *inst) {
+    (void)inst; /* the cache depends on h and the compiled-in data only */
+}
