@@ -18,7 +18,7 @@ sample of delay of the ZOH that drives the plant, so the *discrete* loop
 G0_zoh K_d (K_d: Tustin prewarped at wc, exact there) has PM at wc; pass
 ``include_hold_delay=False`` to design the continuous loop exactly.
 
-Where to put the crossover (why the default is 2 x the first mode).
+Where to put the crossover (why the default is 1.3 x the first mode).
 Below the first mode the piezo plant is a static gain (phase ~0): a PI alone
 already has ~170 deg of phase margin there and no lead is "needed".  But the
 first mode is lightly damped (zeta ~ 1.5 %): |G0| peaks at g_1/(2 zeta_1),
@@ -29,9 +29,16 @@ i.e. ~4 Hz and a ~0.15 s settling time), and |L| falls through 1 again
 crossover is the one that decides stability, and it is exactly the classical
 PI + double-lead situation (plant phase -180 deg, leads supply the phase
 margin) - the paper's "double-lead to render necessary stability".  So the
-design crossover is placed on the mass line, default 2 f_1 (300 Hz for the
+design crossover is placed on the mass line, default 1.3 f_1 (195 Hz for the
 150 Hz beam, below the anti-resonance at ~640 Hz), and requests where the
 plant phase is not near -180 deg are rejected with an explanation.
+
+Why 1.3 f_1 and 60 deg, not higher: the leads raise the gain above crossover,
+and the modes the design model leaves out (modes 3-4 of the FE beam, 2634 and
+5162 Hz) then see loop gains above 1 with whatever phase they have. Measured
+on the 4-mode FE plant with a controller designed on its 2-mode truncation:
+crossovers of 180-200 Hz (PM 40-60 deg) stay stable, 250 Hz and above do not
+(``tests/test_pidlead.py`` checks the default against the 4-mode plant).
 
 The second mode (940 Hz) then sits above crossover with |L| > 1 at its peak:
 it is phase-stabilised by the remaining lead phase, so the loop has extra
@@ -136,7 +143,7 @@ class PIDoubleLeadDesign:
 
 
 def pi_double_lead_design(G0, crossover_hz: Optional[float] = None,
-                          phase_margin_deg: float = 50.0, fs: float = 20000.0,
+                          phase_margin_deg: float = 60.0, fs: float = 20000.0,
                           pi_ratio: float = 10.0, max_lead_deg: float = 65.0,
                           include_hold_delay: bool = True) -> PIDoubleLeadDesign:
     """PI + two identical lead stages centred at the crossover.
@@ -147,10 +154,10 @@ def pi_double_lead_design(G0, crossover_hz: Optional[float] = None,
         Nominal SISO plant, um/V (no hysteresis), continuous.
     crossover_hz : float, optional
         Design gain crossover, Hz, on the mass line above the first mode
-        (plant phase near -180 deg).  Default: 2 x the first lightly damped
+        (plant phase near -180 deg).  Default: 1.3 x the first lightly damped
         mode (:func:`first_mode_hz`), see the module docstring.
     phase_margin_deg : float
-        Phase margin at the design crossover, deg (default 50), of the
+        Phase margin at the design crossover, deg (default 60), of the
         discrete loop if ``include_hold_delay`` (default) else of the
         continuous loop.
     fs : float
@@ -180,7 +187,7 @@ def pi_double_lead_design(G0, crossover_hz: Optional[float] = None,
     if G.isdtime(strict=True):
         raise ValueError("G0 must be continuous-time")
     if crossover_hz is None:
-        crossover_hz = 2.0 * first_mode_hz(G)
+        crossover_hz = 1.3 * first_mode_hz(G)
     wc = 2 * math.pi * float(crossover_hz)
     if not 0 < wc < math.pi * fs:
         raise ValueError("crossover must lie between 0 and the Nyquist frequency")
@@ -203,7 +210,7 @@ def pi_double_lead_design(G0, crossover_hz: Optional[float] = None,
             "line (~-180 deg).  Below the first mode the plant is a static gain, |L| = 1 "
             "there leaves ~180 deg of phase margin and the lightly damped mode then makes "
             "a second crossover above it, where the plant phase is ~-180 deg: put "
-            "crossover_hz on that mass line (default: 2 x first mode)"
+            "crossover_hz on that mass line (default: 1.3 x first mode)"
             % (crossover_hz, arg_plant))
     if phi > max_lead_deg:
         raise ValueError("each lead would need %.1f deg (> %.1f) at %.3g Hz (plant phase "

@@ -39,18 +39,19 @@ def test_first_mode(measured):
 def test_default_design_stable_with_documented_pm(design, measured):
     d = design
     assert d.closed_loop_stable and d.closed_loop_stable_continuous and d.closed_loop_stable_discrete
-    assert d.design_crossover_hz == pytest.approx(2 * 150.1)
-    assert d.design_phase_margin_deg == 50.0
+    assert d.design_crossover_hz == pytest.approx(1.3 * 150.1)
+    assert d.design_phase_margin_deg == 60.0
     # implemented (discrete) loop: crossover and PM at it
     assert d.crossover_hz == pytest.approx(d.design_crossover_hz, rel=0.002)
-    assert abs(d.phase_margin_at_crossover_deg - 50.0) < 1.0
+    assert abs(d.phase_margin_at_crossover_deg - 60.0) < 1.0
     # independent closed-loop poles
     Ld = ct.sample_system(measured, 1 / 20000, "zoh") * ct.ss(d.K_d)
     assert np.all(np.abs(ct.feedback(Ld, 1).poles()) < 1)
     assert np.all(ct.feedback(measured * ct.ss(d.K), 1).poles().real < 0)
-    # mode 2 is phase-stabilised: extra crossovers on its lobe, smaller PM there
-    assert len(d.margins_discrete.gain_crossovers_hz) == 3
-    assert 15 < d.phase_margin_deg < d.phase_margin_at_crossover_deg
+    # mode 2 is phase-stabilised: extra crossovers on its lobe (and the PI's low-frequency
+    # crossover below mode 1's peak), a smaller PM there
+    assert len(d.margins_discrete.gain_crossovers_hz) >= 3
+    assert 10 < d.phase_margin_deg < d.phase_margin_at_crossover_deg
     assert d.gain_margin_db > 6
     import json
     json.dumps(d.to_dict())
@@ -83,13 +84,16 @@ def test_structure(design):
 
 
 def test_impulsive_effort(design, measured):
-    # proper (not strictly proper) K: u(0+) = K(inf) * step, about 10x the final voltage
+    # proper (not strictly proper) K: u(0+) = K(inf) * step; the two leads raise K(inf)
+    # a^2 (~10) times over the PI gain, which puts the first kick well above the final voltage
     t = np.linspace(0, 0.1, 10001)
     U = ct.feedback(ct.ss(design.K), measured)
     u = np.squeeze(ct.step_response(100 * U, t).outputs)
     u_final = 100 / ct.dcgain(measured)
     assert u[0] == pytest.approx(100 * design.to_dict()["hf_gain_V_per_um"], rel=1e-6)
-    assert abs(u[0]) > 5 * abs(u_final)
+    assert 100 * design.to_dict()["hf_gain_V_per_um"] == pytest.approx(
+        100 * design.gain_V_per_um * design.lead_ratio ** 2, rel=1e-6)
+    assert abs(u[0]) > 2 * abs(u_final)
 
 
 def test_gain_scaling_fe_vs_measured(design):
@@ -105,3 +109,19 @@ def test_bad_requests_raise(measured):
         pi_double_lead_design(measured, crossover_hz=600.0)  # too close to the anti-resonance
     with pytest.raises(ValueError):
         pi_double_lead_design(measured, phase_margin_deg=120.0)
+
+
+def test_default_design_stable_on_the_unmodelled_modes():
+    # Designed on the FE beam's 2-mode truncation, the default must also stabilise the
+    # 4-mode FE plant (modes 3-4 at 2634 and 5162 Hz are not in the design model): the
+    # reason the default crossover is 1.3 f_1 and not higher (module docstring).
+    from models.plant import build_plant
+    G2 = build_plant(n_modes=2).modal.state_space(unit="um")
+    G4 = build_plant(n_modes=4).modal.state_space(unit="um")
+    d = pi_double_lead_design(G2)
+    L4 = ct.sample_system(G4, 1 / 20000, "zoh") * ct.ss(d.K_d)
+    assert np.max(np.abs(ct.feedback(L4, 1).poles())) < 1
+    # and a 300 Hz crossover on the same model is not robust to them
+    d300 = pi_double_lead_design(G2, crossover_hz=300.0, phase_margin_deg=50.0)
+    L300 = ct.sample_system(G4, 1 / 20000, "zoh") * ct.ss(d300.K_d)
+    assert np.max(np.abs(ct.feedback(L300, 1).poles())) > 1
