@@ -316,7 +316,7 @@ def steady_window(params: ScoreParams, t_end_s: float) -> tuple[float, float]:
     params : ScoreParams
         With ``frequency_hz`` set.
     t_end_s : float
-        Time of the run's last sample, s.
+        End of the run, s (the last sample's time plus one loop period).
 
     Returns
     -------
@@ -398,7 +398,9 @@ def score_run(df: pd.DataFrame, spec: Scenario | ScoreParams | Mapping[str, Any]
         return scores
 
     if p.command_type in PERIODIC_TYPES:
-        t0, t1 = steady_window(p, float(t[-1]))
+        # the run covers [t[0], t[-1] + dt): its last sample holds until the run's end
+        t_end = float(t[-1] + (t[1] - t[0])) if t.size > 1 else float(t[-1])
+        t0, t1 = steady_window(p, t_end)
         if t0 < p.start_s - 1e-9:
             return scores
         window = _window(t, t0, t1)

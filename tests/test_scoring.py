@@ -203,3 +203,15 @@ def test_staircase_scores_tracking_over_the_command():
     assert scores["rms_error_um"] == pytest.approx(1.0)
     assert scores["max_error_pct"] == pytest.approx(100.0 / 30.0)
     assert math.isnan(scores["loop_area_um2"]) and math.isnan(scores["settling_time_s"])
+
+
+def test_steady_window_of_a_loop_run_excludes_the_settling_period():
+    # The loop records n = duration * rate samples, t_k = k dt (the last at duration - dt);
+    # the run still covers [0, duration), so the window is the last 2 of the 3 periods and
+    # a transient confined to the first period must not be scored.
+    scenario = load_scenario(ROOT / "scenarios" / "paper" / "sine_10hz.toml")
+    t = np.arange(round(scenario.duration_s * RATE)) * DT
+    r = scenario.command.reference(t)
+    y = np.where(t < 0.1, r - 30.0, r - 1.0)
+    scores = score_run(run_frame(t, r, y), scenario)
+    assert scores["max_error_um"] == pytest.approx(1.0, abs=1e-12)
