@@ -26,6 +26,7 @@ from dataclasses import asdict, dataclass, field
 from functools import lru_cache
 
 import control as ct
+import numpy as np
 
 from models.identify import perturbed, subgrid
 from models.plant import PlantSpec, build_plant
@@ -122,6 +123,24 @@ class DesignSet:
     @property
     def g0_um_per_V(self) -> float:
         return self.model.static_gain_m_per_V * 1e6
+
+    def report(self) -> dict:
+        """JSON-friendly designs; ``closed_loop_stable`` is judged on the truth plant.
+
+        ``closed_loop_stable`` of each controller is the reduced, discrete controller against
+        the FMU plant's linear model (all its modes, ZOH-sampled); the design tools' own
+        verdict on the design model stays as ``closed_loop_stable_design_model``.
+        """
+        G_truth = ct.sample_system(self.truth.modal.state_space(unit="um"), 1.0 / self.hinf.fs, "zoh")
+        out = {}
+        for key, d in (("hinf", self.hinf), ("pi_double_lead", self.pid)):
+            r = d.to_dict()
+            r["closed_loop_stable_design_model"] = r["closed_loop_stable"]
+            poles = ct.feedback(G_truth * ct.ss(d.K_d), 1).poles()
+            r["closed_loop_stable"] = bool(np.max(np.abs(poles)) < 1.0)
+            r["truth_max_pole_magnitude"] = float(np.max(np.abs(poles)))
+            out[key] = r
+        return {**out, "mismatch": self.mismatch, "delta_bound": self.delta_bound}
 
     def canceller(self) -> HysteresisCanceller:
         return HysteresisCanceller(self.model.everett, self.model.deadband_V, self.model.memory_capacity)

@@ -33,12 +33,19 @@ design crossover is placed on the mass line, default 1.3 f_1 (195 Hz for the
 150 Hz beam, below the anti-resonance at ~640 Hz), and requests where the
 plant phase is not near -180 deg are rejected with an explanation.
 
-Why 1.3 f_1 and 60 deg, not higher: the leads raise the gain above crossover,
+Why 1.3 f_1, not higher: the leads raise the gain above crossover,
 and the modes the design model leaves out (modes 3-4 of the FE beam, 2634 and
 5162 Hz) then see loop gains above 1 with whatever phase they have. Measured
 on the 4-mode FE plant with a controller designed on its 2-mode truncation:
 crossovers of 180-200 Hz (PM 40-60 deg) stay stable, 250 Hz and above do not
 (``tests/test_pidlead.py`` checks the default against the 4-mode plant).
+
+Why the PI zero at wc/2 (``pi_ratio`` 2, not the textbook 10): on the mass line
+just above mode 1 the low-frequency loop gain is only ~0.2, so the loop's
+low-frequency crossover, where the tracking is decided, is set by the
+integral action: ~0.2 x the PI zero. A decade-low zero gives a 4 Hz crossover
+and a 0.16 s settling time; wc/2 gives ~47 ms (the paper: "similar
+performance" to H-infinity) for 27 deg more lead phase at wc.
 
 The second mode (940 Hz) then sits above crossover with |L| > 1 at its peak:
 it is phase-stabilised by the remaining lead phase, so the loop has extra
@@ -143,8 +150,8 @@ class PIDoubleLeadDesign:
 
 
 def pi_double_lead_design(G0, crossover_hz: Optional[float] = None,
-                          phase_margin_deg: float = 60.0, fs: float = 20000.0,
-                          pi_ratio: float = 10.0, max_lead_deg: float = 65.0,
+                          phase_margin_deg: float = 50.0, fs: float = 20000.0,
+                          pi_ratio: float = 2.0, max_lead_deg: float = 65.0,
                           include_hold_delay: bool = True) -> PIDoubleLeadDesign:
     """PI + two identical lead stages centred at the crossover.
 
@@ -157,7 +164,7 @@ def pi_double_lead_design(G0, crossover_hz: Optional[float] = None,
         (plant phase near -180 deg).  Default: 1.3 x the first lightly damped
         mode (:func:`first_mode_hz`), see the module docstring.
     phase_margin_deg : float
-        Phase margin at the design crossover, deg (default 60), of the
+        Phase margin at the design crossover, deg (default 50), of the
         discrete loop if ``include_hold_delay`` (default) else of the
         continuous loop.
     fs : float
@@ -165,7 +172,7 @@ def pi_double_lead_design(G0, crossover_hz: Optional[float] = None,
         so K_d(e^{j wc T}) = K(j wc)); the plant is sampled with ZOH for the
         discrete-loop check.
     pi_ratio : float
-        Crossover / PI-zero ratio (default 10: PI zero a decade below).
+        Crossover / PI-zero ratio (default 2, see the module docstring).
     max_lead_deg : float
         Largest phase per lead stage (deg); larger requests raise ValueError.
     include_hold_delay : bool

@@ -219,8 +219,7 @@ def run_suite(paths=None, out_dir="results", jobs: int = 1, progress=True) -> pd
                        "sensor_seed": sc.sensor.seed, "design_seed": sc.plant.design.seed,
                        "flags": list(sc.flags)} for sc in scenarios],
         "fmus": [{"path": str(p), "sha256": _sha256(p)} for p in fmus.values()],
-        "designs": [{"plant": asdict(d.config), "mismatch": d.mismatch, "delta_bound": d.delta_bound,
-                     "hinf": d.hinf.to_dict(), "pi_double_lead": d.pid.to_dict()} for d in designs.values()],
+        "designs": [{"plant": asdict(d.config), **d.report()} for d in designs.values()],
     }
     write_text_atomic(out / "manifest.json", json.dumps(manifest, indent=2, default=_json_default))
     return summary

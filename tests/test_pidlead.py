@@ -40,10 +40,10 @@ def test_default_design_stable_with_documented_pm(design, measured):
     d = design
     assert d.closed_loop_stable and d.closed_loop_stable_continuous and d.closed_loop_stable_discrete
     assert d.design_crossover_hz == pytest.approx(1.3 * 150.1)
-    assert d.design_phase_margin_deg == 60.0
+    assert d.design_phase_margin_deg == 50.0
     # implemented (discrete) loop: crossover and PM at it
     assert d.crossover_hz == pytest.approx(d.design_crossover_hz, rel=0.002)
-    assert abs(d.phase_margin_at_crossover_deg - 60.0) < 1.0
+    assert abs(d.phase_margin_at_crossover_deg - 50.0) < 1.0
     # independent closed-loop poles
     Ld = ct.sample_system(measured, 1 / 20000, "zoh") * ct.ss(d.K_d)
     assert np.all(np.abs(ct.feedback(Ld, 1).poles()) < 1)
@@ -78,7 +78,7 @@ def test_structure(design):
     a = design.lead_ratio
     np.testing.assert_allclose(np.sort(np.abs(p[np.abs(p) > 1e-9])), [wc * math.sqrt(a)] * 2, rtol=1e-6)
     np.testing.assert_allclose(np.sort(np.abs(z)),
-                               np.sort([wc / 10] + [wc / math.sqrt(a)] * 2), rtol=1e-6)
+                               np.sort([wc / 2] + [wc / math.sqrt(a)] * 2), rtol=1e-6)  # PI zero at wc / pi_ratio
     # lead phase per stage from a: sin(phi) = (a - 1)/(a + 1)
     assert math.degrees(math.asin((a - 1) / (a + 1))) == pytest.approx(design.lead_phase_deg)
 

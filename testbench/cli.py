@@ -1,0 +1,223 @@
+"""The ``piezobench`` command.
+
+    piezobench run [SCENARIO_OR_FOLDER ...] [--out DIR] [--jobs N]   the paper's suite by default
+    piezobench plant [--json]        FE summary (frequencies, static gain)
+    piezobench identify [--json]     Preisach identification report
+    piezobench design [--json]       controller designs
+    piezobench export-fmu [-o PATH]  the plant FMU for other tools
+
+Every command exits with status 2 and a one-line reason on bad input.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+import numpy as np
+
+__all__ = ["main"]
+
+
+class UsageError(Exception):
+    """Bad input from the user: reported in one line, exit status 2."""
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message):
+        raise UsageError(f"{self.prog}: {message}")
+
+
+def _finite(x):
+    """Strict JSON: non-finite floats (an infinite gain margin, a NaN metric) become null."""
+    if isinstance(x, dict):
+        return {str(k): _finite(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_finite(v) for v in x]
+    if isinstance(x, (float, np.floating)):
+        return float(x) if np.isfinite(x) else None
+    return x
+
+
+def _print(report: dict, as_json: bool, title: str) -> None:
+    if as_json:
+        print(json.dumps(_finite(report), indent=2, default=_jsonable, allow_nan=False))
+        return
+    print(title)
+    for key, value in report.items():
+        if isinstance(value, dict) and value:
+            print(f"  {key}:")
+            for k2, v2 in value.items():
+                print(f"    {k2:30s} {_fmt(v2)}")
+        else:
+            print(f"  {key:32s} {_fmt(value)}")
+
+
+def _jsonable(x):
+    if isinstance(x, np.generic):
+        return x.item()
+    if isinstance(x, np.ndarray):
+        return x.tolist()
+    raise TypeError(f"not JSON-serialisable: {type(x).__name__}")
+
+
+def _fmt(value) -> str:
+    if isinstance(value, float):
+        return f"{value:.6g}"
+    if isinstance(value, (list, tuple)) and value and isinstance(value[0], float):
+        return ", ".join(f"{v:.6g}" for v in value)
+    return str(value)
+
+
+def _load_data(args):
+    from models.tables import load_bimorph, load_forc
+    return load_bimorph(args.bimorph), load_forc(args.forc)
+
+
+def cmd_plant(args) -> int:
+    from models.bimorph import BimorphFE
+    from models.modal import modal_plant
+    spec, _ = _load_data(args)
+    fe = BimorphFE(spec, n_elements=args.elements, ep_reading=args.ep_reading)
+    gain = fe.static_tip_per_volt()
+    full = modal_plant(fe, n_modes=args.modes)
+    report = {
+        "n_elements": args.elements,
+        "ep_reading": args.ep_reading,
+        "natural_frequencies_hz": full.frequencies_hz.tolist(),
+        "damping": full.damping.tolist(),
+        "static_gain_um_per_V": gain * 1e6,
+        "tip_at_60V_um_linear": gain * 60e6,
+        "dc_gain_error_by_modes": {n: float(full.truncated(n).static_gain_m_per_V / gain - 1.0)
+                                   for n in range(1, args.modes + 1)},
+    }
+    _print(report, args.json, "FE model of the bimorph (Table 1)")
+    return 0
+
+
+def cmd_identify(args) -> int:
+    from models.bimorph import BimorphFE
+    from models.identify import identify
+    spec, forc = _load_data(args)
+    gain = BimorphFE(spec, n_elements=args.elements).static_tip_per_volt()
+    ident = identify(forc, gain, args.gain_reading, args.negative_density)
+    _print(ident.report, args.json, f"Preisach identification from Table 2 (gain reading '{args.gain_reading}')")
+    return 0
+
+
+def _plant_config(args):
+    from testbench.design import PlantConfig
+    return PlantConfig(modes=args.modes, gain_reading=args.gain_reading, design_modes=args.design_modes,
+                       preisach_data=args.preisach_data, weights=getattr(args, "weights", "derived"),
+                       order=getattr(args, "order", 7), frequencies_hz=args.frequencies_hz,
+                       damping=args.damping, static_gain_um_per_V=args.static_gain_um_per_V)
+
+
+def cmd_design(args) -> int:
+    from testbench.design import design_controllers
+    d = design_controllers(_plant_config(args), args.rate_hz)
+    _print(d.report(), args.json, "Controller designs on the design model")
+    return 0
+
+
+def cmd_export_fmu(args) -> int:
+    from fmus.export import export_fmu
+    from models.plant import build_plant
+    cfg = _plant_config(args)
+    spec = build_plant(**cfg.plant_kwargs(cfg.modes))
+    path = export_fmu(spec, args.output, hysteresis_default=not args.no_hysteresis)
+    print(path)
+    return 0
+
+
+def cmd_run(args) -> int:
+    from testbench.report import format_table
+    from testbench.runner import run_suite
+    if args.jobs < 1:
+        raise UsageError("piezobench run: --jobs must be >= 1")
+    summary = run_suite(args.scenarios or None, out_dir=args.out, jobs=args.jobs, progress=not args.quiet)
+    print(format_table(summary))
+    print(f"results in {args.out}/ (summary.csv, report.md, runs/, plots)")
+    return 0
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = _Parser(prog="piezobench", description=__doc__.split("\n")[0])
+    sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
+
+    def data_options(sp):
+        sp.add_argument("--bimorph", metavar="TOML", help="geometry/materials file (default: Table 1)")
+        sp.add_argument("--forc", metavar="CSV", help="first-order-reversal data (default: Table 2)")
+        sp.add_argument("--elements", type=int, default=16, help="FE elements (default 16)")
+        sp.add_argument("--json", action="store_true", help="machine-readable output")
+
+    sp = sub.add_parser("plant", help="FE summary of the bimorph")
+    data_options(sp)
+    sp.add_argument("--modes", type=int, default=4, help="bending modes to report (default 4)")
+    sp.add_argument("--ep-reading", choices=("short_circuit", "open_circuit"), default="short_circuit",
+                    help="which modulus Table 1's 5.8e10 Pa is (models.bimorph)")
+    sp.set_defaults(func=cmd_plant)
+
+    sp = sub.add_parser("identify", help="identify the Preisach polarization term from Table 2")
+    data_options(sp)
+    sp.add_argument("--gain-reading", choices=("fe", "measured"), default="fe",
+                    help="linear gain carrying V: literal FE (paper's method) or calibrated to Table 2")
+    sp.add_argument("--negative-density", choices=("keep", "clip"), default="keep")
+    sp.set_defaults(func=cmd_identify)
+
+    def plant_options(sp):
+        sp.add_argument("--modes", type=int, default=4, help="truth plant (FMU) bending modes (default 4)")
+        sp.add_argument("--gain-reading", choices=("measured", "fe"), default="measured",
+                        help="linear gain carrying V (default: calibrated to Table 2)")
+        sp.add_argument("--frequencies-hz", type=float, nargs="+", help="calibrate mode frequencies (Hz)")
+        sp.add_argument("--damping", type=float, nargs="+", help="modal damping ratios")
+        sp.add_argument("--static-gain-um-per-V", type=float, help="calibrate the linear static gain (um/V)")
+        sp.add_argument("--design-modes", type=int, default=2, help="design model modes (default 2)")
+        sp.add_argument("--preisach-data", choices=("holdout20", "perturbed", "exact"), default="holdout20",
+                        help="data of the design model's Everett table")
+
+    sp = sub.add_parser("design", help="design the H-infinity and PI + double-lead controllers")
+    plant_options(sp)
+    sp.add_argument("--order", type=int, default=7, help="reduced H-infinity order (default 7)")
+    sp.add_argument("--weights", choices=("derived", "paper"), default="derived",
+                    help="W_a from our identification error (derived) or the paper's Eq 32")
+    sp.add_argument("--rate-hz", type=float, default=20000.0, help="controller sampling rate (default 20 kHz)")
+    sp.add_argument("--json", action="store_true", help="machine-readable output")
+    sp.set_defaults(func=cmd_design)
+
+    sp = sub.add_parser("export-fmu", help="write the plant FMU (FMI 2.0 Co-Simulation) for other tools")
+    plant_options(sp)
+    sp.add_argument("-o", "--output", metavar="PATH", help="the .fmu to write (default fmus/build/BimorphPlant.fmu)")
+    sp.add_argument("--no-hysteresis", action="store_true", help="export with the hysteresis parameter off")
+    sp.set_defaults(func=cmd_export_fmu)
+
+    sp = sub.add_parser("run", help="run scenarios (default: the paper's suite) and score them")
+    sp.add_argument("scenarios", nargs="*", metavar="SCENARIO_OR_FOLDER", help="TOML files or folders")
+    sp.add_argument("--out", default="results", metavar="DIR", help="output folder (default results/)")
+    sp.add_argument("--jobs", type=int, default=1, help="parallel processes (results do not depend on it)")
+    sp.add_argument("--quiet", action="store_true", help="no progress lines")
+    sp.set_defaults(func=cmd_run)
+    return p
+
+
+def main(argv=None) -> int:
+    from fmus.export import FmuBuildError
+    from models.tables import DataFileError
+    try:
+        args = _parser().parse_args(argv)
+        for name in ("elements", "modes", "design_modes", "order"):
+            if getattr(args, name, 1) < 1:
+                raise UsageError(f"piezobench {args.command}: --{name.replace('_', '-')} must be >= 1")
+        return args.func(args)
+    except (UsageError, DataFileError, ValueError, FileNotFoundError, FmuBuildError) as exc:
+        # ScenarioError and SynthesisError are ValueErrors whose message names what failed
+        print(f"error: {exc}".splitlines()[0], file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("error: interrupted (no result file was left half-written)", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())
