@@ -1,0 +1,112 @@
+"""Acceptance tests: the paper's claims (Chao et al. 2011, section 7) in simulation.
+
+Each test runs the real chain on the paper's scenario files: plant FMU loaded with fmpy,
+Python blocks (sensor, controller, amplifier) at 20 kHz, scoring, result files. The
+controllers see only the design model (2 modes, Everett table from the 20 V sub-grid of
+Table 2); the FMU is the truth (4 modes, all 28 points).
+
+Where a claim does not hold in simulation the test says so (strict xfail) with the reason
+that was found; it is not tuned to pass.
+"""
+
+import math
+
+import control as ct
+import numpy as np
+import pandas as pd
+import pytest
+
+from testbench.design import design_controllers
+from testbench.runner import PAPER_SUITE, plant_config, run_suite
+from testbench.scenario import load_scenario
+
+pytestmark = pytest.mark.slow
+
+
+@pytest.fixture(scope="module")
+def suite(tmp_path_factory):
+    out = tmp_path_factory.mktemp("paper_suite")
+    summary = run_suite(None, out_dir=out, jobs=1, progress=False)
+    return summary.set_index(["scenario", "controller"]), out
+
+
+def score(suite, scenario, controller, key):
+    return float(suite[0].loc[(scenario, controller), key])
+
+
+def test_suite_writes_every_result_file(suite):
+    summary, out = suite
+    assert len(summary) == 9  # 3 scenarios x 3 controllers
+    assert (out / "summary.csv").is_file() and (out / "report.md").is_file() and (out / "manifest.json").is_file()
+    assert len(list((out / "runs").glob("*.csv"))) == 9
+    on_disk = pd.read_csv(out / "summary.csv")
+    assert set(on_disk["controller"]) == {"hinf_cancel", "pi_double_lead", "open_loop"}
+
+
+def test_step_100um_settles_within_50ms_without_saturation(suite):
+    # "positions within 0.05 s for a long range of 100 um" (Fig 14, conclusion 2)
+    assert score(suite, "step_100um", "hinf_cancel", "settling_time_s") < 0.05
+    assert score(suite, "step_100um", "hinf_cancel", "saturation_time_s") == 0.0
+    assert 0.0 < score(suite, "step_100um", "hinf_cancel", "peak_voltage_V") < 60.0
+
+
+def test_pi_double_lead_needs_the_larger_impulsive_effort_on_the_step(suite):
+    # Fig 15: similar accuracy, but "the large impulsive control effort required by PI-double-lead"
+    assert score(suite, "step_100um", "pi_double_lead", "peak_voltage_V") > \
+        1.5 * score(suite, "step_100um", "hinf_cancel", "peak_voltage_V")
+    assert abs(score(suite, "step_100um", "pi_double_lead", "steady_state_error_um")) < 2.0  # 2 % of the step
+
+
+def test_1hz_hinf_cancel_error_clearly_smaller_than_pi_double_lead(suite):
+    # "much smaller errors for 1 Hz sinusoidal command" (Figs 16-17): at least a factor 2
+    assert score(suite, "sine_1hz", "hinf_cancel", "rms_error_um") < \
+        0.5 * score(suite, "sine_1hz", "pi_double_lead", "rms_error_um")
+    assert score(suite, "sine_1hz", "hinf_cancel", "max_error_um") < \
+        0.5 * score(suite, "sine_1hz", "pi_double_lead", "max_error_um")
+
+
+def test_hinf_cancel_error_grows_with_frequency(suite):
+    # conclusion 3: "much smaller positioning errors for 1 Hz command than 10 Hz"
+    assert score(suite, "sine_10hz", "hinf_cancel", "rms_error_um") > \
+        2 * score(suite, "sine_1hz", "hinf_cancel", "rms_error_um")
+
+
+def test_10hz_loop_area_hinf_cancel_smaller_than_pi_double_lead(suite):
+    # Fig 19, first half of the claim
+    assert score(suite, "sine_10hz", "hinf_cancel", "loop_area_um2") < \
+        score(suite, "sine_10hz", "pi_double_lead", "loop_area_um2")
+
+
+@pytest.mark.xfail(strict=True, reason=(
+    "Does not hold in simulation. The plant is rate independent (Preisach) and a 100 um command "
+    "(about 1-8 V) stays inside the first 10 V cell of Table 2's grid, where the Everett function "
+    "is a plane (Eq 9): after the first rise the open loop traces a curve with almost no area "
+    "(~18 um^2 at 10 Hz, 1.8 um^2 at 1 Hz), while any feedback loop adds its phase-lag ellipse "
+    "(~2,000-3,000 um^2 at 10 Hz). The paper's open-loop loops are experimental (a real, rate-"
+    "dependent beam). See test_loop_areas_are_explained_by_phase_lag."))
+def test_10hz_loop_area_pi_double_lead_smaller_than_open_loop(suite):
+    # Fig 19, second half of the claim
+    assert score(suite, "sine_10hz", "pi_double_lead", "loop_area_um2") < \
+        score(suite, "sine_10hz", "open_loop", "loop_area_um2")
+
+
+def test_loop_areas_are_explained_by_phase_lag(suite):
+    # Why the xfail above: a linear loop with |T| and phase lag phi at the command frequency
+    # traces an ellipse of area pi a^2 |T| sin(phi) (a = 50 um, the sine's half range). The
+    # closed loop of H-infinity + cancellation on the truth plant's linear model predicts the
+    # simulated loop area within 25 % (the rest: cancellation error of the 20 V model,
+    # sensor noise, the 10 V grid); the open loop's area is the plant's own phase lag at 10 Hz
+    # plus its (tiny) hysteresis, i.e. within a factor 2 of pi a^2 |G/g| sin(phi_G).
+    sc = load_scenario(PAPER_SUITE / "sine_10hz.toml")
+    design = design_controllers(plant_config(sc), sc.loop_rate_hz)
+    fs, f, a = sc.loop_rate_hz, sc.command.frequency_hz, sc.command.amplitude_um / 2
+    z = np.exp(2j * math.pi * f / fs)
+    G = ct.sample_system(design.truth.modal.state_space(unit="um"), 1 / fs, "zoh")
+    L = G(z) * ct.ss(design.hinf.K_d)(z)
+    T = L / (1 + L)
+    ellipse = math.pi * a * a * abs(T) * math.sin(-np.angle(T))
+    assert score(suite, "sine_10hz", "hinf_cancel", "loop_area_um2") == pytest.approx(ellipse, rel=0.25)
+    Gc = design.truth.modal.state_space(unit="um")(2j * math.pi * f) / design.truth.modal.static_gain_m_per_V / 1e6
+    plant_ellipse = math.pi * a * a * abs(Gc) * math.sin(-np.angle(Gc))
+    open_area = score(suite, "sine_10hz", "open_loop", "loop_area_um2")
+    assert 0.5 * plant_ellipse < open_area < 2 * plant_ellipse
