@@ -110,7 +110,8 @@ def _plant_config(args):
     from testbench.design import PlantConfig
     return PlantConfig(modes=args.modes, gain_reading=args.gain_reading, design_modes=args.design_modes,
                        preisach_data=args.preisach_data, weights=getattr(args, "weights", "derived"),
-                       order=getattr(args, "order", 7), frequencies_hz=args.frequencies_hz,
+                       order=getattr(args, "order", 7), eps_e=getattr(args, "eps_e", 1e-3),
+                       eps_u=getattr(args, "eps_u", 0.05), frequencies_hz=args.frequencies_hz,
                        damping=args.damping, static_gain_um_per_V=args.static_gain_um_per_V)
 
 
@@ -182,6 +183,8 @@ def _parser() -> argparse.ArgumentParser:
     sp.add_argument("--order", type=int, default=7, help="reduced H-infinity order (default 7)")
     sp.add_argument("--weights", choices=("derived", "paper"), default="derived",
                     help="W_a from our identification error (derived) or the paper's Eq 32")
+    sp.add_argument("--eps-e", type=float, default=1e-3, help="W_e's low-frequency parameter (Eq 33)")
+    sp.add_argument("--eps-u", type=float, default=0.05, help="W_u's high-frequency parameter (Eq 34)")
     sp.add_argument("--rate-hz", type=float, default=20000.0, help="controller sampling rate (default 20 kHz)")
     sp.add_argument("--json", action="store_true", help="machine-readable output")
     sp.set_defaults(func=cmd_design)

@@ -70,6 +70,8 @@ class PlantConfig:
         W_a from our own identification error (Eqs 29a-31b) or the paper's Eq 32 verbatim.
     order : int
         Reduced H-infinity controller order.
+    eps_e, eps_u : float
+        Parameters of W_e (Eq 33) and W_u (Eq 34).
     """
 
     modes: int = 4
@@ -84,6 +86,8 @@ class PlantConfig:
     seed: int = 1
     weights: str = "derived"
     order: int = 7
+    eps_e: float = 1e-3
+    eps_u: float = 0.05
 
     def __post_init__(self):
         if self.preisach_data not in PREISACH_DATA:
@@ -190,10 +194,11 @@ def design_controllers(cfg: PlantConfig, fs_hz: float = 20000.0) -> DesignSet:
     # to refer it to mid-range outputs.
     validation = build_plant(**cfg.plant_kwargs(cfg.design_modes)).identification.report
     delta = 2.0 * validation["holdout_max_error_pct"] / 100.0
-    weights, _ = default_weights(G0, delta_bound=delta)
+    weights, _ = default_weights(G0, delta_bound=delta, eps_e=cfg.eps_e, eps_u=cfg.eps_u)
     if cfg.weights == "paper":
         weights["Wa"] = weight_a_paper()
-    hinf = hinf_design(G0, weights=weights, order=cfg.order, fs=fs_hz, delta_bound=delta)
+    hinf = hinf_design(G0, weights=weights, order=cfg.order, fs=fs_hz, delta_bound=delta,
+                       eps_e=cfg.eps_e, eps_u=cfg.eps_u)
     pid = pi_double_lead_design(G0, fs=fs_hz)
     mismatch = {
         "truth_modes": cfg.modes,

@@ -67,7 +67,8 @@ def plant_config(sc: Scenario) -> PlantConfig:
                        frequencies_hz=p.frequencies_hz, damping=p.damping,
                        static_gain_um_per_V=p.static_gain_um_per_V, design_modes=p.design.modes,
                        preisach_data=p.design.preisach_data, perturbation_um=p.design.perturbation_um,
-                       seed=p.design.seed)
+                       seed=p.design.seed, weights=p.design.weights, order=p.design.order,
+                       eps_e=p.design.eps_e, eps_u=p.design.eps_u)
 
 
 def plant_fmu(design: DesignSet) -> Path:

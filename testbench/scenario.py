@@ -81,7 +81,8 @@ _SENSOR_KEYS = ("noise_rms_um", "resolution_um", "seed", "bandwidth_hz")
 _AMPLIFIER_KEYS = ("min_V", "max_V", "slew_V_per_s")
 _PLANT_KEYS = ("modes", "hysteresis", "gain_reading", "frequencies_hz", "damping", "static_gain_um_per_V",
                "design")
-_DESIGN_KEYS = ("modes", "preisach_data", "perturbation_um", "seed")
+_DESIGN_KEYS = ("modes", "preisach_data", "perturbation_um", "seed", "weights", "order", "eps_e", "eps_u")
+WEIGHT_SOURCES = ("derived", "paper")
 _SCORING_KEYS = ("settling_band_pct", "steady_periods", "settle_periods")
 _CONTROLLER_KEYS = ("name", "kind", "num", "den", "A", "B", "C", "D", "cancel")
 _CONTROLLER_KIND_KEYS = {"tf": ("num", "den"), "ss_discrete": ("A", "B", "C", "D")}
@@ -334,12 +335,22 @@ class PlantDesign:
         RMS of the noise added to Table 2 for ``perturbed``, um.
     seed : int
         Seed of that noise.
+    weights : str
+        ``derived`` (W_a from our identification error, Eqs 29a-31b) or ``paper`` (Eq 32 verbatim).
+    order : int
+        Reduced order of the H-infinity controller (the paper: 7).
+    eps_e, eps_u : float
+        Parameters of W_e (Eq 33) and W_u (Eq 34); both must be > 0.
     """
 
     modes: int = 2
     preisach_data: str = "holdout20"
     perturbation_um: float = 3.1
     seed: int = 1
+    weights: str = "derived"
+    order: int = 7
+    eps_e: float = 1e-3
+    eps_u: float = 0.05
 
 
 @dataclass(frozen=True)
@@ -718,7 +729,9 @@ def _parse(file: str, data: dict, raw: bytes, source: Path | None, default_name:
     d = _Table(p.data.get("design", {}), "plant.design", file, _DESIGN_KEYS)
     design = PlantDesign(modes=d.integer("modes", 2),
                          preisach_data=d.string("preisach_data", "holdout20", choices=PREISACH_DATA),
-                         perturbation_um=d.number("perturbation_um", 3.1), seed=d.integer("seed", 1))
+                         perturbation_um=d.number("perturbation_um", 3.1), seed=d.integer("seed", 1),
+                         weights=d.string("weights", "derived", choices=WEIGHT_SOURCES),
+                         order=d.integer("order", 7), eps_e=d.number("eps_e", 1e-3), eps_u=d.number("eps_u", 0.05))
     plant = Plant(modes=p.integer("modes", 4), hysteresis=p.boolean("hysteresis", True),
                   gain_reading=p.string("gain_reading", "measured", choices=GAIN_READINGS),
                   frequencies_hz=p.numbers("frequencies_hz", None), damping=p.numbers_or_number("damping"),

@@ -1,0 +1,102 @@
+"""Tests of testbench.cli: the commands' JSON contracts and their one-line errors (exit 2)."""
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+from testbench.cli import main
+
+
+def run_cli(capsys, *argv):
+    code = main(list(argv))
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+def test_plant_json(capsys):
+    code, out, _ = run_cli(capsys, "plant", "--json")
+    assert code == 0
+    d = json.loads(out)
+    assert d["n_elements"] == 16 and d["ep_reading"] == "short_circuit"
+    assert len(d["natural_frequencies_hz"]) >= 4
+    # analytic Euler-Bernoulli f1 = 150.1 Hz and the moment-balance gain 3.69 um/V (PAPER_NOTES)
+    assert d["natural_frequencies_hz"][0] == pytest.approx(150.1, rel=1e-3)
+    assert d["static_gain_um_per_V"] == pytest.approx(3.69, rel=2e-3)
+
+
+def test_identify_json(capsys):
+    code, out, _ = run_cli(capsys, "identify", "--json")
+    assert code == 0
+    d = json.loads(out)
+    assert d["max_grid_error_um"] < 0.01
+    assert 0.0 <= d["polarization_share_at_60V"] <= 1.0
+    assert len(d["negative_density_cells"]) == 3
+    assert d["holdout_max_error_pct"] > d["holdout_rms_error_pct"] > 0
+
+
+def test_design_json_contract(capsys):
+    code, out, _ = run_cli(capsys, "design", "--json")
+    assert code == 0
+    d = json.loads(out)  # strict JSON: no Infinity / NaN tokens
+    for key in ("gamma", "gamma_recomputed", "order_full", "order_reduced", "robust_stability_norm",
+                "robust_performance_norm", "closed_loop_stable", "crossover_hz", "phase_margin_deg",
+                "gain_margin_db"):
+        assert key in d["hinf"]
+    for key in ("crossover_hz", "phase_margin_deg", "gain_margin_db", "closed_loop_stable"):
+        assert key in d["pi_double_lead"]
+    assert d["hinf"]["order_reduced"] == 7
+    assert d["hinf"]["closed_loop_stable"] and d["pi_double_lead"]["closed_loop_stable"]
+    assert abs(d["hinf"]["gamma_recomputed"] / d["hinf"]["gamma"] - 1) < 0.01
+
+
+@pytest.mark.parametrize("argv, words", [
+    (["identify", "--gain-reading", "nominal"], "invalid choice"),
+    (["plant", "--elements", "0"], "--elements"),
+    (["plant", "--bimorph", "/no/such/file.toml"], "No such file"),
+    (["design", "--eps-u", "0"], "D12"),
+    (["design", "--eps-e", "0"], "eps_e"),
+    (["run", "--jobs", "0"], "--jobs"),
+    (["frobnicate"], "invalid choice"),
+])
+def test_bad_input_exits_2_with_one_line(capsys, argv, words):
+    code, out, err = run_cli(capsys, *argv)
+    assert code == 2
+    assert err.count("\n") == 1 and words in err
+    assert "Traceback" not in err
+
+
+def test_malformed_scenario_names_file_and_key(capsys, tmp_path):
+    bad = tmp_path / "bad.toml"
+    bad.write_text('[command]\ntype = "sine"\namplitude = 100.0\nfrequency_hz = 10.0\n')
+    code, _, err = run_cli(capsys, "run", str(bad), "--out", str(tmp_path / "out"))
+    assert code == 2
+    assert "bad.toml" in err and "amplitude_um" in err
+    assert not (tmp_path / "out" / "summary.csv").exists()  # nothing ran, nothing written
+
+
+def test_bad_data_file_names_file_and_key(capsys, tmp_path):
+    from models.tables import BIMORPH_FILE
+    text = BIMORPH_FILE.read_text().replace("thickness_m = 0.24e-3", "thickness_m = -0.24e-3")
+    bad = tmp_path / "bimorph.toml"
+    bad.write_text(text)
+    code, _, err = run_cli(capsys, "plant", "--bimorph", str(bad))
+    assert code == 2 and "bimorph.toml" in err and "thickness_m" in err
+
+
+def test_export_fmu_writes_a_loadable_fmu(capsys, tmp_path):
+    from fmpy import read_model_description
+    path = tmp_path / "Plant.fmu"
+    code, out, _ = run_cli(capsys, "export-fmu", "-o", str(path), "--modes", "2")
+    assert code == 0 and path.is_file()
+    md = read_model_description(str(path))
+    assert md.coSimulation.modelIdentifier == "BimorphPlant"
+    assert {v.name for v in md.modelVariables} >= {"V", "tip_displacement", "V_eff", "hysteresis"}
+
+
+def test_console_script_entry_point():
+    # the installed command and `python -m testbench.cli` are the same program
+    r = subprocess.run([sys.executable, "-m", "testbench.cli", "identify", "--gain-reading", "x"],
+                       capture_output=True, text=True)
+    assert r.returncode == 2 and r.stderr.startswith("error:")

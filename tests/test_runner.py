@@ -1,0 +1,112 @@
+"""Tests of testbench.runner: result files, determinism across --jobs, custom controllers, calibration."""
+
+import json
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from testbench.design import design_controllers
+from testbench.runner import plant_config, plant_fmu, run_suite
+from testbench.scenario import load_scenario
+
+STEP = """
+description = "short step"
+controllers = ["hinf_cancel", "open_loop", "my_integrator"]
+duration_s = 0.03
+[command]
+type = "step"
+amplitude_um = 50.0
+[[controller]]
+name = "my_integrator"
+kind = "tf"
+num = [1.5]
+den = [1.0, 0.0]
+cancel = true
+"""
+
+SINE = """
+controllers = ["pi_double_lead", "cancel_only"]
+[command]
+type = "sine"
+amplitude_um = 60.0
+offset_um = 20.0
+frequency_hz = 50.0
+"""
+
+
+@pytest.fixture(scope="module")
+def scenario_dir(tmp_path_factory):
+    d = tmp_path_factory.mktemp("scenarios")
+    (d / "a_step.toml").write_text(STEP)
+    (d / "b_sine.toml").write_text(SINE)
+    return d
+
+
+@pytest.fixture(scope="module")
+def serial(scenario_dir, tmp_path_factory):
+    out = tmp_path_factory.mktemp("serial")
+    return run_suite([scenario_dir], out_dir=out, jobs=1, progress=False), out
+
+
+@pytest.mark.slow
+def test_results_do_not_depend_on_jobs(serial, scenario_dir, tmp_path):
+    summary, out = serial
+    parallel = run_suite([scenario_dir], out_dir=tmp_path, jobs=2, progress=False)
+    drop = ["wall_s"]
+    pd.testing.assert_frame_equal(summary.drop(columns=drop), parallel.drop(columns=drop))
+    for f in (out / "runs").glob("*.csv"):
+        pd.testing.assert_frame_equal(pd.read_csv(f), pd.read_csv(tmp_path / "runs" / f.name))
+
+
+def test_summary_columns_and_rows(serial):
+    summary, out = serial
+    on_disk = pd.read_csv(out / "summary.csv")
+    for col in ("scenario", "controller", "command", "frequency_hz", "settling_time_s", "overshoot_pct",
+                "rms_error_um", "max_error_um", "loop_area", "peak_voltage_V", "steps", "wall_s"):
+        assert col in on_disk.columns
+    assert list(on_disk["controller"]) == ["hinf_cancel", "open_loop", "my_integrator", "pi_double_lead",
+                                           "cancel_only"]
+    assert on_disk.loc[0, "steps"] == 600  # 0.03 s at 20 kHz
+    assert np.isnan(on_disk.loc[0, "frequency_hz"]) and on_disk.loc[3, "frequency_hz"] == 50.0
+    # every result says what mismatch its controllers saw
+    assert on_disk["mismatch_preisach_data"].eq("holdout20").all()
+    assert on_disk["mismatch_inverse_crime"].eq(False).all()
+
+
+def test_files_manifest_and_report(serial, scenario_dir):
+    _, out = serial
+    assert sorted(p.name for p in (out / "runs").glob("*.csv")) == sorted(
+        ["a_step__hinf_cancel.csv", "a_step__open_loop.csv", "a_step__my_integrator.csv",
+         "b_sine__pi_double_lead.csv", "b_sine__cancel_only.csv"])
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert manifest["versions"]["fmpy"] and manifest["versions"]["control"]
+    assert [s["name"] for s in manifest["scenarios"]] == ["a_step", "b_sine"]
+    assert len(manifest["fmus"][0]["sha256"]) == 64
+    assert manifest["scenarios"][0]["sha256"] == load_scenario(scenario_dir / "a_step.toml").scenario_hash
+    report = (out / "report.md").read_text()
+    for png in out.glob("*.png"):
+        assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.name in report
+    assert not list(out.rglob("*.tmp*"))  # atomic writes leave no temporary files
+
+
+def test_rerun_overwrites_cleanly(serial, scenario_dir):
+    summary, out = serial
+    again = run_suite([scenario_dir], out_dir=out, jobs=1, progress=False)
+    pd.testing.assert_frame_equal(summary.drop(columns="wall_s"), again.drop(columns="wall_s"))
+
+
+def test_calibrated_plant_matches_the_measured_beam(tmp_path):
+    # [plant] calibration: FMU plant and design model both have the given frequencies and gain
+    (tmp_path / "cal.toml").write_text(
+        '[command]\ntype = "step"\namplitude_um = 10.0\n'
+        "[plant]\nfrequencies_hz = [103.1, 647.3, 1812.0, 3551.0]\nstatic_gain_um_per_V = 15.0\n")
+    sc = load_scenario(tmp_path / "cal.toml")
+    design = design_controllers(plant_config(sc), sc.loop_rate_hz)
+    np.testing.assert_allclose(design.truth.modal.frequencies_hz, [103.1, 647.3, 1812.0, 3551.0], rtol=1e-12)
+    np.testing.assert_allclose(design.model.modal.frequencies_hz, [103.1, 647.3], rtol=1e-12)
+    assert design.truth.static_gain_m_per_V == pytest.approx(15e-6, rel=1e-12)
+    assert design.model.static_gain_m_per_V == pytest.approx(15e-6, rel=1e-12)
+    from fmpy import read_model_description
+    md = read_model_description(str(plant_fmu(design)))
+    assert md.guid  # built (cached by content hash) for this plant
