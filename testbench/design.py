@@ -176,9 +176,10 @@ def _design_forc(cfg: PlantConfig):
     return forc
 
 
-@lru_cache(maxsize=16)
 def design_controllers(cfg: PlantConfig, fs_hz: float = 20000.0) -> DesignSet:
     """Build the truth plant and the design model, and design all controllers on the latter.
+
+    Designs are cached per process by (configuration, rate): the same call again is free.
 
     Parameters
     ----------
@@ -186,6 +187,11 @@ def design_controllers(cfg: PlantConfig, fs_hz: float = 20000.0) -> DesignSet:
     fs_hz : float
         Loop (controller sampling) rate, Hz.
     """
+    return _design_controllers(cfg, float(fs_hz))
+
+
+@lru_cache(maxsize=16)
+def _design_controllers(cfg: PlantConfig, fs_hz: float) -> DesignSet:
     truth = build_plant(**cfg.plant_kwargs(cfg.modes))
     model = build_plant(**cfg.plant_kwargs(cfg.design_modes), forc=_design_forc(cfg))
     G0 = model.modal.state_space(unit="um")
