@@ -54,7 +54,9 @@ def test_paper_scenarios_load():
         assert s.controllers == ("hinf_cancel", "pi_double_lead", "open_loop")
         assert s.command.range_um == pytest.approx(100.0)
         assert s.loop_rate_hz == 20000.0
-        assert s.command.min_um == 0.0 and s.command.max_um == pytest.approx(100.0)
+        # the step starts from rest at 0 um; the sines run 100 um above the remanence floor
+        low = 0.0 if s.command.type == "step" else 10.0
+        assert s.command.min_um == low and s.command.max_um == pytest.approx(low + 100.0)
     assert scenarios["step_100um"].duration_s == pytest.approx(0.1)
     assert scenarios["sine_1hz"].duration_s == pytest.approx(3.0)
     assert scenarios["sine_10hz"].duration_s == pytest.approx(0.3)
@@ -121,11 +123,12 @@ def test_exact_preisach_is_flagged(tmp_path):
 def test_to_dict_is_json_and_complete(tmp_path):
     s = load_scenario(ROOT / "scenarios" / "extra" / "custom_pi.toml")
     d = json.loads(json.dumps(s.to_dict()))
-    assert d["command"]["frequency_hz"] == 10.0
-    assert d["controllers"] == ["hinf_cancel", "my_pi", "my_pi_cancel"]
+    assert d["command"]["frequency_hz"] == 1.0
+    assert d["controllers"] == ["hinf_cancel", "my_integrator", "my_integrator_cancel"]
     assert d["custom_controllers"][1]["cancel"] is True
     assert d["scenario_hash"] == s.scenario_hash
     assert d["plant"]["design"]["preisach_data"] == "holdout20"
+    assert d["plant"]["design"]["weights"] == "derived" and d["plant"]["design"]["order"] == 7
 
 
 def test_scenario_from_mapping():
@@ -288,3 +291,14 @@ def test_reach_can_be_a_number_or_a_callable(tmp_path):
 def test_empty_folder_is_an_error(tmp_path):
     with pytest.raises(ScenarioError, match=r"\(folder\): found no \*.toml files"):
         load_scenarios(tmp_path)
+
+
+def test_design_weights_and_order_are_validated(tmp_path):
+    f = tmp_path / "w.toml"
+    f.write_text('[command]\ntype = "step"\namplitude_um = 10.0\n[plant.design]\nweights = "mine"\n')
+    with pytest.raises(ScenarioError) as info:
+        load_scenario(f)
+    assert "w.toml" in str(info.value) and "plant.design.weights" in str(info.value)
+    f.write_text('[command]\ntype = "step"\namplitude_um = 10.0\n[plant.design]\nweights = "paper"\norder = 5\n')
+    s = load_scenario(f)
+    assert s.plant.design.weights == "paper" and s.plant.design.order == 5
