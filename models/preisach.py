@@ -11,7 +11,9 @@ a history starting at the lower limit ``nodes_V[0]`` the output is (Eqs 6-7)
 where y(e) is the output at the moment the extremum e was reached. Keeping that value
 on the memory stack beside each extremum makes one step O(1): only the top of the
 stack is read, and the wiping-out property removes pairs of extrema as the input
-passes them.
+passes them. Between grid nodes a branch is linear in the input (Eqs 8-9), so the
+operator also keeps the linear piece of the branch the input is on: while the input
+stays on it, ``step`` and ``track`` interpolate on it without evaluating F.
 
 Everett interpolation, paper Eqs 8-9: on a square cell of the (alpha, beta) grid
 F = c0 + c1 alpha + c2 beta + c3 alpha beta (bilinear through the four corners); on a
@@ -35,6 +37,7 @@ from __future__ import annotations
 import math
 import warnings
 from bisect import bisect_left, bisect_right
+from math import isfinite
 from dataclasses import dataclass
 
 import numpy as np
@@ -175,6 +178,7 @@ class PreisachOperator:
         self._dir = 1
         self._u = float(ev.input_min_V)
         self._y = ev.F(self._u, self._ext[0])
+        self._seg = None
 
     @property
     def output(self) -> float:
@@ -197,6 +201,7 @@ class PreisachOperator:
     def set_state(self, state: PreisachState) -> None:
         self._ext, self._out = list(state.extrema), list(state.outputs)
         self._dir, self._u, self._y = state.direction, state.u, state.y
+        self._seg = None
 
     # -- stepping ------------------------------------------------------------------
     def _clamp(self, u: float) -> float:
@@ -225,14 +230,60 @@ class PreisachOperator:
             return out[-1] + self.everett.F(u, ext[-1])
         return out[-1] - self.everett.F(ext[-1], u)
 
+    def _segment(self) -> tuple:
+        """The linear piece of the current branch ahead of the input: (x0, y0, x1, y1, end).
+
+        Along a branch the output is linear in the input between grid nodes (Eqs 8-9 are
+        linear in alpha at constant beta and in beta at constant alpha), so it is fixed by
+        its values at a point (x0, y0) at or behind the input and at the next node,
+        extremum or range end x1 in the current direction; ``end`` says x1 is the end of
+        the input range with no memory beyond it. ``step`` and ``track`` interpolate on
+        this piece without evaluating F while the input stays on it. ``self._seg`` caches
+        it (``_solve`` hands over the piece it ends on); None after any other change of
+        memory or direction, and computed here, from the current input, when next needed.
+        """
+        x1, end = self._piece_end()
+        top, y_top = self._ext[-1], self._out[-1]
+        y1 = y_top + self.everett.F(x1, top) if self._dir > 0 else y_top - self.everett.F(top, x1)
+        self._seg = (self._u, self._y, x1, y1, end)
+        return self._seg
+
+    def _piece_end(self) -> tuple:
+        """(x1, end) of ``_segment``: the nearest of the next grid node, extremum or range end."""
+        ev, ext, x0 = self.everett, self._ext, self._u
+        nodes = ev._nodes
+        end = len(ext) < 3
+        if self._dir > 0:
+            limit = ev.input_max_V if end else ext[-2]
+            k = bisect_right(nodes, x0)
+            if k < len(nodes) and nodes[k] < limit:
+                return nodes[k], False
+        else:
+            limit = ev.input_min_V if end else ext[-2]
+            k = bisect_left(nodes, x0) - 1
+            if k >= 0 and nodes[k] > limit:
+                return nodes[k], False
+        return limit, end
+
     def step(self, u: float) -> float:
         """Advance by one input sample and return the output."""
         u = self._clamp(float(u))
         if u == self._u:
             return self._y
-        if (u - self._u) * self._dir < 0:  # reversal: the previous input is an extremum
+        d = self._dir
+        if (u - self._u) * d > 0:
+            seg = self._seg
+            if seg is None and (self._piece_end()[0] - u) * d > 0:  # evaluate F only for a piece u is on
+                seg = self._segment()
+            if seg is not None and (seg[2] - u) * d > 0:  # short of the piece's end: no node, no extremum passed
+                x0, y0, x1, y1, _ = seg
+                self._y = y0 + (u - x0) / (x1 - x0) * (y1 - y0)
+                self._u = u
+                return self._y
+        self._seg = None
+        if (u - self._u) * d < 0:  # reversal: the previous input is an extremum
             self._commit(self._ext, self._out, self._u, self._y)
-            self._dir = -self._dir
+            self._dir = -d
         self._y = self._evaluate(self._ext, self._out, self._dir, u)
         self._u = u
         return self._y
@@ -270,17 +321,30 @@ class PreisachOperator:
         Equivalent to ``step(inverse(y_target))`` but in one pass over the memory: the
         hysteresis canceller calls this once per sample.
         """
-        u, y, ext, out, direction = self._solve(y_target)
+        y, d = self._y, self._dir
+        if (y_target - y) * d > 0 and isfinite(y_target):  # onward along the current branch
+            x0, y0, x1, y1, end = self._seg or self._segment()
+            if (y1 - y_target) * d >= 0:  # reached on this piece, as in _solve's first piece
+                self._u = u = x0 + (y_target - y0) / (y1 - y0) * (x1 - x0)
+                self._y = y_target
+                return u
+            if end and self._u == x1:  # at the end of the range already: beyond reach
+                return x1
+        u, y, ext, out, direction, piece = self._solve(y_target)
         if u != self._u:
-            self._ext, self._out, self._dir, self._u, self._y = ext, out, direction, u, y
+            self._ext, self._out, self._dir, self._u, self._y, self._seg = ext, out, direction, u, y, piece
         return u
 
     def _solve(self, y_target: float):
-        """Walk the branches from the current input to ``y_target``: (u, y, ext, out, dir)."""
+        """Walk the branches from the current input to ``y_target``: (u, y, ext, out, dir, piece).
+
+        ``piece`` is the linear piece of the branch that u lies on (see ``_segment``), or None
+        when u is where a jump left by a forgotten minor loop stops the walk.
+        """
         if not math.isfinite(y_target):
             raise ValueError(f"inverse target must be finite, got {y_target!r}")
         if y_target == self._y:
-            return self._u, self._y, self._ext, self._out, self._dir
+            return self._u, self._y, self._ext, self._out, self._dir, self._seg
         direction = 1 if y_target > self._y else -1
         ext, out = list(self._ext), list(self._out)
         if direction != self._dir:
@@ -292,7 +356,7 @@ class PreisachOperator:
             top, y_top = ext[-1], out[-1]
             y0 = y_top + F(x0, top) if direction > 0 else y_top - F(top, x0)
             if (y0 - y_target) * direction >= 0:  # inside the jump left by a forgotten minor loop
-                return x0, y0, ext, out, direction
+                return x0, y0, ext, out, direction, None
             if direction > 0:
                 limit = ext[-2] if len(ext) >= 3 else ev.input_max_V
                 k = bisect_right(nodes, x0)
@@ -300,11 +364,13 @@ class PreisachOperator:
                     x1 = nodes[k]
                     y1 = y_top + F(x1, top)
                     if y1 >= y_target:
-                        return x0 + (y_target - y0) / (y1 - y0) * (x1 - x0), y_target, ext, out, direction
+                        piece = (x0, y0, x1, y1, False)
+                        return x0 + (y_target - y0) / (y1 - y0) * (x1 - x0), y_target, ext, out, direction, piece
                     x0, y0, k = x1, y1, k + 1
                 y1 = y_top + F(limit, top)
                 if y1 >= y_target:
-                    return x0 + (y_target - y0) / (y1 - y0) * (limit - x0), y_target, ext, out, direction
+                    piece = (x0, y0, limit, y1, len(ext) < 3)
+                    return x0 + (y_target - y0) / (y1 - y0) * (limit - x0), y_target, ext, out, direction, piece
             else:
                 limit = ext[-2] if len(ext) >= 3 else ev.input_min_V
                 k = bisect_left(nodes, x0) - 1
@@ -312,12 +378,14 @@ class PreisachOperator:
                     x1 = nodes[k]
                     y1 = y_top - F(top, x1)
                     if y1 <= y_target:
-                        return x0 + (y_target - y0) / (y1 - y0) * (x1 - x0), y_target, ext, out, direction
+                        piece = (x0, y0, x1, y1, False)
+                        return x0 + (y_target - y0) / (y1 - y0) * (x1 - x0), y_target, ext, out, direction, piece
                     x0, y0, k = x1, y1, k - 1
                 y1 = y_top - F(top, limit)
                 if y1 <= y_target:
-                    return x0 + (y_target - y0) / (y1 - y0) * (limit - x0), y_target, ext, out, direction
+                    piece = (x0, y0, limit, y1, len(ext) < 3)
+                    return x0 + (y_target - y0) / (y1 - y0) * (limit - x0), y_target, ext, out, direction, piece
             if len(ext) < 3:  # beyond reach: the end of the input range
-                return limit, y1, ext, out, direction
+                return limit, y1, ext, out, direction, (x0, y0, limit, y1, True)
             x0 = limit
             del ext[-2:], out[-2:]

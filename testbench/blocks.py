@@ -1,0 +1,207 @@
+"""Discrete blocks of the co-simulation loop: sensor, amplifier, linear controller.
+
+The block protocol is deliberately small: ``reset()`` returns a block to its initial
+state and ``step(value) -> value`` advances it by one sample of the loop (period ``dt_s``)
+and returns its output. Every block here is single-input single-output and allocates
+nothing per step (plain floats and preallocated arrays).
+"""
+
+from __future__ import annotations
+
+import math
+from operator import mul
+from typing import Protocol
+
+import numpy as np
+
+__all__ = ["Block", "Sensor", "Amplifier", "DiscreteStateSpace"]
+
+
+class Block(Protocol):
+    """One sample-rate block: ``reset()`` and ``step(value) -> value``."""
+
+    def reset(self) -> None: ...
+
+    def step(self, value: float) -> float: ...
+
+
+class Sensor:
+    """Tip-displacement sensor (the paper's laser sensor): bandwidth, noise, resolution.
+
+    Parameters
+    ----------
+    dt_s : float
+        Sample period, s.
+    n_samples : int
+        Length of the seeded noise sequence (the number of loop steps).
+    noise_rms_um : float
+        White measurement noise, um RMS.
+    resolution_um : float
+        Quantisation step of the reading, um (0: none).
+    seed : int
+        Seed of the noise sequence: the same seed gives the same run.
+    bandwidth_hz : float or None
+        First-order low-pass of the sensor (exact ZOH discretisation), or None for ideal.
+
+    Notes
+    -----
+    ``step`` takes the true tip displacement in metres and returns the reading in um:
+    ``quantise(lowpass(y) + noise)``.
+    """
+
+    def __init__(self, dt_s: float, n_samples: int, noise_rms_um: float = 0.05, resolution_um: float = 0.1,
+                 seed: int = 1, bandwidth_hz: float | None = None):
+        if noise_rms_um < 0 or resolution_um < 0:
+            raise ValueError("noise_rms_um and resolution_um must be >= 0")
+        self.resolution_um = float(resolution_um)
+        self._noise = np.random.default_rng(seed).normal(0.0, noise_rms_um, int(n_samples)).tolist()
+        self._pole = math.exp(-2 * math.pi * bandwidth_hz * dt_s) if bandwidth_hz else 0.0
+        self.reset()
+
+    def reset(self) -> None:
+        self._k = 0
+        self._filtered = 0.0
+
+    def step(self, y_m: float) -> float:
+        pole, k = self._pole, self._k
+        self._filtered = filtered = pole * self._filtered + (1.0 - pole) * y_m * 1e6
+        reading = filtered + self._noise[k]
+        self._k = k + 1
+        q = self.resolution_um
+        return round(reading / q) * q if q else reading
+
+
+class Amplifier:
+    """Power amplifier: voltage saturation and optional slew-rate limit.
+
+    Parameters
+    ----------
+    dt_s : float
+        Sample period, s.
+    min_V, max_V : float
+        Output range, V (default 0-60 V: the identified range and the paper's M_u).
+    slew_V_per_s : float or None
+        Largest |dV/dt|, V/s, or None for unlimited.
+    """
+
+    def __init__(self, dt_s: float, min_V: float = 0.0, max_V: float = 60.0, slew_V_per_s: float | None = None):
+        if not min_V < max_V:
+            raise ValueError(f"amplifier needs min_V < max_V, got {min_V}, {max_V}")
+        self.min_V, self.max_V = float(min_V), float(max_V)
+        self._max_dV = slew_V_per_s * dt_s if slew_V_per_s else math.inf
+        self.reset()
+
+    def reset(self) -> None:
+        self._V = min(max(0.0, self.min_V), self.max_V)
+
+    def step(self, V_cmd: float) -> float:
+        # min(max(V_cmd, min_V), max_V) written out (builtin calls cost more than the
+        # comparisons); the same result, NaN passing through included
+        V = self.min_V if V_cmd < self.min_V else (self.max_V if V_cmd > self.max_V else V_cmd)
+        last, max_dV = self._V, self._max_dV
+        dV = V - last
+        if dV > max_dV:
+            V = last + max_dV
+        elif dV < -max_dV:
+            V = last - max_dV
+        self._V = V
+        return V
+
+
+class DiscreteStateSpace:
+    """x[k+1] = A x[k] + B u[k],  y[k] = C x[k] + D u[k]  (SISO).
+
+    The state is transformed to a block-diagonal (real modal) form when that is well
+    conditioned, so that a step costs O(n) float operations in pure Python rather than an
+    O(n^2) matrix product; otherwise the dense form is stepped as it is. The modal state
+    is one flat list, the 2x2 blocks first: the loop then unpacks each block's
+    coefficients once and tests no block sizes.
+
+    Parameters
+    ----------
+    A, B, C, D : array_like
+        Discrete-time matrices, shapes (n, n), (n, 1), (1, n), (1, 1).
+    """
+
+    def __init__(self, A, B, C, D):
+        A = np.atleast_2d(np.asarray(A, dtype=float))
+        n = A.shape[0]
+        B = np.asarray(B, dtype=float).reshape(n)
+        C = np.asarray(C, dtype=float).reshape(n)
+        self.D = float(np.asarray(D, dtype=float).reshape(-1)[0])
+        self.n_states = n
+        self._blocks = self._modal_blocks(A, B, C)
+        if self._blocks is None:
+            self._A = tuple(tuple(row) for row in A.tolist())
+            self._B, self._C = tuple(B.tolist()), tuple(C.tolist())
+        else:
+            # _modal_blocks puts the complex pairs first (eigenvalues sorted by |imag|), so
+            # stepping pairs then scalars sums the output terms in the order of the blocks
+            self._pairs = tuple(b for b in self._blocks if len(b) == 8)
+            self._scalars = tuple(b for b in self._blocks if len(b) == 3)
+        self.reset()
+
+    @staticmethod
+    def _modal_blocks(A, B, C):
+        """Real block-diagonal form [(a11, a12, a21, a22, b1, b2, c1, c2) or (a, b, c)], or None."""
+        n = A.shape[0]
+        if n == 0:
+            return []
+        lam, V = np.linalg.eig(A)
+        if np.linalg.cond(V) > 1e8:
+            return None
+        T, blocks, used = [], [], np.zeros(n, bool)
+        order = np.argsort(-np.abs(lam.imag))
+        for i in order:
+            if used[i]:
+                continue
+            if abs(lam[i].imag) > 1e-12 * max(1.0, abs(lam[i])):
+                j = next(k for k in range(n) if not used[k] and k != i and np.isclose(lam[k], lam[i].conj()))
+                used[i] = used[j] = True
+                T += [V[:, i].real, V[:, i].imag]
+            else:
+                used[i] = True
+                T.append(V[:, i].real)
+        T = np.array(T).T
+        if np.linalg.cond(T) > 1e8:
+            return None
+        Ti = np.linalg.inv(T)
+        Am, Bm, Cm = Ti @ A @ T, Ti @ B, C @ T
+        k = 0
+        while k < n:
+            if k + 1 < n and abs(Am[k + 1, k]) > 1e-14 * np.abs(Am).max():
+                blocks.append((Am[k, k], Am[k, k + 1], Am[k + 1, k], Am[k + 1, k + 1], Bm[k], Bm[k + 1], Cm[k], Cm[k + 1]))
+                k += 2
+            else:
+                blocks.append((Am[k, k], Bm[k], Cm[k]))
+                k += 1
+        return [tuple(float(v) for v in b) for b in blocks]
+
+    def reset(self) -> None:
+        if self._blocks is not None:
+            self._x = [0.0] * self.n_states
+        else:
+            self._xd = [0.0] * self.n_states
+
+    def step(self, u: float) -> float:
+        y = self.D * u
+        if self._blocks is not None:
+            x = self._x
+            i = 0
+            for a11, a12, a21, a22, b1, b2, c1, c2 in self._pairs:
+                x0 = x[i]
+                x1 = x[i + 1]
+                y += c1 * x0 + c2 * x1
+                x[i] = a11 * x0 + a12 * x1 + b1 * u
+                x[i + 1] = a21 * x0 + a22 * x1 + b2 * u
+                i += 2
+            for a, b, c in self._scalars:
+                xi = x[i]
+                y += c * xi
+                x[i] = a * xi + b * u
+                i += 1
+            return y
+        x = self._xd
+        y += sum(map(mul, self._C, x))
+        self._xd = [sum(map(mul, row, x)) + b * u for row, b in zip(self._A, self._B)]
+        return y

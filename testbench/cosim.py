@@ -1,0 +1,178 @@
+"""The co-simulation master: a fixed-rate loop around the plant FMU.
+
+Each loop sample k (period ``dt_s``, 20 kHz by default) does, in this order:
+
+1. the sensor reads the tip displacement y(t_k) (noise, resolution, bandwidth);
+2. the controller computes V_cmd from r(t_k) and the reading (no computation delay);
+3. the amplifier saturates and slew-limits it to V;
+4. the plant FMU holds V over [t_k, t_k + dt_s] (``fmi2DoStep``) and returns y(t_k+1).
+
+The plant is reached only through ``FmuPlant``, which calls the FMU's ``fmi2SetReal``,
+``fmi2DoStep`` and ``fmi2GetReal`` directly through fmpy's loaded library with ctypes
+arrays made once: nothing is allocated per step beyond Python floats. Any object with
+``reset()`` and ``do_step(V, h) -> (tip_m, V_eff)`` can stand in for the FMU, which is how
+the tests compare the loop on the FMU with the same loop on ``models.reference``.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import math
+import shutil
+import time
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+from fmpy import extract, read_model_description
+from fmpy.fmi2 import FMU2Slave
+
+__all__ = ["FmuPlant", "FmuError", "run_loop", "LOOP_COLUMNS"]
+
+LOOP_COLUMNS = ("t_s", "r_um", "y_um", "y_meas_um", "V_cmd_V", "V_V", "V_eff_V")
+
+_STATUS = ("OK", "Warning", "Discard", "Error", "Fatal", "Pending")
+
+
+class FmuError(RuntimeError):
+    """The plant FMU returned an error status."""
+
+
+class FmuPlant:
+    """The bimorph plant FMU, loaded with fmpy and stepped through raw FMI 2.0 calls.
+
+    Parameters
+    ----------
+    fmu_path : str or Path
+        BimorphPlant.fmu (``fmus.export.export_fmu``).
+    hysteresis : bool
+        Value of the FMU's ``hysteresis`` parameter.
+    instance_name : str
+        FMI instance name (several instances may live in one process).
+    """
+
+    def __init__(self, fmu_path, hysteresis: bool = True, instance_name: str = "plant"):
+        self.path = Path(fmu_path)
+        md = read_model_description(str(self.path))
+        self._vr = {v.name: v.valueReference for v in md.modelVariables}
+        for name in ("V", "tip_displacement", "V_eff", "hysteresis"):
+            if name not in self._vr:
+                raise FmuError(f"{self.path}: the FMU has no variable {name!r}")
+        self._unzipdir = extract(str(self.path))
+        self._messages: list[str] = []
+        self._fmu = FMU2Slave(guid=md.guid, unzipDirectory=self._unzipdir,
+                              modelIdentifier=md.coSimulation.modelIdentifier, instanceName=instance_name)
+        self._fmu.instantiate(loggingOn=False)
+        self.hysteresis = hysteresis
+        # The loop's own handles on fmi2SetReal/DoStep/GetReal, without fmpy's argtypes:
+        # with argtypes ctypes converts all four arguments through from_param on every call
+        # (half the cost of the three calls). These take arguments already of the C types
+        # (c_void_p, arrays passed as pointers, c_size_t, c_double; fmi2Boolean is a C int)
+        # and return the fmi2Status (c_int).
+        dll = self._fmu.dll
+        status_function = ctypes.CFUNCTYPE(ctypes.c_int)
+        self._set_real, self._do_step, self._get_real = (
+            status_function((name, dll)) for name in ("fmi2SetReal", "fmi2DoStep", "fmi2GetReal"))
+        vr_type = ctypes.c_uint * 1
+        self._vr_in = vr_type(self._vr["V"])
+        self._vr_out = (ctypes.c_uint * 2)(self._vr["tip_displacement"], self._vr["V_eff"])
+        self._n_in, self._n_out = ctypes.c_size_t(1), ctypes.c_size_t(2)
+        self._u = (ctypes.c_double * 1)()
+        self._y = (ctypes.c_double * 2)()
+        self._t_arg, self._h_arg = ctypes.c_double(), ctypes.c_double()
+        self._initialize()
+
+    def _initialize(self) -> None:
+        fmu = self._fmu
+        fmu.setBoolean([self._vr["hysteresis"]], [self.hysteresis])
+        fmu.setupExperiment(startTime=0.0)
+        fmu.enterInitializationMode()
+        fmu.exitInitializationMode()
+        self._component = ctypes.c_void_p(fmu.component)
+        self._t, self._h = 0.0, math.nan
+        # everything do_step hands to C, fetched with one attribute lookup per step
+        self._calls = (self._set_real, self._do_step, self._get_real, self._component, self._vr_in, self._n_in,
+                       self._u, self._vr_out, self._n_out, self._y, self._t_arg, self._h_arg)
+
+    def reset(self) -> None:
+        """Back to the initial state (``fmi2Reset``), the same parameters."""
+        self._fmu.reset()
+        self._initialize()
+
+    def do_step(self, V: float, h: float) -> tuple[float, float]:
+        """Hold V (volts) over h seconds; returns (tip displacement m, V_eff V) at the step's end."""
+        set_real, do_step, get_real, comp, vr_in, n_in, u, vr_out, n_out, y, t_arg, h_arg = self._calls
+        u[0] = V
+        t_arg.value = self._t
+        if h != self._h:  # the loop's h is constant: convert it once
+            h_arg.value = self._h = h
+        status = set_real(comp, vr_in, n_in, u)
+        if status == 0:
+            status = do_step(comp, t_arg, h_arg, 1)
+        if status == 0:
+            status = get_real(comp, vr_out, n_out, y)
+        if status > 1:
+            raise FmuError(f"{self.path.name}: fmi2{_STATUS[status]} at t = {self._t:.6g} s (V = {V!r}, h = {h!r})")
+        self._t += h
+        return y[0], y[1]
+
+    def close(self) -> None:
+        """Terminate and free the instance and remove the extracted files."""
+        if self._fmu is not None:
+            self._fmu.terminate()
+            self._fmu.freeInstance()
+            self._fmu = None
+            shutil.rmtree(self._unzipdir, ignore_errors=True)
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+    def __del__(self):
+        try:
+            self.close()
+        except Exception:
+            pass
+
+
+def run_loop(plant, controller, sensor, amplifier, reference_um: np.ndarray, dt_s: float) -> pd.DataFrame:
+    """Run the fixed-rate loop over the whole reference; returns the time series.
+
+    Parameters
+    ----------
+    plant : FmuPlant or models.reference.ReferencePlant
+        Anything with ``reset()`` and ``do_step(V, h) -> (tip_m, V_eff)``.
+    controller : object with ``reset()`` and ``step(r_um, y_meas_um) -> V_cmd``
+    sensor, amplifier : testbench.blocks.Sensor, Amplifier
+    reference_um : ndarray, shape (n,)
+        Reference r(t_k) at t_k = k dt_s, um.
+    dt_s : float
+        Loop period, s.
+
+    Returns
+    -------
+    pandas.DataFrame
+        n rows, columns ``LOOP_COLUMNS`` (units in the names); ``attrs["wall_s"]`` is the
+        wall time of the loop alone.
+    """
+    for block in (plant, controller, sensor, amplifier):
+        block.reset()
+    r = np.asarray(reference_um, dtype=float).tolist()
+    n = len(r)
+    y_m, y_meas, v_cmd, v_out, v_eff = ([0.0] * n for _ in range(5))
+    sense, control, amplify, step = sensor.step, controller.step, amplifier.step, plant.do_step
+    y = 0.0
+    t0 = time.perf_counter()
+    for k, r_k in enumerate(r):  # each signal stored once, as its block returns it; y scaled to um after the loop
+        y_m[k] = y
+        y_meas[k] = ym = sense(y)
+        v_cmd[k] = vc = control(r_k, ym)
+        v_out[k] = v = amplify(vc)
+        y, v_eff[k] = step(v, dt_s)
+    wall = time.perf_counter() - t0
+    df = pd.DataFrame({"t_s": np.arange(n) * dt_s, "r_um": r, "y_um": np.array(y_m) * 1e6, "y_meas_um": y_meas,
+                       "V_cmd_V": v_cmd, "V_V": v_out, "V_eff_V": v_eff})
+    df.attrs["wall_s"] = wall
+    return df

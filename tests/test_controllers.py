@@ -1,0 +1,155 @@
+"""The controller blocks (testbench/controllers.py) on the default design.
+
+Tolerances.
+* The canceller solves P_hat(V) = V_hat on a branch that is piecewise linear in V (bilinear
+  Everett cells along a line alpha = V or beta = V are linear in V), by linear interpolation
+  between two branch points: exact up to rounding of a few operations on outputs of ~60 V,
+  i.e. ~1e-14 V. The required bound is 1e-9 V.
+* FeedbackController and FeedforwardController compose blocks that are compared with the
+  same blocks driven by hand: the same floating-point operations in the same order, so
+  the comparison is exact (one ulp for r / g0 against r * (1 / g0)).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from models.preisach import PreisachOperator
+from testbench.blocks import DiscreteStateSpace
+from testbench.controllers import (CONTROLLER_IDS, FeedbackController, FeedforwardController,
+                                   HysteresisCanceller)
+from testbench.design import _discrete_block
+
+TOL_V = 1e-9
+
+
+def _targets(seed=3, n=3000):
+    """Random V_hat sequences: jumps over (and beyond) the range, and a noisy slow sweep."""
+    rng = np.random.default_rng(seed)
+    t = np.arange(n) / n
+    jumps = rng.uniform(-5.0, 65.0, n)                                         # includes unreachable targets
+    sweep = 30 + 25 * np.sin(2 * np.pi * 3 * t) * np.exp(-t) + rng.normal(0.0, 0.5, n)  # many minor loops
+    walk = np.cumsum(rng.normal(0.0, 0.3, n)) % 60.0
+    return {"jumps": jumps, "sweep": sweep, "walk": walk}
+
+
+@pytest.mark.parametrize("kind", ["jumps", "sweep", "walk"])
+def test_canceller_inverse_is_exact_on_the_design_model(default_design, kind):
+    model = default_design.model
+    ev = model.everett
+    v_hat = _targets()[kind]
+    canceller = default_design.canceller()
+    # a separate operator on the same table (and the same memory settings) as the "plant"
+    op = PreisachOperator(ev, model.deadband_V, model.memory_capacity)
+    V = np.empty_like(v_hat)
+    y = np.empty_like(v_hat)
+    for k, target in enumerate(v_hat):
+        V[k] = canceller.step(target)
+        y[k] = op.step(V[k])
+        # the canceller's own memory is the operator's memory after the same input
+        assert canceller.model.memory == op.memory
+    lo, hi = ev.input_min_V, ev.input_max_V
+    assert np.all((V >= lo) & (V <= hi))
+    inside = (V > lo) & (V < hi)
+    # a target is reachable exactly when the input found lies strictly inside the range;
+    # then the design model's output is V_hat
+    assert np.abs(y[inside] - v_hat[inside]).max() <= TOL_V
+    # unreachable targets give the end of the input range, the nearest reachable output
+    assert np.all(y[V == lo] >= v_hat[V == lo] - TOL_V)
+    assert np.all(y[V == hi] <= v_hat[V == hi] + TOL_V)
+    # the check is not vacuous: most targets are reachable, and for the uniform jumps over
+    # [-5, 65] V the targets below the remanence and above 60 V are not
+    assert inside.mean() > 0.7
+    if kind == "jumps":
+        assert (V == lo).any() and (V == hi).any()
+
+
+def test_canceller_reset_replays(default_design):
+    v_hat = _targets()["sweep"][:500]
+    c = default_design.canceller()
+    first = [c.step(v) for v in v_hat]
+    c.reset()
+    assert [c.step(v) for v in v_hat] == first
+    # a fresh canceller from the Everett table alone does the same
+    fresh = HysteresisCanceller(default_design.model.everett)
+    assert [fresh.step(v) for v in v_hat] == first
+
+
+def test_canceller_knows_only_the_design_model(default_design):
+    # no inverse crime by default: the canceller's table is not the truth's
+    c = default_design.canceller()
+    assert c.model.everett is default_design.model.everett
+    assert c.model.everett is not default_design.truth.everett
+    assert not default_design.mismatch["inverse_crime"]
+
+
+def _errors(n=2000, seed=5):
+    rng = np.random.default_rng(seed)
+    r = np.where(np.arange(n) > 100, 100.0, 0.0) + rng.normal(0.0, 5.0, n)
+    y = 0.9 * r + rng.normal(0.0, 1.0, n)
+    return r, y
+
+
+def test_feedback_controller_is_K_on_the_error(default_design):
+    r, y = _errors()
+    for Kd in (default_design.pid.K_d, default_design.hinf.K_d):
+        ctrl = FeedbackController(_discrete_block(Kd))
+        ref = _discrete_block(Kd)
+        got = [ctrl.step(a, b) for a, b in zip(r, y)]
+        assert got == [ref.step(a - b) for a, b in zip(r, y)]
+        # reset resets K
+        ctrl.reset()
+        assert [ctrl.step(a, b) for a, b in zip(r, y)] == got
+
+
+def test_feedback_controller_behind_the_canceller(default_design):
+    r, y = _errors()
+    ctrl = default_design.controller("hinf_cancel")
+    assert isinstance(ctrl, FeedbackController) and ctrl.canceller is not None
+    K, canceller = _discrete_block(default_design.hinf.K_d), default_design.canceller()
+    got = [ctrl.step(a, b) for a, b in zip(r, y)]
+    assert got == [canceller.step(K.step(a - b)) for a, b in zip(r, y)]
+    # reset resets K and the canceller's memory together
+    ctrl.reset()
+    assert [ctrl.step(a, b) for a, b in zip(r, y)] == got
+
+
+def test_feedforward_open_loop_is_r_over_g0(default_design):
+    g0 = default_design.g0_um_per_V
+    ctrl = default_design.controller("open_loop")
+    assert isinstance(ctrl, FeedforwardController) and ctrl.canceller is None
+    r = np.linspace(0.0, 855.76, 101)
+    got = np.array([ctrl.step(x, 1e3) for x in r])       # the measurement is ignored
+    np.testing.assert_allclose(got, r / g0, rtol=1e-15, atol=0)
+    assert got[-1] == pytest.approx(60.0, rel=1e-12)      # g0 is the measured 855.76 um / 60 V
+
+
+def test_feedforward_cancel_only_goes_through_the_canceller(default_design):
+    g0 = default_design.g0_um_per_V
+    ctrl = default_design.controller("cancel_only")
+    assert isinstance(ctrl, FeedforwardController) and ctrl.canceller is not None
+    r = 300 + 250 * np.sin(np.linspace(0.0, 6 * np.pi, 600))
+    c = default_design.canceller()
+    got = [ctrl.step(x, -7.0) for x in r]
+    assert got == [c.step(x * (1.0 / g0)) for x in r]
+    ctrl.reset()
+    assert [ctrl.step(x, 0.0) for x in r] == got
+
+
+def test_feedforward_rejects_non_positive_gain():
+    for g in (0.0, -1.0, float("nan")):
+        with pytest.raises(ValueError):
+            FeedforwardController(g)
+
+
+def test_design_controller_ids(default_design):
+    kinds = {name: type(default_design.controller(name)) for name in CONTROLLER_IDS}
+    assert kinds == {"hinf_cancel": FeedbackController, "pi_double_lead": FeedbackController,
+                     "open_loop": FeedforwardController, "cancel_only": FeedforwardController}
+    # every call gives a fresh block (no state shared between runs)
+    a, b = default_design.controller("hinf_cancel"), default_design.controller("hinf_cancel")
+    assert a.K is not b.K and a.canceller is not b.canceller
+    assert isinstance(a.K, DiscreteStateSpace)
+    with pytest.raises(ValueError):
+        default_design.controller("nope")

@@ -1,0 +1,297 @@
+"""The co-simulation master (testbench/cosim.py): run_loop and FmuPlant, end to end.
+
+Tolerances.
+* FMU against ``models.reference.ReferencePlant`` in the same closed loop: per step the two
+  agree to ~1e-14 of the output range (tests/test_fmu.py: closed-form 2x2 blocks vs expm,
+  the same Preisach algorithm in C and Python). The closed loops are stable, so such
+  differences are not amplified; 1e-9 of the range (0.86 nm of the 855.76 um Table-2 range,
+  6e-8 V of the 60 V input range) leaves five orders of magnitude. The sensor's 0.1 um
+  quantiser could turn a 1e-11 um difference into a 0.1 um one only if a reading fell
+  within 1e-11 um of a rounding boundary: probability ~1e-10 per sample, ~1e-6 per run.
+* Loop-level performance bands are derived where they are stated (settling band: 2 % of
+  the step, the paper's criterion; open-loop envelopes: the modal step response).
+"""
+
+from __future__ import annotations
+
+import os
+import zipfile
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from models.preisach import PreisachOperator
+from models.reference import ReferencePlant
+from testbench.blocks import Amplifier, Sensor
+from testbench.cosim import LOOP_COLUMNS, FmuError, FmuPlant, run_loop
+
+DT = 5e-5          # 20 kHz loop
+T_STEP = 0.005     # the step starts at 5 ms, as in scenarios/paper/step_100um.toml
+STEP_UM = 100.0
+
+
+def _step_reference(duration_s, amplitude_um=STEP_UM):
+    n = int(round(duration_s / DT))
+    return np.where(np.arange(n) * DT >= T_STEP - DT / 2, amplitude_um, 0.0)
+
+
+def _rich_reference(n=4000):
+    """A 100 um step, then a 20 Hz sine over most of the range: reversals and minor loops."""
+    t = np.arange(n) * DT
+    r = np.where(t >= T_STEP, STEP_UM, 0.0)
+    late = t >= 0.05
+    r[late] = 300.0 + 200.0 * np.sin(2 * np.pi * 20.0 * (t[late] - 0.05))
+    return r
+
+
+def _blocks(n, **sensor):
+    """Fresh sensor (the default 0.05 um RMS noise, 0.1 um resolution, seed 1) and amplifier (0-60 V)."""
+    return Sensor(DT, n, **sensor), Amplifier(DT)
+
+
+def _range_um(design):
+    # the truth's output range: static gain times the 60 V input range (855.76 um, Table 2)
+    ev = design.truth.everett
+    return design.truth.static_gain_m_per_V * 1e6 * (ev.input_max_V - ev.input_min_V)
+
+
+@pytest.fixture
+def fmu(plant_fmu_path, default_design):
+    with FmuPlant(plant_fmu_path, hysteresis=default_design.config.hysteresis) as plant:
+        yield plant
+
+
+def _run(plant, design, name, r, **sensor):
+    sensor_block, amp = _blocks(len(r), **sensor)
+    return run_loop(plant, design.controller(name), sensor_block, amp, r, DT)
+
+
+# ------------------------------------------------------------------------------------------
+# the loop's output
+# ------------------------------------------------------------------------------------------
+
+def test_dataframe_columns_units_and_alignment(fmu, default_design):
+    r = _rich_reference(1200)
+    df = _run(fmu, default_design, "hinf_cancel", r)
+    assert tuple(df.columns) == LOOP_COLUMNS == ("t_s", "r_um", "y_um", "y_meas_um", "V_cmd_V", "V_V", "V_eff_V")
+    assert len(df) == len(r)
+    assert df.attrs["wall_s"] > 0
+    np.testing.assert_array_equal(df.t_s.to_numpy(), np.arange(len(r)) * DT)
+    np.testing.assert_array_equal(df.r_um.to_numpy(), r)
+    assert np.all(np.isfinite(df.to_numpy()))
+    # replay the recorded V open loop on the same FMU: y_um[k] is y(t_k) in um, read before
+    # V_V[k] is held over [t_k, t_k+1]; V_eff_V[k] is the effective voltage over that step
+    fmu.reset()
+    tip, veff = zip(*(fmu.do_step(v, DT) for v in df.V_V))
+    assert df.y_um.iloc[0] == 0.0
+    np.testing.assert_array_equal(df.y_um.to_numpy()[1:], np.array(tip[:-1]) * 1e6)
+    np.testing.assert_array_equal(df.V_eff_V.to_numpy(), np.array(veff))
+    # y_meas_um is the sensor's reading of y_um (um): within the quantiser's half-step plus 6 sigma of noise
+    assert np.abs(df.y_meas_um - df.y_um).max() < 0.05 + 6 * 0.05
+    # the amplifier output is the clamped command (no slew limit by default)
+    np.testing.assert_array_equal(df.V_V.to_numpy(), np.clip(df.V_cmd_V.to_numpy(), 0.0, 60.0))
+
+
+def test_ideal_sensor_reads_the_tip_exactly(fmu, default_design):
+    r = _step_reference(0.02)
+    df = _run(fmu, default_design, "pi_double_lead", r, noise_rms_um=0.0, resolution_um=0.0)
+    np.testing.assert_array_equal(df.y_meas_um.to_numpy(), df.y_um.to_numpy())
+
+
+@pytest.mark.parametrize("name, hysteresis", [("hinf_cancel", True), ("pi_double_lead", True),
+                                              ("pi_double_lead", False)])
+def test_fmu_loop_equals_reference_plant_loop(plant_fmu_path, default_design, name, hysteresis):
+    r = _rich_reference(4000)
+    with FmuPlant(plant_fmu_path, hysteresis=hysteresis) as fmu:
+        df_fmu = _run(fmu, default_design, name, r)
+    ref = ReferencePlant(default_design.truth, hysteresis=hysteresis)
+    df_ref = _run(ref, default_design, name, r)   # fresh controller, sensor (same seed), amplifier
+    y_tol = 1e-9 * _range_um(default_design)
+    v_tol = 1e-9 * 60.0
+    np.testing.assert_array_equal(df_fmu.t_s, df_ref.t_s)
+    np.testing.assert_array_equal(df_fmu.r_um, df_ref.r_um)
+    for col in ("y_um", "y_meas_um"):
+        np.testing.assert_allclose(df_fmu[col], df_ref[col], rtol=0, atol=y_tol, err_msg=col)
+    for col in ("V_cmd_V", "V_V", "V_eff_V"):
+        np.testing.assert_allclose(df_fmu[col], df_ref[col], rtol=0, atol=v_tol, err_msg=col)
+    # the comparison is not trivial: the run crosses a large part of the range (pi_double_lead
+    # lags the 20 Hz sine and reaches ~400 um of its 500 um peak), with the hysteresis term
+    # on (V_eff differs from V by volts) or off (V_eff is V)
+    assert df_fmu.y_um.max() > 300
+    if hysteresis:
+        assert (df_fmu.V_eff_V - df_fmu.V_V).abs().max() > 1.0
+    else:
+        np.testing.assert_array_equal(df_fmu.V_eff_V, df_fmu.V_V)
+
+
+def test_reset_reproduces_a_run_exactly(fmu, plant_fmu_path, default_design):
+    r = _rich_reference(2000)
+    controller = default_design.controller("hinf_cancel")
+    sensor, amp = _blocks(len(r))
+    first = run_loop(fmu, controller, sensor, amp, r, DT)
+    # disturb the FMU's state (modal state and Preisach memory), then run again with the SAME
+    # blocks: run_loop resets the plant (fmi2Reset) and every block, so the run is repeated
+    for v in (40.0, 5.0, 33.0):
+        fmu.do_step(v, DT)
+    again = run_loop(fmu, controller, sensor, amp, r, DT)
+    pd.testing.assert_frame_equal(first, again, check_exact=True)
+    # an explicit reset after an FMI error status also returns to the initial state
+    with pytest.raises(FmuError):
+        fmu.do_step(float("nan"), DT)
+    fmu.reset()
+    pd.testing.assert_frame_equal(first, _run(fmu, default_design, "hinf_cancel", r), check_exact=True)
+    # and a second instance of the same FMU gives the same run
+    with FmuPlant(plant_fmu_path, instance_name="other") as other:
+        pd.testing.assert_frame_equal(first, _run(other, default_design, "hinf_cancel", r), check_exact=True)
+
+
+# ------------------------------------------------------------------------------------------
+# 100 um step through the full loop (FMU + sensor + controller + amplifier)
+# ------------------------------------------------------------------------------------------
+
+def test_hinf_cancel_follows_a_100um_step(fmu, default_design):
+    df = _run(fmu, default_design, "hinf_cancel", _step_reference(0.1))
+    t, y, v = df.t_s.to_numpy(), df.y_um.to_numpy(), df.V_V.to_numpy()
+    assert np.all(np.isfinite(y))
+    # the paper's claim (Figs 14-15): within 2 % of the step 0.05 s after it starts
+    after = t >= T_STEP + 0.05
+    assert np.abs(y[after] - STEP_UM).max() <= 0.02 * STEP_UM
+    # bounded: before the step the loop only sees sensor noise (0.05 um RMS), which the
+    # loop passes on as motion far below 10 x that RMS; the overshoot stays within a few
+    # percent (a design with ~70 deg phase margin)
+    assert np.abs(y[t < T_STEP]).max() < 0.5
+    assert y.max() <= 1.05 * STEP_UM and y.min() >= -0.02 * STEP_UM
+    # the drive stays in 0-60 V and the amplifier never had to clip it
+    np.testing.assert_array_equal(v, df.V_cmd_V.to_numpy())
+    assert v.min() >= 0.0 and v.max() < 60.0
+
+
+def test_hinf_cancel_canceller_is_exact_inside_the_loop(fmu, default_design):
+    # V_hat = K(r - y_meas), rebuilt from the recorded signals with a fresh K; the recorded
+    # V through the design model's Preisach operator must give V_hat back
+    df = _run(fmu, default_design, "hinf_cancel", _rich_reference(3000))
+    K = default_design.controller("hinf_cancel").K
+    v_hat = np.array([K.step(e) for e in (df.r_um - df.y_meas_um)])
+    model = default_design.model
+    op = PreisachOperator(model.everett, model.deadband_V, model.memory_capacity)
+    p_hat = np.array([op.step(v) for v in df.V_cmd_V])
+    inside = (df.V_cmd_V > model.everett.input_min_V).to_numpy() & (df.V_cmd_V < model.everett.input_max_V).to_numpy()
+    assert inside.mean() > 0.9
+    assert np.abs(p_hat - v_hat)[inside].max() <= 1e-9
+    # ... while the truth's V_eff differs from V_hat: the design model is not the plant
+    assert np.abs(df.V_eff_V - p_hat).max() > 0.1
+
+
+@pytest.mark.parametrize("name", ["hinf_cancel", "pi_double_lead"])
+def test_feedback_loops_reach_the_step(fmu, default_design, name):
+    # pi_double_lead: the PI's integrator removes the static error; its 2 % settling time on
+    # the linear design model is 0.16 s, and on the truth the hysteresis lowers the
+    # small-signal gain dV_eff/dV (0.74 on the first ascending branch below 10 V), which slows the
+    # integrator's tail: 0.4 s allows for that. hinf_cancel has no exact integrator (a pole at
+    # z = 0.99999) but a DC loop gain ~1e3: a static error ~0.1 um, inside the band.
+    duration = 0.5
+    df = _run(fmu, default_design, name, _step_reference(duration))
+    t, y = df.t_s.to_numpy(), df.y_um.to_numpy()
+    assert np.all(np.isfinite(y)) and np.abs(y).max() <= 1.1 * STEP_UM
+    final = t >= 0.4
+    assert np.abs(y[final] - STEP_UM).max() <= 0.02 * STEP_UM
+    v = df.V_V.to_numpy()
+    assert v.min() >= 0.0 and v.max() <= 60.0
+
+
+def _modal_envelope_um(design, v_eff, elapsed_s):
+    """Bound of |y(t) - y_ss| for a V_eff step held since t = 0: each mode's step response
+    g_i V_eff (1 - e^{-z w t}(cos w_d t + z / sqrt(1 - z^2) sin w_d t)) deviates from g_i V_eff
+    by at most |g_i V_eff| e^{-z w t} / sqrt(1 - z^2)."""
+    m = design.truth.modal
+    g, w, z = np.abs(np.asarray(m.mode_gains_m_per_V)), np.asarray(m.omega), np.asarray(m.damping)
+    terms = (g * 1e6 * abs(v_eff))[:, None] * np.exp(-np.outer(z * w, elapsed_s)) / np.sqrt(1 - z ** 2)[:, None]
+    return terms.sum(axis=0)
+
+
+@pytest.mark.parametrize("name", ["open_loop", "cancel_only"])
+def test_feedforward_step_settles_to_the_quasi_static_plant_response(fmu, default_design, name):
+    design = default_design
+    df = _run(fmu, design, name, _step_reference(0.1))
+    t, y = df.t_s.to_numpy(), df.y_um.to_numpy()
+    after = t >= T_STEP - DT / 2
+    # the feed-forward holds one voltage from the step on
+    V = df.V_V.to_numpy()[after]
+    assert np.all(V == V[0]) and np.all(df.V_V.to_numpy()[~after] == 0.0)
+    # quasi-static response of the truth: g * P_truth(V), from the truth's own Preisach operator
+    p_truth = PreisachOperator(design.truth.everett, design.truth.deadband_V, design.truth.memory_capacity).step(V[0])
+    assert np.all(np.abs(df.V_eff_V.to_numpy()[after] - p_truth) <= 1e-12)
+    y_ss = design.truth.static_gain_m_per_V * 1e6 * p_truth
+    # stable and converging: inside the modal envelope around y_ss at every sample after the
+    # step (plus the FMU's 1e-9-of-range exactness); at rest before it
+    elapsed = t[after] - t[after][0]
+    env = _modal_envelope_um(design, p_truth, elapsed) + 1e-9 * _range_um(design)
+    assert np.all(np.abs(y[after] - y_ss) <= env)
+    assert np.all(y[~after] == 0.0)
+    assert env[-1] < 0.3 * y_ss  # the envelope has decayed (mode 1: e^{-z w t} ~ 0.26 at 0.095 s)
+    # the static error is the design model's mismatch, derived from the two models:
+    g0 = design.g0_um_per_V
+    if name == "open_loop":
+        # V = r / g0 and the truth's gain is g0: the whole polarisation term is error,
+        # g0 (P_truth(V) - V); here ~ -26 um (the ascending branch lags V at low voltage)
+        assert V[0] == pytest.approx(STEP_UM / g0, rel=1e-15)
+        assert y_ss - STEP_UM == pytest.approx(g0 * (p_truth - V[0]), rel=1e-9)
+        assert abs(y_ss - STEP_UM) > 10.0
+    else:
+        # P_hat(V) = r / g0 exactly, so the error is g0 (P_truth(V) - P_hat(V)): the
+        # identification's error, bounded by its hold-out error (% of the 855.76 um range),
+        # and much smaller than the open loop's
+        p_hat = PreisachOperator(design.model.everett).step(V[0])
+        assert p_hat == pytest.approx(STEP_UM / g0, abs=1e-9)
+        bound = design.mismatch["identification_holdout_max_error_pct"] / 100 * _range_um(design)
+        assert abs(y_ss - STEP_UM) <= bound
+        open_loop_error = abs(g0 * (PreisachOperator(design.truth.everett).step(STEP_UM / g0) - STEP_UM / g0))
+        assert abs(y_ss - STEP_UM) < 0.5 * open_loop_error
+
+
+# ------------------------------------------------------------------------------------------
+# FmuPlant errors
+# ------------------------------------------------------------------------------------------
+
+def test_bad_fmu_path(tmp_path):
+    missing = tmp_path / "no_such.fmu"
+    # a missing file is reported as such, naming the path
+    with pytest.raises((FmuError, FileNotFoundError), match="no_such.fmu"):
+        FmuPlant(missing)
+    not_an_fmu = tmp_path / "text.fmu"
+    not_an_fmu.write_text("not a zip archive")
+    with pytest.raises((FmuError, zipfile.BadZipFile)):
+        FmuPlant(not_an_fmu)
+
+
+@pytest.mark.parametrize("variable", ["V", "tip_displacement", "V_eff", "hysteresis"])
+def test_missing_variable_is_an_fmu_error(plant_fmu_path, tmp_path, variable):
+    # the same FMU with one variable renamed in modelDescription.xml
+    bad = tmp_path / "renamed.fmu"
+    with zipfile.ZipFile(plant_fmu_path) as src, zipfile.ZipFile(bad, "w") as dst:
+        for item in src.infolist():
+            data = src.read(item.filename)
+            if item.filename == "modelDescription.xml":
+                old = f'<ScalarVariable name="{variable}"'.encode()
+                assert data.count(old) == 1
+                data = data.replace(old, f'<ScalarVariable name="{variable}_renamed"'.encode())
+            dst.writestr(item, data)
+    with pytest.raises(FmuError, match=repr(variable)):
+        FmuPlant(bad)
+
+
+def test_error_status_is_an_fmu_error(fmu):
+    fmu.do_step(10.0, DT)
+    for V, h in ((float("nan"), DT), (10.0, 0.0), (10.0, -DT), (float("inf"), DT)):
+        with pytest.raises(FmuError, match="fmi2Error"):
+            fmu.do_step(V, h)
+
+
+def test_close_is_idempotent_and_removes_the_extracted_files(plant_fmu_path):
+    plant = FmuPlant(plant_fmu_path)
+    unzipdir = plant._unzipdir
+    plant.do_step(1.0, DT)
+    plant.close()
+    plant.close()
+    assert not os.path.exists(unzipdir)
