@@ -41,7 +41,10 @@ class Sensor:
     seed : int
         Seed of the noise sequence: the same seed gives the same run.
     bandwidth_hz : float or None
-        First-order low-pass of the sensor (exact ZOH discretisation), or None for ideal.
+        First-order low-pass of the sensor, or None for ideal. Discretised exactly for an input
+        held over each sample, f[k] = p f[k-1] + (1 - p) y[k] with p = exp(-2 pi f_c dt): the
+        reading at sample k already contains y[k] (the standard sampled filter, read at the
+        end of the sample instead of one sample later).
 
     Notes
     -----
@@ -54,7 +57,8 @@ class Sensor:
         if noise_rms_um < 0 or resolution_um < 0:
             raise ValueError("noise_rms_um and resolution_um must be >= 0")
         self.resolution_um = float(resolution_um)
-        self._noise = np.random.default_rng(seed).normal(0.0, noise_rms_um, int(n_samples)).tolist()
+        self.n_samples = int(n_samples)
+        self._noise = np.random.default_rng(seed).normal(0.0, noise_rms_um, self.n_samples).tolist()
         self._pole = math.exp(-2 * math.pi * bandwidth_hz * dt_s) if bandwidth_hz else 0.0
         self.reset()
 
@@ -148,7 +152,7 @@ class DiscreteStateSpace:
         if n == 0:
             return []
         lam, V = np.linalg.eig(A)
-        if np.linalg.cond(V) > 1e8:
+        if np.linalg.cond(V) > 1e6:  # the transformed recursion errs by ~cond * 4e-17 relative
             return None
         T, blocks, used = [], [], np.zeros(n, bool)
         order = np.argsort(-np.abs(lam.imag))
@@ -163,7 +167,7 @@ class DiscreteStateSpace:
                 used[i] = True
                 T.append(V[:, i].real)
         T = np.array(T).T
-        if np.linalg.cond(T) > 1e8:
+        if np.linalg.cond(T) > 1e6:
             return None
         Ti = np.linalg.inv(T)
         Am, Bm, Cm = Ti @ A @ T, Ti @ B, C @ T

@@ -20,6 +20,7 @@ import ctypes
 import math
 import shutil
 import time
+import zipfile
 from pathlib import Path
 
 import numpy as np
@@ -53,16 +54,26 @@ class FmuPlant:
 
     def __init__(self, fmu_path, hysteresis: bool = True, instance_name: str = "plant"):
         self.path = Path(fmu_path)
-        md = read_model_description(str(self.path))
+        self._fmu = None
+        try:
+            md = read_model_description(str(self.path))
+        except (OSError, zipfile.BadZipFile, ValueError) as exc:
+            raise FmuError(f"{self.path}: not a readable FMU ({exc})") from exc
         self._vr = {v.name: v.valueReference for v in md.modelVariables}
         for name in ("V", "tip_displacement", "V_eff", "hysteresis"):
             if name not in self._vr:
                 raise FmuError(f"{self.path}: the FMU has no variable {name!r}")
+        if md.coSimulation is None:
+            raise FmuError(f"{self.path}: not a Co-Simulation FMU")
         self._unzipdir = extract(str(self.path))
-        self._messages: list[str] = []
-        self._fmu = FMU2Slave(guid=md.guid, unzipDirectory=self._unzipdir,
-                              modelIdentifier=md.coSimulation.modelIdentifier, instanceName=instance_name)
-        self._fmu.instantiate(loggingOn=False)
+        try:
+            fmu = FMU2Slave(guid=md.guid, unzipDirectory=self._unzipdir,
+                            modelIdentifier=md.coSimulation.modelIdentifier, instanceName=instance_name)
+            fmu.instantiate(loggingOn=False)
+        except Exception as exc:  # fmpy raises a bare Exception when fmi2Instantiate returns NULL
+            shutil.rmtree(self._unzipdir, ignore_errors=True)
+            raise FmuError(f"{self.path}: cannot instantiate the FMU ({exc})") from exc
+        self._fmu = fmu
         self.hysteresis = hysteresis
         # The loop's own handles on fmi2SetReal/DoStep/GetReal, without fmpy's argtypes:
         # with argtypes ctypes converts all four arguments through from_param on every call
@@ -157,10 +168,12 @@ def run_loop(plant, controller, sensor, amplifier, reference_um: np.ndarray, dt_
         n rows, columns ``LOOP_COLUMNS`` (units in the names); ``attrs["wall_s"]`` is the
         wall time of the loop alone.
     """
-    for block in (plant, controller, sensor, amplifier):
-        block.reset()
     r = np.asarray(reference_um, dtype=float).tolist()
     n = len(r)
+    if getattr(sensor, "n_samples", n) < n:
+        raise ValueError(f"the sensor's noise sequence has {sensor.n_samples} samples, the reference {n}")
+    for block in (plant, controller, sensor, amplifier):
+        block.reset()
     y_m, y_meas, v_cmd, v_out, v_eff = ([0.0] * n for _ in range(5))
     sense, control, amplify, step = sensor.step, controller.step, amplifier.step, plant.do_step
     y = 0.0

@@ -235,14 +235,11 @@ def test_dss_static_gain_and_first_order():
     assert [block.step(1.0) for _ in range(4)] == [0.25, 1.25, 1.75, 2.0]
 
 
-@pytest.mark.xfail(strict=False, reason=(
-    "DiscreteStateSpace accepts the modal basis up to cond(V) = 1e8, and the transformed "
-    "recursion then errs by ~cond * 4e-17 relative: 2e-9..4e-9 for cond 7e7..1e8, above the "
-    "1e-9 bound (a tighter threshold, ~1e6, keeps the error below 1e-10)"))
 @pytest.mark.parametrize("separation", [3e-8, 2.1e-8])
 def test_dss_near_defective_A_within_1e9(separation):
-    # two real poles 0.9 and 0.9 + d coupled like a Jordan block: cond(V) ~ 2 / d (6.7e7, 9.5e7),
-    # just under the modal path's 1e8 threshold
+    # two real poles 0.9 and 0.9 + d coupled like a Jordan block: cond(V) ~ 2 / d (6.7e7, 9.5e7).
+    # The modal recursion would err by ~cond * 4e-17 (2e-9..4e-9, above the bound), which is why
+    # DiscreteStateSpace only takes the modal path below cond = 1e6 and steps these densely.
     A = np.array([[0.9, 1.0], [0.0, 0.9 + separation]])
     rng = np.random.default_rng(0)
     _compare_with_control(A, rng.normal(size=(2, 1)), rng.normal(size=(1, 2)), np.array([[0.0]]), _test_input(seed=5))

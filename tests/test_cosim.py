@@ -257,11 +257,11 @@ def test_feedforward_step_settles_to_the_quasi_static_plant_response(fmu, defaul
 def test_bad_fmu_path(tmp_path):
     missing = tmp_path / "no_such.fmu"
     # a missing file is reported as such, naming the path
-    with pytest.raises((FmuError, FileNotFoundError), match="no_such.fmu"):
+    with pytest.raises(FmuError, match="no_such.fmu"):
         FmuPlant(missing)
     not_an_fmu = tmp_path / "text.fmu"
     not_an_fmu.write_text("not a zip archive")
-    with pytest.raises((FmuError, zipfile.BadZipFile)):
+    with pytest.raises(FmuError, match="text.fmu"):
         FmuPlant(not_an_fmu)
 
 
@@ -295,3 +295,10 @@ def test_close_is_idempotent_and_removes_the_extracted_files(plant_fmu_path):
     plant.close()
     plant.close()
     assert not os.path.exists(unzipdir)
+
+
+def test_sensor_shorter_than_the_reference_is_refused_before_running(default_design):
+    plant = ReferencePlant(default_design.truth)
+    with pytest.raises(ValueError, match="noise sequence"):
+        run_loop(plant, default_design.controller("open_loop"), Sensor(5e-5, 10), Amplifier(5e-5),
+                 np.zeros(11), 5e-5)
