@@ -8,8 +8,8 @@
  * x_i <- Phi_i(h) x_i + Gamma_i(h) V_eff with Phi = e^{A h} and
  * Gamma = A^{-1}(Phi - I) B in closed form (any zeta >= 0), cached per h.
  *
- * The Preisach algorithm is a line-by-line port of models.reference
- * (ReferencePlant); keep the two in step.
+ * The Preisach algorithm is a line-by-line port of models.preisach
+ * (PreisachOperator.step, which models.reference uses); keep the two in step.
  */
 #include <math.h>
 #include <string.h>
