@@ -37,6 +37,7 @@ import control as ct
 import numpy as np
 import pandas as pd
 
+from models.tables import load_forc
 from testbench.atomic import write_csv_atomic, write_text_atomic
 from testbench.blocks import Amplifier, DiscreteStateSpace, Sensor
 from testbench.controllers import FeedbackController
@@ -45,7 +46,7 @@ from testbench.design import DesignSet, PlantConfig, design_controllers
 from testbench.scenario import Scenario, load_scenarios
 from testbench.scoring import score_run, steady_window, score_params
 
-__all__ = ["PAPER_SUITE", "plant_config", "plant_fmu", "build_controller", "run_scenario_controller",
+__all__ = ["PAPER_SUITE", "plant_config", "plant_reach_um", "plant_fmu", "build_controller", "run_scenario_controller",
            "run_suite"]
 
 PAPER_SUITE = Path(__file__).resolve().parent.parent / "scenarios" / "paper"
@@ -69,6 +70,20 @@ def plant_config(sc: Scenario) -> PlantConfig:
                        preisach_data=p.design.preisach_data, perturbation_um=p.design.perturbation_um,
                        seed=p.design.seed, weights=p.design.weights, order=p.design.order,
                        eps_e=p.design.eps_e, eps_u=p.design.eps_u)
+
+
+def plant_reach_um(sc: Scenario) -> float:
+    """Largest quasi-static tip displacement within the scenario's amplifier range, um.
+
+    The static voltage-to-tip map of the plant is Table 2 whatever the gain reading or
+    calibration (the Everett table is identified through the same gain), so the reach is
+    the first ascending branch f(V, V) of Table 2 at the amplifier's ``max_V``, clamped to
+    the identified 0-60 V range, interpolated as the Everett table is (linearly along the
+    diagonal). ``validate`` rejects commands above it.
+    """
+    forc = load_forc()
+    diagonal = np.diag(np.nan_to_num(forc.displacement_um))
+    return float(np.interp(sc.amplifier.max_V, forc.alpha_V, diagonal))
 
 
 def plant_fmu(design: DesignSet) -> Path:
@@ -158,7 +173,7 @@ def run_suite(paths=None, out_dir="results", jobs: int = 1, progress=True) -> pd
     """
     from testbench import report
 
-    scenarios = load_scenarios([Path(p) for p in (paths or [PAPER_SUITE])])
+    scenarios = load_scenarios([Path(p) for p in (paths or [PAPER_SUITE])], reach_um=plant_reach_um)
     out = Path(out_dir)
     (out / "runs").mkdir(parents=True, exist_ok=True)
     designs, fmus, tasks = {}, {}, []

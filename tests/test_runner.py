@@ -110,3 +110,16 @@ def test_calibrated_plant_matches_the_measured_beam(tmp_path):
     from fmpy import read_model_description
     md = read_model_description(str(plant_fmu(design)))
     assert md.guid  # built (cached by content hash) for this plant
+
+
+def test_reach_follows_the_amplifier_range(tmp_path):
+    from testbench.runner import plant_reach_um
+    from testbench.scenario import ScenarioError
+    f = tmp_path / "reach.toml"
+    for max_V, reach in ((60.0, 855.76), (30.0, 356.57), (25.0, (229.44 + 356.57) / 2), (80.0, 855.76)):
+        f.write_text(f'[command]\ntype = "step"\namplitude_um = 10.0\n[amplifier]\nmax_V = {max_V}\n')
+        assert plant_reach_um(load_scenario(f)) == pytest.approx(reach, rel=1e-12)
+    f.write_text('[command]\ntype = "step"\namplitude_um = 500.0\n[amplifier]\nmax_V = 30.0\n')
+    with pytest.raises(ScenarioError, match="amplitude_um.*356.57"):
+        run_suite([f], out_dir=tmp_path / "out", progress=False)
+    assert not (tmp_path / "out").exists()  # refused before anything ran or was written
