@@ -18,7 +18,7 @@ from dataclasses import dataclass
 
 from models.bimorph import BimorphFE
 from models.identify import Identification, identify
-from models.modal import ModalPlant, modal_plant
+from models.modal import ModalPlant, dc_gain_error, modal_plant
 from models.preisach import EverettTable
 from models.tables import BimorphSpec, ForcData, load_bimorph, load_forc
 
@@ -42,7 +42,8 @@ class PlantSpec:
     gain_reading : str
         "fe" or "measured" (``models.identify``).
     dc_truncation_error : float
-        Relative DC-gain error of the truncated modes before the static correction.
+        Share of the static FE gain the truncated modes miss, before the static correction
+        (``models.modal.dc_gain_error``; positive: the truncation is too soft).
     identification : Identification
         The identification report.
     """
@@ -90,7 +91,7 @@ def build_plant(n_modes: int = 4, gain_reading: str = "measured", *, n_elements:
     fe = BimorphFE(bimorph, n_elements=n_elements, ep_reading=ep_reading)
     fe_gain = fe.static_tip_per_volt()
     modal = modal_plant(fe, n_modes=n_modes, damping=damping)
-    dc_error = modal.static_gain_m_per_V / fe_gain - 1.0
+    dc_error = dc_gain_error(fe, n_modes)
     if static_gain_um_per_V is not None:
         ident = identify(forc, static_gain_um_per_V * 1e-6, "fe", negative_density)
         ident = Identification(ident.everett, ident.gain_m_per_V, "calibrated",

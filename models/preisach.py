@@ -20,12 +20,15 @@ F = c0 + c1 alpha + c2 beta + c3 alpha beta (bilinear through the four corners);
 diagonal triangle F = c4 + c5 alpha + c6 beta (the plane through its three corners,
 two of which lie on the diagonal, where F = 0).
 
-Memory is bounded in two documented ways (both forget the newest minor loop, whose
-Preisach mass is at most F over a dead-band triangle, O(deadband^2)):
+Memory is bounded in two documented ways, both by forgetting the newest minor loop
+(the innermost, hence smallest, of the nested loops on the stack):
 
 * a reversal whose extremum differs from the previous extremum by less than
-  ``deadband_V`` is forgotten together with that previous extremum;
-* the stack never holds more than ``memory_capacity`` extrema.
+  ``deadband_V`` is forgotten together with that previous extremum; the output then
+  moves by at most the Preisach mass of that loop, F over a dead-band triangle,
+  O(deadband^2);
+* the stack never holds more than ``memory_capacity`` extrema; a loop forgotten for
+  this reason may be larger than the dead-band (64 nested reversals are needed first).
 
 Input outside ``[input_min_V, input_max_V]`` is clamped, with one ``InputClampWarning``
 per operator; NaN or infinite input raises ``ValueError``. The FMU (``fmus/src``)
@@ -37,7 +40,6 @@ from __future__ import annotations
 import math
 import warnings
 from bisect import bisect_left, bisect_right
-from math import isfinite
 from dataclasses import dataclass
 
 import numpy as np
@@ -322,7 +324,7 @@ class PreisachOperator:
         hysteresis canceller calls this once per sample.
         """
         y, d = self._y, self._dir
-        if (y_target - y) * d > 0 and isfinite(y_target):  # onward along the current branch
+        if (y_target - y) * d > 0 and math.isfinite(y_target):  # onward along the current branch
             x0, y0, x1, y1, end = self._seg or self._segment()
             if (y1 - y_target) * d >= 0:  # reached on this piece, as in _solve's first piece
                 self._u = u = x0 + (y_target - y0) / (y1 - y0) * (x1 - x0)

@@ -41,10 +41,9 @@ class Sensor:
     seed : int
         Seed of the noise sequence: the same seed gives the same run.
     bandwidth_hz : float or None
-        First-order low-pass of the sensor, or None for ideal. Discretised exactly for an input
-        held over each sample, f[k] = p f[k-1] + (1 - p) y[k] with p = exp(-2 pi f_c dt): the
-        reading at sample k already contains y[k] (the standard sampled filter, read at the
-        end of the sample instead of one sample later).
+        First-order low-pass of the sensor, or None for ideal: f[k] = p f[k-1] + (1 - p) y[k]
+        with p = exp(-2 pi f_c dt), i.e. pole and DC gain of the continuous filter, and the
+        sample y[k] entering at once (no added sample of delay).
 
     Notes
     -----

@@ -77,7 +77,7 @@ def _load_data(args):
 
 def cmd_plant(args) -> int:
     from models.bimorph import BimorphFE
-    from models.modal import modal_plant
+    from models.modal import dc_gain_error, modal_plant
     spec, _ = _load_data(args)
     fe = BimorphFE(spec, n_elements=args.elements, ep_reading=args.ep_reading)
     gain = fe.static_tip_per_volt()
@@ -89,8 +89,7 @@ def cmd_plant(args) -> int:
         "damping": full.damping.tolist(),
         "static_gain_um_per_V": gain * 1e6,
         "tip_at_60V_um_linear": gain * 60e6,
-        "dc_gain_error_by_modes": {n: float(full.truncated(n).static_gain_m_per_V / gain - 1.0)
-                                   for n in range(1, args.modes + 1)},
+        "dc_gain_error_by_modes": {n: dc_gain_error(fe, n) for n in range(1, args.modes + 1)},
     }
     _print(report, args.json, "FE model of the bimorph (Table 1)")
     return 0

@@ -31,7 +31,13 @@ class HysteresisCanceller:
     With the design model's operator ``P_hat: V -> V_eff`` this is ``P_hat(V) = V_hat``,
     an implicit equation in V that ``PreisachOperator.inverse`` solves exactly on the
     canceller's current memory; the memory is then advanced with the V found (no one-step
-    delay). Targets beyond the model's reach give the nearest end of its input range.
+    delay).
+
+    A target beyond the model's reach (e.g. below the remanence after the beam was driven)
+    cannot be met inside the identified 0-60 V range: the memory stays at the range's end,
+    and the command returned is that end plus the missing effective voltage, so it lies
+    outside the amplifier's range and the saturation is visible to the amplifier and in the
+    scores (``saturation_time_s``).
 
     Parameters
     ----------
@@ -43,12 +49,18 @@ class HysteresisCanceller:
 
     def __init__(self, everett: EverettTable, deadband_V: float = 1e-3, memory_capacity: int = 64):
         self.model = PreisachOperator(everett, deadband_V, memory_capacity)
+        self._lo, self._hi = everett.input_min_V, everett.input_max_V
 
     def reset(self) -> None:
         self.model.reset()
 
     def step(self, V_hat: float) -> float:
-        return self.model.track(V_hat)
+        V = self.model.track(V_hat)
+        if V == self._lo or V == self._hi:
+            missing = V_hat - self.model.output
+            if (missing < 0 and V == self._lo) or (missing > 0 and V == self._hi):
+                return V + missing
+        return V
 
 
 class FeedbackController:

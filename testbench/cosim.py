@@ -91,7 +91,11 @@ class FmuPlant:
         self._u = (ctypes.c_double * 1)()
         self._y = (ctypes.c_double * 2)()
         self._t_arg, self._h_arg = ctypes.c_double(), ctypes.c_double()
-        self._initialize()
+        try:
+            self._initialize()
+        except Exception as exc:  # fmpy raises FMICallException (an Exception) on fmi2Error
+            self.close()
+            raise FmuError(f"{self.path}: initialisation failed ({exc})") from exc
 
     def _initialize(self) -> None:
         fmu = self._fmu
@@ -128,11 +132,16 @@ class FmuPlant:
         return y[0], y[1]
 
     def close(self) -> None:
-        """Terminate and free the instance and remove the extracted files."""
-        if self._fmu is not None:
-            self._fmu.terminate()
-            self._fmu.freeInstance()
-            self._fmu = None
+        """Terminate and free the instance and remove the extracted files (idempotent)."""
+        fmu, self._fmu = self._fmu, None
+        if fmu is None:
+            return
+        try:
+            fmu.terminate()  # refused (fmi2Error) if the instance never initialised: free it anyway
+        except Exception:
+            pass
+        finally:
+            fmu.freeInstance()
             shutil.rmtree(self._unzipdir, ignore_errors=True)
 
     def __enter__(self):

@@ -33,7 +33,7 @@ from models.plant import PlantSpec, build_plant
 from models.tables import load_forc
 from testbench.blocks import DiscreteStateSpace
 from testbench.controllers import FeedbackController, FeedforwardController, HysteresisCanceller
-from testbench.hinf import HinfDesign, default_weights, hinf_design, weight_a_paper
+from testbench.hinf import HinfDesign, hinf_design, weight_a_paper
 from testbench.pidlead import PIDoubleLeadDesign, pi_double_lead_design
 
 __all__ = ["PlantConfig", "DesignSet", "design_controllers", "PREISACH_DATA", "WEIGHT_SOURCES"]
@@ -100,7 +100,14 @@ class PlantConfig:
                 object.__setattr__(self, name, tuple(float(x) for x in v))
 
     def plant_kwargs(self, n_modes: int) -> dict:
-        return dict(n_modes=n_modes, gain_reading=self.gain_reading, damping=self.damping,
+        """``build_plant`` arguments for a model of the first ``n_modes`` modes.
+
+        One damping ratio is used for every mode; per-mode lists are cut to ``n_modes``.
+        """
+        damping = self.damping
+        if damping is not None:
+            damping = (damping * n_modes if len(damping) == 1 else damping)[:n_modes]
+        return dict(n_modes=n_modes, gain_reading=self.gain_reading, damping=damping,
                     frequencies_hz=None if self.frequencies_hz is None else self.frequencies_hz[:n_modes],
                     static_gain_um_per_V=self.static_gain_um_per_V)
 
@@ -196,13 +203,11 @@ def _design_controllers(cfg: PlantConfig, fs_hz: float) -> DesignSet:
     model = build_plant(**cfg.plant_kwargs(cfg.design_modes), forc=_design_forc(cfg))
     G0 = model.modal.state_space(unit="um")
     # Eqs 29a-31b: the relative cancellation-error bound from the identification method's
-    # validation on the measured data (Table 2's 20 V hold-out error, % of range), doubled
-    # to refer it to mid-range outputs.
-    validation = build_plant(**cfg.plant_kwargs(cfg.design_modes)).identification.report
+    # validation on the measured data (Table 2's 20 V hold-out error, % of range, as the
+    # identification of all of Table 2 reports it), doubled to refer it to mid-range outputs.
+    validation = truth.identification.report
     delta = 2.0 * validation["holdout_max_error_pct"] / 100.0
-    weights, _ = default_weights(G0, delta_bound=delta, eps_e=cfg.eps_e, eps_u=cfg.eps_u)
-    if cfg.weights == "paper":
-        weights["Wa"] = weight_a_paper()
+    weights = {"Wa": weight_a_paper()} if cfg.weights == "paper" else None  # others: Eqs 33-35
     hinf = hinf_design(G0, weights=weights, order=cfg.order, fs=fs_hz, delta_bound=delta,
                        eps_e=cfg.eps_e, eps_u=cfg.eps_u)
     pid = pi_double_lead_design(G0, fs=fs_hz)

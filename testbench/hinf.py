@@ -45,7 +45,7 @@ __all__ = [
     "weight_a_paper", "weight_a_from_error", "generalized_plant",
     "check_weights", "check_synthesis_conditions", "hinf_design",
     "HinfDesign", "paper_controller", "margins_dense", "Margins",
-    "hinf_norm_grid", "settling_time", "is_stable", "modal_plant", "default_weights",
+    "hinf_norm_grid", "settling_time", "is_stable", "default_weights",
 ]
 
 #: partition sizes of the generalized plant of Eq 36 (one measurement y,
@@ -63,39 +63,6 @@ class SynthesisError(ValueError):
 # ---------------------------------------------------------------------------
 # small utilities
 # ---------------------------------------------------------------------------
-
-def modal_plant(frequencies_hz, damping, gains_um_per_V) -> ct.StateSpace:
-    """Sum-of-modes plant ``sum_i g_i w_i^2 / (s^2 + 2 zeta_i w_i s + w_i^2)``.
-
-    Parameters
-    ----------
-    frequencies_hz : sequence of float
-        Natural frequencies f_i, Hz.
-    damping : sequence of float
-        Damping ratios zeta_i (dimensionless).
-    gains_um_per_V : sequence of float
-        Static modal gains g_i, um/V (the DC gain is their sum).
-
-    Returns
-    -------
-    control.StateSpace
-        Modal (block-diagonal) realisation, input V, output um.  This is a
-        convenience for tests/development; any SISO LTI ``G0`` is accepted
-        elsewhere.
-    """
-    f = np.atleast_1d(np.asarray(frequencies_hz, float))
-    z = np.broadcast_to(np.asarray(damping, float), f.shape)
-    g = np.broadcast_to(np.asarray(gains_um_per_V, float), f.shape)
-    n = 2 * f.size
-    A = np.zeros((n, n)); B = np.zeros((n, 1)); C = np.zeros((1, n))
-    for i, (fi, zi, gi) in enumerate(zip(f, z, g)):
-        w = 2 * np.pi * fi
-        # states: (eta, eta_dot / w) -> well scaled
-        A[2 * i:2 * i + 2, 2 * i:2 * i + 2] = [[0.0, w], [-w, -2 * zi * w]]
-        B[2 * i + 1, 0] = w
-        C[0, 2 * i] = gi
-    return ct.ss(A, B, C, np.zeros((1, 1)))
-
 
 def _as_ss(sys: LTI) -> ct.StateSpace:
     if isinstance(sys, (int, float, np.floating)):

@@ -218,11 +218,21 @@ def _cell(value: object) -> str:
     return str(value)
 
 
+#: Shown for a step that never entered (or stayed in) its settling band during the run.
+NOT_SETTLED = "not settled"
+
+
 def _cells(summary: pd.DataFrame, columns: Sequence[str] | None) -> tuple[list[str], list[list[str]]]:
     if columns is None:
         columns = [c for c in TABLE_COLUMNS if c in summary.columns] or list(summary.columns)
-    rows = [[_cell(v) for v in row] for row in summary[list(columns)].itertuples(index=False)]
-    return list(columns), rows
+    columns = list(columns)
+    rows = [[_cell(v) for v in row] for row in summary[columns].itertuples(index=False)]
+    if "settling_time_s" in columns and "command" in summary.columns:
+        k = columns.index("settling_time_s")
+        for row, command, value in zip(rows, summary["command"], summary["settling_time_s"]):
+            if command == "step" and math.isnan(value):
+                row[k] = NOT_SETTLED
+    return columns, rows
 
 
 def format_table(summary: pd.DataFrame, columns: Sequence[str] | None = None) -> str:
@@ -238,8 +248,9 @@ def format_table(summary: pd.DataFrame, columns: Sequence[str] | None = None) ->
     Returns
     -------
     str
-        Header line, a rule, then one line per run; numbers with 4 significant digits, NaN as ``-``;
-        columns right-aligned except text columns.
+        Header line, a rule, then one line per run; numbers with 4 significant digits, NaN as ``-``
+        (the metric does not apply to the command) except a step's settling time, shown as
+        :data:`NOT_SETTLED` when the step never settled; columns right-aligned except text columns.
     """
     header, rows = _cells(summary, columns)
     widths = [max(len(h), *(len(r[i]) for r in rows)) if rows else len(h) for i, h in enumerate(header)]
@@ -295,7 +306,7 @@ def write_report_md(summary: pd.DataFrame, plots: Mapping[str, str | Path], out_
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     parts = [f"# {title}", "", "## Scores", "", markdown_table(summary), "",
-             "Tracking errors are r - y in um; '-' where a metric does not apply to the command.", ""]
+             "Tracking errors are r - y in um; '-' where a metric does not apply to the command, 'not settled' for a step that never settled.", ""]
     if plots:
         parts += ["## Figures", ""]
     for caption, image in plots.items():

@@ -200,14 +200,14 @@ def run_suite(paths=None, out_dir="results", jobs: int = 1, progress=True) -> pd
             results[i] = _run_task(task)
             _progress(progress, i + 1, len(tasks), task, results[i], t0)
 
-    rows = []
+    rows, written = [], []
     for (sc, name, _, _, _), (row, df) in zip(tasks, results):
         design = designs[(plant_config(sc), sc.loop_rate_hz)]
         row.update({f"mismatch_{k}": v for k, v in design.mismatch.items()})
         rows.append(row)
-        write_csv_atomic(df, out / "runs" / f"{sc.name}__{name}.csv")
+        written.append(write_csv_atomic(df, out / "runs" / f"{sc.name}__{name}.csv"))
     summary = pd.DataFrame(rows)
-    report.write_summary(summary, out)
+    written.append(report.write_summary(summary, out))
 
     plots = {}
     for sc in scenarios:
@@ -224,7 +224,9 @@ def run_suite(paths=None, out_dir="results", jobs: int = 1, progress=True) -> pd
     for i, design in enumerate(designs.values()):
         f, curves = _robustness_curves(design)
         plots[f"robustness (design {i + 1})"] = report.plot_robustness(f, curves, out / f"robustness_{i + 1}.png")
-    report.write_report_md(summary, plots, out)
+    written += [Path(p) for p in plots.values()]
+    written.append(report.write_report_md(summary, plots, out))
+    stale = _previous_outputs(out) - {p.resolve().relative_to(out.resolve()).as_posix() for p in written}
 
     manifest = {
         "created_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
@@ -236,9 +238,21 @@ def run_suite(paths=None, out_dir="results", jobs: int = 1, progress=True) -> pd
                        "flags": list(sc.flags)} for sc in scenarios],
         "fmus": [{"path": str(p), "sha256": _sha256(p)} for p in fmus.values()],
         "designs": [{"plant": asdict(d.config), **d.report()} for d in designs.values()],
+        "files": sorted(p.resolve().relative_to(out.resolve()).as_posix() for p in written),
     }
     write_text_atomic(out / "manifest.json", json.dumps(manifest, indent=2, default=_json_default))
+    for name in stale:  # results of an earlier run that this run did not write again
+        (out / name).unlink(missing_ok=True)
     return summary
+
+
+def _previous_outputs(out: Path) -> set:
+    """The files an earlier run listed in ``out/manifest.json`` (only those are ever removed)."""
+    try:
+        files = json.loads((out / "manifest.json").read_text()).get("files", [])
+    except (OSError, ValueError):
+        return set()
+    return {f for f in files if isinstance(f, str) and ".." not in Path(f).parts and not Path(f).is_absolute()}
 
 
 def _json_default(x):

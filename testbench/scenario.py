@@ -29,6 +29,10 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from models.identify import GAIN_READINGS
+from testbench.controllers import CONTROLLER_IDS as BUILTIN_CONTROLLERS  # the ids the testbench provides
+from testbench.design import PREISACH_DATA, WEIGHT_SOURCES
+
 __all__ = [
     "BUILTIN_CONTROLLERS",
     "COMMAND_TYPES",
@@ -49,8 +53,6 @@ __all__ = [
     "validate",
 ]
 
-#: Controller ids the testbench provides.
-BUILTIN_CONTROLLERS = ("hinf_cancel", "pi_double_lead", "open_loop", "cancel_only")
 #: Controllers run when a scenario does not list any (plus its custom ``[[controller]]`` entries).
 DEFAULT_CONTROLLERS = ("hinf_cancel", "pi_double_lead", "open_loop")
 #: Command types of ``[command] type``.
@@ -60,8 +62,6 @@ PERIODIC_TYPES = ("sine", "triangle")
 #: ascending branch. A command whose maximum exceeds the reach is rejected by :func:`validate`.
 DEFAULT_REACH_UM = 855.76
 
-GAIN_READINGS = ("measured", "fe")
-PREISACH_DATA = ("holdout20", "perturbed", "exact")
 CONTROLLER_KINDS = ("tf", "ss_discrete")
 
 # Unit suffixes of keys, longest first (used to explain a key written without or with another unit).
@@ -82,11 +82,12 @@ _AMPLIFIER_KEYS = ("min_V", "max_V", "slew_V_per_s")
 _PLANT_KEYS = ("modes", "hysteresis", "gain_reading", "frequencies_hz", "damping", "static_gain_um_per_V",
                "design")
 _DESIGN_KEYS = ("modes", "preisach_data", "perturbation_um", "seed", "weights", "order", "eps_e", "eps_u")
-WEIGHT_SOURCES = ("derived", "paper")
 _SCORING_KEYS = ("settling_band_pct", "steady_periods", "settle_periods")
 _CONTROLLER_KEYS = ("name", "kind", "num", "den", "A", "B", "C", "D", "cancel")
 _CONTROLLER_KIND_KEYS = {"tf": ("num", "den"), "ss_discrete": ("A", "B", "C", "D")}
 
+#: Bending modes of the 16-element FE model: the most a plant may keep.
+MAX_MODES = 32
 STEP_DEFAULT_DURATION_S = 0.1
 STEP_DEFAULT_START_S = 0.005
 
@@ -878,13 +879,22 @@ def validate(scenario: Scenario, reach_um: float | Callable[[Scenario], float] =
     positive("amplifier.slew_V_per_s", amp.slew_V_per_s, "V/s")
     positive("plant.modes", plant.modes, "")
     positive("plant.design.modes", plant.design.modes, "")
+    if plant.modes > MAX_MODES:
+        fail("plant.modes", str(plant.modes), f"at most {MAX_MODES} (the FE model's bending modes)")
+    if plant.design.modes > plant.modes:
+        fail("plant.design.modes", str(plant.design.modes), f"at most plant.modes = {plant.modes}")
+    positive("plant.design.order", plant.design.order, "")
+    positive("plant.design.eps_e", plant.design.eps_e, "")
+    positive("plant.design.eps_u", plant.design.eps_u, "")
     positive("plant.static_gain_um_per_V", plant.static_gain_um_per_V, "um/V")
     non_negative("plant.design.perturbation_um", plant.design.perturbation_um, "um")
     for key, values in (("plant.frequencies_hz", plant.frequencies_hz), ("plant.damping", plant.damping)):
         if values is not None and len(values) not in ((1, plant.modes) if key == "plant.damping" else (plant.modes,)):
             fail(key, f"{len(values)} values", f"one per mode (plant.modes = {plant.modes})")
-        if values is not None and min(values) <= 0.0:
+        if values is not None and key == "plant.frequencies_hz" and min(values) <= 0.0:
             fail(key, f"{min(values):g}", "positive values")
+        if values is not None and key == "plant.damping" and min(values) < 0.0:
+            fail(key, f"{min(values):g}", "values >= 0")
     if cmd.is_periodic:
         needed = cmd.start_s + (scoring.settle_periods + scoring.steady_periods) / cmd.frequency_hz
         end = min(scenario.duration_s, cmd.end_s)

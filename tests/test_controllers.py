@@ -42,27 +42,29 @@ def test_canceller_inverse_is_exact_on_the_design_model(default_design, kind):
     canceller = default_design.canceller()
     # a separate operator on the same table (and the same memory settings) as the "plant"
     op = PreisachOperator(ev, model.deadband_V, model.memory_capacity)
+    lo, hi = ev.input_min_V, ev.input_max_V
     V = np.empty_like(v_hat)
     y = np.empty_like(v_hat)
     for k, target in enumerate(v_hat):
         V[k] = canceller.step(target)
-        y[k] = op.step(V[k])
+        y[k] = op.step(min(max(V[k], lo), hi))  # what a 0-60 V amplifier applies
         # the canceller's own memory is the operator's memory after the same input
         assert canceller.model.memory == op.memory
-    lo, hi = ev.input_min_V, ev.input_max_V
-    assert np.all((V >= lo) & (V <= hi))
     inside = (V > lo) & (V < hi)
     # a target is reachable exactly when the input found lies strictly inside the range;
     # then the design model's output is V_hat
     assert np.abs(y[inside] - v_hat[inside]).max() <= TOL_V
-    # unreachable targets give the end of the input range, the nearest reachable output
-    assert np.all(y[V == lo] >= v_hat[V == lo] - TOL_V)
-    assert np.all(y[V == hi] <= v_hat[V == hi] + TOL_V)
+    # an unreachable target gives the end of the range plus the missing effective voltage:
+    # a command beyond the amplifier's range, whose clipped value is the nearest reachable output
+    below, above = V < lo, V > hi
+    np.testing.assert_allclose(V[below], lo + (v_hat[below] - y[below]), atol=TOL_V)
+    np.testing.assert_allclose(V[above], hi + (v_hat[above] - y[above]), atol=TOL_V)
+    assert np.all(y[below] > v_hat[below]) and np.all(y[above] < v_hat[above])
     # the check is not vacuous: most targets are reachable, and for the uniform jumps over
     # [-5, 65] V the targets below the remanence and above 60 V are not
     assert inside.mean() > 0.7
     if kind == "jumps":
-        assert (V == lo).any() and (V == hi).any()
+        assert below.any() and above.any()
 
 
 def test_canceller_reset_replays(default_design):

@@ -162,9 +162,14 @@ def test_hinf_cancel_follows_a_100um_step(fmu, default_design):
     # percent (a design with ~70 deg phase margin)
     assert np.abs(y[t < T_STEP]).max() < 0.5
     assert y.max() <= 1.05 * STEP_UM and y.min() >= -0.02 * STEP_UM
-    # the drive stays in 0-60 V and the amplifier never had to clip it
-    np.testing.assert_array_equal(v, df.V_cmd_V.to_numpy())
-    assert v.min() >= 0.0 and v.max() < 60.0
+    # the drive stays far below 60 V; it is clipped only at 0 V, and only where the canceller's
+    # target fell below what its model can reach (the remanence after the first rise): briefly,
+    # during the rise, while the controller's notches ring
+    vc = df.V_cmd_V.to_numpy()
+    clipped = vc != v
+    np.testing.assert_array_equal(v[clipped], 0.0)
+    assert np.all(vc[clipped] < 0.0) and v.max() < 60.0
+    assert np.all((t[clipped] > T_STEP) & (t[clipped] < T_STEP + 0.005))
 
 
 def test_hinf_cancel_canceller_is_exact_inside_the_loop(fmu, default_design):
@@ -175,7 +180,7 @@ def test_hinf_cancel_canceller_is_exact_inside_the_loop(fmu, default_design):
     v_hat = np.array([K.step(e) for e in (df.r_um - df.y_meas_um)])
     model = default_design.model
     op = PreisachOperator(model.everett, model.deadband_V, model.memory_capacity)
-    p_hat = np.array([op.step(v) for v in df.V_cmd_V])
+    p_hat = np.array([op.step(v) for v in df.V_V])  # the clipped drive: what the canceller's memory saw
     inside = (df.V_cmd_V > model.everett.input_min_V).to_numpy() & (df.V_cmd_V < model.everett.input_max_V).to_numpy()
     assert inside.mean() > 0.9
     assert np.abs(p_hat - v_hat)[inside].max() <= 1e-9

@@ -16,9 +16,11 @@ import numpy as np
 import control as ct
 import pytest
 
+from models.modal import ModalPlant
+
 from testbench.hinf import (
     SynthesisError, check_synthesis_conditions, generalized_plant, hinf_design,
-    hinf_norm_grid, is_stable, margins_dense, modal_plant, paper_controller,
+    hinf_norm_grid, is_stable, margins_dense, paper_controller,
     performance_weight_params, settling_time, weight_a_from_error, weight_a_paper,
     weight_e, weight_n, weight_u,
 )
@@ -29,7 +31,7 @@ ZETA = (0.015, 0.01)
 
 def plant(total):
     """Two-mode beam, mode 2 carrying 3 % of the static gain (um/V)."""
-    return modal_plant(F_HZ, ZETA, (0.97 * total, 0.03 * total))
+    return ModalPlant(F_HZ, ZETA, (0.97e-6 * total, 0.03e-6 * total)).state_space(unit="um")
 
 
 @pytest.fixture(scope="module")

@@ -11,7 +11,8 @@ import numpy as np
 import control as ct
 import pytest
 
-from testbench.hinf import is_stable, margins_dense, modal_plant
+from models.modal import ModalPlant
+from testbench.hinf import margins_dense
 from testbench.pidlead import first_mode_hz, pi_double_lead_design
 
 F_HZ = (150.1, 940.8)
@@ -19,7 +20,7 @@ ZETA = (0.015, 0.01)
 
 
 def plant(total):
-    return modal_plant(F_HZ, ZETA, (0.97 * total, 0.03 * total))
+    return ModalPlant(F_HZ, ZETA, (0.97e-6 * total, 0.03e-6 * total)).state_space(unit="um")
 
 
 @pytest.fixture(scope="module")

@@ -155,3 +155,14 @@ def test_atomic_files_get_the_usual_permissions(tmp_path):
     finally:
         os.umask(umask)
     assert stat.S_IMODE(path.stat().st_mode) == 0o644
+
+
+def test_unsettled_step_is_not_shown_as_not_applicable():
+    import math
+    from testbench.report import NOT_SETTLED, format_table
+    summary = pd.DataFrame({"scenario": ["s", "s", "p"], "controller": ["a", "b", "a"],
+                            "command": ["step", "step", "sine"],
+                            "settling_time_s": [0.02, math.nan, math.nan]})
+    lines = format_table(summary).splitlines()[2:]
+    assert "0.02" in lines[0] and NOT_SETTLED in lines[1]
+    assert NOT_SETTLED not in lines[2] and lines[2].rstrip().endswith("-")

@@ -123,3 +123,43 @@ def test_reach_follows_the_amplifier_range(tmp_path):
     with pytest.raises(ScenarioError, match="amplitude_um.*356.57"):
         run_suite([f], out_dir=tmp_path / "out", progress=False)
     assert not (tmp_path / "out").exists()  # refused before anything ran or was written
+
+
+@pytest.mark.parametrize("damping, truth, model", [
+    ("0.02", [0.02] * 4, [0.02] * 2),
+    ("[0.02, 0.012, 0.01, 0.008]", [0.02, 0.012, 0.01, 0.008], [0.02, 0.012]),
+])
+def test_plant_damping_forms(tmp_path, damping, truth, model):
+    f = tmp_path / "d.toml"
+    f.write_text(f'[command]\ntype = "step"\namplitude_um = 10.0\n[plant]\ndamping = {damping}\n')
+    cfg = plant_config(load_scenario(f))
+    from models.plant import build_plant
+    np.testing.assert_array_equal(build_plant(**cfg.plant_kwargs(cfg.modes)).modal.damping, truth)
+    np.testing.assert_array_equal(build_plant(**cfg.plant_kwargs(cfg.design_modes)).modal.damping, model)
+
+
+@pytest.mark.parametrize("table, key", [
+    ("[plant]\nmodes = 40", "plant.modes"),
+    ("[plant]\nmodes = 2\n[plant.design]\nmodes = 3", "plant.design.modes"),
+    ("[plant.design]\neps_u = -0.05", "plant.design.eps_u"),
+    ("[plant.design]\norder = 0", "plant.design.order"),
+    ("[plant]\ndamping = -0.01", "plant.damping"),
+])
+def test_design_options_validated_before_running(tmp_path, table, key):
+    from testbench.scenario import ScenarioError
+    f = tmp_path / "bad.toml"
+    f.write_text(f'[command]\ntype = "step"\namplitude_um = 10.0\n{table}\n')
+    with pytest.raises(ScenarioError, match=key.replace(".", r"\.")):
+        load_scenario(f)
+
+
+def test_rerun_of_a_subset_removes_only_its_own_stale_files(scenario_dir, tmp_path):
+    out = tmp_path / "out"
+    run_suite([scenario_dir], out_dir=out, progress=False)
+    (out / "notes.txt").write_text("the user's own file")
+    run_suite([scenario_dir / "a_step.toml"], out_dir=out, progress=False)
+    assert sorted(p.name for p in (out / "runs").glob("*.csv")) == [
+        "a_step__hinf_cancel.csv", "a_step__my_integrator.csv", "a_step__open_loop.csv"]
+    assert not list(out.glob("b_sine_*.png"))
+    assert (out / "notes.txt").read_text() == "the user's own file"
+    assert set(json.loads((out / "manifest.json").read_text())["files"]) >= {"summary.csv", "report.md"}

@@ -209,7 +209,7 @@ def test_unknown_keys_suggest_the_valid_key(tmp_path, text, key, fragment):
     (MINIMAL.replace("100", '"100"'), "command.amplitude_um", "(string), expected a number"),
     (MINIMAL + "[plant]\nmodes = 2.0\n", "plant.modes", "found 2.0 (float), expected an integer"),
     (MINIMAL + "[plant]\nhysteresis = 1\n", "plant.hysteresis", "expected a boolean"),
-    (MINIMAL + "[plant]\ngain_reading = 'FE'\n", "plant.gain_reading", "one of measured, fe"),
+    (MINIMAL + "[plant]\ngain_reading = 'FE'\n", "plant.gain_reading", "one of fe, measured"),
     ("controllers = 'open_loop'\n" + MINIMAL, "controllers", "array of controller ids"),
     ("sensor = 3\n" + MINIMAL, "sensor", "expected a table"),
     (MINIMAL.replace('"sine"', '"sinus"'), "command.type", "('sine'?)"),
