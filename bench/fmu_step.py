@@ -4,18 +4,24 @@ Builds the plant FMU and a trivial pass-through FMU (the same FMI layer with a m
 that copies u to y), then times N x (fmi2SetReal, fmi2DoStep, fmi2GetReal) of each
 
 * through fmpy's FMU2Slave methods (``fmu.fmi2SetReal(fmu.component, vr, 1, val)``,
-  preallocated ctypes arrays: what a Python master pays),
-* through the raw ctypes functions (``fmu.dll.fmi2SetReal``: no fmpy bookkeeping),
+  preallocated ctypes arrays: fmpy's status check and optional call logging),
+* through fmpy's prototyped dll functions (``fmu.dll.fmi2SetReal``: no fmpy bookkeeping,
+  but argtypes are set, so ctypes converts every argument through ``from_param`` per call),
+* through unprototyped ``ctypes.CFUNCTYPE(c_int)`` handles on the same functions with
+  arguments already of the C types, the way ``testbench.cosim.FmuPlant`` calls them (the
+  path the test bench pays, about half the call cost of the prototyped functions),
 * from C (fmus/src/driver/fmu_driver.c, dlopen + direct calls), if a compiler is present.
 
 The difference plant - pass-through is the plant's own per-step cost (Preisach step +
-4 modes); the pass-through time is the layer + importer overhead.
+4 modes); the pass-through time is the layer + importer overhead. The ratio that matters
+for the test bench is the one on the FmuPlant-style path.
 
     python3 bench/fmu_step.py [N]
 """
 
 from __future__ import annotations
 
+import ctypes
 import shutil
 import subprocess
 import sys
@@ -45,28 +51,49 @@ def _load(path: Path, workdir: Path):
     return md, unzipped, fmu
 
 
-def _time_steps(fmu, n: int, raw: bool, h: float = 5e-5) -> float:
+PATHS = (("methods", "fmpy FMU2Slave methods"),
+         ("prototyped", "fmpy's prototyped dll functions (fmu.dll.fmi2...)"),
+         ("unprototyped", "unprototyped CFUNCTYPE handles, C-typed arguments (as testbench.cosim.FmuPlant)"))
+
+
+def _time_steps(fmu, n: int, path: str, h: float = 5e-5) -> float:
     """Seconds for n steps; the input cycles through 0..60 V (the plant's hysteresis works)."""
     vr_in = (fmi2ValueReference * 1)(0)
     vr_out = (fmi2ValueReference * 1)(1)
     val = (fmi2Real * 1)()
     out = (fmi2Real * 1)()
-    c = fmu.component
-    if raw:
-        set_real, do_step, get_real = fmu.dll.fmi2SetReal, fmu.dll.fmi2DoStep, fmu.dll.fmi2GetReal
-    else:
-        set_real, do_step, get_real = fmu.fmi2SetReal, fmu.fmi2DoStep, fmu.fmi2GetReal
     volts = [30.0 + 25.0 * ((k * 7919) % 1000) / 1000.0 - 12.5 for k in range(1000)]
     tc = fmu.getRealStatus(2)  # fmi2LastSuccessfulTime: continue where the last run stopped
-    start = time.perf_counter()
-    for k in range(n):
-        val[0] = volts[k % 1000]
-        set_real(c, vr_in, 1, val)
-        do_step(c, tc, h, 1)
-        get_real(c, vr_out, 1, out)
-        tc += h
-    elapsed = time.perf_counter() - start
-    if abs(fmu.getRealStatus(2) - tc) > 1e-6:  # the raw calls do not check statuses: check here
+    if path == "unprototyped":
+        status_function = ctypes.CFUNCTYPE(ctypes.c_int)
+        set_real, do_step, get_real = (status_function((name, fmu.dll))
+                                       for name in ("fmi2SetReal", "fmi2DoStep", "fmi2GetReal"))
+        c, one = ctypes.c_void_p(fmu.component), ctypes.c_size_t(1)
+        t_arg, h_arg = ctypes.c_double(), ctypes.c_double(h)
+        start = time.perf_counter()
+        for k in range(n):
+            val[0] = volts[k % 1000]
+            t_arg.value = tc
+            set_real(c, vr_in, one, val)
+            do_step(c, t_arg, h_arg, 1)
+            get_real(c, vr_out, one, out)
+            tc += h
+        elapsed = time.perf_counter() - start
+    else:
+        c = fmu.component
+        if path == "prototyped":
+            set_real, do_step, get_real = fmu.dll.fmi2SetReal, fmu.dll.fmi2DoStep, fmu.dll.fmi2GetReal
+        else:
+            set_real, do_step, get_real = fmu.fmi2SetReal, fmu.fmi2DoStep, fmu.fmi2GetReal
+        start = time.perf_counter()
+        for k in range(n):
+            val[0] = volts[k % 1000]
+            set_real(c, vr_in, 1, val)
+            do_step(c, tc, h, 1)
+            get_real(c, vr_out, 1, out)
+            tc += h
+        elapsed = time.perf_counter() - start
+    if abs(fmu.getRealStatus(2) - tc) > 1e-6:  # the dll calls' statuses are not checked: check here
         raise RuntimeError("an FMU call failed during the benchmark")
     return elapsed
 
@@ -95,9 +122,9 @@ def main(n: int = 200_000) -> None:
         pmd, pdir, plant = _load(plant_path, tmp)
         qmd, qdir, passthrough = _load(pass_path, tmp)
         print(f"{n} steps of (fmi2SetReal, fmi2DoStep h=50 us, fmi2GetReal), best of 3\n")
-        for raw, label in ((False, "fmpy FMU2Slave methods"), (True, "raw ctypes functions")):
-            tp = min(_time_steps(plant, n, raw) for _ in range(3))
-            tq = min(_time_steps(passthrough, n, raw) for _ in range(3))
+        for path, label in PATHS:
+            tp = min(_time_steps(plant, n, path) for _ in range(3))
+            tq = min(_time_steps(passthrough, n, path) for _ in range(3))
             print(f"{label}:")
             print(f"  plant        {n / tp:12,.0f} steps/s  ({tp / n * 1e6:7.3f} us/step)")
             print(f"  pass-through {n / tq:12,.0f} steps/s  ({tq / n * 1e6:7.3f} us/step)")

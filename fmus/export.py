@@ -9,9 +9,11 @@
 * ``binaries/<platform>/BimorphPlant.<so|dylib|dll>`` -- compiled at export time with the
   system C compiler (``$CC``, else ``cc``, else ``gcc``).
 
-The GUID is a SHA-256 content hash of the generated data, the sources and the model
-description options, so an FMU and a serialized FMU state are tied to exactly one
-build. A second export of the same content to the same path reuses the existing file.
+The GUID is a SHA-256 content hash of the generated data, the sources, the
+``modelDescription.xml`` (variables, units, default experiment; hashed with a placeholder
+where the GUID goes) and the compiler flags ``CFLAGS``, so an FMU and a serialized FMU
+state are tied to exactly one build. A second export of the same content to the same path
+reuses the existing file; any change of these rebuilds.
 The .fmu is written atomically (temporary file + ``os.replace``).
 """
 
@@ -177,11 +179,19 @@ static const double PLANT_EVERETT_VALUES_V[PLANT_N_NODES][PLANT_N_NODES] = {{
 
 def _guid_define(guid: str) -> str:
     return f"""
-/* content hash of this header and the sources (fmus/export.py) */
+/* content hash of this header, the sources, modelDescription.xml and the compiler flags (fmus/export.py) */
 #ifndef MODEL_GUID
 #define MODEL_GUID "{guid}"
 #endif
 """
+
+
+_GUID_PLACEHOLDER = "{GUID-PLACEHOLDER}"
+
+
+def _cflags_key() -> bytes:
+    """The compiler flags as they go to the compiler (``CFLAGS`` looked up at call time)."""
+    return "\0".join(CFLAGS).encode()
 
 
 def _content_guid(*parts: bytes) -> str:
@@ -359,16 +369,20 @@ def export_fmu(spec, path=None, *, hysteresis_default: bool = True) -> Path:
         path = path / f"{MODEL_IDENTIFIER}.fmu"
     body = _plant_header_body(data, bool(hysteresis_default))
     files = _read_sources(_LAYER_FILES + _PLANT_FILES)
-    parts = [_EXPORTER_VERSION.encode(), body.encode(), repr(bool(hysteresis_default)).encode()]
-    parts += [name.encode() + b"\0" + files[name] for name in sorted(files)]
-    guid = _content_guid(*parts)
-    files["plant_data.h"] = (body + _guid_define(guid)).encode()
     n = len(data["f"])
     description = (f"Piezoelectric bimorph plant of Chao et al. (2011): {n} bending modes driven by the "
                    "Preisach effective voltage, exact zero-order-hold stepping")
-    xml = _model_description(MODEL_IDENTIFIER, guid, description, VARIABLES,
-                             starts={"V": "0.0", "hysteresis": "true" if hysteresis_default else "false"},
-                             units=True, stop_time=DEFAULT_STOP_TIME_S, step_size=DEFAULT_STEP_SIZE_S)
+    # the description with a placeholder for the GUID is part of what the GUID hashes
+    xml_template = _model_description(
+        MODEL_IDENTIFIER, _GUID_PLACEHOLDER, description, VARIABLES,
+        starts={"V": "0.0", "hysteresis": "true" if hysteresis_default else "false"},
+        units=True, stop_time=DEFAULT_STOP_TIME_S, step_size=DEFAULT_STEP_SIZE_S)
+    parts = [_EXPORTER_VERSION.encode(), body.encode(), repr(bool(hysteresis_default)).encode(),
+             xml_template.encode(), _cflags_key()]
+    parts += [name.encode() + b"\0" + files[name] for name in sorted(files)]
+    guid = _content_guid(*parts)
+    files["plant_data.h"] = (body + _guid_define(guid)).encode()
+    xml = xml_template.replace(_GUID_PLACEHOLDER, guid)
     return _build(MODEL_IDENTIFIER, guid, files, xml, path)
 
 
@@ -385,14 +399,14 @@ def export_passthrough_fmu(path=None) -> Path:
         path = path / f"{PASSTHROUGH_IDENTIFIER}.fmu"
     files = _read_sources(_LAYER_FILES + _PASSTHROUGH_FILES)
     guid = re.search(rb'#define MODEL_GUID "([^"]+)"', files["config.h"]).group(1).decode()
-    parts = [_EXPORTER_VERSION.encode()] + [name.encode() + b"\0" + files[name] for name in sorted(files)]
+    parts = [_EXPORTER_VERSION.encode(), _cflags_key()]
+    parts += [name.encode() + b"\0" + files[name] for name in sorted(files)]
     content = _content_guid(*parts)
     xml = _model_description(PASSTHROUGH_IDENTIFIER, guid, f"y = u (bench); sources {content}",
                              PASSTHROUGH_VARIABLES, starts={"u": "0.0"}, units=False,
                              stop_time=DEFAULT_STOP_TIME_S, step_size=DEFAULT_STEP_SIZE_S)
     # the cache key is the GUID, which is fixed for the pass-through: rebuild unless the
-    # description (which carries the content hash) matches
-    plat, ext = _platform()
+    # description (which carries the content hash of the sources and flags) matches
     if path.is_file():
         try:
             with zipfile.ZipFile(path) as zf:

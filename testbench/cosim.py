@@ -122,10 +122,10 @@ class FmuPlant:
         if h != self._h:  # the loop's h is constant: convert it once
             h_arg.value = self._h = h
         status = set_real(comp, vr_in, n_in, u)
-        if status == 0:
-            status = do_step(comp, t_arg, h_arg, 1)
-        if status == 0:
-            status = get_real(comp, vr_out, n_out, y)
+        if status <= 1:  # fmi2Warning (a clamped input): the step's result is valid
+            status = max(status, do_step(comp, t_arg, h_arg, 1))
+        if status <= 1:
+            status = max(status, get_real(comp, vr_out, n_out, y))
         if status > 1:
             raise FmuError(f"{self.path.name}: fmi2{_STATUS[status]} at t = {self._t:.6g} s (V = {V!r}, h = {h!r})")
         self._t += h

@@ -215,6 +215,12 @@ def loop_area(x: np.ndarray, y: np.ndarray) -> float:
 # --------------------------------------------------------------------------------------------------
 
 
+#: A command counts as saturated when it lies beyond the amplifier's range by more than this,
+#: V: ten times the Preisach dead-band, so that sensor-noise dither of a loop resting at 0 V
+#: (commands of -0.1 to -1 mV) is not counted as saturation.
+SATURATION_TOL_V = 0.01
+
+
 def control_effort(t_s: np.ndarray, V_V: np.ndarray, V_cmd_V: np.ndarray, min_V: float, max_V: float
                    ) -> dict[str, float]:
     """Control effort of a run.
@@ -236,11 +242,11 @@ def control_effort(t_s: np.ndarray, V_V: np.ndarray, V_cmd_V: np.ndarray, min_V:
         ``peak_voltage_V`` = ``max |V_V|``; ``peak_command_voltage_V`` = ``max |V_cmd_V|`` (shows impulsive
         commands the amplifier clips); ``rms_voltage_V`` = ``sqrt(mean(V_V^2))``; ``peak_slew_V_per_s`` =
         ``max |diff(V_V) / diff(t)|``; ``saturation_time_s`` = (number of samples with ``V_cmd_V`` outside
-        ``[min_V, max_V]``) times the sample interval; ``saturation_fraction`` = that number over the
+        ``[min_V - SATURATION_TOL_V, max_V + SATURATION_TOL_V]``) times the sample interval; ``saturation_fraction`` = that number over the
         number of samples.
     """
     t, v, v_cmd = (np.asarray(a, float) for a in (t_s, V_V, V_cmd_V))
-    saturated = np.count_nonzero((v_cmd < min_V) | (v_cmd > max_V))
+    saturated = np.count_nonzero((v_cmd < min_V - SATURATION_TOL_V) | (v_cmd > max_V + SATURATION_TOL_V))
     return {
         "peak_voltage_V": float(np.max(np.abs(v))),
         "peak_command_voltage_V": float(np.max(np.abs(v_cmd))),

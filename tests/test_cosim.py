@@ -165,11 +165,15 @@ def test_hinf_cancel_follows_a_100um_step(fmu, default_design):
     # the drive stays far below 60 V; it is clipped only at 0 V, and only where the canceller's
     # target fell below what its model can reach (the remanence after the first rise): briefly,
     # during the rise, while the controller's notches ring
+    # (at rest before the step, sensor noise makes the loop ask for -0.1..-1 mV: clipped too,
+    # harmlessly; saturation counts only commands beyond the range by > 10 mV)
     vc = df.V_cmd_V.to_numpy()
     clipped = vc != v
     np.testing.assert_array_equal(v[clipped], 0.0)
     assert np.all(vc[clipped] < 0.0) and v.max() < 60.0
-    assert np.all((t[clipped] > T_STEP) & (t[clipped] < T_STEP + 0.005))
+    assert np.all(vc[t < T_STEP] > -0.002)
+    deep = vc < -0.01
+    assert np.all((t[deep] > T_STEP) & (t[deep] < T_STEP + 0.005))
 
 
 def test_hinf_cancel_canceller_is_exact_inside_the_loop(fmu, default_design):
@@ -307,3 +311,11 @@ def test_sensor_shorter_than_the_reference_is_refused_before_running(default_des
     with pytest.raises(ValueError, match="noise sequence"):
         run_loop(plant, default_design.controller("open_loop"), Sensor(5e-5, 10), Amplifier(5e-5),
                  np.zeros(11), 5e-5)
+
+
+def test_clamped_input_still_returns_the_steps_result(plant_fmu_path):
+    # the FMU answers fmi2Warning for an input beyond 60 V; the step happened at 60 V and
+    # FmuPlant must return its outputs, not the previous step's
+    with FmuPlant(plant_fmu_path) as high, FmuPlant(plant_fmu_path) as top:
+        assert high.do_step(70.0, 5e-5) == top.do_step(60.0, 5e-5)
+        assert high.do_step(70.0, 5e-5) == top.do_step(60.0, 5e-5) != (0.0, 0.0)

@@ -201,6 +201,39 @@ def test_export_cache_guid_and_atomic_write(spec, fmu_path, md, tmp_path):
     assert not [p for p in tmp_path.iterdir() if p.suffix == ".tmp"]  # no temporary left behind
 
 
+def test_guid_hashes_the_model_description_and_the_compiler_flags(spec, fmu_path, md, tmp_path, monkeypatch):
+    import fmus.export as export
+
+    def guid_of(path):
+        return read_model_description(str(path)).guid
+
+    def rebuilt(**patch):
+        """Export to a copy of the cached FMU with module attributes patched: (guid, rewritten?)."""
+        target = tmp_path / f"{len(list(tmp_path.iterdir()))}.fmu"
+        shutil.copyfile(fmu_path, target)
+        mtime = target.stat().st_mtime_ns
+        with monkeypatch.context() as m:
+            for name, value in patch.items():
+                m.setattr(export, name, value)
+            export_fmu(spec, target)
+        with zipfile.ZipFile(target) as zf:
+            assert guid_of(target) in zf.read("sources/plant_data.h").decode()  # XML and binary agree
+        return guid_of(target), target.stat().st_mtime_ns != mtime
+
+    assert rebuilt() == (md.guid, False)  # nothing changed: cache hit
+    no_hyst = export_fmu(spec, tmp_path / "nohyst.fmu", hysteresis_default=False)
+    assert guid_of(no_hyst) != md.guid
+    # only the XML: the default experiment, a unit, a description
+    guid, rewritten = rebuilt(DEFAULT_STEP_SIZE_S=1e-4)
+    assert guid != md.guid and rewritten
+    variables = [v if v[0] != "V_eff" else v[:8] + ("another description",) for v in VARIABLES]
+    guid2, rewritten = rebuilt(VARIABLES=variables)
+    assert guid2 not in (md.guid, guid) and rewritten
+    # only the compiler flags
+    guid3, rewritten = rebuilt(CFLAGS=export.CFLAGS + ["-DPIEZOBENCH_UNUSED_FLAG"])
+    assert guid3 not in (md.guid, guid, guid2) and rewritten
+
+
 def test_export_rejects_bad_plant(spec, tmp_path):
     m = spec.modal
     bad_zeta = ModalPlant.__new__(ModalPlant)  # bypass ModalPlant's own check: the exporter checks too
@@ -446,13 +479,40 @@ def test_outputs_polarization_and_applied_voltage(md, unzipped):
         s.free()
 
 
-def test_clamp_warns_once_and_returns_ok(md, unzipped):
+def test_clamp_warns_once_and_returns_warning(md, unzipped):
     s = Slave(md, unzipped, logging_on=True)
     try:
+        statuses = []
         for v in (70.0, 75.0, -3.0, 30.0, 90.0):
-            s.step(v, 1e-4)  # fmpy raises on fmi2Error/fmi2Fatal: none here
+            s.fmu.setReal([V], [v])
+            statuses.append(s.fmu.fmi2DoStep(s.fmu.component, s.t, 1e-4, 1))  # the raw status
+            s.t += 1e-4
+            assert s.fmu.getReal([VAPP]) == [min(max(v, 0.0), 60.0)]  # the result is there
+        assert statuses == [1, 1, 1, 0, 1]  # fmi2Warning for every clamped step, fmi2OK otherwise
+        s.step(80.0, 1e-4)  # fmpy's FMU2Slave.doStep raises only above fmi2Warning
         warnings_ = [m for m in s.messages if m[1] == "logStatusWarning"]
         assert len(warnings_) == 1 and warnings_[0][0] == 1 and "clamped" in warnings_[0][2]
+    finally:
+        s.free()
+
+
+def test_clamp_warning_is_once_per_instance_even_with_logging_off(md, unzipped):
+    s = Slave(md, unzipped, logging_on=False)
+    try:
+        s.fmu.setReal([V], [70.0])
+        assert s.fmu.fmi2DoStep(s.fmu.component, s.t, 1e-4, 1) == 1
+        s.t += 1e-4
+        assert s.messages == []
+        s.fmu.setDebugLogging(True, [])  # logging on later: the instance has already clamped
+        s.fmu.setReal([V], [75.0])
+        assert s.fmu.fmi2DoStep(s.fmu.component, s.t, 1e-4, 1) == 1
+        s.t += 1e-4
+        assert [m for m in s.messages if m[1] == "logStatusWarning"] == []
+        s.fmu.reset()  # a reset instance warns again
+        s.start()
+        s.fmu.setReal([V], [-1.0])
+        assert s.fmu.fmi2DoStep(s.fmu.component, 0.0, 1e-4, 1) == 1
+        assert len([m for m in s.messages if m[1] == "logStatusWarning"]) == 1
     finally:
         s.free()
 

@@ -297,3 +297,79 @@ def test_unsupported_functions(inst):
         assert status == ERROR and msgs and "not supported" in msgs[0][2]
     status, msgs = inst.raw_status("fmi2CancelStep")
     assert status == ERROR and msgs
+
+
+# ------------------------------------------------------------------------------------------
+# a failed step leaves the instance unchanged; fmi2SetFMUstate keeps the state machine
+# ------------------------------------------------------------------------------------------
+
+STATE_MACHINE_OFFSET = struct.calcsize("<IIQQ") + 16  # SerialHeader, then StatePayload.fmuState
+
+
+def _blob(inst):
+    state = inst.fmu.getFMUstate()
+    blob = inst.fmu.serializeFMUstate(state)
+    inst.fmu.freeFMUstate(state)
+    return blob
+
+
+def _without_state_machine(blob):
+    return blob[:STATE_MACHINE_OFFSET] + blob[STATE_MACHINE_OFFSET + 4:]
+
+
+def test_non_finite_step_is_an_error_that_changes_nothing(inst):
+    """A step so long that e^{A h} is not finite (cos(w_d h) of an infinite argument)
+    is the one input that reaches the non-finite-result check."""
+    inst.step(45.0)
+    inst.step(20.0)
+    inst.fmu.setReal([V], [35.0])  # a reversal: the Preisach step would push a new extremum
+    before = _blob(inst)
+    t = inst.t
+    inst.rejects(inst.fmu.doStep, t, 1e306, match="non-finite modal state")
+    after = _blob(inst)
+    assert _without_state_machine(after) == _without_state_machine(before)  # byte for byte
+    assert inst.fmu.getRealStatus(2) == t  # fmi2LastSuccessfulTime
+    assert inst.fmu.getInteger([VR["memory_entries"]]) == [2]
+    # StepFailed: restoring a state is allowed but does not leave StepFailed
+    state = inst.fmu.deSerializeFMUstate(before)
+    inst.fmu.setFMUstate(state)
+    inst.fmu.freeFMUstate(state)
+    inst.rejects(inst.fmu.doStep, t, 1e-4, match="not allowed in state StepFailed")
+    inst.fmu.reset()
+
+
+def test_set_fmu_state_does_not_resurrect_a_terminated_instance(inst):
+    inst.step(30.0)
+    state = inst.fmu.getFMUstate()
+    inst.fmu.terminate()
+    inst.rejects(inst.fmu.setFMUstate, state, match="not allowed in state Terminated")
+    inst.rejects(inst.fmu.doStep, inst.t, 1e-4, match="not allowed in state Terminated")
+    inst.fmu.freeFMUstate(state)
+    inst.fmu.reset()
+
+
+def test_set_fmu_state_keeps_the_current_state_machine_state(fmu):
+    early = Instance(fmu, init=False)    # Instantiated
+    running = Instance(fmu)               # StepComplete
+    try:
+        running.step(40.0)
+        t = running.t
+        from_running = running.fmu.getFMUstate()
+        from_early = early.fmu.getFMUstate()
+        # a StepComplete state into an Instantiated instance: data and time, still Instantiated
+        early.fmu.setFMUstate(from_running)
+        early.rejects(early.fmu.doStep, t, 1e-4, match="not allowed in state Instantiated")
+        early.fmu.setupExperiment(startTime=0.0)
+        early.fmu.enterInitializationMode()
+        early.fmu.setFMUstate(from_running)  # allowed in InitializationMode too
+        early.fmu.exitInitializationMode()
+        # an Instantiated state into a StepComplete instance: back to t = 0, still StepComplete
+        running.fmu.setFMUstate(from_early)
+        assert running.fmu.getRealStatus(2) == 0.0
+        running.t = 0.0
+        running.step(10.0)
+        running.fmu.freeFMUstate(from_running)
+        running.fmu.freeFMUstate(from_early)
+    finally:
+        early.close()
+        running.close()

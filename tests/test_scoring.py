@@ -215,3 +215,11 @@ def test_steady_window_of_a_loop_run_excludes_the_settling_period():
     y = np.where(t < 0.1, r - 30.0, r - 1.0)
     scores = score_run(run_frame(t, r, y), scenario)
     assert scores["max_error_um"] == pytest.approx(1.0, abs=1e-12)
+
+
+def test_saturation_ignores_dither_within_the_tolerance():
+    from testbench.scoring import SATURATION_TOL_V
+    t = grid(0.01)
+    V_cmd = np.where(t < 0.005, -0.5 * SATURATION_TOL_V, -2 * SATURATION_TOL_V)  # dither, then a real demand
+    effort = control_effort(t, np.zeros_like(t), V_cmd, 0.0, 60.0)
+    assert effort["saturation_time_s"] == pytest.approx(np.count_nonzero(t >= 0.005) * DT)

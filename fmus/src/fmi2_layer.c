@@ -27,6 +27,9 @@ static const char *const LOG_CATEGORY_NAMES[LOG_N_CATEGORIES] = {
 
 #define ALL_STATES (ST_INSTANTIATED | ST_INIT_MODE | ST_STEP_COMPLETE | ST_STEP_FAILED | ST_TERMINATED)
 #define GET_STATES (ST_INIT_MODE | ST_STEP_COMPLETE | ST_STEP_FAILED | ST_TERMINATED)
+/* fmi2SetFMUstate: not after fmi2Terminate (fmi2Reset or fmi2FreeInstance then);
+ * in StepFailed it restores the data but the instance stays StepFailed */
+#define SET_STATE_STATES (ST_INSTANTIATED | ST_INIT_MODE | ST_STEP_COMPLETE | ST_STEP_FAILED)
 
 /* --------------------------------------------------------------------------
  * FMU state object (fmi2FMUstate) and its serialized form
@@ -538,13 +541,15 @@ fmi2Status fmi2GetFMUstate(fmi2Component c, fmi2FMUstate *FMUstate) {
 fmi2Status fmi2SetFMUstate(fmi2Component c, fmi2FMUstate FMUstate) {
     ModelInstance *inst = (ModelInstance *)c;
     FmuStateObject *o;
-    if (!check_state(inst, "fmi2SetFMUstate", ALL_STATES)) return fmi2Error;
+    if (!check_state(inst, "fmi2SetFMUstate", SET_STATE_STATES)) return fmi2Error;
     o = as_state(inst, "fmi2SetFMUstate", FMUstate);
     if (o == NULL) return fmi2Error;
     if (check_payload(inst, "fmi2SetFMUstate", &o->payload) != fmi2OK) return fmi2Error;
+    /* time and model data only: the state machine stays where it is (the saved
+     * fmuState is only validated), so a state cannot bring a terminated
+     * instance back to StepComplete */
     inst->time = o->payload.time;
     inst->startTime = o->payload.startTime;
-    inst->state = (FmuState)o->payload.fmuState;
     memcpy(&inst->data, &o->payload.data, sizeof(ModelData));
     model_data_replaced(inst);
     return fmi2OK;

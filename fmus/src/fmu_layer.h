@@ -118,7 +118,9 @@ FMU_INTERNAL fmi2Status model_get_integer(ModelInstance *inst, fmi2ValueReferenc
 FMU_INTERNAL fmi2Status model_set_integer(ModelInstance *inst, fmi2ValueReference vr, fmi2Integer value);
 FMU_INTERNAL fmi2Status model_get_boolean(ModelInstance *inst, fmi2ValueReference vr, fmi2Boolean *value);
 FMU_INTERNAL fmi2Status model_set_boolean(ModelInstance *inst, fmi2ValueReference vr, fmi2Boolean value);
-/* advance the model by h > 0 (finite; checked by the layer) */
+/* advance the model by h > 0 (finite; checked by the layer): fmi2OK, fmi2Warning
+ * (the step was done and its result is usable, e.g. a clamped input) or
+ * fmi2Error (logged; ModelData must then be unchanged) */
 FMU_INTERNAL fmi2Status model_do_step(ModelInstance *inst, double h);
 /* consistency check of a ModelData that came from outside (deserialization);
  * fmi2OK if it can be used, else logs and returns fmi2Error */

@@ -252,21 +252,57 @@ fmi2Status model_set_boolean(ModelInstance *inst, fmi2ValueReference vr, fmi2Boo
     return fmi2Error;
 }
 
+static int finite_all(const double *a, int n) {
+    int i;
+    for (i = 0; i < n; i++)
+        if (!isfinite(a[i])) return 0;
+    return 1;
+}
+
+/* Everything a step may change in the Preisach memory: the scalars and the one
+ * stack slot preisach_commit may write (index n + 1; wiping-out only lowers n).
+ * Restoring it undoes preisach_step exactly, so a failed step leaves ModelData
+ * byte-for-byte unchanged without copying the whole stack on every step. */
+typedef struct {
+    int32_t n, dir;
+    double u, y, ext_next, out_next;
+} PreisachUndo;
+
+static void preisach_save(const ModelData *d, PreisachUndo *s) {
+    s->n = d->n;
+    s->dir = d->dir;
+    s->u = d->u;
+    s->y = d->y;
+    s->ext_next = d->ext[d->n + 1]; /* n + 1 < STACK_SIZE (model_check_data, preisach_commit) */
+    s->out_next = d->out[d->n + 1];
+}
+
+static void preisach_restore(ModelData *d, const PreisachUndo *s) {
+    d->ext[s->n + 1] = s->ext_next;
+    d->out[s->n + 1] = s->out_next;
+    d->n = s->n;
+    d->dir = s->dir;
+    d->u = s->u;
+    d->y = s->y;
+}
+
+/* fmi2OK, or fmi2Warning if V was clamped for this step (the result is usable);
+ * fmi2Error (non-finite result) leaves ModelData unchanged: the new modal state
+ * is computed into a temporary and committed, with the Preisach step, only
+ * once it is known to be finite */
 fmi2Status model_do_step(ModelInstance *inst, double h) {
     ModelData *d = &inst->data;
     double v = d->V, v_eff, tip = 0.0;
+    double x_new[2 * PLANT_N_MODES];
+    PreisachUndo undo;
+    fmi2Status status = fmi2OK;
     int i;
 
     if (v < PLANT_INPUT_MIN_V || v > PLANT_INPUT_MAX_V) {
-        if (!(inst->warnedFlags & WARN_CLAMP)) {
-            fmu_log(inst, fmi2Warning, LOG_STATUS_WARNING,
-                    "V = %g V is outside [%g, %g] V and is clamped (reported once per instance).",
-                    v, PLANT_INPUT_MIN_V, PLANT_INPUT_MAX_V);
-            if (inst->loggingOn && (inst->categories & (1u << LOG_STATUS_WARNING)))
-                inst->warnedFlags |= WARN_CLAMP;
-        }
         v = v < PLANT_INPUT_MIN_V ? PLANT_INPUT_MIN_V : PLANT_INPUT_MAX_V;
+        status = fmi2Warning; /* reported below, once the step has succeeded */
     }
+    preisach_save(d, &undo);
     v_eff = d->hysteresis ? preisach_step(d, v) : v;
 
     ensure_cache(inst, h);
@@ -274,25 +310,28 @@ fmi2Status model_do_step(ModelInstance *inst, double h) {
         const double *p = inst->cache.phi[i];
         const double *g = inst->cache.gam[i];
         const double y = d->x[2 * i], yd = d->x[2 * i + 1];
-        d->x[2 * i] = p[0] * y + p[1] * yd + g[0] * v_eff;
-        d->x[2 * i + 1] = p[2] * y + p[3] * yd + g[1] * v_eff;
-        tip += d->x[2 * i];
+        x_new[2 * i] = p[0] * y + p[1] * yd + g[0] * v_eff;
+        x_new[2 * i + 1] = p[2] * y + p[3] * yd + g[1] * v_eff;
+        tip += x_new[2 * i];
     }
-    if (!isfinite(tip)) {
-        fmu_log(inst, fmi2Error, LOG_STATUS_ERROR, "fmi2DoStep: non-finite modal state.");
+    if (!isfinite(tip) || !finite_all(x_new, 2 * PLANT_N_MODES)) {
+        preisach_restore(d, &undo);
+        fmu_log(inst, fmi2Error, LOG_STATUS_ERROR,
+                "fmi2DoStep: non-finite modal state after a step of h = %g s; the state was not changed.", h);
         return fmi2Error;
     }
+    memcpy(d->x, x_new, sizeof x_new);
     d->tip = tip;
     d->V_eff = v_eff;
     d->V_applied = v;
-    return fmi2OK;
-}
-
-static int finite_all(const double *a, int n) {
-    int i;
-    for (i = 0; i < n; i++)
-        if (!isfinite(a[i])) return 0;
-    return 1;
+    if (status == fmi2Warning && !(inst->warnedFlags & WARN_CLAMP)) {
+        fmu_log(inst, fmi2Warning, LOG_STATUS_WARNING,
+                "V = %g V is outside [%g, %g] V and is clamped; fmi2DoStep returns fmi2Warning "
+                "for every clamped step (logged once per instance).",
+                d->V, PLANT_INPUT_MIN_V, PLANT_INPUT_MAX_V);
+        inst->warnedFlags |= WARN_CLAMP; /* whether or not logging is on */
+    }
+    return status;
 }
 
 fmi2Status model_check_data(ModelInstance *inst, const ModelData *d) {

@@ -75,6 +75,8 @@ static double now(void) {
 }
 
 #define CHECK(x) do { if ((x) != fmi2OK) { fprintf(stderr, "line %d: %s failed\n", __LINE__, #x); return 3; } } while (0)
+/* fmi2DoStep returns fmi2Warning for a step whose input was clamped */
+#define CHECK_STEP(x) do { fmi2Status st_ = (x); if (st_ != fmi2OK && st_ != fmi2Warning) { fprintf(stderr, "line %d: %s failed\n", __LINE__, #x); return 3; } } while (0)
 #define EXPECT_ERROR(x) do { if ((x) != fmi2Error) { fprintf(stderr, "line %d: %s not rejected\n", __LINE__, #x); return 4; } } while (0)
 
 int main(int argc, char **argv) {
@@ -157,7 +159,7 @@ int main(int argc, char **argv) {
             v = (double)((k * 37 + r) % 90) - 10.0; /* also beyond the input range */
             h = 1e-5 * (double)(1 + (k % 7));
             CHECK(f.setReal(c, &vin, 1, &v));
-            CHECK(f.doStep(c, t, h, fmi2False));
+            CHECK_STEP(f.doStep(c, t, h, fmi2False));
             CHECK(f.getReal(c, &vout, 1, &y));
             t += h;
             if (k == 1000) CHECK(f.getState(c, &s));
