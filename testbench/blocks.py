@@ -178,6 +178,14 @@ class DiscreteStateSpace:
             else:
                 blocks.append((Am[k, k], Bm[k], Cm[k]))
                 k += 1
+        kept = np.zeros_like(Am)  # the block diagonal the step uses: it must be all of Am
+        k = 0
+        for b in blocks:
+            size = 2 if len(b) == 8 else 1
+            kept[k:k + size, k:k + size] = Am[k:k + size, k:k + size]
+            k += size
+        if np.abs(Am - kept).max() > 1e-12 * max(1.0, np.abs(Am).max()):
+            return None
         return [tuple(float(v) for v in b) for b in blocks]
 
     def reset(self) -> None:

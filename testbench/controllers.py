@@ -39,6 +39,10 @@ class HysteresisCanceller:
     outside the amplifier's range and the saturation is visible to the amplifier and in the
     scores (``saturation_time_s``).
 
+    The canceller's memory follows the voltage it commands (clamped to 0-60 V), as in the
+    paper's scheme, which has no measurement of the amplifier's output: with a slew limit
+    on the amplifier the two can differ while the amplifier is slewing.
+
     Parameters
     ----------
     everett : EverettTable

@@ -52,7 +52,8 @@ it is phase-stabilised by the remaining lead phase, so the loop has extra
 gain crossovers on that resonance lobe.  The dense-grid margins report all of
 them: ``phase_margin_at_crossover_deg`` is the margin at the design
 crossover, ``phase_margin_deg`` the smallest over all crossovers (the lobe,
-~24 deg by default) and ``gain_margin_db`` the classical gain margin (its
+~21 deg by default, reported with its frequency as
+``phase_margin_min_at_hz``) and ``gain_margin_db`` the classical gain margin (its
 phase crossover lies beyond mode 2).  The leads raise the high-frequency gain
 by a^2 over the low-frequency level, which is what gives the large impulsive
 control effort on steps that the paper reports.
@@ -121,8 +122,20 @@ class PIDoubleLeadDesign:
             return ct.ss(ct.sample_system(self.G0, 1.0 / self.fs, "zoh") * ct.ss(self.K_d))
         return ct.ss(self.G0 * ct.ss(self.K))
 
+    def _min_pm_crossover_hz(self) -> float:
+        """The gain crossover of the discrete loop where ``phase_margin_deg`` (the smallest) is."""
+        Ld = self.loop(discrete=True)
+        pm = {f: 180.0 - abs(math.degrees(np.angle(_eval1(Ld, 2 * math.pi * f))))
+              for f in self.margins_discrete.gain_crossovers_hz}
+        return float(min(pm, key=pm.get)) if pm else float("nan")
+
     def to_dict(self) -> dict:
-        """JSON-friendly summary."""
+        """JSON-friendly summary.
+
+        ``crossover_hz`` is the design crossover of the discrete loop and
+        ``phase_margin_at_crossover_deg`` its margin there; ``phase_margin_deg`` is the
+        smallest margin over all gain crossovers, at ``phase_margin_min_at_hz``.
+        """
         return {
             "crossover_hz": float(self.crossover_hz),
             "phase_margin_deg": float(self.phase_margin_deg),
@@ -133,6 +146,7 @@ class PIDoubleLeadDesign:
             "design_crossover_hz": float(self.design_crossover_hz),
             "design_phase_margin_deg": float(self.design_phase_margin_deg),
             "phase_margin_at_crossover_deg": float(self.phase_margin_at_crossover_deg),
+            "phase_margin_min_at_hz": self._min_pm_crossover_hz(),
             "crossover_hz_continuous": float(self.margins_continuous.crossover_hz),
             "phase_margin_deg_continuous": float(self.margins_continuous.phase_margin_deg),
             "gain_margin_db_continuous": float(self.margins_continuous.gain_margin_db),
