@@ -78,6 +78,15 @@ def _save(fig: plt.Figure, path: str | Path) -> Path:
         plt.close(fig)
 
 
+def _finish(fig: plt.Figure, axes, title: str, path: str | Path) -> Path:
+    """Title, grids and legends, then the atomic save."""
+    fig.suptitle(title)
+    for ax in axes:
+        ax.grid(True, alpha=0.3)
+        ax.legend(fontsize="small")
+    return _save(fig, path)
+
+
 def plot_step(runs: Runs, path: str | Path, title: str = "Step response") -> Path:
     """Step responses (Figs 14-15): (a) tip displacement and command, (b) applied voltage, vs time.
 
@@ -101,13 +110,9 @@ def plot_step(runs: Runs, path: str | Path, title: str = "Step response") -> Pat
     for label, df in runs.items():
         ax_y.plot(1e3 * df["t_s"], df["y_um"], label=label)
         ax_v.plot(1e3 * df["t_s"], df["V_V"], label=label)
-    fig.suptitle(title)
     ax_y.set(ylabel="tip displacement y (um)", title="(a) tip displacement")
     ax_v.set(xlabel="time t (ms)", ylabel="applied voltage V (V)", title="(b) control effort")
-    for ax in (ax_y, ax_v):
-        ax.grid(True, alpha=0.3)
-        ax.legend(fontsize="small")
-    return _save(fig, path)
+    return _finish(fig, (ax_y, ax_v), title, path)
 
 
 def plot_tracking(runs: Runs, path: str | Path, window: Window = None, title: str = "Tracking") -> Path:
@@ -136,13 +141,9 @@ def plot_tracking(runs: Runs, path: str | Path, window: Window = None, title: st
         df = _select(df, window)
         ax_y.plot(df["t_s"], df["y_um"], label=label)
         ax_e.plot(df["t_s"], df["r_um"] - df["y_um"], label=label)
-    fig.suptitle(title)
     ax_y.set(ylabel="tip displacement y (um)", title="(a) tip displacement")
     ax_e.set(xlabel="time t (s)", ylabel="tracking error r - y (um)", title="(b) tracking error")
-    for ax in (ax_y, ax_e):
-        ax.grid(True, alpha=0.3)
-        ax.legend(fontsize="small")
-    return _save(fig, path)
+    return _finish(fig, (ax_y, ax_e), title, path)
 
 
 def plot_loops(runs: Runs, path: str | Path, window: Window = None, title: str = "Hysteresis loops") -> Path:
@@ -172,13 +173,9 @@ def plot_loops(runs: Runs, path: str | Path, window: Window = None, title: str =
     lo = min(float(_select(df, window)["r_um"].min()) for df in runs.values())
     hi = max(float(_select(df, window)["r_um"].max()) for df in runs.values())
     ax_r.plot([lo, hi], [lo, hi], "k--", lw=1, label="y = r")
-    fig.suptitle(title)
     ax_v.set(xlabel="applied voltage V (V)", ylabel="tip displacement y (um)", title="(a) voltage-displacement")
     ax_r.set(xlabel="command r (um)", ylabel="tip displacement y (um)", title="(b) command-displacement")
-    for ax in (ax_v, ax_r):
-        ax.grid(True, alpha=0.3)
-        ax.legend(fontsize="small")
-    return _save(fig, path)
+    return _finish(fig, (ax_v, ax_r), title, path)
 
 
 def plot_robustness(freq_hz: np.ndarray, curves: Mapping[str, np.ndarray], path: str | Path,
