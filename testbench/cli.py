@@ -99,7 +99,7 @@ def cmd_identify(args) -> int:
     from models.bimorph import BimorphFE
     from models.identify import identify
     spec, forc = _load_data(args)
-    gain = BimorphFE(spec, n_elements=args.elements).static_tip_per_volt()
+    gain = BimorphFE(spec, n_elements=args.elements, ep_reading=args.ep_reading).static_tip_per_volt()
     ident = identify(forc, gain, args.gain_reading, args.negative_density)
     _print(ident.report, args.json, f"Preisach identification from Table 2 (gain reading '{args.gain_reading}')")
     return 0
@@ -162,8 +162,12 @@ def _parser() -> argparse.ArgumentParser:
     sp = sub.add_parser("identify", help="identify the Preisach polarization term from Table 2")
     data_options(sp)
     sp.add_argument("--gain-reading", choices=("fe", "measured"), default="fe",
-                    help="linear gain carrying V: literal FE (paper's method) or calibrated to Table 2")
-    sp.add_argument("--negative-density", choices=("keep", "clip"), default="keep")
+                    help="linear gain carrying V: literal FE (default here: the paper's method, which "
+                         "shows the polarization share) or calibrated to Table 2 (the plant's default)")
+    sp.add_argument("--negative-density", choices=("keep", "clip"), default="keep",
+                    help="keep the negative Preisach density (exact fit) or clip it to zero")
+    sp.add_argument("--ep-reading", choices=("short_circuit", "open_circuit"), default="short_circuit",
+                    help="which modulus Table 1's 5.8e10 Pa is (sets the FE gain)")
     sp.set_defaults(func=cmd_identify)
 
     def plant_options(sp):

@@ -57,6 +57,9 @@ crossover, ``phase_margin_deg`` the smallest over all crossovers (the lobe,
 phase crossover lies beyond mode 2).  The leads raise the high-frequency gain
 by a^2 over the low-frequency level, which is what gives the large impulsive
 control effort on steps that the paper reports.
+
+Like the paper's conventional baseline it has no anti-windup: while the
+amplifier clips a negative command at 0 V the integrator keeps integrating.
 """
 from __future__ import annotations
 

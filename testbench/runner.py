@@ -53,12 +53,17 @@ PAPER_SUITE = Path(__file__).resolve().parent.parent / "scenarios" / "paper"
 
 
 def cache_dir() -> Path:
-    """Where plant FMUs are cached: ``$PIEZOBENCH_CACHE`` or ``fmus/build``."""
+    """Where plant FMUs are cached: ``$PIEZOBENCH_CACHE``, else ``fmus/build`` beside the
+    package (a checkout or editable install), else ``~/.cache/piezobench`` when that folder
+    cannot be written (a read-only installation)."""
     env = os.environ.get("PIEZOBENCH_CACHE")
     if env:
         return Path(env)
     import fmus
-    return Path(fmus.__file__).resolve().parent / "build"
+    beside = Path(fmus.__file__).resolve().parent / "build"
+    if os.access(beside if beside.exists() else beside.parent, os.W_OK):
+        return beside
+    return Path.home() / ".cache" / "piezobench"
 
 
 def plant_config(sc: Scenario) -> PlantConfig:
