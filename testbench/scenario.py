@@ -31,7 +31,10 @@ import pandas as pd
 
 from models.identify import GAIN_READINGS
 from testbench.controllers import CONTROLLER_IDS as BUILTIN_CONTROLLERS  # the ids the testbench provides
-from testbench.design import PREISACH_DATA, WEIGHT_SOURCES
+from testbench.design import PREISACH_DATA, WEIGHT_SOURCES, PlantConfig
+
+#: The one home of the plant and design defaults (``testbench.design.PlantConfig``).
+_DEFAULTS = PlantConfig()
 
 __all__ = [
     "BUILTIN_CONTROLLERS",
@@ -344,14 +347,14 @@ class PlantDesign:
         Parameters of W_e (Eq 33) and W_u (Eq 34); both must be > 0.
     """
 
-    modes: int = 2
-    preisach_data: str = "holdout20"
-    perturbation_um: float = 3.1
-    seed: int = 1
-    weights: str = "derived"
-    order: int = 7
-    eps_e: float = 1e-3
-    eps_u: float = 0.05
+    modes: int = _DEFAULTS.design_modes
+    preisach_data: str = _DEFAULTS.preisach_data
+    perturbation_um: float = _DEFAULTS.perturbation_um
+    seed: int = _DEFAULTS.seed
+    weights: str = _DEFAULTS.weights
+    order: int = _DEFAULTS.order
+    eps_e: float = _DEFAULTS.eps_e
+    eps_u: float = _DEFAULTS.eps_u
 
 
 @dataclass(frozen=True)
@@ -376,9 +379,9 @@ class Plant:
         The design model.
     """
 
-    modes: int = 4
-    hysteresis: bool = True
-    gain_reading: str = "measured"
+    modes: int = _DEFAULTS.modes
+    hysteresis: bool = _DEFAULTS.hysteresis
+    gain_reading: str = _DEFAULTS.gain_reading
     frequencies_hz: tuple[float, ...] | None = None
     damping: tuple[float, ...] | None = None
     static_gain_um_per_V: float | None = None
@@ -728,13 +731,16 @@ def _parse(file: str, data: dict, raw: bytes, source: Path | None, default_name:
                           slew_V_per_s=a.number("slew_V_per_s", None))
     p = _Table(data.get("plant", {}), "plant", file, _PLANT_KEYS)
     d = _Table(p.data.get("design", {}), "plant.design", file, _DESIGN_KEYS)
-    design = PlantDesign(modes=d.integer("modes", 2),
-                         preisach_data=d.string("preisach_data", "holdout20", choices=PREISACH_DATA),
-                         perturbation_um=d.number("perturbation_um", 3.1), seed=d.integer("seed", 1),
-                         weights=d.string("weights", "derived", choices=WEIGHT_SOURCES),
-                         order=d.integer("order", 7), eps_e=d.number("eps_e", 1e-3), eps_u=d.number("eps_u", 0.05))
-    plant = Plant(modes=p.integer("modes", 4), hysteresis=p.boolean("hysteresis", True),
-                  gain_reading=p.string("gain_reading", "measured", choices=GAIN_READINGS),
+    dd, pd_ = PlantDesign(), Plant()
+    design = PlantDesign(modes=d.integer("modes", dd.modes),
+                         preisach_data=d.string("preisach_data", dd.preisach_data, choices=PREISACH_DATA),
+                         perturbation_um=d.number("perturbation_um", dd.perturbation_um),
+                         seed=d.integer("seed", dd.seed),
+                         weights=d.string("weights", dd.weights, choices=WEIGHT_SOURCES),
+                         order=d.integer("order", dd.order), eps_e=d.number("eps_e", dd.eps_e),
+                         eps_u=d.number("eps_u", dd.eps_u))
+    plant = Plant(modes=p.integer("modes", pd_.modes), hysteresis=p.boolean("hysteresis", pd_.hysteresis),
+                  gain_reading=p.string("gain_reading", pd_.gain_reading, choices=GAIN_READINGS),
                   frequencies_hz=p.numbers("frequencies_hz", None), damping=p.numbers_or_number("damping"),
                   static_gain_um_per_V=p.number("static_gain_um_per_V", None), design=design)
     c = _Table(data.get("scoring", {}), "scoring", file, _SCORING_KEYS)
