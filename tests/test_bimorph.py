@@ -5,8 +5,8 @@ import dataclasses
 import numpy as np
 import pytest
 
-from models.bimorph import BimorphFE, mesh_nodes, piezo_constants
-from models.tables import load_bimorph
+from piezobench.models.bimorph import BimorphFE, mesh_nodes, piezo_constants
+from piezobench.models.tables import load_bimorph
 
 BETA_L = np.array([1.87510407, 4.69409113, 7.85475744, 10.99554073])  # clamped-free eigenvalues
 
@@ -47,11 +47,16 @@ def test_first_four_modes_match_analytic_at_16_elements(spec):
 
 
 def test_frequencies_converge_from_above(spec):
-    # consistent-mass conforming FE: Rayleigh-Ritz upper bounds that fall monotonically with refinement
+    # consistent-mass conforming FE: Rayleigh-Ritz upper bounds that fall monotonically with refinement.
+    # The dense eigen-solver resolves relative frequencies to about 1e-8 (round-off of a matrix with
+    # condition ~1e12, square-rooted), so an error's sign is asserted only where it is above that: up
+    # to 16 elements (mode 1 at 16: +1.3e-7); at 32 elements mode 1 is within the noise (|error| ~1e-9).
+    noise = 1e-8
     exact = analytic_frequencies_hz(spec)
     errors = np.array([BimorphFE(spec, n).natural_frequencies_hz(4) / exact - 1 for n in (4, 8, 16, 32)])
-    assert np.all(errors > 0)
-    assert np.all(np.diff(errors, axis=0) < 0)
+    assert np.all(errors[:3] > noise)
+    assert np.all(errors[3] > -noise)
+    assert np.all(np.diff(errors, axis=0) < noise)
     # rate about h^4 for a smooth mode: halving h divides the mode-1 error by ~16
     assert 10 < errors[1, 0] / errors[2, 0] < 20
 

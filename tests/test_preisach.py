@@ -8,9 +8,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from models.identify import everett_from_forc
-from models.preisach import EverettTable, InputClampWarning, PreisachOperator
-from models.tables import load_forc
+from piezobench.models.identify import everett_from_forc
+from piezobench.models.preisach import EverettTable, InputClampWarning, PreisachOperator
+from piezobench.models.tables import load_forc
 
 GAIN = 14.2627e-6  # any positive gain: the Everett table is then in volts of V_eff
 
@@ -66,7 +66,7 @@ def test_return_point_memory(table, history, depth, excursion):
     op.apply(np.array(history))
     M = op.input
     m = M * (1 - depth)
-    op.step(M + 1e-6 if M < 60 else M)
+    op.step(min(M + 1e-6, table.nodes_V[-1]))  # stay inside the range: no clamp warning
     M = op.input
     op.step(m)
     op.step(M)
