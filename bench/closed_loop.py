@@ -32,11 +32,11 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from testbench.blocks import Amplifier, Sensor  # noqa: E402
-from testbench.controllers import CONTROLLER_IDS  # noqa: E402
-from testbench.cosim import FmuPlant, run_loop  # noqa: E402
-from testbench.design import PlantConfig, design_controllers  # noqa: E402
-from testbench.runner import plant_fmu  # noqa: E402
+from piezobench.testbench.blocks import Amplifier, Sensor  # noqa: E402
+from piezobench.testbench.controllers import CONTROLLER_IDS  # noqa: E402
+from piezobench.testbench.cosim import FmuPlant, run_loop  # noqa: E402
+from piezobench.testbench.design import PlantConfig, design_controllers  # noqa: E402
+from piezobench.testbench.runner import plant_fmu  # noqa: E402
 
 FS_HZ = 20_000.0
 DT_S = 1.0 / FS_HZ

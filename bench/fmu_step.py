@@ -35,8 +35,8 @@ sys.path.insert(0, str(ROOT))
 from fmpy import extract, read_model_description  # noqa: E402
 from fmpy.fmi2 import FMU2Slave, fmi2Real, fmi2ValueReference  # noqa: E402
 
-from fmus.export import export_fmu, export_passthrough_fmu  # noqa: E402
-from models.plant import build_plant  # noqa: E402
+from piezobench.fmus.export import export_fmu, export_passthrough_fmu  # noqa: E402
+from piezobench.models.plant import build_plant  # noqa: E402
 
 
 def _load(path: Path, workdir: Path):

@@ -30,11 +30,14 @@ import zipfile
 from pathlib import Path
 from xml.sax.saxutils import quoteattr
 
-__all__ = ["export_fmu", "export_passthrough_fmu", "FmuBuildError", "DEFAULT_BUILD_DIR",
+from piezobench.defaults import cache_dir
+from piezobench.errors import FmuBuildError
+
+__all__ = ["export_fmu", "export_passthrough_fmu", "FmuBuildError", 
            "MODEL_IDENTIFIER", "VARIABLES", "CFLAGS"]
 
 SRC_DIR = Path(__file__).resolve().parent / "src"
-DEFAULT_BUILD_DIR = Path(__file__).resolve().parent / "build"
+
 MODEL_IDENTIFIER = "BimorphPlant"
 PASSTHROUGH_IDENTIFIER = "PassThrough"
 CFLAGS = ["-shared", "-fPIC", "-O2", "-std=c99", "-Wall", "-Wextra", "-Werror"]
@@ -47,10 +50,6 @@ _PLANT_FILES = ["model.c", "config.h"]
 _PASSTHROUGH_FILES = ["passthrough/model.c", "passthrough/config.h"]
 _C_SOURCES = ["fmi2_layer.c", "model.c"]
 _EXPORTER_VERSION = "1"
-
-
-class FmuBuildError(RuntimeError):
-    """The FMU could not be built (bad plant data, no compiler, compile error)."""
 
 
 # name, vr, type, causality, variability, initial, unit, displayUnit, description
@@ -347,7 +346,7 @@ def export_fmu(spec, path=None, *, hysteresis_default: bool = True) -> Path:
     spec : models.plant.PlantSpec
         The plant (modal data, Everett table, dead-band, memory capacity).
     path : str or Path, optional
-        Target .fmu file; default ``fmus/build/BimorphPlant.fmu``. A directory means
+        Target .fmu file; default ``<cache>/BimorphPlant.fmu`` (:func:`piezobench.defaults.cache_dir`). A directory means
         ``<directory>/BimorphPlant.fmu``.
     hysteresis_default : bool
         Start value of the fixed Boolean parameter ``hysteresis``.
@@ -364,7 +363,7 @@ def export_fmu(spec, path=None, *, hysteresis_default: bool = True) -> Path:
         Invalid plant data, no C compiler, or a compile error (with the compiler output).
     """
     data = _check_spec(spec)
-    path = DEFAULT_BUILD_DIR / f"{MODEL_IDENTIFIER}.fmu" if path is None else Path(path)
+    path = cache_dir() / f"{MODEL_IDENTIFIER}.fmu" if path is None else Path(path)
     if path.is_dir():
         path = path / f"{MODEL_IDENTIFIER}.fmu"
     body = _plant_header_body(data, bool(hysteresis_default))
@@ -394,7 +393,7 @@ PASSTHROUGH_VARIABLES = [
 
 def export_passthrough_fmu(path=None) -> Path:
     """The trivial y = u FMU on the same FMI layer (for benchmarking the layer and the importer)."""
-    path = DEFAULT_BUILD_DIR / f"{PASSTHROUGH_IDENTIFIER}.fmu" if path is None else Path(path)
+    path = cache_dir() / f"{PASSTHROUGH_IDENTIFIER}.fmu" if path is None else Path(path)
     if path.is_dir():
         path = path / f"{PASSTHROUGH_IDENTIFIER}.fmu"
     files = _read_sources(_LAYER_FILES + _PASSTHROUGH_FILES)

@@ -39,8 +39,8 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from models.preisach import EverettTable, PreisachOperator
-from models.tables import ForcData
+from piezobench.models.preisach import EverettTable, PreisachOperator
+from piezobench.models.tables import ForcData
 
 __all__ = ["GAIN_READINGS", "Identification", "everett_from_forc", "forc_response", "identify",
            "linear_gain_m_per_V", "subgrid", "perturbed", "branches_monotone"]

@@ -16,11 +16,11 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from models.bimorph import BimorphFE
-from models.identify import Identification, identify
-from models.modal import ModalPlant, dc_gain_error, modal_plant
-from models.preisach import EverettTable
-from models.tables import BimorphSpec, ForcData, load_bimorph, load_forc
+from piezobench.models.bimorph import BimorphFE
+from piezobench.models.identify import Identification, identify
+from piezobench.models.modal import ModalPlant, dc_gain_error, modal_plant
+from piezobench.models.preisach import EverettTable
+from piezobench.models.tables import BimorphSpec, ForcData, load_bimorph, load_forc
 
 __all__ = ["PlantSpec", "build_plant"]
 

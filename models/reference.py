@@ -14,8 +14,8 @@ import math
 import numpy as np
 from scipy.linalg import expm
 
-from models.plant import PlantSpec
-from models.preisach import PreisachOperator
+from piezobench.models.plant import PlantSpec
+from piezobench.models.preisach import PreisachOperator
 
 __all__ = ["ReferencePlant"]
 

@@ -24,29 +24,21 @@ from pathlib import Path
 
 import numpy as np
 
+from piezobench.errors import DataFileError
+from piezobench.files import read_user_file
+
 DATA_DIR = Path(__file__).parent / "data"
 BIMORPH_FILE = DATA_DIR / "apc856_bimorph.toml"
 FORC_FILE = DATA_DIR / "forc_table2.csv"
 
 
-class DataFileError(ValueError):
-    """A data file is malformed.
 
-    Parameters
-    ----------
-    path : str or Path
-        The file.
-    key : str
-        Where in the file: ``"[section] key"`` for TOML, ``"row ..., column ..."`` for CSV.
-    problem : str
-        What is wrong and what was expected.
-    """
 
-    def __init__(self, path: str | Path, key: str, problem: str):
-        self.path = Path(path)
-        self.key = key
-        self.problem = problem
-        super().__init__(f"{self.path}: {key}: {problem}")
+def _read(path: Path) -> bytes:
+    try:
+        return read_user_file(path)
+    except OSError as exc:
+        raise DataFileError(path, "(file)", f"cannot be read ({exc.strerror})") from exc
 
 
 # --------------------------------------------------------------------------------------------------
@@ -142,11 +134,10 @@ def load_bimorph(path: str | Path | None = None) -> BimorphSpec:
         satisfying ``0 <= x1_m < x2_m <= length_m``.
     """
     path = BIMORPH_FILE if path is None else Path(path)
-    with open(path, "rb") as handle:
-        try:
-            document = tomllib.load(handle)
-        except tomllib.TOMLDecodeError as exc:
-            raise DataFileError(path, "(file)", f"not valid TOML: {exc}") from exc
+    try:
+        document = tomllib.loads(_read(path).decode("utf-8"))
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError, RecursionError) as exc:
+        raise DataFileError(path, "(file)", f"not valid TOML: {exc}") from exc
 
     for section in document:
         if section not in _BIMORPH_SCHEMA:
@@ -256,9 +247,12 @@ def load_forc(path: str | Path | None = None) -> ForcData:
         message names the file, the row (line number and alpha) and the column.
     """
     path = FORC_FILE if path is None else Path(path)
-    with open(path, newline="") as handle:
-        lines = [(number, line) for number, line in enumerate(handle, start=1)
-                 if line.strip() and not line.lstrip().startswith("#")]
+    try:
+        text = _read(path).decode("utf-8-sig")  # a byte-order mark is not part of the header
+    except UnicodeDecodeError as exc:
+        raise DataFileError(path, "(file)", f"not UTF-8 text: {exc}") from exc
+    lines = [(number, line) for number, line in enumerate(text.splitlines(), start=1)
+             if line.strip() and not line.lstrip().startswith("#")]
     if not lines:
         raise DataFileError(path, "header", "no header line: expected 'alpha_V,beta_V=<value>,...'")
     records = [(number, row) for (number, _), row in zip(lines, csv.reader(line for _, line in lines))]

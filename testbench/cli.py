@@ -17,11 +17,9 @@ import sys
 
 import numpy as np
 
+from piezobench.errors import PiezobenchError, UsageError
+
 __all__ = ["main"]
-
-
-class UsageError(Exception):
-    """Bad input from the user: reported in one line, exit status 2."""
 
 
 class _Parser(argparse.ArgumentParser):
@@ -71,13 +69,13 @@ def _fmt(value) -> str:
 
 
 def _load_data(args):
-    from models.tables import load_bimorph, load_forc
+    from piezobench.models.tables import load_bimorph, load_forc
     return load_bimorph(args.bimorph), load_forc(args.forc)
 
 
 def cmd_plant(args) -> int:
-    from models.bimorph import BimorphFE
-    from models.modal import dc_gain_error, modal_plant
+    from piezobench.models.bimorph import BimorphFE
+    from piezobench.models.modal import dc_gain_error, modal_plant
     spec, _ = _load_data(args)
     fe = BimorphFE(spec, n_elements=args.elements, ep_reading=args.ep_reading)
     gain = fe.static_tip_per_volt()
@@ -96,8 +94,8 @@ def cmd_plant(args) -> int:
 
 
 def cmd_identify(args) -> int:
-    from models.bimorph import BimorphFE
-    from models.identify import identify
+    from piezobench.models.bimorph import BimorphFE
+    from piezobench.models.identify import identify
     spec, forc = _load_data(args)
     gain = BimorphFE(spec, n_elements=args.elements, ep_reading=args.ep_reading).static_tip_per_volt()
     ident = identify(forc, gain, args.gain_reading, args.negative_density)
@@ -106,7 +104,7 @@ def cmd_identify(args) -> int:
 
 
 def _plant_config(args):
-    from testbench.design import PlantConfig
+    from piezobench.testbench.design import PlantConfig
     return PlantConfig(modes=args.modes, gain_reading=args.gain_reading, design_modes=args.design_modes,
                        preisach_data=args.preisach_data, weights=getattr(args, "weights", "derived"),
                        order=getattr(args, "order", 7), eps_e=getattr(args, "eps_e", 1e-3),
@@ -115,15 +113,15 @@ def _plant_config(args):
 
 
 def cmd_design(args) -> int:
-    from testbench.design import design_controllers
+    from piezobench.testbench.design import design_controllers
     d = design_controllers(_plant_config(args), args.rate_hz)
     _print(d.report(), args.json, "Controller designs on the design model")
     return 0
 
 
 def cmd_export_fmu(args) -> int:
-    from fmus.export import export_fmu
-    from models.plant import build_plant
+    from piezobench.fmus.export import export_fmu
+    from piezobench.models.plant import build_plant
     cfg = _plant_config(args)
     spec = build_plant(**cfg.plant_kwargs(cfg.modes))
     path = export_fmu(spec, args.output, hysteresis_default=not args.no_hysteresis)
@@ -132,8 +130,8 @@ def cmd_export_fmu(args) -> int:
 
 
 def cmd_run(args) -> int:
-    from testbench.report import format_table
-    from testbench.runner import run_suite
+    from piezobench.testbench.report import format_table
+    from piezobench.testbench.runner import run_suite
     if args.jobs < 1:
         raise UsageError("piezobench run: --jobs must be >= 1")
     summary = run_suite(args.scenarios or None, out_dir=args.out, jobs=args.jobs, progress=not args.quiet)
@@ -194,7 +192,7 @@ def _parser() -> argparse.ArgumentParser:
 
     sp = sub.add_parser("export-fmu", help="write the plant FMU (FMI 2.0 Co-Simulation) for other tools")
     plant_options(sp)
-    sp.add_argument("-o", "--output", metavar="PATH", help="the .fmu to write (default fmus/build/BimorphPlant.fmu)")
+    sp.add_argument("-o", "--output", metavar="PATH", help="the .fmu to write (default: the cache folder, $PIEZOBENCH_CACHE or ~/.cache/piezobench)")
     sp.add_argument("--no-hysteresis", action="store_true", help="export with the hysteresis parameter off")
     sp.set_defaults(func=cmd_export_fmu)
 
@@ -208,16 +206,13 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def main(argv=None) -> int:
-    from fmus.export import FmuBuildError
-    from models.tables import DataFileError
     try:
         args = _parser().parse_args(argv)
         for name in ("elements", "modes", "design_modes", "order"):
             if getattr(args, name, 1) < 1:
                 raise UsageError(f"piezobench {args.command}: --{name.replace('_', '-')} must be >= 1")
         return args.func(args)
-    except (UsageError, DataFileError, ValueError, FileNotFoundError, FmuBuildError) as exc:
-        # ScenarioError and SynthesisError are ValueErrors whose message names what failed
+    except PiezobenchError as exc:  # bad input; anything else is a bug and shows its traceback
         print(f"error: {exc}".splitlines()[0], file=sys.stderr)
         return 2
     except KeyboardInterrupt:

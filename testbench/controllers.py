@@ -17,8 +17,8 @@ than the plant's), never the plant's: see ``testbench.design``.
 
 from __future__ import annotations
 
-from models.preisach import EverettTable, PreisachOperator
-from testbench.blocks import DiscreteStateSpace
+from piezobench.models.preisach import EverettTable, PreisachOperator
+from piezobench.testbench.blocks import DiscreteStateSpace
 
 __all__ = ["HysteresisCanceller", "FeedbackController", "FeedforwardController", "CONTROLLER_IDS"]
 

@@ -28,15 +28,13 @@ import pandas as pd
 from fmpy import extract, read_model_description
 from fmpy.fmi2 import FMU2Slave
 
+from piezobench.errors import FmuError
+
 __all__ = ["FmuPlant", "FmuError", "run_loop", "LOOP_COLUMNS"]
 
 LOOP_COLUMNS = ("t_s", "r_um", "y_um", "y_meas_um", "V_cmd_V", "V_V", "V_eff_V")
 
 _STATUS = ("OK", "Warning", "Discard", "Error", "Fatal", "Pending")
-
-
-class FmuError(RuntimeError):
-    """The plant FMU returned an error status."""
 
 
 class FmuPlant:

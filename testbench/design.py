@@ -28,13 +28,13 @@ from functools import lru_cache
 import control as ct
 import numpy as np
 
-from models.identify import perturbed, subgrid
-from models.plant import PlantSpec, build_plant
-from models.tables import load_forc
-from testbench.blocks import DiscreteStateSpace
-from testbench.controllers import FeedbackController, FeedforwardController, HysteresisCanceller
-from testbench.hinf import HinfDesign, hinf_design, weight_a_paper
-from testbench.pidlead import PIDoubleLeadDesign, pi_double_lead_design
+from piezobench.models.identify import perturbed, subgrid
+from piezobench.models.plant import PlantSpec, build_plant
+from piezobench.models.tables import load_forc
+from piezobench.testbench.blocks import DiscreteStateSpace
+from piezobench.testbench.controllers import FeedbackController, FeedforwardController, HysteresisCanceller
+from piezobench.testbench.hinf import HinfDesign, hinf_design, weight_a_paper
+from piezobench.testbench.pidlead import PIDoubleLeadDesign, pi_double_lead_design
 
 __all__ = ["PlantConfig", "DesignSet", "design_controllers", "PREISACH_DATA", "WEIGHT_SOURCES"]
 

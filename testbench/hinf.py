@@ -39,6 +39,8 @@ import numpy as np
 import control as ct
 import scipy.optimize as so
 
+from piezobench.errors import SynthesisError
+
 __all__ = [
     "SynthesisError", "NMEAS", "NCON",
     "weight_e", "performance_weight_params", "weight_u", "weight_n",
@@ -54,10 +56,6 @@ NMEAS = 1
 NCON = 1
 
 LTI = Union[ct.StateSpace, ct.TransferFunction]
-
-
-class SynthesisError(ValueError):
-    """The H-infinity problem is ill-posed or the synthesis result is unsound."""
 
 
 # ---------------------------------------------------------------------------

@@ -3,7 +3,7 @@
 ``runs`` arguments map a label (usually the controller id) to a run's DataFrame with columns
 ``t_s, r_um, y_um, y_meas_um, V_cmd_V, V_V, V_eff_V``. The summary is a DataFrame with one row per run
 (e.g. columns ``scenario``, ``controller`` and the keys of :func:`testbench.scoring.score_run`).
-Every file is written atomically (:mod:`testbench.atomic`).
+Every file is written atomically (:mod:`piezobench.atomic`).
 """
 
 from __future__ import annotations
@@ -20,7 +20,7 @@ import matplotlib.pyplot as plt  # noqa: E402  (the backend must be chosen first
 import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
 
-from testbench.atomic import save_figure_atomic, write_csv_atomic, write_text_atomic  # noqa: E402
+from piezobench.atomic import save_figure_atomic, write_csv_atomic, write_text_atomic  # noqa: E402
 
 __all__ = [
     "TABLE_COLUMNS",

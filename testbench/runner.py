@@ -4,13 +4,13 @@ For a list of scenario files it
 
 1. validates every file before anything runs (``testbench.scenario``);
 2. builds the plant FMU once per plant configuration (cached by content hash under
-   ``fmus/build/`` or ``$PIEZOBENCH_CACHE``) and designs the controllers once per design
+   ``piezobench.defaults.cache_dir()``) and designs the controllers once per design
    (``testbench.design``);
 3. runs every scenario x controller pair through the co-simulation loop on the FMU
    (``testbench.cosim``), in parallel local processes with ``jobs > 1``; each run is
    deterministic (seeded sensor noise), so results do not depend on ``jobs``;
 4. scores each run (``testbench.scoring``) and writes to the output folder, each file
-   whole or not at all (``testbench.atomic``): ``summary.csv`` (one row per run),
+   whole or not at all (``piezobench.atomic``): ``summary.csv`` (one row per run),
    ``runs/<scenario>__<controller>.csv`` (time series), PNG plots, ``report.md`` and
    ``manifest.json`` (versions, seeds, FMU sha256, scenario hashes).
 
@@ -37,14 +37,15 @@ import control as ct
 import numpy as np
 import pandas as pd
 
-from models.tables import load_forc
-from testbench.atomic import write_csv_atomic, write_text_atomic
-from testbench.blocks import Amplifier, DiscreteStateSpace, Sensor
-from testbench.controllers import FeedbackController
-from testbench.cosim import FmuPlant, run_loop
-from testbench.design import DesignSet, PlantConfig, design_controllers
-from testbench.scenario import Scenario, load_scenarios
-from testbench.scoring import score_run, steady_window, score_params
+from piezobench.models.tables import load_forc
+from piezobench.defaults import cache_dir
+from piezobench.atomic import write_csv_atomic, write_text_atomic
+from piezobench.testbench.blocks import Amplifier, DiscreteStateSpace, Sensor
+from piezobench.testbench.controllers import FeedbackController
+from piezobench.testbench.cosim import FmuPlant, run_loop
+from piezobench.testbench.design import DesignSet, PlantConfig, design_controllers
+from piezobench.testbench.scenario import Scenario, load_scenarios
+from piezobench.testbench.scoring import score_run, steady_window, score_params
 
 __all__ = ["PAPER_SUITE", "plant_config", "plant_reach_um", "plant_fmu", "build_controller", "run_scenario_controller",
            "run_suite"]
@@ -52,18 +53,6 @@ __all__ = ["PAPER_SUITE", "plant_config", "plant_reach_um", "plant_fmu", "build_
 PAPER_SUITE = Path(__file__).resolve().parent.parent / "scenarios" / "paper"
 
 
-def cache_dir() -> Path:
-    """Where plant FMUs are cached: ``$PIEZOBENCH_CACHE``, else ``fmus/build`` beside the
-    package (a checkout or editable install), else ``~/.cache/piezobench`` when that folder
-    cannot be written (a read-only installation)."""
-    env = os.environ.get("PIEZOBENCH_CACHE")
-    if env:
-        return Path(env)
-    import fmus
-    beside = Path(fmus.__file__).resolve().parent / "build"
-    if os.access(beside if beside.exists() else beside.parent, os.W_OK):
-        return beside
-    return Path.home() / ".cache" / "piezobench"
 
 
 def plant_config(sc: Scenario) -> PlantConfig:
@@ -93,7 +82,7 @@ def plant_reach_um(sc: Scenario) -> float:
 
 def plant_fmu(design: DesignSet) -> Path:
     """The truth plant's FMU, exported once per plant configuration."""
-    from fmus.export import export_fmu
+    from piezobench.fmus.export import export_fmu
     return export_fmu(design.truth, cache_dir() / design.config.plant_key() / "BimorphPlant.fmu")
 
 
@@ -176,7 +165,7 @@ def run_suite(paths=None, out_dir="results", jobs: int = 1, progress=True) -> pd
     progress : bool
         Print one line per finished run on stderr.
     """
-    from testbench import report
+    from piezobench.testbench import report
 
     scenarios = load_scenarios([Path(p) for p in (paths or [PAPER_SUITE])], reach_um=plant_reach_um)
     out = Path(out_dir)

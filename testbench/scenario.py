@@ -29,9 +29,11 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from models.identify import GAIN_READINGS
-from testbench.controllers import CONTROLLER_IDS as BUILTIN_CONTROLLERS  # the ids the testbench provides
-from testbench.design import PREISACH_DATA, WEIGHT_SOURCES, PlantConfig
+from piezobench.errors import ScenarioError, one_line as _one_line
+
+from piezobench.models.identify import GAIN_READINGS
+from piezobench.testbench.controllers import CONTROLLER_IDS as BUILTIN_CONTROLLERS  # the ids the testbench provides
+from piezobench.testbench.design import PREISACH_DATA, WEIGHT_SOURCES, PlantConfig
 
 #: The one home of the plant and design defaults (``testbench.design.PlantConfig``).
 _DEFAULTS = PlantConfig()
@@ -93,35 +95,6 @@ _CONTROLLER_KIND_KEYS = {"tf": ("num", "den"), "ss_discrete": ("A", "B", "C", "D
 MAX_MODES = 32
 STEP_DEFAULT_DURATION_S = 0.1
 STEP_DEFAULT_START_S = 0.005
-
-
-class ScenarioError(ValueError):
-    """A scenario file that cannot run.
-
-    Parameters
-    ----------
-    file : str
-        The scenario file (as given by the caller).
-    key : str
-        Dotted key path of the offending value, e.g. ``command.amplitude_um``.
-    found : str
-        What the file holds.
-    expected : str
-        What it should hold.
-
-    Notes
-    -----
-    ``str(error)`` is one line: ``"<file>: <key>: found <found>, expected <expected>"``.
-    """
-
-    def __init__(self, file: str, key: str, found: str, expected: str) -> None:
-        self.file, self.key = str(file), key
-        self.found, self.expected = _one_line(found), _one_line(expected)
-        super().__init__(f"{self.file}: {self.key}: found {self.found}, expected {self.expected}")
-
-
-def _one_line(text: str) -> str:
-    return " ".join(str(text).split())
 
 
 def _describe(value: Any) -> str:

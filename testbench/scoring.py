@@ -16,7 +16,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from testbench.scenario import PERIODIC_TYPES, Scenario
+from piezobench.testbench.scenario import PERIODIC_TYPES, Scenario
 
 __all__ = [
     "SCORE_KEYS",

@@ -3,7 +3,7 @@
 ``design_controllers`` is ``lru_cache``d in-process, so tests in other files calling it with
 ``PlantConfig()`` get the same object; building it takes ~10 s the first time (H-infinity
 synthesis). The FMU goes through ``testbench.runner.plant_fmu``, the runner's own route:
-it is cached on disk by content hash (``fmus/build/<plant key>/`` or ``$PIEZOBENCH_CACHE``),
+it is cached on disk by content hash (``piezobench.defaults.cache_dir()/<plant key>/``),
 so it is compiled only when the plant's content changes.
 """
 
@@ -11,8 +11,8 @@ from __future__ import annotations
 
 import pytest
 
-from testbench.design import PlantConfig, design_controllers
-from testbench.runner import plant_fmu
+from piezobench.testbench.design import PlantConfig, design_controllers
+from piezobench.testbench.runner import plant_fmu
 
 
 @pytest.fixture(scope="session")

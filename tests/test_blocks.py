@@ -21,7 +21,7 @@ import numpy as np
 import pytest
 import scipy.linalg
 
-from testbench.blocks import Amplifier, DiscreteStateSpace, Sensor
+from piezobench.testbench.blocks import Amplifier, DiscreteStateSpace, Sensor
 
 DT = 5e-5  # the loop period of the default 20 kHz loop
 

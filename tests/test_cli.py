@@ -6,7 +6,7 @@ import sys
 
 import pytest
 
-from testbench.cli import main
+from piezobench.testbench.cli import main
 
 
 def run_cli(capsys, *argv):
@@ -77,7 +77,7 @@ def test_malformed_scenario_names_file_and_key(capsys, tmp_path):
 
 
 def test_bad_data_file_names_file_and_key(capsys, tmp_path):
-    from models.tables import BIMORPH_FILE
+    from piezobench.models.tables import BIMORPH_FILE
     text = BIMORPH_FILE.read_text().replace("thickness_m = 0.24e-3", "thickness_m = -0.24e-3")
     bad = tmp_path / "bimorph.toml"
     bad.write_text(text)
@@ -96,7 +96,7 @@ def test_export_fmu_writes_a_loadable_fmu(capsys, tmp_path):
 
 
 def test_console_script_entry_point():
-    # the installed command and `python -m testbench.cli` are the same program
-    r = subprocess.run([sys.executable, "-m", "testbench.cli", "identify", "--gain-reading", "x"],
+    # the installed command and `python -m piezobench.testbench.cli` are the same program
+    r = subprocess.run([sys.executable, "-m", "piezobench.testbench.cli", "identify", "--gain-reading", "x"],
                        capture_output=True, text=True)
     assert r.returncode == 2 and r.stderr.startswith("error:")

@@ -15,11 +15,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from models.preisach import PreisachOperator
-from testbench.blocks import DiscreteStateSpace
-from testbench.controllers import (CONTROLLER_IDS, FeedbackController, FeedforwardController,
+from piezobench.models.preisach import PreisachOperator
+from piezobench.testbench.blocks import DiscreteStateSpace
+from piezobench.testbench.controllers import (CONTROLLER_IDS, FeedbackController, FeedforwardController,
                                    HysteresisCanceller)
-from testbench.design import _discrete_block
+from piezobench.testbench.design import _discrete_block
 
 TOL_V = 1e-9
 

@@ -21,10 +21,10 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from models.preisach import PreisachOperator
-from models.reference import ReferencePlant
-from testbench.blocks import Amplifier, Sensor
-from testbench.cosim import LOOP_COLUMNS, FmuError, FmuPlant, run_loop
+from piezobench.models.preisach import PreisachOperator
+from piezobench.models.reference import ReferencePlant
+from piezobench.testbench.blocks import Amplifier, Sensor
+from piezobench.testbench.cosim import LOOP_COLUMNS, FmuError, FmuPlant, run_loop
 
 DT = 5e-5          # 20 kHz loop
 T_STEP = 0.005     # the step starts at 5 ms, as in scenarios/paper/step_100um.toml

@@ -22,6 +22,7 @@ import os
 import re
 import shutil
 import subprocess
+import sys
 import time
 import warnings
 import zipfile
@@ -36,12 +37,12 @@ from fmpy.fmi2 import (FMU2Slave, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFr
 from fmpy import calloc, free
 from fmpy.validation import validate_fmu
 
-from fmus.export import FmuBuildError, VARIABLES, export_fmu
-from models.modal import ModalPlant
-from models.plant import build_plant
-from models.preisach import InputClampWarning
-from models.reference import ReferencePlant
-from models.tables import load_forc
+from piezobench.fmus.export import FmuBuildError, VARIABLES, export_fmu
+from piezobench.models.modal import ModalPlant
+from piezobench.models.plant import build_plant
+from piezobench.models.preisach import InputClampWarning
+from piezobench.models.reference import ReferencePlant
+from piezobench.models.tables import load_forc
 
 VR = {name: vr for name, vr, *_ in VARIABLES}
 V, TIP, VEFF, POL, VAPP = VR["V"], VR["tip_displacement"], VR["V_eff"], VR["polarization_term"], VR["V_applied"]
@@ -141,7 +142,7 @@ def rich_input(n, h, seed=0):
 
 def test_fmpy_validate_is_clean(fmu_path):
     assert validate_fmu(str(fmu_path)) == []
-    out = subprocess.run(["python3", "-m", "fmpy", "validate", str(fmu_path)], capture_output=True, text=True)
+    out = subprocess.run([sys.executable, "-m", "fmpy", "validate", str(fmu_path)], capture_output=True, text=True)
     assert out.returncode == 0 and "No problems found" in out.stdout, out.stdout + out.stderr
 
 
@@ -202,7 +203,7 @@ def test_export_cache_guid_and_atomic_write(spec, fmu_path, md, tmp_path):
 
 
 def test_guid_hashes_the_model_description_and_the_compiler_flags(spec, fmu_path, md, tmp_path, monkeypatch):
-    import fmus.export as export
+    import piezobench.fmus.export as export
 
     def guid_of(path):
         return read_model_description(str(path)).guid

@@ -20,8 +20,8 @@ from fmpy.fmi2 import (FMU2Slave, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFr
                        fmi2CallbackFunctions, fmi2CallbackLoggerTYPE, fmi2CoSimulation, fmi2FMUstate,
                        fmi2ModelExchange, fmi2Real, fmi2ValueReference)
 
-from fmus.export import VARIABLES, export_fmu
-from models.plant import build_plant
+from piezobench.fmus.export import VARIABLES, export_fmu
+from piezobench.models.plant import build_plant
 
 VR = {name: vr for name, vr, *_ in VARIABLES}
 V, TIP, HYST = VR["V"], VR["tip_displacement"], VR["hysteresis"]

@@ -16,9 +16,9 @@ import numpy as np
 import control as ct
 import pytest
 
-from models.modal import ModalPlant
+from piezobench.models.modal import ModalPlant
 
-from testbench.hinf import (
+from piezobench.testbench.hinf import (
     SynthesisError, check_synthesis_conditions, generalized_plant, hinf_design,
     hinf_norm_grid, is_stable, margins_dense, paper_controller,
     performance_weight_params, settling_time, weight_a_from_error, weight_a_paper,

@@ -3,10 +3,10 @@
 import numpy as np
 import pytest
 
-from models.bimorph import BimorphFE
-from models.identify import (branches_monotone, everett_from_forc, forc_response, identify, perturbed,
+from piezobench.models.bimorph import BimorphFE
+from piezobench.models.identify import (branches_monotone, everett_from_forc, forc_response, identify, perturbed,
                              subgrid)
-from models.tables import load_bimorph, load_forc
+from piezobench.models.tables import load_bimorph, load_forc
 
 FORC = load_forc()
 FE_GAIN = BimorphFE(load_bimorph()).static_tip_per_volt()

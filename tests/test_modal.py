@@ -4,9 +4,9 @@ import control
 import numpy as np
 import pytest
 
-from models.bimorph import BimorphFE
-from models.modal import ModalPlant, dc_gain_error, default_damping, modal_plant
-from models.tables import load_bimorph
+from piezobench.models.bimorph import BimorphFE
+from piezobench.models.modal import ModalPlant, dc_gain_error, default_damping, modal_plant
+from piezobench.models.tables import load_bimorph
 
 
 @pytest.fixture(scope="module")

@@ -11,9 +11,9 @@ import numpy as np
 import control as ct
 import pytest
 
-from models.modal import ModalPlant
-from testbench.hinf import margins_dense
-from testbench.pidlead import first_mode_hz, pi_double_lead_design
+from piezobench.models.modal import ModalPlant
+from piezobench.testbench.hinf import margins_dense
+from piezobench.testbench.pidlead import first_mode_hz, pi_double_lead_design
 
 F_HZ = (150.1, 940.8)
 ZETA = (0.015, 0.01)
@@ -116,7 +116,7 @@ def test_default_design_stable_on_the_unmodelled_modes():
     # Designed on the FE beam's 2-mode truncation, the default must also stabilise the
     # 4-mode FE plant (modes 3-4 at 2634 and 5162 Hz are not in the design model): the
     # reason the default crossover is 1.3 f_1 and not higher (module docstring).
-    from models.plant import build_plant
+    from piezobench.models.plant import build_plant
     G2 = build_plant(n_modes=2).modal.state_space(unit="um")
     G4 = build_plant(n_modes=4).modal.state_space(unit="um")
     d = pi_double_lead_design(G2)

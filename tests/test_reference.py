@@ -5,8 +5,8 @@ import math
 import numpy as np
 import pytest
 
-from models.plant import build_plant
-from models.reference import ReferencePlant
+from piezobench.models.plant import build_plant
+from piezobench.models.reference import ReferencePlant
 
 
 @pytest.fixture(scope="module")

@@ -1,4 +1,4 @@
-"""Tests of testbench.report and testbench.atomic: files, PNGs, the markdown report, atomic writes."""
+"""Tests of testbench.report and piezobench.atomic: files, PNGs, the markdown report, atomic writes."""
 
 from __future__ import annotations
 
@@ -10,8 +10,8 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from testbench.atomic import save_figure_atomic, write_bytes_atomic, write_csv_atomic, write_text_atomic
-from testbench.report import (
+from piezobench.atomic import save_figure_atomic, write_bytes_atomic, write_csv_atomic, write_text_atomic
+from piezobench.testbench.report import (
     format_table,
     markdown_table,
     plot_loops,
@@ -159,7 +159,7 @@ def test_atomic_files_get_the_usual_permissions(tmp_path):
 
 def test_unsettled_step_is_not_shown_as_not_applicable():
     import math
-    from testbench.report import NOT_SETTLED, format_table
+    from piezobench.testbench.report import NOT_SETTLED, format_table
     summary = pd.DataFrame({"scenario": ["s", "s", "p"], "controller": ["a", "b", "a"],
                             "command": ["step", "step", "sine"],
                             "settling_time_s": [0.02, math.nan, math.nan]})

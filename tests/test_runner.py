@@ -6,9 +6,9 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from testbench.design import design_controllers
-from testbench.runner import plant_config, plant_fmu, run_suite
-from testbench.scenario import load_scenario
+from piezobench.testbench.design import design_controllers
+from piezobench.testbench.runner import plant_config, plant_fmu, run_suite
+from piezobench.testbench.scenario import load_scenario
 
 STEP = """
 description = "short step"
@@ -113,8 +113,8 @@ def test_calibrated_plant_matches_the_measured_beam(tmp_path):
 
 
 def test_reach_follows_the_amplifier_range(tmp_path):
-    from testbench.runner import plant_reach_um
-    from testbench.scenario import ScenarioError
+    from piezobench.testbench.runner import plant_reach_um
+    from piezobench.testbench.scenario import ScenarioError
     f = tmp_path / "reach.toml"
     for max_V, reach in ((60.0, 855.76), (30.0, 356.57), (25.0, (229.44 + 356.57) / 2), (80.0, 855.76)):
         f.write_text(f'[command]\ntype = "step"\namplitude_um = 10.0\n[amplifier]\nmax_V = {max_V}\n')
@@ -133,7 +133,7 @@ def test_plant_damping_forms(tmp_path, damping, truth, model):
     f = tmp_path / "d.toml"
     f.write_text(f'[command]\ntype = "step"\namplitude_um = 10.0\n[plant]\ndamping = {damping}\n')
     cfg = plant_config(load_scenario(f))
-    from models.plant import build_plant
+    from piezobench.models.plant import build_plant
     np.testing.assert_array_equal(build_plant(**cfg.plant_kwargs(cfg.modes)).modal.damping, truth)
     np.testing.assert_array_equal(build_plant(**cfg.plant_kwargs(cfg.design_modes)).modal.damping, model)
 
@@ -146,7 +146,7 @@ def test_plant_damping_forms(tmp_path, damping, truth, model):
     ("[plant]\ndamping = -0.01", "plant.damping"),
 ])
 def test_design_options_validated_before_running(tmp_path, table, key):
-    from testbench.scenario import ScenarioError
+    from piezobench.testbench.scenario import ScenarioError
     f = tmp_path / "bad.toml"
     f.write_text(f'[command]\ntype = "step"\namplitude_um = 10.0\n{table}\n')
     with pytest.raises(ScenarioError, match=key.replace(".", r"\.")):

@@ -12,7 +12,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from testbench.scenario import (
+from piezobench.testbench.scenario import (
     DEFAULT_CONTROLLERS,
     DEFAULT_REACH_UM,
     Command,

@@ -5,7 +5,8 @@ import math
 import numpy as np
 import pytest
 
-from models.tables import BIMORPH_FILE, FORC_FILE, DataFileError, load_bimorph, load_forc
+from piezobench.errors import PiezobenchError
+from piezobench.models.tables import BIMORPH_FILE, FORC_FILE, DataFileError, load_bimorph, load_forc
 
 # ---------------------------------------------------------------------------- Table 1
 
@@ -59,7 +60,7 @@ def test_bimorph_malformed_raises_naming_file_and_key(tmp_path, old, new, key, e
         load_bimorph(path)
     message = str(info.value)
     assert path.name in message and key in message and expected in message
-    assert isinstance(info.value, ValueError)
+    assert isinstance(info.value, PiezobenchError)
 
 
 def test_bimorph_patch_order_error_names_x2(tmp_path):

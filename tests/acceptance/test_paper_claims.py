@@ -16,9 +16,9 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from testbench.design import design_controllers
-from testbench.runner import PAPER_SUITE, plant_config, run_suite
-from testbench.scenario import load_scenario
+from piezobench.testbench.design import design_controllers
+from piezobench.testbench.runner import PAPER_SUITE, plant_config, run_suite
+from piezobench.testbench.scenario import load_scenario
 
 pytestmark = pytest.mark.slow
 

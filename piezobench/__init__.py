@@ -1,0 +1,23 @@
+"""piezobench: co-simulation testbench for precision positioning of a piezoelectric bimorph.
+
+The distribution installs one namespace. Its subpackages are the repository's top-level folders:
+
+``piezobench.models``
+    Physics and identification: FE beam, Preisach operator, modal model (no FMI, no scenarios).
+``piezobench.fmus``
+    The plant as an FMI 2.0 Co-Simulation FMU (C sources and exporter).
+``piezobench.testbench``
+    Co-simulation master, controllers, designs, scenarios, scoring, reports and the CLI.
+``piezobench.scenarios``
+    The shipped scenario suites (package data).
+
+Project-wide pieces live here: :mod:`piezobench.errors` (the error hierarchy),
+:mod:`piezobench.defaults` (every default in one place) and :mod:`piezobench.atomic` (atomic writes).
+"""
+
+from importlib import metadata as _metadata
+
+try:
+    __version__ = _metadata.version("piezobench")
+except _metadata.PackageNotFoundError:  # running from a source tree that is not installed
+    __version__ = "0+unknown"

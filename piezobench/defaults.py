@@ -1,0 +1,70 @@
+"""Every default of piezobench, in one place (as python-control's ``config.defaults``).
+
+This module imports nothing but the standard library, so the scenario parser, the command line and
+the FMU exporter can read it without pulling in the design stack. Quantities are SI unless the name
+carries another unit (``_um``, ``_V``, ``_hz``, ...), as at the user-facing edges.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+# --- the loop -------------------------------------------------------------------------------------
+#: Loop (controller sampling and FMU communication) rate, Hz: the paper's 20 kHz dSPACE loop.
+LOOP_RATE_HZ = 20000.0
+
+# --- the amplifier (the paper's 0-60 V unipolar drive; Table 2 is identified on 0-60 V) ------------
+AMPLIFIER_MIN_V = 0.0
+AMPLIFIER_MAX_V = 60.0
+AMPLIFIER_SLEW_V_PER_S = None  # unlimited
+
+# --- the sensor (the paper's laser sensor: 0.1-0.2 um resolution) ---------------------------------
+SENSOR_NOISE_RMS_UM = 0.05
+SENSOR_RESOLUTION_UM = 0.1
+SENSOR_SEED = 1
+SENSOR_BANDWIDTH_HZ = None  # ideal
+
+# --- the FE model and the truth plant -------------------------------------------------------------
+FE_ELEMENTS = 16
+EP_READING = "short_circuit"
+NEGATIVE_DENSITY = "keep"
+PLANT_MODES = 4
+PLANT_HYSTERESIS = True
+GAIN_READING = "measured"
+#: Preisach memory: minor loops narrower than this are forgotten, V; and the stack's capacity.
+PREISACH_DEADBAND_V = 1e-3
+PREISACH_MEMORY_CAPACITY = 64
+
+# --- the design model and the designs -------------------------------------------------------------
+DESIGN_MODES = 2
+PREISACH_DATA = "holdout20"
+PERTURBATION_UM = 3.1
+DESIGN_SEED = 1
+WEIGHTS = "derived"
+HINF_ORDER = 7
+EPS_E = 1e-3   # W_e's low-frequency parameter (Eq 33)
+EPS_U = 0.05   # W_u's high-frequency parameter (Eq 34)
+
+# --- commands and scoring -------------------------------------------------------------------------
+STEP_DURATION_S = 0.1
+STEP_START_S = 0.005
+SETTLING_BAND_PCT = 2.0
+STEADY_PERIODS = 2
+SETTLE_PERIODS = 1
+
+# --- where generated files go ---------------------------------------------------------------------
+CACHE_ENV = "PIEZOBENCH_CACHE"
+
+
+def cache_dir() -> Path:
+    """Folder of generated FMUs and cached designs.
+
+    ``$PIEZOBENCH_CACHE`` if set, else ``$XDG_CACHE_HOME/piezobench``, else ``~/.cache/piezobench``.
+    Nothing is ever written inside the installed package.
+    """
+    env = os.environ.get(CACHE_ENV)
+    if env:
+        return Path(env)
+    xdg = os.environ.get("XDG_CACHE_HOME")
+    return (Path(xdg) if xdg else Path.home() / ".cache") / "piezobench"

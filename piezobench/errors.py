@@ -1,0 +1,82 @@
+"""The project's errors: one base class, a few kinds.
+
+Everything the user can get wrong (a scenario file, a data file, a design option, an FMU) raises a
+subclass of :class:`PiezobenchError` with a one-line message that names the file and the key (or the
+option) and what was expected. The command line turns exactly these into exit status 2; any other
+exception is a bug and shows its traceback.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+__all__ = ["PiezobenchError", "ScenarioError", "DataFileError", "SynthesisError", "FmuError", "FmuBuildError",
+           "UsageError"]
+
+
+def one_line(text: object) -> str:
+    """``text`` with every run of whitespace (newlines included) collapsed to one space."""
+    return " ".join(str(text).split())
+
+
+class PiezobenchError(Exception):
+    """Base of every error the user can act on (bad input, an impossible design, a broken FMU)."""
+
+
+class UsageError(PiezobenchError):
+    """A command-line option that cannot be honoured."""
+
+
+class ScenarioError(PiezobenchError):
+    """A scenario file that cannot run.
+
+    Parameters
+    ----------
+    file : str
+        The scenario file (as given by the caller).
+    key : str
+        Dotted key path of the offending value, e.g. ``command.amplitude_um``.
+    found : str
+        What the file holds.
+    expected : str
+        What it should hold.
+
+    Notes
+    -----
+    ``str(error)`` is one line: ``"<file>: <key>: found <found>, expected <expected>"``.
+    """
+
+    def __init__(self, file: str, key: str, found: str, expected: str) -> None:
+        self.file, self.key = str(file), key
+        self.found, self.expected = one_line(found), one_line(expected)
+        super().__init__(f"{self.file}: {self.key}: found {self.found}, expected {self.expected}")
+
+
+class DataFileError(PiezobenchError):
+    """A data file (beam geometry TOML, FORC CSV) that cannot be used.
+
+    Parameters
+    ----------
+    path : str or pathlib.Path
+        The file.
+    key : str
+        The key, or ``row N`` / ``column NAME`` of a table.
+    problem : str
+        What is wrong and what was expected.
+    """
+
+    def __init__(self, path, key: str, problem: str) -> None:
+        self.path, self.key, self.problem = Path(path), key, one_line(problem)
+        super().__init__(f"{self.path}: {key}: {self.problem}")
+
+
+class SynthesisError(PiezobenchError):
+    """A controller design that cannot be made (weights, synthesis conditions, an unstable result)."""
+
+
+class FmuError(PiezobenchError):
+    """An FMU that cannot be loaded or stepped (the FMU's own log message is included)."""
+
+
+class FmuBuildError(FmuError):
+    """An FMU that cannot be built (bad plant data, no C compiler, a compile error)."""
