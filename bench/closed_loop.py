@@ -35,7 +35,8 @@ sys.path.insert(0, str(ROOT))
 from piezobench.testbench.blocks import Amplifier, Sensor  # noqa: E402
 from piezobench.testbench.controllers import CONTROLLER_IDS  # noqa: E402
 from piezobench.testbench.cosim import FmuPlant, run_loop  # noqa: E402
-from piezobench.testbench.design import PlantConfig, design_controllers  # noqa: E402
+from piezobench.testbench.config import PlantConfig
+from piezobench.testbench.design import design_controllers  # noqa: E402
 from piezobench.testbench.runner import plant_fmu  # noqa: E402
 
 FS_HZ = 20_000.0
@@ -160,7 +161,7 @@ def main(repeats: int = 5) -> None:
     r = reference_um(n)
     print(f"{fmu}\n{DURATION_S:g} s {FREQ_HZ:g} Hz sine, {n} steps at {FS_HZ / 1000:g} kHz, "
           f"{NOISE_UM} um sensor noise; best of {repeats}\n")
-    with FmuPlant(fmu, hysteresis=design.config.hysteresis, instance_name="bench") as plant:
+    with FmuPlant(fmu, hysteresis=design.plant.hysteresis, instance_name="bench") as plant:
         loops = {name: time_loop(plant, design, name, r, repeats) for name in CONTROLLER_IDS}
         hinf_wall, hinf_df = loops["hinf_cancel"]
         volts = hinf_df["V_V"].tolist()

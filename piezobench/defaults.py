@@ -47,6 +47,8 @@ EPS_E = 1e-3   # W_e's low-frequency parameter (Eq 33)
 EPS_U = 0.05   # W_u's high-frequency parameter (Eq 34)
 
 # --- commands and scoring -------------------------------------------------------------------------
+#: Samples between a measurement and the application of the command computed from it.
+COMPUTATION_DELAY_SAMPLES = 0
 STEP_DURATION_S = 0.1
 STEP_START_S = 0.005
 SETTLING_BAND_PCT = 2.0

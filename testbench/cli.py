@@ -6,7 +6,9 @@
     piezobench design [--json]       controller designs
     piezobench export-fmu [-o PATH]  the plant FMU for other tools
 
-Every command exits with status 2 and a one-line reason on bad input.
+Every command exits with status 2 and a one-line reason on bad input (a
+``piezobench.errors.PiezobenchError``); anything else is a bug and shows its traceback.
+The design stack is imported only by the commands that need it.
 """
 
 from __future__ import annotations
@@ -17,7 +19,8 @@ import sys
 
 import numpy as np
 
-from piezobench.errors import PiezobenchError, UsageError
+from piezobench import defaults as D
+from piezobench.errors import PiezobenchError, ScenarioError, UsageError
 
 __all__ = ["main"]
 
@@ -47,7 +50,7 @@ def _print(report: dict, as_json: bool, title: str) -> None:
         if isinstance(value, dict) and value:
             print(f"  {key}:")
             for k2, v2 in value.items():
-                print(f"    {k2:30s} {_fmt(v2)}")
+                print(f"    {str(k2):30s} {_fmt(v2)}")
         else:
             print(f"  {key:32s} {_fmt(value)}")
 
@@ -104,12 +107,25 @@ def cmd_identify(args) -> int:
 
 
 def _plant_config(args):
-    from piezobench.testbench.design import PlantConfig
-    return PlantConfig(modes=args.modes, gain_reading=args.gain_reading, design_modes=args.design_modes,
-                       preisach_data=args.preisach_data, weights=getattr(args, "weights", "derived"),
-                       order=getattr(args, "order", 7), eps_e=getattr(args, "eps_e", 1e-3),
-                       eps_u=getattr(args, "eps_u", 0.05), frequencies_hz=args.frequencies_hz,
-                       damping=args.damping, static_gain_um_per_V=args.static_gain_um_per_V)
+    """The plant configuration the options give, checked like a scenario's ``[plant]`` table."""
+    from piezobench.testbench.scenario import scenario_from_mapping
+    plant = {"modes": args.modes, "gain_reading": args.gain_reading}
+    for key in ("frequencies_hz", "damping", "static_gain_um_per_V"):
+        if getattr(args, key) is not None:
+            plant[key] = list(getattr(args, key)) if key != "static_gain_um_per_V" else getattr(args, key)
+    design = {key: getattr(args, key) for key in ("preisach_data", "weights", "order", "eps_e", "eps_u")
+              if getattr(args, key, None) is not None}
+    if getattr(args, "design_modes", None) is not None:
+        design["modes"] = args.design_modes
+    plant["design"] = design
+    data = {"command": {"type": "step", "amplitude_um": 100.0}, "plant": plant,
+            "loop_rate_hz": getattr(args, "rate_hz", D.LOOP_RATE_HZ)}
+    try:
+        return scenario_from_mapping(data, name=args.command).plant
+    except ScenarioError as exc:  # name the option, not the scenario key
+        option = "--" + exc.key.replace("plant.design.modes", "design_modes").replace("plant.design.", "")\
+            .replace("plant.", "").replace("loop_rate_hz", "rate_hz").split("[")[0].replace("_", "-")
+        raise UsageError(f"piezobench {args.command}: {option}: found {exc.found}, expected {exc.expected}") from None
 
 
 def cmd_design(args) -> int:
@@ -123,7 +139,7 @@ def cmd_export_fmu(args) -> int:
     from piezobench.fmus.export import export_fmu
     from piezobench.models.plant import build_plant
     cfg = _plant_config(args)
-    spec = build_plant(**cfg.plant_kwargs(cfg.modes))
+    spec = build_plant(**cfg.modal_kwargs(cfg.modes))
     path = export_fmu(spec, args.output, hysteresis_default=not args.no_hysteresis)
     print(path)
     return 0
@@ -140,8 +156,17 @@ def cmd_run(args) -> int:
     return 0
 
 
+def _version() -> str:
+    from piezobench import __version__
+    return __version__
+
+
 def _parser() -> argparse.ArgumentParser:
-    p = _Parser(prog="piezobench", description=__doc__.split("\n")[0])
+    p = _Parser(prog="piezobench",
+                description="piezobench: co-simulation testbench for precision positioning of a piezoelectric "
+                            "bimorph (FE + Preisach plant FMU, H-infinity with hysteresis cancellation, "
+                            "PI + double-lead, open loop; after Chao et al. 2011).")
+    p.add_argument("--version", action="version", version=f"piezobench {_version()}")
     sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
     def data_options(sp):
@@ -169,24 +194,28 @@ def _parser() -> argparse.ArgumentParser:
     sp.set_defaults(func=cmd_identify)
 
     def plant_options(sp):
-        sp.add_argument("--modes", type=int, default=4, help="truth plant (FMU) bending modes (default 4)")
-        sp.add_argument("--gain-reading", choices=("measured", "fe"), default="measured",
+        sp.add_argument("--modes", type=int, default=D.PLANT_MODES,
+                        help=f"truth plant (FMU) bending modes (default {D.PLANT_MODES})")
+        sp.add_argument("--gain-reading", choices=("measured", "fe"), default=D.GAIN_READING,
                         help="linear gain carrying V (default: calibrated to Table 2)")
         sp.add_argument("--frequencies-hz", type=float, nargs="+", help="calibrate mode frequencies (Hz)")
         sp.add_argument("--damping", type=float, nargs="+", help="modal damping ratios")
         sp.add_argument("--static-gain-um-per-V", type=float, help="calibrate the linear static gain (um/V)")
-        sp.add_argument("--design-modes", type=int, default=2, help="design model modes (default 2)")
-        sp.add_argument("--preisach-data", choices=("holdout20", "perturbed", "exact"), default="holdout20",
-                        help="data of the design model's Everett table")
 
     sp = sub.add_parser("design", help="design the H-infinity and PI + double-lead controllers")
     plant_options(sp)
-    sp.add_argument("--order", type=int, default=7, help="reduced H-infinity order (default 7)")
-    sp.add_argument("--weights", choices=("derived", "paper"), default="derived",
+    sp.add_argument("--design-modes", type=int, default=D.DESIGN_MODES,
+                    help=f"design model modes (default {D.DESIGN_MODES})")
+    sp.add_argument("--preisach-data", choices=("holdout20", "perturbed", "exact"), default=D.PREISACH_DATA,
+                    help="data of the design model's Everett table")
+    sp.add_argument("--order", type=int, default=D.HINF_ORDER,
+                    help=f"reduced H-infinity order (default {D.HINF_ORDER})")
+    sp.add_argument("--weights", choices=("derived", "paper"), default=D.WEIGHTS,
                     help="W_a from our identification error (derived) or the paper's Eq 32")
-    sp.add_argument("--eps-e", type=float, default=1e-3, help="W_e's low-frequency parameter (Eq 33)")
-    sp.add_argument("--eps-u", type=float, default=0.05, help="W_u's high-frequency parameter (Eq 34)")
-    sp.add_argument("--rate-hz", type=float, default=20000.0, help="controller sampling rate (default 20 kHz)")
+    sp.add_argument("--eps-e", type=float, default=D.EPS_E, help="W_e's low-frequency parameter (Eq 33)")
+    sp.add_argument("--eps-u", type=float, default=D.EPS_U, help="W_u's high-frequency parameter (Eq 34)")
+    sp.add_argument("--rate-hz", type=float, default=D.LOOP_RATE_HZ,
+                    help="controller sampling rate (default 20 kHz)")
     sp.add_argument("--json", action="store_true", help="machine-readable output")
     sp.set_defaults(func=cmd_design)
 
@@ -208,9 +237,8 @@ def _parser() -> argparse.ArgumentParser:
 def main(argv=None) -> int:
     try:
         args = _parser().parse_args(argv)
-        for name in ("elements", "modes", "design_modes", "order"):
-            if getattr(args, name, 1) < 1:
-                raise UsageError(f"piezobench {args.command}: --{name.replace('_', '-')} must be >= 1")
+        if getattr(args, "elements", 1) < 1:
+            raise UsageError(f"piezobench {args.command}: --elements must be >= 1")
         return args.func(args)
     except PiezobenchError as exc:  # bad input; anything else is a bug and shows its traceback
         print(f"error: {exc}".splitlines()[0], file=sys.stderr)

@@ -20,10 +20,8 @@ static gain.
 
 from __future__ import annotations
 
-import hashlib
-import json
-from dataclasses import asdict, dataclass, field
-from functools import lru_cache
+from dataclasses import dataclass, field
+from functools import cached_property, lru_cache
 
 import control as ct
 import numpy as np
@@ -31,98 +29,21 @@ import numpy as np
 from piezobench.models.identify import perturbed, subgrid
 from piezobench.models.plant import PlantSpec, build_plant
 from piezobench.models.tables import load_forc
-from piezobench.testbench.blocks import DiscreteStateSpace
-from piezobench.testbench.controllers import FeedbackController, FeedforwardController, HysteresisCanceller
+from piezobench.testbench.controllers import HysteresisCanceller
+from piezobench.testbench.designcache import CompiledDesign
 from piezobench.testbench.hinf import HinfDesign, hinf_design, weight_a_paper
 from piezobench.testbench.pidlead import PIDoubleLeadDesign, pi_double_lead_design
+from piezobench.testbench.config import PlantConfig
+from piezobench import defaults as D
 
-__all__ = ["PlantConfig", "DesignSet", "design_controllers", "PREISACH_DATA", "WEIGHT_SOURCES"]
-
-PREISACH_DATA = ("holdout20", "perturbed", "exact")
-WEIGHT_SOURCES = ("derived", "paper")
-
-
-@dataclass(frozen=True)
-class PlantConfig:
-    """The truth plant and the design model's mismatch (a scenario's ``[plant]`` table).
-
-    Attributes
-    ----------
-    modes : int
-        Bending modes of the truth plant (FMU).
-    hysteresis : bool
-        Preisach term on in the truth plant.
-    gain_reading : {"measured", "fe"}
-        Linear gain carrying V (``models.identify``).
-    frequencies_hz, damping : tuple of float or None
-        Calibration of the modal model to a measured beam (both plant and design model).
-    static_gain_um_per_V : float or None
-        Calibrated linear static gain, um/V.
-    design_modes : int
-        Modes of the design model.
-    preisach_data : {"holdout20", "perturbed", "exact"}
-        Data the canceller's Everett table is identified from.
-    perturbation_um : float
-        RMS error added to Table 2 for ``perturbed``, um.
-    seed : int
-        Seed of that error.
-    weights : {"derived", "paper"}
-        W_a from our own identification error (Eqs 29a-31b) or the paper's Eq 32 verbatim.
-    order : int
-        Reduced H-infinity controller order.
-    eps_e, eps_u : float
-        Parameters of W_e (Eq 33) and W_u (Eq 34).
-    """
-
-    modes: int = 4
-    hysteresis: bool = True
-    gain_reading: str = "measured"
-    frequencies_hz: tuple | None = None
-    damping: tuple | None = None
-    static_gain_um_per_V: float | None = None
-    design_modes: int = 2
-    preisach_data: str = "holdout20"
-    perturbation_um: float = 3.1
-    seed: int = 1
-    weights: str = "derived"
-    order: int = 7
-    eps_e: float = 1e-3
-    eps_u: float = 0.05
-
-    def __post_init__(self):
-        if self.preisach_data not in PREISACH_DATA:
-            raise ValueError(f"preisach_data must be one of {PREISACH_DATA}, got {self.preisach_data!r}")
-        if self.weights not in WEIGHT_SOURCES:
-            raise ValueError(f"weights must be one of {WEIGHT_SOURCES}, got {self.weights!r}")
-        for name in ("frequencies_hz", "damping"):
-            v = getattr(self, name)
-            if v is not None:
-                object.__setattr__(self, name, tuple(float(x) for x in v))
-
-    def plant_kwargs(self, n_modes: int) -> dict:
-        """``build_plant`` arguments for a model of the first ``n_modes`` modes.
-
-        One damping ratio is used for every mode; per-mode lists are cut to ``n_modes``.
-        """
-        damping = self.damping
-        if damping is not None:
-            damping = (damping * n_modes if len(damping) == 1 else damping)[:n_modes]
-        return dict(n_modes=n_modes, gain_reading=self.gain_reading, damping=damping,
-                    frequencies_hz=None if self.frequencies_hz is None else self.frequencies_hz[:n_modes],
-                    static_gain_um_per_V=self.static_gain_um_per_V)
-
-    def plant_key(self) -> str:
-        """Hash of what defines the truth plant (the FMU's content)."""
-        d = {k: v for k, v in asdict(self).items()
-             if k in ("modes", "gain_reading", "frequencies_hz", "damping", "static_gain_um_per_V")}
-        return hashlib.sha256(json.dumps(d, sort_keys=True).encode()).hexdigest()[:16]
+__all__ = ["DesignSet", "design_controllers"]
 
 
 @dataclass(frozen=True)
 class DesignSet:
     """The truth plant, the design model and the designs made on it."""
 
-    config: PlantConfig
+    plant: PlantConfig
     truth: PlantSpec
     model: PlantSpec
     G0: ct.StateSpace
@@ -153,37 +74,63 @@ class DesignSet:
             out[key] = r
         return {**out, "mismatch": self.mismatch, "delta_bound": self.delta_bound}
 
+    def compile(self, key: str = "") -> CompiledDesign:
+        """The designs as numbers (:class:`~piezobench.testbench.designcache.CompiledDesign`)."""
+        feedback = {"hinf_cancel": _matrices(self.hinf.K_d), "pi_double_lead": _matrices(self.pid.K_d)}
+        return CompiledDesign(key, self.plant, float(self.hinf.fs), self.truth, self.model, feedback,
+                              dict(self.mismatch), self.report(), self.robustness_curves())
+
+    @cached_property
+    def _compiled(self) -> CompiledDesign:
+        return self.compile()
+
     def canceller(self) -> HysteresisCanceller:
-        return HysteresisCanceller(self.model.everett, self.model.deadband_V, self.model.memory_capacity)
+        """A fresh hysteresis canceller on the design model's Everett table."""
+        return self._compiled.canceller()
 
     def controller(self, name: str):
         """A fresh controller block by its identifier (``testbench.controllers``)."""
-        if name == "hinf_cancel":
-            return FeedbackController(_discrete_block(self.hinf.K_d), self.canceller())
-        if name == "pi_double_lead":
-            return FeedbackController(_discrete_block(self.pid.K_d))
-        if name == "open_loop":
-            return FeedforwardController(self.g0_um_per_V)
-        if name == "cancel_only":
-            return FeedforwardController(self.g0_um_per_V, self.canceller())
-        raise ValueError(f"unknown controller {name!r}")
+        return self._compiled.controller(name)
+
+    def robustness_curves(self) -> tuple[np.ndarray, dict]:
+        """|S|, |KS|, and the inverse weights 1/|W_e|, 1/|W_u|, 1/|W_a| on a log grid (Fig 12, Eqs 38-39).
+
+        Returns
+        -------
+        freq_hz : numpy.ndarray, shape (600,)
+            0.1 Hz to 5 kHz.
+        curves : dict of str to numpy.ndarray
+            Magnitudes (|KS| in V/um), one per label.
+        """
+        f = np.logspace(-1, np.log10(5000), 600)
+        w = 2 * np.pi * f
+
+        def mag(sys):
+            return np.abs(np.squeeze(ct.frequency_response(sys, w).complex))
+
+        L = np.squeeze(ct.frequency_response(self.G0 * self.hinf.K, w).complex)
+        k = np.squeeze(ct.frequency_response(self.hinf.K, w).complex)
+        S = 1.0 / (1.0 + L)
+        W = self.hinf.weights
+        return f, {"|S|": np.abs(S), "|KS| (V/um)": np.abs(k * S), "1/|W_e|": 1 / mag(W["We"]),
+                   "1/|W_u|": 1 / mag(W["Wu"]), "1/|W_a|": 1 / mag(W["Wa"])}
 
 
-def _discrete_block(K) -> DiscreteStateSpace:
+def _matrices(K) -> tuple[np.ndarray, ...]:
     K = ct.ss(K)
-    return DiscreteStateSpace(K.A, K.B, K.C, K.D)
+    return tuple(np.asarray(M, dtype=float) for M in (K.A, K.B, K.C, K.D))
 
 
 def _design_forc(cfg: PlantConfig):
-    forc = load_forc()
-    if cfg.preisach_data == "holdout20":
+    forc, design = load_forc(), cfg.design
+    if design.preisach_data == "holdout20":
         return subgrid(forc, 20.0)
-    if cfg.preisach_data == "perturbed":
-        return perturbed(forc, cfg.perturbation_um, cfg.seed)
+    if design.preisach_data == "perturbed":
+        return perturbed(forc, design.perturbation_um, design.seed)
     return forc
 
 
-def design_controllers(cfg: PlantConfig, fs_hz: float = 20000.0) -> DesignSet:
+def design_controllers(cfg: PlantConfig, fs_hz: float = D.LOOP_RATE_HZ) -> DesignSet:
     """Build the truth plant and the design model, and design all controllers on the latter.
 
     Designs are cached per process by (configuration, rate): the same call again is free.
@@ -199,28 +146,29 @@ def design_controllers(cfg: PlantConfig, fs_hz: float = 20000.0) -> DesignSet:
 
 @lru_cache(maxsize=16)
 def _design_controllers(cfg: PlantConfig, fs_hz: float) -> DesignSet:
-    truth = build_plant(**cfg.plant_kwargs(cfg.modes))
-    model = build_plant(**cfg.plant_kwargs(cfg.design_modes), forc=_design_forc(cfg))
+    design = cfg.design
+    truth = build_plant(**cfg.modal_kwargs(cfg.modes))
+    model = build_plant(**cfg.modal_kwargs(design.modes), forc=_design_forc(cfg))
     G0 = model.modal.state_space(unit="um")
     # Eqs 29a-31b: the relative cancellation-error bound from the identification method's
     # validation on the measured data (Table 2's 20 V hold-out error, % of range, as the
     # identification of all of Table 2 reports it), doubled to refer it to mid-range outputs.
     validation = truth.identification.report
     delta = 2.0 * validation["holdout_max_error_pct"] / 100.0
-    weights = {"Wa": weight_a_paper()} if cfg.weights == "paper" else None  # others: Eqs 33-35
-    hinf = hinf_design(G0, weights=weights, order=cfg.order, fs=fs_hz, delta_bound=delta,
-                       eps_e=cfg.eps_e, eps_u=cfg.eps_u)
+    weights = {"Wa": weight_a_paper()} if design.weights == "paper" else None  # others: Eqs 33-35
+    hinf = hinf_design(G0, weights=weights, order=design.order, fs=fs_hz, delta_bound=delta,
+                       eps_e=design.eps_e, eps_u=design.eps_u)
     pid = pi_double_lead_design(G0, fs=fs_hz)
     mismatch = {
         "truth_modes": cfg.modes,
-        "design_modes": cfg.design_modes,
-        "preisach_data": cfg.preisach_data,
-        "inverse_crime": cfg.preisach_data == "exact",
+        "design_modes": design.modes,
+        "preisach_data": design.preisach_data,
+        "inverse_crime": design.preisach_data == "exact",
         "gain_reading": truth.gain_reading,
         "truth_gain_um_per_V": truth.static_gain_m_per_V * 1e6,
         "design_gain_um_per_V": model.static_gain_m_per_V * 1e6,
         "identification_holdout_max_error_pct": validation["holdout_max_error_pct"],
-        "weights": cfg.weights,
+        "weights": design.weights,
     }
     return DesignSet(cfg, truth, model, G0, hinf, pid, delta, mismatch)
 

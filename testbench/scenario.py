@@ -1,15 +1,18 @@
-"""TOML scenario files for the piezobench testbench.
+"""TOML scenario files: parse once into the frozen configuration of :mod:`piezobench.testbench.config`.
 
 A scenario says which command the loop follows, which controllers run it, and how the sensor, the
-amplifier, the plant and the scoring are set up. Every key that carries a physical quantity names its
-unit in a suffix (``_um``, ``_s``, ``_hz``, ``_V``, ``_V_per_s``, ``_um_per_V``, ``_pct``). The full
-schema, with defaults, is documented in ``scenarios/README.md``.
+amplifier, the plant, the loop and the scoring are set up. Every key that carries a physical quantity
+names its unit in a suffix (``_um``, ``_s``, ``_hz``, ``_V``, ``_V_per_s``, ``_um_per_V``, ``_pct``). The
+schema, with defaults and ranges, is documented in ``scenarios/README.md``; the keys a section accepts
+are the fields of its config class, and each field's documented range is checked here.
 
 Everything is checked before anything runs: :func:`load_scenario` parses the file (unknown keys, types,
-missing keys, units) and then calls :func:`validate` (values, cross-checks, the plant's reach). Every
-problem raises :class:`ScenarioError`, whose message is one line::
+missing keys, units, ranges) and then calls :func:`validate` (cross-checks, the plant's reach). Every
+problem raises :class:`~piezobench.errors.ScenarioError`, whose message is one line::
 
     <file>: <key.path>: found <what>, expected <what>
+
+This module imports no design code.
 """
 
 from __future__ import annotations
@@ -20,81 +23,48 @@ import difflib
 import hashlib
 import json
 import math
+import re
 import tomllib
-from collections.abc import Callable, Iterable, Mapping, Sequence
-from dataclasses import dataclass, field
+from collections.abc import Iterable, Mapping, Sequence
+from functools import lru_cache
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-import pandas as pd
 
-from piezobench.errors import ScenarioError, one_line as _one_line
+from piezobench import defaults as D
 
-from piezobench.models.identify import GAIN_READINGS
-from piezobench.testbench.controllers import CONTROLLER_IDS as BUILTIN_CONTROLLERS  # the ids the testbench provides
-from piezobench.testbench.design import PREISACH_DATA, WEIGHT_SOURCES, PlantConfig
+from piezobench.errors import ScenarioError
+from piezobench.files import read_user_file
+from piezobench.testbench.config import (
+    BUILTIN_CONTROLLERS, COMMAND_TYPES, CONTROLLER_KINDS, DEFAULT_CONTROLLERS, MAX_MODES, MAX_RUN_SAMPLES,
+    NAME_PATTERN, PERIODIC_TYPES, AmplifierConfig, Command, ControllerSpec, LoopConfig, PlantConfig, Scenario,
+    ScoringConfig, SensorConfig, toml_keys,
+)
 
-#: The one home of the plant and design defaults (``testbench.design.PlantConfig``).
-_DEFAULTS = PlantConfig()
 
 __all__ = [
-    "BUILTIN_CONTROLLERS",
-    "COMMAND_TYPES",
-    "DEFAULT_CONTROLLERS",
-    "DEFAULT_REACH_UM",
-    "Amplifier",
-    "Command",
-    "ControllerSpec",
-    "Plant",
-    "PlantDesign",
-    "Scenario",
-    "ScenarioError",
-    "Scoring",
-    "Sensor",
-    "load_scenario",
-    "load_scenarios",
-    "scenario_from_mapping",
-    "validate",
+    "BUILTIN_CONTROLLERS", "COMMAND_TYPES", "DEFAULT_CONTROLLERS", "DEFAULT_REACH_UM", "Command", "Scenario",
+    "ScenarioError", "load_scenario", "load_scenarios", "plant_limits", "scenario_from_mapping", "validate",
 ]
 
-#: Controllers run when a scenario does not list any (plus its custom ``[[controller]]`` entries).
-DEFAULT_CONTROLLERS = ("hinf_cancel", "pi_double_lead", "open_loop")
-#: Command types of ``[command] type``.
-COMMAND_TYPES = ("step", "staircase", "sine", "triangle", "csv")
-PERIODIC_TYPES = ("sine", "triangle")
-#: Default reach of the plant, um: Table 2 of Chao et al. (2011), tip displacement at 60 V on the
+#: Reach of the default plant, um: Table 2 of Chao et al. (2011), tip displacement at 60 V on the
 #: ascending branch. A command whose maximum exceeds the reach is rejected by :func:`validate`.
 DEFAULT_REACH_UM = 855.76
-
-CONTROLLER_KINDS = ("tf", "ss_discrete")
+#: Smallest step or periodic amplitude scored, um (below the sensor's resolution a step has no shape).
+MIN_AMPLITUDE_UM = 1e-3
+#: Longest description, characters.
+MAX_DESCRIPTION_CHARS = 2000
 
 # Unit suffixes of keys, longest first (used to explain a key written without or with another unit).
 _UNIT_SUFFIXES = ("_um_per_V", "_V_per_s", "_pct", "_um", "_hz", "_s", "_V")
-
-_TOP_KEYS = ("name", "description", "controllers", "loop_rate_hz", "duration_s", "command", "sensor",
-             "amplifier", "plant", "scoring", "controller")
-_COMMAND_COMMON_KEYS = ("type", "offset_um", "start_s", "duration_s")
-_COMMAND_TYPE_KEYS = {
-    "step": ("amplitude_um",),
-    "staircase": ("levels_um", "dwell_s"),
-    "sine": ("amplitude_um", "frequency_hz"),
-    "triangle": ("amplitude_um", "frequency_hz"),
-    "csv": ("file",),
-}
-_SENSOR_KEYS = ("noise_rms_um", "resolution_um", "seed", "bandwidth_hz")
-_AMPLIFIER_KEYS = ("min_V", "max_V", "slew_V_per_s")
-_PLANT_KEYS = ("modes", "hysteresis", "gain_reading", "frequencies_hz", "damping", "static_gain_um_per_V",
-               "design")
-_DESIGN_KEYS = ("modes", "preisach_data", "perturbation_um", "seed", "weights", "order", "eps_e", "eps_u")
-_SCORING_KEYS = ("settling_band_pct", "steady_periods", "settle_periods")
-_CONTROLLER_KEYS = ("name", "kind", "num", "den", "A", "B", "C", "D", "cancel")
-_CONTROLLER_KIND_KEYS = {"tf": ("num", "den"), "ss_discrete": ("A", "B", "C", "D")}
-
-#: Bending modes of the 16-element FE model: the most a plant may keep.
-MAX_MODES = 32
-STEP_DEFAULT_DURATION_S = 0.1
-STEP_DEFAULT_START_S = 0.005
+_NAME_RE = re.compile(NAME_PATTERN)
+_NAME_EXPECTED = ("a name of letters, digits, '_', '-' and '.', starting with a letter or digit, "
+                  "at most 64 characters")
+_TOP_SECTIONS = {"sensor": SensorConfig, "amplifier": AmplifierConfig, "scoring": ScoringConfig,
+                 "loop": LoopConfig}
+_TOP_KEYS = ("name", "description", "controllers", "loop_rate_hz", "duration_s", "command", "plant",
+             "controller") + tuple(_TOP_SECTIONS)
 
 
 def _describe(value: Any) -> str:
@@ -120,386 +90,6 @@ def _describe(value: Any) -> str:
     return f"{text} ({kind})"
 
 
-def _is_number(value: Any) -> bool:
-    return isinstance(value, (int, float)) and not isinstance(value, bool)
-
-
-# --------------------------------------------------------------------------------------------------
-# Dataclasses
-# --------------------------------------------------------------------------------------------------
-
-
-@dataclass(frozen=True)
-class Command:
-    """The reference position r(t) the loop follows.
-
-    Attributes
-    ----------
-    type : str
-        One of ``step``, ``staircase``, ``sine``, ``triangle``, ``csv``.
-    amplitude_um : float or None
-        Step size (step) or peak-to-peak amplitude (sine, triangle), um.
-    offset_um : float
-        Position the command starts from and returns to, um.
-    frequency_hz : float or None
-        Frequency of sine and triangle commands, Hz.
-    start_s : float
-        Time the command starts, s.
-    duration_s : float or None
-        How long the command is active, s; ``None`` = until the end of the run.
-    levels_um : tuple of float
-        Staircase levels above ``offset_um``, um.
-    dwell_s : float or None
-        Time on each staircase level, s.
-    file : pathlib.Path or None
-        CSV file of a ``csv`` command (columns ``time_s``, ``position_um``).
-    file_sha256 : str or None
-        SHA-256 of the CSV file bytes.
-    samples_time_s, samples_position_um : tuple of float
-        The CSV samples, s and um (not written to the manifest; ``file_sha256`` identifies them).
-
-    Notes
-    -----
-    With ``tau = t - start_s`` and ``A = amplitude_um``, inside the active window
-    ``start_s <= t < start_s + duration_s``:
-
-    - step: ``r = offset_um + A``;
-    - staircase: ``r = offset_um + levels_um[k]`` for ``k dwell_s <= tau < (k+1) dwell_s``, the last
-      level held after;
-    - sine: ``r = offset_um + A/2 (1 - cos(2 pi f tau))`` (starts at ``offset_um`` with zero slope, peaks
-      at ``offset_um + A`` at half a period);
-    - triangle: ``r = offset_um + A (1 - |1 - 2 frac(f tau)|)`` (starts at ``offset_um``, rises linearly to
-      ``offset_um + A`` at half a period, falls back);
-    - csv: ``r = offset_um + interp(tau, time_s, position_um)``, end samples held.
-
-    Outside the window ``r = offset_um``.
-    """
-
-    type: str
-    amplitude_um: float | None = None
-    offset_um: float = 0.0
-    frequency_hz: float | None = None
-    start_s: float = 0.0
-    duration_s: float | None = None
-    levels_um: tuple[float, ...] = ()
-    dwell_s: float | None = None
-    file: Path | None = None
-    file_sha256: str | None = None
-    samples_time_s: tuple[float, ...] = field(default=(), repr=False, metadata={"manifest": False})
-    samples_position_um: tuple[float, ...] = field(default=(), repr=False, metadata={"manifest": False})
-
-    @property
-    def end_s(self) -> float:
-        """End of the active window, s (``inf`` when ``duration_s`` is None)."""
-        return math.inf if self.duration_s is None else self.start_s + self.duration_s
-
-    @property
-    def is_periodic(self) -> bool:
-        """True for sine and triangle commands."""
-        return self.type in PERIODIC_TYPES
-
-    def _active(self, tau: np.ndarray) -> np.ndarray:
-        """Command relative to ``offset_um`` inside the active window, um."""
-        if self.type == "step":
-            return np.full_like(tau, self.amplitude_um)
-        if self.type == "staircase":
-            k = np.clip(np.floor(tau / self.dwell_s).astype(int), 0, len(self.levels_um) - 1)
-            return np.asarray(self.levels_um, dtype=float)[k]
-        if self.type == "sine":
-            return 0.5 * self.amplitude_um * (1.0 - np.cos(2.0 * np.pi * self.frequency_hz * tau))
-        if self.type == "triangle":
-            phase = np.mod(self.frequency_hz * tau, 1.0)
-            return self.amplitude_um * (1.0 - np.abs(1.0 - 2.0 * phase))
-        return np.interp(tau, self.samples_time_s, self.samples_position_um)
-
-    def reference(self, t_s: np.ndarray) -> np.ndarray:
-        """Reference position at the given times.
-
-        Parameters
-        ----------
-        t_s : array_like
-            Times, s.
-
-        Returns
-        -------
-        numpy.ndarray
-            Reference position r, um, same shape as ``t_s``.
-        """
-        t = np.asarray(t_s, dtype=float)
-        active = (t >= self.start_s) & (t < self.end_s)
-        return np.where(active, self.offset_um + self._active(t - self.start_s), self.offset_um)
-
-    def _extremes(self) -> tuple[float, float]:
-        if self.type in ("step", "sine", "triangle"):
-            values = [0.0, self.amplitude_um]
-        elif self.type == "staircase":
-            values = list(self.levels_um)
-        else:
-            values = list(self.samples_position_um)
-        if self.start_s > 0.0 or self.duration_s is not None:
-            values.append(0.0)
-        return self.offset_um + min(values), self.offset_um + max(values)
-
-    @property
-    def min_um(self) -> float:
-        """Smallest value the command takes, um."""
-        return self._extremes()[0]
-
-    @property
-    def max_um(self) -> float:
-        """Largest value the command takes, um."""
-        return self._extremes()[1]
-
-    @property
-    def range_um(self) -> float:
-        """Range of the command, ``max_um - min_um``, um."""
-        low, high = self._extremes()
-        return high - low
-
-
-@dataclass(frozen=True)
-class Sensor:
-    """Tip displacement sensor (the paper's laser sensor, +-0.1-0.2 um resolution).
-
-    Attributes
-    ----------
-    noise_rms_um : float
-        RMS of the white measurement noise, um.
-    resolution_um : float
-        Quantisation step of the measurement, um (0 = none).
-    seed : int
-        Seed of the noise generator.
-    bandwidth_hz : float or None
-        First-order low-pass bandwidth of the sensor, Hz; ``None`` = ideal.
-    """
-
-    noise_rms_um: float = 0.05
-    resolution_um: float = 0.1
-    seed: int = 1
-    bandwidth_hz: float | None = None
-
-
-@dataclass(frozen=True)
-class Amplifier:
-    """Power amplifier between the controller and the plant.
-
-    Attributes
-    ----------
-    min_V, max_V : float
-        Output voltage limits, V.
-    slew_V_per_s : float or None
-        Slew-rate limit, V/s; ``None`` = unlimited.
-    """
-
-    min_V: float = 0.0
-    max_V: float = 60.0
-    slew_V_per_s: float | None = None
-
-
-@dataclass(frozen=True)
-class PlantDesign:
-    """The model the controllers were designed on (the mismatch against the simulated plant).
-
-    Attributes
-    ----------
-    modes : int
-        Number of beam modes of the design model.
-    preisach_data : str
-        Everett table of the hysteresis canceller: ``holdout20`` (identified from the 20 V sub-grid of
-        Table 2), ``perturbed`` (Table 2 plus seeded noise of ``perturbation_um``), ``exact`` (the
-        plant's own table; an inverse crime, flagged in :attr:`Scenario.flags`).
-    perturbation_um : float
-        RMS of the noise added to Table 2 for ``perturbed``, um.
-    seed : int
-        Seed of that noise.
-    weights : str
-        ``derived`` (W_a from our identification error, Eqs 29a-31b) or ``paper`` (Eq 32 verbatim).
-    order : int
-        Reduced order of the H-infinity controller (the paper: 7).
-    eps_e, eps_u : float
-        Parameters of W_e (Eq 33) and W_u (Eq 34); both must be > 0.
-    """
-
-    modes: int = _DEFAULTS.design_modes
-    preisach_data: str = _DEFAULTS.preisach_data
-    perturbation_um: float = _DEFAULTS.perturbation_um
-    seed: int = _DEFAULTS.seed
-    weights: str = _DEFAULTS.weights
-    order: int = _DEFAULTS.order
-    eps_e: float = _DEFAULTS.eps_e
-    eps_u: float = _DEFAULTS.eps_u
-
-
-@dataclass(frozen=True)
-class Plant:
-    """The simulated plant (the FMU).
-
-    Attributes
-    ----------
-    modes : int
-        Number of beam modes simulated.
-    hysteresis : bool
-        Whether the Preisach hysteresis is simulated.
-    gain_reading : str
-        ``measured`` (linear gain calibrated to Table 2) or ``fe`` (the FE gain of Table 1).
-    frequencies_hz : tuple of float or None
-        Natural frequencies of the modes, Hz; ``None`` = the plant model's.
-    damping : tuple of float or None
-        Damping ratios of the modes (dimensionless); ``None`` = the plant model's.
-    static_gain_um_per_V : float or None
-        Static gain to calibrate the beam to, um/V; ``None`` = from ``gain_reading``.
-    design : PlantDesign
-        The design model.
-    """
-
-    modes: int = _DEFAULTS.modes
-    hysteresis: bool = _DEFAULTS.hysteresis
-    gain_reading: str = _DEFAULTS.gain_reading
-    frequencies_hz: tuple[float, ...] | None = None
-    damping: tuple[float, ...] | None = None
-    static_gain_um_per_V: float | None = None
-    design: PlantDesign = PlantDesign()
-
-
-@dataclass(frozen=True)
-class Scoring:
-    """Scoring settings.
-
-    Attributes
-    ----------
-    settling_band_pct : float
-        Settling band, percent of the step size.
-    steady_periods : int
-        Number of full periods scored at the end of a periodic command.
-    settle_periods : int
-        Periods discarded before the steady state (they set the default run length).
-    """
-
-    settling_band_pct: float = 2.0
-    steady_periods: int = 2
-    settle_periods: int = 1
-
-
-@dataclass(frozen=True)
-class ControllerSpec:
-    """A custom controller of a ``[[controller]]`` entry.
-
-    Attributes
-    ----------
-    name : str
-        Id used in ``controllers``.
-    kind : str
-        ``tf`` (continuous transfer function, discretised by the testbench) or ``ss_discrete``
-        (discrete state space, sample time = loop period).
-    num, den : tuple of float
-        Numerator and denominator coefficients in descending powers of s, V/um (``tf``).
-    A, B, C, D : tuple of tuple of float
-        State-space matrices (``ss_discrete``), input tracking error in um, output volts.
-    cancel : bool
-        Whether the controller sits behind the hysteresis canceller.
-
-    Notes
-    -----
-    The controller acts in negative feedback on the tracking error ``e = r - y_meas``: ``V = K e``.
-    """
-
-    name: str
-    kind: str
-    num: tuple[float, ...] = ()
-    den: tuple[float, ...] = ()
-    A: tuple[tuple[float, ...], ...] = ()
-    B: tuple[tuple[float, ...], ...] = ()
-    C: tuple[tuple[float, ...], ...] = ()
-    D: tuple[tuple[float, ...], ...] = ()
-    cancel: bool = False
-
-
-@dataclass(frozen=True)
-class Scenario:
-    """One scenario file, defaults filled in.
-
-    Attributes
-    ----------
-    name : str
-        Scenario name (default: the file stem).
-    description : str
-        Free text.
-    controllers : tuple of str
-        Controller ids to run.
-    loop_rate_hz : float
-        Sampling rate of the controller loop, Hz.
-    duration_s : float
-        Length of each run, s.
-    command : Command
-    sensor : Sensor
-    amplifier : Amplifier
-    plant : Plant
-    scoring : Scoring
-    custom_controllers : tuple of ControllerSpec
-        The ``[[controller]]`` entries.
-    source : pathlib.Path or None
-        The scenario file, as given to :func:`load_scenario`.
-    scenario_hash : str
-        SHA-256 (hex) of the scenario file bytes.
-    flags : tuple of str
-        Warnings that do not stop the run (e.g. an inverse crime).
-    """
-
-    name: str
-    command: Command
-    description: str = ""
-    controllers: tuple[str, ...] = DEFAULT_CONTROLLERS
-    loop_rate_hz: float = 20000.0
-    duration_s: float = STEP_DEFAULT_DURATION_S
-    sensor: Sensor = Sensor()
-    amplifier: Amplifier = Amplifier()
-    plant: Plant = Plant()
-    scoring: Scoring = Scoring()
-    custom_controllers: tuple[ControllerSpec, ...] = ()
-    source: Path | None = None
-    scenario_hash: str = ""
-    flags: tuple[str, ...] = ()
-
-    @property
-    def loop_period_s(self) -> float:
-        """Loop sample time, s."""
-        return 1.0 / self.loop_rate_hz
-
-    def controller_spec(self, name: str) -> ControllerSpec | None:
-        """The custom controller called ``name``, or None for a built-in id."""
-        return next((c for c in self.custom_controllers if c.name == name), None)
-
-    def to_dict(self) -> dict[str, Any]:
-        """Plain (JSON-serialisable) nested dict of the scenario, for the run manifest.
-
-        Returns
-        -------
-        dict
-            Every field with defaults filled in; paths as strings, tuples as lists; the CSV samples
-            are left out (``command.file_sha256`` identifies them).
-        """
-        return _plain(self)
-
-
-def _plain(value: Any) -> Any:
-    if dataclasses.is_dataclass(value):
-        return {f.name: _plain(getattr(value, f.name)) for f in dataclasses.fields(value)
-                if f.metadata.get("manifest", True)}
-    if isinstance(value, (tuple, list)):
-        return [_plain(v) for v in value]
-    if isinstance(value, Path):
-        return str(value)
-    return value
-
-
-# --------------------------------------------------------------------------------------------------
-# Parsing
-# --------------------------------------------------------------------------------------------------
-
-
-_REQUIRED = object()
-
-
 def _unknown_key_error(file: str, path: str, key: str, allowed: Sequence[str]) -> ScenarioError:
     where = f"{path}.{key}" if path else key
     for valid in allowed:
@@ -520,6 +110,16 @@ def _unknown_key_error(file: str, path: str, key: str, allowed: Sequence[str]) -
     return ScenarioError(file, where, f"unknown key '{key}'", expected)
 
 
+def _is_number(value: Any) -> bool:
+    return isinstance(value, (int, float)) and not isinstance(value, bool)
+
+
+def _range_text(meta: Mapping[str, Any]) -> str:
+    low, high, unit = meta["low"], meta["high"], meta["unit"]
+    text = f"{'(' if meta['open_low'] else '['}{low:g}, {high:g}]"
+    return f"a value in {text}{' ' + unit if unit else ''}"
+
+
 class _Table:
     """Typed access to one TOML table, with the key path for error messages."""
 
@@ -537,217 +137,261 @@ class _Table:
     def error(self, key: str, found: str, expected: str) -> ScenarioError:
         return ScenarioError(self.file, self.where(key), found, expected)
 
-    def _raw(self, key: str, default: Any) -> Any:
-        if key in self.data:
-            return self.data[key]
-        if default is _REQUIRED:
-            raise self.error(key, "nothing (missing required key)", f"a value for '{key}'")
-        return default
+    def _number(self, where: str, value: Any, meta: Mapping[str, Any], integer: bool = False) -> float | int:
+        if integer and (isinstance(value, bool) or not isinstance(value, int)):
+            raise ScenarioError(self.file, where, _describe(value), "an integer")
+        if not integer and not _is_number(value):
+            raise ScenarioError(self.file, where, _describe(value), "a finite number" if "[" in where else "a number")
+        if not integer and not math.isfinite(value):
+            raise ScenarioError(self.file, where, _describe(value), "a finite number")
+        low, high = meta.get("low"), meta.get("high")
+        if low is not None and not ((value > low if meta["open_low"] else value >= low) and value <= high):
+            unit = f" {meta['unit']}" if meta["unit"] else ""
+            raise ScenarioError(self.file, where, f"{value:g}{unit}", _range_text(meta))
+        return int(value) if integer else float(value)
 
-    def number(self, key: str, default: Any = _REQUIRED) -> float | None:
-        value = self._raw(key, default)
-        if key not in self.data:
-            return value
-        if not _is_number(value):
-            raise self.error(key, _describe(value), "a number")
-        if not math.isfinite(value):
-            raise self.error(key, _describe(value), "a finite number")
-        return float(value)
+    def _numbers(self, key: str, value: Any, meta: Mapping[str, Any]) -> tuple[float, ...]:
+        if not isinstance(value, list) or not value:
+            raise self.error(key, _describe(value), "a non-empty array of numbers")
+        if len(value) > 10_000:
+            raise self.error(key, f"an array of {len(value)} values", "at most 10000 values")
+        return tuple(self._number(f"{self.where(key)}[{i}]", v, meta) for i, v in enumerate(value))
 
-    def integer(self, key: str, default: Any = _REQUIRED) -> int:
-        value = self._raw(key, default)
-        if key in self.data and (isinstance(value, bool) or not isinstance(value, int)):
-            raise self.error(key, _describe(value), "an integer")
+    def _matrix(self, key: str, value: Any, meta: Mapping[str, Any]) -> tuple[tuple[float, ...], ...]:
+        if not isinstance(value, list) or not value or not all(isinstance(row, list) for row in value):
+            raise self.error(key, _describe(value), "a non-empty array of rows, e.g. [[1.0, 0.0], [0.0, 1.0]]")
+        if len(value) > 64 or any(len(row) > 64 for row in value):
+            raise self.error(key, "a matrix larger than 64 x 64", "at most 64 states")
+        return tuple(tuple(self._number(f"{self.where(key)}[{i}][{j}]", v, meta) for j, v in enumerate(row))
+                     for i, row in enumerate(value))
+
+    def _name(self, key: str, value: Any) -> str:
+        if not isinstance(value, str) or not _NAME_RE.fullmatch(value) or ".." in value:
+            raise self.error(key, _describe(value), _NAME_EXPECTED)
         return value
 
-    def boolean(self, key: str, default: Any = _REQUIRED) -> bool:
-        value = self._raw(key, default)
-        if key in self.data and not isinstance(value, bool):
-            raise self.error(key, _describe(value), "a boolean (true or false)")
-        return value
-
-    def string(self, key: str, default: Any = _REQUIRED, choices: Sequence[str] | None = None) -> str:
-        value = self._raw(key, default)
+    def read(self, field: dataclasses.Field, required: bool = False) -> Any:
+        """The value of a config field from this table (its default when absent), type- and range-checked."""
+        key, meta = field.name, field.metadata
         if key not in self.data:
+            if required:
+                raise self.error(key, "nothing (missing required key)", f"a value for '{key}'")
+            return field.default
+        value, kind = self.data[key], meta["kind"]
+        if kind in ("number", "integer"):
+            return self._number(self.where(key), value, meta, integer=kind == "integer")
+        if kind == "numbers":
+            return self._numbers(key, value, meta)
+        if kind == "numbers_or_number":
+            return (self._number(self.where(key), value, meta),) if _is_number(value) else self._numbers(key, value, meta)
+        if kind == "matrix":
+            return self._matrix(key, value, meta)
+        if kind == "boolean":
+            if not isinstance(value, bool):
+                raise self.error(key, _describe(value), "a boolean (true or false)")
             return value
-        if not isinstance(value, str):
+        if kind == "name":
+            return self._name(key, value)
+        if kind == "names":
+            if not isinstance(value, list) or not value or not all(isinstance(x, str) for x in value):
+                raise self.error(key, _describe(value), "a non-empty array of controller ids (strings)")
+            return tuple(value)
+        if not isinstance(value, str):  # string, text, path
             raise self.error(key, _describe(value), "a string")
-        if choices is not None and value not in choices:
+        if kind == "text" and len(value) > MAX_DESCRIPTION_CHARS:
+            raise self.error(key, f"a text of {len(value)} characters", f"at most {MAX_DESCRIPTION_CHARS}")
+        if kind == "path" and (not value or "\0" in value or len(value) > 4096):
+            raise self.error(key, _describe(value), "a file path relative to the scenario file")
+        choices = meta["choices"]
+        if choices and value not in choices:
             close = difflib.get_close_matches(value, choices, n=1, cutoff=0.6)
             hint = f" ('{close[0]}'?)" if close else ""
             raise self.error(key, _describe(value), "one of " + ", ".join(choices) + hint)
         return value
 
-    def numbers(self, key: str, default: Any = _REQUIRED) -> tuple[float, ...] | None:
-        value = self._raw(key, default)
-        if key not in self.data:
-            return value
-        if not isinstance(value, list) or not value:
-            raise self.error(key, _describe(value), "a non-empty array of numbers")
-        for i, item in enumerate(value):
-            if not _is_number(item) or not math.isfinite(item):
-                raise ScenarioError(self.file, f"{self.where(key)}[{i}]", _describe(item), "a finite number")
-        return tuple(float(v) for v in value)
 
-    def numbers_or_number(self, key: str) -> tuple[float, ...] | None:
-        value = self.data.get(key)
-        if _is_number(value):
-            return (self.number(key),)
-        return self.numbers(key, None)
+def _section(cls: type, data: Any, path: str, source_file: str, variant: str | None = None,
+             required: Sequence[str] = (), **given: Any) -> Any:
+    """A config section from its TOML table: keys = the class's fields (of ``variant``), each read and checked."""
+    table = _Table(data, path, source_file, toml_keys(cls, variant))
+    values = dict(given)
+    for f in dataclasses.fields(cls):
+        if f.name in table.data and f.name not in values and "kind" in f.metadata:
+            values[f.name] = table.read(f)
+        elif f.name in required and f.name not in values:
+            table.read(f, required=True)
+    return cls(**values)
 
-    def matrix(self, key: str) -> tuple[tuple[float, ...], ...]:
-        value = self._raw(key, _REQUIRED)
-        if not isinstance(value, list) or not value or not all(isinstance(row, list) for row in value):
-            raise self.error(key, _describe(value), "a non-empty array of rows, e.g. [[1.0, 0.0], [0.0, 1.0]]")
-        rows = []
-        for i, row in enumerate(value):
-            for j, item in enumerate(row):
-                if not _is_number(item) or not math.isfinite(item):
-                    raise ScenarioError(self.file, f"{self.where(key)}[{i}][{j}]", _describe(item),
-                                        "a finite number")
-            rows.append(tuple(float(v) for v in row))
-        return tuple(rows)
+
+def _variant_keys_check(file: str, path: str, data: dict, cls: type, variant: str, what: str) -> None:
+    """A key of another variant (e.g. ``frequency_hz`` in a step) gets its own message."""
+    allowed = toml_keys(cls, variant)
+    for key in data:
+        if key not in allowed and key in toml_keys(cls):
+            raise ScenarioError(file, f"{path}.{key}", f"key '{key}', which a {variant} {what} does not use",
+                                "one of " + ", ".join(allowed))
 
 
 def _read_csv_command(file: str, table: _Table, base: Path) -> tuple[Path, str, tuple, tuple]:
-    name = table.string("file")
+    name = table.read(_field(Command, "file"), required=True)
     path = (base / name).resolve()
     try:
-        raw = path.read_bytes()
+        raw = read_user_file(path)
     except OSError as exc:
         raise table.error("file", f"{json.dumps(name)} which cannot be read ({exc.strerror})",
                           "a CSV file relative to the scenario file") from exc
     try:
-        frame = pd.read_csv(path)
-    except (ValueError, pd.errors.ParserError) as exc:
-        raise table.error("file", f"{json.dumps(name)} which is not a readable CSV ({exc})",
-                          "a CSV with columns time_s, position_um") from exc
-    if list(frame.columns) != ["time_s", "position_um"]:
-        raise table.error("file", f"columns {list(frame.columns)}", "columns ['time_s', 'position_um']")
-    values = frame.to_numpy()
-    if len(frame) < 2 or not np.issubdtype(values.dtype, np.number) or not np.all(np.isfinite(values)):
-        raise table.error("file", f"{len(frame)} rows, dtype {values.dtype}", "at least 2 rows of finite numbers")
-    if np.any(np.diff(frame["time_s"].to_numpy()) <= 0.0) or frame["time_s"].iloc[0] < 0.0:
+        lines = [line for line in raw.decode("utf-8-sig").splitlines() if line.strip()]
+    except UnicodeDecodeError as exc:
+        raise table.error("file", f"{json.dumps(name)} which is not UTF-8 text", "a CSV text file") from exc
+    header = [cell.strip() for cell in lines[0].split(",")] if lines else []
+    if header != ["time_s", "position_um"]:
+        raise table.error("file", f"columns {header}", "columns ['time_s', 'position_um']")
+    try:
+        values = np.array([[float(cell) for cell in line.split(",")] for line in lines[1:]], dtype=float)
+    except ValueError as exc:
+        raise table.error("file", f"{json.dumps(name)} with a cell that is not a number ({exc})",
+                          "rows of two numbers") from exc
+    if values.ndim != 2 or values.shape[0] < 2 or values.shape[1] != 2 or not np.all(np.isfinite(values)):
+        raise table.error("file", f"{len(lines) - 1} rows", "at least 2 rows of two finite numbers")
+    t, r = values[:, 0], values[:, 1]
+    if np.any(np.diff(t) <= 0.0) or t[0] < 0.0:
         raise table.error("file", "time_s not strictly increasing from >= 0", "strictly increasing time_s >= 0 s")
-    return (path, hashlib.sha256(raw).hexdigest(), tuple(map(float, frame["time_s"])),
-            tuple(map(float, frame["position_um"])))
+    if t[-1] > 3600.0 or np.max(np.abs(r)) > 1e4:
+        raise table.error("file", f"samples up to {t[-1]:g} s and {np.max(np.abs(r)):g} um",
+                          "times within 3600 s and positions within 1e4 um")
+    return path, hashlib.sha256(raw).hexdigest(), tuple(map(float, t)), tuple(map(float, r))
+
+
+def _field(cls: type, name: str) -> dataclasses.Field:
+    return next(f for f in dataclasses.fields(cls) if f.name == name)
 
 
 def _parse_command(file: str, data: Any, base: Path) -> Command:
     if not isinstance(data, dict):
         raise ScenarioError(file, "command", _describe(data), "a table")
-    kind = data.get("type")
     if "type" not in data:
         raise ScenarioError(file, "command.type", "nothing (missing required key)", "one of " + ", ".join(COMMAND_TYPES))
-    if kind not in COMMAND_TYPES:
-        probe = _Table({"type": kind}, "command", file, ("type",))
-        probe.string("type", choices=COMMAND_TYPES)
-    allowed = _COMMAND_COMMON_KEYS + _COMMAND_TYPE_KEYS[kind]
-    for key in data:
-        if key not in allowed and any(key in keys for keys in _COMMAND_TYPE_KEYS.values()):
-            raise ScenarioError(file, f"command.{key}", f"key '{key}', which a {kind} command does not use",
-                                "one of " + ", ".join(allowed))
-    t = _Table(data, "command", file, allowed)
-    default_start = STEP_DEFAULT_START_S if kind == "step" else 0.0
-    common = dict(type=kind, offset_um=t.number("offset_um", 0.0), start_s=t.number("start_s", default_start),
-                  duration_s=t.number("duration_s", None))
-    if kind == "step":
-        return Command(amplitude_um=t.number("amplitude_um"), **common)
-    if kind in PERIODIC_TYPES:
-        return Command(amplitude_um=t.number("amplitude_um"), frequency_hz=t.number("frequency_hz"), **common)
-    if kind == "staircase":
-        return Command(levels_um=t.numbers("levels_um"), dwell_s=t.number("dwell_s"), **common)
-    path, digest, times, positions = _read_csv_command(file, t, base)
-    return Command(file=path, file_sha256=digest, samples_time_s=times, samples_position_um=positions, **common)
+    kind = _Table({"type": data["type"]}, "command", file, ("type",)).read(_field(Command, "type"))
+    _variant_keys_check(file, "command", data, Command, kind, "command")
+    required = {"step": ("amplitude_um",), "sine": ("amplitude_um", "frequency_hz"),
+                "triangle": ("amplitude_um", "frequency_hz"), "staircase": ("levels_um", "dwell_s"),
+                "csv": ("file",)}[kind]
+    given: dict[str, Any] = {"type": kind}
+    if kind == "step" and "start_s" not in data:
+        given["start_s"] = D.STEP_START_S
+    if kind == "csv":
+        path, digest, times, positions = _read_csv_command(file, _Table(data, "command", file, toml_keys(Command)),
+                                                           base)
+        given.update(file=path, file_sha256=digest, samples_time_s=times, samples_position_um=positions)
+    return _section(Command, data, "command", file, kind, required, **given)
 
 
 def _parse_controller(file: str, data: Any, index: int) -> ControllerSpec:
     path = f"controller[{index}]"
     if not isinstance(data, dict):
         raise ScenarioError(file, path, _describe(data), "a table ([[controller]])")
-    kind = _Table({k: v for k, v in data.items() if k == "kind"}, path, file, ("kind",)).string(
-        "kind", choices=CONTROLLER_KINDS)
-    allowed = ("name", "kind", "cancel") + _CONTROLLER_KIND_KEYS[kind]
-    for key in data:
-        if key not in allowed and key in _CONTROLLER_KEYS:
-            raise ScenarioError(file, f"{path}.{key}", f"key '{key}', which a {kind} controller does not use",
-                                "one of " + ", ".join(allowed))
-    t = _Table(data, path, file, allowed)
-    common = dict(name=t.string("name"), kind=kind, cancel=t.boolean("cancel", False))
-    if kind == "tf":
-        return ControllerSpec(num=t.numbers("num"), den=t.numbers("den"), **common)
-    return ControllerSpec(A=t.matrix("A"), B=t.matrix("B"), C=t.matrix("C"), D=t.matrix("D"), **common)
+    probe = _Table({k: v for k, v in data.items() if k == "kind"}, path, file, ("kind",))
+    kind = probe.read(_field(ControllerSpec, "kind"), required=True)
+    _variant_keys_check(file, path, data, ControllerSpec, kind, "controller")
+    required = ("name", "num", "den") if kind == "tf" else ("name", "A", "B", "C", "D")
+    return _section(ControllerSpec, data, path, file, kind, required)
 
 
-def _default_duration(command: Command, scoring: Scoring) -> float:
+def _default_duration(command: Command, scoring: ScoringConfig) -> float:
     if command.is_periodic:
-        if not command.frequency_hz > 0.0:
-            return math.nan  # validate() reports the frequency
         return command.start_s + (scoring.settle_periods + scoring.steady_periods) / command.frequency_hz
     if command.type == "staircase":
         return command.start_s + len(command.levels_um) * command.dwell_s
     if command.type == "csv":
         return command.start_s + command.samples_time_s[-1]
-    return STEP_DEFAULT_DURATION_S
+    return D.STEP_DURATION_S
 
 
 def _parse(file: str, data: dict, raw: bytes, source: Path | None, default_name: str) -> Scenario:
     top = _Table(data, "", file, _TOP_KEYS)
     base = source.resolve().parent if source is not None else Path.cwd()
-    command = _parse_command(file, top._raw("command", _REQUIRED), base)
-
-    s = _Table(data.get("sensor", {}), "sensor", file, _SENSOR_KEYS)
-    sensor = Sensor(noise_rms_um=s.number("noise_rms_um", 0.05), resolution_um=s.number("resolution_um", 0.1),
-                    seed=s.integer("seed", 1), bandwidth_hz=s.number("bandwidth_hz", None))
-    a = _Table(data.get("amplifier", {}), "amplifier", file, _AMPLIFIER_KEYS)
-    amplifier = Amplifier(min_V=a.number("min_V", 0.0), max_V=a.number("max_V", 60.0),
-                          slew_V_per_s=a.number("slew_V_per_s", None))
-    p = _Table(data.get("plant", {}), "plant", file, _PLANT_KEYS)
-    d = _Table(p.data.get("design", {}), "plant.design", file, _DESIGN_KEYS)
-    dd, pd_ = PlantDesign(), Plant()
-    design = PlantDesign(modes=d.integer("modes", dd.modes),
-                         preisach_data=d.string("preisach_data", dd.preisach_data, choices=PREISACH_DATA),
-                         perturbation_um=d.number("perturbation_um", dd.perturbation_um),
-                         seed=d.integer("seed", dd.seed),
-                         weights=d.string("weights", dd.weights, choices=WEIGHT_SOURCES),
-                         order=d.integer("order", dd.order), eps_e=d.number("eps_e", dd.eps_e),
-                         eps_u=d.number("eps_u", dd.eps_u))
-    plant = Plant(modes=p.integer("modes", pd_.modes), hysteresis=p.boolean("hysteresis", pd_.hysteresis),
-                  gain_reading=p.string("gain_reading", pd_.gain_reading, choices=GAIN_READINGS),
-                  frequencies_hz=p.numbers("frequencies_hz", None), damping=p.numbers_or_number("damping"),
-                  static_gain_um_per_V=p.number("static_gain_um_per_V", None), design=design)
-    c = _Table(data.get("scoring", {}), "scoring", file, _SCORING_KEYS)
-    scoring = Scoring(settling_band_pct=c.number("settling_band_pct", 2.0),
-                      steady_periods=c.integer("steady_periods", 2), settle_periods=c.integer("settle_periods", 1))
+    if "command" not in data:
+        raise top.error("command", "nothing (missing required key)", "a value for 'command'")
+    command = _parse_command(file, data["command"], base)
+    sections = {key: _section(cls, data.get(key, {}), key, file) for key, cls in _TOP_SECTIONS.items()}
+    plant_data = data.get("plant", {})
+    plant_table = _Table(plant_data, "plant", file, toml_keys(PlantConfig) + ("design",))
+    design = _section(type(PlantConfig().design), plant_table.data.get("design", {}), "plant.design", file)
+    plant = _section(PlantConfig, {k: v for k, v in plant_table.data.items() if k != "design"}, "plant", file,
+                     design=design)
 
     entries = data.get("controller", [])
     if not isinstance(entries, list):
         raise ScenarioError(file, "controller", _describe(entries), "an array of tables ([[controller]])")
+    if len(entries) > 64:
+        raise ScenarioError(file, "controller", f"{len(entries)} entries", "at most 64 custom controllers")
     custom = tuple(_parse_controller(file, entry, i) for i, entry in enumerate(entries))
 
-    controllers = top._raw("controllers", None)
-    if controllers is None:
-        controllers = DEFAULT_CONTROLLERS + tuple(spec.name for spec in custom)
-    elif not isinstance(controllers, list) or not controllers or not all(isinstance(x, str) for x in controllers):
-        raise top.error("controllers", _describe(controllers), "a non-empty array of controller ids (strings)")
-
-    name = top.string("name", default_name)
+    fields = {f.name: f for f in dataclasses.fields(Scenario)}
+    controllers = top.read(fields["controllers"]) if "controllers" in data else \
+        DEFAULT_CONTROLLERS + tuple(spec.name for spec in custom)
+    if "name" in data:
+        name = top.read(fields["name"])
+    elif _NAME_RE.fullmatch(default_name) and ".." not in default_name:
+        name = default_name
+    else:
+        raise top.error("name", f"no name, and the file stem {json.dumps(default_name)} is not one",
+                        _NAME_EXPECTED + " (set 'name')")
     flags = ()
     if design.preisach_data == "exact":
         flags = ("inverse crime: plant.design.preisach_data = 'exact' gives the canceller the plant's own "
                  "Everett table",)
-    duration_s = top.number("duration_s", None)
-    return Scenario(name=name, description=top.string("description", ""), controllers=tuple(controllers),
-                    loop_rate_hz=top.number("loop_rate_hz", 20000.0),
-                    duration_s=_default_duration(command, scoring) if duration_s is None else duration_s,
-                    command=command, sensor=sensor, amplifier=amplifier, plant=plant, scoring=scoring,
-                    custom_controllers=custom, source=source, scenario_hash=hashlib.sha256(raw).hexdigest(),
-                    flags=flags)
+    explicit = "duration_s" in data
+    scoring = sections["scoring"]
+    return Scenario(name=name, description=top.read(fields["description"]), controllers=controllers,
+                    loop_rate_hz=top.read(fields["loop_rate_hz"]),
+                    duration_s=top.read(fields["duration_s"]) if explicit else _default_duration(command, scoring),
+                    duration_explicit=explicit, command=command, plant=plant, custom_controllers=custom,
+                    source=source, scenario_hash=hashlib.sha256(raw).hexdigest(), flags=flags, **sections)
 
 
 # --------------------------------------------------------------------------------------------------
 # Validation
 # --------------------------------------------------------------------------------------------------
+
+
+@dataclasses.dataclass(frozen=True)
+class PlantLimits:
+    """What the plant's data allow: the identified input range and the reach within it.
+
+    Attributes
+    ----------
+    input_min_V, input_max_V : float
+        Range the Preisach model was identified on (the FORC grid), V.
+    diagonal_V, diagonal_um : tuple of float
+        First ascending branch f(V, V) of the FORC data: tip displacement reached at V, um.
+    """
+
+    input_min_V: float
+    input_max_V: float
+    diagonal_V: tuple[float, ...]
+    diagonal_um: tuple[float, ...]
+
+    def reach_um(self, max_V: float) -> float:
+        """Largest quasi-static tip displacement with the input up to ``max_V``, um.
+
+        The static voltage-to-tip map of the plant is the FORC data whatever the gain reading or
+        calibration (the Everett table is identified through the same gain), so the reach is the
+        ascending branch at ``max_V``, clamped to the identified range and interpolated as the Everett
+        table is (linearly along the diagonal).
+        """
+        return float(np.interp(max_V, self.diagonal_V, self.diagonal_um))
+
+
+@lru_cache(maxsize=8)
+def plant_limits(plant: PlantConfig) -> PlantLimits:
+    """The :class:`PlantLimits` of a plant configuration (from its FORC data: Table 2 by default)."""
+    from piezobench.models.tables import load_forc
+    forc = load_forc()
+    diagonal = np.diag(np.nan_to_num(forc.displacement_um))
+    return PlantLimits(float(forc.alpha_V[0]), float(forc.alpha_V[-1]), tuple(map(float, forc.alpha_V)),
+                       tuple(map(float, diagonal)))
 
 
 def _strip_leading_zeros(coeffs: Sequence[float]) -> list[float]:
@@ -757,7 +401,7 @@ def _strip_leading_zeros(coeffs: Sequence[float]) -> list[float]:
     return values
 
 
-def _check_controller(fail: Callable[[str, str, str], None], index: int, spec: ControllerSpec) -> None:
+def _check_controller(fail, index: int, spec: ControllerSpec) -> None:
     path = f"controller[{index}]"
     if spec.name in BUILTIN_CONTROLLERS:
         fail(f"{path}.name", json.dumps(spec.name), "a name that is not a built-in controller id")
@@ -768,6 +412,8 @@ def _check_controller(fail: Callable[[str, str, str], None], index: int, spec: C
         if len(num) > len(den):
             fail(f"{path}.num", f"an improper transfer function (deg num {len(num) - 1} > deg den {len(den) - 1})",
                  "deg num <= deg den")
+        if len(den) > 41:
+            fail(f"{path}.den", f"a polynomial of degree {len(den) - 1}", "degree at most 40")
         return
     n = len(spec.A)
     if any(len(row) != n for row in spec.A):
@@ -780,16 +426,19 @@ def _check_controller(fail: Callable[[str, str, str], None], index: int, spec: C
             fail(f"{path}.{key}", f"a {shape} matrix", f"{rows}x{cols} (single input, single output, n = {n})")
 
 
-def validate(scenario: Scenario, reach_um: float | Callable[[Scenario], float] = DEFAULT_REACH_UM) -> Scenario:
-    """Check a scenario's values before anything runs.
+def validate(scenario: Scenario, reach_um: float | None = None) -> Scenario:
+    """Check a scenario's values against each other and the plant before anything runs.
+
+    Single values were range-checked when parsed (the ranges are documented per key in
+    ``scenarios/README.md``); this checks what involves several keys or the plant.
 
     Parameters
     ----------
     scenario : Scenario
         The scenario (as parsed by :func:`load_scenario`, or built in code).
-    reach_um : float or callable
-        Largest tip displacement the plant reaches within the amplifier's range, um, or a callable
-        ``reach_um(scenario) -> float``. Default :data:`DEFAULT_REACH_UM` (Table 2 at 60 V).
+    reach_um : float, optional
+        Largest tip displacement the plant reaches within the amplifier's range, um; default: from the
+        plant's FORC data at ``amplifier.max_V`` (:func:`plant_limits`).
 
     Returns
     -------
@@ -799,81 +448,65 @@ def validate(scenario: Scenario, reach_um: float | Callable[[Scenario], float] =
     Raises
     ------
     ScenarioError
-        On the first problem: non-positive durations, rates or frequencies, a frequency at or above half
-        the loop rate, a command beyond the plant's reach or below 0 um, a run too short for the
-        scored periods, an unknown controller id, an improper custom transfer function or a non-square A.
+        On the first problem, naming the key.
     """
     file = str(scenario.source) if scenario.source is not None else scenario.name
 
     def fail(key: str, found: str, expected: str) -> None:
         raise ScenarioError(file, key, found, expected)
 
-    def positive(key: str, value: float | None, unit: str) -> None:
-        if value is not None and not value > 0.0:
-            fail(key, f"{value:g} {unit}".strip(), f"a positive value{' in ' + unit if unit else ''}")
-
-    def non_negative(key: str, value: float, unit: str) -> None:
-        if value < 0.0:
-            fail(key, f"{value:g} {unit}".strip(), f"a value >= 0 {unit}".strip())
-
     cmd, nyquist = scenario.command, scenario.loop_rate_hz / 2.0
     sensor, amp, plant, scoring = scenario.sensor, scenario.amplifier, scenario.plant, scenario.scoring
-    if not 0.0 < scoring.settling_band_pct < 100.0:
-        fail("scoring.settling_band_pct", f"{scoring.settling_band_pct:g} %", "a band between 0 and 100 %")
-    positive("scoring.steady_periods", scoring.steady_periods, "")
-    non_negative("scoring.settle_periods", scoring.settle_periods, "")
-    positive("command.duration_s", cmd.duration_s, "s")
-    positive("command.frequency_hz", cmd.frequency_hz, "Hz")
-    positive("command.dwell_s", cmd.dwell_s, "s")
-    non_negative("command.start_s", cmd.start_s, "s")
-    if cmd.type in PERIODIC_TYPES:
-        positive("command.amplitude_um", cmd.amplitude_um, "um")
-    if cmd.type == "step" and cmd.amplitude_um == 0.0:
-        fail("command.amplitude_um", "0 um", "a non-zero step size in um")
-    positive("loop_rate_hz", scenario.loop_rate_hz, "Hz")
-    positive("duration_s", scenario.duration_s, "s")
+    limits = plant_limits(plant)
+    if cmd.type in ("step", "sine", "triangle") and not abs(cmd.amplitude_um) >= MIN_AMPLITUDE_UM:
+        fail("command.amplitude_um", f"{cmd.amplitude_um:g} um", f"a size of at least {MIN_AMPLITUDE_UM:g} um")
+    if cmd.is_periodic and cmd.amplitude_um < 0.0:
+        fail("command.amplitude_um", f"{cmd.amplitude_um:g} um", "a positive peak-to-peak amplitude in um")
     if cmd.frequency_hz is not None and cmd.frequency_hz >= nyquist:
         fail("command.frequency_hz", f"{cmd.frequency_hz:g} Hz", f"below half the loop rate ({nyquist:g} Hz)")
     if cmd.start_s >= scenario.duration_s:
         fail("command.start_s", f"{cmd.start_s:g} s", f"a start before the end of the run ({scenario.duration_s:g} s)")
+    if not scenario.duration_s <= 3600.0:
+        key = "command.dwell_s" if cmd.type == "staircase" else "command.frequency_hz" if cmd.is_periodic else \
+            "command.file" if cmd.type == "csv" else "duration_s"
+        fail(key, f"a run of {scenario.duration_s:g} s", "a run of at most 3600 s")
+    if scenario.n_samples > MAX_RUN_SAMPLES:
+        fail("duration_s", f"{scenario.n_samples} loop samples ({scenario.duration_s:g} s at "
+             f"{scenario.loop_rate_hz:g} Hz)", f"at most {MAX_RUN_SAMPLES} samples per run")
+    if scenario.n_samples < 2:
+        fail("duration_s", f"{scenario.duration_s:g} s", f"at least two loop periods ({2 / scenario.loop_rate_hz:g} s)")
 
+    if amp.max_V <= amp.min_V:
+        fail("amplifier.max_V", f"{amp.max_V:g} V", f"more than amplifier.min_V = {amp.min_V:g} V")
+    for key, value in (("amplifier.min_V", amp.min_V), ("amplifier.max_V", amp.max_V)):
+        if not limits.input_min_V <= value <= limits.input_max_V:
+            fail(key, f"{value:g} V", f"a voltage in [{limits.input_min_V:g}, {limits.input_max_V:g}] V, the range "
+                 "the plant's hysteresis was identified on")
     key = {"staircase": "command.levels_um", "csv": "command.file"}.get(cmd.type, "command.amplitude_um")
-    reach = reach_um(scenario) if callable(reach_um) else float(reach_um)
+    reach = limits.reach_um(amp.max_V) if reach_um is None else float(reach_um)
     if cmd.min_um < 0.0:
         fail("command.offset_um" if cmd.offset_um < 0.0 else key, f"a command down to {cmd.min_um:g} um",
              "a command >= 0 um (the plant moves one way from rest within the amplifier range)")
     if cmd.max_um > reach:
         fail(key, f"a command up to {cmd.max_um:g} um",
-             f"at most {reach:g} um (the plant's reach at amplifier.max_V = {scenario.amplifier.max_V:g} V)")
-
-    non_negative("sensor.noise_rms_um", sensor.noise_rms_um, "um")
-    non_negative("sensor.resolution_um", sensor.resolution_um, "um")
-    non_negative("sensor.seed", sensor.seed, "")
-    non_negative("plant.design.seed", plant.design.seed, "")
-    positive("sensor.bandwidth_hz", sensor.bandwidth_hz, "Hz")
+             f"at most {reach:g} um (the plant's reach at amplifier.max_V = {amp.max_V:g} V)")
     if sensor.bandwidth_hz is not None and sensor.bandwidth_hz >= nyquist:
         fail("sensor.bandwidth_hz", f"{sensor.bandwidth_hz:g} Hz", f"below half the loop rate ({nyquist:g} Hz)")
-    if amp.max_V <= amp.min_V:
-        fail("amplifier.max_V", f"{amp.max_V:g} V", f"more than amplifier.min_V = {amp.min_V:g} V")
-    positive("amplifier.slew_V_per_s", amp.slew_V_per_s, "V/s")
-    positive("plant.modes", plant.modes, "")
-    positive("plant.design.modes", plant.design.modes, "")
-    if plant.modes > MAX_MODES:
-        fail("plant.modes", str(plant.modes), f"at most {MAX_MODES} (the FE model's bending modes)")
+    if sensor.resolution_um > max(cmd.range_um, MIN_AMPLITUDE_UM):
+        fail("sensor.resolution_um", f"{sensor.resolution_um:g} um",
+             f"a resolution finer than the command's range ({cmd.range_um:g} um)")
+
     if plant.design.modes > plant.modes:
         fail("plant.design.modes", str(plant.design.modes), f"at most plant.modes = {plant.modes}")
-    positive("plant.design.order", plant.design.order, "")
-    positive("plant.design.eps_e", plant.design.eps_e, "")
-    positive("plant.design.eps_u", plant.design.eps_u, "")
-    positive("plant.static_gain_um_per_V", plant.static_gain_um_per_V, "um/V")
-    non_negative("plant.design.perturbation_um", plant.design.perturbation_um, "um")
     for key, values in (("plant.frequencies_hz", plant.frequencies_hz), ("plant.damping", plant.damping)):
-        if values is not None and len(values) not in ((1, plant.modes) if key == "plant.damping" else (plant.modes,)):
+        counts = (1, plant.modes) if key == "plant.damping" else (plant.modes,)
+        if values is not None and len(values) not in counts:
             fail(key, f"{len(values)} values", f"one per mode (plant.modes = {plant.modes})")
-        if values is not None and key == "plant.frequencies_hz" and min(values) <= 0.0:
-            fail(key, f"{min(values):g}", "positive values")
-        if values is not None and key == "plant.damping" and min(values) < 0.0:
-            fail(key, f"{min(values):g}", "values >= 0")
+    if plant.frequencies_hz is not None and max(plant.frequencies_hz) >= nyquist:
+        fail("plant.frequencies_hz", f"a mode at {max(plant.frequencies_hz):g} Hz",
+             f"modes below half the loop rate ({nyquist:g} Hz; a higher one aliases in the sampled loop)")
+    if plant.frequencies_hz is not None and list(plant.frequencies_hz) != sorted(plant.frequencies_hz):
+        fail("plant.frequencies_hz", str(list(plant.frequencies_hz)), "ascending frequencies (mode 1 first)")
     if cmd.is_periodic:
         needed = cmd.start_s + (scoring.settle_periods + scoring.steady_periods) / cmd.frequency_hz
         end = min(scenario.duration_s, cmd.end_s)
@@ -892,7 +525,7 @@ def validate(scenario: Scenario, reach_um: float | Callable[[Scenario], float] =
         if name not in known:
             close = difflib.get_close_matches(name, known, n=1, cutoff=0.6)
             hint = f" ('{close[0]}'?)" if close else ""
-            fail(f"controllers[{i}]", json.dumps(name), "a built-in id or a [[controller]] name: "
+            fail(f"controllers[{i}]", json.dumps(name)[:80], "a built-in id or a [[controller]] name: "
                  + ", ".join(known) + hint)
         if scenario.controllers.index(name) != i:
             fail(f"controllers[{i}]", json.dumps(name), "each controller listed once")
@@ -904,14 +537,14 @@ def validate(scenario: Scenario, reach_um: float | Callable[[Scenario], float] =
 # --------------------------------------------------------------------------------------------------
 
 
-def load_scenario(path: str | Path, reach_um: float | Callable[[Scenario], float] = DEFAULT_REACH_UM) -> Scenario:
+def load_scenario(path: str | Path, reach_um: float | None = None) -> Scenario:
     """Read, parse and validate one scenario file.
 
     Parameters
     ----------
     path : str or pathlib.Path
-        The TOML file.
-    reach_um : float or callable
+        The TOML file (a regular file of at most :data:`piezobench.files.MAX_INPUT_BYTES`).
+    reach_um : float, optional
         Passed to :func:`validate`.
 
     Returns
@@ -922,12 +555,12 @@ def load_scenario(path: str | Path, reach_um: float | Callable[[Scenario], float
     ------
     ScenarioError
         On an unreadable file, invalid TOML, an unknown key (with the closest valid key), a wrong type,
-        a missing key or unit, or any check of :func:`validate`.
+        a missing key or unit, a value out of its range, or any check of :func:`validate`.
     """
     source = Path(path)
     file = str(path)
     try:
-        raw = source.read_bytes()
+        raw = read_user_file(source)
     except OSError as exc:
         raise ScenarioError(file, "(file)", f"a file that cannot be read ({exc.strerror})",
                             "a readable TOML scenario file") from exc
@@ -935,18 +568,20 @@ def load_scenario(path: str | Path, reach_um: float | Callable[[Scenario], float
         data = tomllib.loads(raw.decode("utf-8"))
     except (UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
         raise ScenarioError(file, "(toml)", f"invalid TOML ({exc})", "a valid TOML 1.0 document") from exc
+    except RecursionError as exc:
+        raise ScenarioError(file, "(toml)", "invalid TOML (arrays or tables nested too deeply)",
+                            "a valid TOML 1.0 document") from exc
     return validate(_parse(file, data, raw, source, source.stem), reach_um=reach_um)
 
 
-def load_scenarios(paths: str | Path | Iterable[str | Path],
-                   reach_um: float | Callable[[Scenario], float] = DEFAULT_REACH_UM) -> list[Scenario]:
+def load_scenarios(paths: str | Path | Iterable[str | Path], reach_um: float | None = None) -> list[Scenario]:
     """Load several scenarios; folders expand to their ``*.toml`` files (sorted, not recursive).
 
     Parameters
     ----------
     paths : path or iterable of paths
         Scenario files and folders.
-    reach_um : float or callable
+    reach_um : float, optional
         Passed to :func:`validate`.
 
     Returns
@@ -957,7 +592,8 @@ def load_scenarios(paths: str | Path | Iterable[str | Path],
     Raises
     ------
     ScenarioError
-        On the first invalid scenario, or a folder without scenarios.
+        On the first invalid scenario, a folder without scenarios, or two scenarios of one name (their
+        results would overwrite each other).
     """
     if isinstance(paths, (str, Path)):
         paths = [paths]
@@ -970,7 +606,15 @@ def load_scenarios(paths: str | Path | Iterable[str | Path],
             files.extend(found)
         else:
             files.append(entry)
-    return [load_scenario(f, reach_um=reach_um) for f in files]
+    scenarios, seen = [], {}
+    for f in files:
+        sc = load_scenario(f, reach_um=reach_um)
+        if sc.name in seen:
+            raise ScenarioError(str(f), "name", f"{json.dumps(sc.name)}, the name of {seen[sc.name]} too",
+                                "a name no other scenario of the run has")
+        seen[sc.name] = str(f)
+        scenarios.append(sc)
+    return scenarios
 
 
 def scenario_from_mapping(data: Mapping[str, Any], name: str = "scenario") -> Scenario:

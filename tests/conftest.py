@@ -11,7 +11,8 @@ from __future__ import annotations
 
 import pytest
 
-from piezobench.testbench.design import PlantConfig, design_controllers
+from piezobench.testbench.config import PlantConfig
+from piezobench.testbench.design import design_controllers
 from piezobench.testbench.runner import plant_fmu
 
 

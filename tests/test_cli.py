@@ -55,8 +55,10 @@ def test_design_json_contract(capsys):
     (["identify", "--gain-reading", "nominal"], "invalid choice"),
     (["plant", "--elements", "0"], "--elements"),
     (["plant", "--bimorph", "/no/such/file.toml"], "No such file"),
-    (["design", "--eps-u", "0"], "D12"),
-    (["design", "--eps-e", "0"], "eps_e"),
+    (["design", "--eps-u", "0"], "--eps-u: found 0, expected a value in (0, 1]"),
+    (["design", "--eps-e", "0"], "--eps-e: found 0, expected a value in (0, 0.5]"),
+    (["design", "--order", "100"], "--order: found 100, expected a value in [1, 64]"),
+    (["design", "--design-modes", "5"], "--design-modes: found 5, expected at most plant.modes = 4"),
     (["run", "--jobs", "0"], "--jobs"),
     (["frobnicate"], "invalid choice"),
 ])

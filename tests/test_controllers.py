@@ -19,7 +19,11 @@ from piezobench.models.preisach import PreisachOperator
 from piezobench.testbench.blocks import DiscreteStateSpace
 from piezobench.testbench.controllers import (CONTROLLER_IDS, FeedbackController, FeedforwardController,
                                    HysteresisCanceller)
-from piezobench.testbench.design import _discrete_block
+from piezobench.testbench.design import _matrices
+
+
+def _discrete_block(K):
+    return DiscreteStateSpace(*_matrices(K))
 
 TOL_V = 1e-9
 

@@ -58,7 +58,7 @@ def _range_um(design):
 
 @pytest.fixture
 def fmu(plant_fmu_path, default_design):
-    with FmuPlant(plant_fmu_path, hysteresis=default_design.config.hysteresis) as plant:
+    with FmuPlant(plant_fmu_path, hysteresis=default_design.plant.hysteresis) as plant:
         yield plant
 
 

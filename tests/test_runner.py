@@ -7,7 +7,7 @@ import pandas as pd
 import pytest
 
 from piezobench.testbench.design import design_controllers
-from piezobench.testbench.runner import plant_config, plant_fmu, run_suite
+from piezobench.testbench.runner import plant_fmu, run_suite
 from piezobench.testbench.scenario import load_scenario
 
 STEP = """
@@ -102,7 +102,7 @@ def test_calibrated_plant_matches_the_measured_beam(tmp_path):
         '[command]\ntype = "step"\namplitude_um = 10.0\n'
         "[plant]\nfrequencies_hz = [103.1, 647.3, 1812.0, 3551.0]\nstatic_gain_um_per_V = 15.0\n")
     sc = load_scenario(tmp_path / "cal.toml")
-    design = design_controllers(plant_config(sc), sc.loop_rate_hz)
+    design = design_controllers(sc.plant, sc.loop_rate_hz)
     np.testing.assert_allclose(design.truth.modal.frequencies_hz, [103.1, 647.3, 1812.0, 3551.0], rtol=1e-12)
     np.testing.assert_allclose(design.model.modal.frequencies_hz, [103.1, 647.3], rtol=1e-12)
     assert design.truth.static_gain_m_per_V == pytest.approx(15e-6, rel=1e-12)
@@ -113,12 +113,16 @@ def test_calibrated_plant_matches_the_measured_beam(tmp_path):
 
 
 def test_reach_follows_the_amplifier_range(tmp_path):
-    from piezobench.testbench.runner import plant_reach_um
-    from piezobench.testbench.scenario import ScenarioError
+    from piezobench.testbench.scenario import ScenarioError, plant_limits
     f = tmp_path / "reach.toml"
-    for max_V, reach in ((60.0, 855.76), (30.0, 356.57), (25.0, (229.44 + 356.57) / 2), (80.0, 855.76)):
+    for max_V, reach in ((60.0, 855.76), (30.0, 356.57), (25.0, (229.44 + 356.57) / 2)):
         f.write_text(f'[command]\ntype = "step"\namplitude_um = 10.0\n[amplifier]\nmax_V = {max_V}\n')
-        assert plant_reach_um(load_scenario(f)) == pytest.approx(reach, rel=1e-12)
+        sc = load_scenario(f)
+        assert plant_limits(sc.plant).reach_um(sc.amplifier.max_V) == pytest.approx(reach, rel=1e-12)
+    # beyond the 0-60 V the hysteresis was identified on, the amplifier is refused
+    f.write_text('[command]\ntype = "step"\namplitude_um = 10.0\n[amplifier]\nmax_V = 80.0\n')
+    with pytest.raises(ScenarioError, match=r"amplifier\.max_V.*\[0, 60\] V"):
+        load_scenario(f)
     f.write_text('[command]\ntype = "step"\namplitude_um = 500.0\n[amplifier]\nmax_V = 30.0\n')
     with pytest.raises(ScenarioError, match="amplitude_um.*356.57"):
         run_suite([f], out_dir=tmp_path / "out", progress=False)
@@ -132,10 +136,10 @@ def test_reach_follows_the_amplifier_range(tmp_path):
 def test_plant_damping_forms(tmp_path, damping, truth, model):
     f = tmp_path / "d.toml"
     f.write_text(f'[command]\ntype = "step"\namplitude_um = 10.0\n[plant]\ndamping = {damping}\n')
-    cfg = plant_config(load_scenario(f))
+    cfg = load_scenario(f).plant
     from piezobench.models.plant import build_plant
-    np.testing.assert_array_equal(build_plant(**cfg.plant_kwargs(cfg.modes)).modal.damping, truth)
-    np.testing.assert_array_equal(build_plant(**cfg.plant_kwargs(cfg.design_modes)).modal.damping, model)
+    np.testing.assert_array_equal(build_plant(**cfg.modal_kwargs(cfg.modes)).modal.damping, truth)
+    np.testing.assert_array_equal(build_plant(**cfg.modal_kwargs(cfg.design.modes)).modal.damping, model)
 
 
 @pytest.mark.parametrize("table, key", [
@@ -153,13 +157,15 @@ def test_design_options_validated_before_running(tmp_path, table, key):
         load_scenario(f)
 
 
-def test_rerun_of_a_subset_removes_only_its_own_stale_files(scenario_dir, tmp_path):
+def test_rerun_of_a_subset_keeps_the_other_scenarios_results(scenario_dir, tmp_path):
     out = tmp_path / "out"
-    run_suite([scenario_dir], out_dir=out, progress=False)
+    first = run_suite([scenario_dir], out_dir=out, progress=False)
     (out / "notes.txt").write_text("the user's own file")
     run_suite([scenario_dir / "a_step.toml"], out_dir=out, progress=False)
-    assert sorted(p.name for p in (out / "runs").glob("*.csv")) == [
-        "a_step__hinf_cancel.csv", "a_step__my_integrator.csv", "a_step__open_loop.csv"]
-    assert not list(out.glob("b_sine_*.png"))
+    before = {p.name for p in (out / "runs").glob("*.csv")}
+    assert before == {f"{s}__{c}.csv" for s, c in zip(first["scenario"], first["controller"])}
+    assert list(out.glob("b_sine_*.png"))  # another scenario's results stay
+    merged = pd.read_csv(out / "summary.csv")
+    assert sorted(zip(merged["scenario"], merged["controller"])) == sorted(zip(first["scenario"], first["controller"]))
     assert (out / "notes.txt").read_text() == "the user's own file"
     assert set(json.loads((out / "manifest.json").read_text())["files"]) >= {"summary.csv", "report.md"}

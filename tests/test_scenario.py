@@ -236,14 +236,14 @@ def test_missing_required_keys(tmp_path, text, key):
 
 
 @pytest.mark.parametrize("text, key, fragment", [
-    ("duration_s = 0\n" + MINIMAL, "duration_s", "a positive value"),
-    ("loop_rate_hz = -5\n" + MINIMAL, "loop_rate_hz", "a positive value"),
-    (MINIMAL.replace("frequency_hz = 1", "frequency_hz = 0"), "command.frequency_hz", "a positive value"),
-    ("loop_rate_hz = 100\n" + MINIMAL.replace("frequency_hz = 1", "frequency_hz = 50"), "command.frequency_hz",
-     "below half the loop rate (50 Hz)"),
+    ("duration_s = 0\n" + MINIMAL, "duration_s", "a value in (0, 3600] s"),
+    ("loop_rate_hz = -5\n" + MINIMAL, "loop_rate_hz", "a value in [1000, 1e+06] Hz"),
+    (MINIMAL.replace("frequency_hz = 1", "frequency_hz = 0"), "command.frequency_hz", "a value in (0, 100000] Hz"),
+    ("loop_rate_hz = 2000\n" + MINIMAL.replace("frequency_hz = 1", "frequency_hz = 1000"), "command.frequency_hz",
+     "below half the loop rate (1000 Hz)"),
     (MINIMAL + "[sensor]\nbandwidth_hz = 10000\n", "sensor.bandwidth_hz", "below half the loop rate"),
     (MINIMAL.replace("100", "900"), "command.amplitude_um", f"at most {DEFAULT_REACH_UM:g} um"),
-    (MINIMAL + "offset_um = -1\n", "command.offset_um", "a command down to -1 um"),
+    (MINIMAL + "offset_um = -1\n", "command.offset_um", "a value in [0, 10000] um"),
     ('[command]\ntype = "step"\namplitude_um = -10\n', "command.amplitude_um", "a command down to -10 um"),
     ('[command]\ntype = "staircase"\nlevels_um = [10, 1000]\ndwell_s = 0.1\n', "command.levels_um", "up to 1000 um"),
     ("duration_s = 1.5\n" + MINIMAL, "duration_s", "at least 3 s"),
@@ -277,14 +277,14 @@ def test_missing_csv_file(tmp_path):
     assert error.key == "command.file"
 
 
-def test_reach_can_be_a_number_or_a_callable(tmp_path):
+def test_reach_can_be_given(tmp_path):
     path = write(tmp_path, MINIMAL)
     with pytest.raises(ScenarioError, match="at most 50 um"):
         load_scenario(path, reach_um=50.0)
     s = load_scenario(path)
     with pytest.raises(ScenarioError, match="at most 14.3 um"):
-        validate(s, reach_um=lambda sc: 14.3 * sc.amplifier.max_V / 60.0)
-    assert validate(s, reach_um=lambda sc: 14.3 * sc.amplifier.max_V) is s
+        validate(s, reach_um=14.3)
+    assert validate(s, reach_um=143.0) is s
     assert math.isfinite(s.duration_s)
 
 

@@ -10,6 +10,7 @@ that was found; it is not tuned to pass.
 """
 
 import math
+from pathlib import Path
 
 import control as ct
 import numpy as np
@@ -17,7 +18,7 @@ import pandas as pd
 import pytest
 
 from piezobench.testbench.design import design_controllers
-from piezobench.testbench.runner import PAPER_SUITE, plant_config, run_suite
+from piezobench.testbench.runner import PAPER_SUITE, run_suite
 from piezobench.testbench.scenario import load_scenario
 
 pytestmark = pytest.mark.slow
@@ -32,6 +33,21 @@ def suite(tmp_path_factory):
 
 def score(suite, scenario, controller, key):
     return float(suite[0].loc[(scenario, controller), key])
+
+
+REFERENCE_SUMMARY = Path(__file__).resolve().parents[1] / "data" / "paper_summary.csv"
+
+
+def test_summary_matches_the_committed_reference(suite):
+    # tests/data/paper_summary.csv is the paper suite's summary.csv (without wall_s), refreshed on purpose
+    # only when an issue changes a metric. Text columns must be equal; numbers within 1e-9 relative: the
+    # loop is deterministic, and 1e-9 is far above the round-off a different BLAS can add to the designs
+    # (~1e-13 in the controller matrices) yet far below any change of behaviour.
+    _, out = suite
+    now = pd.read_csv(out / "summary.csv").drop(columns="wall_s")
+    reference = pd.read_csv(REFERENCE_SUMMARY)
+    assert list(now.columns) == list(reference.columns)
+    pd.testing.assert_frame_equal(now, reference, check_exact=False, rtol=1e-9, atol=1e-12)
 
 
 def test_suite_writes_every_result_file(suite):
@@ -109,7 +125,7 @@ def test_loop_areas_are_explained_by_phase_lag(suite):
     # sensor noise, the 10 V grid); the open loop's area is the plant's own phase lag at 10 Hz
     # plus its (tiny) hysteresis, i.e. within a factor 2 of pi a^2 |G/g| sin(phi_G).
     sc = load_scenario(PAPER_SUITE / "sine_10hz.toml")
-    design = design_controllers(plant_config(sc), sc.loop_rate_hz)
+    design = design_controllers(sc.plant, sc.loop_rate_hz)
     fs, f, a = sc.loop_rate_hz, sc.command.frequency_hz, sc.command.amplitude_um / 2
     z = np.exp(2j * math.pi * f / fs)
     G = ct.sample_system(design.truth.modal.state_space(unit="um"), 1 / fs, "zoh")

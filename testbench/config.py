@@ -1,0 +1,480 @@
+"""A scenario's configuration: one frozen dataclass per TOML section.
+
+These classes are the one form the configuration takes from the scenario file to the plant build, the
+designs and the loop. The TOML keys a section accepts are its fields (:func:`toml_keys`); each field's
+metadata gives its TOML type, its unit and its documented physical range, which the parser
+(:mod:`piezobench.testbench.scenario`) checks generically, naming the file and the key. Defaults come
+from :mod:`piezobench.defaults`. This module imports only numpy and the standard library.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from piezobench import defaults as D
+from piezobench.models.identify import GAIN_READINGS
+
+__all__ = [
+    "BUILTIN_CONTROLLERS", "COMMAND_TYPES", "CONTROLLER_KINDS", "DEFAULT_CONTROLLERS", "MAX_RUN_SAMPLES",
+    "NAME_PATTERN", "PERIODIC_TYPES", "PREISACH_DATA", "WEIGHT_SOURCES",
+    "AmplifierConfig", "Command", "ControllerSpec", "DesignConfig", "LoopConfig", "PlantConfig", "Scenario",
+    "ScoringConfig", "SensorConfig", "config_hash", "toml_keys",
+]
+
+#: Controllers the testbench provides (``testbench.design.DesignSet.controller``).
+BUILTIN_CONTROLLERS = ("hinf_cancel", "pi_double_lead", "open_loop", "cancel_only")
+#: Controllers run when a scenario does not list any (plus its custom ``[[controller]]`` entries).
+DEFAULT_CONTROLLERS = ("hinf_cancel", "pi_double_lead", "open_loop")
+#: Command types of ``[command] type``.
+COMMAND_TYPES = ("step", "staircase", "sine", "triangle", "csv")
+PERIODIC_TYPES = ("sine", "triangle")
+#: Kinds of a custom ``[[controller]]``.
+CONTROLLER_KINDS = ("tf", "ss_discrete")
+#: Data the design model's Everett table is identified from (``testbench.design``).
+PREISACH_DATA = ("holdout20", "perturbed", "exact")
+#: Source of the H-infinity uncertainty weight W_a.
+WEIGHT_SOURCES = ("derived", "paper")
+#: Scenario and controller names: they become file names, so letters, digits, ``_``, ``-`` and ``.``,
+#: starting with a letter or digit, at most 64 characters.
+NAME_PATTERN = r"[A-Za-z0-9][A-Za-z0-9_.-]{0,63}"
+#: Most loop samples one run may take: one hour of simulated time at 20 kHz.
+MAX_RUN_SAMPLES = 72_000_000
+#: Bending modes of the FE model: the most a plant may keep.
+MAX_MODES = 32
+
+
+def _f(default: Any, kind: str, unit: str = "", low: float | None = None, high: float | None = None, *,
+       open_low: bool = False, types: tuple[str, ...] = (), choices: tuple[str, ...] = (), doc: str = "") -> Any:
+    """A config field with its TOML kind, unit and documented range ``[low, high]`` (``(low`` if open_low)."""
+    meta = {"kind": kind, "unit": unit, "low": low, "high": high, "open_low": open_low, "types": types,
+            "choices": choices, "doc": doc}
+    if isinstance(default, (list, dict, set)):
+        raise TypeError("mutable default")
+    return field(default=default, metadata=meta)
+
+
+def toml_keys(cls: type, variant: str | None = None) -> tuple[str, ...]:
+    """The TOML keys of a section class (for ``variant``, only the fields that variant uses)."""
+    return tuple(f.name for f in dataclasses.fields(cls) if "kind" in f.metadata
+                 and (variant is None or not f.metadata["types"] or variant in f.metadata["types"]))
+
+
+@dataclass(frozen=True)
+class Command:
+    """The reference position r(t) the loop follows (``[command]``).
+
+    Attributes
+    ----------
+    type : str
+        One of ``step``, ``staircase``, ``sine``, ``triangle``, ``csv``.
+    amplitude_um : float or None
+        Step size (step) or peak-to-peak amplitude (sine, triangle), um.
+    offset_um : float
+        Position the command starts from and returns to, um.
+    frequency_hz : float or None
+        Frequency of sine and triangle commands, Hz.
+    start_s : float
+        Time the command starts, s (default 5 ms for a step, else 0).
+    duration_s : float or None
+        How long the command is active, s; ``None`` = until the end of the run.
+    levels_um : tuple of float
+        Staircase levels above ``offset_um``, um.
+    dwell_s : float or None
+        Time on each staircase level, s.
+    file : pathlib.Path or None
+        CSV file of a ``csv`` command (columns ``time_s``, ``position_um``), relative to the scenario.
+    file_sha256 : str or None
+        SHA-256 of the CSV file bytes.
+    samples_time_s, samples_position_um : tuple of float
+        The CSV samples, s and um (not written to the manifest; ``file_sha256`` identifies them).
+
+    Notes
+    -----
+    With ``tau = t - start_s`` and ``A = amplitude_um``, inside the active window
+    ``start_s <= t < start_s + duration_s``:
+
+    - step: ``r = offset_um + A``;
+    - staircase: ``r = offset_um + levels_um[k]`` for ``k dwell_s <= tau < (k+1) dwell_s``, the last
+      level held after;
+    - sine: ``r = offset_um + A/2 (1 - cos(2 pi f tau))`` (starts at ``offset_um`` with zero slope, peaks
+      at ``offset_um + A`` at half a period);
+    - triangle: ``r = offset_um + A (1 - |1 - 2 frac(f tau)|)``;
+    - csv: ``r = offset_um + interp(tau, time_s, position_um)``, end samples held.
+
+    Outside the window ``r = offset_um``.
+    """
+
+    type: str = _f(None, "string", choices=COMMAND_TYPES)
+    amplitude_um: float | None = _f(None, "number", "um", -1e4, 1e4, types=("step", "sine", "triangle"))
+    offset_um: float = _f(0.0, "number", "um", 0.0, 1e4)
+    frequency_hz: float | None = _f(None, "number", "Hz", 0.0, 1e5, open_low=True, types=PERIODIC_TYPES)
+    start_s: float = _f(0.0, "number", "s", 0.0, 3600.0)
+    duration_s: float | None = _f(None, "number", "s", 0.0, 3600.0, open_low=True)
+    levels_um: tuple[float, ...] = _f((), "numbers", "um", -1e4, 1e4, types=("staircase",))
+    dwell_s: float | None = _f(None, "number", "s", 0.0, 3600.0, open_low=True, types=("staircase",))
+    file: Path | None = _f(None, "path", types=("csv",))
+    file_sha256: str | None = None
+    samples_time_s: tuple[float, ...] = field(default=(), repr=False, metadata={"manifest": False})
+    samples_position_um: tuple[float, ...] = field(default=(), repr=False, metadata={"manifest": False})
+
+    @property
+    def end_s(self) -> float:
+        """End of the active window, s (``inf`` when ``duration_s`` is None)."""
+        return math.inf if self.duration_s is None else self.start_s + self.duration_s
+
+    @property
+    def is_periodic(self) -> bool:
+        """True for sine and triangle commands."""
+        return self.type in PERIODIC_TYPES
+
+    def _active(self, tau: np.ndarray) -> np.ndarray:
+        """Command relative to ``offset_um`` inside the active window, um."""
+        if self.type == "step":
+            return np.full_like(tau, self.amplitude_um)
+        if self.type == "staircase":
+            k = np.clip(np.floor(tau / self.dwell_s).astype(int), 0, len(self.levels_um) - 1)
+            return np.asarray(self.levels_um, dtype=float)[k]
+        if self.type == "sine":
+            return 0.5 * self.amplitude_um * (1.0 - np.cos(2.0 * np.pi * self.frequency_hz * tau))
+        if self.type == "triangle":
+            phase = np.mod(self.frequency_hz * tau, 1.0)
+            return self.amplitude_um * (1.0 - np.abs(1.0 - 2.0 * phase))
+        return np.interp(tau, self.samples_time_s, self.samples_position_um)
+
+    def reference(self, t_s: np.ndarray) -> np.ndarray:
+        """Reference position at the given times.
+
+        Parameters
+        ----------
+        t_s : array_like
+            Times, s.
+
+        Returns
+        -------
+        numpy.ndarray
+            Reference position r, um, same shape as ``t_s``.
+        """
+        t = np.asarray(t_s, dtype=float)
+        active = (t >= self.start_s) & (t < self.end_s)
+        return np.where(active, self.offset_um + self._active(t - self.start_s), self.offset_um)
+
+    def _extremes(self) -> tuple[float, float]:
+        if self.type in ("step", "sine", "triangle"):
+            values = [0.0, self.amplitude_um]
+        elif self.type == "staircase":
+            values = list(self.levels_um)
+        else:
+            values = list(self.samples_position_um)
+        if self.start_s > 0.0 or self.duration_s is not None:
+            values.append(0.0)
+        return self.offset_um + min(values), self.offset_um + max(values)
+
+    @property
+    def min_um(self) -> float:
+        """Smallest value the command takes, um."""
+        return self._extremes()[0]
+
+    @property
+    def max_um(self) -> float:
+        """Largest value the command takes, um."""
+        return self._extremes()[1]
+
+    @property
+    def range_um(self) -> float:
+        """Range of the command, ``max_um - min_um``, um."""
+        low, high = self._extremes()
+        return high - low
+
+
+@dataclass(frozen=True)
+class SensorConfig:
+    """Tip displacement sensor (``[sensor]``; the paper's laser sensor, 0.1-0.2 um resolution).
+
+    Attributes
+    ----------
+    noise_rms_um : float
+        RMS of the white measurement noise, um (below 100 um: noise is a fraction of the range).
+    resolution_um : float
+        Quantisation step of the measurement, um (0 = none).
+    seed : int
+        Seed of the noise generator.
+    bandwidth_hz : float or None
+        First-order low-pass bandwidth of the sensor, Hz; ``None`` = ideal.
+    """
+
+    noise_rms_um: float = _f(D.SENSOR_NOISE_RMS_UM, "number", "um", 0.0, 100.0)
+    resolution_um: float = _f(D.SENSOR_RESOLUTION_UM, "number", "um", 0.0, 100.0)
+    seed: int = _f(D.SENSOR_SEED, "integer", "", 0, 2**63 - 1)
+    bandwidth_hz: float | None = _f(D.SENSOR_BANDWIDTH_HZ, "number", "Hz", 0.0, 1e6, open_low=True)
+
+
+@dataclass(frozen=True)
+class AmplifierConfig:
+    """Power amplifier between the controller and the plant (``[amplifier]``).
+
+    Attributes
+    ----------
+    min_V, max_V : float
+        Output voltage limits, V; they must lie in the range the plant's hysteresis was identified on
+        (0-60 V for Table 2).
+    slew_V_per_s : float or None
+        Slew-rate limit, V/s; ``None`` = unlimited.
+    """
+
+    min_V: float = _f(D.AMPLIFIER_MIN_V, "number", "V", -1e4, 1e4)
+    max_V: float = _f(D.AMPLIFIER_MAX_V, "number", "V", -1e4, 1e4)
+    slew_V_per_s: float | None = _f(D.AMPLIFIER_SLEW_V_PER_S, "number", "V/s", 0.0, 1e9, open_low=True)
+
+
+@dataclass(frozen=True)
+class DesignConfig:
+    """The model the controllers are designed on, and the design options (``[plant.design]``).
+
+    Attributes
+    ----------
+    modes : int
+        Beam modes of the design model (at most the truth's).
+    preisach_data : str
+        Everett table of the hysteresis canceller: ``holdout20`` (identified from the 20 V sub-grid of
+        Table 2), ``perturbed`` (Table 2 plus seeded noise of ``perturbation_um``), ``exact`` (the
+        plant's own table; an inverse crime, flagged in :attr:`Scenario.flags`).
+    perturbation_um : float
+        RMS of the noise added to Table 2 for ``perturbed``, um.
+    seed : int
+        Seed of that noise.
+    weights : str
+        ``derived`` (W_a from the identification error, Eqs 29a-31b) or ``paper`` (Eq 32 verbatim).
+    order : int
+        Reduced order of the H-infinity controller (the paper: 7).
+    eps_e, eps_u : float
+        Parameters of W_e (Eq 33) and W_u (Eq 34).
+    """
+
+    modes: int = _f(D.DESIGN_MODES, "integer", "", 1, MAX_MODES)
+    preisach_data: str = _f(D.PREISACH_DATA, "string", choices=PREISACH_DATA)
+    perturbation_um: float = _f(D.PERTURBATION_UM, "number", "um", 0.0, 100.0)
+    seed: int = _f(D.DESIGN_SEED, "integer", "", 0, 2**63 - 1)
+    weights: str = _f(D.WEIGHTS, "string", choices=WEIGHT_SOURCES)
+    order: int = _f(D.HINF_ORDER, "integer", "", 1, 64)
+    eps_e: float = _f(D.EPS_E, "number", "", 0.0, 0.5, open_low=True)
+    eps_u: float = _f(D.EPS_U, "number", "", 0.0, 1.0, open_low=True)
+
+
+@dataclass(frozen=True)
+class PlantConfig:
+    """The simulated plant, the truth (``[plant]``), with the design model it is paired with.
+
+    Attributes
+    ----------
+    modes : int
+        Beam modes of the truth plant (the FMU).
+    hysteresis : bool
+        Whether the Preisach hysteresis is simulated.
+    gain_reading : str
+        ``measured`` (linear gain calibrated to Table 2) or ``fe`` (the FE gain of Table 1).
+    frequencies_hz : tuple of float or None
+        Natural frequencies of the modes, Hz (one per mode); ``None`` = the FE model's.
+    damping : tuple of float or None
+        Damping ratios (one, or one per mode; 0 < zeta < 1); ``None`` = the modal model's defaults.
+    static_gain_um_per_V : float or None
+        Static gain to calibrate the beam to, um/V; ``None`` = from ``gain_reading``.
+    design : DesignConfig
+        The design model (``[plant.design]``).
+    """
+
+    modes: int = _f(D.PLANT_MODES, "integer", "", 1, MAX_MODES)
+    hysteresis: bool = _f(D.PLANT_HYSTERESIS, "boolean")
+    gain_reading: str = _f(D.GAIN_READING, "string", choices=GAIN_READINGS)
+    frequencies_hz: tuple[float, ...] | None = _f(None, "numbers", "Hz", 0.0, 1e6, open_low=True)
+    damping: tuple[float, ...] | None = _f(None, "numbers_or_number", "", 0.0, 0.999, open_low=True)
+    static_gain_um_per_V: float | None = _f(None, "number", "um/V", 0.0, 1e4, open_low=True)
+    design: DesignConfig = field(default=DesignConfig(), metadata={"section": DesignConfig})
+
+    def __post_init__(self):
+        for name in ("frequencies_hz", "damping"):
+            value = getattr(self, name)
+            if value is not None:
+                object.__setattr__(self, name, tuple(float(x) for x in value))
+
+    def modal_kwargs(self, n_modes: int) -> dict:
+        """``models.plant.build_plant`` arguments for a model of the first ``n_modes`` modes.
+
+        One damping ratio is used for every mode; per-mode lists are cut to ``n_modes``.
+        """
+        damping = self.damping
+        if damping is not None:
+            damping = (damping * n_modes if len(damping) == 1 else damping)[:n_modes]
+        return dict(n_modes=n_modes, gain_reading=self.gain_reading, damping=damping,
+                    frequencies_hz=None if self.frequencies_hz is None else self.frequencies_hz[:n_modes],
+                    static_gain_um_per_V=self.static_gain_um_per_V)
+
+    def truth_key(self) -> str:
+        """Hash of what defines the truth plant (the FMU's content; not the design model)."""
+        return config_hash({k: v for k, v in dataclasses.asdict(self).items() if k not in ("design", "hysteresis")})
+
+    def key(self) -> str:
+        """Hash of the whole plant configuration, design model included."""
+        return config_hash(dataclasses.asdict(self))
+
+
+@dataclass(frozen=True)
+class ScoringConfig:
+    """Scoring settings (``[scoring]``).
+
+    Attributes
+    ----------
+    settling_band_pct : float
+        Settling band, percent of the step size.
+    steady_periods : int
+        Number of full periods scored at the end of a periodic command.
+    settle_periods : int
+        Periods discarded before the steady state (they set the default run length).
+    """
+
+    settling_band_pct: float = _f(D.SETTLING_BAND_PCT, "number", "%", 0.0, 50.0, open_low=True)
+    steady_periods: int = _f(D.STEADY_PERIODS, "integer", "", 1, 1000)
+    settle_periods: int = _f(D.SETTLE_PERIODS, "integer", "", 0, 1000)
+
+
+@dataclass(frozen=True)
+class LoopConfig:
+    """The sampled loop (``[loop]``).
+
+    Attributes
+    ----------
+    computation_delay_samples : int
+        Samples between the measurement and the application of the command computed from it
+        (0: applied in the same sample; 1: dSPACE-like hardware, applied one sample later).
+    """
+
+    computation_delay_samples: int = _f(D.COMPUTATION_DELAY_SAMPLES, "integer", "", 0, 1000)
+
+
+@dataclass(frozen=True)
+class ControllerSpec:
+    """A custom controller of a ``[[controller]]`` entry.
+
+    Attributes
+    ----------
+    name : str
+        Id used in ``controllers`` (letters, digits, ``_``, ``-``, ``.``).
+    kind : str
+        ``tf`` (continuous transfer function, discretised by the testbench) or ``ss_discrete``
+        (discrete state space, sample time = loop period).
+    num, den : tuple of float
+        Numerator and denominator coefficients in descending powers of s, V/um (``tf``).
+    A, B, C, D : tuple of tuple of float
+        Discrete state-space matrices, input um, output V (``ss_discrete``).
+    cancel : bool
+        Whether the controller sits behind the hysteresis canceller (its output is V_hat).
+    """
+
+    name: str = _f(None, "name")
+    kind: str = _f(None, "string", choices=CONTROLLER_KINDS)
+    num: tuple[float, ...] = _f((), "numbers", "", -1e300, 1e300, types=("tf",))
+    den: tuple[float, ...] = _f((), "numbers", "", -1e300, 1e300, types=("tf",))
+    A: tuple[tuple[float, ...], ...] = _f((), "matrix", "", -1e12, 1e12, types=("ss_discrete",))
+    B: tuple[tuple[float, ...], ...] = _f((), "matrix", "", -1e12, 1e12, types=("ss_discrete",))
+    C: tuple[tuple[float, ...], ...] = _f((), "matrix", "", -1e12, 1e12, types=("ss_discrete",))
+    D: tuple[tuple[float, ...], ...] = _f((), "matrix", "", -1e12, 1e12, types=("ss_discrete",))
+    cancel: bool = _f(False, "boolean")
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A parsed and validated scenario file.
+
+    Attributes
+    ----------
+    name : str
+        Scenario name (default: the file stem); names the result files.
+    description : str
+        Free text (plain text in plots).
+    controllers : tuple of str
+        Controller ids to run.
+    loop_rate_hz : float
+        Sampling rate of the controller loop, Hz.
+    duration_s : float
+        Length of each run, s (for a step without an explicit ``duration_s``: the first try; the
+        runner extends it until settling is verified, see :attr:`duration_explicit`).
+    duration_explicit : bool
+        Whether ``duration_s`` was given in the file.
+    command : Command
+    sensor : SensorConfig
+    amplifier : AmplifierConfig
+    plant : PlantConfig
+    scoring : ScoringConfig
+    loop : LoopConfig
+    custom_controllers : tuple of ControllerSpec
+        The ``[[controller]]`` entries.
+    source : pathlib.Path or None
+        The scenario file.
+    scenario_hash : str
+        SHA-256 (hex) of the scenario file bytes.
+    flags : tuple of str
+        Warnings that do not stop the run (e.g. an inverse crime).
+    """
+
+    name: str = _f(None, "name")
+    command: Command = field(default=None, metadata={"section": Command})
+    description: str = _f("", "text")
+    controllers: tuple[str, ...] = _f(DEFAULT_CONTROLLERS, "names")
+    loop_rate_hz: float = _f(D.LOOP_RATE_HZ, "number", "Hz", 1000.0, 1e6)
+    duration_s: float = _f(D.STEP_DURATION_S, "number", "s", 0.0, 3600.0, open_low=True)
+    sensor: SensorConfig = field(default=SensorConfig(), metadata={"section": SensorConfig})
+    amplifier: AmplifierConfig = field(default=AmplifierConfig(), metadata={"section": AmplifierConfig})
+    plant: PlantConfig = field(default=PlantConfig(), metadata={"section": PlantConfig})
+    scoring: ScoringConfig = field(default=ScoringConfig(), metadata={"section": ScoringConfig})
+    loop: LoopConfig = field(default=LoopConfig(), metadata={"section": LoopConfig})
+    custom_controllers: tuple[ControllerSpec, ...] = ()
+    duration_explicit: bool = False
+    source: Path | None = None
+    scenario_hash: str = ""
+    flags: tuple[str, ...] = ()
+
+    @property
+    def loop_period_s(self) -> float:
+        """Loop sample time, s."""
+        return 1.0 / self.loop_rate_hz
+
+    @property
+    def n_samples(self) -> int:
+        """Loop samples of one run."""
+        return int(round(self.duration_s * self.loop_rate_hz))
+
+    def controller_spec(self, name: str) -> ControllerSpec | None:
+        """The custom controller called ``name``, or None for a built-in id."""
+        return next((c for c in self.custom_controllers if c.name == name), None)
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain (JSON-serialisable) nested dict of the scenario, for the run manifest.
+
+        Every field with defaults filled in; paths as strings, tuples as lists; the CSV samples are
+        left out (``command.file_sha256`` identifies them).
+        """
+        return _plain(self)
+
+
+def _plain(value: Any) -> Any:
+    if dataclasses.is_dataclass(value):
+        return {f.name: _plain(getattr(value, f.name)) for f in dataclasses.fields(value)
+                if f.metadata.get("manifest", True)}
+    if isinstance(value, (tuple, list)):
+        return [_plain(v) for v in value]
+    if isinstance(value, Path):
+        return str(value)
+    return value
+
+
+def config_hash(value: Any) -> str:
+    """Short SHA-256 (16 hex digits) of a configuration's canonical JSON (cache keys)."""
+    text = json.dumps(_plain(value), sort_keys=True, default=str)
+    return hashlib.sha256(text.encode()).hexdigest()[:16]

@@ -1,0 +1,139 @@
+"""Designs as the loop needs them, cached on disk by configuration hash (as the plant FMU is).
+
+A :class:`~piezobench.testbench.design.DesignSet` holds python-control objects; running a scenario needs
+only numbers: each feedback controller's discrete matrices, the canceller's Everett table, the design
+model's static gain, the truth plant (for its FMU), the design report and the robustness curves. A
+:class:`CompiledDesign` holds exactly those, so a warm run loads it from
+``<cache>/designs/<key>.pkl`` without importing python-control or designing anything.
+
+The key hashes the plant configuration, the loop rate and the bytes of every source and data file the
+design depends on (``models/``, ``testbench/`` design modules), so an edit of the code or the data
+redesigns. The cache is written atomically and a file that cannot be read is ignored and rewritten.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import pickle
+from dataclasses import dataclass, field
+from functools import lru_cache
+from pathlib import Path
+
+import numpy as np
+
+from piezobench import defaults as D
+from piezobench.atomic import write_bytes_atomic
+from piezobench.models.plant import PlantSpec
+from piezobench.testbench.blocks import DiscreteStateSpace
+from piezobench.testbench.config import PlantConfig, config_hash
+from piezobench.testbench.controllers import FeedbackController, FeedforwardController, HysteresisCanceller
+
+__all__ = ["CompiledDesign", "compiled_design", "design_key"]
+
+_FORMAT = 1
+_PACKAGE = Path(__file__).resolve().parent.parent
+#: Files whose content defines a design (hashed into the cache key).
+_SOURCES = ("models", "testbench")
+
+
+@dataclass(frozen=True)
+class CompiledDesign:
+    """The designs of one plant configuration at one loop rate, as numbers.
+
+    Attributes
+    ----------
+    key : str
+        Cache key (:func:`design_key`).
+    plant : PlantConfig
+        The configuration designed for.
+    fs_hz : float
+        Loop rate, Hz.
+    truth : PlantSpec
+        The truth plant (what its FMU bakes in).
+    model : PlantSpec
+        The design model (its Everett table drives the canceller).
+    feedback : dict
+        ``{"hinf_cancel": (A, B, C, D), "pi_double_lead": (A, B, C, D)}``: discrete controllers from the
+        tracking error (um) to V_hat or V (V), sample time ``1 / fs_hz``.
+    mismatch : dict
+        What the design model gets wrong about the truth.
+    report : dict
+        JSON-friendly design report (``DesignSet.report()``).
+    robustness : tuple
+        ``(freq_hz, {label: magnitude})``: the H-infinity loop's robustness curves (Fig 12).
+    """
+
+    key: str
+    plant: PlantConfig
+    fs_hz: float
+    truth: PlantSpec
+    model: PlantSpec
+    feedback: dict
+    mismatch: dict
+    report: dict
+    robustness: tuple = field(repr=False)
+
+    @property
+    def g0_um_per_V(self) -> float:
+        """Static gain of the design model, um/V."""
+        return self.model.static_gain_m_per_V * 1e6
+
+    def canceller(self) -> HysteresisCanceller:
+        """A fresh hysteresis canceller on the design model's Everett table."""
+        return HysteresisCanceller(self.model.everett, self.model.deadband_V, self.model.memory_capacity)
+
+    def controller(self, name: str):
+        """A fresh controller block by its identifier (``testbench.controllers``)."""
+        if name == "hinf_cancel":
+            return FeedbackController(DiscreteStateSpace(*self.feedback[name]), self.canceller())
+        if name == "pi_double_lead":
+            return FeedbackController(DiscreteStateSpace(*self.feedback[name]))
+        if name == "open_loop":
+            return FeedforwardController(self.g0_um_per_V)
+        if name == "cancel_only":
+            return FeedforwardController(self.g0_um_per_V, self.canceller())
+        raise ValueError(f"unknown controller {name!r}")
+
+
+@lru_cache(maxsize=1)
+def _sources_digest() -> str:
+    digest = hashlib.sha256()
+    for folder in _SOURCES:
+        for path in sorted((_PACKAGE / folder).rglob("*")):
+            if path.suffix in (".py", ".toml", ".csv") and "__pycache__" not in path.parts:
+                digest.update(path.relative_to(_PACKAGE).as_posix().encode())
+                digest.update(path.read_bytes())
+    return digest.hexdigest()
+
+
+def design_key(plant: PlantConfig, fs_hz: float) -> str:
+    """Cache key of the designs of ``plant`` at ``fs_hz``: configuration, rate and design code."""
+    return config_hash({"format": _FORMAT, "plant": plant, "fs_hz": float(fs_hz), "code": _sources_digest()})
+
+
+def compiled_design(plant: PlantConfig, fs_hz: float = D.LOOP_RATE_HZ, cache: bool = True) -> CompiledDesign:
+    """The :class:`CompiledDesign` of a plant configuration, from the disk cache or designed now.
+
+    Parameters
+    ----------
+    plant : PlantConfig
+    fs_hz : float
+        Loop rate, Hz.
+    cache : bool
+        Read and write ``<cache>/designs/<key>.pkl`` (:func:`piezobench.defaults.cache_dir`).
+    """
+    key = design_key(plant, fs_hz)
+    path = D.cache_dir() / "designs" / f"{key}.pkl"
+    if cache and path.is_file():
+        try:
+            found = pickle.loads(path.read_bytes())
+            if isinstance(found, CompiledDesign) and found.key == key:
+                return found
+        except Exception:  # noqa: BLE001 - a stale or damaged cache entry is redesigned, never trusted
+            pass
+    from piezobench.testbench.design import design_controllers  # the design stack, only when designing
+    compiled = design_controllers(plant, fs_hz).compile(key)
+    if cache:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        write_bytes_atomic(path, pickle.dumps(compiled, protocol=pickle.HIGHEST_PROTOCOL))
+    return compiled

@@ -1,0 +1,340 @@
+"""The runner's write stage: an output folder that is checked, locked, written whole, and never damaged.
+
+Folder ``DIR`` (``--out``) holds::
+
+    summary.csv            one row per scenario x controller (rows of scenarios not rerun are kept)
+    runs/<scenario>__<controller>.csv   time series at the loop rate
+    <scenario>_*.png, robustness_*.png  plots
+    report.md              scores and figures
+    manifest.json          versions, seeds, FMU and scenario hashes, and the files of each scenario
+    .piezobench.lock       while a run writes here (holds the process id)
+
+Rules:
+
+- before anything runs, ``DIR`` must be (or become) a writable folder, and it is locked: a second run
+  into a folder in use stops with the lock's path and the process holding it; the lock of a process
+  that no longer exists is taken over, and temporary files a killed run left are removed;
+- every file is written atomically (:mod:`piezobench.atomic`); a file whose content would not change
+  (same data digest, same size and modification time as recorded) is not rewritten, which makes a
+  warm rerun cheap;
+- only the files of the scenarios run now are replaced or removed: the results of other scenarios
+  stay. ``manifest.json`` is untrusted input: a listed path is removed only if it is a regular file
+  inside ``DIR`` reached without a symbolic link.
+"""
+
+from __future__ import annotations
+
+import errno
+import hashlib
+import json
+import os
+import platform
+import stat
+import sys
+import time
+from dataclasses import asdict, dataclass
+from importlib import metadata
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from piezobench.atomic import write_csv_atomic, write_text_atomic
+from piezobench.errors import PiezobenchError
+
+__all__ = ["OutputError", "OutputFolder", "prepare", "write"]
+
+LOCK_NAME = ".piezobench.lock"
+MANIFEST = "manifest.json"
+SUMMARY = "summary.csv"
+
+
+class OutputError(PiezobenchError):
+    """An output folder that cannot be used (not a folder, not writable, in use by another run, full)."""
+
+
+@dataclass
+class OutputFolder:
+    """A checked, locked output folder (a context manager that releases the lock)."""
+
+    path: Path
+
+    @property
+    def lock(self) -> Path:
+        return self.path / LOCK_NAME
+
+    def __enter__(self) -> OutputFolder:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.lock.unlink(missing_ok=True)
+
+
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def _take_lock(lock: Path) -> None:
+    for _ in range(2):
+        try:
+            fd = os.open(lock, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o644)
+        except FileExistsError:
+            try:
+                pid = int(lock.read_text().split()[0])
+            except (OSError, ValueError, IndexError):
+                pid = -1
+            if pid > 0 and pid != os.getpid() and _pid_alive(pid):
+                raise OutputError(f"{lock.parent}: in use by process {pid} (lock {lock}); wait for it, or "
+                                  "choose another --out") from None
+            lock.unlink(missing_ok=True)  # stale: its process is gone
+            continue
+        with os.fdopen(fd, "w") as handle:
+            handle.write(f"{os.getpid()}\n")
+        return
+    raise OutputError(f"{lock.parent}: could not take the lock {lock}")
+
+
+def prepare(out_dir: str | Path) -> OutputFolder:
+    """Check that ``out_dir`` is a writable folder (creating it), lock it and clear leftovers.
+
+    Raises
+    ------
+    OutputError
+        For an empty path, a path that is a file or device, a folder that cannot be created or written,
+        or a folder in use by another run.
+    """
+    if str(out_dir) == "":
+        raise OutputError("--out: an empty path; give a folder for the results")
+    out = Path(out_dir)
+    if out.exists() and not out.is_dir():
+        raise OutputError(f"{out}: not a folder (--out names the folder the results go to)")
+    try:
+        (out / "runs").mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise OutputError(f"{out}: cannot create the output folder ({exc.strerror})") from exc
+    if not os.access(out, os.W_OK | os.X_OK) or not os.access(out / "runs", os.W_OK | os.X_OK):
+        raise OutputError(f"{out}: the output folder is not writable")
+    try:
+        _take_lock(out / LOCK_NAME)
+    except OSError as exc:
+        raise OutputError(f"{out}: cannot write in the output folder ({exc.strerror})") from exc
+    for folder in (out, out / "runs"):  # temporary files of a run that was killed while writing
+        for leftover in folder.glob(".*.tmp"):
+            if leftover.is_file() and not leftover.is_symlink():
+                leftover.unlink(missing_ok=True)
+    return OutputFolder(out)
+
+
+# --------------------------------------------------------------------------------------------------
+# manifest and file bookkeeping
+# --------------------------------------------------------------------------------------------------
+
+
+def _previous_manifest(out: Path) -> dict:
+    """The earlier run's manifest, or an empty one (it is untrusted input: every field is checked)."""
+    try:
+        found = json.loads((out / MANIFEST).read_text())
+    except (OSError, ValueError, UnicodeDecodeError):
+        return {}
+    return found if isinstance(found, dict) else {}
+
+
+def _safe_relative(name: object) -> str | None:
+    """``name`` if it is a plain relative path (no ``..``, not absolute), else None."""
+    if not isinstance(name, str) or not name or "\0" in name:
+        return None
+    path = Path(name)
+    if path.is_absolute() or ".." in path.parts:
+        return None
+    return path.as_posix()
+
+
+def _regular_inside(out: Path, rel: str) -> Path | None:
+    """``out/rel`` if every component below ``out`` is a real folder and the last a regular file."""
+    current = out
+    parts = Path(rel).parts
+    for i, part in enumerate(parts):
+        current = current / part
+        try:
+            mode = os.lstat(current).st_mode
+        except OSError:
+            return None
+        if stat.S_ISLNK(mode):
+            return None
+        if i < len(parts) - 1 and not stat.S_ISDIR(mode):
+            return None
+    return current if stat.S_ISREG(mode) else None
+
+
+def _file_state(path: Path) -> dict:
+    info = os.stat(path)
+    return {"size": info.st_size, "mtime_ns": info.st_mtime_ns}
+
+
+def _unchanged(out: Path, rel: str, digest: str, previous: dict) -> bool:
+    """Whether ``out/rel`` already holds content of ``digest`` (as recorded, untouched since)."""
+    entry = previous.get("digests", {}).get(rel) if isinstance(previous.get("digests"), dict) else None
+    path = _regular_inside(out, rel)
+    if not isinstance(entry, dict) or path is None or entry.get("data") != digest:
+        return False
+    return entry.get("size") == _file_state(path)["size"] and entry.get("mtime_ns") == _file_state(path)["mtime_ns"]
+
+
+def frame_digest(df: pd.DataFrame) -> str:
+    """SHA-256 of a DataFrame's column names and values (what its CSV would hold)."""
+    digest = hashlib.sha256(json.dumps([str(c) for c in df.columns]).encode())
+    digest.update(np.ascontiguousarray(df.to_numpy(dtype=float)).tobytes())
+    return digest.hexdigest()
+
+
+class _Writer:
+    """Writes files under ``out`` unless unchanged; records what it wrote for the manifest."""
+
+    def __init__(self, out: Path, previous: dict) -> None:
+        self.out, self.previous, self.digests = out, previous, {}
+        self._code = hashlib.sha256(Path(__file__).with_name("report.py").read_bytes()).hexdigest()
+
+    def file(self, rel: str, digest: str, write) -> str:
+        """Write ``out/rel`` with ``write(path)`` unless it already holds ``digest``; returns ``rel``."""
+        digest = hashlib.sha256((digest + self._code).encode()).hexdigest()
+        if not _unchanged(self.out, rel, digest, self.previous):
+            write(self.out / rel)
+        self.digests[rel] = {"data": digest, **_file_state(self.out / rel)}
+        return rel
+
+
+def _versions() -> dict:
+    out = {"python": platform.python_version(), "platform": platform.platform()}
+    for pkg in ("piezobench", "numpy", "scipy", "control", "slycot", "fmpy", "pandas", "matplotlib"):
+        try:
+            out[pkg] = metadata.version(pkg)
+        except metadata.PackageNotFoundError:
+            out[pkg] = None
+    return out
+
+
+def _json_default(x):
+    if isinstance(x, np.generic):
+        return x.item()
+    if isinstance(x, np.ndarray):
+        return x.tolist()
+    return str(x)
+
+
+def _sha256(path: Path) -> str:
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+
+
+# --------------------------------------------------------------------------------------------------
+# the write stage
+# --------------------------------------------------------------------------------------------------
+
+
+def _merged_summary(out: Path, summary: pd.DataFrame, previous: dict) -> pd.DataFrame:
+    """This run's rows, after the earlier rows of scenarios this run did not rerun."""
+    names = set(summary["scenario"])
+    kept = {s.get("name") for s in previous.get("scenarios", []) if isinstance(s, dict)} - names
+    try:
+        earlier = pd.read_csv(out / SUMMARY) if kept else None
+    except (OSError, ValueError, pd.errors.ParserError):
+        earlier = None
+    if earlier is None or "scenario" not in earlier:
+        return summary
+    earlier = earlier[earlier["scenario"].isin(kept)]
+    return pd.concat([earlier, summary], ignore_index=True) if len(earlier) else summary
+
+
+def write(folder: OutputFolder, scenarios, runs, summary: pd.DataFrame, designs: dict, jobs: int) -> list[str]:
+    """Write the results of ``runs`` into ``folder``; returns the files of this run (relative paths).
+
+    Raises
+    ------
+    OutputError
+        When the disk is full or a file cannot be written (nothing half-written is left).
+    """
+    try:
+        return _write(folder.path, scenarios, runs, summary, designs, jobs)
+    except OSError as exc:
+        if exc.errno == errno.ENOSPC:
+            raise OutputError(f"{folder.path}: the disk is full; no result file was left half-written") from exc
+        raise OutputError(f"{folder.path}: cannot write the results ({exc.strerror or exc})") from exc
+
+
+def _write(out: Path, scenarios, runs, summary, designs, jobs) -> list[str]:
+    from piezobench.testbench import report
+    from piezobench.testbench.scoring import score_params, steady_window
+
+    previous = _previous_manifest(out)
+    writer = _Writer(out, previous)
+    files: dict[str, list[str]] = {sc.name: [] for sc in scenarios}
+    digests = {}
+    for run in runs:
+        digests[run.label] = frame_digest(run.series)
+        rel = writer.file(f"runs/{run.label}.csv", digests[run.label],
+                          lambda path, df=run.series: write_csv_atomic(df, path))
+        files[run.scenario.name].append(rel)
+
+    for sc in scenarios:
+        series = {run.controller: run.series for run in runs if run.scenario is sc}
+        title = sc.description or sc.name
+        key = "|".join(digests[f"{sc.name}__{name}"] for name in series) + title
+        if sc.command.is_periodic:
+            window = steady_window(score_params(sc), sc.duration_s)
+            for kind, plot in (("tracking", report.plot_tracking), ("loops", report.plot_loops)):
+                files[sc.name].append(writer.file(
+                    f"{sc.name}_{kind}.png", f"{kind}|{key}|{window}",
+                    lambda path, plot=plot: plot(series, path, window, title=title)))
+        else:
+            files[sc.name].append(writer.file(f"{sc.name}_step.png", f"step|{key}",
+                                              lambda path: report.plot_step(series, path, title=title)))
+    robustness = []
+    for i, d in enumerate(designs.values(), 1):
+        f_hz, curves = d.robustness
+        robustness.append(writer.file(f"robustness_{i}.png", f"robustness|{d.key}",
+                                      lambda path, f_hz=f_hz, curves=curves: report.plot_robustness(f_hz, curves, path)))
+
+    merged = _merged_summary(out, summary, previous)
+    report.write_summary(merged, out)
+    plots = {}
+    for sc in scenarios:
+        for rel in files[sc.name]:
+            if rel.endswith(".png"):
+                plots[f"{sc.name}: {Path(rel).stem.split('_')[-1]}"] = out / rel
+    plots.update({f"robustness (design {i})": out / rel for i, rel in enumerate(robustness, 1)})
+    report.write_report_md(merged, plots, out)
+
+    earlier = {s["name"]: s for s in previous.get("scenarios", []) if isinstance(s, dict) and "name" in s}
+    entries = [e for name, e in earlier.items() if name not in files]  # scenarios of earlier runs, kept
+    entries += [{"name": sc.name, "file": str(sc.source), "sha256": sc.scenario_hash,
+                 "sensor_seed": sc.sensor.seed, "design_seed": sc.plant.design.seed,
+                 "flags": list(sc.flags), "files": files[sc.name]} for sc in scenarios]
+    kept_digests = {rel: v for rel, v in (previous.get("digests") or {}).items()
+                    if any(rel in e.get("files", []) for e in entries if e.get("name") not in files)}
+    manifest = {
+        "created_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+        "command": sys.argv,
+        "versions": _versions(),
+        "jobs": jobs,
+        "scenarios": entries,
+        "fmus": [{"path": str(p), "sha256": _sha256(p)} for p in sorted({run.fmu_path for run in runs})],
+        "designs": [{"key": d.key, "plant": asdict(d.plant), **d.report} for d in designs.values()],
+        "files": sorted({SUMMARY, "report.md", *robustness, *(f for e in entries for f in e.get("files", []))}),
+        "digests": {**kept_digests, **writer.digests},
+    }
+    write_text_atomic(out / MANIFEST, json.dumps(manifest, indent=2, default=_json_default))
+
+    # files an earlier run wrote for the scenarios rerun now, which this run did not write again
+    now = set(manifest["files"])
+    for name in files:
+        for rel in earlier.get(name, {}).get("files", []) if isinstance(earlier.get(name, {}).get("files"), list) else []:
+            rel = _safe_relative(rel)
+            path = _regular_inside(out, rel) if rel and rel not in now else None
+            if path is not None:
+                path.unlink()
+    return manifest["files"]
