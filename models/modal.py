@@ -20,11 +20,14 @@ typical of a clamped piezo bender in air (bonded layers add some damping to the 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
-import control
 import numpy as np
 
 from .bimorph import BimorphFE
+
+if TYPE_CHECKING:
+    import control
 
 DEFAULT_ZETA_MODE1 = 0.015
 DEFAULT_ZETA_HIGHER = 0.01
@@ -150,6 +153,7 @@ class ModalPlant:
             B[2 * i + 1, 0] = w * g * _OUTPUT_SCALE[unit]
             C[0, 2 * i] = 1.0
         states = [name for i in range(1, n + 1) for name in (f"y{i}", f"y{i}_dot_per_w{i}")]
+        import control  # python-control only when a state space is asked for (it takes ~1 s to import)
         return control.ss(A, B, C, np.zeros((1, 1)), inputs=["V_eff"], outputs=["y"], states=states)
 
     def truncated(self, n: int) -> ModalPlant:

@@ -105,11 +105,13 @@ class DesignSet:
         f = np.logspace(-1, np.log10(5000), 600)
         w = 2 * np.pi * f
 
-        def mag(sys):
-            return np.abs(np.squeeze(ct.frequency_response(sys, w).complex))
+        def response(sys):  # plain arrays: python-control's NamedSignal would tie the cache to control
+            return np.asarray(np.squeeze(ct.frequency_response(sys, w).complex), dtype=complex)
 
-        L = np.squeeze(ct.frequency_response(self.G0 * self.hinf.K, w).complex)
-        k = np.squeeze(ct.frequency_response(self.hinf.K, w).complex)
+        def mag(sys):
+            return np.abs(response(sys))
+
+        L, k = response(self.G0 * self.hinf.K), response(self.hinf.K)
         S = 1.0 / (1.0 + L)
         W = self.hinf.weights
         return f, {"|S|": np.abs(S), "|KS| (V/um)": np.abs(k * S), "1/|W_e|": 1 / mag(W["We"]),

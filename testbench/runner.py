@@ -23,6 +23,7 @@ adds no delay; a discrete state space runs as given. Either may sit behind the h
 
 from __future__ import annotations
 
+import atexit
 import concurrent.futures
 import sys
 import time
@@ -140,6 +141,24 @@ def build_controller(sc: Scenario, name: str, design: CompiledDesign):
     return FeedbackController(block, design.canceller() if spec.cancel else None)
 
 
+#: FMU instances of this process, one per FMU file, reused across runs (``run_loop`` resets them).
+_PLANTS: dict[Path, FmuPlant] = {}
+
+
+def _plant(fmu_path: Path, hysteresis: bool) -> FmuPlant:
+    """This process's instance of ``fmu_path``, with the ``hysteresis`` parameter its next reset applies."""
+    plant = _PLANTS.get(fmu_path)
+    if plant is None:
+        plant = _PLANTS[fmu_path] = FmuPlant(fmu_path, hysteresis=hysteresis, instance_name="piezobench")
+    plant.hysteresis = hysteresis
+    return plant
+
+
+def _close_plants() -> None:
+    while _PLANTS:
+        _PLANTS.popitem()[1].close()
+
+
 def _loop(run: Run) -> tuple[pd.DataFrame, float]:
     """The co-simulation loop of one run: (time series, wall time in s)."""
     sc = run.scenario
@@ -149,8 +168,8 @@ def _loop(run: Run) -> tuple[pd.DataFrame, float]:
     sensor = Sensor(dt, n, **asdict(sc.sensor))
     amplifier = Amplifier(dt, **asdict(sc.amplifier))
     t0 = time.perf_counter()
-    with FmuPlant(run.fmu_path, hysteresis=sc.plant.hysteresis, instance_name=run.label) as plant:
-        series = run_loop(plant, controller, sensor, amplifier, sc.command.reference(t), dt)
+    series = run_loop(_plant(run.fmu_path, sc.plant.hysteresis), controller, sensor, amplifier,
+                      sc.command.reference(t), dt)
     return series, time.perf_counter() - t0
 
 
@@ -160,6 +179,7 @@ def _worker_init() -> None:
         import ctypes
         import signal
         ctypes.CDLL(None).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG = 1
+    atexit.register(_close_plants)
 
 
 def execute(runs: list[Run], jobs: int = 1, progress=None) -> None:
@@ -173,9 +193,12 @@ def execute(runs: list[Run], jobs: int = 1, progress=None) -> None:
                 run.series, run.wall_s = fut.result()
                 _progress(progress, done, len(runs), run, t0)
         return
-    for done, run in enumerate(runs, 1):
-        run.series, run.wall_s = _loop(run)
-        _progress(progress, done, len(runs), run, t0)
+    try:
+        for done, run in enumerate(runs, 1):
+            run.series, run.wall_s = _loop(run)
+            _progress(progress, done, len(runs), run, t0)
+    finally:
+        _close_plants()
 
 
 def score(runs: list[Run]) -> pd.DataFrame:

@@ -33,7 +33,7 @@ def analytic_frequencies_hz(spec):
 
 def test_hand_values_match_paper_notes(spec):
     EI, rhoA, moment = laminate(spec)
-    # PAPER_NOTES quotes 4-5 significant digits: tolerances are half a unit of the last digit
+    # docs/model_notes.md#fe-checks quotes 4-5 significant digits: tolerances are half a unit of the last digit
     assert EI == pytest.approx(0.06134, rel=1e-4) and rhoA == pytest.approx(0.13637, rel=1e-4)
     assert moment == pytest.approx(1.81e-4, rel=3e-3)
     np.testing.assert_allclose(analytic_frequencies_hz(spec), [150.1, 940.8, 2634, 5162], rtol=5e-4)
@@ -41,7 +41,7 @@ def test_hand_values_match_paper_notes(spec):
 
 def test_first_four_modes_match_analytic_at_16_elements(spec):
     # The Hermite-cubic error grows like (beta_n h)^4: measured 1.3e-7, 5e-6, 4e-5, 1.5e-4 for modes 1-4
-    # at 16 elements, so 2e-4 (the PAPER_NOTES bound) holds with margin for mode 4 only ~25 %.
+    # at 16 elements, so 2e-4 (docs/model_notes.md#fe-checks) holds with margin for mode 4 only ~25 %.
     f = BimorphFE(spec, 16).natural_frequencies_hz(4)
     np.testing.assert_allclose(f, analytic_frequencies_hz(spec), rtol=2e-4)
 
@@ -67,7 +67,7 @@ def test_static_tip_per_volt_full_patch(spec):
     EI, _, moment = laminate(spec)
     fe = BimorphFE(spec, 16)
     assert fe.static_tip_per_volt() == pytest.approx(moment * spec.length_m**2 / (2 * EI), rel=1e-9)
-    assert fe.static_tip_per_volt() == pytest.approx(3.69e-6, rel=2e-3)  # PAPER_NOTES' 3 digits: 3.69 um/V
+    assert fe.static_tip_per_volt() == pytest.approx(3.69e-6, rel=2e-3)  # docs/model_notes.md#fe-checks, 3 digits: 3.69 um/V
 
 
 @pytest.mark.parametrize("x1, x2, n", [(10e-3, 30e-3, 16), (0.0, 25e-3, 9), (20e-3, 50e-3, 7)])

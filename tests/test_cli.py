@@ -21,7 +21,7 @@ def test_plant_json(capsys):
     d = json.loads(out)
     assert d["n_elements"] == 16 and d["ep_reading"] == "short_circuit"
     assert len(d["natural_frequencies_hz"]) >= 4
-    # analytic Euler-Bernoulli f1 = 150.1 Hz and the moment-balance gain 3.69 um/V (PAPER_NOTES)
+    # analytic Euler-Bernoulli f1 = 150.1 Hz and the moment-balance gain 3.69 um/V (docs/model_notes.md#fe-checks)
     assert d["natural_frequencies_hz"][0] == pytest.approx(150.1, rel=1e-3)
     assert d["static_gain_um_per_V"] == pytest.approx(3.69, rel=2e-3)
 

@@ -106,7 +106,7 @@ def test_truncated_and_with_gain(fe):
 
 def test_calibrated_hits_frequencies_and_gain(fe):
     plant = modal_plant(fe, 2)
-    measured = np.array([103.1, 647.3])  # the modes the paper's controller notches (PAPER_NOTES)
+    measured = np.array([103.1, 647.3])  # the modes the paper's controller notches (docs/model_notes.md#paper-beam)
     cal = plant.calibrated(frequencies_hz=measured, damping=[0.02, 0.012], static_gain_m_per_V=15e-6)
     np.testing.assert_array_equal(cal.frequencies_hz, measured)
     np.testing.assert_array_equal(cal.damping, [0.02, 0.012])
