@@ -49,6 +49,8 @@ NAME_PATTERN = r"[A-Za-z0-9][A-Za-z0-9_.-]{0,63}"
 MAX_RUN_SAMPLES = 72_000_000
 #: Bending modes of the FE model: the most a plant may keep.
 MAX_MODES = 32
+#: Most modes of a design model: the H-infinity generalized plant has 2 states per mode plus the weights'.
+MAX_DESIGN_MODES = 8
 
 
 def _f(default: Any, kind: str, unit: str = "", low: float | None = None, high: float | None = None, *,
@@ -241,7 +243,7 @@ class DesignConfig:
     Attributes
     ----------
     modes : int
-        Beam modes of the design model (at most the truth's).
+        Beam modes of the design model (at most the truth's, and at most 8).
     preisach_data : str
         Everett table of the hysteresis canceller: ``holdout20`` (identified from the 20 V sub-grid of
         Table 2), ``perturbed`` (Table 2 plus seeded noise of ``perturbation_um``), ``exact`` (the
@@ -258,7 +260,7 @@ class DesignConfig:
         Parameters of W_e (Eq 33) and W_u (Eq 34).
     """
 
-    modes: int = _f(D.DESIGN_MODES, "integer", "", 1, MAX_MODES)
+    modes: int = _f(D.DESIGN_MODES, "integer", "", 1, MAX_DESIGN_MODES)
     preisach_data: str = _f(D.PREISACH_DATA, "string", choices=PREISACH_DATA)
     perturbation_um: float = _f(D.PERTURBATION_UM, "number", "um", 0.0, 100.0)
     seed: int = _f(D.DESIGN_SEED, "integer", "", 0, 2**63 - 1)

@@ -24,6 +24,7 @@ adds no delay; a discrete state space runs as given. Either may sit behind the h
 from __future__ import annotations
 
 import atexit
+import math
 import concurrent.futures
 import sys
 import time
@@ -35,6 +36,7 @@ import numpy as np
 import pandas as pd
 
 from piezobench.defaults import cache_dir
+from piezobench.errors import ScenarioError, SynthesisError
 from piezobench.testbench.blocks import Amplifier, DiscreteStateSpace, Sensor
 from piezobench.testbench.config import Scenario
 from piezobench.testbench.controllers import FeedbackController
@@ -103,9 +105,20 @@ def design(runs: list[Run], progress=None) -> dict[str, CompiledDesign]:
         if key not in designs:
             _say(progress, f"designing the controllers for plant {run.scenario.plant.key()} "
                            f"at {run.scenario.loop_rate_hz:g} Hz")
-            designs[key] = compiled_design(*key)
+            designs[key] = _compiled_design_of(run.scenario)
         run.design = designs[key]
     return {d.key: d for d in designs.values()}
+
+
+def _compiled_design_of(sc: Scenario) -> CompiledDesign:
+    """The scenario's designs; a design that cannot be made is reported against the scenario's keys."""
+    try:
+        return compiled_design(sc.plant, sc.loop_rate_hz)
+    except (SynthesisError, np.linalg.LinAlgError, ValueError, ArithmeticError) as exc:
+        raise ScenarioError(str(sc.source or sc.name), "plant (with plant.design and loop_rate_hz)",
+                            f"a configuration the controllers cannot be designed for ({type(exc).__name__}: {exc})",
+                            "values nearer the defaults (scenarios/README.md), e.g. plant.design.order, eps_e, "
+                            "eps_u, damping or the loop rate") from exc
 
 
 def plant_fmu(design: CompiledDesign) -> Path:
@@ -205,7 +218,9 @@ def score(runs: list[Run]) -> pd.DataFrame:
     """Stage 6: one summary row per run (scores, then the design mismatch); the summary table."""
     for run in runs:
         sc = run.scenario
-        scores = score_run(run.series, sc)
+        # a score that overflowed (e.g. an overshoot over a vanishing step) is not a number: NaN, never inf
+        scores = {k: (v if not isinstance(v, float) or math.isfinite(v) else math.nan)
+                  for k, v in score_run(run.series, sc).items()}
         run.row = {"scenario": sc.name, "controller": run.controller, "command": sc.command.type,
                    "frequency_hz": sc.command.frequency_hz if sc.command.is_periodic else np.nan,
                    **scores, "loop_area": scores["loop_area_um2"], "steps": sc.n_samples, "wall_s": run.wall_s,

@@ -464,6 +464,8 @@ def validate(scenario: Scenario, reach_um: float | None = None) -> Scenario:
         fail("command.amplitude_um", f"{cmd.amplitude_um:g} um", "a positive peak-to-peak amplitude in um")
     if cmd.frequency_hz is not None and cmd.frequency_hz >= nyquist:
         fail("command.frequency_hz", f"{cmd.frequency_hz:g} Hz", f"below half the loop rate ({nyquist:g} Hz)")
+    if scenario.n_samples < 2:
+        fail("duration_s", f"{scenario.duration_s:g} s", f"at least two loop periods ({2 / scenario.loop_rate_hz:g} s)")
     if cmd.start_s >= scenario.duration_s:
         fail("command.start_s", f"{cmd.start_s:g} s", f"a start before the end of the run ({scenario.duration_s:g} s)")
     if not scenario.duration_s <= 3600.0:
@@ -473,8 +475,6 @@ def validate(scenario: Scenario, reach_um: float | None = None) -> Scenario:
     if scenario.n_samples > MAX_RUN_SAMPLES:
         fail("duration_s", f"{scenario.n_samples} loop samples ({scenario.duration_s:g} s at "
              f"{scenario.loop_rate_hz:g} Hz)", f"at most {MAX_RUN_SAMPLES} samples per run")
-    if scenario.n_samples < 2:
-        fail("duration_s", f"{scenario.duration_s:g} s", f"at least two loop periods ({2 / scenario.loop_rate_hz:g} s)")
 
     if amp.max_V <= amp.min_V:
         fail("amplifier.max_V", f"{amp.max_V:g} V", f"more than amplifier.min_V = {amp.min_V:g} V")
