@@ -4,8 +4,10 @@
 
 * ``modelDescription.xml`` -- FMI 2.0, Co-Simulation, units, variables, default experiment;
 * ``sources/`` -- the generic FMI layer (``fmi2_layer.c``, ``fmu_layer.h``), the model
-  (``model.c``, ``config.h``), the standard FMI 2.0 headers and the GENERATED
-  ``plant_data.h`` holding every number of the plant;
+  (``model.c``, ``config.h``), the standard FMI 2.0 headers and two GENERATED headers:
+  ``variables.h`` (the value references and the layer's variable table, from
+  :data:`VARIABLES`, the one definition the ``<ModelVariables>`` are written from too) and
+  ``plant_data.h`` (every number of the plant);
 * ``binaries/<platform>/BimorphPlant.<so|dylib|dll>`` -- compiled at export time with the
   system C compiler (``$CC``, else ``cc``, else ``gcc``).
 
@@ -14,27 +16,34 @@ The GUID is a SHA-256 content hash of the generated data, the sources, the
 where the GUID goes) and the compiler flags ``CFLAGS``, so an FMU and a serialized FMU
 state are tied to exactly one build. A second export of the same content to the same path
 reuses the existing file; any change of these rebuilds.
-The .fmu is written atomically (temporary file + ``os.replace``).
+The .fmu is written atomically with :func:`piezobench.atomic.write_bytes_atomic` (mode 0644
+under the default umask; its members are stored as 0644, the shared library as 0755), and only
+over a regular file or a new path: a directory, device or FIFO as the target raises
+:class:`FmuBuildError`.
 """
 
 from __future__ import annotations
 
 import hashlib
+import io
 import math
 import os
 import re
 import shutil
+import stat
 import subprocess
 import tempfile
 import zipfile
 from pathlib import Path
+from typing import NamedTuple
 from xml.sax.saxutils import quoteattr
 
+from piezobench.atomic import check_replaceable, write_bytes_atomic
 from piezobench.defaults import cache_dir
 from piezobench.errors import FmuBuildError
 
-__all__ = ["export_fmu", "export_passthrough_fmu", "FmuBuildError", 
-           "MODEL_IDENTIFIER", "VARIABLES", "CFLAGS"]
+__all__ = ["export_fmu", "export_passthrough_fmu", "FmuBuildError", "Variable", "vr_macro",
+           "MODEL_IDENTIFIER", "VARIABLES", "PASSTHROUGH_VARIABLES", "CFLAGS"]
 
 SRC_DIR = Path(__file__).resolve().parent / "src"
 
@@ -49,12 +58,29 @@ _LAYER_FILES = ["fmi2_layer.c", "fmu_layer.h"] + _FMI_HEADERS
 _PLANT_FILES = ["model.c", "config.h"]
 _PASSTHROUGH_FILES = ["passthrough/model.c", "passthrough/config.h"]
 _C_SOURCES = ["fmi2_layer.c", "model.c"]
-_EXPORTER_VERSION = "1"
+_EXPORTER_VERSION = "2"
 
 
-# name, vr, type, causality, variability, initial, unit, displayUnit, description
-# (the value references must agree with fmus/src/config.h)
-VARIABLES = [
+class Variable(NamedTuple):
+    """One scalar variable of an FMU: the single definition of its name, value reference and attributes.
+
+    ``modelDescription.xml`` and the generated C header ``variables.h`` (the ``VR_<NAME>``
+    defines that ``model.c`` uses and the layer's variable table) are both written from it.
+    """
+
+    name: str
+    vr: int
+    type: str          #: "Real", "Integer" or "Boolean"
+    causality: str
+    variability: str
+    initial: str | None
+    unit: str | None
+    display_unit: str | None
+    description: str
+
+
+#: the plant FMU's variables (value references are the FMU's interface: never renumber one)
+VARIABLES = [Variable(*v) for v in (
     ("V", 0, "Real", "input", "continuous", None, "V", None,
      "drive voltage, held over each communication step; clamped to [input_min, input_max]"),
     ("tip_displacement", 1, "Real", "output", "continuous", "calculated", "m", "um",
@@ -70,16 +96,81 @@ VARIABLES = [
     ("input_max", 11, "Real", "calculatedParameter", "fixed", "calculated", "V", None,
      "upper end of the identified input range (inputs above are clamped)"),
     ("deadband", 12, "Real", "calculatedParameter", "fixed", "calculated", "V", None,
-     "Preisach minor loops narrower than this are forgotten"),
+     "input reversals smaller than this are ignored (V_eff holds), so no minor loop narrower is remembered"),
     ("hysteresis", 20, "Boolean", "parameter", "fixed", "exact", None, None,
      "true: Preisach operator V -> V_eff; false: V_eff = clamp(V)"),
+    ("input_clamped", 21, "Boolean", "output", "discrete", "calculated", None, None,
+     "true if V was outside [input_min, input_max] over the last step (V_applied is the clamped value)"),
     ("n_modes", 30, "Integer", "calculatedParameter", "fixed", "calculated", None, None,
      "number of bending modes"),
     ("memory_capacity", 31, "Integer", "calculatedParameter", "fixed", "calculated", None, None,
      "maximum Preisach memory stack entries (base included)"),
     ("memory_entries", 32, "Integer", "output", "discrete", "calculated", None, None,
      "current Preisach memory stack entries (base included)"),
-]
+)]
+
+#: the pass-through FMU's variables (bench/fmu_step.py)
+PASSTHROUGH_VARIABLES = [Variable(*v) for v in (
+    ("u", 0, "Real", "input", "continuous", None, None, None, "input"),
+    ("y", 1, "Real", "output", "continuous", "calculated", None, None, "y = u after each step"),
+)]
+
+
+# ----------------------------------------------------------------------------------------
+# variables -> C (variables.h)
+# ----------------------------------------------------------------------------------------
+
+_C_TYPE = {"Real": "VT_REAL", "Integer": "VT_INTEGER", "Boolean": "VT_BOOLEAN"}
+_C_CAUSALITY = {"parameter": "VC_PARAMETER", "calculatedParameter": "VC_CALCULATED_PARAMETER",
+                "input": "VC_INPUT", "output": "VC_OUTPUT", "local": "VC_LOCAL"}
+_C_VARIABILITY = {"constant": "VV_CONSTANT", "fixed": "VV_FIXED", "tunable": "VV_TUNABLE",
+                  "discrete": "VV_DISCRETE", "continuous": "VV_CONTINUOUS"}
+
+
+def vr_macro(name: str) -> str:
+    """The C name of a variable's value reference in ``variables.h``: ``VR_`` + the name in capitals."""
+    return "VR_" + re.sub(r"\W", "_", name).upper()
+
+
+def _variables_header(identifier: str, variables) -> str:
+    """``variables.h``: one ``#define VR_<NAME> <vr>u`` per variable and the layer's ``MODEL_VARIABLES`` table."""
+    variables = [Variable(*v) for v in variables]
+    for key, what in ((lambda v: v.name, "name"), (lambda v: v.vr, "value reference"),
+                      (lambda v: vr_macro(v.name), "C name")):
+        keys = [key(v) for v in variables]
+        if len(set(keys)) != len(keys):
+            raise FmuBuildError(f"{identifier} variables: duplicate {what} in {keys}")
+    for v in variables:
+        if (v.type not in _C_TYPE or v.causality not in _C_CAUSALITY or v.variability not in _C_VARIABILITY
+                or not 0 <= v.vr < 2**32):
+            raise FmuBuildError(f"{identifier} variable {v.name!r}: unsupported type, causality, "
+                                f"variability or value reference {v[1:5]}")
+    defines = "\n".join(f"#define {vr_macro(v.name)} {v.vr}u /* {v.type} {v.causality} */" for v in variables)
+    rows = ",\n    ".join(f'{{{vr_macro(v.name)}, {_C_TYPE[v.type]}, {_C_CAUSALITY[v.causality]}, '
+                          f'{_C_VARIABILITY[v.variability]}, "{v.name}"}}' for v in variables)
+    return f"""/* variables.h -- GENERATED by fmus/export.py from its variable list ({identifier}).
+ * DO NOT EDIT: modelDescription.xml, these value references and the table below
+ * are all written from that one definition.
+ */
+#ifndef VARIABLES_H
+#define VARIABLES_H
+
+{defines}
+
+#define MODEL_N_VARIABLES {len(variables)}
+
+#endif /* VARIABLES_H */
+
+/* the table: only in the translation unit that defines MODEL_VARIABLE_TABLE (fmi2_layer.c) */
+#if defined(MODEL_VARIABLE_TABLE) && !defined(MODEL_VARIABLE_TABLE_DEFINED)
+#define MODEL_VARIABLE_TABLE_DEFINED
+
+static const VarInfo MODEL_VARIABLES[MODEL_N_VARIABLES] = {{
+    {rows}
+}};
+
+#endif /* MODEL_VARIABLE_TABLE */
+"""
 
 
 # ----------------------------------------------------------------------------------------
@@ -279,24 +370,48 @@ def _compiler() -> str:
     raise FmuBuildError("no C compiler found: install gcc (or set $CC); the FMU binary is compiled at export time")
 
 
-def _existing_guid(path: Path, binary_member: str) -> str | None:
+def _is_current(path: Path, model_description: str, binary_member: str) -> bool:
+    """Whether ``path`` is an FMU with exactly this model description and a binary for this platform."""
     try:
         with zipfile.ZipFile(path) as zf:
-            if binary_member not in zf.namelist():
-                return None
-            xml = zf.read("modelDescription.xml").decode("utf-8")
-    except (OSError, zipfile.BadZipFile, KeyError):
-        return None
-    match = re.search(r'\bguid="([^"]+)"', xml)
-    return match.group(1) if match else None
+            return (binary_member in zf.namelist()
+                    and zf.read("modelDescription.xml").decode("utf-8") == model_description)
+    except (OSError, zipfile.BadZipFile, KeyError, UnicodeDecodeError):
+        return False
 
 
-def _build(identifier: str, guid: str, files: dict[str, bytes], model_description: str,
-           path: Path, include_first: str | None = None) -> Path:
+def _member(name: str, mode: int) -> zipfile.ZipInfo:
+    """A deflated archive member with Unix permissions ``mode`` (zipfile's default for written data is 0600)."""
+    info = zipfile.ZipInfo(name)
+    info.compress_type = zipfile.ZIP_DEFLATED
+    info.create_system = 3  # Unix: extractors that honour permissions read external_attr
+    info.external_attr = (stat.S_IFREG | mode) << 16
+    return info
+
+
+def _target(path, identifier: str) -> Path:
+    """The .fmu file that ``path`` names: a directory (existing, or written with a trailing slash) means
+    ``<directory>/<identifier>.fmu``; checked to be a regular file or a new path, its folder created."""
+    if path is None:
+        target = cache_dir() / f"{identifier}.fmu"
+    else:
+        raw = os.fspath(path)
+        target = Path(raw)
+        if raw.endswith(("/", os.sep)) or target.is_dir():
+            target = target / f"{identifier}.fmu"
+    try:
+        check_replaceable(target)
+        target.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise FmuBuildError(f"cannot write the FMU to {target}: {e}") from e
+    return target
+
+
+def _build(identifier: str, files: dict[str, bytes], model_description: str, path: Path) -> Path:
+    """Compile the sources and write the .fmu atomically, unless ``path`` already holds this build."""
     plat, ext = _platform()
     binary_member = f"binaries/{plat}/{identifier}{ext}"
-    path.parent.mkdir(parents=True, exist_ok=True)
-    if path.is_file() and _existing_guid(path, binary_member) == guid:
+    if _is_current(path, model_description, binary_member):
         return path  # same content already built here
     cc = _compiler()
     with tempfile.TemporaryDirectory(prefix=f"{identifier}_") as tmp:
@@ -314,28 +429,22 @@ def _build(identifier: str, guid: str, files: dict[str, bytes], model_descriptio
             raise FmuBuildError(f"could not run the C compiler {cc}: {e}") from e
         if proc.returncode != 0:
             raise FmuBuildError(f"compiling {identifier} failed ({' '.join(cmd)}):\n{proc.stderr}")
-        fd, tmp_fmu = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-        os.close(fd)
-        try:
-            with zipfile.ZipFile(tmp_fmu, "w", zipfile.ZIP_DEFLATED) as zf:
-                zf.writestr("modelDescription.xml", model_description)
-                for name in sorted(files):
-                    zf.writestr(f"sources/{name}", files[name])
-                zf.write(lib, binary_member)
-            os.replace(tmp_fmu, path)
-        except BaseException:
-            if os.path.exists(tmp_fmu):
-                os.unlink(tmp_fmu)
-            raise
+        archive = io.BytesIO()
+        with zipfile.ZipFile(archive, "w") as zf:
+            zf.writestr(_member("modelDescription.xml", 0o644), model_description)
+            for name in sorted(files):
+                zf.writestr(_member(f"sources/{name}", 0o644), files[name])
+            zf.writestr(_member(binary_member, 0o755), lib.read_bytes())
+    try:
+        write_bytes_atomic(path, archive.getvalue())
+    except OSError as e:
+        raise FmuBuildError(f"cannot write the FMU to {path}: {e}") from e
     return path
 
 
 def _read_sources(names: list[str]) -> dict[str, bytes]:
     """Map of file name inside sources/ -> content; passthrough/ files replace the plant's."""
-    out = {}
-    for name in names:
-        out[Path(name).name] = (SRC_DIR / name).read_bytes()
-    return out
+    return {Path(name).name: (SRC_DIR / name).read_bytes() for name in names}
 
 
 def export_fmu(spec, path=None, *, hysteresis_default: bool = True) -> Path:
@@ -343,11 +452,12 @@ def export_fmu(spec, path=None, *, hysteresis_default: bool = True) -> Path:
 
     Parameters
     ----------
-    spec : models.plant.PlantSpec
+    spec : piezobench.models.plant.PlantSpec
         The plant (modal data, Everett table, dead-band, memory capacity).
     path : str or Path, optional
-        Target .fmu file; default ``<cache>/BimorphPlant.fmu`` (:func:`piezobench.defaults.cache_dir`). A directory means
-        ``<directory>/BimorphPlant.fmu``.
+        Target .fmu file; default ``<cache>/BimorphPlant.fmu`` (:func:`piezobench.defaults.cache_dir`).
+        An existing directory, or a path written with a trailing slash (``"out/"``, created if
+        missing), means ``<directory>/BimorphPlant.fmu``.
     hysteresis_default : bool
         Start value of the fixed Boolean parameter ``hysteresis``.
 
@@ -360,14 +470,14 @@ def export_fmu(spec, path=None, *, hysteresis_default: bool = True) -> Path:
     Raises
     ------
     FmuBuildError
-        Invalid plant data, no C compiler, or a compile error (with the compiler output).
+        Invalid plant data, a target that is not a regular file or a new path (a device, a
+        FIFO, ...), no C compiler, or a compile error (with the compiler output).
     """
     data = _check_spec(spec)
-    path = cache_dir() / f"{MODEL_IDENTIFIER}.fmu" if path is None else Path(path)
-    if path.is_dir():
-        path = path / f"{MODEL_IDENTIFIER}.fmu"
+    path = _target(path, MODEL_IDENTIFIER)
     body = _plant_header_body(data, bool(hysteresis_default))
     files = _read_sources(_LAYER_FILES + _PLANT_FILES)
+    files["variables.h"] = _variables_header(MODEL_IDENTIFIER, VARIABLES).encode()
     n = len(data["f"])
     description = (f"Piezoelectric bimorph plant of Chao et al. (2011): {n} bending modes driven by the "
                    "Preisach effective voltage, exact zero-order-hold stepping")
@@ -382,36 +492,32 @@ def export_fmu(spec, path=None, *, hysteresis_default: bool = True) -> Path:
     guid = _content_guid(*parts)
     files["plant_data.h"] = (body + _guid_define(guid)).encode()
     xml = xml_template.replace(_GUID_PLACEHOLDER, guid)
-    return _build(MODEL_IDENTIFIER, guid, files, xml, path)
-
-
-PASSTHROUGH_VARIABLES = [
-    ("u", 0, "Real", "input", "continuous", None, None, None, "input"),
-    ("y", 1, "Real", "output", "continuous", "calculated", None, None, "y = u after each step"),
-]
+    return _build(MODEL_IDENTIFIER, files, xml, path)
 
 
 def export_passthrough_fmu(path=None) -> Path:
-    """The trivial y = u FMU on the same FMI layer (for benchmarking the layer and the importer)."""
-    path = cache_dir() / f"{PASSTHROUGH_IDENTIFIER}.fmu" if path is None else Path(path)
-    if path.is_dir():
-        path = path / f"{PASSTHROUGH_IDENTIFIER}.fmu"
+    """The trivial y = u FMU on the same FMI layer (for benchmarking the layer and the importer).
+
+    Parameters
+    ----------
+    path : str or Path, optional
+        Target .fmu file, as for :func:`export_fmu`; default ``<cache>/PassThrough.fmu``.
+
+    Returns
+    -------
+    Path
+        The .fmu file (reused if it holds the same sources, flags and description).
+    """
+    path = _target(path, PASSTHROUGH_IDENTIFIER)
     files = _read_sources(_LAYER_FILES + _PASSTHROUGH_FILES)
+    files["variables.h"] = _variables_header(PASSTHROUGH_IDENTIFIER, PASSTHROUGH_VARIABLES).encode()
     guid = re.search(rb'#define MODEL_GUID "([^"]+)"', files["config.h"]).group(1).decode()
     parts = [_EXPORTER_VERSION.encode(), _cflags_key()]
     parts += [name.encode() + b"\0" + files[name] for name in sorted(files)]
     content = _content_guid(*parts)
+    # the GUID is fixed for the pass-through: the description carries the content hash of the
+    # sources and flags, so an FMU with the same description is the same build
     xml = _model_description(PASSTHROUGH_IDENTIFIER, guid, f"y = u (bench); sources {content}",
                              PASSTHROUGH_VARIABLES, starts={"u": "0.0"}, units=False,
                              stop_time=DEFAULT_STOP_TIME_S, step_size=DEFAULT_STEP_SIZE_S)
-    # the cache key is the GUID, which is fixed for the pass-through: rebuild unless the
-    # description (which carries the content hash of the sources and flags) matches
-    if path.is_file():
-        try:
-            with zipfile.ZipFile(path) as zf:
-                if zf.read("modelDescription.xml").decode() == xml:
-                    return path
-        except (OSError, zipfile.BadZipFile, KeyError):
-            pass
-        path.unlink()
-    return _build(PASSTHROUGH_IDENTIFIER, guid, files, xml, path)
+    return _build(PASSTHROUGH_IDENTIFIER, files, xml, path)

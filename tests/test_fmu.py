@@ -46,7 +46,7 @@ from piezobench.models.tables import load_forc
 
 VR = {name: vr for name, vr, *_ in VARIABLES}
 V, TIP, VEFF, POL, VAPP = VR["V"], VR["tip_displacement"], VR["V_eff"], VR["polarization_term"], VR["V_applied"]
-HYST = VR["hysteresis"]
+HYST, CLAMPED = VR["hysteresis"], VR["input_clamped"]
 SRC = Path(__file__).resolve().parents[1] / "fmus" / "src"
 
 
@@ -480,40 +480,61 @@ def test_outputs_polarization_and_applied_voltage(md, unzipped):
         s.free()
 
 
-def test_clamp_warns_once_and_returns_warning(md, unzipped):
+def test_clamp_returns_ok_flags_the_step_and_logs_once(md, unzipped):
     s = Slave(md, unzipped, logging_on=True)
     try:
-        statuses = []
+        statuses, flags = [], []
         for v in (70.0, 75.0, -3.0, 30.0, 90.0):
             s.fmu.setReal([V], [v])
             statuses.append(s.fmu.fmi2DoStep(s.fmu.component, s.t, 1e-4, 1))  # the raw status
             s.t += 1e-4
             assert s.fmu.getReal([VAPP]) == [min(max(v, 0.0), 60.0)]  # the result is there
-        assert statuses == [1, 1, 1, 0, 1]  # fmi2Warning for every clamped step, fmi2OK otherwise
-        s.step(80.0, 1e-4)  # fmpy's FMU2Slave.doStep raises only above fmi2Warning
+            flags.append(s.fmu.getBoolean([CLAMPED])[0])
+        assert statuses == [0] * 5  # fmi2OK: importers abort on fmi2Warning from fmi2DoStep
+        assert flags == [True, True, True, False, True]
         warnings_ = [m for m in s.messages if m[1] == "logStatusWarning"]
         assert len(warnings_) == 1 and warnings_[0][0] == 1 and "clamped" in warnings_[0][2]
     finally:
         s.free()
 
 
-def test_clamp_warning_is_once_per_instance_even_with_logging_off(md, unzipped):
+def test_clamp_is_logged_with_full_precision(md, unzipped):
+    s = Slave(md, unzipped, logging_on=True)
+    try:
+        s.step(np.nextafter(60.0, np.inf), 1e-4)  # one ulp above the range
+        (message,) = [m[2] for m in s.messages if m[1] == "logStatusWarning"]
+        assert "V = 60.000000000000007 V is outside [0, 60] V" in message, message
+        assert s.fmu.getBoolean([CLAMPED]) == [True] and s.fmu.getReal([VAPP]) == [60.0]
+    finally:
+        s.free()
+
+
+def test_clamp_is_logged_once_per_instance_even_with_logging_off(md, unzipped):
     s = Slave(md, unzipped, logging_on=False)
     try:
-        s.fmu.setReal([V], [70.0])
-        assert s.fmu.fmi2DoStep(s.fmu.component, s.t, 1e-4, 1) == 1
-        s.t += 1e-4
+        s.step(70.0, 1e-4)
         assert s.messages == []
         s.fmu.setDebugLogging(True, [])  # logging on later: the instance has already clamped
-        s.fmu.setReal([V], [75.0])
-        assert s.fmu.fmi2DoStep(s.fmu.component, s.t, 1e-4, 1) == 1
-        s.t += 1e-4
+        s.step(75.0, 1e-4)
         assert [m for m in s.messages if m[1] == "logStatusWarning"] == []
-        s.fmu.reset()  # a reset instance warns again
+        s.fmu.reset()  # a reset instance logs again
         s.start()
-        s.fmu.setReal([V], [-1.0])
-        assert s.fmu.fmi2DoStep(s.fmu.component, 0.0, 1e-4, 1) == 1
+        assert s.fmu.getBoolean([CLAMPED]) == [False]
+        s.step(-1.0, 1e-4)
         assert len([m for m in s.messages if m[1] == "logStatusWarning"]) == 1
+    finally:
+        s.free()
+
+
+def test_deadband_applies_from_the_first_reversal_on(md, unzipped, spec):
+    s = Slave(md, unzipped)
+    ref = ReferencePlant(spec)
+    try:
+        entries = []
+        for v in (30.0, 30.0, 29.999999999999996, 30.0, 30.0 - 2 * spec.deadband_V):
+            assert s.step(v, 1e-4) == pytest.approx(ref.do_step(v, 1e-4), rel=1e-12, abs=1e-12)
+            entries.append(s.fmu.getInteger([VR["memory_entries"]])[0])
+        assert entries == [1, 1, 1, 1, 2]  # a reversal by more than the dead-band is remembered
     finally:
         s.free()
 

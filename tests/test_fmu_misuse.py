@@ -26,6 +26,22 @@ from piezobench.models.plant import build_plant
 VR = {name: vr for name, vr, *_ in VARIABLES}
 V, TIP, HYST = VR["V"], VR["tip_displacement"], VR["hysteresis"]
 ERROR = 3
+HEADER = struct.Struct("<IIQQQ")  # SerialHeader: magic, version, totalSize, guidHash, checksum
+CHECKSUM_OFFSET = 24
+
+
+def fnv1a_64(data: bytes) -> int:
+    h = 1469598103934665603
+    for b in data:
+        h = ((h ^ b) * 1099511628211) % 2**64
+    return h
+
+
+def sealed(blob: bytes) -> bytes:
+    """``blob`` with its checksum recomputed (FNV-1a 64 over every byte but the checksum's own 8)."""
+    b = bytearray(blob)
+    struct.pack_into("<Q", b, CHECKSUM_OFFSET, fnv1a_64(b[:CHECKSUM_OFFSET] + b[HEADER.size:]))
+    return bytes(b)
 
 
 @pytest.fixture(scope="module")
@@ -173,8 +189,8 @@ def test_unknown_value_reference_and_wrong_type(inst):
     inst.rejects(inst.fmu.getReal, [HYST], match="of type Boolean")
     inst.rejects(inst.fmu.getInteger, [TIP], match="of type Real")
     inst.rejects(inst.fmu.getBoolean, [V], match="of type Real")
-    inst.rejects(inst.fmu.getString, [0], match="no String")
-    inst.rejects(inst.fmu.setString, [0], ["x"], match="no String")
+    inst.rejects(inst.fmu.getString, [0], match="of type Real")
+    inst.rejects(inst.fmu.setString, [0], ["x"], match="of type Real")
 
 
 def test_null_pointers(inst):
@@ -223,20 +239,22 @@ def _serialized(inst):
 
 def test_bad_serialized_states(inst):
     blob = _serialized(inst)
-    header = struct.Struct("<IIQQ")
-    magic, version, size, guid_hash = header.unpack_from(blob)
-    assert size == len(blob)
+    header = HEADER
+    magic, version, size, guid_hash, checksum = header.unpack_from(blob)
+    assert size == len(blob) and sealed(blob) == blob  # the checksum is the documented FNV-1a 64
 
     def patched(offset, fmt, value):
+        """The blob with one field changed and the checksum recomputed: each check on its own."""
         b = bytearray(blob)
         struct.pack_into(fmt, b, offset, value)
-        return bytes(b)
+        return sealed(bytes(b))
 
     cases = {
         "bad magic": patched(0, "<I", magic ^ 1),
         "version": patched(4, "<I", version + 1),
         "declares": patched(8, "<Q", size + 8),
         "GUID hash": patched(16, "<Q", guid_hash ^ 1),
+        "checksum mismatch": blob[:CHECKSUM_OFFSET] + struct.pack("<Q", checksum ^ 1) + blob[HEADER.size:],
         "non-finite time": patched(header.size, "<d", math.nan),
         "state machine": patched(header.size + 16, "<i", 12345),
     }
@@ -247,14 +265,39 @@ def test_bad_serialized_states(inst):
     # corrupt model data: the Preisach stack depth (offset of ModelData.n) and a NaN in x
     n_modes = inst.fmu.getInteger([VR["n_modes"]])[0]
     data = header.size + 24          # StatePayload: time, startTime, fmuState, reserved
-    n_offset = data + 8 + 8 * 4 + 8 * 2 * n_modes  # hysteresis+reserved, V..V_applied, x[]
+    n_offset = data + 8 + 8 * 4 + 8 * 2 * n_modes  # hysteresis+input_clamped, V..V_applied, x[]
     assert struct.unpack_from("<i", blob, n_offset)[0] == 1  # sanity: one maximum on the stack
     inst.rejects(inst.fmu.deSerializeFMUstate, patched(n_offset, "<i", 10**6), match="stack depth")
     inst.rejects(inst.fmu.deSerializeFMUstate, patched(n_offset, "<i", 2), match="direction")
     inst.rejects(inst.fmu.deSerializeFMUstate, patched(data + 40, "<d", math.inf), match="modal state")
+    inst.rejects(inst.fmu.deSerializeFMUstate, patched(data + 4, "<i", 7), match="input_clamped flag")
     # the good one still loads
     state = inst.fmu.deSerializeFMUstate(blob)
     inst.fmu.setFMUstate(state)
+    inst.fmu.freeFMUstate(state)
+
+
+def test_every_single_byte_corruption_of_a_serialized_state_is_refused(inst):
+    blob = _serialized(inst)
+    deserialize = inst.fmu.dll.fmi2DeSerializeFMUstate
+    refused = checked = 0
+    for offset in range(len(blob)):
+        for flip in (0x01, 0x80, 0xFF):
+            b = bytearray(blob)
+            b[offset] ^= flip
+            buf = (ctypes.c_char * len(b)).from_buffer(b)
+            state = fmi2FMUstate()
+            before = len(inst.messages)
+            status = deserialize(inst.c, buf, len(b), ctypes.byref(state))
+            checked += 1
+            if status == ERROR and not state and any(m[0] == ERROR for m in inst.messages[before:]):
+                refused += 1
+            elif state:
+                inst.fmu.freeFMUstate(state)
+    assert checked == 3 * len(blob) and refused == checked
+    assert any("checksum mismatch" in m[2] for m in inst.messages)
+    del inst.messages[:]
+    state = inst.fmu.deSerializeFMUstate(blob)  # the intact blob still loads
     inst.fmu.freeFMUstate(state)
 
 
@@ -303,7 +346,7 @@ def test_unsupported_functions(inst):
 # a failed step leaves the instance unchanged; fmi2SetFMUstate keeps the state machine
 # ------------------------------------------------------------------------------------------
 
-STATE_MACHINE_OFFSET = struct.calcsize("<IIQQ") + 16  # SerialHeader, then StatePayload.fmuState
+STATE_MACHINE_OFFSET = HEADER.size + 16  # SerialHeader, then StatePayload.fmuState
 
 
 def _blob(inst):
@@ -314,7 +357,8 @@ def _blob(inst):
 
 
 def _without_state_machine(blob):
-    return blob[:STATE_MACHINE_OFFSET] + blob[STATE_MACHINE_OFFSET + 4:]
+    """The blob without StatePayload.fmuState and the checksum (which covers it)."""
+    return blob[:CHECKSUM_OFFSET] + blob[HEADER.size:STATE_MACHINE_OFFSET] + blob[STATE_MACHINE_OFFSET + 4:]
 
 
 def test_non_finite_step_is_an_error_that_changes_nothing(inst):

@@ -1,9 +1,11 @@
 /* fmi2_layer.c -- generic FMI 2.0 Co-Simulation layer (model independent).
  *
  * Structure modelled on modelica/Reference-FMUs: this file implements every
- * fmi2 function of the Co-Simulation interface, the state machine, logging,
- * the value-reference bookkeeping and the FMU state (get/set/serialize);
- * the model-specific part is reached only through fmu_layer.h.
+ * fmi2 function of the Co-Simulation interface once (the typed get/set pairs
+ * come from one macro), the state machine, logging, the value-reference
+ * bookkeeping against the generated variable table and the FMU state
+ * (get/set/serialize); the model-specific part is reached only through the
+ * hooks of fmu_layer.h, with defaults here for the optional ones.
  *
  * Conventions:
  *  - a rejected call returns fmi2Error, logs why, and leaves the instance
@@ -18,9 +20,12 @@
 
 #include "fmu_layer.h"
 
+#define MODEL_VARIABLE_TABLE /* this translation unit holds MODEL_VARIABLES */
+#include "variables.h"
+
 #define STATE_MAGIC 0x53504D42u      /* "BMPS" in memory: live FMU state */
 #define SERIAL_MAGIC 0x5A504D42u     /* "BMPZ": serialized FMU state */
-#define SERIAL_VERSION 1u
+#define SERIAL_VERSION 2u            /* 2: FNV-1a 64 checksum in the header */
 
 static const char *const LOG_CATEGORY_NAMES[LOG_N_CATEGORIES] = {
     "logEvents", "logStatusWarning", "logStatusError"};
@@ -49,25 +54,46 @@ typedef struct {
     StatePayload payload;
 } FmuStateObject;
 
+/* checksum: FNV-1a 64 over every serialized byte but its own 8, i.e. the
+ * header from magic to guidHash and the whole payload. Each byte step
+ * (xor, then multiply by an odd prime mod 2^64) is a bijection of the hash
+ * state, so any change of a single byte changes the checksum for certain. */
 typedef struct {
     uint32_t magic;
     uint32_t version;
     uint64_t totalSize;
     uint64_t guidHash;
+    uint64_t checksum;
 } SerialHeader;
 
 #define SERIAL_SIZE (sizeof(SerialHeader) + sizeof(StatePayload))
+#define FNV_OFFSET 1469598103934665603ull
+#define FNV_PRIME 1099511628211ull
+
+static uint64_t fnv1a(uint64_t h, const unsigned char *p, size_t n) {
+    size_t i;
+    for (i = 0; i < n; i++) {
+        h ^= (uint64_t)p[i];
+        h *= FNV_PRIME;
+    }
+    return h;
+}
 
 static uint64_t guid_hash(void) {
     /* FNV-1a 64 of the GUID: a serialized state only loads into the build
      * (same data + sources) that wrote it */
-    const unsigned char *p = (const unsigned char *)MODEL_GUID;
-    uint64_t h = 1469598103934665603ull;
-    while (*p) {
-        h ^= (uint64_t)*p++;
-        h *= 1099511628211ull;
-    }
-    return h;
+    return fnv1a(FNV_OFFSET, (const unsigned char *)MODEL_GUID, strlen(MODEL_GUID));
+}
+
+/* the checksum is the header's last field: nothing lies between it and the payload */
+typedef char serial_header_checksum_is_last[
+    sizeof(SerialHeader) == offsetof(SerialHeader, checksum) + sizeof(uint64_t) ? 1 : -1];
+
+static uint64_t serial_checksum(const fmi2Byte *serialized) {
+    const unsigned char *p = (const unsigned char *)serialized;
+    const size_t at = offsetof(SerialHeader, checksum);
+    uint64_t h = fnv1a(FNV_OFFSET, p, at);
+    return fnv1a(h, p + sizeof(SerialHeader), sizeof(StatePayload));
 }
 
 /* --------------------------------------------------------------------------
@@ -131,7 +157,13 @@ static const VarInfo *find_var(fmi2ValueReference vr) {
 }
 
 static const char *type_name(VarType t) {
-    return t == VT_REAL ? "Real" : t == VT_INTEGER ? "Integer" : "Boolean";
+    switch (t) {
+    case VT_REAL: return "Real";
+    case VT_INTEGER: return "Integer";
+    case VT_BOOLEAN: return "Boolean";
+    case VT_STRING: return "String";
+    }
+    return "?";
 }
 
 static const VarInfo *lookup(ModelInstance *inst, const char *fname,
@@ -351,60 +383,71 @@ fmi2Status fmi2Reset(fmi2Component c) {
 }
 
 /* --------------------------------------------------------------------------
- * get / set
+ * default model hooks (fmu_layer.h): used when config.h does not define the
+ * macro of the same name
  * ------------------------------------------------------------------------ */
 
-fmi2Status fmi2GetReal(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
-                       fmi2Real value[]) {
-    ModelInstance *inst = (ModelInstance *)c;
-    size_t i;
-    if (!check_state(inst, "fmi2GetReal", GET_STATES)) return fmi2Error;
-    if (!check_args(inst, "fmi2GetReal", vr, nvr, value)) return fmi2Error;
-    for (i = 0; i < nvr; i++) {
-        if (!lookup(inst, "fmi2GetReal", vr[i], VT_REAL)) return fmi2Error;
-        if (model_get_real(inst, vr[i], &value[i]) > fmi2Warning) return fmi2Error;
-    }
-    return fmi2OK;
+static fmi2Status no_hook(ModelInstance *inst, const char *what, VarType type, fmi2ValueReference vr) {
+    LOG_ERR(inst, "model: %s %s variable with vr %u.", what, type_name(type), (unsigned)vr);
+    return fmi2Error;
 }
 
-fmi2Status fmi2GetInteger(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
-                          fmi2Integer value[]) {
-    ModelInstance *inst = (ModelInstance *)c;
-    size_t i;
-    if (!check_state(inst, "fmi2GetInteger", GET_STATES)) return fmi2Error;
-    if (!check_args(inst, "fmi2GetInteger", vr, nvr, value)) return fmi2Error;
-    for (i = 0; i < nvr; i++) {
-        if (!lookup(inst, "fmi2GetInteger", vr[i], VT_INTEGER)) return fmi2Error;
-        if (model_get_integer(inst, vr[i], &value[i]) > fmi2Warning) return fmi2Error;
-    }
+#ifndef MODEL_SET_REAL
+fmi2Status model_set_real(ModelInstance *inst, fmi2ValueReference vr, fmi2Real value) {
+    (void)value;
+    return no_hook(inst, "no setter for the", VT_REAL, vr);
+}
+#endif
+#ifndef MODEL_GET_INTEGER
+fmi2Status model_get_integer(ModelInstance *inst, fmi2ValueReference vr, fmi2Integer *value) {
+    (void)value;
+    return no_hook(inst, "no getter for the", VT_INTEGER, vr);
+}
+#endif
+#ifndef MODEL_SET_INTEGER
+fmi2Status model_set_integer(ModelInstance *inst, fmi2ValueReference vr, fmi2Integer value) {
+    (void)value;
+    return no_hook(inst, "no setter for the", VT_INTEGER, vr);
+}
+#endif
+#ifndef MODEL_GET_BOOLEAN
+fmi2Status model_get_boolean(ModelInstance *inst, fmi2ValueReference vr, fmi2Boolean *value) {
+    (void)value;
+    return no_hook(inst, "no getter for the", VT_BOOLEAN, vr);
+}
+#endif
+#ifndef MODEL_SET_BOOLEAN
+fmi2Status model_set_boolean(ModelInstance *inst, fmi2ValueReference vr, fmi2Boolean value) {
+    (void)value;
+    return no_hook(inst, "no setter for the", VT_BOOLEAN, vr);
+}
+#endif
+#ifndef MODEL_GET_STRING
+fmi2Status model_get_string(ModelInstance *inst, fmi2ValueReference vr, fmi2String *value) {
+    (void)value;
+    return no_hook(inst, "no getter for the", VT_STRING, vr);
+}
+#endif
+#ifndef MODEL_SET_STRING
+fmi2Status model_set_string(ModelInstance *inst, fmi2ValueReference vr, fmi2String value) {
+    (void)value;
+    return no_hook(inst, "no setter for the", VT_STRING, vr);
+}
+#endif
+#ifndef MODEL_CHECK_DATA
+fmi2Status model_check_data(ModelInstance *inst, const ModelData *data) {
+    (void)inst;
+    (void)data;
     return fmi2OK;
 }
+#endif
+#ifndef MODEL_DATA_REPLACED
+void model_data_replaced(ModelInstance *inst) { (void)inst; }
+#endif
 
-fmi2Status fmi2GetBoolean(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
-                          fmi2Boolean value[]) {
-    ModelInstance *inst = (ModelInstance *)c;
-    size_t i;
-    if (!check_state(inst, "fmi2GetBoolean", GET_STATES)) return fmi2Error;
-    if (!check_args(inst, "fmi2GetBoolean", vr, nvr, value)) return fmi2Error;
-    for (i = 0; i < nvr; i++) {
-        if (!lookup(inst, "fmi2GetBoolean", vr[i], VT_BOOLEAN)) return fmi2Error;
-        if (model_get_boolean(inst, vr[i], &value[i]) > fmi2Warning) return fmi2Error;
-    }
-    return fmi2OK;
-}
-
-fmi2Status fmi2GetString(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
-                         fmi2String value[]) {
-    ModelInstance *inst = (ModelInstance *)c;
-    if (!check_state(inst, "fmi2GetString", GET_STATES)) return fmi2Error;
-    if (!check_args(inst, "fmi2GetString", vr, nvr, value)) return fmi2Error;
-    if (nvr > 0) {
-        LOG_ERR(inst, "fmi2GetString: unknown value reference %u (the model has no String variables).",
-                (unsigned)vr[0]);
-        return fmi2Error;
-    }
-    return fmi2OK;
-}
+/* --------------------------------------------------------------------------
+ * get / set
+ * ------------------------------------------------------------------------ */
 
 /* after a parameter changed in initialization mode the initial state is
  * recomputed so that the outputs seen in initialization mode are consistent */
@@ -412,67 +455,42 @@ static void after_set(ModelInstance *inst, const VarInfo *v) {
     if (inst->state == ST_INIT_MODE && v->causality == VC_PARAMETER) model_initialize(inst);
 }
 
-fmi2Status fmi2SetReal(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
-                       const fmi2Real value[]) {
-    ModelInstance *inst = (ModelInstance *)c;
-    const VarInfo *v;
-    size_t i;
-    if (!check_state(inst, "fmi2SetReal", ALL_STATES)) return fmi2Error;
-    if (!check_args(inst, "fmi2SetReal", vr, nvr, value)) return fmi2Error;
-    for (i = 0; i < nvr; i++) {
-        v = lookup(inst, "fmi2SetReal", vr[i], VT_REAL);
-        if (v == NULL || !check_settable(inst, "fmi2SetReal", v)) return fmi2Error;
-        if (model_set_real(inst, vr[i], value[i]) > fmi2Warning) return fmi2Error;
-        after_set(inst, v);
+/* fmi2Get<T> and fmi2Set<T> of one FMI type T (C type CTYPE, table type VT):
+ * state and argument checks, then per value reference the table lookup, the
+ * settability check and the model hook; the first failure stops the call */
+#define FMI2_GET_SET(T, CTYPE, VT, GET_HOOK, SET_HOOK)                                      \
+    fmi2Status fmi2Get##T(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,       \
+                          CTYPE value[]) {                                                  \
+        ModelInstance *inst = (ModelInstance *)c;                                           \
+        size_t i;                                                                           \
+        if (!check_state(inst, "fmi2Get" #T, GET_STATES)) return fmi2Error;                 \
+        if (!check_args(inst, "fmi2Get" #T, vr, nvr, value)) return fmi2Error;              \
+        for (i = 0; i < nvr; i++) {                                                         \
+            if (!lookup(inst, "fmi2Get" #T, vr[i], VT)) return fmi2Error;                   \
+            if (GET_HOOK(inst, vr[i], &value[i]) > fmi2Warning) return fmi2Error;           \
+        }                                                                                   \
+        return fmi2OK;                                                                      \
+    }                                                                                       \
+    fmi2Status fmi2Set##T(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,       \
+                          const CTYPE value[]) {                                            \
+        ModelInstance *inst = (ModelInstance *)c;                                           \
+        const VarInfo *v;                                                                   \
+        size_t i;                                                                           \
+        if (!check_state(inst, "fmi2Set" #T, ALL_STATES)) return fmi2Error;                 \
+        if (!check_args(inst, "fmi2Set" #T, vr, nvr, value)) return fmi2Error;              \
+        for (i = 0; i < nvr; i++) {                                                         \
+            v = lookup(inst, "fmi2Set" #T, vr[i], VT);                                      \
+            if (v == NULL || !check_settable(inst, "fmi2Set" #T, v)) return fmi2Error;      \
+            if (SET_HOOK(inst, vr[i], value[i]) > fmi2Warning) return fmi2Error;            \
+            after_set(inst, v);                                                             \
+        }                                                                                   \
+        return fmi2OK;                                                                      \
     }
-    return fmi2OK;
-}
 
-fmi2Status fmi2SetInteger(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
-                          const fmi2Integer value[]) {
-    ModelInstance *inst = (ModelInstance *)c;
-    const VarInfo *v;
-    size_t i;
-    if (!check_state(inst, "fmi2SetInteger", ALL_STATES)) return fmi2Error;
-    if (!check_args(inst, "fmi2SetInteger", vr, nvr, value)) return fmi2Error;
-    for (i = 0; i < nvr; i++) {
-        v = lookup(inst, "fmi2SetInteger", vr[i], VT_INTEGER);
-        if (v == NULL || !check_settable(inst, "fmi2SetInteger", v)) return fmi2Error;
-        if (model_set_integer(inst, vr[i], value[i]) > fmi2Warning) return fmi2Error;
-        after_set(inst, v);
-    }
-    return fmi2OK;
-}
-
-fmi2Status fmi2SetBoolean(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
-                          const fmi2Boolean value[]) {
-    ModelInstance *inst = (ModelInstance *)c;
-    const VarInfo *v;
-    size_t i;
-    if (!check_state(inst, "fmi2SetBoolean", ALL_STATES)) return fmi2Error;
-    if (!check_args(inst, "fmi2SetBoolean", vr, nvr, value)) return fmi2Error;
-    for (i = 0; i < nvr; i++) {
-        v = lookup(inst, "fmi2SetBoolean", vr[i], VT_BOOLEAN);
-        if (v == NULL || !check_settable(inst, "fmi2SetBoolean", v)) return fmi2Error;
-        if (model_set_boolean(inst, vr[i], value[i] ? fmi2True : fmi2False) > fmi2Warning)
-            return fmi2Error;
-        after_set(inst, v);
-    }
-    return fmi2OK;
-}
-
-fmi2Status fmi2SetString(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
-                         const fmi2String value[]) {
-    ModelInstance *inst = (ModelInstance *)c;
-    if (!check_state(inst, "fmi2SetString", ALL_STATES)) return fmi2Error;
-    if (!check_args(inst, "fmi2SetString", vr, nvr, value)) return fmi2Error;
-    if (nvr > 0) {
-        LOG_ERR(inst, "fmi2SetString: unknown value reference %u (the model has no String variables).",
-                (unsigned)vr[0]);
-        return fmi2Error;
-    }
-    return fmi2OK;
-}
+FMI2_GET_SET(Real, fmi2Real, VT_REAL, model_get_real, model_set_real)
+FMI2_GET_SET(Integer, fmi2Integer, VT_INTEGER, model_get_integer, model_set_integer)
+FMI2_GET_SET(Boolean, fmi2Boolean, VT_BOOLEAN, model_get_boolean, model_set_boolean)
+FMI2_GET_SET(String, fmi2String, VT_STRING, model_get_string, model_set_string)
 
 /* --------------------------------------------------------------------------
  * FMU state
@@ -608,6 +626,8 @@ fmi2Status fmi2SerializeFMUstate(fmi2Component c, fmi2FMUstate FMUstate,
     h.guidHash = guid_hash();
     memcpy(serializedState, &h, sizeof h);
     memcpy(serializedState + sizeof h, &o->payload, sizeof(StatePayload));
+    h.checksum = serial_checksum(serializedState);
+    memcpy(serializedState, &h, sizeof h);
     return fmi2OK;
 }
 
@@ -645,6 +665,10 @@ fmi2Status fmi2DeSerializeFMUstate(fmi2Component c, const fmi2Byte serializedSta
     }
     if (h.guidHash != guid_hash()) {
         LOG_ERR(inst, "%s: serialized state was written by a different build (GUID hash mismatch).", fn);
+        return fmi2Error;
+    }
+    if (h.checksum != serial_checksum(serializedState)) {
+        LOG_ERR(inst, "%s: serialized state is corrupt (checksum mismatch).", fn);
         return fmi2Error;
     }
     memcpy(&p, serializedState + sizeof h, sizeof p);

@@ -3,11 +3,15 @@
  *
  * The layer owns: instantiation, the FMI state machine, logging, the
  * value-reference checks (unknown vr, wrong type, causality/variability vs.
- * state), FMU-state get/set/serialize, reset and doStep argument checks.
+ * state) against the variable table, FMU-state get/set/serialize, reset and
+ * doStep argument checks.
  * The model owns: ModelData (its complete, plain-old-data state: parameters,
  * inputs, outputs, internal states), ModelCache (derived data that is a pure
- * function of the parameters, e.g. discretisations; never serialized), the
- * variable table and the physics.
+ * function of the parameters, e.g. discretisations; never serialized) and the
+ * physics.
+ * The variables (value references VR_<NAME> and the table MODEL_VARIABLES)
+ * are in variables.h, which fmus/export.py GENERATES from the same list it
+ * writes modelDescription.xml from; config.h includes it.
  *
  * There is no global mutable state: everything lives in ModelInstance.
  */
@@ -17,7 +21,7 @@
 #include <stddef.h>
 #include <stdint.h>
 #include "fmi2Functions.h"
-#include "config.h" /* model: MODEL_GUID, ModelData, ModelCache */
+#include "config.h" /* model: MODEL_GUID, ModelData, ModelCache, the VR_ defines */
 
 /* the layer/model contract stays inside the shared library: only the fmi2
  * functions are exported, so several FMUs built from this layer can be loaded
@@ -31,7 +35,8 @@
 typedef enum {
     VT_REAL = 0,
     VT_INTEGER = 1,
-    VT_BOOLEAN = 2
+    VT_BOOLEAN = 2,
+    VT_STRING = 3
 } VarType;
 
 typedef enum {
@@ -100,32 +105,42 @@ FMU_INTERNAL void fmu_log(ModelInstance *inst, fmi2Status status, LogCategory ca
 #endif
     ;
 
-/* --- provided by the model (model.c) ------------------------------------- */
-
-FMU_INTERNAL extern const VarInfo MODEL_VARIABLES[];
-FMU_INTERNAL extern const size_t MODEL_N_VARIABLES;
+/* --- provided by the model (model.c) -------------------------------------
+ *
+ * Required hooks: */
 
 /* parameters and inputs to their start values (instantiate, reset) */
 FMU_INTERNAL void model_set_start_values(ModelInstance *inst);
 /* dynamic state to the initial state for the current parameters
  * (enter/exit initialization mode) */
 FMU_INTERNAL void model_initialize(ModelInstance *inst);
-/* the value checks (range, finiteness); the layer has already checked the
- * value reference, the type and whether the variable may be set now */
+/* the value of a Real variable; the layer has already checked that vr is a
+ * Real variable of the table and that variables may be read now */
 FMU_INTERNAL fmi2Status model_get_real(ModelInstance *inst, fmi2ValueReference vr, fmi2Real *value);
+/* advance the model by h > 0 (finite; checked by the layer): fmi2OK, or
+ * fmi2Error (logged; ModelData must then be unchanged) */
+FMU_INTERNAL fmi2Status model_do_step(ModelInstance *inst, double h);
+
+/* Optional hooks: a model that has them defines the macro of the same name in
+ * upper case in config.h (e.g. #define MODEL_SET_REAL); the layer supplies a
+ * default for each one that is not defined.
+ *
+ * Setters check the value (range, finiteness); the layer has already checked
+ * the value reference, the type and whether the variable may be set now.
+ * Default getters/setters log and return fmi2Error (a table entry without a
+ * hook is a model bug, never reached for a consistent model). */
 FMU_INTERNAL fmi2Status model_set_real(ModelInstance *inst, fmi2ValueReference vr, fmi2Real value);
 FMU_INTERNAL fmi2Status model_get_integer(ModelInstance *inst, fmi2ValueReference vr, fmi2Integer *value);
 FMU_INTERNAL fmi2Status model_set_integer(ModelInstance *inst, fmi2ValueReference vr, fmi2Integer value);
 FMU_INTERNAL fmi2Status model_get_boolean(ModelInstance *inst, fmi2ValueReference vr, fmi2Boolean *value);
 FMU_INTERNAL fmi2Status model_set_boolean(ModelInstance *inst, fmi2ValueReference vr, fmi2Boolean value);
-/* advance the model by h > 0 (finite; checked by the layer): fmi2OK, fmi2Warning
- * (the step was done and its result is usable, e.g. a clamped input) or
- * fmi2Error (logged; ModelData must then be unchanged) */
-FMU_INTERNAL fmi2Status model_do_step(ModelInstance *inst, double h);
-/* consistency check of a ModelData that came from outside (deserialization);
- * fmi2OK if it can be used, else logs and returns fmi2Error */
+FMU_INTERNAL fmi2Status model_get_string(ModelInstance *inst, fmi2ValueReference vr, fmi2String *value);
+FMU_INTERNAL fmi2Status model_set_string(ModelInstance *inst, fmi2ValueReference vr, fmi2String value);
+/* consistency check of a ModelData that came from outside (deserialization,
+ * after the layer's checksum); fmi2OK if it can be used, else logs and
+ * returns fmi2Error. Default: fmi2OK */
 FMU_INTERNAL fmi2Status model_check_data(ModelInstance *inst, const ModelData *data);
-/* called after the ModelData was replaced (fmi2SetFMUstate) */
+/* called after the ModelData was replaced (fmi2SetFMUstate). Default: nothing */
 FMU_INTERNAL void model_data_replaced(ModelInstance *inst);
 
 #endif /* FMU_LAYER_H */

@@ -8,8 +8,10 @@
  * x_i <- Phi_i(h) x_i + Gamma_i(h) V_eff with Phi = e^{A h} and
  * Gamma = A^{-1}(Phi - I) B in closed form (any zeta >= 0), cached per h.
  *
- * The Preisach algorithm is a line-by-line port of models.preisach
- * (PreisachOperator.step, which models.reference uses); keep the two in step.
+ * The Preisach algorithm is a port of models.preisach (PreisachOperator.step,
+ * which models.reference uses; the Python version also interpolates on the
+ * current linear piece, the same numbers to rounding); keep the two in step.
+ * The value references VR_<NAME> come from the generated variables.h.
  */
 #include <math.h>
 #include <string.h>
@@ -20,22 +22,6 @@
 #include "plant_data.h"
 
 #define TWO_PI 6.283185307179586476925286766559
-
-const VarInfo MODEL_VARIABLES[] = {
-    {VR_V, VT_REAL, VC_INPUT, VV_CONTINUOUS, "V"},
-    {VR_TIP, VT_REAL, VC_OUTPUT, VV_CONTINUOUS, "tip_displacement"},
-    {VR_V_EFF, VT_REAL, VC_OUTPUT, VV_CONTINUOUS, "V_eff"},
-    {VR_POLARIZATION, VT_REAL, VC_OUTPUT, VV_CONTINUOUS, "polarization_term"},
-    {VR_V_APPLIED, VT_REAL, VC_OUTPUT, VV_CONTINUOUS, "V_applied"},
-    {VR_INPUT_MIN, VT_REAL, VC_CALCULATED_PARAMETER, VV_FIXED, "input_min"},
-    {VR_INPUT_MAX, VT_REAL, VC_CALCULATED_PARAMETER, VV_FIXED, "input_max"},
-    {VR_DEADBAND, VT_REAL, VC_CALCULATED_PARAMETER, VV_FIXED, "deadband"},
-    {VR_HYSTERESIS, VT_BOOLEAN, VC_PARAMETER, VV_FIXED, "hysteresis"},
-    {VR_N_MODES, VT_INTEGER, VC_CALCULATED_PARAMETER, VV_FIXED, "n_modes"},
-    {VR_MEMORY_CAPACITY, VT_INTEGER, VC_CALCULATED_PARAMETER, VV_FIXED, "memory_capacity"},
-    {VR_MEMORY_ENTRIES, VT_INTEGER, VC_OUTPUT, VV_DISCRETE, "memory_entries"},
-};
-const size_t MODEL_N_VARIABLES = sizeof MODEL_VARIABLES / sizeof MODEL_VARIABLES[0];
 
 /* --------------------------------------------------------------------------
  * Everett function F(alpha, beta) on the generated grid
@@ -92,18 +78,20 @@ static void preisach_commit(ModelData *d, double e, double value) {
     d->n += 1;
     d->ext[d->n] = e;
     d->out[d->n] = value;
-    if (d->n >= 2 && (fabs(d->ext[d->n] - d->ext[d->n - 1]) < PLANT_DEADBAND_V ||
-                      d->n + 1 > PLANT_MEMORY_CAPACITY)) {
-        d->n -= 2; /* forget the newest minor loop */
+    if (d->n + 1 > PLANT_MEMORY_CAPACITY) {
+        d->n -= 2; /* full: forget the newest minor loop */
     }
 }
 
-/* u_new is finite and already clamped */
+/* u_new is finite and already clamped. A reversal by less than the dead-band
+ * is ignored: u and y stay at the extremum, so no minor loop narrower than the
+ * dead-band is ever put on the stack (every reversal, the first included) */
 static double preisach_step(ModelData *d, double u_new) {
     double delta;
     if (u_new == d->u) return d->y;
     delta = u_new - d->u;
     if ((delta > 0.0 && d->dir == -1) || (delta < 0.0 && d->dir == +1)) {
+        if (fabs(delta) < PLANT_DEADBAND_V) return d->y;
         preisach_commit(d, d->u, d->y);
         d->dir = -d->dir;
     }
@@ -184,15 +172,16 @@ void model_initialize(ModelInstance *inst) {
      * first step (the Preisach memory itself starts at input_min) */
     d->V_applied = PLANT_INPUT_MIN_V;
     d->V_eff = 0.0;
+    d->input_clamped = fmi2False;
 }
 
 fmi2Status model_get_real(ModelInstance *inst, fmi2ValueReference vr, fmi2Real *value) {
     const ModelData *d = &inst->data;
     switch (vr) {
     case VR_V: *value = d->V; return fmi2OK;
-    case VR_TIP: *value = d->tip; return fmi2OK;
+    case VR_TIP_DISPLACEMENT: *value = d->tip; return fmi2OK;
     case VR_V_EFF: *value = d->V_eff; return fmi2OK;
-    case VR_POLARIZATION: *value = d->V_eff - d->V_applied; return fmi2OK;
+    case VR_POLARIZATION_TERM: *value = d->V_eff - d->V_applied; return fmi2OK;
     case VR_V_APPLIED: *value = d->V_applied; return fmi2OK;
     case VR_INPUT_MIN: *value = PLANT_INPUT_MIN_V; return fmi2OK;
     case VR_INPUT_MAX: *value = PLANT_INPUT_MAX_V; return fmi2OK;
@@ -207,7 +196,7 @@ fmi2Status model_set_real(ModelInstance *inst, fmi2ValueReference vr, fmi2Real v
     if (vr == VR_V) {
         if (!isfinite(value)) {
             fmu_log(inst, fmi2Error, LOG_STATUS_ERROR,
-                    "fmi2SetReal: V must be finite (got %g); the input was not changed.", value);
+                    "fmi2SetReal: V must be finite (got %.17g); the input was not changed.", value);
             return fmi2Error;
         }
         inst->data.V = value;
@@ -228,16 +217,11 @@ fmi2Status model_get_integer(ModelInstance *inst, fmi2ValueReference vr, fmi2Int
     return fmi2Error;
 }
 
-fmi2Status model_set_integer(ModelInstance *inst, fmi2ValueReference vr, fmi2Integer value) {
-    (void)value;
-    fmu_log(inst, fmi2Error, LOG_STATUS_ERROR, "model: Integer vr %u is not settable.", (unsigned)vr);
-    return fmi2Error;
-}
-
 fmi2Status model_get_boolean(ModelInstance *inst, fmi2ValueReference vr, fmi2Boolean *value) {
-    if (vr == VR_HYSTERESIS) {
-        *value = inst->data.hysteresis ? fmi2True : fmi2False;
-        return fmi2OK;
+    switch (vr) {
+    case VR_HYSTERESIS: *value = inst->data.hysteresis ? fmi2True : fmi2False; return fmi2OK;
+    case VR_INPUT_CLAMPED: *value = inst->data.input_clamped ? fmi2True : fmi2False; return fmi2OK;
+    default: break;
     }
     fmu_log(inst, fmi2Error, LOG_STATUS_ERROR, "model: no Boolean variable with vr %u.", (unsigned)vr);
     return fmi2Error;
@@ -286,22 +270,20 @@ static void preisach_restore(ModelData *d, const PreisachUndo *s) {
     d->y = s->y;
 }
 
-/* fmi2OK, or fmi2Warning if V was clamped for this step (the result is usable);
- * fmi2Error (non-finite result) leaves ModelData unchanged: the new modal state
- * is computed into a temporary and committed, with the Preisach step, only
- * once it is known to be finite */
+/* fmi2OK, also for a clamped input (input_clamped tells; the clamp is logged
+ * once per instance under logStatusWarning, since importers abort on a
+ * fmi2Warning from fmi2DoStep). fmi2Error (non-finite result) leaves ModelData
+ * unchanged: the new modal state is computed into a temporary and committed,
+ * with the Preisach step, only once it is known to be finite */
 fmi2Status model_do_step(ModelInstance *inst, double h) {
     ModelData *d = &inst->data;
     double v = d->V, v_eff, tip = 0.0;
     double x_new[2 * PLANT_N_MODES];
     PreisachUndo undo;
-    fmi2Status status = fmi2OK;
+    const int clamped = v < PLANT_INPUT_MIN_V || v > PLANT_INPUT_MAX_V;
     int i;
 
-    if (v < PLANT_INPUT_MIN_V || v > PLANT_INPUT_MAX_V) {
-        v = v < PLANT_INPUT_MIN_V ? PLANT_INPUT_MIN_V : PLANT_INPUT_MAX_V;
-        status = fmi2Warning; /* reported below, once the step has succeeded */
-    }
+    if (clamped) v = v < PLANT_INPUT_MIN_V ? PLANT_INPUT_MIN_V : PLANT_INPUT_MAX_V;
     preisach_save(d, &undo);
     v_eff = d->hysteresis ? preisach_step(d, v) : v;
 
@@ -317,26 +299,28 @@ fmi2Status model_do_step(ModelInstance *inst, double h) {
     if (!isfinite(tip) || !finite_all(x_new, 2 * PLANT_N_MODES)) {
         preisach_restore(d, &undo);
         fmu_log(inst, fmi2Error, LOG_STATUS_ERROR,
-                "fmi2DoStep: non-finite modal state after a step of h = %g s; the state was not changed.", h);
+                "fmi2DoStep: non-finite modal state after a step of h = %.17g s; the state was not changed.", h);
         return fmi2Error;
     }
     memcpy(d->x, x_new, sizeof x_new);
     d->tip = tip;
     d->V_eff = v_eff;
     d->V_applied = v;
-    if (status == fmi2Warning && !(inst->warnedFlags & WARN_CLAMP)) {
+    d->input_clamped = clamped ? fmi2True : fmi2False;
+    if (clamped && !(inst->warnedFlags & WARN_CLAMP)) {
         fmu_log(inst, fmi2Warning, LOG_STATUS_WARNING,
-                "V = %g V is outside [%g, %g] V and is clamped; fmi2DoStep returns fmi2Warning "
+                "V = %.17g V is outside [%.17g, %.17g] V and is clamped; the output input_clamped is true "
                 "for every clamped step (logged once per instance).",
                 d->V, PLANT_INPUT_MIN_V, PLANT_INPUT_MAX_V);
         inst->warnedFlags |= WARN_CLAMP; /* whether or not logging is on */
     }
-    return status;
+    return fmi2OK;
 }
 
 fmi2Status model_check_data(ModelInstance *inst, const ModelData *d) {
     const char *why = NULL;
     if (d->hysteresis != fmi2True && d->hysteresis != fmi2False) why = "hysteresis flag";
+    else if (d->input_clamped != fmi2True && d->input_clamped != fmi2False) why = "input_clamped flag";
     else if (!isfinite(d->V) || !isfinite(d->tip) || !isfinite(d->V_eff) || !isfinite(d->V_applied))
         why = "non-finite input/output";
     else if (!finite_all(d->x, 2 * PLANT_N_MODES)) why = "non-finite modal state";
@@ -352,8 +336,4 @@ fmi2Status model_check_data(ModelInstance *inst, const ModelData *d) {
         return fmi2Error;
     }
     return fmi2OK;
-}
-
-void model_data_replaced(ModelInstance *inst) {
-    (void)inst; /* the cache depends on h and the compiled-in data only */
 }

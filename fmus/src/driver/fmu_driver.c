@@ -5,9 +5,11 @@
  *   fmu_driver <library.so> <guid> leak  <rounds>   instantiate/step/state/misuse/free loops
  *   fmu_driver <library.so> <guid> bench <steps>    prints "<steps> <seconds>"
  *
- * Value references: input 0, output 1 (the plant's V / tip_displacement and
- * the pass-through's u / y).  Exit code 0 on success; in "leak" mode also
- * checks that every block from allocateMemory was given back.
+ * Value references: input 0, output 1, the first two entries of
+ * fmus.export.VARIABLES (V, tip_displacement) and PASSTHROUGH_VARIABLES (u, y);
+ * tests/test_export.py checks that they stay there.  Exit code 0 on success;
+ * in "leak" mode also checks that every block from allocateMemory was given
+ * back.
  *
  * Build: cc -std=c99 -O2 -I fmus/src fmu_driver.c -ldl
  */
