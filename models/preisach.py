@@ -23,11 +23,10 @@ two of which lie on the diagonal, where F = 0).
 Memory is bounded in two documented ways, both by forgetting the newest minor loop
 (the innermost, hence smallest, of the nested loops on the stack):
 
-* a reversal of the input by less than ``deadband_V`` is ignored, the first reversal
-  included: input and output stay at the extremum until the input has moved back by
-  at least the dead-band (or onward past the extremum), so no minor loop narrower than
-  the dead-band is ever put on the stack. While the output holds it is off by at most
-  the Preisach mass of a dead-band triangle, F(e, e - deadband), O(deadband^2);
+* a reversal whose extremum differs from the previous extremum by less than
+  ``deadband_V`` is forgotten together with that previous extremum; the output then
+  moves by at most the Preisach mass of that loop, F over a dead-band triangle,
+  O(deadband^2);
 * the stack never holds more than ``memory_capacity`` extrema; a loop forgotten for
   this reason may be larger than the dead-band (64 nested reversals are needed first).
 
@@ -190,8 +189,7 @@ class PreisachOperator:
 
     @property
     def input(self) -> float:
-        """Input the memory is at, volts: the last (clamped) input, or the extremum while a reversal
-        stays within the dead-band."""
+        """Current (clamped) input, volts."""
         return self._u
 
     @property
@@ -223,7 +221,7 @@ class PreisachOperator:
     def _commit(self, ext: list, out: list, e: float, value: float) -> None:
         ext.append(e)
         out.append(value)
-        if len(ext) > self.memory_capacity:  # full: forget the newest minor loop
+        if len(ext) >= 3 and (abs(ext[-1] - ext[-2]) < self.deadband_V or len(ext) > self.memory_capacity):
             del ext[-2:], out[-2:]
 
     def _evaluate(self, ext: list, out: list, direction: int, u: float) -> float:
@@ -284,8 +282,6 @@ class PreisachOperator:
                 self._y = y0 + (u - x0) / (x1 - x0) * (y1 - y0)
                 self._u = u
                 return self._y
-        elif abs(u - self._u) < self.deadband_V:  # a reversal within the dead-band: ignored, the output holds
-            return self._y
         self._seg = None
         if (u - self._u) * d < 0:  # reversal: the previous input is an extremum
             self._commit(self._ext, self._out, self._u, self._y)
@@ -307,8 +303,7 @@ class PreisachOperator:
         the path from the current input the output is piecewise linear in the input
         (breakpoints at grid nodes and at the extrema the input wipes out), so the
         solution is exact to rounding. Targets beyond the reachable output are
-        clamped to the input range (also a target only a reversal could reach when
-        every input that way is within the dead-band of the extremum). Used by the hysteresis canceller (Eq 28).
+        clamped to the input range. Used by the hysteresis canceller (Eq 28).
 
         Parameters
         ----------
@@ -326,8 +321,7 @@ class PreisachOperator:
         """Move to the input whose output is ``y_target`` and return that input.
 
         Equivalent to ``step(inverse(y_target))`` but in one pass over the memory: the
-        hysteresis canceller calls this once per sample. Returns :attr:`input`, the input
-        the memory is at (the extremum while a reversal is held by the dead-band).
+        hysteresis canceller calls this once per sample.
         """
         y, d = self._y, self._dir
         if (y_target - y) * d > 0 and math.isfinite(y_target):  # onward along the current branch
@@ -339,48 +333,31 @@ class PreisachOperator:
             if end and self._u == x1:  # at the end of the range already: beyond reach
                 return x1
         u, y, ext, out, direction, piece = self._solve(y_target)
-        if ext is None:  # held within the dead-band of the extremum: the memory stays where it is
-            return self._u
         if u != self._u:
             self._ext, self._out, self._dir, self._u, self._y, self._seg = ext, out, direction, u, y, piece
         return u
-
-    def _reversal_input(self, direction: int) -> float | None:
-        """The input nearest the current one that reverses in ``direction`` by at least the dead-band
-        (what ``step`` needs to leave the extremum), or None if it lies outside the input range."""
-        u, db, ev = self._u, self.deadband_V, self.everett
-        x = u + direction * db
-        while abs(x - u) < db:  # rounding left it short of the dead-band
-            x = math.nextafter(x, direction * math.inf)
-        return x if ev.input_min_V <= x <= ev.input_max_V else None
 
     def _solve(self, y_target: float):
         """Walk the branches from the current input to ``y_target``: (u, y, ext, out, dir, piece).
 
         ``piece`` is the linear piece of the branch that u lies on (see ``_segment``), or None
-        when u is where a jump left by a forgotten minor loop stops the walk. ``ext`` and ``out``
-        are None when the target needs a reversal that no input in range makes (every input
-        that way is within the dead-band of the extremum): u is then the end of the range and
-        y the held output.
+        when u is where a jump left by a forgotten minor loop stops the walk.
         """
         if not math.isfinite(y_target):
             raise ValueError(f"inverse target must be finite, got {y_target!r}")
         if y_target == self._y:
             return self._u, self._y, self._ext, self._out, self._dir, self._seg
         direction = 1 if y_target > self._y else -1
-        ev, nodes = self.everett, self.everett._nodes
         ext, out = list(self._ext), list(self._out)
-        x0 = self._u
         if direction != self._dir:
-            x0 = self._reversal_input(direction)
-            if x0 is None:  # no input in range reverses by the dead-band: the output holds
-                return (ev.input_max_V if direction > 0 else ev.input_min_V), self._y, None, None, self._dir, None
             self._commit(ext, out, self._u, self._y)
+        ev, nodes = self.everett, self.everett._nodes
         F = ev.F
+        x0 = self._u
         while True:
             top, y_top = ext[-1], out[-1]
             y0 = y_top + F(x0, top) if direction > 0 else y_top - F(top, x0)
-            if (y0 - y_target) * direction >= 0:  # inside a jump: a dead-band reversal or a loop forgotten when full
+            if (y0 - y_target) * direction >= 0:  # inside the jump left by a forgotten minor loop
                 return x0, y0, ext, out, direction, None
             if direction > 0:
                 limit = ext[-2] if len(ext) >= 3 else ev.input_max_V

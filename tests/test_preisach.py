@@ -5,7 +5,7 @@ import warnings
 
 import numpy as np
 import pytest
-from hypothesis import assume, given, settings
+from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from piezobench.models.identify import everett_from_forc
@@ -158,7 +158,6 @@ def test_inverse_of_forward_is_identity(table, history, v):
     op.apply(np.array(history))
     state = op.get_state()
     y = op.step(v)
-    assume(op.input == v)  # a reversal within the dead-band holds the output: no inverse to find
     op.set_state(state)
     assert op.inverse(y) == pytest.approx(v, abs=1e-9)
     assert op.get_state() == state  # inverse does not change the memory
@@ -200,19 +199,6 @@ def test_memory_stays_bounded_under_noise(table):
         op.step(30.0 + 5.0 * (-1) ** k * (1 - k / 2000))
         depths.append(len(op.memory))
     assert max(depths) <= 64
-
-
-def test_deadband_applies_from_the_first_reversal_on(table):
-    # a 1-ulp reversal right after the first rise: no memory entry, the output holds
-    op = PreisachOperator(table, deadband_V=1e-3)
-    entries, outputs = [], []
-    for u in (30.0, 30.0, 29.999999999999996, 30.0):
-        outputs.append(op.step(u))
-        entries.append(len(op.memory))
-    assert entries == [1, 1, 1, 1] and outputs[1:] == outputs[:1] * 3
-    # a reversal by the dead-band or more is remembered, and the inverse still finds it
-    op.step(30.0 - 1e-3)
-    assert len(op.memory) == 2 and op.inverse(op.output) == 30.0 - 1e-3
 
 
 def test_deadband_forgets_only_tiny_loops(table):
