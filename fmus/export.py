@@ -96,7 +96,7 @@ VARIABLES = [Variable(*v) for v in (
     ("input_max", 11, "Real", "calculatedParameter", "fixed", "calculated", "V", None,
      "upper end of the identified input range (inputs above are clamped)"),
     ("deadband", 12, "Real", "calculatedParameter", "fixed", "calculated", "V", None,
-     "input reversals smaller than this are ignored (V_eff holds), so no minor loop narrower is remembered"),
+     "Preisach minor loops narrower than this are forgotten; an extremum within it of the input is not counted"),
     ("hysteresis", 20, "Boolean", "parameter", "fixed", "exact", None, None,
      "true: Preisach operator V -> V_eff; false: V_eff = clamp(V)"),
     ("input_clamped", 21, "Boolean", "output", "discrete", "calculated", None, None,
@@ -106,7 +106,7 @@ VARIABLES = [Variable(*v) for v in (
     ("memory_capacity", 31, "Integer", "calculatedParameter", "fixed", "calculated", None, None,
      "maximum Preisach memory stack entries (base included)"),
     ("memory_entries", 32, "Integer", "output", "discrete", "calculated", None, None,
-     "current Preisach memory stack entries (base included)"),
+     "remembered Preisach extrema (base included): the stack without a newest extremum within the dead-band of V"),
 )]
 
 #: the pass-through FMU's variables (bench/fmu_step.py)

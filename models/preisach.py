@@ -26,7 +26,9 @@ Memory is bounded in two documented ways, both by forgetting the newest minor lo
 * a reversal whose extremum differs from the previous extremum by less than
   ``deadband_V`` is forgotten together with that previous extremum; the output then
   moves by at most the Preisach mass of that loop, F over a dead-band triangle,
-  O(deadband^2);
+  O(deadband^2). So a newest extremum is only remembered once the input has moved the
+  dead-band away from it: until then (the first reversal included) ``memory`` leaves it
+  out, while the output follows its branch exactly;
 * the stack never holds more than ``memory_capacity`` extrema; a loop forgotten for
   this reason may be larger than the dead-band (64 nested reversals are needed first).
 
@@ -194,8 +196,12 @@ class PreisachOperator:
 
     @property
     def memory(self) -> tuple[float, ...]:
-        """The alternating extrema on the memory stack, oldest first (lower limit included)."""
-        return tuple(self._ext)
+        """The remembered extrema, oldest first (lower limit included): the memory stack without a
+        newest extremum still within the dead-band of the input, which the next reversal forgets."""
+        ext = self._ext
+        if len(ext) >= 2 and abs(self._u - ext[-1]) < self.deadband_V:
+            return tuple(ext[:-1])
+        return tuple(ext)
 
     def get_state(self) -> PreisachState:
         return PreisachState(tuple(self._ext), tuple(self._out), self._dir, self._u, self._y)

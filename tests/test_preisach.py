@@ -201,6 +201,19 @@ def test_memory_stays_bounded_under_noise(table):
     assert max(depths) <= 64
 
 
+def test_deadband_applies_from_the_first_reversal_on(table):
+    # a 1-ulp reversal right after the first rise is not remembered
+    op = PreisachOperator(table, deadband_V=1e-3)
+    entries = []
+    for u in (30.0, 30.0, 29.999999999999996, 30.0):
+        op.step(u)
+        entries.append(len(op.memory))
+    assert entries == [1, 1, 1, 1]
+    # a reversal by the dead-band or more is
+    op.step(30.0 - 1e-3)
+    assert op.memory == (table.nodes_V[0], 30.0)
+
+
 def test_deadband_forgets_only_tiny_loops(table):
     # a 0.5 mV wiggle is forgotten with a 1 mV dead-band; the output error is at most the
     # mass of a dead-band-sized loop, F over a 1 mV triangle (~1e-5 V here)

@@ -40,7 +40,7 @@ typedef struct {
     /* Preisach memory: ext[0..n], out[0..n] */
     int32_t n;
     int32_t dir;                   /* +1 ascending (top is a minimum), -1 descending */
-    double u;                      /* input the memory is at (clamped; held within the dead-band of a reversal) */
+    double u;                      /* current (clamped) input */
     double y;                      /* current Preisach output = V_eff */
     double ext[STACK_SIZE];
     double out[STACK_SIZE];

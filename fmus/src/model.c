@@ -78,20 +78,27 @@ static void preisach_commit(ModelData *d, double e, double value) {
     d->n += 1;
     d->ext[d->n] = e;
     d->out[d->n] = value;
-    if (d->n + 1 > PLANT_MEMORY_CAPACITY) {
-        d->n -= 2; /* full: forget the newest minor loop */
+    if (d->n >= 2 && (fabs(d->ext[d->n] - d->ext[d->n - 1]) < PLANT_DEADBAND_V ||
+                      d->n + 1 > PLANT_MEMORY_CAPACITY)) {
+        d->n -= 2; /* forget the newest minor loop */
     }
 }
 
-/* u_new is finite and already clamped. A reversal by less than the dead-band
- * is ignored: u and y stay at the extremum, so no minor loop narrower than the
- * dead-band is ever put on the stack (every reversal, the first included) */
+/* the remembered entries (memory_entries): the stack, base included, without a
+ * newest extremum still within the dead-band of the input -- the next reversal
+ * forgets it, unless the input first moves the dead-band away (as
+ * models.preisach.PreisachOperator.memory), so a reversal within the dead-band
+ * never counts, the first one included */
+static int32_t preisach_entries(const ModelData *d) {
+    return d->n + 1 - (d->n >= 1 && fabs(d->u - d->ext[d->n]) < PLANT_DEADBAND_V);
+}
+
+/* u_new is finite and already clamped */
 static double preisach_step(ModelData *d, double u_new) {
     double delta;
     if (u_new == d->u) return d->y;
     delta = u_new - d->u;
     if ((delta > 0.0 && d->dir == -1) || (delta < 0.0 && d->dir == +1)) {
-        if (fabs(delta) < PLANT_DEADBAND_V) return d->y;
         preisach_commit(d, d->u, d->y);
         d->dir = -d->dir;
     }
@@ -210,7 +217,7 @@ fmi2Status model_get_integer(ModelInstance *inst, fmi2ValueReference vr, fmi2Int
     switch (vr) {
     case VR_N_MODES: *value = PLANT_N_MODES; return fmi2OK;
     case VR_MEMORY_CAPACITY: *value = PLANT_MEMORY_CAPACITY; return fmi2OK;
-    case VR_MEMORY_ENTRIES: *value = (fmi2Integer)(inst->data.n + 1); return fmi2OK;
+    case VR_MEMORY_ENTRIES: *value = (fmi2Integer)preisach_entries(&inst->data); return fmi2OK;
     default: break;
     }
     fmu_log(inst, fmi2Error, LOG_STATUS_ERROR, "model: no Integer variable with vr %u.", (unsigned)vr);
