@@ -26,14 +26,14 @@ from dataclasses import asdict, dataclass, field
 from functools import lru_cache
 
 import control as ct
-import numpy as np
 
 from piezobench.models.identify import perturbed, subgrid
 from piezobench.models.plant import PlantSpec, build_plant
 from piezobench.models.tables import load_forc
 from piezobench.testbench.blocks import DiscreteStateSpace
 from piezobench.testbench.controllers import FeedbackController, FeedforwardController, HysteresisCanceller
-from piezobench.testbench.hinf import HinfDesign, hinf_design, weight_a_paper
+from piezobench.testbench.hinf import HinfDesign, hinf_design
+from piezobench.testbench.weights import weight_a_paper
 from piezobench.testbench.pidlead import PIDoubleLeadDesign, pi_double_lead_design
 
 __all__ = ["PlantConfig", "DesignSet", "design_controllers", "PREISACH_DATA", "WEIGHT_SOURCES"]
@@ -127,7 +127,7 @@ class DesignSet:
     model: PlantSpec
     G0: ct.StateSpace
     hinf: HinfDesign
-    pid: PIDoubleLeadDesign
+    pi_double_lead: PIDoubleLeadDesign
     delta_bound: float
     mismatch: dict = field(default_factory=dict)
 
@@ -138,18 +138,25 @@ class DesignSet:
     def report(self) -> dict:
         """JSON-friendly designs; ``closed_loop_stable`` is judged on the truth plant.
 
-        ``closed_loop_stable`` of each controller is the reduced, discrete controller against
-        the FMU plant's linear model (all its modes, ZOH-sampled); the design tools' own
-        verdict on the design model stays as ``closed_loop_stable_design_model``.
+        Each built-in design (``hinf``, ``pi_double_lead``) keeps its design tool's summary
+        (``to_dict``; ``closed_loop_stable_design_model`` is the tool's own verdict) and adds
+        :func:`piezobench.testbench.loopanalysis.loop_margins` of its discrete controller on
+        three plants: ``design_model`` (the design model, as the tool saw it), ``truth`` (the
+        FMU plant's linear model, all its modes, ZOH-sampled) and ``truth_delay_1`` (the same
+        with one sample of computation delay). ``closed_loop_stable`` and
+        ``truth_max_pole_magnitude`` are those of ``truth``.
         """
-        G_truth = ct.sample_system(self.truth.modal.state_space(unit="um"), 1.0 / self.hinf.fs, "zoh")
+        G_truth = self.truth.modal.state_space(unit="um")
         out = {}
-        for key, d in (("hinf", self.hinf), ("pi_double_lead", self.pid)):
+        for key, d in (("hinf", self.hinf), ("pi_double_lead", self.pi_double_lead)):
             r = d.to_dict()
+            truth = d.margins(G_truth)
             r["closed_loop_stable_design_model"] = r["closed_loop_stable"]
-            poles = ct.feedback(G_truth * ct.ss(d.K_d), 1).poles()
-            r["closed_loop_stable"] = bool(np.max(np.abs(poles)) < 1.0)
-            r["truth_max_pole_magnitude"] = float(np.max(np.abs(poles)))
+            r["closed_loop_stable"] = truth["closed_loop_stable"]
+            r["truth_max_pole_magnitude"] = truth["max_pole_magnitude"]
+            r["design_model"] = d.margins()
+            r["truth"] = truth
+            r["truth_delay_1"] = d.margins(G_truth, delay_samples=1)
             out[key] = r
         return {**out, "mismatch": self.mismatch, "delta_bound": self.delta_bound}
 
@@ -161,7 +168,7 @@ class DesignSet:
         if name == "hinf_cancel":
             return FeedbackController(_discrete_block(self.hinf.K_d), self.canceller())
         if name == "pi_double_lead":
-            return FeedbackController(_discrete_block(self.pid.K_d))
+            return FeedbackController(_discrete_block(self.pi_double_lead.K_d))
         if name == "open_loop":
             return FeedforwardController(self.g0_um_per_V)
         if name == "cancel_only":

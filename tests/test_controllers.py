@@ -95,7 +95,7 @@ def _errors(n=2000, seed=5):
 
 def test_feedback_controller_is_K_on_the_error(default_design):
     r, y = _errors()
-    for Kd in (default_design.pid.K_d, default_design.hinf.K_d):
+    for Kd in (default_design.pi_double_lead.K_d, default_design.hinf.K_d):
         ctrl = FeedbackController(_discrete_block(Kd))
         ref = _discrete_block(Kd)
         got = [ctrl.step(a, b) for a, b in zip(r, y)]

@@ -7,8 +7,8 @@ Tolerances are reasoned, not snapshots:
 * the recomputed ||T_zw|| of the central controller at gamma must lie in
   [gamma_opt, gamma] (up to 1 %): it cannot beat the optimum and the central
   controller guarantees the level it was solved for;
-* margins of simple loops against closed forms to 1e-6 relative (the
-  crossings are root-refined, far better than the grid spacing).
+* the weights and the loop-analysis helpers have their own test files
+  (test_weights.py, test_loopanalysis.py).
 """
 import math
 
@@ -18,12 +18,12 @@ import pytest
 
 from piezobench.models.modal import ModalPlant
 
+from piezobench.errors import SynthesisError
 from piezobench.testbench.hinf import (
-    SynthesisError, check_synthesis_conditions, generalized_plant, hinf_design,
-    hinf_norm_grid, is_stable, margins_dense, paper_controller,
-    performance_weight_params, settling_time, weight_a_from_error, weight_a_paper,
-    weight_e, weight_n, weight_u,
+    check_synthesis_conditions, generalized_plant, hinf_design, paper_controller,
 )
+from piezobench.testbench.loopanalysis import DesignResult, hinf_norm_grid
+from piezobench.testbench.weights import weight_a_from_error, weight_e, weight_n, weight_u
 
 F_HZ = (150.1, 940.8)
 ZETA = (0.015, 0.01)
@@ -74,58 +74,7 @@ def fr(sys, w):
 
 # --------------------------------------------------------------------------- weights
 
-def test_performance_weight_params_rule():
-    prm = performance_weight_params(2 * math.pi * 40, 0.8)
-    assert prm["wb"] == pytest.approx(2 * math.pi * 40 / math.sqrt(2))
-    # M_s is the peak of |S| = |s (s + 2 zeta wn)| / |s^2 + 2 zeta wn s + wn^2|
-    wn, z = 2 * math.pi * 40, 0.8
-    w = np.geomspace(1, 1e5, 200001)
-    s = 1j * w
-    S = np.abs(s * (s + 2 * z * wn) / (s ** 2 + 2 * z * wn * s + wn ** 2))
-    assert prm["ms"] == pytest.approx(S.max(), rel=1e-6)
-    assert prm["w_max"] == pytest.approx(w[np.argmax(S)], rel=1e-3)
-
-
-def test_weights_shapes():
-    We = weight_e(1.2, 100.0, 1e-3)
-    assert ct.dcgain(We) == pytest.approx(1e3)
-    assert abs(fr(We, np.array([1e9]))[0]) == pytest.approx(1 / 1.2, rel=1e-5)
-    Wu = weight_u()
-    assert ct.dcgain(Wu) == pytest.approx(1 / 60)
-    assert abs(fr(Wu, np.array([1e10]))[0]) == pytest.approx(20.0, rel=1e-5)
-    Wn = weight_n()
-    assert ct.dcgain(Wn) == 0
-    assert abs(fr(Wn, np.array([2 * math.pi * 60]))[0]) == pytest.approx(1 / math.sqrt(2))
-    Wa = weight_a_paper()
-    assert ct.dcgain(Wa) == pytest.approx(3.0795 * 975.2 * 1.593e6 / (7117 * 4.164e5))
-    p = Wa.poles()
-    assert np.max(np.abs(p[np.abs(p.imag) > 0])) / (2 * math.pi) == pytest.approx(102.7, abs=0.1)
-
-
-@pytest.mark.parametrize("bound", [0.1, lambda w: 0.05 + 0.15 * (w / 3000) / (1 + w / 3000)])
-def test_weight_a_from_error_upper_bounds_envelope(measured, bound):
-    Wa = weight_a_from_error(measured, bound)
-    # independent, finer and shifted grid than the fit grid
-    w = np.geomspace(0.37, 3.3e5, 30011)
-    d = bound(w) if callable(bound) else np.full(w.shape, bound)
-    env = np.abs(fr(measured, w)) * d
-    mag = np.abs(fr(Wa, w))
-    assert np.all(mag >= env * (1 - 1e-3))
-    assert is_stable(Wa)
-    z = ct.ss(Wa).zeros()
-    assert np.all(z[np.isfinite(z)].real < 0)  # minimum phase
-    if not callable(bound):  # exact shape: |W_a| = 1.02 * 0.1 * |G0|
-        np.testing.assert_allclose(mag / env, 1.02, rtol=1e-6)
-
-
 # --------------------------------------------------------------------------- ill-posed problems
-
-def test_eps_zero_raise():
-    with pytest.raises(SynthesisError, match="eps_u"):
-        weight_u(eps_u=0.0)
-    with pytest.raises(SynthesisError, match="eps_e"):
-        weight_e(1.2, 100.0, eps_e=0.0)
-
 
 def test_hinf_design_rejects_eps_zero(measured):
     with pytest.raises(SynthesisError):
@@ -270,38 +219,22 @@ def test_paper_controller_facts():
         assert m.min() < 0.5 * min(m[0], m[-1])
 
 
-# --------------------------------------------------------------------------- margins_dense
-
-@pytest.mark.parametrize("k", [1e-3, 0.5, 4.0, 50.0])
-def test_margins_dense_continuous(k):
-    s = ct.tf("s")
-    m = margins_dense(k / (s * (s + 1)))
-    wc = math.sqrt((-1 + math.sqrt(1 + 4 * k * k)) / 2)
-    assert m.crossover_hz * 2 * math.pi == pytest.approx(wc, rel=1e-8)
-    assert m.phase_margin_deg == pytest.approx(90 - math.degrees(math.atan(wc)), abs=1e-6)
-    assert math.isinf(m.gain_margin_db)
-    # third order: phase crossover at sqrt(2), |L| = k/6 there
-    m3 = margins_dense(k / (s * (s + 1) * (s + 2)))
-    assert m3.phase_crossover_hz * 2 * math.pi == pytest.approx(math.sqrt(2), rel=1e-8)
-    assert m3.gain_margin_db == pytest.approx(20 * math.log10(6 / k), abs=1e-6)
+def test_user_facing_failures_are_synthesis_errors(measured):
+    # bad options are the user's to fix: one PiezobenchError subclass, not a bare ValueError
+    with pytest.raises(SynthesisError, match="gamma_margin"):
+        hinf_design(measured, gamma_margin=0.5)
+    with pytest.raises(SynthesisError, match="unknown weight"):
+        hinf_design(measured, weights={"Wx": weight_n()})
+    with pytest.raises(SynthesisError, match="continuous"):
+        hinf_design(ct.sample_system(measured, 1 / 20000, "zoh"))
+    assert not issubclass(SynthesisError, ValueError)
 
 
-@pytest.mark.parametrize("k", [1e-4, 0.1, 0.8, 1.5])
-def test_margins_dense_discrete_integrator(k):
-    fs = 1000.0
-    L = ct.tf([k], [1, -1], 1 / fs)  # L(z) = k / (z - 1)
-    m = margins_dense(L, fs=fs)
-    # Nyquist: L(-1) = -k/2; crossover: 2 sin(theta/2) = k; arg L = -(pi/2 + theta/2)
-    assert m.gain_margin_db == pytest.approx(20 * math.log10(2 / k), abs=1e-6)
-    assert m.phase_crossover_hz == pytest.approx(fs / 2)
-    th = 2 * math.asin(k / 2)
-    assert m.crossover_hz == pytest.approx(th * fs / (2 * math.pi), rel=1e-8)
-    assert m.phase_margin_deg == pytest.approx(90 - math.degrees(th / 2), abs=1e-6)
-    assert is_stable(ct.feedback(L, 1)) == (k < 2)
-
-
-def test_settling_time_first_order():
-    # T = 1/(tau s + 1): 2 % settling at tau ln 50
-    tau = 0.01
-    T = ct.tf([1], [tau, 1])
-    assert settling_time(T, 0.02, t_end=0.2, n=200001) == pytest.approx(tau * math.log(50), rel=1e-3)
+def test_design_result_base(design):
+    # the shared base: loop() and margins() agree with the stored discrete margins
+    assert isinstance(design, DesignResult)
+    m = design.margins()
+    assert m["closed_loop_stable"]
+    assert m["phase_margin_deg"] == pytest.approx(design.phase_margin_deg, abs=1e-6)
+    assert m["gain_margin_db"] == pytest.approx(design.gain_margin_db, abs=1e-6)
+    assert design.loop(discrete=True).dt == pytest.approx(1 / design.fs)
