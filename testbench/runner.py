@@ -16,9 +16,8 @@
 - **write**: the result files (:mod:`.output`), each whole or not at all.
 
 Custom controllers (``[[controller]]``): a continuous transfer function is discretised at the loop rate
-with the bilinear (Tustin) transform, without prewarping, which keeps a stable controller stable and
-adds no delay; a discrete state space runs as given. Either may sit behind the hysteresis canceller
-(``cancel = true``).
+with the bilinear (Tustin) transform, without prewarping, through a balanced state-space realisation;
+a discrete state space runs as given. Either may sit behind the hysteresis canceller (``cancel = true``).
 """
 
 from __future__ import annotations
@@ -140,18 +139,22 @@ def build(runs: list[Run], progress=None) -> dict[str, Path]:
 
 
 def build_controller(sc: Scenario, name: str, design: CompiledDesign):
-    """A fresh controller block for a built-in id or one of the scenario's own controllers."""
+    """A fresh controller block for a built-in id or one of the scenario's own controllers.
+
+    A custom ``tf`` controller is discretised by Tustin through a balanced state-space realisation
+    (:func:`~piezobench.testbench.discretise.tustin_ss`: exact to round-off, where polynomials in z lose
+    the low-frequency poles); an ``ss_discrete`` one runs as given.
+    """
     spec = sc.controller_spec(name)
     if spec is None:
         return design.controller(name)
-    import control as ct  # only custom controllers need discretising
-    dt = sc.loop_period_s
     if spec.kind == "tf":
-        Kd = ct.ss(ct.sample_system(ct.tf(list(spec.num), list(spec.den)), dt, method="bilinear"))
+        from piezobench.testbench.discretise import tustin_ss  # only custom controllers need discretising
+        Kd = tustin_ss(spec.num, spec.den, sc.loop_period_s)
+        A, B, C, D = Kd.A, Kd.B, Kd.C, Kd.D
     else:
-        Kd = ct.ss(np.array(spec.A), np.array(spec.B), np.array(spec.C), np.array(spec.D), dt)
-    block = DiscreteStateSpace(Kd.A, Kd.B, Kd.C, Kd.D)
-    return FeedbackController(block, design.canceller() if spec.cancel else None)
+        A, B, C, D = (np.array(m, dtype=float) for m in (spec.A, spec.B, spec.C, spec.D))
+    return FeedbackController(DiscreteStateSpace(A, B, C, D), design.canceller() if spec.cancel else None)
 
 
 #: FMU instances of this process, one per FMU file, reused across runs (``run_loop`` resets them).
