@@ -71,7 +71,19 @@ class DataFileError(PiezobenchError):
 
 
 class SynthesisError(PiezobenchError):
-    """A controller design that cannot be made (weights, synthesis conditions, an unstable result)."""
+    """A controller design that cannot be made (weights, synthesis conditions, an unstable result).
+
+    Parameters
+    ----------
+    message : str
+        What failed and what would work.
+    key : str, optional
+        The design option that caused it (a ``[plant.design]`` key such as ``order``), when one did.
+    """
+
+    def __init__(self, message: str, key: str | None = None) -> None:
+        self.key = key
+        super().__init__(message)
 
 
 class FmuError(PiezobenchError):

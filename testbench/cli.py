@@ -129,8 +129,13 @@ def _plant_config(args):
 
 
 def cmd_design(args) -> int:
+    from piezobench.errors import SynthesisError
     from piezobench.testbench.design import design_controllers
-    d = design_controllers(_plant_config(args), args.rate_hz)
+    try:
+        d = design_controllers(_plant_config(args), args.rate_hz)
+    except SynthesisError as exc:
+        option = f"--{exc.key.replace('_', '-')}: " if exc.key else ""
+        raise UsageError(f"piezobench design: {option}{exc}") from None
     _print(d.report(), args.json, "Controller designs on the design model")
     return 0
 

@@ -30,6 +30,7 @@ norm is always recomputed.
 from __future__ import annotations
 
 import math
+import warnings
 from dataclasses import dataclass, field
 from typing import Optional
 
@@ -42,7 +43,6 @@ from piezobench.testbench.loopanalysis import (
     LTI, DesignResult, as_siso_ss, hinf_norm_grid, is_stable, margins_dense, settling_time,
 )
 from piezobench.testbench.weights import check_weights, default_weights
-from piezobench.testbench.weights import weight_a_paper  # noqa: F401  (older callers import it from here)
 
 __all__ = [
     "NMEAS", "NCON", "generalized_plant", "check_synthesis_conditions", "hinf_design",
@@ -392,10 +392,19 @@ def hinf_design(G0: LTI, weights: Optional[dict] = None, order: int = HINF_ORDER
 
     # reduction
     order_full = K_full.nstates
-    if order is None or order >= order_full:
+    if order is not None and order > order_full:
+        raise SynthesisError(f"order {order} is above the full controller's order {order_full}: ask for at most "
+                             f"{order_full} (the paper reduces to 7)", key="order")
+    if order is None or order == order_full:
         K = K_full
     else:
-        K = ct.ss(ct.balred(K_full, order))
+        with warnings.catch_warnings():  # slycot warns when the order exceeds the minimal realisation's
+            warnings.simplefilter("ignore")
+            K = ct.ss(ct.balred(K_full, order))
+        if K.nstates != order:
+            raise SynthesisError(f"order {order} is above the order {K.nstates} of a minimal realisation of the "
+                                 f"full controller (order {order_full}): ask for at most {K.nstates} or for "
+                                 f"{order_full} (no reduction)", key="order")
     Lc = ct.ss(G * K)
     stable_c = is_stable(ct.feedback(Lc, 1))
     if not stable_c:

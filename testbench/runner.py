@@ -113,7 +113,14 @@ def _compiled_design_of(sc: Scenario) -> CompiledDesign:
     """The scenario's designs; a design that cannot be made is reported against the scenario's keys."""
     try:
         return compiled_design(sc.plant, sc.loop_rate_hz)
-    except (SynthesisError, np.linalg.LinAlgError, ValueError, ArithmeticError) as exc:
+    except SynthesisError as exc:
+        if exc.key is None:
+            raise ScenarioError(str(sc.source or sc.name), "plant.design", f"a design that cannot be made ({exc})",
+                                "design options nearer the defaults (scenarios/README.md)") from exc
+        value = getattr(sc.plant.design, exc.key, None)
+        raise ScenarioError(str(sc.source or sc.name), f"plant.design.{exc.key}",
+                            f"{value!r}, which the design cannot honour", str(exc)) from exc
+    except (np.linalg.LinAlgError, ValueError, ArithmeticError) as exc:
         raise ScenarioError(str(sc.source or sc.name), "plant (with plant.design and loop_rate_hz)",
                             f"a configuration the controllers cannot be designed for ({type(exc).__name__}: {exc})",
                             "values nearer the defaults (scenarios/README.md), e.g. plant.design.order, eps_e, "
@@ -250,11 +257,11 @@ def run_suite(paths=None, out_dir="results", jobs: int = 1, progress=True) -> pd
 
     say = _stderr if progress else None
     scenarios = load(paths)
-    out = output.prepare(out_dir)  # writable and locked before anything runs
+    runs = plan(scenarios)
+    designs = design(runs, say)
+    build(runs, say)
+    out = output.prepare(out_dir)  # writable and locked before any loop runs
     with out:
-        runs = plan(scenarios)
-        designs = design(runs, say)
-        build(runs, say)
         execute(runs, jobs, say)
         summary = score(runs)
         _say(say, f"writing results to {out.path}")
