@@ -1,0 +1,45 @@
+"""Packaging: one ``piezobench`` namespace, the scenario suites and data shipped, a CLI that answers fast."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import zipfile
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.mark.slow
+def test_wheel_installs_one_namespace_with_its_data(tmp_path):
+    # a real build (pip's isolated build environment), as `pip install .` makes it
+    subprocess.run([sys.executable, "-m", "pip", "wheel", "-q", "--no-deps", "-w", str(tmp_path), str(ROOT)],
+                   check=True, capture_output=True)
+    wheel, = tmp_path.glob("piezobench-*.whl")
+    names = zipfile.ZipFile(wheel).namelist()
+    assert {n.split("/")[0] for n in names} == {"piezobench", wheel.name.split("-py")[0] + ".dist-info"}
+    for needed in ("piezobench/scenarios/paper/step_100um.toml", "piezobench/scenarios/paper/sine_1hz.toml",
+                   "piezobench/models/data/forc_table2.csv", "piezobench/models/data/apc856_bimorph.toml",
+                   "piezobench/fmus/src/fmi2_layer.c", "piezobench/fmus/src/model.c",
+                   "piezobench/testbench/cli.py"):
+        assert needed in names
+    assert not [n for n in names if "/build/" in n or n.endswith((".fmu", ".so", ".pkl"))]
+
+
+def test_version_answers_without_the_design_stack():
+    code = ("import sys; from piezobench.testbench.cli import main\n"
+            "try:\n    main(['--version'])\nexcept SystemExit:\n    pass\n"
+            "print(sorted(m for m in ('control', 'slycot', 'matplotlib', 'scipy', 'pandas') if m in sys.modules))")
+    out = subprocess.run([sys.executable, "-c", code], check=True, capture_output=True, text=True).stdout
+    assert out.splitlines()[0].startswith("piezobench ")
+    assert out.splitlines()[-1] == "[]"
+
+
+def test_scenario_parser_imports_no_design_code():
+    code = ("import sys, piezobench.testbench.scenario\n"
+            "print(sorted(m for m in ('control', 'slycot', 'matplotlib', 'piezobench.testbench.design', "
+            "'piezobench.testbench.hinf') if m in sys.modules))")
+    out = subprocess.run([sys.executable, "-c", code], check=True, capture_output=True, text=True).stdout
+    assert out.strip() == "[]"
