@@ -24,9 +24,13 @@ Memory is bounded in two documented ways, both by forgetting the newest minor lo
 (the innermost, hence smallest, of the nested loops on the stack):
 
 * a reversal whose extremum differs from the previous extremum by less than
-  ``deadband_V`` is forgotten together with that previous extremum; the output then
-  moves by at most the Preisach mass of that loop, F over a dead-band triangle,
-  O(deadband^2);
+  ``deadband_V`` is forgotten together with that previous extremum (m and M, with
+  |M - m| < deadband_V, below the extremum e before them). The relays with beta in
+  [m, M) and alpha in (M, e] then count as switched up although the input went below
+  their beta after passing their alpha, so the output jumps by the Preisach mass of that
+  strip, F(e, m) - F(e, M) - F(M, m): about the Everett function's slope in beta times
+  the dead-band. The error grows linearly with the dead-band (not quadratically: only
+  the small triangle F(M, m) is O(deadband^2)) and lasts until the input wipes out e;
 * the stack never holds more than ``memory_capacity`` extrema; a loop forgotten for
   this reason may be larger than the dead-band (64 nested reversals are needed first).
 
