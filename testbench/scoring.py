@@ -1,8 +1,8 @@
 """Scores of one closed-loop run: step response, tracking, hysteresis loops and control effort.
 
 Every metric is a function of sampled signals with its exact definition in its docstring; :func:`score_run`
-applies them to a run's DataFrame (columns ``t_s, r_um, y_um, y_meas_um, V_cmd_V, V_V, V_eff_V``). The
-tracking error is ``e = r - y`` in um, with ``y`` the true tip displacement ``y_um`` unless told otherwise.
+applies them to a run's DataFrame (columns ``t_s, r_um, y_um, y_meas_um, V_hat_V, V_cmd_V, V_V, V_eff_V``;
+``V_hat_V`` optional). The tracking error is ``e = r - y`` in um, with ``y`` the true tip displacement ``y_um`` unless told otherwise.
 Signals are assumed sampled at the (uniform) loop rate.
 """
 
@@ -20,28 +20,46 @@ from piezobench.testbench.scenario import PERIODIC_TYPES, Scenario
 
 __all__ = [
     "SCORE_KEYS",
+    "SCORE_TEXT_KEYS",
+    "SETTLING_VERIFY_S",
+    "STEP_MAX_DURATION_S",
     "ScoreParams",
+    "Settling",
     "control_effort",
     "loop_area",
+    "mean_loop_area",
+    "next_step_duration_s",
     "max_error_um",
     "overshoot_pct",
     "rise_time_s",
     "rms_error_um",
     "score_params",
     "score_run",
-    "settling_time_s",
+    "settling",
     "steady_state_error_um",
     "steady_window",
+    "verify_window_s",
 ]
 
 #: Keys of the dict returned by :func:`score_run`, in table order.
 SCORE_KEYS = (
     "settling_time_s", "rise_time_s", "overshoot_pct", "steady_state_error_um",
     "rms_error_um", "rms_error_pct", "max_error_um", "max_error_pct",
-    "loop_area_um2", "voltage_loop_area_V_um",
+    "loop_area_um2", "voltage_loop_area_V_um", "vhat_loop_area_V_um",
     "peak_voltage_V", "peak_command_voltage_V", "rms_voltage_V", "peak_slew_V_per_s",
     "saturation_time_s", "saturation_fraction",
 )
+
+#: Text keys of the dict returned by :func:`score_run` (after :data:`SCORE_KEYS`): why a step's settling
+#: time is missing ("" when it is verified or the command is not a step).
+SCORE_TEXT_KEYS = ("settling_note",)
+
+#: Shortest settling verification window, s: after its last exit from the band a step response must stay
+#: in the band this long before the record ends for its settling time to count (:func:`settling`).
+SETTLING_VERIFY_S = 0.02
+
+#: Longest record a self-extending step run grows to, s (:func:`next_step_duration_s`).
+STEP_MAX_DURATION_S = 1.0
 
 
 # --------------------------------------------------------------------------------------------------
@@ -49,9 +67,72 @@ SCORE_KEYS = (
 # --------------------------------------------------------------------------------------------------
 
 
-def settling_time_s(t_s: np.ndarray, y: np.ndarray, t_step_s: float, y_final: float, step_size: float,
-                    band_pct: float = 2.0) -> float:
-    """Settling time of a step response.
+@dataclass(frozen=True)
+class Settling:
+    """Settling of a step response (:func:`settling`).
+
+    Attributes
+    ----------
+    time_s : float
+        Settling time, s: from the step to the last exit from the band. NaN unless verified.
+    verified : bool
+        The response stayed in the band for the verification window after ``time_s``.
+    exit_s : float
+        Time of the last exit from the band (absolute, s; the step time if the response never left it);
+        NaN if the response is outside the band at the end of the record.
+    note : str
+        Why the settling time is missing (``""`` when verified), for the report.
+    """
+
+    time_s: float
+    verified: bool
+    exit_s: float
+    note: str = ""
+
+
+def verify_window_s(poles=None, dt_s: float | None = None, min_s: float = SETTLING_VERIFY_S,
+                    time_constants: float = 3.0) -> float:
+    """Settling verification window: at least ``min_s``, and long enough to see the slowest mode decay.
+
+    Parameters
+    ----------
+    poles : array_like of complex, optional
+        Closed-loop poles that the step excites: continuous (rad/s) if ``dt_s`` is None, else discrete
+        (``z``, converted by ``s = ln(z) / dt_s``). None: only ``min_s``.
+    dt_s : float, optional
+        Sample period of discrete ``poles``, s.
+    min_s : float, optional
+        Shortest window, s (default :data:`SETTLING_VERIFY_S`, 20 ms).
+    time_constants : float, optional
+        Time constants of the slowest mode the window spans (default 3: the mode decays to e^-3 = 5 % of
+        its amplitude within the window, so a slow mode still heading out of the band is seen doing so).
+
+    Returns
+    -------
+    float
+        ``max(min_s, time_constants / min_i(-Re s_i))``, s; ``inf`` if a pole has ``Re s >= 0`` (a loop
+        that is not asymptotically stable never settles).
+    """
+    if poles is None or len(poles) == 0:
+        return float(min_s)
+    p = np.asarray(poles, complex)
+    if dt_s is not None:
+        with np.errstate(divide="ignore", invalid="ignore"):
+            p = np.log(p) / dt_s  # z = 0 maps to -inf: a dead-beat mode, decayed at once
+    slowest = float(np.max(p.real))
+    if not slowest < 0.0:
+        return math.inf
+    return max(float(min_s), time_constants / -slowest)
+
+
+def settling(t_s: np.ndarray, y: np.ndarray, t_step_s: float, y_final: float, step_size: float,
+             band_pct: float = 2.0, verify_s: float = SETTLING_VERIFY_S) -> Settling:
+    """Verified settling time of a step response.
+
+    The band is ``|y - y_final| <= band_pct / 100 |step_size|``. The last exit from it is the crossing of
+    its edge between the last sample outside (after ``t_step_s``) and the next one, linearly
+    interpolated; the settling time ``exit - t_step_s`` counts only if the record's last sample lies at
+    least ``verify_s`` after the exit (every sample in between is in the band by construction).
 
     Parameters
     ----------
@@ -64,25 +145,71 @@ def settling_time_s(t_s: np.ndarray, y: np.ndarray, t_step_s: float, y_final: fl
     y_final : float
         Final command (the value the response should settle to), unit of ``y``.
     step_size : float
-        Step size, unit of ``y``; the band is ``band_pct / 100 * |step_size|`` around ``y_final``.
+        Step size, unit of ``y``.
     band_pct : float, optional
         Band half-width, percent of the step size (default 2).
+    verify_s : float, optional
+        Verification window, s (default :data:`SETTLING_VERIFY_S`; see :func:`verify_window_s`).
 
     Returns
     -------
-    float
-        ``t_k - t_step_s`` for the last sample ``t_k >= t_step_s`` with ``|y_k - y_final| > band``, s;
-        0 if no sample after the step is outside the band; NaN if the last sample is outside (the
-        response never settles within the record).
+    Settling
+        ``time_s`` NaN and a ``note`` saying why when the response is outside the band at the end of the
+        record or left it less than ``verify_s`` before the end.
     """
     t, y = np.asarray(t_s, float), np.asarray(y, float)
     after = t >= t_step_s
-    outside = np.abs(y[after] - y_final) > band_pct / 100.0 * abs(step_size)
-    if not outside.any():
-        return 0.0
-    if outside[-1]:
-        return math.nan
-    return float(t[after][np.flatnonzero(outside)[-1]] - t_step_s)
+    t, u = t[after], y[after] - y_final
+    dev = np.abs(u)
+    band = band_pct / 100.0 * abs(step_size)
+    if t.size == 0:
+        return Settling(math.nan, False, math.nan, "no sample after the step")
+    outside = np.flatnonzero(dev > band)
+    if outside.size and outside[-1] == t.size - 1:
+        return Settling(math.nan, False, math.nan,
+                        f"outside the {band_pct:g} % band at the end of the record "
+                        f"(off by {100.0 * dev[-1] / abs(step_size):.3g} % of the step)")
+    if outside.size == 0:
+        exit_s = float(t_step_s)
+    else:
+        k = outside[-1]  # |u[k]| > band >= |u[k + 1]|: the edge crossed is on the side of u[k]
+        edge = math.copysign(band, u[k])
+        exit_s = float(t[k] + (u[k] - edge) / (u[k] - u[k + 1]) * (t[k + 1] - t[k]))
+    left = float(t[-1]) - exit_s
+    if left < verify_s:
+        return Settling(math.nan, False, exit_s,
+                        f"left the {band_pct:g} % band {1e3 * left:.3g} ms before the end of the record "
+                        f"(at {1e3 * (exit_s - t_step_s):.4g} ms after the step); needs "
+                        f"{1e3 * verify_s:.3g} ms in the band")
+    return Settling(exit_s - float(t_step_s), True, exit_s)
+
+
+def next_step_duration_s(result: Settling, duration_s: float, verify_s: float = SETTLING_VERIFY_S,
+                         max_duration_s: float = STEP_MAX_DURATION_S) -> float | None:
+    """Record length to run a step again with, or None when the step run need not be extended.
+
+    Parameters
+    ----------
+    result : Settling
+        :func:`settling` of the run of length ``duration_s``.
+    duration_s : float
+        Length of that run, s.
+    verify_s : float, optional
+        The verification window used, s.
+    max_duration_s : float, optional
+        Cap, s (default :data:`STEP_MAX_DURATION_S`).
+
+    Returns
+    -------
+    float or None
+        None if ``result`` is verified or ``duration_s >= max_duration_s``; else
+        ``min(max_duration_s, max(2 duration_s, exit_s + verify_s + 1 ms))``: at least what the last exit
+        needs, and doubling, so a response that keeps leaving the band reaches the cap in a few runs.
+    """
+    if result.verified or duration_s >= max_duration_s:
+        return None
+    needed = result.exit_s + verify_s + 1e-3 if math.isfinite(result.exit_s) else 0.0
+    return min(float(max_duration_s), max(2.0 * duration_s, needed))
 
 
 def _first_crossing(t: np.ndarray, y: np.ndarray, level: float) -> float:
@@ -154,25 +281,35 @@ def overshoot_pct(t_s: np.ndarray, y: np.ndarray, t_step_s: float, y_final: floa
     return 100.0 * max(0.0, float(beyond.max())) / abs(step_size)
 
 
-def steady_state_error_um(t_s: np.ndarray, e_um: np.ndarray, fraction: float = 0.1) -> float:
-    """Mean tracking error over the last part of a record.
+def steady_state_error_um(t_s: np.ndarray, e_um: np.ndarray, result: Settling, t_step_s: float,
+                          window_s: float = SETTLING_VERIFY_S) -> float:
+    """Mean tracking error over a fixed window after the verified settling.
 
     Parameters
     ----------
     t_s : array_like
-        Sample times of the record, s.
+        Sample times, s.
     e_um : array_like
         Tracking error ``r - y``, um.
-    fraction : float, optional
-        Part of the record averaged, from its end (default 0.1 = the last 10 % of its duration).
+    result : Settling
+        :func:`settling` of the response.
+    t_step_s : float
+        Time of the step, s.
+    window_s : float, optional
+        Length of the window, s: the verification window used for ``result`` (default
+        :data:`SETTLING_VERIFY_S`), which the record is known to hold.
 
     Returns
     -------
     float
-        Mean of ``e`` over samples with ``t >= t_end - fraction (t_end - t_start)``, um (signed).
+        Mean of ``e`` over ``t_step_s + result.time_s <= t < t_step_s + result.time_s + window_s``, um
+        (signed): it does not depend on the record's length. NaN if ``result`` is not verified.
     """
+    if not result.verified:
+        return math.nan
     t, e = np.asarray(t_s, float), np.asarray(e_um, float)
-    return float(e[t >= t[-1] - fraction * (t[-1] - t[0])].mean())
+    t0 = t_step_s + result.time_s
+    return float(e[(t >= t0) & (t < t0 + window_s)].mean())
 
 
 # --------------------------------------------------------------------------------------------------
@@ -191,7 +328,18 @@ def max_error_um(e_um: np.ndarray) -> float:
 
 
 def loop_area(x: np.ndarray, y: np.ndarray) -> float:
-    """Area enclosed by a closed curve (shoelace formula).
+    """Area enclosed by a closed curve, counted with the absolute winding number.
+
+    ``A = integral |w(p)| dA`` over the plane, ``w(p)`` the winding number of the closed polygon through
+    the points (the last joined to the first) around ``p``. For a simple loop this is its area whichever
+    way it is traversed; for a figure eight it is the sum of the lobes' areas (a signed shoelace sum would
+    subtract them); a region wound twice counts twice. It is exact for the polygon (to rounding): the
+    plane is cut into vertical slabs at the points' abscissae; inside a slab every edge that spans it is a
+    straight line and the winding number between two consecutive lines is the running sum of the edges'
+    x-directions, so where no two lines cross inside the slab the integrand ``sum |w| (gap in y)`` is
+    linear in x and the midpoint rule is exact; slabs where lines cross (self-intersections) are cut at
+    the crossings first. Jitter on a signal adds nothing where it does not make the curve cross itself
+    (a zig-zag along a rising branch); the tiny loops it does make add their own (positive) areas.
 
     Parameters
     ----------
@@ -201,13 +349,83 @@ def loop_area(x: np.ndarray, y: np.ndarray) -> float:
     Returns
     -------
     float
-        ``|sum_k (x_k y_{k+1} - x_{k+1} y_k)| / 2`` with indices modulo N, in X*Y (um^2 for the
-        command-displacement loop ``r_um`` vs ``y_um``, V*um for the voltage-displacement loop ``V_V`` vs
-        ``y_um``). Zero for a curve that retraces itself (perfect tracking: ``r = y``). Lobes traversed
-        in opposite senses (a figure eight) subtract.
+        Area in X*Y (um^2 for the command-displacement loop ``r_um`` vs ``y_um``, V*um for the
+        voltage-displacement loops ``V_V`` or ``V_hat_V`` vs ``y_um``); zero for a curve that retraces
+        itself (perfect tracking: ``r = y``). Sampling a smooth loop with N points per period misses
+        O((2 pi / N)^2) of its area (an ellipse sampled uniformly: exactly the factor
+        ``sin(2 pi / N) / (2 pi / N)``).
     """
     x, y = np.asarray(x, float), np.asarray(y, float)
-    return float(abs(np.dot(x, np.roll(y, -1)) - np.dot(np.roll(x, -1), y)) / 2.0)
+    x1, y1 = np.roll(x, -1), np.roll(y, -1)
+    run = x1 - x
+    slope_all = np.divide(y1 - y, run, out=np.zeros_like(run), where=run != 0.0)
+    events = np.unique(x)
+    while True:
+        if events.size < 2:
+            return 0.0
+        # every (edge, slab) pair: the edge's line across the slab, sorted by slab then height at the middle
+        i0 = np.searchsorted(events, np.minimum(x, x1))
+        span = np.searchsorted(events, np.maximum(x, x1)) - i0  # slabs each edge spans (0: vertical edge)
+        edge = np.repeat(np.arange(x.size), span)
+        slab = np.repeat(i0, span) + np.arange(edge.size) - np.repeat(np.cumsum(span) - span, span)
+        slope = slope_all[edge]
+        yl = y[edge] + slope * (events[slab] - x[edge])
+        yr = y[edge] + slope * (events[slab + 1] - x[edge])
+        order = np.lexsort((yl + yr, slab))
+        slab, yl, yr, slope, edge = slab[order], yl[order], yr[order], slope[order], edge[order]
+        same = slab[1:] == slab[:-1]  # consecutive lines of one slab
+        crossed = same & ((yl[1:] < yl[:-1]) | (yr[1:] < yr[:-1]))
+        if not crossed.any():
+            break
+        # cut the slabs at the crossings of the neighbours that swap, and start again: finitely many
+        # crossings, so this ends (a crossing that rounds onto a slab's edge is below rounding: stop)
+        j = np.flatnonzero(crossed)
+        xl = events[slab[j]]
+        with np.errstate(divide="ignore", invalid="ignore"):  # parallel lines swapped by rounding: no cut
+            cuts = xl + (yl[j] - yl[j + 1]) / (slope[j + 1] - slope[j])
+        cuts = cuts[(cuts > xl) & (cuts < events[slab[j] + 1])]
+        if cuts.size == 0:
+            break
+        events = np.unique(np.r_[events, cuts])
+    # winding number above each line: the running sum of the x-directions of the lines below it in its slab
+    direction = np.sign(run[edge])
+    cum = np.cumsum(direction)
+    first = np.flatnonzero(np.r_[True, ~same])
+    winding = cum - np.repeat(cum[first] - direction[first], np.diff(np.r_[first, slab.size]))
+    gap_mid = 0.5 * ((yl[1:] + yr[1:]) - (yl[:-1] + yr[:-1]))
+    width = np.diff(events)[slab[:-1]]
+    return float(np.sum((np.abs(winding[:-1]) * gap_mid * width)[same]))
+
+
+def mean_loop_area(t_s: np.ndarray, x: np.ndarray, y: np.ndarray, t0_s: float, period_s: float,
+                   periods: int) -> float:
+    """:func:`loop_area` per period, averaged over consecutive periods.
+
+    Parameters
+    ----------
+    t_s : array_like
+        Sample times, s (uniform).
+    x, y : array_like
+        The loop's two signals, units X and Y.
+    t0_s : float
+        Start of the first period, s.
+    period_s : float
+        Period, s.
+    periods : int
+        Number of periods averaged (>= 1).
+
+    Returns
+    -------
+    float
+        Mean over ``i < periods`` of the loop area of the samples ``t0 + i T <= t < t0 + (i + 1) T``, each
+        closed by the segment from its last sample back to its first, X*Y.
+    """
+    t, x, y = (np.asarray(a, float) for a in (t_s, x, y))
+    areas = []
+    for i in range(periods):
+        one = _window(t, t0_s + i * period_s, t0_s + (i + 1) * period_s)
+        areas.append(loop_area(x[one], y[one]))
+    return float(np.mean(areas))
 
 
 # --------------------------------------------------------------------------------------------------
@@ -284,6 +502,8 @@ class ScoreParams:
         Frequency of a periodic command, Hz.
     settling_band_pct : float
         Settling band, percent of the step size.
+    settling_verify_s : float
+        Settling verification window, s (:func:`settling`, :func:`verify_window_s`).
     steady_periods : int
         Full periods scored at the end of a periodic command.
     min_V, max_V : float
@@ -298,6 +518,7 @@ class ScoreParams:
     amplitude_um: float = math.nan
     frequency_hz: float | None = None
     settling_band_pct: float = 2.0
+    settling_verify_s: float = SETTLING_VERIFY_S
     steady_periods: int = 2
     min_V: float = 0.0
     max_V: float = 60.0
@@ -354,14 +575,14 @@ def _as_params(spec: Scenario | ScoreParams | Mapping[str, Any]) -> ScoreParams:
 
 
 def score_run(df: pd.DataFrame, spec: Scenario | ScoreParams | Mapping[str, Any],
-              position: str = "y_um") -> dict[str, float]:
+              position: str = "y_um") -> dict[str, float | str]:
     """Score one run.
 
     Parameters
     ----------
     df : pandas.DataFrame
         The run, sampled at the loop rate, with columns ``t_s, r_um, y_um, V_cmd_V, V_V`` (and
-        ``y_meas_um`` when scoring the measurement).
+        ``y_meas_um`` when scoring the measurement, ``V_hat_V`` for the V_hat loop).
     spec : Scenario, ScoreParams or mapping
         The scenario, or the :class:`ScoreParams` (a mapping is passed to ``ScoreParams(**mapping)``;
         unknown keys are ignored).
@@ -372,16 +593,19 @@ def score_run(df: pd.DataFrame, spec: Scenario | ScoreParams | Mapping[str, Any]
     Returns
     -------
     dict
-        Keys :data:`SCORE_KEYS`:
+        Keys :data:`SCORE_KEYS` (numbers) and :data:`SCORE_TEXT_KEYS` (text):
 
-        - step commands: ``settling_time_s``, ``rise_time_s``, ``overshoot_pct`` (see their functions,
-          with ``y_final = offset_um + amplitude_um``, step size ``amplitude_um``) and
-          ``steady_state_error_um`` (mean ``e`` over the last 10 % of ``[start_s, end_s)``), computed on
-          ``start_s <= t < end_s``; NaN for other commands.
+        - step commands, on ``start_s <= t < end_s``, with ``y_final = offset_um + amplitude_um`` and step
+          size ``amplitude_um``: ``settling_time_s`` (:func:`settling` with ``settling_band_pct`` and
+          ``settling_verify_s``; NaN unless verified, ``settling_note`` then says why), ``rise_time_s``,
+          ``overshoot_pct`` and ``steady_state_error_um`` (:func:`steady_state_error_um`: mean ``e`` over
+          the verification window after the settling time; NaN if not settled); NaN for other commands.
         - sine/triangle: ``rms_error_um``, ``max_error_um`` over :func:`steady_window` and the same in
-          percent of ``range_um``; ``loop_area_um2`` (``r_um`` vs ``y``) and ``voltage_loop_area_V_um``
-          (``V_V`` vs ``y``), :func:`loop_area` over the last full period; all NaN if the run holds
-          fewer than ``steady_periods`` periods.
+          percent of ``range_um``; three loops by :func:`mean_loop_area`, per period averaged over the
+          ``steady_periods`` periods of that window: ``loop_area_um2`` (``r_um`` vs ``y``),
+          ``voltage_loop_area_V_um`` (applied voltage ``V_V`` vs ``y``) and ``vhat_loop_area_V_um``
+          (``V_hat_V`` vs ``y``: the plant as the linear controller sees it; NaN without that column);
+          all NaN if the run holds fewer than ``steady_periods`` periods.
         - staircase/csv: ``rms_error_*`` and ``max_error_*`` over ``start_s <= t < end_s``; loops NaN.
         - step: tracking errors and loop areas NaN.
         - all commands: :func:`control_effort` over the whole run.
@@ -389,18 +613,21 @@ def score_run(df: pd.DataFrame, spec: Scenario | ScoreParams | Mapping[str, Any]
     p = _as_params(spec)
     t = df["t_s"].to_numpy(float)
     r, y = df["r_um"].to_numpy(float), df[position].to_numpy(float)
-    scores = dict.fromkeys(SCORE_KEYS, math.nan)
+    scores: dict[str, float | str] = dict.fromkeys(SCORE_KEYS, math.nan)
+    scores.update(dict.fromkeys(SCORE_TEXT_KEYS, ""))
     scores.update(control_effort(t, df["V_V"].to_numpy(float), df["V_cmd_V"].to_numpy(float), p.min_V, p.max_V))
     active = _window(t, p.start_s, p.end_s)
 
     if p.command_type == "step":
         ts, ys = t[active], y[active]
         final = p.offset_um + p.amplitude_um
+        settled = settling(ts, ys, p.start_s, final, p.amplitude_um, p.settling_band_pct, p.settling_verify_s)
         scores.update(
-            settling_time_s=settling_time_s(ts, ys, p.start_s, final, p.amplitude_um, p.settling_band_pct),
+            settling_time_s=settled.time_s, settling_note=settled.note,
             rise_time_s=rise_time_s(ts, ys, p.start_s, p.offset_um, p.amplitude_um),
             overshoot_pct=overshoot_pct(ts, ys, p.start_s, final, p.amplitude_um),
-            steady_state_error_um=steady_state_error_um(ts, r[active] - ys))
+            steady_state_error_um=steady_state_error_um(ts, r[active] - ys, settled, p.start_s,
+                                                        p.settling_verify_s))
         return scores
 
     if p.command_type in PERIODIC_TYPES:
@@ -410,9 +637,11 @@ def score_run(df: pd.DataFrame, spec: Scenario | ScoreParams | Mapping[str, Any]
         if t0 < p.start_s - 1e-9:
             return scores
         window = _window(t, t0, t1)
-        last = _window(t, t1 - 1.0 / p.frequency_hz, t1)
-        scores.update(loop_area_um2=loop_area(r[last], y[last]),
-                      voltage_loop_area_V_um=loop_area(df["V_V"].to_numpy(float)[last], y[last]))
+        loop = {"loop_area_um2": r, "voltage_loop_area_V_um": df["V_V"].to_numpy(float)}
+        if "V_hat_V" in df.columns:
+            loop["vhat_loop_area_V_um"] = df["V_hat_V"].to_numpy(float)
+        scores.update({key: mean_loop_area(t, x, y, t0, 1.0 / p.frequency_hz, p.steady_periods)
+                       for key, x in loop.items()})
     else:
         window = active
     e = r[window] - y[window]

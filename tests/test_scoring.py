@@ -1,4 +1,16 @@
-"""Tests of testbench.scoring on synthetic signals with analytic answers."""
+"""Tests of testbench.scoring on synthetic signals with analytic answers.
+
+Tolerances.
+* Settling: the last exit is interpolated linearly between 20 kHz samples; for a smooth response the
+  crossing time errs by at most dt^2 max|y''| / (8 |y'|) at the crossing (the interpolation error of y
+  over one sample, divided by the slope), which the second-order test computes and doubles.
+* Loop areas: exact for the polygon through the samples; a uniformly sampled ellipse is an affine image
+  of a regular N-gon, whose area is exactly (N / 2) sin(2 pi / N) (times a b sin(phi)), so the ellipse is
+  checked to 1e-12 relative. Against a smooth curve's area the polygon errs by O(h^2), h = 2 pi / N (the
+  ellipse: h^2 / 6); the figure eight is allowed h^2.
+* Window means of smooth signals: a sample mean over a window of length W differs from the integral
+  mean by at most about (dt / W) max|e| (one sample's weight at either end).
+"""
 
 from __future__ import annotations
 
@@ -23,9 +35,15 @@ from piezobench.testbench.scoring import (
     rms_error_um,
     score_params,
     score_run,
-    settling_time_s,
+    settling,
     steady_state_error_um,
     steady_window,
+    verify_window_s,
+    next_step_duration_s,
+    mean_loop_area,
+    SCORE_TEXT_KEYS,
+    SETTLING_VERIFY_S,
+    Settling,
 )
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -37,10 +55,12 @@ def grid(duration_s: float) -> np.ndarray:
     return np.arange(round(duration_s * RATE) + 1) * DT
 
 
-def run_frame(t, r, y, V=None, V_cmd=None) -> pd.DataFrame:
+def run_frame(t, r, y, V=None, V_cmd=None, V_hat=None) -> pd.DataFrame:
     V = np.zeros_like(t) if V is None else V
     V_cmd = V if V_cmd is None else V_cmd
-    return pd.DataFrame({"t_s": t, "r_um": r, "y_um": y, "y_meas_um": y, "V_cmd_V": V_cmd, "V_V": V, "V_eff_V": V})
+    V_hat = V_cmd if V_hat is None else V_hat
+    return pd.DataFrame({"t_s": t, "r_um": r, "y_um": y, "y_meas_um": y, "V_hat_V": V_hat, "V_cmd_V": V_cmd,
+                         "V_V": V, "V_eff_V": V})
 
 
 def first_order(t, t0, tau, size):
@@ -57,12 +77,47 @@ def second_order(t, t0, zeta, wn, size):
 
 
 def test_first_order_settling_and_rise():
+    # y = 100 (1 - exp(-t / tau)): |y - 100| = 2 at tau ln 50, 5 at tau ln 20
     t, tau = grid(0.3), 0.01
     y = first_order(t, 0.005, tau, 100.0)
-    assert settling_time_s(t, y, 0.005, 100.0, 100.0) == pytest.approx(tau * math.log(50), abs=DT)
-    assert settling_time_s(t, y, 0.005, 100.0, 100.0, band_pct=5) == pytest.approx(tau * math.log(20), abs=DT)
+    s2 = settling(t, y, 0.005, 100.0, 100.0)
+    assert s2.verified and s2.note == ""
+    # linear interpolation of a convex exponential over one sample: far below one sample
+    assert s2.time_s == pytest.approx(tau * math.log(50), abs=0.01 * DT)
+    assert settling(t, y, 0.005, 100.0, 100.0, band_pct=5).time_s == pytest.approx(tau * math.log(20), abs=0.01 * DT)
     assert rise_time_s(t, y, 0.005, 0.0, 100.0) == pytest.approx(tau * math.log(9), rel=1e-4)
     assert overshoot_pct(t, y, 0.005, 100.0, 100.0) == 0.0
+
+
+def _last_exit_second_order(t0, zeta, wn, band):
+    """Exact last exit of the normalised second-order step response from the band, by root finding."""
+    from scipy.optimize import brentq
+    wd = wn * math.sqrt(1 - zeta**2)
+    dev = lambda tau: abs(second_order(np.array([t0 + tau]), t0, zeta, wn, 1.0)[0] - 1.0) - band  # noqa: E731
+    # the envelope e^{-zeta wn tau} / sqrt(1 - zeta^2) reaches the band at tau_env; the last exit is the
+    # last root of dev before it: scan backwards in steps of a tenth of a half period to bracket it
+    tau_env = math.log(1.0 / (band * math.sqrt(1 - zeta**2))) / (zeta * wn)
+    step = 0.1 * math.pi / wd
+    hi = tau_env
+    while dev(hi - step) <= 0:
+        hi -= step
+    return t0 + brentq(dev, hi - step, hi, xtol=1e-15)
+
+
+@pytest.mark.parametrize("zeta", [0.1, 0.3, 0.6])
+def test_second_order_settling_is_the_exact_last_exit(zeta):
+    t0, wn = 0.005, 2 * math.pi * 50
+    t = grid(0.5)
+    y = second_order(t, t0, zeta, wn, 100.0)
+    exact = _last_exit_second_order(t0, zeta, wn, 0.02) - t0
+    s = settling(t, y, t0, 100.0, 100.0)
+    assert s.verified
+    # bound of the interpolation error at the crossing: |y''| <= 100 wn^2 e^{-zeta wn tau} / sqrt(1-z^2)
+    # (both terms of the damped sine's second derivative are bounded by wn^2 times its envelope)
+    k = round((t0 + exact) / DT)
+    slope = abs(y[k + 1] - y[k - 1]) / (2 * DT)
+    curvature = 100 * wn**2 * math.exp(-zeta * wn * exact) / math.sqrt(1 - zeta**2)
+    assert s.time_s == pytest.approx(exact, abs=2 * DT**2 * curvature / (8 * slope))
 
 
 @pytest.mark.parametrize("zeta", [0.1, 0.3, 0.6])
@@ -76,22 +131,90 @@ def test_second_order_overshoot(zeta):
 def test_step_down_is_mirrored():
     t, tau = grid(0.3), 0.01
     y = 100.0 - first_order(t, 0.005, tau, 100.0)
-    assert settling_time_s(t, y, 0.005, 0.0, -100.0) == pytest.approx(tau * math.log(50), abs=DT)
+    assert settling(t, y, 0.005, 0.0, -100.0).time_s == pytest.approx(tau * math.log(50), abs=0.01 * DT)
     assert rise_time_s(t, y, 0.005, 100.0, -100.0) == pytest.approx(tau * math.log(9), rel=1e-4)
 
 
-def test_never_settles_and_never_rises():
-    t = grid(0.1)
-    ramp = 50.0 * t
-    assert math.isnan(settling_time_s(t, ramp, 0.0, 100.0, 100.0))
-    assert math.isnan(rise_time_s(t, ramp, 0.0, 0.0, 100.0))
-    assert settling_time_s(t, np.full_like(t, 100.0), 0.0, 100.0, 100.0) == 0.0
-
-
-def test_steady_state_error_is_the_mean_over_the_last_tenth():
+def test_a_persisting_3_percent_oscillation_never_settles():
+    # 3 % of the step around the final value, forever: it leaves the 2 % band every period (20 ms)
     t = grid(1.0)
-    e = np.where(t >= 0.9, 2.0, 50.0)
-    assert steady_state_error_um(t, e) == pytest.approx(2.0)
+    y = np.where(t >= 0.005, 100.0 + 3.0 * np.sin(2 * math.pi * 50 * t), 0.0)
+    s = settling(t, y, 0.005, 100.0, 100.0)
+    assert not s.verified and math.isnan(s.time_s)
+    assert "2 % band" in s.note
+
+
+def test_reentering_the_band_at_the_last_sample_is_not_settled():
+    # settled early, but the second-to-last sample is 5 % off: it re-enters at the last sample
+    t = grid(0.2)
+    y = np.where(t >= 0.005, 100.0, 0.0)
+    y[-2] = 105.0
+    s = settling(t, y, 0.005, 100.0, 100.0)
+    assert not s.verified and math.isnan(s.time_s)
+    # the exit is interpolated between the last two samples: 105 -> 100 crosses 102 at 3/5 of dt
+    assert s.exit_s == pytest.approx(t[-2] + 0.6 * DT, abs=1e-12)
+    assert "ms before the end of the record" in s.note and "needs 20 ms" in s.note
+    # the last sample itself outside: not settled either, and said so
+    y[-1] = 105.0
+    s = settling(t, y, 0.005, 100.0, 100.0)
+    assert not s.verified and math.isnan(s.exit_s) and "at the end of the record" in s.note
+
+
+def test_the_verification_window_decides():
+    # first order, tau = 10 ms: last exit at tau ln 50 = 39.12 ms after the step
+    tau, t0 = 0.01, 0.005
+    exit_s = t0 + tau * math.log(50)
+    for end, verified in ((exit_s + SETTLING_VERIFY_S + 2 * DT, True), (exit_s + SETTLING_VERIFY_S - 2 * DT, False)):
+        t = grid(end)
+        s = settling(t, first_order(t, t0, tau, 100.0), t0, 100.0, 100.0)
+        assert s.verified is verified
+    t = grid(0.3)
+    y = first_order(t, t0, tau, 100.0)
+    assert not settling(t, y, t0, 100.0, 100.0, verify_s=0.3).verified   # longer than the record holds
+    ramp = 50.0 * t
+    assert not settling(t, ramp, 0.0, 100.0, 100.0).verified
+    assert math.isnan(rise_time_s(t, ramp, 0.0, 0.0, 100.0))
+    flat = settling(t, np.full_like(t, 100.0), 0.0, 100.0, 100.0)
+    assert flat.verified and flat.time_s == 0.0
+
+
+def test_verify_window_from_the_slowest_pole():
+    assert verify_window_s() == SETTLING_VERIFY_S
+    # slowest mode Re s = -10 1/s: three time constants, 0.3 s
+    s = np.array([-2000.0, -10 + 300j, -10 - 300j, -500.0])
+    assert verify_window_s(s) == pytest.approx(0.3, rel=1e-12)
+    # the same poles as discrete poles of a 20 kHz loop: z = e^{s dt}
+    assert verify_window_s(np.exp(s * DT), dt_s=DT) == pytest.approx(0.3, rel=1e-9)
+    assert verify_window_s([-1e4, -5e3]) == SETTLING_VERIFY_S          # fast modes: the 20 ms floor
+    assert verify_window_s([-10.0, 1e-3]) == math.inf                  # unstable: never verified
+    # z = 0 (dead beat) decays at once; z = 0.5 has tau = dt / ln 2
+    assert verify_window_s([0.0, 0.5], dt_s=DT, min_s=0.0) == pytest.approx(3 * DT / math.log(2), rel=1e-12)
+
+
+def test_next_step_duration():
+    verified = Settling(0.03, True, 0.035)
+    assert next_step_duration_s(verified, 0.1) is None
+    late = Settling(math.nan, False, 0.0948)          # left the band 5.2 ms before the end of 0.1 s
+    assert next_step_duration_s(late, 0.1) == pytest.approx(0.2)   # doubling exceeds exit + 20 ms + 1 ms
+    assert next_step_duration_s(late, 0.1, verify_s=0.3) == pytest.approx(0.0948 + 0.3 + 1e-3)
+    outside = Settling(math.nan, False, math.nan)
+    assert next_step_duration_s(outside, 0.6) == 1.0            # capped
+    assert next_step_duration_s(outside, 1.0) is None           # at the cap: give up
+
+
+def test_steady_state_error_is_on_the_window_after_settling():
+    # y = 99 (1 - e^{-t/tau}), r = 100: e = 1 + 99 e^{-t/tau}; settled (2 %) at t_s = tau ln 99, where
+    # 99 e^{-t_s/tau} = 1, so the mean of e over [t_s, t_s + W) is 1 + (tau / W)(1 - e^{-W/tau})
+    tau, t0, W = 0.004, 0.005, SETTLING_VERIFY_S
+    expected = 1.0 + tau / W * (1.0 - math.exp(-W / tau))
+    for duration in (0.1, 0.5):  # the record's length does not matter
+        t = grid(duration)
+        y = first_order(t, t0, tau, 99.0)
+        s = settling(t, y, t0, 100.0, 100.0)
+        assert s.time_s == pytest.approx(tau * math.log(99), abs=0.01 * DT)
+        sse = steady_state_error_um(t, np.where(t >= t0, 100.0, 0.0) - y, s, t0)
+        assert sse == pytest.approx(expected, abs=DT / W * 2.0)
+    assert math.isnan(steady_state_error_um(t, y, Settling(math.nan, False, math.nan), t0))
 
 
 # ------------------------------------------------------------------ tracking and loops
@@ -100,16 +223,63 @@ def test_steady_state_error_is_the_mean_over_the_last_tenth():
 @settings(max_examples=30, deadline=None)
 @given(a=st.floats(0.1, 100.0), b=st.floats(0.1, 100.0), phase=st.floats(0.0, math.pi))
 def test_ellipse_area(a, b, phase):
-    theta = np.linspace(0.0, 2 * math.pi, 4000, endpoint=False)
+    # (a sin t, b sin(t + phi)) sampled at N uniform t is an affine image (determinant a b sin phi) of
+    # the regular N-gon inscribed in the unit circle, area (N / 2) sin(2 pi / N); the continuous ellipse
+    # has pi a b sin(phi)
+    n = 4000
+    theta = np.arange(n) * 2 * math.pi / n
     x, y = a * np.sin(theta), b * np.sin(theta + phase)
-    assert loop_area(x, y) == pytest.approx(math.pi * a * b * math.sin(phase), rel=1e-5, abs=1e-9 * a * b)
+    polygon = a * b * math.sin(phase) * 0.5 * n * math.sin(2 * math.pi / n)
+    assert loop_area(x, y) == pytest.approx(polygon, rel=1e-12, abs=1e-12 * a * b)
+    assert loop_area(x, y) == pytest.approx(math.pi * a * b * math.sin(phase), rel=(2 * math.pi / n) ** 2 / 6 * 1.01,
+                                            abs=1e-12 * a * b)
 
 
-def test_circle_traversed_once_in_either_sense():
-    theta = np.linspace(0.0, 2 * math.pi, 1000, endpoint=False)
+def test_loop_traversed_either_way_and_from_any_start():
+    theta = np.arange(1000) * 2 * math.pi / 1000
     x, y = 3.0 + 2.0 * np.cos(theta), -1.0 + 2.0 * np.sin(theta)
-    assert loop_area(x, y) == pytest.approx(math.pi * 4.0, rel=1e-4)
-    assert loop_area(x[::-1], y[::-1]) == pytest.approx(math.pi * 4.0, rel=1e-4)
+    polygon = 4.0 * 0.5 * 1000 * math.sin(2 * math.pi / 1000)   # regular 1000-gon of radius 2
+    for xs, ys in ((x, y), (x[::-1], y[::-1]), (np.roll(x, 137), np.roll(y, 137))):
+        assert loop_area(xs, ys) == pytest.approx(polygon, rel=1e-12)
+
+
+@pytest.mark.parametrize("offset", [0.0, 0.5])
+def test_figure_eight_counts_both_lobes(offset):
+    # (sin t, sin 2t): two lobes of area 4/3 each, traversed in opposite senses (signed sum: 0).
+    # offset 0: the crossing at the origin is a sample (t = 0 and pi); 0.5: it lies inside two edges
+    n = 4000
+    h = 2 * math.pi / n
+    theta = (np.arange(n) + offset) * h
+    x, y = np.sin(theta), np.sin(2 * theta)
+    signed = 0.5 * (np.dot(x, np.roll(y, -1)) - np.dot(np.roll(x, -1), y))
+    assert abs(signed) < 1e-9                                        # what the shoelace sum gave
+    assert loop_area(x, y) == pytest.approx(8.0 / 3.0, rel=h**2)
+    assert loop_area(x[::-1], y[::-1]) == pytest.approx(loop_area(x, y), rel=1e-12)
+    if offset == 0.0:
+        # each lobe alone is a simple polygon closed at the origin: its shoelace area is exact for it
+        half = n // 2
+        lobes = [(x[:half + 1], y[:half + 1]), (np.r_[x[half:], 0.0], np.r_[y[half:], 0.0])]
+        exact = sum(abs(0.5 * (np.dot(a, np.roll(b, -1)) - np.dot(np.roll(a, -1), b))) for a, b in lobes)
+        assert loop_area(x, y) == pytest.approx(exact, rel=1e-12)
+
+
+def test_bowtie_and_doubly_wound_loop():
+    # the polygon (0,0) (1,0) (0,1) (1,1): two triangles of 1/4 meeting at (1/2, 1/2)
+    assert loop_area([0.0, 1.0, 0.0, 1.0], [0.0, 0.0, 1.0, 1.0]) == pytest.approx(0.5, rel=1e-15)
+    # a square traversed twice winds its inside twice
+    assert loop_area([0.0, 1.0, 1.0, 0.0] * 2, [0.0, 0.0, 1.0, 1.0] * 2) == pytest.approx(2.0, rel=1e-15)
+
+
+def test_mean_loop_area_averages_the_periods():
+    # two 10 Hz periods of ellipses with semi-axes (1, 2) and then (1, 4): areas 2 pi and 4 pi (times
+    # the regular 2000-gon's factor), mean 3 pi
+    t = np.arange(4000) * DT
+    theta = 2 * math.pi * 10 * t
+    x = np.cos(theta)
+    y = np.where(t < 0.1, 2.0, 4.0) * np.sin(theta)
+    factor = 0.5 * 2000 * math.sin(2 * math.pi / 2000) / math.pi
+    assert mean_loop_area(t, x, y, 0.0, 0.1, 2) == pytest.approx(3 * math.pi * factor, rel=1e-12)
+    assert mean_loop_area(t, x, y, 0.1, 0.1, 1) == pytest.approx(4 * math.pi * factor, rel=1e-12)
 
 
 def test_perfect_tracking_has_zero_loop_area():
@@ -148,13 +318,22 @@ def test_score_step_run():
     V = 7.0 * y / 100.0
     scores = score_run(run_frame(t, r, y, V), {"command_type": "step", "start_s": 0.005, "range_um": 100.0,
                                                "amplitude_um": 100.0, "ignored_key": 1})
-    assert set(scores) == set(SCORE_KEYS)
-    assert scores["settling_time_s"] == pytest.approx(tau * math.log(99.0 / 1.0), abs=DT)
+    assert set(scores) == set(SCORE_KEYS) | set(SCORE_TEXT_KEYS)
+    assert scores["settling_time_s"] == pytest.approx(tau * math.log(99.0 / 1.0), abs=0.01 * DT)
+    assert scores["settling_note"] == ""
     assert scores["rise_time_s"] == pytest.approx(tau * math.log((99 - 10) / (99 - 90)), rel=1e-3)
-    assert scores["steady_state_error_um"] == pytest.approx(1.0, rel=1e-3)
+    # mean of e = 1 + 99 e^{-t/tau} over the 20 ms after settling (see the steady-state test)
+    W = SETTLING_VERIFY_S
+    assert scores["steady_state_error_um"] == pytest.approx(1.0 + tau / W * (1 - math.exp(-W / tau)),
+                                                            abs=2 * DT / W)
     assert scores["peak_voltage_V"] == pytest.approx(7.0 * 0.99, rel=1e-3)
-    for key in ("rms_error_um", "max_error_pct", "loop_area_um2", "voltage_loop_area_V_um"):
+    for key in ("rms_error_um", "max_error_pct", "loop_area_um2", "voltage_loop_area_V_um", "vhat_loop_area_V_um"):
         assert math.isnan(scores[key])
+    # a record that ends before the verification window: not settled, and said why
+    short = score_run(run_frame(t[:800], r[:800], y[:800], V[:800]),
+                      {"command_type": "step", "start_s": 0.005, "range_um": 100.0, "amplitude_um": 100.0})
+    assert math.isnan(short["settling_time_s"]) and math.isnan(short["steady_state_error_um"])
+    assert "needs 20 ms in the band" in short["settling_note"]
 
 
 def test_score_sine_run_against_the_analytic_answers():
@@ -164,12 +343,17 @@ def test_score_sine_run_against_the_analytic_answers():
     r = scenario.command.reference(t)
     y = r - A * np.sin(theta)
     V = k * y + B * np.sin(theta)
-    scores = score_run(run_frame(t, r, y, V), scenario)
+    V_hat = k * y + 0.25 * np.sin(theta)
+    scores = score_run(run_frame(t, r, y, V, V_hat=V_hat), scenario)
     assert scores["rms_error_um"] == pytest.approx(A / math.sqrt(2), rel=1e-6)
     assert scores["max_error_um"] == pytest.approx(A, rel=1e-4)
     assert scores["rms_error_pct"] == pytest.approx(A / math.sqrt(2), rel=1e-6)  # range 100 um
-    assert scores["loop_area_um2"] == pytest.approx(math.pi * 50.0 * A, rel=1e-4)
-    assert scores["voltage_loop_area_V_um"] == pytest.approx(math.pi * 50.0 * B, rel=1e-4)
+    # every loop is an ellipse (a shear of (B sin, -50 cos) and the like, which keeps areas) sampled
+    # at 2000 points a period: the regular 2000-gon's factor times pi 50 B
+    factor = 0.5 * 2000 * math.sin(2 * math.pi / 2000) / math.pi
+    assert scores["loop_area_um2"] == pytest.approx(math.pi * 50.0 * A * factor, rel=1e-9)
+    assert scores["voltage_loop_area_V_um"] == pytest.approx(math.pi * 50.0 * B * factor, rel=1e-9)
+    assert scores["vhat_loop_area_V_um"] == pytest.approx(math.pi * 50.0 * 0.25 * factor, rel=1e-9)
     for key in ("settling_time_s", "rise_time_s", "overshoot_pct", "steady_state_error_um"):
         assert math.isnan(scores[key])
 
