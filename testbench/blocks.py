@@ -85,12 +85,19 @@ class Amplifier:
         Output range, V (default 0-60 V: the identified range and the paper's M_u).
     slew_V_per_s : float or None
         Largest |dV/dt|, V/s, or None for unlimited.
+
+    Notes
+    -----
+    The output starts at ``min(max(0, min_V), max_V)``; each step clips the command to
+    ``[min_V, max_V]``, then moves at most ``slew_V_per_s dt_s`` from the previous output.
     """
 
     def __init__(self, dt_s: float, min_V: float = 0.0, max_V: float = 60.0, slew_V_per_s: float | None = None):
         if not min_V < max_V:
             raise ValueError(f"amplifier needs min_V < max_V, got {min_V}, {max_V}")
+        self.dt_s = float(dt_s)
         self.min_V, self.max_V = float(min_V), float(max_V)
+        self.slew_V_per_s = slew_V_per_s
         self._max_dV = slew_V_per_s * dt_s if slew_V_per_s else math.inf
         self.reset()
 

@@ -3,8 +3,9 @@
 Each loop sample k (period ``dt_s``, 20 kHz by default) does, in this order:
 
 1. the sensor reads the tip displacement y(t_k) (noise, resolution, bandwidth);
-2. the controller computes V_cmd from r(t_k) and the reading (no computation delay);
-3. the amplifier saturates and slew-limits it to V;
+2. the controller computes V_cmd from r(t_k) and the reading;
+3. the amplifier saturates and slew-limits the command computed ``computation_delay_samples`` samples
+   earlier (default 0: this sample's) to V;
 4. the plant FMU holds V over [t_k, t_k + dt_s] (``fmi2DoStep``) and returns y(t_k+1).
 
 The plant is reached only through ``FmuPlant``, which calls the FMU's ``fmi2SetReal``,
@@ -16,8 +17,10 @@ the tests compare the loop on the FMU with the same loop on ``models.reference``
 
 from __future__ import annotations
 
+import collections
 import ctypes
 import math
+import operator
 import shutil
 import time
 import zipfile
@@ -32,7 +35,7 @@ from piezobench.errors import FmuError
 
 __all__ = ["FmuPlant", "FmuError", "run_loop", "LOOP_COLUMNS"]
 
-LOOP_COLUMNS = ("t_s", "r_um", "y_um", "y_meas_um", "V_cmd_V", "V_V", "V_eff_V")
+LOOP_COLUMNS = ("t_s", "r_um", "y_um", "y_meas_um", "V_hat_V", "V_cmd_V", "V_V", "V_eff_V")
 
 _STATUS = ("OK", "Warning", "Discard", "Error", "Fatal", "Pending")
 
@@ -155,7 +158,8 @@ class FmuPlant:
             pass
 
 
-def run_loop(plant, controller, sensor, amplifier, reference_um: np.ndarray, dt_s: float) -> pd.DataFrame:
+def run_loop(plant, controller, sensor, amplifier, reference_um: np.ndarray, dt_s: float,
+             computation_delay_samples: int = 0) -> pd.DataFrame:
     """Run the fixed-rate loop over the whole reference; returns the time series.
 
     Parameters
@@ -163,18 +167,29 @@ def run_loop(plant, controller, sensor, amplifier, reference_um: np.ndarray, dt_
     plant : FmuPlant or models.reference.ReferencePlant
         Anything with ``reset()`` and ``do_step(V, h) -> (tip_m, V_eff)``.
     controller : object with ``reset()`` and ``step(r_um, y_meas_um) -> V_cmd``
+        A controller behind a hysteresis canceller also has ``V_hat_V``: the voltage its linear part
+        commanded at the last step (``testbench.controllers``).
     sensor, amplifier : testbench.blocks.Sensor, Amplifier
     reference_um : ndarray, shape (n,)
         Reference r(t_k) at t_k = k dt_s, um.
     dt_s : float
         Loop period, s.
+    computation_delay_samples : int, optional
+        d >= 0: the command computed at sample k reaches the amplifier at sample k + d (dSPACE-like
+        hardware applies it one sample later: d = 1); before sample d the amplifier is commanded 0 V,
+        i.e. holds its initial output. Default 0.
 
     Returns
     -------
     pandas.DataFrame
-        n rows, columns ``LOOP_COLUMNS`` (units in the names); ``attrs["wall_s"]`` is the
-        wall time of the loop alone.
+        n rows, columns ``LOOP_COLUMNS`` (units in the names): ``V_hat_V`` is the linear compensator's
+        command before the canceller (``V_cmd_V`` for a controller without ``V_hat_V``), ``V_cmd_V``
+        the controller's command computed at sample k, ``V_V`` the amplifier's output over
+        ``[t_k, t_k+1)``; ``attrs["wall_s"]`` is the wall time of the loop alone.
     """
+    d = operator.index(computation_delay_samples)
+    if d < 0:
+        raise ValueError(f"computation_delay_samples must be >= 0, got {d}")
     r = np.asarray(reference_um, dtype=float).tolist()
     n = len(r)
     if getattr(sensor, "n_samples", n) < n:
@@ -182,6 +197,9 @@ def run_loop(plant, controller, sensor, amplifier, reference_um: np.ndarray, dt_
     for block in (plant, controller, sensor, amplifier):
         block.reset()
     y_m, y_meas, v_cmd, v_out, v_eff = ([0.0] * n for _ in range(5))
+    with_v_hat = hasattr(controller, "V_hat_V")
+    v_hat = [0.0] * n if with_v_hat else v_cmd
+    pending = collections.deque([0.0] * d)  # commands computed but not applied yet, oldest first
     sense, control, amplify, step = sensor.step, controller.step, amplifier.step, plant.do_step
     y = 0.0
     t0 = time.perf_counter()
@@ -189,10 +207,15 @@ def run_loop(plant, controller, sensor, amplifier, reference_um: np.ndarray, dt_
         y_m[k] = y
         y_meas[k] = ym = sense(y)
         v_cmd[k] = vc = control(r_k, ym)
+        if with_v_hat:
+            v_hat[k] = controller.V_hat_V
+        if d:
+            pending.append(vc)
+            vc = pending.popleft()
         v_out[k] = v = amplify(vc)
         y, v_eff[k] = step(v, dt_s)
     wall = time.perf_counter() - t0
     df = pd.DataFrame({"t_s": np.arange(n) * dt_s, "r_um": r, "y_um": np.array(y_m) * 1e6, "y_meas_um": y_meas,
-                       "V_cmd_V": v_cmd, "V_V": v_out, "V_eff_V": v_eff})
+                       "V_hat_V": v_hat, "V_cmd_V": v_cmd, "V_V": v_out, "V_eff_V": v_eff})
     df.attrs["wall_s"] = wall
     return df

@@ -155,3 +155,91 @@ def test_design_controller_ids(default_design):
     assert isinstance(a.K, DiscreteStateSpace)
     with pytest.raises(ValueError):
         default_design.controller("nope")
+
+
+# ------------------------------------------------------------------ the canceller follows the amplifier
+
+
+def test_canceller_memory_follows_what_the_amplifier_applies(default_design):
+    # an amplifier that clips at 30 V and slews at most 20 000 V/s (1 V per 20 kHz sample): the
+    # canceller's memory must be, at every step, that of an operator driven by the amplifier's output
+    # (clamped to the identified range as the plant clamps it), and where the amplifier applied the
+    # wanted voltage the design model's output is V_hat (exact to rounding: TOL_V)
+    from piezobench.testbench.blocks import Amplifier
+    model = default_design.model
+    ev = model.everett
+    amp = Amplifier(5e-5, 0.0, 30.0, 2e4)
+    canceller = HysteresisCanceller(ev, model.deadband_V, model.memory_capacity, amplifier=amp)
+    assert canceller.amplifier is not amp          # its own model of the amplifier
+    loop_amp = Amplifier(5e-5, 0.0, 30.0, 2e4)      # the loop's amplifier, fed the commands
+    op = PreisachOperator(ev, model.deadband_V, model.memory_capacity)
+    limited = 0
+    for target in _targets()["sweep"]:
+        command = canceller.step(target)
+        applied = loop_amp.step(command)
+        y = op.step(min(max(applied, ev.input_min_V), ev.input_max_V))
+        assert canceller.model.memory == op.memory
+        assert canceller.model.input == op.input
+        if ev.input_min_V < command < 30.0 and applied == command:
+            assert abs(y - target) <= TOL_V
+        else:
+            limited += 1
+    assert limited > 100  # the limits do act (the sweep asks for up to ~60 V and jumps by volts)
+
+
+def test_an_amplifier_that_cannot_limit_is_the_ideal_one(default_design):
+    from piezobench.testbench.blocks import Amplifier
+    ev = default_design.model.everett
+    wide = HysteresisCanceller(ev, amplifier=Amplifier(5e-5, -10.0, 70.0))
+    assert wide.amplifier is None
+    v_hat = _targets()["jumps"][:500]
+    ideal = HysteresisCanceller(ev)
+    assert [wide.step(v) for v in v_hat] == [ideal.step(v) for v in v_hat]
+    assert HysteresisCanceller(ev, amplifier=Amplifier(5e-5, 0.0, 60.0, 1e5)).amplifier is not None
+
+
+def test_slew_limited_step_ends_with_the_unlimited_cancellation_error(default_design):
+    # hinf_cancel, 100 um step, on a plant whose Preisach is the design model's own (so that the
+    # cancellation error V_eff - V_hat measures the canceller's memory alone, not the identification
+    # error): unlimited, the canceller is exact (V_eff = V_hat); behind a 500 V/s amplifier (the ~9 V
+    # step takes ~18 ms, while K's notches ring) it must end with the same error within 1 % of V_hat.
+    # A canceller whose memory follows its own commands ends ~0.24 V (3.5 %) off: the check bites.
+    from piezobench.models.reference import ReferencePlant
+    from piezobench.testbench.blocks import Amplifier, Sensor
+    from piezobench.testbench.cosim import run_loop
+    dt, n = 5e-5, 4000
+    t = np.arange(n) * dt
+    r = np.where(t >= 0.005, 100.0, 0.0)
+    model = default_design.model
+
+    def final_error(slew, follow):
+        amp = Amplifier(dt, 0.0, 60.0, slew)
+        canceller = HysteresisCanceller(model.everett, model.deadband_V, model.memory_capacity,
+                                        amplifier=amp if follow else None)
+        ctrl = FeedbackController(_discrete_block(default_design.hinf.K_d), canceller)
+        df = run_loop(ReferencePlant(model), ctrl, Sensor(dt, n), amp, r, dt)
+        tail = t >= 0.15  # settled: the last 50 ms
+        return float((df.V_eff_V - df.V_hat_V)[tail].mean()), float(df.V_hat_V[tail].mean())
+
+    unlimited, v_hat = final_error(None, True)
+    assert abs(unlimited) <= 1e-9
+    limited, _ = final_error(500.0, True)
+    assert abs(limited - unlimited) <= 0.01 * v_hat
+    own_commands, _ = final_error(500.0, False)
+    assert abs(own_commands - unlimited) > 0.02 * v_hat
+
+
+def test_controllers_behind_the_canceller_expose_v_hat(default_design):
+    r, y = _errors(300)
+    ctrl = default_design.controller("hinf_cancel")
+    K = _discrete_block(default_design.hinf.K_d)
+    for a, b in zip(r, y):
+        ctrl.step(a, b)
+        assert ctrl.V_hat_V == K.step(a - b)
+    ctrl.reset()
+    assert ctrl.V_hat_V == 0.0
+    ff = default_design.controller("cancel_only")
+    ff.step(300.0, 0.0)
+    assert ff.V_hat_V == 300.0 * (1.0 / default_design.g0_um_per_V)
+    for name in ("pi_double_lead", "open_loop"):  # no canceller: V_hat is the command itself
+        assert not hasattr(default_design.controller(name), "V_hat_V")

@@ -74,7 +74,8 @@ def _run(plant, design, name, r, **sensor):
 def test_dataframe_columns_units_and_alignment(fmu, default_design):
     r = _rich_reference(1200)
     df = _run(fmu, default_design, "hinf_cancel", r)
-    assert tuple(df.columns) == LOOP_COLUMNS == ("t_s", "r_um", "y_um", "y_meas_um", "V_cmd_V", "V_V", "V_eff_V")
+    assert tuple(df.columns) == LOOP_COLUMNS == ("t_s", "r_um", "y_um", "y_meas_um", "V_hat_V", "V_cmd_V", "V_V",
+                                                 "V_eff_V")
     assert len(df) == len(r)
     assert df.attrs["wall_s"] > 0
     np.testing.assert_array_equal(df.t_s.to_numpy(), np.arange(len(r)) * DT)
@@ -91,6 +92,40 @@ def test_dataframe_columns_units_and_alignment(fmu, default_design):
     assert np.abs(df.y_meas_um - df.y_um).max() < 0.05 + 6 * 0.05
     # the amplifier output is the clamped command (no slew limit by default)
     np.testing.assert_array_equal(df.V_V.to_numpy(), np.clip(df.V_cmd_V.to_numpy(), 0.0, 60.0))
+
+
+def test_v_hat_is_the_command_without_a_canceller(fmu, default_design):
+    for name in ("pi_double_lead", "open_loop"):
+        df = _run(fmu, default_design, name, _step_reference(0.02))
+        np.testing.assert_array_equal(df.V_hat_V.to_numpy(), df.V_cmd_V.to_numpy())
+    # cancel_only: V_hat = r / g0 (the feed-forward's linear part), the command differs from it
+    df = _run(fmu, default_design, "cancel_only", _step_reference(0.02))
+    np.testing.assert_array_equal(df.V_hat_V.to_numpy(), df.r_um.to_numpy() * (1.0 / default_design.g0_um_per_V))
+    assert np.abs(df.V_cmd_V - df.V_hat_V).max() > 0.1
+
+
+@pytest.mark.parametrize("delay", [1, 3])
+def test_computation_delay_shifts_the_applied_command(default_design, delay):
+    # open loop: the command does not depend on the measurement, so a delay of d samples must give
+    # exactly the undelayed run's applied voltage shifted by d samples, 0 V (the amplifier's initial
+    # output) before that, and the plant's response shifted by the same d samples
+    r = _rich_reference(2000)
+    plant = ReferencePlant(default_design.truth)
+    base = run_loop(plant, default_design.controller("open_loop"), *_blocks(len(r)), r, DT)
+    late = run_loop(plant, default_design.controller("open_loop"), *_blocks(len(r)), r, DT,
+                    computation_delay_samples=delay)
+    np.testing.assert_array_equal(late.V_cmd_V, base.V_cmd_V)      # computed at the same samples
+    np.testing.assert_array_equal(late.V_V.to_numpy()[delay:], base.V_V.to_numpy()[:-delay])
+    np.testing.assert_array_equal(late.V_V.to_numpy()[:delay], 0.0)
+    np.testing.assert_array_equal(late.y_um.to_numpy()[delay:], base.y_um.to_numpy()[:-delay])
+    # closed loop: what the amplifier applies at k is its clip of the command computed at k - d
+    fb = run_loop(plant, default_design.controller("hinf_cancel"), *_blocks(len(r)), r, DT,
+                  computation_delay_samples=delay)
+    np.testing.assert_array_equal(fb.V_V.to_numpy()[delay:], np.clip(fb.V_cmd_V.to_numpy()[:-delay], 0.0, 60.0))
+    with pytest.raises(ValueError, match="computation_delay_samples"):
+        run_loop(plant, default_design.controller("open_loop"), *_blocks(len(r)), r, DT, computation_delay_samples=-1)
+    with pytest.raises(TypeError):
+        run_loop(plant, default_design.controller("open_loop"), *_blocks(len(r)), r, DT, computation_delay_samples=1.5)
 
 
 def test_ideal_sensor_reads_the_tip_exactly(fmu, default_design):
@@ -113,7 +148,7 @@ def test_fmu_loop_equals_reference_plant_loop(plant_fmu_path, default_design, na
     np.testing.assert_array_equal(df_fmu.r_um, df_ref.r_um)
     for col in ("y_um", "y_meas_um"):
         np.testing.assert_allclose(df_fmu[col], df_ref[col], rtol=0, atol=y_tol, err_msg=col)
-    for col in ("V_cmd_V", "V_V", "V_eff_V"):
+    for col in ("V_hat_V", "V_cmd_V", "V_V", "V_eff_V"):
         np.testing.assert_allclose(df_fmu[col], df_ref[col], rtol=0, atol=v_tol, err_msg=col)
     # the comparison is not trivial: the run crosses a large part of the range (pi_double_lead
     # lags the 20 Hz sine and reaches ~400 um of its 500 um peak), with the hysteresis term
@@ -182,6 +217,8 @@ def test_hinf_cancel_canceller_is_exact_inside_the_loop(fmu, default_design):
     df = _run(fmu, default_design, "hinf_cancel", _rich_reference(3000))
     K = default_design.controller("hinf_cancel").K
     v_hat = np.array([K.step(e) for e in (df.r_um - df.y_meas_um)])
+    # the loop records V_hat as K computed it (the same operations: exact)
+    np.testing.assert_array_equal(df.V_hat_V.to_numpy(), v_hat)
     model = default_design.model
     op = PreisachOperator(model.everett, model.deadband_V, model.memory_capacity)
     p_hat = np.array([op.step(v) for v in df.V_V])  # the clipped drive: what the canceller's memory saw
