@@ -1,9 +1,14 @@
 """Report of a batch of runs: summary CSV, the paper's figures (Figs 12, 14-19) and a markdown report.
 
 ``runs`` arguments map a label (usually the controller id) to a run's DataFrame with columns
-``t_s, r_um, y_um, y_meas_um, V_cmd_V, V_V, V_eff_V``. The summary is a DataFrame with one row per run
-(e.g. columns ``scenario``, ``controller`` and the keys of :func:`testbench.scoring.score_run`).
+``t_s, r_um, y_um, y_meas_um, V_hat_V, V_cmd_V, V_V, V_eff_V``. The summary is a DataFrame with one row per
+run (e.g. columns ``scenario``, ``controller`` and the keys of :func:`testbench.scoring.score_run`).
 Every file is written atomically (:mod:`piezobench.atomic`).
+
+Figures are drawn on :class:`matplotlib.figure.Figure` objects with the Agg canvas, without pyplot: importing
+this module does not choose or change the user's matplotlib backend, and no figure is registered with
+pyplot. User text (titles, run labels) is drawn as plain text: no mathtext and no TeX, so ``$`` or a
+backslash in a scenario's description is shown as written.
 """
 
 from __future__ import annotations
@@ -13,18 +18,19 @@ import os
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
-import matplotlib
+import numpy as np
+import pandas as pd
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
+from matplotlib.text import Text
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402  (the backend must be chosen first)
-import numpy as np  # noqa: E402
-import pandas as pd  # noqa: E402
-
-from piezobench.atomic import save_figure_atomic, write_csv_atomic, write_text_atomic  # noqa: E402
+from piezobench.atomic import save_figure_atomic, write_csv_atomic, write_text_atomic
+from piezobench.testbench.scoring import SETTLING_VERIFY_S
 
 __all__ = [
     "TABLE_COLUMNS",
     "format_table",
+    "linear_residual",
     "markdown_table",
     "plot_loops",
     "plot_robustness",
@@ -37,7 +43,7 @@ __all__ = [
 #: Columns :func:`format_table` shows by default (those present in the summary).
 TABLE_COLUMNS = ("scenario", "controller", "settling_time_s", "overshoot_pct", "steady_state_error_um",
                  "rms_error_um", "max_error_um", "loop_area_um2", "voltage_loop_area_V_um",
-                 "peak_voltage_V", "peak_slew_V_per_s")
+                 "vhat_loop_area_V_um", "peak_voltage_V", "peak_slew_V_per_s")
 
 Runs = Mapping[str, pd.DataFrame]
 Window = tuple[float, float] | None
@@ -70,20 +76,32 @@ def _select(df: pd.DataFrame, window: Window) -> pd.DataFrame:
     return df[(t >= window[0]) & (t < window[1])]
 
 
-def _save(fig: plt.Figure, path: str | Path) -> Path:
-    try:
-        fig.tight_layout()
-        return save_figure_atomic(fig, path, dpi=120)
-    finally:
-        plt.close(fig)
+def _figure(figsize: tuple[float, float]) -> Figure:
+    """A figure on the Agg canvas, unknown to pyplot."""
+    fig = Figure(figsize=figsize)
+    FigureCanvasAgg(fig)
+    return fig
 
 
-def _finish(fig: plt.Figure, axes, title: str, path: str | Path) -> Path:
-    """Title, grids and legends, then the atomic save."""
-    fig.suptitle(title)
+def _plain(text: Text) -> Text:
+    """Draw ``text`` as written: no mathtext, no TeX (whatever the user's rcParams say)."""
+    text.set_parse_math(False)
+    text.set_usetex(False)
+    return text
+
+
+def _save(fig: Figure, path: str | Path) -> Path:
+    fig.tight_layout()
+    return save_figure_atomic(fig, path, dpi=120)
+
+
+def _finish(fig: Figure, axes, title: str, path: str | Path) -> Path:
+    """Title, grids and legends (the title and the run labels as plain text), then the atomic save."""
+    _plain(fig.suptitle(title))
     for ax in axes:
         ax.grid(True, alpha=0.3)
-        ax.legend(fontsize="small")
+        for text in ax.legend(fontsize="small").get_texts():
+            _plain(text)
     return _save(fig, path)
 
 
@@ -104,7 +122,8 @@ def plot_step(runs: Runs, path: str | Path, title: str = "Step response") -> Pat
     pathlib.Path
         The image.
     """
-    fig, (ax_y, ax_v) = plt.subplots(2, 1, figsize=(7, 6), sharex=True)
+    fig = _figure((7, 6))
+    ax_y, ax_v = fig.subplots(2, 1, sharex=True)
     first = next(iter(runs.values()))
     ax_y.plot(1e3 * first["t_s"], first["r_um"], "k--", lw=1, label="command r")
     for label, df in runs.items():
@@ -134,7 +153,8 @@ def plot_tracking(runs: Runs, path: str | Path, window: Window = None, title: st
     pathlib.Path
         The image.
     """
-    fig, (ax_y, ax_e) = plt.subplots(2, 1, figsize=(7, 6), sharex=True)
+    fig = _figure((7, 6))
+    ax_y, ax_e = fig.subplots(2, 1, sharex=True)
     first = _select(next(iter(runs.values())), window)
     ax_y.plot(first["t_s"], first["r_um"], "k--", lw=1, label="command r")
     for label, df in runs.items():
@@ -146,8 +166,33 @@ def plot_tracking(runs: Runs, path: str | Path, window: Window = None, title: st
     return _finish(fig, (ax_y, ax_e), title, path)
 
 
+def linear_residual(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """``y`` minus its least-squares straight-line fit in ``x``: what of ``y`` is not proportional to ``x``.
+
+    Parameters
+    ----------
+    x, y : array_like
+        E.g. the applied voltage ``V_V`` (V) and the tip displacement ``y_um`` (um) over whole periods.
+
+    Returns
+    -------
+    ndarray
+        ``y - (a + b x)`` with ``(a, b)`` minimising the sum of squares, unit of ``y``: the hysteresis (and
+        the dynamics) of a voltage-displacement loop, whose straight part (the static gain, ~14 um/V)
+        would otherwise hide it. Subtracting a straight line keeps the loop's area.
+    """
+    x, y = np.asarray(x, float), np.asarray(y, float)
+    b, a = np.polyfit(x, y, 1)
+    return y - (a + b * x)
+
+
 def plot_loops(runs: Runs, path: str | Path, window: Window = None, title: str = "Hysteresis loops") -> Path:
-    """Steady-state loops (Figs 18-19): (a) displacement vs applied voltage, (b) displacement vs command.
+    """Steady-state loops (Figs 18-19): displacement vs applied voltage (as is, and minus its linear fit)
+    and vs command.
+
+    Panels: (a) tip displacement ``y_um`` vs applied voltage ``V_V``; (b) the same with the best straight
+    line in V subtracted (:func:`linear_residual`, per run), which shows the hysteresis that the
+    ~14 um/V slope hides in (a); (c) ``y_um`` vs the command ``r_um``, with ``y = r``.
 
     Parameters
     ----------
@@ -165,17 +210,21 @@ def plot_loops(runs: Runs, path: str | Path, window: Window = None, title: str =
     pathlib.Path
         The image.
     """
-    fig, (ax_v, ax_r) = plt.subplots(1, 2, figsize=(10, 4.5))
+    fig = _figure((15, 4.5))
+    ax_v, ax_h, ax_r = fig.subplots(1, 3)
     for label, df in runs.items():
         df = _select(df, window)
         ax_v.plot(df["V_V"], df["y_um"], label=label)
+        ax_h.plot(df["V_V"], linear_residual(df["V_V"], df["y_um"]), label=label)
         ax_r.plot(df["r_um"], df["y_um"], label=label)
     lo = min(float(_select(df, window)["r_um"].min()) for df in runs.values())
     hi = max(float(_select(df, window)["r_um"].max()) for df in runs.values())
     ax_r.plot([lo, hi], [lo, hi], "k--", lw=1, label="y = r")
     ax_v.set(xlabel="applied voltage V (V)", ylabel="tip displacement y (um)", title="(a) voltage-displacement")
-    ax_r.set(xlabel="command r (um)", ylabel="tip displacement y (um)", title="(b) command-displacement")
-    return _finish(fig, (ax_v, ax_r), title, path)
+    ax_h.set(xlabel="applied voltage V (V)", ylabel="y - (a + b V) (um)",
+             title="(b) minus its linear fit in V: the hysteresis")
+    ax_r.set(xlabel="command r (um)", ylabel="tip displacement y (um)", title="(c) command-displacement")
+    return _finish(fig, (ax_v, ax_h, ax_r), title, path)
 
 
 def plot_robustness(freq_hz: np.ndarray, curves: Mapping[str, np.ndarray], path: str | Path,
@@ -199,13 +248,16 @@ def plot_robustness(freq_hz: np.ndarray, curves: Mapping[str, np.ndarray], path:
     pathlib.Path
         The image.
     """
-    fig, ax = plt.subplots(figsize=(7, 4.5))
+    fig = _figure((7, 4.5))
+    ax = fig.subplots()
     for name, magnitude in curves.items():
         ax.loglog(freq_hz, np.abs(np.asarray(magnitude, float)), "--" if name.startswith("1/") else "-",
                   label=name)
-    ax.set(xlabel="frequency (Hz)", ylabel="magnitude (abs; |KS| in V/um)", title=title)
+    ax.set(xlabel="frequency (Hz)", ylabel="magnitude (abs; |KS| in V/um)")
+    _plain(ax.set_title(title))
     ax.grid(True, which="both", alpha=0.3)
-    ax.legend(fontsize="small")
+    for text in ax.legend(fontsize="small").get_texts():
+        _plain(text)
     return _save(fig, path)
 
 
@@ -302,8 +354,22 @@ def write_report_md(summary: pd.DataFrame, plots: Mapping[str, str | Path], out_
     """
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    parts = [f"# {title}", "", "## Scores", "", markdown_table(summary), "",
-             "Tracking errors are r - y in um; '-' where a metric does not apply to the command, 'not settled' for a step that never settled.", ""]
+    table = summary.drop(columns=[c for c in ("settling_note",) if c in summary.columns])
+    parts = [f"# {title}", "", "## Scores", "", markdown_table(table), "",
+             "Tracking errors are r - y in um; '-' where a metric does not apply to the command. "
+             "Settling time: from the step to the last exit from the settling band; it counts only when the "
+             f"response then stays in the band for the verification window (at least {1e3 * SETTLING_VERIFY_S:g} ms, "
+             "longer for slow closed-loop modes) before the record ends, else 'not settled'. The steady-state "
+             "error is the mean error over that window after the settling time. Loop areas are enclosed areas "
+             "(each lobe counted positive), per steady-state period, averaged over the scored periods: "
+             "loop_area_um2 (command r vs displacement y), voltage_loop_area_V_um (applied voltage V vs y, "
+             "the paper's Figs 18-19) and vhat_loop_area_V_um (the linear controller's V_hat vs y: the plant "
+             "as the linear controller sees it).", ""]
+    if "settling_note" in summary.columns:
+        notes = [f"- {row.get('scenario', '')} / {row.get('controller', '')}: not settled: {row['settling_note']}"
+                 for _, row in summary.iterrows() if isinstance(row["settling_note"], str) and row["settling_note"]]
+        if notes:
+            parts += ["### Not settled", ""] + notes + [""]
     if plots:
         parts += ["## Figures", ""]
     for caption, image in plots.items():

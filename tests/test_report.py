@@ -166,3 +166,58 @@ def test_unsettled_step_is_not_shown_as_not_applicable():
     lines = format_table(summary).splitlines()[2:]
     assert "0.02" in lines[0] and NOT_SETTLED in lines[1]
     assert NOT_SETTLED not in lines[2] and lines[2].rstrip().endswith("-")
+
+
+# ------------------------------------------------------------------ matplotlib hygiene and the loop panels
+
+
+def test_import_keeps_the_users_backend_and_pyplot_unused(tmp_path):
+    # a fresh interpreter whose user chose the SVG backend: importing the report and drawing must not
+    # switch it, nor leave figures in pyplot's registry (python-control imports pyplot itself)
+    import subprocess
+    import sys
+    code = ("import sys, matplotlib, numpy as np\n"
+            "import piezobench.testbench.report as report\n"
+            "assert matplotlib.get_backend().lower() == 'svg', matplotlib.get_backend()\n"
+            f"report.plot_robustness(np.logspace(0, 3, 20), {{'|S|': np.ones(20)}}, {str(tmp_path / 'r.png')!r})\n"
+            "assert matplotlib.get_backend().lower() == 'svg', matplotlib.get_backend()\n"
+            "import matplotlib.pyplot as plt\n"
+            "assert plt.get_fignums() == []\n")
+    env = {**os.environ, "MPLBACKEND": "svg"}
+    done = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr
+
+
+def test_user_text_is_plain_text(tmp_path, runs):
+    # unbalanced mathtext would make matplotlib raise at draw time; it must be drawn as written
+    bad = r"$\frac{1$ (50 %)"
+    labelled = {bad: runs["hinf_cancel"], "a $b$": runs["open_loop"]}
+    freq = np.logspace(0, 4, 50)
+    for path in (plot_step(labelled, tmp_path / "s.png", title=bad),
+                 plot_tracking(labelled, tmp_path / "t.png", title=bad),
+                 plot_loops(labelled, tmp_path / "l.png", title=bad),
+                 plot_robustness(freq, {bad: np.ones_like(freq)}, tmp_path / "r.png", title=bad)):
+        assert is_png(path)
+
+
+def test_linear_residual_leaves_the_hysteresis():
+    # y = 1 + 14 V + 0.5 sin(theta) with V = 3 + 2 cos(theta) over whole periods: sin is orthogonal to 1
+    # and cos on a uniform grid of whole periods, so the least-squares line is 1 + 14 V exactly and the
+    # residual is the 0.5 sin(theta) loop (to rounding of values ~100)
+    from piezobench.testbench.report import linear_residual
+    theta = np.arange(2000) * 2 * np.pi / 1000
+    V = 3 + 2 * np.cos(theta)
+    y = 1 + 14 * V + 0.5 * np.sin(theta)
+    np.testing.assert_allclose(linear_residual(V, y), 0.5 * np.sin(theta), rtol=0, atol=1e-12)
+
+
+def test_report_lists_why_steps_did_not_settle(tmp_path):
+    summary = pd.DataFrame({"scenario": ["s", "s"], "controller": ["a", "b"], "command": ["step", "step"],
+                            "settling_time_s": [0.02, math.nan],
+                            "settling_note": ["", "left the 2 % band 0.1 ms before the end of the record"]})
+    text = write_report_md(summary, {}, tmp_path).read_text()
+    assert "### Not settled" in text
+    assert "- s / b: not settled: left the 2 % band 0.1 ms before the end of the record" in text
+    assert "s / a" not in text
+    header = next(line for line in text.splitlines() if line.startswith("| scenario"))
+    assert "settling_note" not in header
