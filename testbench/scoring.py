@@ -334,9 +334,10 @@ def loop_area(x: np.ndarray, y: np.ndarray) -> float:
     the points (the last joined to the first) around ``p``. For a simple loop this is its area whichever
     way it is traversed; for a figure eight it is the sum of the lobes' areas (a signed shoelace sum would
     subtract them); a region wound twice counts twice. It is exact for the polygon (to rounding): the
-    plane is cut into vertical slabs at the points' abscissae; inside a slab every edge that spans it is a
-    straight line and the winding number between two consecutive lines is the running sum of the edges'
-    x-directions, so where no two lines cross inside the slab the integrand ``sum |w| (gap in y)`` is
+    plane is cut into slabs at the points' abscissae (or ordinates, whichever of x and y reverses direction
+    less often, so that few edges span a slab: a dithering voltage against a smooth displacement is
+    sliced along the displacement); inside a slab every edge that spans it is a straight line and the
+    winding number between two consecutive lines is the running sum of the edges' directions across it, so where no two lines cross inside the slab the integrand ``sum |w| (gap in y)`` is
     linear in x and the midpoint rule is exact; slabs where lines cross (self-intersections) are cut at
     the crossings first. Jitter on a signal adds nothing where it does not make the curve cross itself
     (a zig-zag along a rising branch); the tiny loops it does make add their own (positive) areas.
@@ -356,10 +357,15 @@ def loop_area(x: np.ndarray, y: np.ndarray) -> float:
         ``sin(2 pi / N) / (2 pi / N)``).
     """
     x, y = np.asarray(x, float), np.asarray(y, float)
+    if _reversals(y) < _reversals(x):  # slab along the smoother signal: fewer lines per slab, same area
+        x, y = y, x
     x1, y1 = np.roll(x, -1), np.roll(y, -1)
     run = x1 - x
     slope_all = np.divide(y1 - y, run, out=np.zeros_like(run), where=run != 0.0)
     events = np.unique(x)
+    # lines that swap by less than this (rounding, at a crossing already cut) do not cross: the area such
+    # a swap could hold is below rounding of the result
+    tol = 1e-12 * float(np.max(np.abs(y), initial=0.0))
     while True:
         if events.size < 2:
             return 0.0
@@ -374,17 +380,27 @@ def loop_area(x: np.ndarray, y: np.ndarray) -> float:
         order = np.lexsort((yl + yr, slab))
         slab, yl, yr, slope, edge = slab[order], yl[order], yr[order], slope[order], edge[order]
         same = slab[1:] == slab[:-1]  # consecutive lines of one slab
-        crossed = same & ((yl[1:] < yl[:-1]) | (yr[1:] < yr[:-1]))
+        crossed = same & ((yl[1:] < yl[:-1] - tol) | (yr[1:] < yr[:-1] - tol))
         if not crossed.any():
             break
-        # cut the slabs at the crossings of the neighbours that swap, and start again: finitely many
-        # crossings, so this ends (a crossing that rounds onto a slab's edge is below rounding: stop)
-        j = np.flatnonzero(crossed)
-        xl = events[slab[j]]
-        with np.errstate(divide="ignore", invalid="ignore"):  # parallel lines swapped by rounding: no cut
-            cuts = xl + (yl[j] - yl[j + 1]) / (slope[j + 1] - slope[j])
-        cuts = cuts[(cuts > xl) & (cuts < events[slab[j] + 1])]
-        if cuts.size == 0:
+        # cut the slabs where lines cross at every crossing of two of their lines (all pairs of lines of
+        # those slabs), and slice again; a crossing that rounds onto a slab's edge is below rounding: stop
+        group = np.flatnonzero(np.r_[True, ~same])
+        end = np.r_[group[1:], slab.size]
+        bad = np.isin(slab[group], slab[:-1][crossed])
+        first, count = group[bad], (end - group)[bad]
+        i = np.repeat(first, count) + np.arange(count.sum()) - np.repeat(np.cumsum(count) - count, count)
+        partners = np.repeat(first + count, count) - i - 1  # lines above line i in its slab
+        a = np.repeat(i, partners)
+        b = a + 1 + np.arange(partners.sum()) - np.repeat(np.cumsum(partners) - partners, partners)
+        left, right = yl[a] - yl[b], yr[a] - yr[b]
+        swap = ((left > tol) & (right < -tol)) | ((left < -tol) & (right > tol))
+        a, b = a[swap], b[swap]
+        xl = events[slab[a]]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            cuts = xl + (yl[a] - yl[b]) / (slope[b] - slope[a])
+        cuts = cuts[(cuts > xl) & (cuts < events[slab[a] + 1])]
+        if np.isin(cuts, events).all():
             break
         events = np.unique(np.r_[events, cuts])
     # winding number above each line: the running sum of the x-directions of the lines below it in its slab
@@ -395,6 +411,13 @@ def loop_area(x: np.ndarray, y: np.ndarray) -> float:
     gap_mid = 0.5 * ((yl[1:] + yr[1:]) - (yl[:-1] + yr[:-1]))
     width = np.diff(events)[slab[:-1]]
     return float(np.sum((np.abs(winding[:-1]) * gap_mid * width)[same]))
+
+
+def _reversals(x: np.ndarray) -> int:
+    """Number of reversals of direction along the closed sequence x."""
+    step = np.sign(np.diff(np.r_[x, x[:1]]))
+    step = step[step != 0]
+    return int(np.count_nonzero(step != np.roll(step, 1)))
 
 
 def mean_loop_area(t_s: np.ndarray, x: np.ndarray, y: np.ndarray, t0_s: float, period_s: float,
