@@ -24,11 +24,16 @@ Memory is bounded in two documented ways, both by forgetting the newest minor lo
 (the innermost, hence smallest, of the nested loops on the stack):
 
 * a reversal whose extremum differs from the previous extremum by less than
-  ``deadband_V`` is forgotten together with that previous extremum; the output then
-  moves by at most the Preisach mass of that loop, F over a dead-band triangle,
-  O(deadband^2). So a newest extremum is only remembered once the input has moved the
-  dead-band away from it: until then (the first reversal included) ``memory`` leaves it
-  out, while the output follows its branch exactly;
+  ``deadband_V`` is forgotten together with that previous extremum (m and M, with
+  |M - m| < deadband_V, below the extremum e before them). The relays with beta in
+  [m, M) and alpha in (M, e] then count as switched up although the input went below
+  their beta after passing their alpha, so the output jumps by the Preisach mass of that
+  strip, F(e, m) - F(e, M) - F(M, m): about the Everett function's slope in beta times
+  the dead-band. The error grows linearly with the dead-band (not quadratically: only
+  the small triangle F(M, m) is O(deadband^2)) and lasts until the input wipes out e.
+  A newest extremum is only remembered once the input has moved the dead-band away from
+  it: until then (the first reversal included) ``memory`` leaves it out, while the output
+  follows its branch exactly;
 * the stack never holds more than ``memory_capacity`` extrema; a loop forgotten for
   this reason may be larger than the dead-band (64 nested reversals are needed first).
 
