@@ -49,7 +49,12 @@ EPS_U = 0.05   # W_u's high-frequency parameter (Eq 34)
 # --- commands and scoring -------------------------------------------------------------------------
 #: Samples between a measurement and the application of the command computed from it.
 COMPUTATION_DELAY_SAMPLES = 0
+#: First record length of a step run without an explicit duration_s, s; the runner doubles it until
+#: the settling is verified, up to STEP_MAX_DURATION_S.
 STEP_DURATION_S = 0.1
+STEP_MAX_DURATION_S = 1.0
+#: Shortest settling verification window, s (longer when the slowest closed-loop mode needs it).
+SETTLING_VERIFY_S = 0.02
 STEP_START_S = 0.005
 SETTLING_BAND_PCT = 2.0
 STEADY_PERIODS = 2

@@ -85,20 +85,22 @@ class DesignSet:
     def compile(self, key: str = "") -> CompiledDesign:
         """The designs as numbers (:class:`~piezobench.testbench.designcache.CompiledDesign`)."""
         feedback = {"hinf_cancel": _matrices(self.hinf.K_d), "pi_double_lead": _matrices(self.pi_double_lead.K_d)}
+        truth_zoh = ct.sample_system(self.truth.modal.state_space(unit="um"), 1.0 / self.hinf.fs, "zoh")
         return CompiledDesign(key, self.plant, float(self.hinf.fs), self.truth, self.model, feedback,
-                              dict(self.mismatch), self.report(), self.robustness_curves())
+                              dict(self.mismatch), self.report(), self.robustness_curves(),
+                              tuple(np.asarray(M, dtype=float) for M in (truth_zoh.A, truth_zoh.B, truth_zoh.C)))
 
     @cached_property
     def _compiled(self) -> CompiledDesign:
         return self.compile()
 
-    def canceller(self) -> HysteresisCanceller:
-        """A fresh hysteresis canceller on the design model's Everett table."""
-        return self._compiled.canceller()
+    def canceller(self, amplifier=None) -> HysteresisCanceller:
+        """A fresh hysteresis canceller on the design model's Everett table (see ``CompiledDesign``)."""
+        return self._compiled.canceller(amplifier)
 
-    def controller(self, name: str):
+    def controller(self, name: str, amplifier=None):
         """A fresh controller block by its identifier (``testbench.controllers``)."""
-        return self._compiled.controller(name)
+        return self._compiled.controller(name, amplifier)
 
     def robustness_curves(self) -> tuple[np.ndarray, dict]:
         """|S|, |KS|, and the inverse weights 1/|W_e|, 1/|W_u|, 1/|W_a| on a log grid (Fig 12, Eqs 38-39).

@@ -24,7 +24,7 @@ import numpy as np
 from piezobench import defaults as D
 from piezobench.atomic import write_bytes_atomic
 from piezobench.models.plant import PlantSpec
-from piezobench.testbench.blocks import DiscreteStateSpace
+from piezobench.testbench.blocks import Amplifier, DiscreteStateSpace
 from piezobench.testbench.config import PlantConfig, config_hash
 from piezobench.testbench.controllers import FeedbackController, FeedforwardController, HysteresisCanceller
 
@@ -61,6 +61,9 @@ class CompiledDesign:
         JSON-friendly design report (``DesignSet.report()``).
     robustness : tuple
         ``(freq_hz, {label: magnitude})``: the H-infinity loop's robustness curves (Fig 12).
+    truth_zoh : tuple
+        ``(A, B, C)`` of the truth plant's linear part sampled with a zero-order hold at ``fs_hz``, from
+        V_eff (V) to the tip (um): what the closed-loop poles of a run are computed on.
     """
 
     key: str
@@ -72,27 +75,66 @@ class CompiledDesign:
     mismatch: dict
     report: dict
     robustness: tuple = field(repr=False)
+    truth_zoh: tuple = field(repr=False)
 
     @property
     def g0_um_per_V(self) -> float:
         """Static gain of the design model, um/V."""
         return self.model.static_gain_m_per_V * 1e6
 
-    def canceller(self) -> HysteresisCanceller:
-        """A fresh hysteresis canceller on the design model's Everett table."""
-        return HysteresisCanceller(self.model.everett, self.model.deadband_V, self.model.memory_capacity)
+    def canceller(self, amplifier: Amplifier | None = None) -> HysteresisCanceller:
+        """A fresh hysteresis canceller on the design model's Everett table.
 
-    def controller(self, name: str):
+        ``amplifier``: the loop's amplifier, whose clipping and slew the canceller models so that its
+        Preisach memory follows the voltage actually applied (None: an ideal amplifier).
+        """
+        return HysteresisCanceller(self.model.everett, self.model.deadband_V, self.model.memory_capacity,
+                                   amplifier=amplifier)
+
+    def controller(self, name: str, amplifier: Amplifier | None = None):
         """A fresh controller block by its identifier (``testbench.controllers``)."""
         if name == "hinf_cancel":
-            return FeedbackController(DiscreteStateSpace(*self.feedback[name]), self.canceller())
+            return FeedbackController(DiscreteStateSpace(*self.feedback[name]), self.canceller(amplifier))
         if name == "pi_double_lead":
             return FeedbackController(DiscreteStateSpace(*self.feedback[name]))
         if name == "open_loop":
             return FeedforwardController(self.g0_um_per_V)
         if name == "cancel_only":
-            return FeedforwardController(self.g0_um_per_V, self.canceller())
+            return FeedforwardController(self.g0_um_per_V, self.canceller(amplifier))
         raise ValueError(f"unknown controller {name!r}")
+
+    def closed_loop_poles(self, feedback: tuple | None = None, delay_samples: int = 0) -> np.ndarray:
+        """Poles (z) of the sampled loop on the truth's linear part, the canceller taken as exact.
+
+        Parameters
+        ----------
+        feedback : tuple (A, B, C, D) or None
+            Discrete controller from the tracking error (um) to the voltage (V); None: no feedback (a
+            feed-forward controller), the truth's own poles.
+        delay_samples : int
+            Computation delay: the command computed at sample k is applied from sample k + d.
+
+        Returns
+        -------
+        numpy.ndarray
+            The closed loop's eigenvalues.
+        """
+        Ad, Bd, Cd = self.truth_zoh
+        if feedback is None:
+            return np.linalg.eigvals(Ad)
+        A, B, C, D = (np.atleast_2d(np.asarray(m, dtype=float)) for m in feedback)
+        n, m, d = Ad.shape[0], A.shape[0], int(delay_samples)
+        u_cmd = np.hstack([-(D @ Cd), C, np.zeros((1, d))])  # u_k = C xc_k + D (r_k - y_k), r = 0
+        M = np.zeros((n + m + d, n + m + d))
+        M[:n, :n] = Ad
+        M[n:n + m, :n], M[n:n + m, n:n + m] = -B @ Cd, A
+        if d == 0:
+            M[:n] += Bd @ u_cmd
+        else:  # a shift register of the d commands not yet applied, the oldest first
+            M[:n, n + m] = Bd[:, 0]
+            M[n + m:n + m + d - 1, n + m + 1:] = np.eye(d - 1)
+            M[n + m + d - 1] = u_cmd[0]
+        return np.linalg.eigvals(M)
 
 
 @lru_cache(maxsize=1)

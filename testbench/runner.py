@@ -27,13 +27,14 @@ import math
 import concurrent.futures
 import sys
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from importlib import resources
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 
+from piezobench import defaults as D
 from piezobench.defaults import cache_dir
 from piezobench.errors import ScenarioError, SynthesisError
 from piezobench.testbench.blocks import Amplifier, DiscreteStateSpace, Sensor
@@ -42,7 +43,7 @@ from piezobench.testbench.controllers import FeedbackController
 from piezobench.testbench.cosim import FmuPlant, run_loop
 from piezobench.testbench.designcache import CompiledDesign, compiled_design
 from piezobench.testbench.scenario import load_scenarios
-from piezobench.testbench.scoring import score_run
+from piezobench.testbench.scoring import next_step_duration_s, score_params, score_run, settling, verify_window_s
 
 __all__ = ["PAPER_SUITE", "Run", "build", "build_controller", "design", "execute", "load", "plan", "plant_fmu",
            "run_suite", "score"]
@@ -68,6 +69,8 @@ class Run:
         Time series at the loop rate, set by :func:`execute`.
     wall_s : float
         Wall time of the loop, s.
+    verify_s : float
+        Settling verification window of this run, s (from the loop's slowest pole).
     row : dict or None
         Summary row, set by :func:`score`.
     """
@@ -78,6 +81,7 @@ class Run:
     fmu_path: Path | None = None
     series: pd.DataFrame | None = field(default=None, repr=False)
     wall_s: float = 0.0
+    verify_s: float = D.SETTLING_VERIFY_S
     row: dict | None = None
 
     @property
@@ -145,23 +149,32 @@ def build(runs: list[Run], progress=None) -> dict[str, Path]:
     return fmus
 
 
-def build_controller(sc: Scenario, name: str, design: CompiledDesign):
+def build_controller(sc: Scenario, name: str, design: CompiledDesign, amplifier: Amplifier | None = None):
     """A fresh controller block for a built-in id or one of the scenario's own controllers.
 
     A custom ``tf`` controller is discretised by Tustin through a balanced state-space realisation
     (:func:`~piezobench.testbench.discretise.tustin_ss`: exact to round-off, where polynomials in z lose
-    the low-frequency poles); an ``ss_discrete`` one runs as given.
+    the low-frequency poles); an ``ss_discrete`` one runs as given. A canceller models ``amplifier`` (the
+    loop's), so its memory follows the voltage applied.
+
+    Returns
+    -------
+    block
+        The controller (``reset()``, ``step(r_um, y_meas_um) -> V``).
+    feedback : tuple (A, B, C, D) or None
+        Its discrete feedback matrices (None for a feed-forward controller), for the loop's poles.
     """
     spec = sc.controller_spec(name)
     if spec is None:
-        return design.controller(name)
+        return design.controller(name, amplifier), design.feedback.get(name)
     if spec.kind == "tf":
         from piezobench.testbench.discretise import tustin_ss  # only custom controllers need discretising
         Kd = tustin_ss(spec.num, spec.den, sc.loop_period_s)
-        A, B, C, D = Kd.A, Kd.B, Kd.C, Kd.D
+        feedback = tuple(np.asarray(m, dtype=float) for m in (Kd.A, Kd.B, Kd.C, Kd.D))
     else:
-        A, B, C, D = (np.array(m, dtype=float) for m in (spec.A, spec.B, spec.C, spec.D))
-    return FeedbackController(DiscreteStateSpace(A, B, C, D), design.canceller() if spec.cancel else None)
+        feedback = tuple(np.array(m, dtype=float) for m in (spec.A, spec.B, spec.C, spec.D))
+    canceller = design.canceller(amplifier) if spec.cancel else None
+    return FeedbackController(DiscreteStateSpace(*feedback), canceller), feedback
 
 
 #: FMU instances of this process, one per FMU file, reused across runs (``run_loop`` resets them).
@@ -182,18 +195,37 @@ def _close_plants() -> None:
         _PLANTS.popitem()[1].close()
 
 
-def _loop(run: Run) -> tuple[pd.DataFrame, float]:
-    """The co-simulation loop of one run: (time series, wall time in s)."""
+def _loop(run: Run) -> tuple[pd.DataFrame, float, float]:
+    """The co-simulation loop of one run: (time series, wall time in s, settling verification window in s).
+
+    A step without an explicit ``duration_s`` is run again with a longer record (doubling, up to
+    :data:`piezobench.defaults.STEP_MAX_DURATION_S`) until its settling is verified: the response must
+    stay in the band for the verification window, max(20 ms, 3 time constants of the loop's slowest
+    pole on the truth's linear part), before the record ends.
+    """
     sc = run.scenario
-    n, dt = sc.n_samples, sc.loop_period_s
-    t = np.arange(n) * dt
-    controller = build_controller(sc, run.controller, run.design)
-    sensor = Sensor(dt, n, **asdict(sc.sensor))
+    dt, delay = sc.loop_period_s, sc.loop.computation_delay_samples
     amplifier = Amplifier(dt, **asdict(sc.amplifier))
-    t0 = time.perf_counter()
-    series = run_loop(_plant(run.fmu_path, sc.plant.hysteresis), controller, sensor, amplifier,
-                      sc.command.reference(t), dt)
-    return series, time.perf_counter() - t0
+    controller, feedback = build_controller(sc, run.controller, run.design, amplifier)
+    verify_s = verify_window_s(run.design.closed_loop_poles(feedback, delay), dt)
+    duration_s, wall = sc.duration_s, 0.0
+    while True:
+        n = int(round(duration_s * sc.loop_rate_hz))
+        t = np.arange(n) * dt
+        sensor = Sensor(dt, n, **asdict(sc.sensor))
+        t0 = time.perf_counter()
+        series = run_loop(_plant(run.fmu_path, sc.plant.hysteresis), controller, sensor, amplifier,
+                          sc.command.reference(t), dt, computation_delay_samples=delay)
+        wall += time.perf_counter() - t0
+        if sc.command.type != "step" or sc.duration_explicit:
+            return series, wall, verify_s
+        cmd = sc.command
+        result = settling(series["t_s"].to_numpy(), series["y_um"].to_numpy(), cmd.start_s,
+                          cmd.offset_um + cmd.amplitude_um, cmd.amplitude_um, sc.scoring.settling_band_pct, verify_s)
+        longer = next_step_duration_s(result, duration_s, verify_s, D.STEP_MAX_DURATION_S)
+        if longer is None:
+            return series, wall, verify_s
+        duration_s = longer
 
 
 def _worker_init() -> None:
@@ -213,27 +245,36 @@ def execute(runs: list[Run], jobs: int = 1, progress=None) -> None:
             futures = {pool.submit(_loop, run): run for run in runs}
             for done, fut in enumerate(concurrent.futures.as_completed(futures), 1):
                 run = futures[fut]
-                run.series, run.wall_s = fut.result()
+                run.series, run.wall_s, run.verify_s = fut.result()
                 _progress(progress, done, len(runs), run, t0)
         return
     try:
         for done, run in enumerate(runs, 1):
-            run.series, run.wall_s = _loop(run)
+            run.series, run.wall_s, run.verify_s = _loop(run)
             _progress(progress, done, len(runs), run, t0)
     finally:
         _close_plants()
 
 
 def score(runs: list[Run]) -> pd.DataFrame:
-    """Stage 6: one summary row per run (scores, then the design mismatch); the summary table."""
+    """Stage 6: one summary row per run (scores, then the design mismatch); the summary table.
+
+    Each row says how long the run was (``duration_s``), whether the runner extended a step's record to
+    verify its settling (``duration_extended``) and the verification window used (``settling_verify_s``).
+    """
     for run in runs:
         sc = run.scenario
+        n = len(run.series)
+        duration_s = n * sc.loop_period_s
+        params = replace(score_params(sc), end_s=min(sc.command.end_s, duration_s), settling_verify_s=run.verify_s)
         # a score that overflowed (e.g. an overshoot over a vanishing step) is not a number: NaN, never inf
         scores = {k: (v if not isinstance(v, float) or math.isfinite(v) else math.nan)
-                  for k, v in score_run(run.series, sc).items()}
+                  for k, v in score_run(run.series, params).items()}
         run.row = {"scenario": sc.name, "controller": run.controller, "command": sc.command.type,
                    "frequency_hz": sc.command.frequency_hz if sc.command.is_periodic else np.nan,
-                   **scores, "loop_area": scores["loop_area_um2"], "steps": sc.n_samples, "wall_s": run.wall_s,
+                   **scores, "steps": n, "duration_s": duration_s,
+                   "duration_extended": n != sc.n_samples, "settling_verify_s": run.verify_s,
+                   "computation_delay_samples": sc.loop.computation_delay_samples, "wall_s": run.wall_s,
                    **{f"mismatch_{k}": v for k, v in run.design.mismatch.items()}}
     return pd.DataFrame([run.row for run in runs])
 
@@ -279,5 +320,5 @@ def _say(progress, message: str) -> None:
 
 
 def _progress(progress, done: int, total: int, run: Run, t0: float) -> None:
-    _say(progress, f"[{done}/{total}] {run.scenario.name} / {run.controller}: {run.scenario.n_samples} steps in "
+    _say(progress, f"[{done}/{total}] {run.scenario.name} / {run.controller}: {len(run.series)} steps in "
                    f"{run.wall_s:.1f} s (elapsed {time.perf_counter() - t0:.1f} s)")

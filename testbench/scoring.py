@@ -16,7 +16,8 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from piezobench.testbench.scenario import PERIODIC_TYPES, Scenario
+from piezobench import defaults as D
+from piezobench.testbench.config import PERIODIC_TYPES, Scenario
 
 __all__ = [
     "SCORE_KEYS",
@@ -56,10 +57,10 @@ SCORE_TEXT_KEYS = ("settling_note",)
 
 #: Shortest settling verification window, s: after its last exit from the band a step response must stay
 #: in the band this long before the record ends for its settling time to count (:func:`settling`).
-SETTLING_VERIFY_S = 0.02
+SETTLING_VERIFY_S = D.SETTLING_VERIFY_S
 
 #: Longest record a self-extending step run grows to, s (:func:`next_step_duration_s`).
-STEP_MAX_DURATION_S = 1.0
+STEP_MAX_DURATION_S = D.STEP_MAX_DURATION_S
 
 
 # --------------------------------------------------------------------------------------------------

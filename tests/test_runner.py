@@ -63,8 +63,10 @@ def test_summary_columns_and_rows(serial):
     summary, out = serial
     on_disk = pd.read_csv(out / "summary.csv")
     for col in ("scenario", "controller", "command", "frequency_hz", "settling_time_s", "overshoot_pct",
-                "rms_error_um", "max_error_um", "loop_area", "peak_voltage_V", "steps", "wall_s"):
+                "rms_error_um", "max_error_um", "loop_area_um2", "voltage_loop_area_V_um", "vhat_loop_area_V_um",
+                "peak_voltage_V", "steps", "duration_s", "duration_extended", "settling_verify_s", "wall_s"):
         assert col in on_disk.columns
+    assert "loop_area" not in on_disk.columns  # the duplicate of loop_area_um2 is gone
     assert list(on_disk["controller"]) == ["hinf_cancel", "open_loop", "my_integrator", "pi_double_lead",
                                            "cancel_only"]
     assert on_disk.loc[0, "steps"] == 600  # 0.03 s at 20 kHz

@@ -109,13 +109,17 @@ def test_10hz_loop_area_hinf_cancel_smaller_than_pi_double_lead(suite):
         score(suite, "sine_10hz", "pi_double_lead", "loop_area_um2")
 
 
+OPEN_LOOP_IN_FIRST_CELL = (
+    "The open loop divides the command by the secant gain (14.26 um/V) and so stays below 7.7 V, inside the "
+    "first 10 V cell of Table 2's grid, where the Everett function is a plane (Eq 9) and the plant has no "
+    "hysteresis: its loops are the beam's phase lag (and, in the first periods, mode 1 still ringing). ")
+
+
 @pytest.mark.xfail(strict=True, reason=(
-    "Does not hold in simulation. The plant is rate independent (Preisach) and a 100 um command "
-    "(about 1-8 V) stays inside the first 10 V cell of Table 2's grid, where the Everett function "
-    "is a plane (Eq 9): after the first rise the open loop traces a curve with almost no area "
-    "(~18 um^2 at 10 Hz, 1.8 um^2 at 1 Hz), while any feedback loop adds its phase-lag ellipse "
-    "(~2,000-3,000 um^2 at 10 Hz). The paper's open-loop loops are experimental (a real, rate-"
-    "dependent beam). See test_loop_areas_are_explained_by_phase_lag."))
+    "Does not hold in simulation (command-displacement loop). " + OPEN_LOOP_IN_FIRST_CELL +
+    "At 10 Hz that is 29 um^2, while a feedback loop adds its phase-lag ellipse pi a^2 |T| sin(phi) "
+    "(2,000-3,000 um^2). The paper's open-loop loops are experiments on a real, rate-dependent beam. "
+    "See test_loop_areas_are_explained_by_phase_lag."))
 def test_10hz_loop_area_pi_double_lead_smaller_than_open_loop(suite):
     # Fig 19, second half of the claim
     assert score(suite, "sine_10hz", "pi_double_lead", "loop_area_um2") < \
@@ -128,7 +132,7 @@ def test_loop_areas_are_explained_by_phase_lag(suite):
     # closed loop of H-infinity + cancellation on the truth plant's linear model predicts the
     # simulated loop area within 25 % (the rest: cancellation error of the 20 V model,
     # sensor noise, the 10 V grid); the open loop's area is the plant's own phase lag at 10 Hz
-    # plus its (tiny) hysteresis, i.e. within a factor 2 of pi a^2 |G/g| sin(phi_G).
+    # plus its hysteresis lobe. The two lobes turn opposite ways; the enclosed area counts both.
     sc = load_scenario(PAPER_SUITE / "sine_10hz.toml")
     design = design_controllers(sc.plant, sc.loop_rate_hz)
     fs, f, a = sc.loop_rate_hz, sc.command.frequency_hz, sc.command.amplitude_um / 2
@@ -138,7 +142,68 @@ def test_loop_areas_are_explained_by_phase_lag(suite):
     T = L / (1 + L)
     ellipse = math.pi * a * a * abs(T) * math.sin(-np.angle(T))
     assert score(suite, "sine_10hz", "hinf_cancel", "loop_area_um2") == pytest.approx(ellipse, rel=0.25)
-    Gc = design.truth.modal.state_space(unit="um")(2j * math.pi * f) / design.truth.modal.static_gain_m_per_V / 1e6
-    plant_ellipse = math.pi * a * a * abs(Gc) * math.sin(-np.angle(Gc))
+    # the sampled plant G(z) (ZOH), as the loop sees it: it carries the hold's half-sample lag (0.09 deg at
+    # 10 Hz), as large as the beam's own phase lag there (0.1 deg)
+    Gz = G(z) / (design.truth.modal.static_gain_m_per_V * 1e6)
+    plant_ellipse = math.pi * a * a * abs(Gz) * math.sin(-np.angle(Gz))
     open_area = score(suite, "sine_10hz", "open_loop", "loop_area_um2")
-    assert 0.5 * plant_ellipse < open_area < 2 * plant_ellipse
+    # Inside the first 10 V cell the plant has no hysteresis (Eq 9's plane): its static map is affine in V,
+    # with the slope of the plane (not the secant gain g0 the open loop divides by), so the open loop is
+    # linear, r -> y = (slope / g0) G(jw)/G(0) r: its ellipse uses that slope, taken from the truth's static
+    # Preisach map on the run's own voltage. On top of the ellipse the enclosed area counts the small loops
+    # of mode 1 still ringing from the start (tau = 1 / (zeta w1) = 71 ms; the window starts at 0.1 s);
+    # scored after ten periods instead (ringing down by e^-14) the area is the ellipse alone.
+    from dataclasses import replace
+    from piezobench.models.preisach import PreisachOperator
+    from piezobench.testbench import runner
+    run = pd.read_csv(suite[1] / "runs" / "sine_10hz__open_loop.csv")
+    V = run["V_V"].to_numpy()[run["t_s"].to_numpy() >= 0.1]
+    op = PreisachOperator(design.truth.everett, design.truth.deadband_V, design.truth.memory_capacity)
+    y_static = design.truth.static_gain_m_per_V * 1e6 * op.apply(run["V_V"].to_numpy())[-V.size:]
+    slope, _ = np.polyfit(V, y_static, 1)
+    assert np.ptp(y_static - slope * V) < 1e-6 * np.ptp(y_static)  # affine: no hysteresis in this cell
+    open_ellipse = plant_ellipse * slope / design.g0_um_per_V
+    assert open_area > open_ellipse
+    late = replace(sc, scoring=replace(sc.scoring, settle_periods=10), duration_s=1.2, duration_explicit=True)
+    runs = [runner.Run(late, "open_loop")]
+    runner.design(runs), runner.build(runs), runner.execute(runs)
+    late_area = float(runner.score(runs)["loop_area_um2"].iloc[0])
+    # 2 %: what is left after ten periods is the ringing's e^-14 and the sampling of 2000 points a period
+    assert late_area == pytest.approx(open_ellipse, rel=0.02)
+
+
+# ---------------------------------------------------------------- Figs 18-19: voltage-displacement loops
+
+FEEDBACK_PAST_THE_GRID_LINE = (
+    "The feedback loops that track the full 100 um drive the beam up to 10.2-10.4 V, past the 10 V grid "
+    "line, where the interpolated Everett function does have hysteresis, and their voltage and displacement "
+    "swings are larger; the voltage loop of a loop that tracks less (PI + double-lead at 10 Hz, peak 7.7 V) "
+    "stays small. ")
+
+
+@pytest.mark.xfail(strict=True, reason=(
+    "Does not hold in simulation (voltage-displacement loop, Fig 19): cancellation + H-infinity has the "
+    "largest voltage loop at 10 Hz (3.4 V um against 1.2 for PI + double-lead and 2.1 for the open loop). "
+    + OPEN_LOOP_IN_FIRST_CELL + FEEDBACK_PAST_THE_GRID_LINE))
+def test_10hz_voltage_loop_hinf_cancel_smallest(suite):
+    hinf = score(suite, "sine_10hz", "hinf_cancel", "voltage_loop_area_V_um")
+    assert hinf < score(suite, "sine_10hz", "pi_double_lead", "voltage_loop_area_V_um")
+    assert hinf < score(suite, "sine_10hz", "open_loop", "voltage_loop_area_V_um")
+
+
+@pytest.mark.xfail(strict=True, reason=(
+    "Does not hold in simulation (voltage-displacement loop, Fig 18): at 1 Hz the feedback loops' voltage "
+    "loops (2.0 and 1.6 V um) are 13-16 times the open loop's (0.13 V um). "
+    + OPEN_LOOP_IN_FIRST_CELL + FEEDBACK_PAST_THE_GRID_LINE))
+def test_1hz_voltage_loops_of_feedback_slightly_smaller_than_open_loop(suite):
+    open_loop = score(suite, "sine_1hz", "open_loop", "voltage_loop_area_V_um")
+    for controller in ("hinf_cancel", "pi_double_lead"):
+        assert score(suite, "sine_1hz", controller, "voltage_loop_area_V_um") < open_loop
+
+
+def test_open_loop_stays_in_the_first_cell_and_feedback_leaves_it(suite):
+    # the reason of the two xfails above, pinned: the open loop never reaches the 10 V grid line of Table 2,
+    # the tracking feedback loops pass it
+    for scenario in ("sine_1hz", "sine_10hz"):
+        assert score(suite, scenario, "open_loop", "peak_voltage_V") < 10.0
+        assert score(suite, scenario, "hinf_cancel", "peak_voltage_V") > 10.0
