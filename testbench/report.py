@@ -18,17 +18,24 @@ import os
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 import pandas as pd
-from matplotlib.backends.backend_agg import FigureCanvasAgg
-from matplotlib.figure import Figure
-from matplotlib.text import Text
 
 from piezobench.atomic import save_figure_atomic, write_csv_atomic, write_text_atomic
 from piezobench.testbench.scoring import SETTLING_VERIFY_S
 
+if TYPE_CHECKING:  # matplotlib is imported only when a figure is drawn (a warm rerun draws none)
+    from matplotlib.figure import Figure
+    from matplotlib.text import Text
+
 __all__ = [
     "TABLE_COLUMNS",
+    "figure_loops",
+    "figure_robustness",
+    "figure_step",
+    "figure_tracking",
     "format_table",
     "linear_residual",
     "markdown_table",
@@ -78,6 +85,8 @@ def _select(df: pd.DataFrame, window: Window) -> pd.DataFrame:
 
 def _figure(figsize: tuple[float, float]) -> Figure:
     """A figure on the Agg canvas, unknown to pyplot."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
     fig = Figure(figsize=figsize)
     FigureCanvasAgg(fig)
     return fig
@@ -91,36 +100,34 @@ def _plain(text: Text) -> Text:
 
 
 def _save(fig: Figure, path: str | Path) -> Path:
-    fig.tight_layout()
     return save_figure_atomic(fig, path, dpi=120)
 
 
-def _finish(fig: Figure, axes, title: str, path: str | Path) -> Path:
-    """Title, grids and legends (the title and the run labels as plain text), then the atomic save."""
+def _finish(fig: Figure, axes, title: str) -> Figure:
+    """Title, grids and legends (the title and the run labels as plain text)."""
     _plain(fig.suptitle(title))
     for ax in axes:
         ax.grid(True, alpha=0.3)
         for text in ax.legend(fontsize="small").get_texts():
             _plain(text)
-    return _save(fig, path)
+    fig.tight_layout()
+    return fig
 
 
-def plot_step(runs: Runs, path: str | Path, title: str = "Step response") -> Path:
+def figure_step(runs: Runs, title: str = "Step response") -> Figure:
     """Step responses (Figs 14-15): (a) tip displacement and command, (b) applied voltage, vs time.
 
     Parameters
     ----------
     runs : mapping of str to pandas.DataFrame
         Label -> run.
-    path : str or pathlib.Path
-        Output image (PNG).
     title : str, optional
         Figure title.
 
     Returns
     -------
-    pathlib.Path
-        The image.
+    matplotlib.figure.Figure
+        On the Agg canvas, unknown to pyplot (``fig.savefig(...)`` or show it in a notebook).
     """
     fig = _figure((7, 6))
     ax_y, ax_v = fig.subplots(2, 1, sharex=True)
@@ -131,18 +138,16 @@ def plot_step(runs: Runs, path: str | Path, title: str = "Step response") -> Pat
         ax_v.plot(1e3 * df["t_s"], df["V_V"], label=label)
     ax_y.set(ylabel="tip displacement y (um)", title="(a) tip displacement")
     ax_v.set(xlabel="time t (ms)", ylabel="applied voltage V (V)", title="(b) control effort")
-    return _finish(fig, (ax_y, ax_v), title, path)
+    return _finish(fig, (ax_y, ax_v), title)
 
 
-def plot_tracking(runs: Runs, path: str | Path, window: Window = None, title: str = "Tracking") -> Path:
+def figure_tracking(runs: Runs, window: Window = None, title: str = "Tracking") -> Figure:
     """Periodic tracking (Figs 16-17): (a) command and tip displacement, (b) tracking error, vs time.
 
     Parameters
     ----------
     runs : mapping of str to pandas.DataFrame
         Label -> run.
-    path : str or pathlib.Path
-        Output image (PNG).
     window : (float, float) or None, optional
         Time window ``t0 <= t < t1`` shown, s (e.g. :func:`testbench.scoring.steady_window`); None = all.
     title : str, optional
@@ -150,8 +155,8 @@ def plot_tracking(runs: Runs, path: str | Path, window: Window = None, title: st
 
     Returns
     -------
-    pathlib.Path
-        The image.
+    matplotlib.figure.Figure
+        On the Agg canvas, unknown to pyplot (``fig.savefig(...)`` or show it in a notebook).
     """
     fig = _figure((7, 6))
     ax_y, ax_e = fig.subplots(2, 1, sharex=True)
@@ -163,7 +168,7 @@ def plot_tracking(runs: Runs, path: str | Path, window: Window = None, title: st
         ax_e.plot(df["t_s"], df["r_um"] - df["y_um"], label=label)
     ax_y.set(ylabel="tip displacement y (um)", title="(a) tip displacement")
     ax_e.set(xlabel="time t (s)", ylabel="tracking error r - y (um)", title="(b) tracking error")
-    return _finish(fig, (ax_y, ax_e), title, path)
+    return _finish(fig, (ax_y, ax_e), title)
 
 
 def linear_residual(x: np.ndarray, y: np.ndarray) -> np.ndarray:
@@ -186,7 +191,7 @@ def linear_residual(x: np.ndarray, y: np.ndarray) -> np.ndarray:
     return y - (a + b * x)
 
 
-def plot_loops(runs: Runs, path: str | Path, window: Window = None, title: str = "Hysteresis loops") -> Path:
+def figure_loops(runs: Runs, window: Window = None, title: str = "Hysteresis loops") -> Figure:
     """Steady-state loops (Figs 18-19): displacement vs applied voltage (as is, and minus its linear fit)
     and vs command.
 
@@ -198,8 +203,6 @@ def plot_loops(runs: Runs, path: str | Path, window: Window = None, title: str =
     ----------
     runs : mapping of str to pandas.DataFrame
         Label -> run.
-    path : str or pathlib.Path
-        Output image (PNG).
     window : (float, float) or None, optional
         Time window plotted, s (one or more steady-state periods); None = the whole run.
     title : str, optional
@@ -207,8 +210,8 @@ def plot_loops(runs: Runs, path: str | Path, window: Window = None, title: str =
 
     Returns
     -------
-    pathlib.Path
-        The image.
+    matplotlib.figure.Figure
+        On the Agg canvas, unknown to pyplot (``fig.savefig(...)`` or show it in a notebook).
     """
     fig = _figure((15, 4.5))
     ax_v, ax_h, ax_r = fig.subplots(1, 3)
@@ -224,11 +227,11 @@ def plot_loops(runs: Runs, path: str | Path, window: Window = None, title: str =
     ax_h.set(xlabel="applied voltage V (V)", ylabel="y - (a + b V) (um)",
              title="(b) minus its linear fit in V: the hysteresis")
     ax_r.set(xlabel="command r (um)", ylabel="tip displacement y (um)", title="(c) command-displacement")
-    return _finish(fig, (ax_v, ax_h, ax_r), title, path)
+    return _finish(fig, (ax_v, ax_h, ax_r), title)
 
 
-def plot_robustness(freq_hz: np.ndarray, curves: Mapping[str, np.ndarray], path: str | Path,
-                    title: str = "Robust performance and stability") -> Path:
+def figure_robustness(freq_hz: np.ndarray, curves: Mapping[str, np.ndarray],
+                    title: str = "Robust performance and stability") -> Figure:
     """Frequency responses against weight bounds (Fig 12), log-log.
 
     Parameters
@@ -238,15 +241,13 @@ def plot_robustness(freq_hz: np.ndarray, curves: Mapping[str, np.ndarray], path:
     curves : mapping of str to array_like
         Name -> magnitude (absolute, not dB) at ``freq_hz``, e.g. ``"|S|"``, ``"|KS|"``, ``"1/|We|"``,
         ``"1/|Wu|"``, ``"1/|Wa|"``. Names starting with ``1/`` (the bounds) are drawn dashed.
-    path : str or pathlib.Path
-        Output image (PNG).
     title : str, optional
         Figure title.
 
     Returns
     -------
-    pathlib.Path
-        The image.
+    matplotlib.figure.Figure
+        On the Agg canvas, unknown to pyplot (``fig.savefig(...)`` or show it in a notebook).
     """
     fig = _figure((7, 4.5))
     ax = fig.subplots()
@@ -258,7 +259,29 @@ def plot_robustness(freq_hz: np.ndarray, curves: Mapping[str, np.ndarray], path:
     ax.grid(True, which="both", alpha=0.3)
     for text in ax.legend(fontsize="small").get_texts():
         _plain(text)
-    return _save(fig, path)
+    fig.tight_layout()
+    return fig
+
+
+def plot_step(runs: Runs, path: str | Path, title: str = "Step response") -> Path:
+    """:func:`figure_step` saved as a PNG at ``path`` (atomically); returns the path."""
+    return _save(figure_step(runs, title), path)
+
+
+def plot_tracking(runs: Runs, path: str | Path, window: Window = None, title: str = "Tracking") -> Path:
+    """:func:`figure_tracking` saved as a PNG at ``path`` (atomically); returns the path."""
+    return _save(figure_tracking(runs, window, title), path)
+
+
+def plot_loops(runs: Runs, path: str | Path, window: Window = None, title: str = "Hysteresis loops") -> Path:
+    """:func:`figure_loops` saved as a PNG at ``path`` (atomically); returns the path."""
+    return _save(figure_loops(runs, window, title), path)
+
+
+def plot_robustness(freq_hz: np.ndarray, curves: Mapping[str, np.ndarray], path: str | Path,
+                    title: str = "Robust performance and stability") -> Path:
+    """:func:`figure_robustness` saved as a PNG at ``path`` (atomically); returns the path."""
+    return _save(figure_robustness(freq_hz, curves, title), path)
 
 
 def _cell(value: object) -> str:
@@ -332,14 +355,66 @@ def markdown_table(summary: pd.DataFrame, columns: Sequence[str] | None = None) 
     return "\n".join("| " + " | ".join(cell.replace("|", "\\|") for cell in line) + " |" for line in lines)
 
 
+#: What report.md defines, metric by metric (the unit is in the name).
+METRICS = {
+    "settling_time_s": "Step: time from the step to the last exit from the settling band (+-settling_band_pct of "
+                       "the step); it counts only when the response then stays in the band for the verification "
+                       "window (settling_verify_s: at least {verify_ms:g} ms, and 3 time constants of the loop's "
+                       "slowest pole on the truth) before the record ends, else 'not settled' with the reason.",
+    "rise_time_s": "Step: 10-90 % rise time.",
+    "overshoot_pct": "Step: largest excursion beyond the final command, percent of the step.",
+    "steady_state_error_um": "Step: mean error r - y over the verification window after the settling time.",
+    "rms_error_um": "Periodic: RMS of r - y over the scored steady-state periods (staircase, csv: the active "
+                    "window); rms_error_pct in percent of the command's range.",
+    "max_error_um": "Largest |r - y| over the same window; max_error_pct in percent of the range.",
+    "loop_area_um2": "Periodic: area enclosed by the command-displacement loop (r vs y), each lobe counted "
+                     "positive, per period, averaged over the scored periods.",
+    "voltage_loop_area_V_um": "Periodic: the same for the applied voltage V vs y: the paper's Figs 18-19.",
+    "vhat_loop_area_V_um": "Periodic: the same for the linear compensator's command V_hat vs y: the plant as the "
+                           "linear controller sees it (small when the cancellation works).",
+    "peak_voltage_V": "Largest applied voltage; peak_command_voltage_V: largest command before the amplifier.",
+    "rms_voltage_V": "RMS of the applied voltage.",
+    "peak_slew_V_per_s": "Largest rate of change of the applied voltage.",
+    "saturation_time_s": "Time the command spent outside the amplifier's range (clipped); saturation_fraction: "
+                         "the same as a fraction of the run.",
+    "duration_s": "Record length; duration_extended: the runner extended a step's record to verify settling.",
+}
+
+#: Columns shown per command type in report.md (those present).
+_STEP_COLUMNS = ("controller", "settling_time_s", "rise_time_s", "overshoot_pct", "steady_state_error_um",
+                 "peak_voltage_V", "peak_slew_V_per_s", "saturation_time_s", "duration_s")
+_PERIODIC_COLUMNS = ("controller", "rms_error_um", "max_error_um", "loop_area_um2", "voltage_loop_area_V_um",
+                     "vhat_loop_area_V_um", "peak_voltage_V", "peak_slew_V_per_s", "saturation_time_s")
+_OTHER_COLUMNS = ("controller", "rms_error_um", "max_error_um", "peak_voltage_V", "peak_slew_V_per_s",
+                  "saturation_time_s")
+
+
+def _scenario_section(rows: pd.DataFrame) -> list[str]:
+    name = rows["scenario"].iloc[0]
+    command = rows["command"].iloc[0] if "command" in rows else None
+    columns = _STEP_COLUMNS if command == "step" else _PERIODIC_COLUMNS if command in ("sine", "triangle") \
+        else _OTHER_COLUMNS if command is not None else [c for c in rows.columns if c not in ("scenario", "settling_note")]
+    parts = [f"### {name}", "", markdown_table(rows, [c for c in columns if c in rows.columns]), ""]
+    mismatch = [c for c in rows.columns if c.startswith("mismatch_")]
+    if mismatch:
+        first = rows.iloc[0]
+        parts += ["Design-model mismatch: " + ", ".join(f"{c[len('mismatch_'):]} = {_cell(first[c])}"
+                                                          for c in mismatch) + ".", ""]
+    if "settling_note" in rows.columns:
+        parts += [f"- {row['controller']}: not settled: {row['settling_note']}" for _, row in rows.iterrows()
+                  if isinstance(row["settling_note"], str) and row["settling_note"]]
+        parts.append("")
+    return parts
+
+
 def write_report_md(summary: pd.DataFrame, plots: Mapping[str, str | Path], out_dir: str | Path,
                     title: str = "piezobench report") -> Path:
-    """Write ``out_dir/report.md``: the score table and the plots.
+    """Write ``out_dir/report.md``: a score table per scenario, the metrics' definitions and the plots.
 
     Parameters
     ----------
     summary : pandas.DataFrame
-        One row per run.
+        One row per run (columns ``scenario``, ``controller``, ``command`` and the scores).
     plots : mapping of str to path
         Caption -> image file; embedded with paths relative to ``out_dir``.
     out_dir : str or pathlib.Path
@@ -354,22 +429,14 @@ def write_report_md(summary: pd.DataFrame, plots: Mapping[str, str | Path], out_
     """
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    table = summary.drop(columns=[c for c in ("settling_note",) if c in summary.columns])
-    parts = [f"# {title}", "", "## Scores", "", markdown_table(table), "",
-             "Tracking errors are r - y in um; '-' where a metric does not apply to the command. "
-             "Settling time: from the step to the last exit from the settling band; it counts only when the "
-             f"response then stays in the band for the verification window (at least {1e3 * SETTLING_VERIFY_S:g} ms, "
-             "longer for slow closed-loop modes) before the record ends, else 'not settled'. The steady-state "
-             "error is the mean error over that window after the settling time. Loop areas are enclosed areas "
-             "(each lobe counted positive), per steady-state period, averaged over the scored periods: "
-             "loop_area_um2 (command r vs displacement y), voltage_loop_area_V_um (applied voltage V vs y, "
-             "the paper's Figs 18-19) and vhat_loop_area_V_um (the linear controller's V_hat vs y: the plant "
-             "as the linear controller sees it).", ""]
-    if "settling_note" in summary.columns:
-        notes = [f"- {row.get('scenario', '')} / {row.get('controller', '')}: not settled: {row['settling_note']}"
-                 for _, row in summary.iterrows() if isinstance(row["settling_note"], str) and row["settling_note"]]
-        if notes:
-            parts += ["### Not settled", ""] + notes + [""]
+    parts = [f"# {title}", "", "## Scores", "",
+             "One table per scenario; units are in the column names (`_um` micrometres, `_s` seconds, `_V` volts, "
+             "`_pct` percent, `_V_um` volt-micrometres); '-' where a metric does not apply.", ""]
+    for _, rows in summary.groupby("scenario", sort=False):
+        parts += _scenario_section(rows)
+    parts += ["## Metrics", ""]
+    parts += [f"- `{key}`: {text.format(verify_ms=1e3 * SETTLING_VERIFY_S)}" for key, text in METRICS.items()]
+    parts.append("")
     if plots:
         parts += ["## Figures", ""]
     for caption, image in plots.items():

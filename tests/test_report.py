@@ -99,9 +99,10 @@ def test_report_md_embeds_every_plot_and_the_table(tmp_path, runs, summary):
     assert "![Step responses](step.png)" in text
     assert "![Loops](../figs/loops.png)" in text
     table = [line for line in text.splitlines() if line.startswith("|")]
-    assert len(table) == 2 + len(summary)
-    assert table[0].startswith("| scenario | controller |")
-    assert markdown_table(summary) in text
+    assert len(table) == 2 + len(summary)  # one scenario: one table, header + alignment + a row per run
+    assert "### sine_10hz" in text and table[0].startswith("| controller |")
+    assert markdown_table(summary, ["controller", "rms_error_um", "settling_time_s", "loop_area_um2"]) in text
+    assert "## Metrics" in text and "- `loop_area_um2`: " in text  # every metric defined
 
 
 # ------------------------------------------------------------------ atomic writes
@@ -216,8 +217,7 @@ def test_report_lists_why_steps_did_not_settle(tmp_path):
                             "settling_time_s": [0.02, math.nan],
                             "settling_note": ["", "left the 2 % band 0.1 ms before the end of the record"]})
     text = write_report_md(summary, {}, tmp_path).read_text()
-    assert "### Not settled" in text
-    assert "- s / b: not settled: left the 2 % band 0.1 ms before the end of the record" in text
-    assert "s / a" not in text
-    header = next(line for line in text.splitlines() if line.startswith("| scenario"))
+    assert "- b: not settled: left the 2 % band 0.1 ms before the end of the record" in text
+    assert "- a: not settled" not in text
+    header = next(line for line in text.splitlines() if line.startswith("| controller"))
     assert "settling_note" not in header
