@@ -55,7 +55,7 @@ DEFAULT_STOP_TIME_S = 1.0
 
 _FMI_HEADERS = ["fmi2Functions.h", "fmi2FunctionTypes.h", "fmi2TypesPlatform.h"]
 _LAYER_FILES = ["fmi2_layer.c", "fmu_layer.h"] + _FMI_HEADERS
-_PLANT_FILES = ["model.c", "config.h"]
+_PLANT_FILES = ["model.c", "config.h", "preisach.h"]
 _PASSTHROUGH_FILES = ["passthrough/model.c", "passthrough/config.h"]
 _C_SOURCES = ["fmi2_layer.c", "model.c"]
 _EXPORTER_VERSION = "2"

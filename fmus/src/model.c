@@ -8,9 +8,10 @@
  * x_i <- Phi_i(h) x_i + Gamma_i(h) V_eff with Phi = e^{A h} and
  * Gamma = A^{-1}(Phi - I) B in closed form (any zeta >= 0), cached per h.
  *
- * The Preisach algorithm is a port of models.preisach (PreisachOperator.step,
- * which models.reference uses; the Python version also interpolates on the
- * current linear piece, the same numbers to rounding); keep the two in step.
+ * The Preisach algorithm (preisach.h, shared with the controller FMU) is a
+ * port of models.preisach (PreisachOperator.step, which models.reference
+ * uses; the Python version also interpolates on the current linear piece,
+ * the same numbers to rounding); keep the two in step.
  * The value references VR_<NAME> come from the generated variables.h.
  */
 #include <math.h>
@@ -23,94 +24,15 @@
 
 #define TWO_PI 6.283185307179586476925286766559
 
-/* --------------------------------------------------------------------------
- * Everett function F(alpha, beta) on the generated grid
- * ------------------------------------------------------------------------ */
-
-/* clamp(bisect_right(nodes, a) - 1, 0, m - 2) */
-static int cell_index(double a) {
-    int lo = 0, hi = PLANT_N_NODES, i;
-    while (lo < hi) {
-        int mid = (lo + hi) / 2;
-        if (a < PLANT_EVERETT_NODES_V[mid]) hi = mid;
-        else lo = mid + 1;
-    }
-    i = lo - 1;
-    if (i < 0) i = 0;
-    if (i > PLANT_N_NODES - 2) i = PLANT_N_NODES - 2;
-    return i;
-}
-
-static double everett(double alpha, double beta) {
-    const double *n = PLANT_EVERETT_NODES_V;
-    int i, j;
-    if (beta > alpha) beta = alpha;
-    i = cell_index(alpha);
-    j = cell_index(beta);
-    if (i > j) { /* bilinear, Eq 8 */
-        double s = (alpha - n[i]) / (n[i + 1] - n[i]);
-        double t = (beta - n[j]) / (n[j + 1] - n[j]);
-        return (1.0 - s) * (1.0 - t) * PLANT_EVERETT_VALUES_V[i][j]
-             + s * (1.0 - t) * PLANT_EVERETT_VALUES_V[i + 1][j]
-             + (1.0 - s) * t * PLANT_EVERETT_VALUES_V[i][j + 1]
-             + s * t * PLANT_EVERETT_VALUES_V[i + 1][j + 1];
-    }
-    /* i == j: triangle plane, Eq 9 */
-    return PLANT_EVERETT_VALUES_V[i + 1][i] * (alpha - beta) / (n[i + 1] - n[i]);
-}
-
-/* --------------------------------------------------------------------------
- * Preisach memory
- * ------------------------------------------------------------------------ */
-
-static void preisach_reset(ModelData *d) {
-    d->n = 0;
-    memset(d->ext, 0, sizeof d->ext);
-    memset(d->out, 0, sizeof d->out);
-    d->ext[0] = PLANT_EVERETT_NODES_V[0];
-    d->out[0] = 0.0;
-    d->dir = +1;
-    d->u = PLANT_INPUT_MIN_V;
-    d->y = d->out[0] + everett(d->u, d->ext[0]);
-}
-
-static void preisach_commit(ModelData *d, double e, double value) {
-    d->n += 1;
-    d->ext[d->n] = e;
-    d->out[d->n] = value;
-    if (d->n >= 2 && (fabs(d->ext[d->n] - d->ext[d->n - 1]) < PLANT_DEADBAND_V ||
-                      d->n + 1 > PLANT_MEMORY_CAPACITY)) {
-        d->n -= 2; /* forget the newest minor loop */
-    }
-}
-
-/* the remembered entries (memory_entries): the stack, base included, without a
- * newest extremum still within the dead-band of the input -- the next reversal
- * forgets it, unless the input first moves the dead-band away (as
- * models.preisach.PreisachOperator.memory), so a reversal within the dead-band
- * never counts, the first one included */
-static int32_t preisach_entries(const ModelData *d) {
-    return d->n + 1 - (d->n >= 1 && fabs(d->u - d->ext[d->n]) < PLANT_DEADBAND_V);
-}
-
-/* u_new is finite and already clamped */
-static double preisach_step(ModelData *d, double u_new) {
-    double delta;
-    if (u_new == d->u) return d->y;
-    delta = u_new - d->u;
-    if ((delta > 0.0 && d->dir == -1) || (delta < 0.0 && d->dir == +1)) {
-        preisach_commit(d, d->u, d->y);
-        d->dir = -d->dir;
-    }
-    while (d->n >= 2 && ((d->dir == +1 && u_new >= d->ext[d->n - 1]) ||
-                         (d->dir == -1 && u_new <= d->ext[d->n - 1]))) {
-        d->n -= 2; /* wiping-out */
-    }
-    if (d->dir == +1) d->y = d->out[d->n] + everett(u_new, d->ext[d->n]);
-    else d->y = d->out[d->n] - everett(d->ext[d->n], u_new);
-    d->u = u_new;
-    return d->y;
-}
+/* the shared Preisach operator (preisach.h) on the plant's table and memory */
+#define PREISACH_N_NODES PLANT_N_NODES
+#define PREISACH_NODES_V PLANT_EVERETT_NODES_V
+#define PREISACH_VALUES_V PLANT_EVERETT_VALUES_V
+#define PREISACH_INPUT_MIN_V PLANT_INPUT_MIN_V
+#define PREISACH_DEADBAND_V PLANT_DEADBAND_V
+#define PREISACH_MEMORY_CAPACITY PLANT_MEMORY_CAPACITY
+typedef ModelData PreisachData;
+#include "preisach.h"
 
 /* --------------------------------------------------------------------------
  * exact ZOH discretisation of one mode, any zeta >= 0

@@ -1,0 +1,109 @@
+/* preisach.h -- the Preisach operator on a tabulated Everett function, shared
+ * by the models built on the FMI layer: the plant (model.c, V -> V_eff) and
+ * the controller's hysteresis canceller (controller/model.c, which adds the
+ * exact inverse). A port of models.preisach (PreisachOperator.step); keep the
+ * two in step.
+ *
+ * The including model.c defines, before including this header:
+ *   PREISACH_N_NODES, PREISACH_NODES_V[], PREISACH_VALUES_V[][]  the Everett grid and values
+ *   PREISACH_INPUT_MIN_V, PREISACH_DEADBAND_V, PREISACH_MEMORY_CAPACITY
+ *   PreisachData  a struct type with the fields
+ *       int32_t n, dir; double u, y; double ext[], out[]  (at least capacity + 2 entries)
+ * Everything here is static inline (a model need not use all of it): each model gets its own copy on its own table.
+ */
+#ifndef PREISACH_H
+#define PREISACH_H
+
+#include <math.h>
+#include <string.h>
+
+/* --------------------------------------------------------------------------
+ * Everett function F(alpha, beta) on the generated grid
+ * ------------------------------------------------------------------------ */
+
+/* clamp(bisect_right(nodes, a) - 1, 0, m - 2) */
+static inline int cell_index(double a) {
+    int lo = 0, hi = PREISACH_N_NODES, i;
+    while (lo < hi) {
+        int mid = (lo + hi) / 2;
+        if (a < PREISACH_NODES_V[mid]) hi = mid;
+        else lo = mid + 1;
+    }
+    i = lo - 1;
+    if (i < 0) i = 0;
+    if (i > PREISACH_N_NODES - 2) i = PREISACH_N_NODES - 2;
+    return i;
+}
+
+static inline double everett(double alpha, double beta) {
+    const double *n = PREISACH_NODES_V;
+    int i, j;
+    if (beta > alpha) beta = alpha;
+    i = cell_index(alpha);
+    j = cell_index(beta);
+    if (i > j) { /* bilinear, Eq 8 */
+        double s = (alpha - n[i]) / (n[i + 1] - n[i]);
+        double t = (beta - n[j]) / (n[j + 1] - n[j]);
+        return (1.0 - s) * (1.0 - t) * PREISACH_VALUES_V[i][j]
+             + s * (1.0 - t) * PREISACH_VALUES_V[i + 1][j]
+             + (1.0 - s) * t * PREISACH_VALUES_V[i][j + 1]
+             + s * t * PREISACH_VALUES_V[i + 1][j + 1];
+    }
+    /* i == j: triangle plane, Eq 9 */
+    return PREISACH_VALUES_V[i + 1][i] * (alpha - beta) / (n[i + 1] - n[i]);
+}
+
+/* --------------------------------------------------------------------------
+ * Preisach memory
+ * ------------------------------------------------------------------------ */
+
+static inline void preisach_reset(PreisachData *d) {
+    d->n = 0;
+    memset(d->ext, 0, sizeof d->ext);
+    memset(d->out, 0, sizeof d->out);
+    d->ext[0] = PREISACH_NODES_V[0];
+    d->out[0] = 0.0;
+    d->dir = +1;
+    d->u = PREISACH_INPUT_MIN_V;
+    d->y = d->out[0] + everett(d->u, d->ext[0]);
+}
+
+static inline void preisach_commit(PreisachData *d, double e, double value) {
+    d->n += 1;
+    d->ext[d->n] = e;
+    d->out[d->n] = value;
+    if (d->n >= 2 && (fabs(d->ext[d->n] - d->ext[d->n - 1]) < PREISACH_DEADBAND_V ||
+                      d->n + 1 > PREISACH_MEMORY_CAPACITY)) {
+        d->n -= 2; /* forget the newest minor loop */
+    }
+}
+
+/* the remembered entries (memory_entries): the stack, base included, without a
+ * newest extremum still within the dead-band of the input -- the next reversal
+ * forgets it, unless the input first moves the dead-band away (as
+ * models.preisach.PreisachOperator.memory), so a reversal within the dead-band
+ * never counts, the first one included */
+static inline int32_t preisach_entries(const PreisachData *d) {
+    return d->n + 1 - (d->n >= 1 && fabs(d->u - d->ext[d->n]) < PREISACH_DEADBAND_V);
+}
+
+/* u_new is finite and already clamped */
+static inline double preisach_step(PreisachData *d, double u_new) {
+    double delta;
+    if (u_new == d->u) return d->y;
+    delta = u_new - d->u;
+    if ((delta > 0.0 && d->dir == -1) || (delta < 0.0 && d->dir == +1)) {
+        preisach_commit(d, d->u, d->y);
+        d->dir = -d->dir;
+    }
+    while (d->n >= 2 && ((d->dir == +1 && u_new >= d->ext[d->n - 1]) ||
+                         (d->dir == -1 && u_new <= d->ext[d->n - 1]))) {
+        d->n -= 2; /* wiping-out */
+    }
+    if (d->dir == +1) d->y = d->out[d->n] + everett(u_new, d->ext[d->n]);
+    else d->y = d->out[d->n] - everett(d->ext[d->n], u_new);
+    d->u = u_new;
+    return d->y;
+}
+
+#endif /* PREISACH_H */
