@@ -298,13 +298,14 @@ def _content_guid(*parts: bytes) -> str:
 # ----------------------------------------------------------------------------------------
 
 def _model_description(identifier: str, guid: str, description: str, variables, *,
-                       starts: dict, units: bool, stop_time: float, step_size: float) -> str:
+                       starts: dict, units: bool, stop_time: float, step_size: float,
+                       variable_step: bool = True) -> str:
     lines = ['<?xml version="1.0" encoding="UTF-8"?>',
              f'<fmiModelDescription fmiVersion="2.0" modelName={quoteattr(identifier)} guid="{guid}"',
              f'  description={quoteattr(description)}',
              '  generationTool="piezobench fmus.export" variableNamingConvention="flat" numberOfEventIndicators="0">',
              f'  <CoSimulation modelIdentifier="{identifier}" needsExecutionTool="false"'
-             ' canHandleVariableCommunicationStepSize="true" canInterpolateInputs="false"'
+             f' canHandleVariableCommunicationStepSize="{str(variable_step).lower()}" canInterpolateInputs="false"'
              ' maxOutputDerivativeOrder="0" canRunAsynchronuously="false"'
              ' canBeInstantiatedOnlyOncePerProcess="false" canNotUseMemoryManagementFunctions="false"'
              ' canGetAndSetFMUstate="true" canSerializeFMUstate="true" providesDirectionalDerivative="false">',

@@ -1,0 +1,249 @@
+"""Export a scenario's designed discrete controller as an FMI 2.0 Co-Simulation FMU.
+
+``export_controller_fmu(controller_plan(sc, name, design), path)`` writes ``BimorphController.fmu``,
+built like the plant FMU (:mod:`piezobench.fmus.export`: the same generic FMI layer, content-hash
+GUID, atomic write) from ``fmus/src/controller/`` and two GENERATED headers: ``variables.h`` from
+:data:`CONTROLLER_VARIABLES` (which ``modelDescription.xml`` is written from too) and
+``controller_data.h`` (the numbers of the controller).
+
+The FMU is the Python block of :mod:`piezobench.testbench.controllers` at the loop period:
+
+* inputs ``reference`` and ``y_measured`` (m), output ``V`` (V, the command before the amplifier);
+* a fixed communication step, the scenario's loop period (``canHandleVariableCommunicationStepSize``
+  is false; another step size fails the step with fmi2Error);
+* no direct feedthrough: the ``V`` read after ``fmi2DoStep(t_k, h)`` is the command computed from the
+  inputs set before that step, so a master that steps the controller and then the plant (with that
+  ``V``) reproduces the testbench's loop (:func:`piezobench.testbench.cosim.run_loop`) exactly;
+* the scenario's ``[loop] computation_delay_samples`` d: ``V`` after the step of t_k is the command of
+  t_{k-d} (0 V before), so the importer adds no delay of its own;
+* ``hinf_cancel`` (and a ``[[controller]]`` with ``cancel = true``, and ``cancel_only``): the hysteresis
+  canceller on the design model's Everett table, dead-band and memory capacity, solved exactly as
+  ``PreisachOperator.track`` does. Its memory follows the command it computes (clamped to the
+  identified range), not the amplifier's output, as the Python block: with amplifier limits inside
+  that range or a slew limit the two can differ while the amplifier saturates or slews.
+
+The linear part is stepped in the dense form it is designed in (``CompiledDesign.feedback``, the
+Tustin realisation of a ``tf`` controller, the matrices of an ``ss_discrete`` one); the Python block
+steps a similar (modal) form of the same matrices, so the two agree to rounding.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from piezobench.errors import FmuBuildError
+from piezobench.fmus.export import (_EXPORTER_VERSION, _GUID_PLACEHOLDER, _LAYER_FILES, _build, _c, _cflags_key,
+                                    _content_guid, _guid_define, _model_description, _read_sources, _target,
+                                    _variables_header, Variable)
+
+__all__ = ["CONTROLLER_IDENTIFIER", "CONTROLLER_VARIABLES", "ControllerPlan", "controller_plan",
+           "export_controller_fmu"]
+
+CONTROLLER_IDENTIFIER = "BimorphController"
+_CONTROLLER_FILES = ["controller/model.c", "controller/config.h", "preisach.h"]
+
+#: the controller FMU's variables (value references are the FMU's interface: never renumber one)
+CONTROLLER_VARIABLES = [Variable(*v) for v in (
+    ("reference", 0, "Real", "input", "continuous", None, "m", "um",
+     "reference tip displacement r(t_k), read by the next fmi2DoStep"),
+    ("y_measured", 1, "Real", "input", "continuous", None, "m", "um",
+     "measured tip displacement y(t_k), read by the next fmi2DoStep"),
+    ("V", 2, "Real", "output", "discrete", "calculated", "V", None,
+     "voltage command for the amplifier computed by the last step (of the inputs computation_delay_samples "
+     "steps earlier; 0 before), to be held over the next loop period"),
+    ("V_hat", 3, "Real", "output", "discrete", "calculated", "V", None,
+     "output of the linear part of the last step: the wanted effective voltage (with the canceller), "
+     "else the command itself, before the computation delay"),
+    ("loop_period", 10, "Real", "calculatedParameter", "fixed", "calculated", "s", None,
+     "the only communication step size accepted (the controller's sample time)"),
+    ("computation_delay_samples", 11, "Integer", "calculatedParameter", "fixed", "calculated", None, None,
+     "samples between the inputs and the output V computed from them, beyond the step itself"),
+    ("n_states", 12, "Integer", "calculatedParameter", "fixed", "calculated", None, None,
+     "states of the linear part"),
+    ("canceller", 13, "Boolean", "calculatedParameter", "fixed", "calculated", None, None,
+     "true: the linear part's output goes through the hysteresis canceller (design model's Everett table)"),
+    ("feedback", 14, "Boolean", "calculatedParameter", "fixed", "calculated", None, None,
+     "true: the linear part acts on r - y_measured; false: on r alone (feed-forward, y_measured unused)"),
+)]
+
+
+@dataclass(frozen=True)
+class ControllerPlan:
+    """The numbers of one controller of a scenario, as the controller FMU bakes them in.
+
+    Attributes
+    ----------
+    name : str
+        Controller id (built-in or ``[[controller]]`` name).
+    A, B, C, D : ndarray
+        Discrete linear part, shapes (n, n), (n,), (n,), scalar; input um, output V; n may be 0
+        (a static gain).
+    feedback : bool
+        The input of the linear part is r - y_meas (True) or r (False), um.
+    loop_period_s : float
+        Sample time and the FMU's fixed communication step, s.
+    delay_samples : int
+        Computation delay inside the FMU, samples.
+    canceller : models.plant.PlantSpec or None
+        The design model whose Everett table, dead-band and memory capacity the canceller uses.
+    """
+
+    name: str
+    A: np.ndarray
+    B: np.ndarray
+    C: np.ndarray
+    D: float
+    feedback: bool
+    loop_period_s: float
+    delay_samples: int
+    canceller: object | None
+
+
+def controller_plan(sc, name: str, design) -> ControllerPlan:
+    """The :class:`ControllerPlan` of controller ``name`` of scenario ``sc`` on its design.
+
+    The same controller as :func:`piezobench.testbench.runner.build_controller` builds: a built-in id
+    (``hinf_cancel``, ``pi_double_lead``, ``open_loop``, ``cancel_only``) or a ``[[controller]]`` of the
+    scenario (a ``tf`` is discretised by Tustin through a balanced realisation, ``ss_discrete`` as given).
+
+    Parameters
+    ----------
+    sc : piezobench.testbench.config.Scenario
+    name : str
+    design : piezobench.testbench.designcache.CompiledDesign
+        The scenario's design (``runner.design``).
+
+    Raises
+    ------
+    FmuBuildError
+        An unknown controller id.
+    """
+    from piezobench.testbench.controllers import CONTROLLER_IDS
+
+    spec = sc.controller_spec(name)
+    cancel = None
+    if spec is not None:
+        if spec.kind == "tf":
+            from piezobench.testbench.discretise import tustin_ss  # only custom controllers need discretising
+            Kd = tustin_ss(spec.num, spec.den, sc.loop_period_s)
+            A, B, C, D = Kd.A, Kd.B, Kd.C, Kd.D
+        else:
+            A, B, C, D = spec.A, spec.B, spec.C, spec.D
+        feedback, cancel = True, design.model if spec.cancel else None
+    elif name in design.feedback:
+        A, B, C, D = design.feedback[name]
+        feedback, cancel = True, design.model if name == "hinf_cancel" else None
+    elif name in ("open_loop", "cancel_only"):
+        A, B, C, D = np.zeros((0, 0)), np.zeros(0), np.zeros(0), 1.0 / design.g0_um_per_V
+        feedback, cancel = False, design.model if name == "cancel_only" else None
+    else:
+        known = sorted(set(CONTROLLER_IDS) | {c.name for c in sc.custom_controllers})
+        raise FmuBuildError(f"scenario {sc.name!r} has no controller {name!r} (known: {', '.join(known)})")
+    A = np.atleast_2d(np.asarray(A, dtype=float)) if np.size(A) else np.zeros((0, 0))
+    n = A.shape[0]
+    return ControllerPlan(name=name, A=A.reshape(n, n), B=np.asarray(B, dtype=float).reshape(n),
+                          C=np.asarray(C, dtype=float).reshape(n),
+                          D=float(np.asarray(D, dtype=float).reshape(-1)[0]), feedback=feedback,
+                          loop_period_s=float(sc.loop_period_s), delay_samples=int(sc.loop.computation_delay_samples),
+                          canceller=cancel)
+
+
+def _data_header_body(plan: ControllerPlan) -> str:
+    """``controller_data.h`` without the GUID: every number of the controller."""
+    from piezobench.fmus.export import _check_spec
+
+    def arr(values) -> str:
+        return "{" + ", ".join(_c(v) for v in values) + "}"
+
+    n, d = plan.A.shape[0], plan.delay_samples
+    if not (math.isfinite(plan.loop_period_s) and plan.loop_period_s > 0):
+        raise FmuBuildError(f"controller {plan.name}: the loop period must be finite and > 0, got {plan.loop_period_s!r}")
+    if not 0 <= d <= 100000:
+        raise FmuBuildError(f"controller {plan.name}: computation_delay_samples must be in [0, 100000], got {d}")
+    A = plan.A if n else np.zeros((1, 1))
+    B, C = (v if n else np.zeros(1) for v in (plan.B, plan.C))
+    rows = ",\n    ".join(arr(r) for r in A)
+    defines = [f"#define CTRL_N_STATES {n}", f"#define CTRL_N_STATES_ALLOC {max(n, 1)}",
+               f"#define CTRL_FEEDBACK {int(plan.feedback)}", f"#define CTRL_CANCEL {int(plan.canceller is not None)}",
+               f"#define CTRL_DELAY_SAMPLES {d}", f"#define CTRL_DELAY_ALLOC {max(d, 1)}",
+               f"#define CTRL_LOOP_PERIOD_S {_c(plan.loop_period_s)}", f"#define CTRL_D {_c(plan.D)}"]
+    tables = [f"static const double CTRL_A[CTRL_N_STATES_ALLOC][CTRL_N_STATES_ALLOC] = {{\n    {rows}\n}};",
+              f"static const double CTRL_B[CTRL_N_STATES_ALLOC] = {arr(B)};",
+              f"static const double CTRL_C[CTRL_N_STATES_ALLOC] = {arr(C)};"]
+    if plan.canceller is not None:
+        ev = _check_spec(plan.canceller)
+        defines += [f"#define CTRL_N_NODES {len(ev['nodes'])}", f"#define CTRL_INPUT_MIN_V {_c(ev['lo'])}",
+                    f"#define CTRL_INPUT_MAX_V {_c(ev['hi'])}", f"#define CTRL_DEADBAND_V {_c(ev['deadband'])}",
+                    f"#define CTRL_MEMORY_CAPACITY {ev['cap']}"]
+        values = ",\n    ".join(arr(r) for r in ev["values"])
+        tables += ["/* the design model's Everett function F(alpha = nodes[i], beta = nodes[j]) for i >= j, volts */",
+                   f"static const double CTRL_EVERETT_NODES_V[CTRL_N_NODES] = {arr(ev['nodes'])};",
+                   f"static const double CTRL_EVERETT_VALUES_V[CTRL_N_NODES][CTRL_N_NODES] = {{\n    {values}\n}};"]
+    nl = "\n"
+    return f"""/* controller_data.h -- GENERATED by fmus/controller_export.py for controller {plan.name!r}.
+ * DO NOT EDIT: re-export instead (fmus.controller_export.export_controller_fmu).
+ */
+#ifndef CONTROLLER_DATA_H
+#define CONTROLLER_DATA_H
+
+{nl.join(defines)}
+
+#endif /* CONTROLLER_DATA_H */
+
+/* the tables: only in the translation unit that defines CTRL_DATA_TABLES (model.c) */
+#if defined(CTRL_DATA_TABLES) && !defined(CTRL_DATA_TABLES_DEFINED)
+#define CTRL_DATA_TABLES_DEFINED
+
+/* x[k+1] = A x[k] + B u[k], V_hat[k] = C x[k] + D u[k]; u in um, V_hat in V */
+{nl.join(tables)}
+
+#endif /* CTRL_DATA_TABLES */
+"""
+
+
+def export_controller_fmu(plan: ControllerPlan, path) -> Path:
+    """Write a controller as an FMI 2.0 Co-Simulation FMU (``BimorphController``).
+
+    Parameters
+    ----------
+    plan : ControllerPlan
+        The controller (:func:`controller_plan`).
+    path : str or Path
+        Target .fmu file; an existing directory, or a path written with a trailing slash, means
+        ``<directory>/BimorphController.fmu``.
+
+    Returns
+    -------
+    Path
+        The .fmu file (reused if it already holds the same content hash, the GUID).
+
+    Raises
+    ------
+    FmuBuildError
+        Non-finite controller data, an invalid Everett table, a target that is not a regular file or
+        a new path, no C compiler, or a compile error.
+    """
+    for what, m in (("A", plan.A), ("B", plan.B), ("C", plan.C), ("D", plan.D)):
+        if not np.all(np.isfinite(m)):
+            raise FmuBuildError(f"controller {plan.name}: non-finite entries in {what}")
+    body = _data_header_body(plan)
+    path = _target(path, CONTROLLER_IDENTIFIER)
+    files = _read_sources(_LAYER_FILES + _CONTROLLER_FILES)
+    files["variables.h"] = _variables_header(CONTROLLER_IDENTIFIER, CONTROLLER_VARIABLES).encode()
+    kind = ("feedback on r - y" if plan.feedback else "feed-forward on r") + \
+        (" behind the hysteresis canceller" if plan.canceller is not None else "")
+    description = (f"piezobench controller {plan.name!r}: {plan.A.shape[0]}-state discrete {kind}, "
+                   f"sample time {plan.loop_period_s!r} s, computation delay {plan.delay_samples} samples")
+    xml_template = _model_description(
+        CONTROLLER_IDENTIFIER, _GUID_PLACEHOLDER, description, CONTROLLER_VARIABLES,
+        starts={"reference": "0.0", "y_measured": "0.0"}, units=True,
+        stop_time=1.0, step_size=plan.loop_period_s, variable_step=False)
+    parts = [_EXPORTER_VERSION.encode(), body.encode(), xml_template.encode(), _cflags_key()]
+    parts += [name.encode() + b"\0" + files[name] for name in sorted(files)]
+    guid = _content_guid(*parts)
+    files["controller_data.h"] = (body + _guid_define(guid)).encode()
+    return _build(CONTROLLER_IDENTIFIER, files, xml_template.replace(_GUID_PLACEHOLDER, guid), path)
