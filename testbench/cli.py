@@ -5,6 +5,8 @@
     piezobench identify [--json]     Preisach identification report
     piezobench design [--json]       controller designs
     piezobench export-fmu [-o PATH]  the plant FMU for other tools
+    piezobench export-controller NAME [--scenario FILE] -o K.fmu   a designed controller as an FMU
+    piezobench export-ssp SCENARIO [--controller NAME] -o loop.ssp the closed loop as SSP 1.0
 
 Every command exits with status 2 and a one-line reason on bad input (a
 ``piezobench.errors.PiezobenchError``); anything else is a bug and shows its traceback.
@@ -156,6 +158,58 @@ def cmd_run(args) -> int:
     return 0
 
 
+def _interop_scenario(path):
+    """The scenario of ``export-controller``/``export-ssp`` (default: the paper's 100 um step)."""
+    from piezobench.testbench import runner
+    return runner.load([runner.PAPER_SUITE / "step_100um.toml" if path is None else path])[0]
+
+
+def _interop_controller(command: str, scenario, name: str | None) -> str:
+    """``name`` checked against the built-in ids and the scenario's own controllers (default: its first)."""
+    from piezobench.testbench.controllers import CONTROLLER_IDS
+    known = list(CONTROLLER_IDS) + [c.name for c in scenario.custom_controllers]
+    name = scenario.controllers[0] if name is None else name
+    if name not in known:
+        raise UsageError(f"piezobench {command}: unknown controller {name!r} for scenario {scenario.name!r} "
+                         f"(known: {', '.join(known)})")
+    return name
+
+
+def cmd_export_controller(args) -> int:
+    from piezobench.fmus.controller_export import controller_plan, export_controller_fmu
+    from piezobench.testbench import runner
+    scenario = _interop_scenario(args.scenario)
+    name = _interop_controller(args.command, scenario, args.name)
+    run = runner.Run(scenario, name)
+    runner.design([run])
+    print(export_controller_fmu(controller_plan(scenario, name, run.design), args.output))
+    return 0
+
+
+def cmd_export_ssp(args) -> int:
+    from piezobench.fmus.ssp import export_ssp
+    scenario = _interop_scenario(args.scenario)
+    print(export_ssp(scenario, _interop_controller(args.command, scenario, args.controller), args.output))
+    return 0
+
+
+def _add_interop_commands(sub) -> None:
+    """``export-controller`` and ``export-ssp``: the loop's other half, and the whole loop, for other tools."""
+    sp = sub.add_parser("export-controller",
+                        help="write a scenario's designed controller as an FMU (FMI 2.0 Co-Simulation)")
+    sp.add_argument("name", metavar="NAME",
+                    help="hinf_cancel, pi_double_lead, open_loop, cancel_only or a [[controller]] of the scenario")
+    sp.add_argument("--scenario", metavar="FILE", help="scenario TOML (default: the paper's 100 um step)")
+    sp.add_argument("-o", "--output", metavar="PATH", required=True, help="the .fmu to write (or a folder/)")
+    sp.set_defaults(func=cmd_export_controller)
+
+    sp = sub.add_parser("export-ssp", help="write a scenario's closed loop (plant + controller FMUs) as SSP 1.0")
+    sp.add_argument("scenario", metavar="SCENARIO", help="scenario TOML")
+    sp.add_argument("--controller", metavar="NAME", help="controller id (default: the scenario's first)")
+    sp.add_argument("-o", "--output", metavar="PATH", required=True, help="the .ssp to write")
+    sp.set_defaults(func=cmd_export_ssp)
+
+
 def _version() -> str:
     from piezobench import __version__
     return __version__
@@ -224,6 +278,7 @@ def _parser() -> argparse.ArgumentParser:
     sp.add_argument("-o", "--output", metavar="PATH", help="the .fmu to write (default: the cache folder, $PIEZOBENCH_CACHE or ~/.cache/piezobench)")
     sp.add_argument("--no-hysteresis", action="store_true", help="export with the hysteresis parameter off")
     sp.set_defaults(func=cmd_export_fmu)
+    _add_interop_commands(sub)
 
     sp = sub.add_parser("run", help="run scenarios (default: the paper's suite) and score them")
     sp.add_argument("scenarios", nargs="*", metavar="SCENARIO_OR_FOLDER", help="TOML files or folders")
