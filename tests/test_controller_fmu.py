@@ -1,0 +1,387 @@
+"""The controller FMU (fmus.controller_export): a plain fmpy master stepping it and the plant FMU
+reproduces the testbench's Python co-simulation; misuse returns fmi2Error; valgrind clean.
+
+The master is the testbench's order (testbench.cosim.run_loop): at sample k set the controller's
+reference r_k and y_measured y_k, fmi2DoStep(t_k, T), read V_k, clip it to the amplifier range, set
+it on the plant, fmi2DoStep(t_k, T), read y_{k+1}.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import os
+import re
+import shutil
+import subprocess
+from pathlib import Path
+
+import numpy as np
+import pytest
+from fmpy import extract, read_model_description
+from fmpy.fmi1 import FMICallException
+from fmpy.fmi2 import FMU2Slave
+from fmpy.validation import validate_fmu
+
+from piezobench.fmus.controller_export import CONTROLLER_VARIABLES, controller_plan, export_controller_fmu
+from piezobench.testbench import runner
+from piezobench.testbench.blocks import Amplifier, Sensor
+from piezobench.testbench.cli import main
+from piezobench.testbench.cosim import FmuPlant, run_loop
+
+SRC = Path(__file__).resolve().parent.parent / "fmus" / "src"
+VR = {v.name: v.vr for v in CONTROLLER_VARIABLES}
+ERROR = 3
+TOL_UM = 1e-6
+
+
+def noise_free(sc, **loop):
+    """``sc`` with an ideal sensor (no noise, no quantisation) and the given ``[loop]`` keys."""
+    return dataclasses.replace(sc, sensor=dataclasses.replace(sc.sensor, noise_rms_um=0.0, resolution_um=0.0),
+                               loop=dataclasses.replace(sc.loop, **loop))
+
+
+@pytest.fixture(scope="module")
+def step_run():
+    """The paper's 100 um step, noise-free: its design and plant FMU through the runner's stages."""
+    sc = noise_free(runner.load([runner.PAPER_SUITE / "step_100um.toml"])[0])
+    runs = runner.plan([sc])
+    runner.design(runs)
+    runner.build(runs)
+    return sc, runs[0].design, runs[0].fmu_path
+
+
+class Slave:
+    """An fmpy FMU2Slave of ``path``, initialised."""
+
+    def __init__(self, path, name="K"):
+        self.md = read_model_description(str(path))
+        self.vr = {v.name: v.valueReference for v in self.md.modelVariables}
+        self.dir = extract(str(path))
+        self.fmu = FMU2Slave(guid=self.md.guid, unzipDirectory=self.dir,
+                             modelIdentifier=self.md.coSimulation.modelIdentifier, instanceName=name)
+        self.fmu.instantiate()
+        initialise(self.fmu)
+
+    def close(self):
+        self.fmu.freeInstance()
+        shutil.rmtree(self.dir, ignore_errors=True)
+
+
+def master(controller_fmu, plant_fmu, r_um, dt_s, amplifier) -> np.ndarray:
+    """y_um of the plain two-FMU loop (the testbench's order and clip), one row per sample."""
+    k, p = Slave(controller_fmu, "K"), Slave(plant_fmu, "P")
+    try:
+        kin, kout = [k.vr["reference"], k.vr["y_measured"]], [k.vr["V"]]
+        pin, pout = [p.vr["V"]], [p.vr["tip_displacement"]]
+        y_m, t, out = 0.0, 0.0, np.empty(len(r_um))
+        for i, r in enumerate(r_um):
+            out[i] = y_m * 1e6
+            k.fmu.setReal(kin, [r * 1e-6, y_m])
+            k.fmu.doStep(t, dt_s)
+            V = min(max(k.fmu.getReal(kout)[0], amplifier.min_V), amplifier.max_V)
+            p.fmu.setReal(pin, [V])
+            p.fmu.doStep(t, dt_s)
+            y_m = p.fmu.getReal(pout)[0]
+            t += dt_s
+        return out
+    finally:
+        k.close()
+        p.close()
+
+
+def python_loop(sc, controller, plant_fmu) -> np.ndarray:
+    """y_um of the testbench's own loop (run_loop) with ``controller`` on the same plant FMU."""
+    n, dt = sc.n_samples, sc.loop_period_s
+    with FmuPlant(plant_fmu) as plant:
+        series = run_loop(plant, controller, Sensor(dt, n, **dataclasses.asdict(sc.sensor)),
+                          Amplifier(dt, **dataclasses.asdict(sc.amplifier)), sc.command.reference(np.arange(n) * dt), dt)
+    return series["y_um"].to_numpy()
+
+
+class Delayed:
+    """A Python controller block whose command is applied ``d`` samples later (0 V before)."""
+
+    def __init__(self, block, d):
+        self.block, self.d = block, d
+
+    def reset(self):
+        self.block.reset()
+        self.queue = [0.0] * self.d
+
+    def step(self, r_um, y_meas_um):
+        self.queue.append(self.block.step(r_um, y_meas_um))
+        return self.queue.pop(0)
+
+
+@pytest.mark.parametrize("name", ["hinf_cancel", "pi_double_lead", "open_loop", "cancel_only"])
+def test_two_fmu_loop_reproduces_the_python_cosimulation(step_run, name, tmp_path):
+    sc, design, plant = step_run
+    fmu = export_controller_fmu(controller_plan(sc, name, design), tmp_path / "K.fmu")
+    n, dt = sc.n_samples, sc.loop_period_s
+    y_fmu = master(fmu, plant, sc.command.reference(np.arange(n) * dt), dt, sc.amplifier)
+    y_py = python_loop(sc, runner.build_controller(sc, name, design), plant)
+    assert np.max(np.abs(y_fmu - y_py)) <= TOL_UM
+    assert y_py[-1] > 50.0  # the loop did move the beam
+
+
+@pytest.mark.parametrize("d", [1, 3])
+def test_computation_delay_is_inside_the_fmu(step_run, d, tmp_path):
+    sc, design, plant = step_run
+    sc = noise_free(sc, computation_delay_samples=d)
+    fmu = export_controller_fmu(controller_plan(sc, "pi_double_lead", design), tmp_path / "K.fmu")
+    k = Slave(fmu)
+    try:
+        assert k.fmu.getInteger([VR["computation_delay_samples"]]) == [d]
+    finally:
+        k.close()
+    n, dt = sc.n_samples, sc.loop_period_s
+    y_fmu = master(fmu, plant, sc.command.reference(np.arange(n) * dt), dt, sc.amplifier)
+    y_py = python_loop(sc, Delayed(runner.build_controller(sc, "pi_double_lead", design), d), plant)
+    assert np.max(np.abs(y_fmu - y_py)) <= TOL_UM
+
+
+def test_custom_controllers_behind_the_canceller(step_run, tmp_path):
+    """A [[controller]] tf (Tustin through a balanced realisation) with and without the canceller."""
+    _, design, plant = step_run
+    sc = runner.load([runner.PAPER_SUITE.parent / "extra" / "custom_pi.toml"])[0]
+    sc = noise_free(dataclasses.replace(sc, duration_s=0.05))
+    assert (sc.plant, sc.loop_rate_hz) == (design.plant, design.fs_hz)  # the same design serves
+    n, dt = sc.n_samples, sc.loop_period_s
+    for name in ("my_integrator", "my_integrator_cancel"):
+        plan = controller_plan(sc, name, design)
+        assert (plan.canceller is not None) == name.endswith("cancel")
+        fmu = export_controller_fmu(plan, tmp_path / f"{name}.fmu")
+        y_fmu = master(fmu, plant, sc.command.reference(np.arange(n) * dt), dt, sc.amplifier)
+        y_py = python_loop(sc, runner.build_controller(sc, name, design), plant)
+        assert np.max(np.abs(y_fmu - y_py)) <= TOL_UM
+
+
+@pytest.fixture(scope="module")
+def hinf_fmu(step_run, tmp_path_factory):
+    sc, design, _ = step_run
+    return export_controller_fmu(controller_plan(sc, "hinf_cancel", design), tmp_path_factory.mktemp("K"))
+
+
+def test_model_description_and_fmpy_validate(hinf_fmu, step_run):
+    sc = step_run[0]
+    assert hinf_fmu.name == "BimorphController.fmu"
+    assert validate_fmu(str(hinf_fmu)) == []
+    md = read_model_description(str(hinf_fmu))
+    assert md.coSimulation.canHandleVariableCommunicationStepSize is False
+    assert float(md.defaultExperiment.stepSize) == sc.loop_period_s
+    var = {v.name: v for v in md.modelVariables}
+    assert (var["reference"].causality, var["reference"].unit) == ("input", "m")
+    assert (var["y_measured"].causality, var["y_measured"].unit) == ("input", "m")
+    assert (var["V"].causality, var["V"].unit) == ("output", "V")
+    # no direct feedthrough: every output depends on nothing
+    assert all(not u.dependencies for u in md.outputs)
+
+
+def test_no_direct_feedthrough_and_parameters(hinf_fmu, step_run):
+    sc = step_run[0]
+    k = Slave(hinf_fmu)
+    try:
+        assert k.fmu.getReal([VR["loop_period"]]) == [sc.loop_period_s]
+        assert k.fmu.getBoolean([VR["canceller"], VR["feedback"]]) == [True, True]
+        assert k.fmu.getInteger([VR["n_states"]]) == [7]
+        k.fmu.setReal([VR["reference"], VR["y_measured"]], [1e-4, 0.0])
+        assert k.fmu.getReal([VR["V"]]) == [0.0]  # setting inputs changes no output
+        k.fmu.doStep(0.0, sc.loop_period_s)
+        v1 = k.fmu.getReal([VR["V"]])[0]
+        assert v1 > 0.0
+        k.fmu.setReal([VR["reference"]], [0.0])
+        assert k.fmu.getReal([VR["V"]]) == [v1]
+    finally:
+        k.close()
+
+
+def test_fmu_state_round_trip(hinf_fmu, step_run):
+    dt = step_run[0].loop_period_s
+    k = Slave(hinf_fmu)
+    try:
+        def run(n, t0):
+            out = []
+            for i in range(n):
+                k.fmu.setReal([VR["reference"], VR["y_measured"]], [1e-4, 1e-4 * (1 - 0.99 ** (i + 1))])
+                k.fmu.doStep(t0 + i * dt, dt)
+                out.append(k.fmu.getReal([VR["V"]])[0])
+            return out
+        run(50, 0.0)
+        state = k.fmu.serializeFMUstate(k.fmu.getFMUstate())
+        first = run(30, 50 * dt)
+        k.fmu.setFMUstate(k.fmu.deSerializeFMUstate(state))
+        assert run(30, 50 * dt) == first
+    finally:
+        k.close()
+
+
+# ------------------------------------------------------------------------------------------
+# misuse: fmi2Error and a logged reason, as the plant's
+# ------------------------------------------------------------------------------------------
+
+def logged_errors(path, calls):
+    """Run ``calls(slave)`` on a fresh instance whose logger records; the fmi2Error messages logged."""
+    from fmpy import calloc, free
+    from fmpy.fmi2 import (fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE, fmi2CallbackFunctions,
+                           fmi2CallbackLoggerTYPE)
+    messages = []
+    md = read_model_description(str(path))
+    unzipped = extract(str(path))
+    fmu = FMU2Slave(guid=md.guid, unzipDirectory=unzipped, modelIdentifier=md.coSimulation.modelIdentifier,
+                    instanceName="misuse")
+    cb = fmi2CallbackFunctions()
+    cb.logger = fmi2CallbackLoggerTYPE(lambda env, name, status, cat, msg: messages.append((status, msg.decode())))
+    cb.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
+    cb.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
+    fmu.instantiate(callbacks=cb)
+    try:
+        calls(fmu)
+    finally:
+        fmu.freeInstance()
+        shutil.rmtree(unzipped, ignore_errors=True)
+    return [m for s, m in messages if s == ERROR]
+
+
+def initialise(fmu):
+    fmu.setupExperiment(startTime=0.0)
+    fmu.enterInitializationMode()
+    fmu.exitInitializationMode()
+
+
+@pytest.mark.parametrize("bad", [math.nan, math.inf, -math.inf])
+@pytest.mark.parametrize("input_name", ["reference", "y_measured"])
+def test_non_finite_input_is_rejected_and_not_stored(hinf_fmu, bad, input_name, step_run):
+    dt = step_run[0].loop_period_s
+
+    def calls(fmu):
+        initialise(fmu)
+        fmu.setReal([VR[input_name]], [2e-5])
+        with pytest.raises(FMICallException) as e:
+            fmu.setReal([VR[input_name]], [bad])
+        assert e.value.status == ERROR
+        assert fmu.getReal([VR[input_name]]) == [2e-5]
+        fmu.doStep(0.0, dt)  # still usable
+
+    errors = logged_errors(hinf_fmu, calls)
+    assert len(errors) == 1 and f"{input_name} must be finite" in errors[0]
+
+
+@pytest.mark.parametrize("factor", [2.0, 0.5, 1.0 + 1e-6])
+def test_other_step_sizes_fail_the_step(hinf_fmu, factor, step_run):
+    dt = step_run[0].loop_period_s
+
+    def calls(fmu):
+        initialise(fmu)
+        fmu.setReal([VR["reference"]], [1e-4])
+        fmu.doStep(0.0, dt)
+        before = fmu.getReal([VR["V"], VR["V_hat"]])
+        with pytest.raises(FMICallException) as e:
+            fmu.doStep(dt, dt * factor)
+        assert e.value.status == ERROR
+        assert fmu.getReal([VR["V"], VR["V_hat"]]) == before  # the state was not changed
+        fmu.reset()  # the documented way on: fmi2Reset, then as new
+        initialise(fmu)
+        fmu.doStep(0.0, dt)
+
+    errors = logged_errors(hinf_fmu, calls)
+    assert len(errors) == 1 and "is not the controller's loop period" in errors[0]
+
+
+def test_a_step_within_rounding_of_the_period_is_accepted(hinf_fmu, step_run):
+    dt = step_run[0].loop_period_s
+
+    def calls(fmu):
+        initialise(fmu)
+        t = 0.0
+        for k in range(1, 1001):  # steps as differences of k / fs, as a master that counts samples
+            h = k * dt - (k - 1) * dt
+            fmu.doStep(t, h)
+            t += h
+
+    assert logged_errors(hinf_fmu, calls) == []
+
+
+def test_wrong_state_and_wrong_variable(hinf_fmu, step_run):
+    dt = step_run[0].loop_period_s
+
+    def calls(fmu):
+        for call, args in ((fmu.doStep, (0.0, dt)),):  # before initialisation
+            with pytest.raises(FMICallException):
+                call(*args)
+        initialise(fmu)
+        for call, args in ((fmu.setReal, ([VR["V"]], [1.0])),          # an output
+                           (fmu.setReal, ([VR["loop_period"]], [1.0])),  # a calculated parameter
+                           (fmu.setReal, ([99], [1.0])),                 # unknown value reference
+                           (fmu.doStep, (1.0, dt)),                      # wrong communication point
+                           (fmu.enterInitializationMode, ())):
+            with pytest.raises(FMICallException) as e:
+                call(*args)
+            assert e.value.status == ERROR
+        fmu.doStep(0.0, dt)
+        fmu.terminate()
+        with pytest.raises(FMICallException):
+            fmu.doStep(dt, dt)
+
+    errors = logged_errors(hinf_fmu, calls)
+    assert len(errors) == 7
+    assert "not allowed in state Instantiated" in errors[0]
+    assert "cannot be set" in errors[1] and "unknown value reference 99" in errors[3]
+    assert "currentCommunicationPoint" in errors[4] and "not allowed in state Terminated" in errors[6]
+
+
+# ------------------------------------------------------------------------------------------
+# the C side: valgrind, step cost
+# ------------------------------------------------------------------------------------------
+
+def _driver(tmp_path, fmu_path):
+    cc = shutil.which(os.environ.get("CC", "cc")) or shutil.which("gcc")
+    driver = tmp_path / "controller_driver"
+    subprocess.run([cc, "-std=c99", "-O2", "-g", "-Wall", "-Wextra", "-Werror", "-I", str(SRC),
+                    str(SRC / "driver" / "controller_driver.c"), "-o", str(driver), "-ldl"], check=True)
+    unzipped = extract(str(fmu_path), str(tmp_path / "unzipped"))
+    md = read_model_description(str(fmu_path))
+    return driver, str(Path(unzipped) / "binaries" / "linux64" / "BimorphController.so"), md.guid
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(shutil.which("valgrind") is None, reason="valgrind not installed")
+def test_valgrind_clean(hinf_fmu, step_run, tmp_path):
+    driver, lib, guid = _driver(tmp_path, hinf_fmu)
+    proc = subprocess.run(["valgrind", "--leak-check=full", "--errors-for-leak-kinds=definite", "--error-exitcode=99",
+                           str(driver), lib, guid, repr(step_run[0].loop_period_s), "leak", "2"],
+                          capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert "ok rounds=2" in proc.stdout
+    assert "ERROR SUMMARY: 0 errors" in proc.stderr
+    assert "definitely lost" not in proc.stderr or re.search(r"definitely lost: 0 bytes", proc.stderr)
+
+
+def test_c_step_cost(hinf_fmu, step_run, tmp_path):
+    """fmi2SetReal (2 inputs) + fmi2DoStep + fmi2GetReal from C: far below the 50 us loop period."""
+    driver, lib, guid = _driver(tmp_path, hinf_fmu)
+    out = subprocess.run([str(driver), lib, guid, repr(step_run[0].loop_period_s), "bench", "200000"],
+                         capture_output=True, text=True, check=True, timeout=120).stdout.split()
+    assert int(out[0]) == 200000 and math.isfinite(float(out[2]))
+    assert float(out[1]) / 200000 < 5e-6
+
+
+# ------------------------------------------------------------------------------------------
+# the command line
+# ------------------------------------------------------------------------------------------
+
+def test_cli_export_controller(capsys, tmp_path):
+    assert main(["export-controller", "pi_double_lead", "-o", str(tmp_path / "K.fmu")]) == 0
+    assert capsys.readouterr().out.strip() == str(tmp_path / "K.fmu")
+    assert validate_fmu(str(tmp_path / "K.fmu")) == []
+
+
+@pytest.mark.parametrize("argv, words", [
+    (["export-controller", "no_such", "-o", "K.fmu"], "unknown controller 'no_such'"),
+    (["export-controller", "hinf_cancel", "--scenario", "/no/such.toml", "-o", "K.fmu"], "/no/such.toml"),
+    (["export-controller", "hinf_cancel"], "-o/--output"),
+])
+def test_cli_export_controller_bad_input(capsys, argv, words):
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and words in err
