@@ -24,6 +24,7 @@ from fmpy.fmi2 import FMU2Slave
 from fmpy.validation import validate_fmu
 
 from piezobench.fmus.controller_export import CONTROLLER_VARIABLES, controller_plan, export_controller_fmu
+from piezobench.fmus.export import vr_macro
 from piezobench.testbench import runner
 from piezobench.testbench.blocks import Amplifier, Sensor
 from piezobench.testbench.cli import main
@@ -176,6 +177,24 @@ def test_model_description_and_fmpy_validate(hinf_fmu, step_run):
     assert (var["V"].causality, var["V"].unit) == ("output", "V")
     # no direct feedthrough: every output depends on nothing
     assert all(not u.dependencies for u in md.outputs)
+
+
+def test_value_references_come_from_the_variable_list(hinf_fmu):
+    """variables.h and modelDescription.xml from CONTROLLER_VARIABLES; none written by hand in the C."""
+    import zipfile
+    md = read_model_description(str(hinf_fmu))
+    assert [(v.name, v.valueReference, v.type, v.causality, v.variability) for v in md.modelVariables] == \
+        [(v.name, v.vr, v.type, v.causality, v.variability) for v in CONTROLLER_VARIABLES]
+    with zipfile.ZipFile(hinf_fmu) as zf:
+        header = zf.read("sources/variables.h").decode()
+    assert dict(re.findall(r"#define (VR_\w+) (\d+)u", header)) == {vr_macro(v.name): str(v.vr) for v in CONTROLLER_VARIABLES}
+    literal = re.compile(r"#define\s+VR_|case\s+\d+\s*:|\bvr\w*\s*[!=]=\s*\d")
+    for name in ("controller/model.c", "controller/config.h", "preisach.h"):
+        assert not literal.search((SRC / name).read_text()), name
+    used = set(re.findall(r"\bVR_[A-Z0-9_]+\b", (SRC / "controller" / "model.c").read_text()))
+    assert used == {vr_macro(v.name) for v in CONTROLLER_VARIABLES}
+    # fmus/src/driver/controller_driver.c sets vrs 0 and 1 and reads vr 2
+    assert [(v.name, v.vr) for v in CONTROLLER_VARIABLES[:3]] == [("reference", 0), ("y_measured", 1), ("V", 2)]
 
 
 def test_no_direct_feedthrough_and_parameters(hinf_fmu, step_run):
