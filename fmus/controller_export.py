@@ -37,8 +37,8 @@ import numpy as np
 
 from piezobench.errors import FmuBuildError
 from piezobench.fmus.export import (_EXPORTER_VERSION, _GUID_PLACEHOLDER, _LAYER_FILES, _build, _c, _cflags_key,
-                                    _content_guid, _guid_define, _model_description, _read_sources, _target,
-                                    _variables_header, Variable)
+                                    _check_spec, _content_guid, _guid_define, _model_description, _read_sources,
+                                    _target, _variables_header, Variable)
 
 __all__ = ["CONTROLLER_IDENTIFIER", "CONTROLLER_VARIABLES", "ControllerPlan", "controller_plan",
            "export_controller_fmu"]
@@ -154,8 +154,6 @@ def controller_plan(sc, name: str, design) -> ControllerPlan:
 
 def _data_header_body(plan: ControllerPlan) -> str:
     """``controller_data.h`` without the GUID: every number of the controller."""
-    from piezobench.fmus.export import _check_spec
-
     def arr(values) -> str:
         return "{" + ", ".join(_c(v) for v in values) + "}"
 

@@ -86,7 +86,7 @@ def _ssd(*, name: str, description: str, step_size_s: float, stop_time_s: float,
         f'<ssd:SystemStructureDescription xmlns:ssd="{SSD_NAMESPACE}" xmlns:ssc="{SSC_NAMESPACE}"',
         f'    version="1.0" name={quoteattr(name)} description={quoteattr(description)}'
         ' generationTool="piezobench fmus.ssp">',
-        f'  <ssd:System name="loop" description="the scenario\'s closed loop: controller -> plant -> measurement">',
+        '  <ssd:System name="loop" description="the scenario\'s closed loop: controller -> plant -> measurement">',
         "    " + connectors([("reference", "input", "m"), ("tip_displacement", "output", "m")]),
         "    <ssd:Elements>",
         f'      <ssd:Component name="controller" type="application/x-fmu-sharedlibrary" source="{_CONTROLLER_RESOURCE}">',
