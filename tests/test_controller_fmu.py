@@ -158,6 +158,23 @@ def test_custom_controllers_behind_the_canceller(step_run, tmp_path):
         assert np.max(np.abs(y_fmu - y_py)) <= TOL_UM
 
 
+def test_custom_discrete_state_space(step_run, tmp_path):
+    """A [[controller]] ss_discrete (forward-Euler PI, 2 states with a dense A) runs as given."""
+    from piezobench.testbench.scenario import scenario_from_mapping
+    _, design, plant = step_run
+    sc = scenario_from_mapping({
+        "controllers": ["my_ss"], "duration_s": 0.03,
+        "command": {"type": "step", "amplitude_um": 50.0, "start_s": 0.002},
+        "sensor": {"noise_rms_um": 0.0, "resolution_um": 0.0},
+        "controller": [{"name": "my_ss", "kind": "ss_discrete", "A": [[1.0, 0.0], [5e-5, 0.99]],
+                        "B": [[5e-5], [0.0]], "C": [[1.5, 0.2]], "D": [[0.001]], "cancel": True}]})
+    n, dt = sc.n_samples, sc.loop_period_s
+    fmu = export_controller_fmu(controller_plan(sc, "my_ss", design), tmp_path / "K.fmu")
+    y_fmu = master(fmu, plant, sc.command.reference(np.arange(n) * dt), dt, sc.amplifier)
+    y_py = python_loop(sc, runner.build_controller(sc, "my_ss", design), plant)
+    assert np.max(np.abs(y_fmu - y_py)) <= TOL_UM and np.ptp(y_py) > 0.1
+
+
 @pytest.fixture(scope="module")
 def hinf_fmu(step_run, tmp_path_factory):
     sc, design, _ = step_run
