@@ -55,7 +55,7 @@ DEFAULT_STOP_TIME_S = 1.0
 
 _FMI_HEADERS = ["fmi2Functions.h", "fmi2FunctionTypes.h", "fmi2TypesPlatform.h"]
 _LAYER_FILES = ["fmi2_layer.c", "fmu_layer.h"] + _FMI_HEADERS
-_PLANT_FILES = ["model.c", "config.h"]
+_PLANT_FILES = ["model.c", "config.h", "preisach.h"]
 _PASSTHROUGH_FILES = ["passthrough/model.c", "passthrough/config.h"]
 _C_SOURCES = ["fmi2_layer.c", "model.c"]
 _EXPORTER_VERSION = "2"
@@ -298,13 +298,14 @@ def _content_guid(*parts: bytes) -> str:
 # ----------------------------------------------------------------------------------------
 
 def _model_description(identifier: str, guid: str, description: str, variables, *,
-                       starts: dict, units: bool, stop_time: float, step_size: float) -> str:
+                       starts: dict, units: bool, stop_time: float, step_size: float,
+                       variable_step: bool = True) -> str:
     lines = ['<?xml version="1.0" encoding="UTF-8"?>',
              f'<fmiModelDescription fmiVersion="2.0" modelName={quoteattr(identifier)} guid="{guid}"',
              f'  description={quoteattr(description)}',
              '  generationTool="piezobench fmus.export" variableNamingConvention="flat" numberOfEventIndicators="0">',
              f'  <CoSimulation modelIdentifier="{identifier}" needsExecutionTool="false"'
-             ' canHandleVariableCommunicationStepSize="true" canInterpolateInputs="false"'
+             f' canHandleVariableCommunicationStepSize="{str(variable_step).lower()}" canInterpolateInputs="false"'
              ' maxOutputDerivativeOrder="0" canRunAsynchronuously="false"'
              ' canBeInstantiatedOnlyOncePerProcess="false" canNotUseMemoryManagementFunctions="false"'
              ' canGetAndSetFMUstate="true" canSerializeFMUstate="true" providesDirectionalDerivative="false">',
