@@ -45,7 +45,7 @@ from piezobench.testbench.designcache import CompiledDesign, compiled_design
 from piezobench.testbench.scenario import load_scenarios
 from piezobench.testbench.scoring import next_step_duration_s, score_params, score_run, settling, verify_window_s
 
-__all__ = ["PAPER_SUITE", "Run", "build", "build_controller", "design", "execute", "load", "plan", "plant_fmu",
+__all__ = ["PAPER_SUITE", "Run", "build", "build_controller", "controller_matrices", "design", "execute", "load", "plan", "plant_fmu",
            "run_suite", "score"]
 
 #: The paper's scenario suite (shipped as package data).
@@ -149,32 +149,33 @@ def build(runs: list[Run], progress=None) -> dict[str, Path]:
     return fmus
 
 
-def build_controller(sc: Scenario, name: str, design: CompiledDesign, amplifier: Amplifier | None = None):
-    """A fresh controller block for a built-in id or one of the scenario's own controllers.
+def controller_matrices(sc: Scenario, name: str, design: CompiledDesign) -> tuple | None:
+    """The discrete feedback matrices ``(A, B, C, D)`` of a controller (None for a feed-forward one).
 
     A custom ``tf`` controller is discretised by Tustin through a balanced state-space realisation
     (:func:`~piezobench.testbench.discretise.tustin_ss`: exact to round-off, where polynomials in z lose
-    the low-frequency poles); an ``ss_discrete`` one runs as given. A canceller models ``amplifier`` (the
-    loop's), so its memory follows the voltage applied.
-
-    Returns
-    -------
-    block
-        The controller (``reset()``, ``step(r_um, y_meas_um) -> V``).
-    feedback : tuple (A, B, C, D) or None
-        Its discrete feedback matrices (None for a feed-forward controller), for the loop's poles.
+    the low-frequency poles); an ``ss_discrete`` one is taken as given.
     """
     spec = sc.controller_spec(name)
     if spec is None:
-        return design.controller(name, amplifier), design.feedback.get(name)
+        return design.feedback.get(name)
     if spec.kind == "tf":
         from piezobench.testbench.discretise import tustin_ss  # only custom controllers need discretising
         Kd = tustin_ss(spec.num, spec.den, sc.loop_period_s)
-        feedback = tuple(np.asarray(m, dtype=float) for m in (Kd.A, Kd.B, Kd.C, Kd.D))
-    else:
-        feedback = tuple(np.array(m, dtype=float) for m in (spec.A, spec.B, spec.C, spec.D))
+        return tuple(np.asarray(m, dtype=float) for m in (Kd.A, Kd.B, Kd.C, Kd.D))
+    return tuple(np.array(m, dtype=float) for m in (spec.A, spec.B, spec.C, spec.D))
+
+
+def build_controller(sc: Scenario, name: str, design: CompiledDesign, amplifier: Amplifier | None = None):
+    """A fresh controller block for a built-in id or one of the scenario's own controllers.
+
+    A canceller models ``amplifier`` (the loop's), so its memory follows the voltage applied.
+    """
+    spec = sc.controller_spec(name)
+    if spec is None:
+        return design.controller(name, amplifier)
     canceller = design.canceller(amplifier) if spec.cancel else None
-    return FeedbackController(DiscreteStateSpace(*feedback), canceller), feedback
+    return FeedbackController(DiscreteStateSpace(*controller_matrices(sc, name, design)), canceller)
 
 
 #: FMU instances of this process, one per FMU file, reused across runs (``run_loop`` resets them).
@@ -206,7 +207,8 @@ def _loop(run: Run) -> tuple[pd.DataFrame, float, float]:
     sc = run.scenario
     dt, delay = sc.loop_period_s, sc.loop.computation_delay_samples
     amplifier = Amplifier(dt, **asdict(sc.amplifier))
-    controller, feedback = build_controller(sc, run.controller, run.design, amplifier)
+    controller = build_controller(sc, run.controller, run.design, amplifier)
+    feedback = controller_matrices(sc, run.controller, run.design)
     verify_s = verify_window_s(run.design.closed_loop_poles(feedback, delay), dt)
     duration_s, wall = sc.duration_s, 0.0
     while True:
