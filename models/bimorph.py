@@ -194,7 +194,11 @@ def section_properties(layers: list[Layer]) -> Section:
 
 
 def bimorph_layers(spec: BimorphSpec, ep_reading: str = "short_circuit") -> tuple[list[Layer], list[Layer]]:
-    """Layers of the bare core and of the patched section (core + two piezo layers, parallel drive).
+    """Layers of the bare core and of the patched section.
+
+    A bimorph (``spec.piezo_layers == 2``) has a piezo layer on each face, in parallel drive; a unimorph
+    (1) has one piezo layer on the upper face, field ``+V / h_p``, and the core as its passive layer: the
+    section is then asymmetric (ES != 0) and the FE couples u and w (:func:`section_properties`).
 
     Parameters
     ----------
@@ -210,6 +214,8 @@ def bimorph_layers(spec: BimorphSpec, ep_reading: str = "short_circuit") -> tupl
     h, hp, b = spec.core_thickness_m / 2, spec.piezo_thickness_m, spec.width_m
     core = Layer(spec.core_youngs_modulus_Pa, spec.core_density_kg_per_m3, -h, h, b)
     upper = Layer(piezo.c_E_Pa, spec.piezo_density_kg_per_m3, h, h + hp, b, piezo.e31_C_per_m2, +1)
+    if spec.piezo_layers == 1:
+        return [core], [core, upper]
     lower = Layer(piezo.c_E_Pa, spec.piezo_density_kg_per_m3, -h - hp, -h, b, piezo.e31_C_per_m2, -1)
     return [core], [core, upper, lower]
 

@@ -13,11 +13,18 @@ the polarization term is ``V_eff - V``.
 
 Remanence. f(alpha, 0) > 0 (62 um after 60 V), which relays confined to
 0 <= beta <= alpha cannot produce from an "all off" start at 0 V. The table therefore gets
-a virtual lower limit one grid step below 0 V: F(alpha, lower) = f(alpha, alpha) / g
-carries the first ascending branch, and the initial memory is "came up from the lower
-limit to 0 V". The input never goes below 0 V (the amplifier's range), so only the line
-beta = lower of that extra row is ever evaluated. With this, every grid point is
-reproduced exactly (the paper's claim; a test).
+a virtual lower limit one grid step (the first one, for a non-uniform grid) below the
+grid's lowest voltage v0: F(alpha, lower) = f(alpha, alpha) / g carries the first
+ascending branch, and the initial memory is "came up from the lower limit to v0". The
+input never goes below v0 (the amplifier's range), so only the line beta = lower of that
+extra row is ever evaluated. With this, every grid point is reproduced exactly (the
+paper's claim; a test), on any grid: uniform or not, unipolar (Table 2: 0-60 V) or
+bipolar (e.g. -30..30 V, where f(v0, v0) < 0 is the starting output).
+
+Quantisation. Measured tables are often printed on a quantised scale (Table 2: every
+entry a multiple of 3.10058 um). :func:`detect_quantum_um` finds that step when there is
+one (None otherwise); the report uses half of it as the threshold below which a negative
+cell mass is read as rounding, not physics.
 
 Negative density. Three 10 V cells next to the diagonal have a negative Preisach mass
 (about -9.3 um each): measured data are not a perfect Preisach set. By default they are
@@ -43,7 +50,8 @@ from piezobench.models.preisach import EverettTable, PreisachOperator
 from piezobench.models.tables import ForcData
 
 __all__ = ["GAIN_READINGS", "Identification", "everett_from_forc", "forc_response", "identify",
-           "linear_gain_m_per_V", "subgrid", "perturbed", "branches_monotone"]
+           "linear_gain_m_per_V", "subgrid", "holdout_subgrid", "perturbed", "branches_monotone",
+           "detect_quantum_um"]
 
 GAIN_READINGS = ("fe", "measured")
 
@@ -52,9 +60,9 @@ def linear_gain_m_per_V(forc: ForcData, fe_gain_m_per_V: float, gain_reading: st
     """The linear tip gain g (m per volt of V_eff) for a gain reading (see module docstring)."""
     if gain_reading == "fe":
         return float(fe_gain_m_per_V)
-    if gain_reading == "measured":
-        top = forc.alpha_V[-1]
-        return float(forc.displacement_um[-1, -1] * 1e-6 / top)
+    if gain_reading == "measured":  # the secant of the first ascending branch over the grid
+        rise_um = forc.displacement_um[-1, -1] - forc.displacement_um[0, 0]
+        return float(rise_um * 1e-6 / (forc.alpha_V[-1] - forc.alpha_V[0]))
     raise ValueError(f"gain_reading must be one of {GAIN_READINGS}, got {gain_reading!r}")
 
 
@@ -71,24 +79,27 @@ def _everett_from_masses(mass: np.ndarray) -> np.ndarray:
 def everett_from_forc(forc: ForcData, gain_m_per_V: float, negative_density: str = "keep") -> EverettTable:
     """Everett table of the operator V -> V_eff (volts) from FORC data, Eqs 22-23.
 
+    Any grid works: uniform or not, any range, unipolar or bipolar (the first ascending branch starts
+    at the grid's lowest voltage, where the operator starts).
+
     Parameters
     ----------
     forc : ForcData
-        Tip displacements f(alpha, beta) in um on a uniform grid starting at 0 V.
+        Tip displacements f(alpha, beta) in um after rising from ``alpha_V[0]`` to alpha and descending
+        to beta.
     gain_m_per_V : float
         Linear static tip gain g, m per volt of V_eff.
     negative_density : {"keep", "clip"}
         What to do with cells of negative Preisach mass (module docstring).
     """
     a = np.asarray(forc.alpha_V, dtype=float)
-    if not np.allclose(forc.beta_V, a):
+    if not np.array_equal(forc.beta_V, a):
         raise ValueError("FORC grid: alpha and beta grids must be equal")
-    step = np.diff(a)
-    if a[0] != 0.0 or not np.allclose(step, step[0]):
-        raise ValueError("FORC grid must be uniform and start at 0 V")
+    if a.size < 2 or np.any(np.diff(a) <= 0):
+        raise ValueError("FORC grid must hold at least 2 strictly ascending voltages")
     n = a.size
     f_veff = forc.displacement_um * 1e-6 / gain_m_per_V        # V_eff at each point, volts
-    nodes = np.concatenate(([a[0] - step[0]], a))              # virtual lower limit first
+    nodes = np.concatenate(([a[0] - (a[1] - a[0])], a))        # virtual lower limit: one first step below
     values = np.zeros((n + 1, n + 1))
     for i in range(n):
         values[i + 1, 0] = f_veff[i, i]                         # first ascending branch
@@ -131,6 +142,62 @@ def subgrid(forc: ForcData, step_V: float) -> ForcData:
                    displacement_um=forc.displacement_um[np.ix_(idx, idx)])
 
 
+def holdout_subgrid(forc: ForcData) -> ForcData:
+    """Every other grid line of the FORC data, the first and the last kept (Table 2: the 20 V sub-grid).
+
+    With an odd number of lines (Table 2: 7) this is the lines 0, 2, 4, ...; with an even number the
+    last line is kept as well so that the identified range stays the whole grid.
+    """
+    n = forc.alpha_V.size
+    idx = np.unique(np.concatenate((np.arange(0, n, 2), [n - 1])))
+    return replace(forc, alpha_V=forc.alpha_V[idx], beta_V=forc.beta_V[idx],
+                   displacement_um=forc.displacement_um[np.ix_(idx, idx)])
+
+
+def detect_quantum_um(values_um, max_levels: int = 20000) -> float | None:
+    """The quantisation step of measured data, if every value is an integer multiple of one.
+
+    Candidates are the smallest positive difference between distinct values divided by 1..10; a
+    candidate q is refined by least squares (q = sum(n v) / sum(n^2), n = round(v / q)) and accepted
+    when every value lies within 1 % of q (plus 2e-5 relative: printed digits) of a multiple of it.
+    A step finer than ``range / max_levels`` is not reported: any set of printed numbers is a
+    multiple of its last digit.
+
+    Parameters
+    ----------
+    values_um : array_like
+        Measured values (um); NaN entries are ignored.
+    max_levels : int
+        Most quantisation levels across the range for a step to count as one.
+
+    Returns
+    -------
+    float or None
+        The step, um (Table 2: 3.10058), or None when the data are not quantised.
+    """
+    v = np.asarray(values_um, dtype=float)
+    v = v[np.isfinite(v)]
+    distinct = np.unique(np.abs(v))
+    spread = float(np.ptp(v)) if v.size else 0.0
+    if distinct.size < 3 or spread == 0.0:
+        return None
+    gaps = np.diff(np.unique(np.concatenate(([0.0], v))))
+    smallest = float(np.min(gaps[gaps > 1e-9 * spread]))
+    for k in range(1, 11):
+        q = smallest / k
+        if q < spread / max_levels:
+            break
+        for _ in range(2):
+            n = np.round(v / q)
+            if not np.any(n):
+                break
+            q = float(np.sum(n * v) / np.sum(n * n))
+        tolerance_um = 0.01 * q + 2e-5 * np.abs(v)
+        if np.all(np.abs(v - np.round(v / q) * q) <= tolerance_um):
+            return q
+    return None
+
+
 def perturbed(forc: ForcData, sigma_um: float, seed: int) -> ForcData:
     """FORC data with seeded Gaussian measurement error (um) on every point except f(0, 0) = 0."""
     rng = np.random.default_rng(seed)
@@ -169,54 +236,58 @@ def _grid_errors_um(table: EverettTable, forc: ForcData, gain_m_per_V: float) ->
 
 
 def identify(forc: ForcData, fe_gain_m_per_V: float, gain_reading: str = "fe",
-             negative_density: str = "keep", holdout_step_V: float = 20.0) -> Identification:
-    """Identify the polarization term from Table 2 through the static FE gain (Eqs 22-23).
+             negative_density: str = "keep") -> Identification:
+    """Identify the polarization term from FORC data through the static FE gain (Eqs 22-23).
 
     Parameters
     ----------
     forc : ForcData
-        First-order-reversal data (Table 2).
+        First-order-reversal data (Table 2, or the user's table on any grid).
     fe_gain_m_per_V : float
         Static tip deflection per volt of the FE model (``BimorphFE.static_tip_per_volt``).
     gain_reading : {"fe", "measured"}
         Which linear gain carries V (module docstring).
     negative_density : {"keep", "clip"}
         Handling of negative Preisach mass.
-    holdout_step_V : float
-        Grid of the hold-out identification (default the 20 V sub-grid).
 
     Returns
     -------
     Identification
         ``report`` holds: ``gain_reading``, ``linear_gain_um_per_V``, ``fe_gain_um_per_V``,
-        ``max_grid_error_um`` (all points), ``output_at_60V_um``, ``linear_part_at_60V_um``,
-        ``polarization_part_at_60V_um``, ``polarization_share_at_60V`` (0..1),
-        ``negative_density_cells`` (cells with mass below minus half the data's
-        quantisation step, 1.55 um), ``negative_mass_share``, ``branches_monotone``,
-        ``holdout_step_V``, ``holdout_max_error_pct``, ``holdout_rms_error_pct``
-        (identified on the sub-grid, predicting the other points, % of the 60 V range;
-        NaN when the data hold no point off the sub-grid).
+        ``grid_V`` (the voltages), ``quantum_um`` (the data's quantisation step, detected by
+        :func:`detect_quantum_um`; None when there is none), ``max_grid_error_um`` (all points),
+        ``top_V`` (the grid's highest voltage), ``output_at_top_um``, ``linear_part_at_top_um``,
+        ``polarization_part_at_top_um``, ``polarization_share_at_top`` (0..1; the rise from the grid's
+        lowest voltage), ``negative_density_cells`` (cells with mass below minus half the quantum,
+        or below -1e-9 of the range without quantisation), ``negative_mass_share``,
+        ``branches_monotone``, ``holdout_grid_V`` (every other grid line, :func:`holdout_subgrid`),
+        ``holdout_points``, ``holdout_max_error_pct``, ``holdout_rms_error_pct`` (identified on the
+        hold-out sub-grid, predicting the other points, % of the range; NaN when the data hold no
+        point off the sub-grid).
     """
     g = linear_gain_m_per_V(forc, fe_gain_m_per_V, gain_reading)
     table = everett_from_forc(forc, g, negative_density)
     grid_err = _grid_errors_um(table, forc, g)
-    top_V = float(forc.alpha_V[-1])
-    y_top_um = float(forc.displacement_um[-1, -1])
-    range_um = y_top_um - float(forc.displacement_um[0, 0])
-    linear_um = g * top_V * 1e6
+    bottom_V, top_V = float(forc.alpha_V[0]), float(forc.alpha_V[-1])
+    y_bottom_um, y_top_um = float(forc.displacement_um[0, 0]), float(forc.displacement_um[-1, -1])
+    range_um = y_top_um - y_bottom_um
+    rise_um = range_um
+    linear_um = g * (top_V - bottom_V) * 1e6
 
     mass_um = table.cell_masses() * g * 1e6
-    half_quantum_um = 0.5 * 3.10058
+    mass_um[0, 0] = 0.0  # F(v0, lower) = f(v0, v0) / g is the starting output, not a density
+    quantum_um = detect_quantum_um(forc.points()[2])
+    threshold_um = 0.5 * quantum_um if quantum_um is not None else 1e-9 * abs(range_um)
     nodes = table.nodes_V
     negative = [{"alpha_V": [float(nodes[k]), float(nodes[k + 1])], "beta_V": [float(nodes[ell]), float(nodes[ell + 1])],
                  "mass_um": round(float(mass_um[k, ell]), 4)}
-                for k in range(mass_um.shape[0]) for ell in range(k + 1) if mass_um[k, ell] < -half_quantum_um]
+                for k in range(mass_um.shape[0]) for ell in range(k + 1) if mass_um[k, ell] < -threshold_um]
     total_abs = float(np.abs(np.tril(mass_um)).sum())
 
-    coarse = subgrid(forc, holdout_step_V)
+    coarse = holdout_subgrid(forc)
     coarse_table = everett_from_forc(coarse, g, negative_density)
     alpha, beta, y = forc.points()
-    held_out = ~(np.isclose(np.mod(alpha, holdout_step_V), 0) & np.isclose(np.mod(beta, holdout_step_V), 0))
+    held_out = ~(np.isin(alpha, coarse.alpha_V) & np.isin(beta, coarse.beta_V))
     pred = np.array([forc_response(coarse_table, a, b) for a, b in zip(alpha, beta)]) * g * 1e6
     holdout_err_pct = (pred - y)[held_out] / range_um * 100.0
 
@@ -225,16 +296,19 @@ def identify(forc: ForcData, fe_gain_m_per_V: float, gain_reading: str = "fe",
         "negative_density": negative_density,
         "linear_gain_um_per_V": g * 1e6,
         "fe_gain_um_per_V": fe_gain_m_per_V * 1e6,
+        "grid_V": [float(v) for v in forc.alpha_V],
+        "quantum_um": quantum_um,
         "n_points": int(y.size),
         "max_grid_error_um": float(np.max(np.abs(grid_err))),
-        "output_at_60V_um": y_top_um,
-        "linear_part_at_60V_um": linear_um,
-        "polarization_part_at_60V_um": y_top_um - linear_um,
-        "polarization_share_at_60V": (y_top_um - linear_um) / y_top_um,
+        "top_V": top_V,
+        "output_at_top_um": y_top_um,
+        "linear_part_at_top_um": linear_um,
+        "polarization_part_at_top_um": rise_um - linear_um,
+        "polarization_share_at_top": (rise_um - linear_um) / rise_um,
         "negative_density_cells": negative,
         "negative_mass_share": float(-mass_um[mass_um < 0].sum() / total_abs) if total_abs else 0.0,
         "branches_monotone": branches_monotone(table),
-        "holdout_step_V": holdout_step_V,
+        "holdout_grid_V": [float(v) for v in coarse.alpha_V],
         "holdout_points": int(held_out.sum()),
         "holdout_max_error_pct": float(np.max(np.abs(holdout_err_pct))) if held_out.any() else float("nan"),
         "holdout_rms_error_pct": float(np.sqrt(np.mean(holdout_err_pct ** 2))) if held_out.any() else float("nan"),

@@ -65,6 +65,9 @@ class BimorphSpec:
         Impermittivity beta33 (V m/C).
     x1_m, x2_m : float
         The piezo patches cover ``x1_m <= x <= x2_m`` (m), ``0 <= x1_m < x2_m <= length_m``.
+    piezo_layers : int
+        2: a bimorph (one layer on each face, parallel drive; Table 1); 1: a unimorph (one layer on the
+        upper face, the core as the passive layer). ``[piezo] layers`` in the file, default 2.
     """
 
     length_m: float
@@ -79,6 +82,7 @@ class BimorphSpec:
     beta33_V_m_per_C: float
     x1_m: float
     x2_m: float
+    piezo_layers: int = 2
 
 
 # section -> {key in the file: (BimorphSpec field, quantity name without unit, must be > 0)}
@@ -114,6 +118,10 @@ def _unknown_key_problem(key: str, expected: dict[str, tuple[str, str, bool]]) -
     return f"unknown key; expected one of {sorted(expected)}"
 
 
+#: optional keys: section -> {key: (BimorphSpec field, allowed values)}
+_BIMORPH_OPTIONAL: dict[str, dict[str, tuple[str, tuple[int, ...]]]] = {"piezo": {"layers": ("piezo_layers", (1, 2))}}
+
+
 def load_bimorph(path: str | Path | None = None) -> BimorphSpec:
     """Read and validate the bimorph data file (Table 1).
 
@@ -130,7 +138,7 @@ def load_bimorph(path: str | Path | None = None) -> BimorphSpec:
     ------
     DataFileError
         On a TOML syntax error, a missing or unknown section or key, a key with the wrong unit, a
-        non-numeric value, a non-positive length/width/thickness/modulus/density/beta33, or a patch not
+        non-numeric value, ``[piezo] layers`` other than 1 or 2, a non-positive length/width/thickness/modulus/density/beta33, or a patch not
         satisfying ``0 <= x1_m < x2_m <= length_m``.
     """
     path = BIMORPH_FILE if path is None else Path(path)
@@ -143,15 +151,22 @@ def load_bimorph(path: str | Path | None = None) -> BimorphSpec:
         if section not in _BIMORPH_SCHEMA:
             raise DataFileError(path, f"[{section}]", f"unknown section; expected {sorted(_BIMORPH_SCHEMA)}")
 
-    values: dict[str, float] = {}
+    values: dict[str, float | int] = {}
     for section, expected in _BIMORPH_SCHEMA.items():
         if section not in document:
             raise DataFileError(path, f"[{section}]", "missing section")
         table = document[section]
         if not isinstance(table, dict):
             raise DataFileError(path, f"[{section}]", "expected a table (section)")
+        optional = _BIMORPH_OPTIONAL.get(section, {})
         for key in table:
-            if key not in expected:
+            if key in optional:
+                field, allowed = optional[key]
+                value = table[key]
+                if isinstance(value, bool) or value not in allowed:
+                    raise DataFileError(path, f"[{section}] {key}", f"expected one of {list(allowed)}, got {value!r}")
+                values[field] = int(value)
+            elif key not in expected:
                 raise DataFileError(path, f"[{section}] {key}", _unknown_key_problem(key, expected))
         for key, (field, _, positive) in expected.items():
             where = f"[{section}] {key}"

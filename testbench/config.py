@@ -24,7 +24,7 @@ from piezobench.models.identify import GAIN_READINGS
 
 __all__ = [
     "BUILTIN_CONTROLLERS", "COMMAND_TYPES", "CONTROLLER_KINDS", "DEFAULT_CONTROLLERS", "MAX_RUN_SAMPLES",
-    "NAME_PATTERN", "PERIODIC_TYPES", "PREISACH_DATA", "WEIGHT_SOURCES",
+    "MODEL_SOURCES", "NAME_PATTERN", "OUTPUT_UNITS", "PERIODIC_TYPES", "PREISACH_DATA", "WEIGHT_SOURCES",
     "AmplifierConfig", "Command", "ControllerSpec", "DesignConfig", "LoopConfig", "PlantConfig", "Scenario",
     "ScoringConfig", "SensorConfig", "config_hash", "toml_keys",
 ]
@@ -42,6 +42,11 @@ CONTROLLER_KINDS = ("tf", "ss_discrete")
 PREISACH_DATA = ("holdout20", "perturbed", "exact")
 #: Source of the H-infinity uncertainty weight W_a.
 WEIGHT_SOURCES = ("derived", "paper")
+#: What the design model is built from (``[plant.design] from``): the data files, or the identification
+#: experiments run through the truth plant's FMU (:mod:`piezobench.testbench.experiments`).
+MODEL_SOURCES = ("files", "identified")
+#: Units a user FMU's output may be in (``[plant] output_unit``), with the factor to metres.
+OUTPUT_UNITS = {"m": 1.0, "um": 1e-6}
 #: Scenario and controller names: they become file names, so letters, digits, ``_``, ``-`` and ``.``,
 #: starting with a letter or digit, at most 64 characters.
 NAME_PATTERN = r"[A-Za-z0-9][A-Za-z0-9_.-]{0,63}"
@@ -54,18 +59,29 @@ MAX_DESIGN_MODES = 8
 
 
 def _f(default: Any, kind: str, unit: str = "", low: float | None = None, high: float | None = None, *,
-       open_low: bool = False, types: tuple[str, ...] = (), choices: tuple[str, ...] = (), doc: str = "") -> Any:
-    """A config field with its TOML kind, unit and documented range ``[low, high]`` (``(low`` if open_low)."""
+       open_low: bool = False, types: tuple[str, ...] = (), choices: tuple[str, ...] = (), doc: str = "",
+       toml: str | None = None) -> Any:
+    """A config field with its TOML kind, unit and documented range ``[low, high]`` (``(low`` if open_low).
+
+    ``toml`` is the TOML key when it cannot be the field's name (``from``, a Python keyword).
+    """
     meta = {"kind": kind, "unit": unit, "low": low, "high": high, "open_low": open_low, "types": types,
             "choices": choices, "doc": doc}
+    if toml is not None:
+        meta["toml"] = toml
     if isinstance(default, (list, dict, set)):
         raise TypeError("mutable default")
     return field(default=default, metadata=meta)
 
 
+def toml_key(f: dataclasses.Field) -> str:
+    """The TOML key of a config field (its name, unless the metadata gives another)."""
+    return f.metadata.get("toml", f.name)
+
+
 def toml_keys(cls: type, variant: str | None = None) -> tuple[str, ...]:
     """The TOML keys of a section class (for ``variant``, only the fields that variant uses)."""
-    return tuple(f.name for f in dataclasses.fields(cls) if "kind" in f.metadata
+    return tuple(toml_key(f) for f in dataclasses.fields(cls) if "kind" in f.metadata
                  and (variant is None or not f.metadata["types"] or variant in f.metadata["types"]))
 
 
@@ -258,6 +274,15 @@ class DesignConfig:
         Reduced order of the H-infinity controller (the paper: 7).
     eps_e, eps_u : float
         Parameters of W_e (Eq 33) and W_u (Eq 34).
+    bimorph_file, forc_file : pathlib.Path or None
+        The design model's beam and FORC data (resolved against the scenario file); ``None`` = the
+        truth's. The mismatch rules (fewer modes, ``preisach_data``) apply to these files too.
+    model_from : str
+        TOML key ``from``: ``files`` (the design model is built from the data files) or ``identified``
+        (from the identification experiments run through the truth plant's FMU, as on a bench).
+    grid_V : tuple of float or None
+        FORC grid of those experiments, V (strictly ascending); ``None`` = 7 lines over the plant's input
+        range.
     """
 
     modes: int = _f(D.DESIGN_MODES, "integer", "", 1, MAX_DESIGN_MODES)
@@ -268,6 +293,10 @@ class DesignConfig:
     order: int = _f(D.HINF_ORDER, "integer", "", 1, 64)
     eps_e: float = _f(D.EPS_E, "number", "", 0.0, 0.5, open_low=True)
     eps_u: float = _f(D.EPS_U, "number", "", 0.0, 1.0, open_low=True)
+    bimorph_file: Path | None = _f(None, "path")
+    forc_file: Path | None = _f(None, "path")
+    model_from: str = _f("files", "string", choices=MODEL_SOURCES, toml="from")
+    grid_V: tuple[float, ...] | None = _f(None, "numbers", "V", -1e4, 1e4)
 
 
 @dataclass(frozen=True)
@@ -288,6 +317,20 @@ class PlantConfig:
         Damping ratios (one, or one per mode; 0 < zeta < 1); ``None`` = the modal model's defaults.
     static_gain_um_per_V : float or None
         Static gain to calibrate the beam to, um/V; ``None`` = from ``gain_reading``.
+    bimorph_file, forc_file : pathlib.Path or None
+        The user's beam (TOML, the format of ``models/data/apc856_bimorph.toml``) and FORC table (CSV, the
+        format of Table 2, any grid), resolved against the scenario file; ``None`` = Table 1 / Table 2.
+    fmu : pathlib.Path or None
+        A plant FMU the user brings (FMI 2.0 Co-Simulation), resolved against the scenario file; it
+        replaces the exported plant and the keys above that build one (modes, files, calibration).
+    fmu_sha256 : str or None
+        SHA-256 of the FMU file's bytes (set by the parser).
+    input, output : str
+        Names of the FMU's voltage input (V) and tip displacement output.
+    output_unit : str
+        Unit of that output: ``m`` or ``um``.
+    parameters : tuple of (str, float or bool)
+        Start values of FMU parameters, ``{ name = value }`` in the file.
     design : DesignConfig
         The design model (``[plant.design]``).
     """
@@ -298,6 +341,14 @@ class PlantConfig:
     frequencies_hz: tuple[float, ...] | None = _f(None, "numbers", "Hz", 0.0, 1e6, open_low=True)
     damping: tuple[float, ...] | None = _f(None, "numbers_or_number", "", 0.0, 0.999, open_low=True)
     static_gain_um_per_V: float | None = _f(None, "number", "um/V", 0.0, 1e4, open_low=True)
+    bimorph_file: Path | None = _f(None, "path")
+    forc_file: Path | None = _f(None, "path")
+    fmu: Path | None = _f(None, "path")
+    input: str = _f("V", "string")
+    output: str = _f("tip_displacement", "string")
+    output_unit: str = _f("m", "string", choices=tuple(OUTPUT_UNITS))
+    parameters: tuple[tuple[str, float | bool], ...] = _f((), "parameters")
+    fmu_sha256: str | None = None
     design: DesignConfig = field(default=DesignConfig(), metadata={"section": DesignConfig})
 
     def __post_init__(self):
@@ -317,6 +368,40 @@ class PlantConfig:
         return dict(n_modes=n_modes, gain_reading=self.gain_reading, damping=damping,
                     frequencies_hz=None if self.frequencies_hz is None else self.frequencies_hz[:n_modes],
                     static_gain_um_per_V=self.static_gain_um_per_V)
+
+    @property
+    def design_bimorph_file(self) -> Path | None:
+        """The design model's beam file: its own, else the truth's (None: Table 1)."""
+        return self.design.bimorph_file or self.bimorph_file
+
+    @property
+    def design_forc_file(self) -> Path | None:
+        """The design model's FORC file: its own, else the truth's (None: Table 2)."""
+        return self.design.forc_file or self.forc_file
+
+    def provenance(self) -> dict:
+        """Where the plant and the design model come from, for every result row.
+
+        Returns
+        -------
+        dict
+            ``plant_source`` (``"files"`` or ``"fmu"``), ``plant_bimorph_file`` and ``plant_forc_file``
+            (paths, ``"(Table 1)"`` / ``"(Table 2)"`` for the shipped data; empty for an FMU plant),
+            ``plant_fmu`` and ``plant_fmu_sha256`` (empty unless the user brought the FMU),
+            ``design_model`` (``"given"``: built from the files; ``"identified"``: from the
+            experiments through the plant FMU).
+        """
+        fmu = self.fmu is not None
+        return {"plant_source": "fmu" if fmu else "files",
+                "plant_bimorph_file": "" if fmu else str(self.bimorph_file or "(Table 1)"),
+                "plant_forc_file": "" if fmu else str(self.forc_file or "(Table 2)"),
+                "plant_fmu": str(self.fmu) if fmu else "", "plant_fmu_sha256": self.fmu_sha256 or "",
+                "design_model": "identified" if self.design.model_from == "identified" else "given"}
+
+    def user_files(self) -> tuple[Path, ...]:
+        """The user's files this configuration reads (beam, FORC, FMU; the design model's too)."""
+        paths = (self.bimorph_file, self.forc_file, self.fmu, self.design.bimorph_file, self.design.forc_file)
+        return tuple(p for p in paths if p is not None)
 
     def truth_key(self) -> str:
         """Hash of what defines the truth plant (the FMU's content; not the design model)."""

@@ -12,6 +12,11 @@ The plant is reached only through ``FmuPlant``, which calls the FMU's ``fmi2SetR
 arrays made once: nothing is allocated per step beyond Python floats. Any object with
 ``reset()`` and ``do_step(V, h) -> (tip_m, V_eff)`` can stand in for the FMU, which is how
 the tests compare the loop on the FMU with the same loop on ``models.reference``.
+
+``FmuPlant`` steps any FMI 2.0 Co-Simulation FMU the same way: the project's own (input ``V``,
+outputs ``tip_displacement`` in m and ``V_eff``) or one the user brings, with its own input and
+output names, an output in m or um and parameter start values. :func:`check_fmu` checks such an
+FMU's interface (causality, type, unit) before anything runs.
 """
 
 from __future__ import annotations
@@ -21,6 +26,7 @@ import math
 import shutil
 import time
 import zipfile
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -28,41 +34,185 @@ import pandas as pd
 from fmpy import extract, read_model_description
 from fmpy.fmi2 import FMU2Slave
 
-from piezobench.errors import FmuError
+from piezobench.errors import FmuError, one_line
 
-__all__ = ["FmuPlant", "FmuError", "run_loop", "LOOP_COLUMNS"]
+__all__ = ["FmuPlant", "FmuError", "FmuInterface", "FmuMismatch", "check_fmu", "run_loop", "LOOP_COLUMNS"]
 
 LOOP_COLUMNS = ("t_s", "r_um", "y_um", "y_meas_um", "V_cmd_V", "V_V", "V_eff_V")
 
 _STATUS = ("OK", "Warning", "Discard", "Error", "Fatal", "Pending")
 
 
+class FmuMismatch(FmuError):
+    """A user FMU whose interface does not fit its ``[plant]`` keys.
+
+    Parameters
+    ----------
+    key : str
+        The ``[plant]`` key it concerns (``fmu``, ``input``, ``output``, ``output_unit``, ``parameters.NAME``).
+    found, expected : str
+        What the FMU has, and what the key asks for.
+    """
+
+    def __init__(self, path, key: str, found: str, expected: str) -> None:
+        self.key, self.found, self.expected = key, found, expected
+        super().__init__(f"{path}: {key}: found {found}, expected {expected}")
+
+
+@dataclass(frozen=True)
+class FmuInterface:
+    """What :func:`check_fmu` found: the FMU's input range and whether it has a ``V_eff`` output.
+
+    Attributes
+    ----------
+    input_min_V, input_max_V : float or None
+        The ``min`` / ``max`` the FMU declares for its input, V (None if it declares none).
+    has_effective_input : bool
+        Whether a Real output ``V_eff`` exists (the project's FMU: the Preisach effective voltage).
+    """
+
+    input_min_V: float | None
+    input_max_V: float | None
+    has_effective_input: bool
+
+
+_VOLT_BASE = {"kg": 1, "m": 2, "s": -3, "A": -1}
+_METRE_BASE = {"m": 1}
+
+
+def _unit_is(md, unit_name: str | None, wanted: str, base: dict, factor: float) -> bool:
+    """Whether a declared unit is ``wanted``: by name, or by its SI base units and factor."""
+    if unit_name == wanted:
+        return True
+    unit = next((u for u in md.unitDefinitions if u.name == unit_name), None)
+    bu = getattr(unit, "baseUnit", None)
+    if bu is None:
+        return False
+    exponents = {k: getattr(bu, k, 0) or 0 for k in ("kg", "m", "s", "A", "K", "mol", "cd", "rad")}
+    return all(exponents[k] == base.get(k, 0) for k in exponents) and math.isclose(
+        (bu.factor or 1.0), factor, rel_tol=1e-12) and not (bu.offset or 0.0)
+
+
+def check_fmu(path, input_name: str = "V", output_name: str = "tip_displacement", output_unit: str = "m",
+              parameters: dict | None = None) -> FmuInterface:
+    """Check that an FMU can be stepped as the testbench's plant, without running it.
+
+    Checked: a readable FMI 2.0 Co-Simulation FMU with a binary for this platform; ``input_name`` a Real
+    variable of causality ``input``, unit V if it declares one; ``output_name`` a Real ``output``, unit
+    ``output_unit`` (m or um) if it declares one; each parameter a ``parameter`` (fixed or tunable) whose
+    type fits its value (a boolean for a Boolean, an integer for an Integer, a number for a Real).
+
+    Parameters
+    ----------
+    path : str or Path
+        The .fmu file.
+    input_name, output_name : str
+        Variable names of the drive voltage and the tip displacement.
+    output_unit : {"m", "um"}
+        Unit of the output.
+    parameters : dict, optional
+        Parameter start values by name.
+
+    Returns
+    -------
+    FmuInterface
+
+    Raises
+    ------
+    FmuMismatch
+        Naming the ``[plant]`` key concerned (``fmu`` for the file itself).
+    """
+    from fmpy import platform
+    path = Path(path)
+    try:
+        md = read_model_description(str(path))
+    except Exception as exc:  # noqa: BLE001 - fmpy raises bare exceptions for invalid XML
+        raise FmuMismatch(path, "fmu", f"a file that is not a readable FMU ({one_line(exc)})",
+                          "an FMI 2.0 Co-Simulation .fmu") from exc
+    if md.fmiVersion != "2.0":
+        raise FmuMismatch(path, "fmu", f"an FMI {md.fmiVersion} FMU", "FMI 2.0")
+    if md.coSimulation is None:
+        raise FmuMismatch(path, "fmu", "a Model-Exchange-only FMU", "an FMI 2.0 Co-Simulation FMU")
+    ident = md.coSimulation.modelIdentifier
+    suffix = {"win32": ".dll", "win64": ".dll", "darwin64": ".dylib"}.get(platform, ".so")
+    with zipfile.ZipFile(path) as archive:
+        if f"binaries/{platform}/{ident}{suffix}" not in archive.namelist():
+            raise FmuMismatch(path, "fmu", f"no binary binaries/{platform}/{ident}{suffix}",
+                              f"an FMU compiled for this platform ({platform})")
+    variables = {v.name: v for v in md.modelVariables}
+
+    def variable(key: str, name: str, causality: str):
+        v = variables.get(name)
+        if v is None:
+            close = [n for n in variables if variables[n].causality == causality]
+            raise FmuMismatch(path, key, f"no variable {name!r}", f"a {causality} of the FMU: one of {close}")
+        if v.causality != causality or v.type != "Real":
+            raise FmuMismatch(path, key, f"{name!r} of causality {v.causality} and type {v.type}",
+                              f"a Real variable of causality {causality}")
+        return v
+
+    v_in = variable("input", input_name, "input")
+    if v_in.unit is not None and not _unit_is(md, v_in.unit, "V", _VOLT_BASE, 1.0):
+        raise FmuMismatch(path, "input", f"{input_name!r} in {v_in.unit!r}", "an input in V")
+    v_out = variable("output", output_name, "output")
+    factor = {"m": 1.0, "um": 1e-6}[output_unit]
+    if v_out.unit is not None and not _unit_is(md, v_out.unit, output_unit, _METRE_BASE, factor):
+        raise FmuMismatch(path, "output_unit", f"{output_name!r} in {v_out.unit!r}",
+                          f"the unit output_unit = {output_unit!r} says (m or um)")
+    for name, value in (parameters or {}).items():
+        v = variables.get(name)
+        key = f"parameters.{name}"
+        if v is None or v.causality != "parameter" or v.variability not in ("fixed", "tunable"):
+            found = "no such variable" if v is None else f"a variable of causality {v.causality}"
+            raise FmuMismatch(path, key, found, "a parameter of the FMU (causality parameter, fixed or tunable)")
+        fits = {"Boolean": isinstance(value, bool), "Integer": isinstance(value, int) and not isinstance(value, bool),
+                "Real": isinstance(value, (int, float)) and not isinstance(value, bool)}.get(v.type, False)
+        if not fits:
+            raise FmuMismatch(path, key, f"{value!r} for a {v.type} parameter", f"a value of type {v.type}")
+    effective = variables.get("V_eff")
+    return FmuInterface(None if v_in.min is None else float(v_in.min), None if v_in.max is None else float(v_in.max),
+                        effective is not None and effective.type == "Real" and effective.causality == "output")
+
+
 class FmuPlant:
-    """The bimorph plant FMU, loaded with fmpy and stepped through raw FMI 2.0 calls.
+    """A plant FMU, loaded with fmpy and stepped through raw FMI 2.0 calls.
 
     Parameters
     ----------
     fmu_path : str or Path
-        BimorphPlant.fmu (``fmus.export.export_fmu``).
-    hysteresis : bool
-        Value of the FMU's ``hysteresis`` parameter.
+        The project's BimorphPlant.fmu (``fmus.export.export_fmu``) or any FMI 2.0 Co-Simulation FMU
+        that passes :func:`check_fmu`.
+    hysteresis : bool or None
+        Value of the FMU's ``hysteresis`` parameter; None: not set (an FMU without one).
     instance_name : str
         FMI instance name (several instances may live in one process).
+    input_name, output_name : str
+        The drive voltage input (V) and the tip displacement output.
+    output_unit : {"m", "um"}
+        Unit of that output; ``do_step`` returns metres.
+    parameters : dict, optional
+        Parameter start values set before initialisation (and again after each reset).
+    require_effective_input : bool
+        Require the project's ``V_eff`` output (default); False: read it if the FMU has one, else
+        ``do_step`` returns NaN in its place.
     """
 
-    def __init__(self, fmu_path, hysteresis: bool = True, instance_name: str = "plant"):
+    def __init__(self, fmu_path, hysteresis: bool | None = True, instance_name: str = "plant", *,
+                 input_name: str = "V", output_name: str = "tip_displacement", output_unit: str = "m",
+                 parameters: dict | None = None, require_effective_input: bool = True):
         self.path = Path(fmu_path)
         self._fmu = None
-        try:
-            md = read_model_description(str(self.path))
-        except (OSError, zipfile.BadZipFile, ValueError) as exc:
-            raise FmuError(f"{self.path}: not a readable FMU ({exc})") from exc
+        interface = check_fmu(self.path, input_name, output_name, output_unit, parameters)
+        md = read_model_description(str(self.path))
+        self._variables = {v.name: v for v in md.modelVariables}
         self._vr = {v.name: v.valueReference for v in md.modelVariables}
-        for name in ("V", "tip_displacement", "V_eff", "hysteresis"):
-            if name not in self._vr:
-                raise FmuError(f"{self.path}: the FMU has no variable {name!r}")
-        if md.coSimulation is None:
-            raise FmuError(f"{self.path}: not a Co-Simulation FMU")
+        if hysteresis is not None and "hysteresis" not in self._vr:
+            raise FmuError(f"{self.path}: the FMU has no variable 'hysteresis'")
+        self._parameters = dict(parameters or {})
+        self._output_scale = {"m": 1.0, "um": 1e-6}[output_unit]
+        self._has_effective_input = interface.has_effective_input
+        if require_effective_input and not self._has_effective_input:
+            raise FmuError(f"{self.path}: the FMU has no variable 'V_eff'")
         self._unzipdir = extract(str(self.path))
         try:
             fmu = FMU2Slave(guid=md.guid, unzipDirectory=self._unzipdir,
@@ -83,8 +233,10 @@ class FmuPlant:
         self._set_real, self._do_step, self._get_real = (
             status_function((name, dll)) for name in ("fmi2SetReal", "fmi2DoStep", "fmi2GetReal"))
         vr_type = ctypes.c_uint * 1
-        self._vr_in = vr_type(self._vr["V"])
-        self._vr_out = (ctypes.c_uint * 2)(self._vr["tip_displacement"], self._vr["V_eff"])
+        self._vr_in = vr_type(self._vr[input_name])
+        # the second output: V_eff when the FMU has it, else the tip output again (do_step then returns NaN)
+        second = "V_eff" if self._has_effective_input else output_name
+        self._vr_out = (ctypes.c_uint * 2)(self._vr[output_name], self._vr[second])
         self._n_in, self._n_out = ctypes.c_size_t(1), ctypes.c_size_t(2)
         self._u = (ctypes.c_double * 1)()
         self._y = (ctypes.c_double * 2)()
@@ -97,7 +249,11 @@ class FmuPlant:
 
     def _initialize(self) -> None:
         fmu = self._fmu
-        fmu.setBoolean([self._vr["hysteresis"]], [self.hysteresis])
+        if self.hysteresis is not None:
+            fmu.setBoolean([self._vr["hysteresis"]], [self.hysteresis])
+        for name, value in self._parameters.items():
+            setter = {"Boolean": fmu.setBoolean, "Integer": fmu.setInteger}.get(self._variables[name].type, fmu.setReal)
+            setter([self._vr[name]], [value])
         fmu.setupExperiment(startTime=0.0)
         fmu.enterInitializationMode()
         fmu.exitInitializationMode()
@@ -105,7 +261,8 @@ class FmuPlant:
         self._t, self._h = 0.0, math.nan
         # everything do_step hands to C, fetched with one attribute lookup per step
         self._calls = (self._set_real, self._do_step, self._get_real, self._component, self._vr_in, self._n_in,
-                       self._u, self._vr_out, self._n_out, self._y, self._t_arg, self._h_arg)
+                       self._u, self._vr_out, self._n_out, self._y, self._t_arg, self._h_arg, self._output_scale,
+                       self._has_effective_input)
 
     def reset(self) -> None:
         """Back to the initial state (``fmi2Reset``), the same parameters."""
@@ -113,8 +270,8 @@ class FmuPlant:
         self._initialize()
 
     def do_step(self, V: float, h: float) -> tuple[float, float]:
-        """Hold V (volts) over h seconds; returns (tip displacement m, V_eff V) at the step's end."""
-        set_real, do_step, get_real, comp, vr_in, n_in, u, vr_out, n_out, y, t_arg, h_arg = self._calls
+        """Hold V (volts) over h seconds; returns (tip displacement m, V_eff V, NaN without V_eff) at the step's end."""
+        set_real, do_step, get_real, comp, vr_in, n_in, u, vr_out, n_out, y, t_arg, h_arg, scale, eff = self._calls
         u[0] = V
         t_arg.value = self._t
         if h != self._h:  # the loop's h is constant: convert it once
@@ -127,7 +284,9 @@ class FmuPlant:
         if status > 1:
             raise FmuError(f"{self.path.name}: fmi2{_STATUS[status]} at t = {self._t:.6g} s (V = {V!r}, h = {h!r})")
         self._t += h
-        return y[0], y[1]
+        if scale == 1.0 and eff:
+            return y[0], y[1]
+        return y[0] * scale, y[1] if eff else math.nan
 
     def close(self) -> None:
         """Terminate and free the instance and remove the extracted files (idempotent)."""

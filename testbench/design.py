@@ -16,19 +16,34 @@ The H-infinity controller (``testbench.hinf``) and the PI + double-lead
 (``testbench.pidlead``) are designed on the design model's linear part G0 (um/V); the
 canceller uses the design model's Everett table; ``open_loop`` and ``cancel_only`` use its
 static gain.
+
+The user's data. ``[plant] bimorph_file`` / ``forc_file`` replace Table 1 / Table 2 for the truth,
+``[plant.design]``'s for the design model (default: the truth's files); the hold-out sub-grid is every
+other line of the design model's grid (:func:`~piezobench.models.identify.holdout_subgrid`; Table 2:
+the 20 V sub-grid). With ``[plant.design] from = "identified"`` the design model is identified through
+the truth plant's FMU (the user's or the exported one) by :mod:`piezobench.testbench.experiments`, on
+the grid ``[plant.design] grid_V`` (default 7 lines over the plant's input range), the mismatch rules
+applied to the measured table.
+
+Scaling with the beam. The PI + double-lead crossover is 1.1 x the design model's first mode
+(:mod:`piezobench.testbench.pidlead`); the H-infinity performance weight W_e's closed-loop natural
+frequency is ``wn = 40 Hz x f1 / f1_ref`` with f1 the design model's first mode and f1_ref = 150.1 Hz
+the Table 1 FE beam's (the paper suite's 40 Hz, a quarter of the first mode, on any beam). W_u and W_n
+describe the amplifier and the sensor and are not scaled.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from functools import cached_property, lru_cache
 
 import control as ct
 import numpy as np
 
-from piezobench.models.identify import perturbed, subgrid
+from piezobench.models.identify import holdout_subgrid, perturbed
 from piezobench.models.plant import PlantSpec, build_plant
-from piezobench.models.tables import load_forc
+from piezobench.models.tables import ForcData, load_bimorph, load_forc
 from piezobench.testbench.controllers import HysteresisCanceller
 from piezobench.testbench.designcache import CompiledDesign
 from piezobench.testbench.hinf import HinfDesign, hinf_design
@@ -52,6 +67,7 @@ class DesignSet:
     pi_double_lead: PIDoubleLeadDesign
     delta_bound: float
     mismatch: dict = field(default_factory=dict)
+    identification: dict | None = None
 
     @property
     def g0_um_per_V(self) -> float:
@@ -66,9 +82,18 @@ class DesignSet:
         three plants: ``design_model`` (the design model, as the tool saw it), ``truth`` (the
         FMU plant's linear model, all its modes, ZOH-sampled) and ``truth_delay_1`` (the same
         with one sample of computation delay). ``closed_loop_stable`` and
-        ``truth_max_pole_magnitude`` are those of ``truth``.
+        ``truth_max_pole_magnitude`` are those of ``truth``. For a user FMU the truth's linear model
+        is not known: the identified model with all its fitted modes stands in (``truth_model``
+        says which), or the design model when nothing was identified. With ``from = "identified"``
+        ``identification`` holds the experiments' report.
         """
-        G_truth = self.truth.modal.state_space(unit="um")
+        if self.truth is not None:
+            stand_in, truth_model = self.truth, "truth"
+        elif self.identification is not None:
+            stand_in, truth_model = self.identification["model"], "identified"
+        else:
+            stand_in, truth_model = self.model, "design_model"
+        G_truth = stand_in.modal.state_space(unit="um")
         out = {}
         for key, d in (("hinf", self.hinf), ("pi_double_lead", self.pi_double_lead)):
             r = d.to_dict()
@@ -80,7 +105,9 @@ class DesignSet:
             r["truth"] = truth
             r["truth_delay_1"] = d.margins(G_truth, delay_samples=1)
             out[key] = r
-        return {**out, "mismatch": self.mismatch, "delta_bound": self.delta_bound}
+        extra = {"identification": self.identification["report"]} if self.identification else {}
+        return {**out, "mismatch": self.mismatch, "delta_bound": self.delta_bound, "truth_model": truth_model,
+                **extra}
 
     def compile(self, key: str = "") -> CompiledDesign:
         """The designs as numbers (:class:`~piezobench.testbench.designcache.CompiledDesign`)."""
@@ -131,13 +158,60 @@ def _matrices(K) -> tuple[np.ndarray, ...]:
     return tuple(np.asarray(M, dtype=float) for M in (K.A, K.B, K.C, K.D))
 
 
-def _design_forc(cfg: PlantConfig):
-    forc, design = load_forc(), cfg.design
+#: W_e's closed-loop natural frequency on the Table 1 beam, Hz (``testbench.hinf``'s default).
+HINF_WN_HZ = 40.0
+
+
+@lru_cache(maxsize=1)
+def reference_first_mode_hz() -> float:
+    """First mode of the Table 1 FE beam as the default design model sees it, Hz (150.1 Hz)."""
+    return float(build_plant(n_modes=D.DESIGN_MODES).modal.frequencies_hz[0])
+
+
+def _design_forc(cfg: PlantConfig, forc: ForcData) -> ForcData:
+    design = cfg.design
     if design.preisach_data == "holdout20":
-        return subgrid(forc, 20.0)
+        return holdout_subgrid(forc)
     if design.preisach_data == "perturbed":
         return perturbed(forc, design.perturbation_um, design.seed)
     return forc
+
+
+def _truth(cfg: PlantConfig) -> PlantSpec | None:
+    """The truth plant built from the data files; None for a user FMU."""
+    if cfg.fmu is not None:
+        return None
+    return build_plant(**cfg.modal_kwargs(cfg.modes), bimorph=load_bimorph(cfg.bimorph_file),
+                       forc=load_forc(cfg.forc_file))
+
+
+def truth_fmu(cfg: PlantConfig, truth: PlantSpec | None):
+    """The truth plant's FMU file: the user's, or the truth exported once into the cache folder."""
+    if cfg.fmu is not None:
+        return cfg.fmu
+    from piezobench.fmus.export import export_fmu
+    return export_fmu(truth, D.cache_dir() / cfg.truth_key() / "BimorphPlant.fmu")
+
+
+def identification_grid_V(cfg: PlantConfig) -> np.ndarray:
+    """The FORC grid of the identification experiments: ``[plant.design] grid_V``, else 7 lines (6 steps)
+    over the plant's input range (:func:`piezobench.testbench.scenario.input_range_V`, 0-60 V if unknown)."""
+    if cfg.design.grid_V is not None:
+        return np.asarray(cfg.design.grid_V, dtype=float)
+    from piezobench.testbench.scenario import input_range_V
+    low, high = input_range_V(cfg) or (D.AMPLIFIER_MIN_V, D.AMPLIFIER_MAX_V)
+    return np.linspace(low, high, 7)
+
+
+def identify_truth(cfg: PlantConfig, truth: PlantSpec | None, fs_hz: float):
+    """Run the identification experiments through the truth plant's FMU: (report, ModalFit, ForcData)."""
+    from piezobench.testbench.cosim import FmuPlant
+    from piezobench.testbench.experiments import identify_fmu
+    user = cfg.fmu is not None
+    with FmuPlant(truth_fmu(cfg, truth), None if user else cfg.hysteresis, "identification",
+                  input_name=cfg.input, output_name=cfg.output, output_unit=cfg.output_unit,
+                  parameters=dict(cfg.parameters), require_effective_input=False) as plant:
+        return identify_fmu(plant, identification_grid_V(cfg), 1.0 / fs_hz)
 
 
 def design_controllers(cfg: PlantConfig, fs_hz: float = D.LOOP_RATE_HZ) -> DesignSet:
@@ -157,28 +231,40 @@ def design_controllers(cfg: PlantConfig, fs_hz: float = D.LOOP_RATE_HZ) -> Desig
 @lru_cache(maxsize=16)
 def _design_controllers(cfg: PlantConfig, fs_hz: float) -> DesignSet:
     design = cfg.design
-    truth = build_plant(**cfg.modal_kwargs(cfg.modes))
-    model = build_plant(**cfg.modal_kwargs(design.modes), forc=_design_forc(cfg))
+    truth = _truth(cfg)
+    identification = None
+    if design.model_from == "identified":
+        from piezobench.testbench.experiments import identified_plant
+        report, fit, measured = identify_truth(cfg, truth, fs_hz)
+        model = identified_plant(fit, _design_forc(cfg, measured), design.modes)
+        full = identified_plant(fit, measured)
+        identification = {"report": report, "model": full}
+    else:
+        model = build_plant(**cfg.modal_kwargs(design.modes), bimorph=load_bimorph(cfg.design_bimorph_file),
+                            forc=_design_forc(cfg, load_forc(cfg.design_forc_file)))
     G0 = model.modal.state_space(unit="um")
     # Eqs 29a-31b: the relative cancellation-error bound from the identification method's
-    # validation on the measured data (Table 2's 20 V hold-out error, % of range, as the
-    # identification of all of Table 2 reports it), doubled to refer it to mid-range outputs.
-    validation = truth.identification.report
+    # validation on the measured data (the hold-out error of every other grid line, % of range -- for
+    # Table 2 the 20 V sub-grid -- as the identification of the whole table reports it), doubled to
+    # refer it to mid-range outputs. The table is the truth's data, or the one measured on the FMU.
+    validation = (truth.identification if identification is None and truth is not None
+                  else (identification["model"] if identification else model).identification).report
     delta = 2.0 * validation["holdout_max_error_pct"] / 100.0
     weights = {"Wa": weight_a_paper()} if design.weights == "paper" else None  # others: Eqs 33-35
+    scale = float(model.modal.frequencies_hz[0]) / reference_first_mode_hz()
     hinf = hinf_design(G0, weights=weights, order=design.order, fs=fs_hz, delta_bound=delta,
-                       eps_e=design.eps_e, eps_u=design.eps_u)
+                       eps_e=design.eps_e, eps_u=design.eps_u, wn=2 * np.pi * HINF_WN_HZ * scale)
     pid = pi_double_lead_design(G0, fs=fs_hz)
     mismatch = {
         "truth_modes": cfg.modes,
         "design_modes": design.modes,
         "preisach_data": design.preisach_data,
         "inverse_crime": design.preisach_data == "exact",
-        "gain_reading": truth.gain_reading,
-        "truth_gain_um_per_V": truth.static_gain_m_per_V * 1e6,
+        "gain_reading": truth.gain_reading if truth is not None else "(user FMU)",
+        "truth_gain_um_per_V": truth.static_gain_m_per_V * 1e6 if truth is not None else math.nan,
         "design_gain_um_per_V": model.static_gain_m_per_V * 1e6,
         "identification_holdout_max_error_pct": validation["holdout_max_error_pct"],
         "weights": design.weights,
     }
-    return DesignSet(cfg, truth, model, G0, hinf, pid, delta, mismatch)
+    return DesignSet(cfg, truth, model, G0, hinf, pid, delta, mismatch, identification)
 

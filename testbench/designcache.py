@@ -7,8 +7,8 @@ model's static gain, the truth plant (for its FMU), the design report and the ro
 ``<cache>/designs/<key>.pkl`` without importing python-control or designing anything.
 
 The key hashes the plant configuration, the loop rate and the bytes of every source and data file the
-design depends on (``models/``, ``testbench/`` design modules), so an edit of the code or the data
-redesigns. The cache is written atomically and a file that cannot be read is ignored and rewritten.
+design depends on (``models/``, ``testbench/`` design modules, and the user's beam, FORC and FMU files
+of the configuration), so an edit of the code or of any data file redesigns. The cache is written atomically and a file that cannot be read is ignored and rewritten.
 """
 
 from __future__ import annotations
@@ -48,8 +48,8 @@ class CompiledDesign:
         The configuration designed for.
     fs_hz : float
         Loop rate, Hz.
-    truth : PlantSpec
-        The truth plant (what its FMU bakes in).
+    truth : PlantSpec or None
+        The truth plant (what its FMU bakes in); None for a user FMU.
     model : PlantSpec
         The design model (its Everett table drives the canceller).
     feedback : dict
@@ -66,7 +66,7 @@ class CompiledDesign:
     key: str
     plant: PlantConfig
     fs_hz: float
-    truth: PlantSpec
+    truth: PlantSpec | None
     model: PlantSpec
     feedback: dict
     mismatch: dict
@@ -106,9 +106,18 @@ def _sources_digest() -> str:
     return digest.hexdigest()
 
 
+def _user_files_digest(plant: PlantConfig) -> dict:
+    """SHA-256 of each user file's bytes (beam, FORC, FMU), by path."""
+    return {str(path): hashlib.sha256(path.read_bytes()).hexdigest() for path in plant.user_files()}
+
+
 def design_key(plant: PlantConfig, fs_hz: float) -> str:
-    """Cache key of the designs of ``plant`` at ``fs_hz``: configuration, rate and design code."""
-    return config_hash({"format": _FORMAT, "plant": plant, "fs_hz": float(fs_hz), "code": _sources_digest()})
+    """Cache key of the designs of ``plant`` at ``fs_hz``: configuration, rate, design code and user files."""
+    key = {"format": _FORMAT, "plant": plant, "fs_hz": float(fs_hz), "code": _sources_digest()}
+    files = _user_files_digest(plant)
+    if files:  # the shipped data are in the code digest; without user files the key is unchanged
+        key["files"] = files
+    return config_hash(key)
 
 
 def compiled_design(plant: PlantConfig, fs_hz: float = D.LOOP_RATE_HZ, cache: bool = True) -> CompiledDesign:

@@ -8,11 +8,14 @@
 - **plan**: one :class:`Run` per scenario x controller;
 - **design**: one :class:`~.designcache.CompiledDesign` per distinct (plant configuration, loop rate),
   from the disk cache or designed now;
-- **build**: one plant FMU per distinct truth plant, cached by content hash (:mod:`piezobench.fmus`);
+- **build**: one plant FMU per distinct truth plant, cached by content hash (:mod:`piezobench.fmus`), or
+  the user's own FMU (``[plant] fmu``);
 - **execute**: each run through the co-simulation loop on its FMU (:mod:`.cosim`), in parallel local
   processes with ``jobs > 1``; runs are deterministic (seeded sensor noise), so results do not depend
   on ``jobs``;
-- **score**: the metrics of each run (:mod:`.scoring`), with the design mismatch;
+- **score**: the metrics of each run (:mod:`.scoring`), with the design mismatch and where the plant came
+  from (``PlantConfig.provenance``: data files, or the user's FMU with its SHA-256; the design model given
+  or identified);
 - **write**: the result files (:mod:`.output`), each whole or not at all.
 
 Custom controllers (``[[controller]]``): a continuous transfer function is discretised at the loop rate
@@ -37,7 +40,7 @@ import pandas as pd
 from piezobench.defaults import cache_dir
 from piezobench.errors import ScenarioError, SynthesisError
 from piezobench.testbench.blocks import Amplifier, DiscreteStateSpace, Sensor
-from piezobench.testbench.config import Scenario
+from piezobench.testbench.config import PlantConfig, Scenario
 from piezobench.testbench.controllers import FeedbackController
 from piezobench.testbench.cosim import FmuPlant, run_loop
 from piezobench.testbench.designcache import CompiledDesign, compiled_design
@@ -121,9 +124,10 @@ def _compiled_design_of(sc: Scenario) -> CompiledDesign:
 
 
 def plant_fmu(design: CompiledDesign) -> Path:
-    """The truth plant's FMU, exported once per truth plant into the cache folder."""
-    from piezobench.fmus.export import export_fmu
-    return export_fmu(design.truth, cache_dir() / design.plant.truth_key() / "BimorphPlant.fmu")
+    """The truth plant's FMU: the user's (``[plant] fmu``, checked when the scenario was loaded), or the
+    truth exported once per truth plant into the cache folder."""
+    from piezobench.testbench.design import truth_fmu  # exports only when there is no user FMU
+    return Path(truth_fmu(design.plant, design.truth))
 
 
 def build(runs: list[Run], progress=None) -> dict[str, Path]:
@@ -161,11 +165,16 @@ def build_controller(sc: Scenario, name: str, design: CompiledDesign):
 _PLANTS: dict[Path, FmuPlant] = {}
 
 
-def _plant(fmu_path: Path, hysteresis: bool) -> FmuPlant:
-    """This process's instance of ``fmu_path``, with the ``hysteresis`` parameter its next reset applies."""
+def _plant(fmu_path: Path, cfg: PlantConfig) -> FmuPlant:
+    """This process's instance of ``fmu_path``, with the ``hysteresis`` parameter its next reset applies
+    (a user FMU: its own variable names, output unit and parameters; no ``hysteresis`` parameter set)."""
+    user = cfg.fmu is not None
+    hysteresis = None if user else cfg.hysteresis
     plant = _PLANTS.get(fmu_path)
     if plant is None:
-        plant = _PLANTS[fmu_path] = FmuPlant(fmu_path, hysteresis=hysteresis, instance_name="piezobench")
+        options = dict(input_name=cfg.input, output_name=cfg.output, output_unit=cfg.output_unit,
+                       parameters=dict(cfg.parameters), require_effective_input=False) if user else {}
+        plant = _PLANTS[fmu_path] = FmuPlant(fmu_path, hysteresis=hysteresis, instance_name="piezobench", **options)
     plant.hysteresis = hysteresis
     return plant
 
@@ -184,7 +193,7 @@ def _loop(run: Run) -> tuple[pd.DataFrame, float]:
     sensor = Sensor(dt, n, **asdict(sc.sensor))
     amplifier = Amplifier(dt, **asdict(sc.amplifier))
     t0 = time.perf_counter()
-    series = run_loop(_plant(run.fmu_path, sc.plant.hysteresis), controller, sensor, amplifier,
+    series = run_loop(_plant(run.fmu_path, sc.plant), controller, sensor, amplifier,
                       sc.command.reference(t), dt)
     return series, time.perf_counter() - t0
 
@@ -227,7 +236,8 @@ def score(runs: list[Run]) -> pd.DataFrame:
         run.row = {"scenario": sc.name, "controller": run.controller, "command": sc.command.type,
                    "frequency_hz": sc.command.frequency_hz if sc.command.is_periodic else np.nan,
                    **scores, "loop_area": scores["loop_area_um2"], "steps": sc.n_samples, "wall_s": run.wall_s,
-                   **{f"mismatch_{k}": v for k, v in run.design.mismatch.items()}}
+                   **{f"mismatch_{k}": v for k, v in run.design.mismatch.items()},
+                   **sc.plant.provenance()}
     return pd.DataFrame([run.row for run in runs])
 
 

@@ -38,8 +38,8 @@ from piezobench.errors import ScenarioError
 from piezobench.files import read_user_file
 from piezobench.testbench.config import (
     BUILTIN_CONTROLLERS, COMMAND_TYPES, CONTROLLER_KINDS, DEFAULT_CONTROLLERS, MAX_MODES, MAX_RUN_SAMPLES,
-    NAME_PATTERN, PERIODIC_TYPES, AmplifierConfig, Command, ControllerSpec, LoopConfig, PlantConfig, Scenario,
-    ScoringConfig, SensorConfig, toml_keys,
+    NAME_PATTERN, PERIODIC_TYPES, AmplifierConfig, Command, ControllerSpec, DesignConfig, LoopConfig, PlantConfig,
+    Scenario, ScoringConfig, SensorConfig, toml_key, toml_keys,
 )
 
 
@@ -165,6 +165,16 @@ class _Table:
         return tuple(tuple(self._number(f"{self.where(key)}[{i}][{j}]", v, meta) for j, v in enumerate(row))
                      for i, row in enumerate(value))
 
+    def _parameters(self, key: str, value: Any) -> tuple[tuple[str, float | bool], ...]:
+        if not isinstance(value, dict):
+            raise self.error(key, _describe(value), "a table of FMU parameter start values, e.g. { zeta = 0.02 }")
+        out = []
+        for name, v in value.items():
+            if not (isinstance(v, bool) or (_is_number(v) and math.isfinite(v))):
+                raise ScenarioError(self.file, f"{self.where(key)}.{name}", _describe(v), "a finite number or a boolean")
+            out.append((name, v if isinstance(v, (bool, int)) else float(v)))
+        return tuple(out)
+
     def _name(self, key: str, value: Any) -> str:
         if not isinstance(value, str) or not _NAME_RE.fullmatch(value) or ".." in value:
             raise self.error(key, _describe(value), _NAME_EXPECTED)
@@ -172,7 +182,7 @@ class _Table:
 
     def read(self, field: dataclasses.Field, required: bool = False) -> Any:
         """The value of a config field from this table (its default when absent), type- and range-checked."""
-        key, meta = field.name, field.metadata
+        key, meta = toml_key(field), field.metadata
         if key not in self.data:
             if required:
                 raise self.error(key, "nothing (missing required key)", f"a value for '{key}'")
@@ -192,6 +202,8 @@ class _Table:
             return value
         if kind == "name":
             return self._name(key, value)
+        if kind == "parameters":
+            return self._parameters(key, value)
         if kind == "names":
             if not isinstance(value, list) or not value or not all(isinstance(x, str) for x in value):
                 raise self.error(key, _describe(value), "a non-empty array of controller ids (strings)")
@@ -216,7 +228,7 @@ def _section(cls: type, data: Any, path: str, source_file: str, variant: str | N
     table = _Table(data, path, source_file, toml_keys(cls, variant))
     values = dict(given)
     for f in dataclasses.fields(cls):
-        if f.name in table.data and f.name not in values and "kind" in f.metadata:
+        if toml_key(f) in table.data and f.name not in values and "kind" in f.metadata:
             values[f.name] = table.read(f)
         elif f.name in required and f.name not in values:
             table.read(f, required=True)
@@ -298,6 +310,86 @@ def _parse_controller(file: str, data: Any, index: int) -> ControllerSpec:
     return _section(ControllerSpec, data, path, file, kind, required)
 
 
+#: ``[plant]`` keys that build the plant from data: a user FMU replaces them.
+_BUILD_KEYS = ("modes", "hysteresis", "gain_reading", "frequencies_hz", "damping", "static_gain_um_per_V",
+               "bimorph_file", "forc_file")
+#: ``[plant]`` keys that only mean something for a user FMU.
+_FMU_KEYS = ("input", "output", "output_unit", "parameters")
+
+
+def _user_file(table: _Table, key: str, base: Path) -> tuple[Path, bytes]:
+    """A path key resolved against the scenario's folder, and the file's bytes (ScenarioError if unreadable)."""
+    name = table.data[key]
+    path = (base / name).resolve()
+    try:
+        return path, read_user_file(path, max_bytes=1 << 30)
+    except OSError as exc:
+        raise table.error(key, f"{json.dumps(name)} which cannot be read ({exc.strerror})",
+                          "a readable file, relative to the scenario file") from exc
+
+
+def _parse_plant(file: str, data: Any, base: Path) -> PlantConfig:
+    """``[plant]`` and ``[plant.design]``: paths resolved, data files read and checked, a user FMU checked.
+
+    A bad beam or FORC file raises :class:`~piezobench.errors.DataFileError` naming that file and its key
+    or row and column; a user FMU whose interface does not fit raises :class:`ScenarioError` on the key.
+    """
+    from piezobench.models.tables import load_bimorph, load_forc
+    table = _Table(data, "plant", file, toml_keys(PlantConfig) + ("design",))
+    design_table = _Table(table.data.get("design", {}), "plant.design", file, toml_keys(DesignConfig))
+    loaders = {"bimorph_file": load_bimorph, "forc_file": load_forc}
+    given: dict[str, dict[str, Any]] = {"plant": {}, "design": {}}
+    for where, tab in (("plant", table), ("design", design_table)):
+        for key in (*loaders, "fmu") if where == "plant" else loaders:
+            if key in tab.data:
+                tab.read(_field(PlantConfig, key))  # type check: a string path
+                path, raw = _user_file(tab, key, base)
+                given[where][key] = path
+                if key in loaders:
+                    loaders[key](path)  # DataFileError names the file and the key or row/column
+                else:
+                    given[where]["fmu_sha256"] = hashlib.sha256(raw).hexdigest()
+    design = _section(DesignConfig, design_table.data, "plant.design", file, **given["design"])
+    plant = _section(PlantConfig, {k: v for k, v in table.data.items() if k != "design"}, "plant", file,
+                     design=design, **given["plant"])
+    if plant.fmu is not None:
+        clash = [k for k in _BUILD_KEYS if k in table.data]
+        if clash:
+            raise table.error(clash[0], f"key '{clash[0]}' next to plant.fmu",
+                              "no keys that build the plant from data when the user brings the plant FMU")
+        from piezobench.testbench.cosim import FmuMismatch, check_fmu
+        try:
+            check_fmu(plant.fmu, plant.input, plant.output, plant.output_unit, dict(plant.parameters))
+        except FmuMismatch as exc:
+            raise table.error(exc.key, exc.found, exc.expected) from None
+    else:
+        stray = [k for k in _FMU_KEYS if k in table.data]
+        if stray:
+            raise table.error(stray[0], f"key '{stray[0]}' without plant.fmu", "plant.fmu (the key maps the FMU's variables)")
+    return plant
+
+
+def _parse_amplifier(file: str, data: Any, plant: PlantConfig) -> AmplifierConfig:
+    """``[amplifier]``, its default range the plant's identified input range (the FORC grid's ends)."""
+    limits = input_range_V(plant)
+    given = {}
+    if isinstance(data, dict) and limits is not None:
+        given = {key: value for key, value in zip(("min_V", "max_V"), limits) if key not in data}
+    return _section(AmplifierConfig, data, "amplifier", file, **given)
+
+
+def input_range_V(plant: PlantConfig) -> tuple[float, float] | None:
+    """The plant's input range, V: the FORC grid's ends, or the range a user FMU declares (None if it declares none)."""
+    limits = plant_limits(plant)
+    if limits is not None:
+        return limits.input_min_V, limits.input_max_V
+    from piezobench.testbench.cosim import check_fmu
+    interface = check_fmu(plant.fmu, plant.input, plant.output, plant.output_unit, dict(plant.parameters))
+    if interface.input_min_V is None or interface.input_max_V is None:
+        return None
+    return interface.input_min_V, interface.input_max_V
+
+
 def _default_duration(command: Command, scoring: ScoringConfig) -> float:
     if command.is_periodic:
         return command.start_s + (scoring.settle_periods + scoring.steady_periods) / command.frequency_hz
@@ -314,12 +406,10 @@ def _parse(file: str, data: dict, raw: bytes, source: Path | None, default_name:
     if "command" not in data:
         raise top.error("command", "nothing (missing required key)", "a value for 'command'")
     command = _parse_command(file, data["command"], base)
-    sections = {key: _section(cls, data.get(key, {}), key, file) for key, cls in _TOP_SECTIONS.items()}
-    plant_data = data.get("plant", {})
-    plant_table = _Table(plant_data, "plant", file, toml_keys(PlantConfig) + ("design",))
-    design = _section(type(PlantConfig().design), plant_table.data.get("design", {}), "plant.design", file)
-    plant = _section(PlantConfig, {k: v for k, v in plant_table.data.items() if k != "design"}, "plant", file,
-                     design=design)
+    plant = _parse_plant(file, data.get("plant", {}), base)
+    sections = {key: _section(cls, data.get(key, {}), key, file) for key, cls in _TOP_SECTIONS.items()
+                if key != "amplifier"}
+    sections["amplifier"] = _parse_amplifier(file, data.get("amplifier", {}), plant)
 
     entries = data.get("controller", [])
     if not isinstance(entries, list):
@@ -339,7 +429,7 @@ def _parse(file: str, data: dict, raw: bytes, source: Path | None, default_name:
         raise top.error("name", f"no name, and the file stem {json.dumps(default_name)} is not one",
                         _NAME_EXPECTED + " (set 'name')")
     flags = ()
-    if design.preisach_data == "exact":
+    if plant.design.preisach_data == "exact":
         flags = ("inverse crime: plant.design.preisach_data = 'exact' gives the canceller the plant's own "
                  "Everett table",)
     explicit = "duration_s" in data
@@ -385,10 +475,17 @@ class PlantLimits:
 
 
 @lru_cache(maxsize=8)
-def plant_limits(plant: PlantConfig) -> PlantLimits:
-    """The :class:`PlantLimits` of a plant configuration (from its FORC data: Table 2 by default)."""
+def plant_limits(plant: PlantConfig) -> PlantLimits | None:
+    """The :class:`PlantLimits` of a plant configuration, from its FORC data (``forc_file``, Table 2 by default).
+
+    None for a user FMU (``plant.fmu``): its reach is not known before it is identified, so the amplifier
+    range is then checked only against the range the FMU declares for its input, if any
+    (:func:`piezobench.testbench.cosim.check_fmu`), and the reach is not checked.
+    """
     from piezobench.models.tables import load_forc
-    forc = load_forc()
+    if plant.fmu is not None:
+        return None
+    forc = load_forc(plant.forc_file)
     diagonal = np.diag(np.nan_to_num(forc.displacement_um))
     return PlantLimits(float(forc.alpha_V[0]), float(forc.alpha_V[-1]), tuple(map(float, forc.alpha_V)),
                        tuple(map(float, diagonal)))
@@ -478,12 +575,13 @@ def validate(scenario: Scenario, reach_um: float | None = None) -> Scenario:
 
     if amp.max_V <= amp.min_V:
         fail("amplifier.max_V", f"{amp.max_V:g} V", f"more than amplifier.min_V = {amp.min_V:g} V")
+    allowed = input_range_V(plant)
     for key, value in (("amplifier.min_V", amp.min_V), ("amplifier.max_V", amp.max_V)):
-        if not limits.input_min_V <= value <= limits.input_max_V:
-            fail(key, f"{value:g} V", f"a voltage in [{limits.input_min_V:g}, {limits.input_max_V:g}] V, the range "
-                 "the plant's hysteresis was identified on")
+        if allowed is not None and not allowed[0] <= value <= allowed[1]:
+            fail(key, f"{value:g} V", f"a voltage in [{allowed[0]:g}, {allowed[1]:g}] V, the range "
+                 + ("the plant's hysteresis was identified on" if limits is not None else "the plant FMU declares"))
     key = {"staircase": "command.levels_um", "csv": "command.file"}.get(cmd.type, "command.amplitude_um")
-    reach = limits.reach_um(amp.max_V) if reach_um is None else float(reach_um)
+    reach = (limits.reach_um(amp.max_V) if limits is not None else math.inf) if reach_um is None else float(reach_um)
     if cmd.min_um < 0.0:
         fail("command.offset_um" if cmd.offset_um < 0.0 else key, f"a command down to {cmd.min_um:g} um",
              "a command >= 0 um (the plant moves one way from rest within the amplifier range)")
@@ -496,7 +594,10 @@ def validate(scenario: Scenario, reach_um: float | None = None) -> Scenario:
         fail("sensor.resolution_um", f"{sensor.resolution_um:g} um",
              f"a resolution finer than the command's range ({cmd.range_um:g} um)")
 
-    if plant.design.modes > plant.modes:
+    grid = plant.design.grid_V
+    if grid is not None and (len(grid) < 2 or any(b <= a for a, b in zip(grid, grid[1:]))):
+        fail("plant.design.grid_V", str(list(grid)), "at least 2 strictly ascending voltages")
+    if plant.fmu is None and plant.design.modes > plant.modes:
         fail("plant.design.modes", str(plant.design.modes), f"at most plant.modes = {plant.modes}")
     for key, values in (("plant.frequencies_hz", plant.frequencies_hz), ("plant.damping", plant.damping)):
         counts = (1, plant.modes) if key == "plant.damping" else (plant.modes,)

@@ -31,7 +31,7 @@ def test_identify_json(capsys):
     assert code == 0
     d = json.loads(out)
     assert d["max_grid_error_um"] < 0.01
-    assert 0.0 <= d["polarization_share_at_60V"] <= 1.0
+    assert 0.0 <= d["polarization_share_at_top"] <= 1.0
     assert len(d["negative_density_cells"]) == 3
     assert d["holdout_max_error_pct"] > d["holdout_rms_error_pct"] > 0
 

@@ -23,15 +23,15 @@ def test_all_28_points_reproduced(reading):
 def test_fe_reading_puts_three_quarters_into_polarization():
     # linear part at 60 V is g_FE * 60 V = 3.688 um/V * 60 V = 221.3 um of 855.76 um
     rep = identify(FORC, FE_GAIN, "fe").report
-    assert rep["linear_part_at_60V_um"] == pytest.approx(FE_GAIN * 60e6, rel=1e-12)
-    assert rep["polarization_share_at_60V"] == pytest.approx(1 - FE_GAIN * 60e6 / 855.76, rel=1e-12)
-    assert 0.73 < rep["polarization_share_at_60V"] < 0.75
+    assert rep["linear_part_at_top_um"] == pytest.approx(FE_GAIN * 60e6, rel=1e-12)
+    assert rep["polarization_share_at_top"] == pytest.approx(1 - FE_GAIN * 60e6 / 855.76, rel=1e-12)
+    assert 0.73 < rep["polarization_share_at_top"] < 0.75
 
 
 def test_measured_reading_leaves_only_the_loop():
     ident = identify(FORC, FE_GAIN, "measured")
     assert ident.gain_m_per_V == pytest.approx(855.76e-6 / 60, rel=1e-12)
-    assert ident.report["polarization_share_at_60V"] == pytest.approx(0.0, abs=1e-12)
+    assert ident.report["polarization_share_at_top"] == pytest.approx(0.0, abs=1e-12)
     # the polarization term V_eff - V is the loop: negative on the ascending branch, positive descending
     table = ident.everett
     assert forc_response(table, 20.0, 20.0) - 20.0 < 0
