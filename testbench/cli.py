@@ -5,6 +5,9 @@
     piezobench identify [--json]     Preisach identification report
     piezobench design [--json]       controller designs
     piezobench export-fmu [-o PATH]  the plant FMU for other tools
+    piezobench plant --scenario FILE / identify --scenario FILE   the same for a scenario's own plant
+    piezobench identify-fmu FMU --input V --output tip_displacement [--grid-V 0:60:10] [--json]
+                                     identification experiments through any plant FMU
 
 Every command exits with status 2 and a one-line reason on bad input (a
 ``piezobench.errors.PiezobenchError``); anything else is a bug and shows its traceback.
@@ -73,7 +76,29 @@ def _fmt(value) -> str:
 
 def _load_data(args):
     from piezobench.models.tables import load_bimorph, load_forc
-    return load_bimorph(args.bimorph), load_forc(args.forc)
+    bimorph, forc = args.bimorph, args.forc
+    if getattr(args, "scenario", None):
+        bimorph, forc = _scenario_files(args)
+    return load_bimorph(bimorph), load_forc(forc)
+
+
+def spec_source(args, which: str, paper: str) -> str:
+    """What a report is about: the scenario, the data file given, or the paper's table."""
+    if getattr(args, "scenario", None):
+        return f"the plant of {args.scenario}"
+    return getattr(args, which) or paper
+
+
+def _scenario_files(args):
+    """The beam and FORC files of ``--scenario`` (loaded and checked like ``run``; None: the paper's)."""
+    from piezobench.testbench.scenario import load_scenario
+    if args.bimorph or args.forc:
+        raise UsageError(f"piezobench {args.command}: give --scenario or --bimorph/--forc, not both")
+    plant = load_scenario(args.scenario).plant
+    if plant.fmu is not None:
+        raise UsageError(f"piezobench {args.command}: {args.scenario} brings its own plant FMU "
+                         f"({plant.fmu}); use piezobench identify-fmu")
+    return plant.bimorph_file, plant.forc_file
 
 
 def cmd_plant(args) -> int:
@@ -89,10 +114,10 @@ def cmd_plant(args) -> int:
         "natural_frequencies_hz": full.frequencies_hz.tolist(),
         "damping": full.damping.tolist(),
         "static_gain_um_per_V": gain * 1e6,
-        "tip_at_60V_um_linear": gain * 60e6,
+        "piezo_layers": spec.piezo_layers,
         "dc_gain_error_by_modes": {n: dc_gain_error(fe, n) for n in range(1, args.modes + 1)},
     }
-    _print(report, args.json, "FE model of the bimorph (Table 1)")
+    _print(report, args.json, f"FE model of the bimorph ({spec_source(args, 'bimorph', 'Table 1')})")
     return 0
 
 
@@ -102,7 +127,8 @@ def cmd_identify(args) -> int:
     spec, forc = _load_data(args)
     gain = BimorphFE(spec, n_elements=args.elements, ep_reading=args.ep_reading).static_tip_per_volt()
     ident = identify(forc, gain, args.gain_reading, args.negative_density)
-    _print(ident.report, args.json, f"Preisach identification from Table 2 (gain reading '{args.gain_reading}')")
+    _print(ident.report, args.json, f"Preisach identification from {spec_source(args, 'forc', 'Table 2')} "
+                                    f"(gain reading '{args.gain_reading}')")
     return 0
 
 
@@ -156,6 +182,64 @@ def cmd_run(args) -> int:
     return 0
 
 
+def _grid(text: str):
+    """``start:stop:step`` (stop included) or ``v0,v1,...`` in volts."""
+    try:
+        if ":" in text:
+            start, stop, step = (float(x) for x in text.split(":"))
+            if step <= 0 or stop <= start:
+                raise ValueError
+            return np.arange(start, stop + 0.5 * step, step)
+        return np.array([float(x) for x in text.split(",")])
+    except ValueError:
+        raise UsageError(f"piezobench identify-fmu: --grid-V: found {text!r}, expected START:STOP:STEP "
+                         "(e.g. 0:60:10) or a comma-separated list of volts") from None
+
+
+def cmd_identify_fmu(args) -> int:
+    import time
+    from piezobench.testbench.cosim import FmuMismatch, FmuPlant, check_fmu
+    from piezobench.testbench.experiments import identify_fmu
+    try:
+        interface = check_fmu(args.fmu, args.input, args.output, args.output_unit)
+    except FmuMismatch as exc:
+        option = {"fmu": "FMU", "output_unit": "--output-unit"}.get(exc.key, f"--{exc.key}")
+        raise UsageError(f"piezobench identify-fmu: {option}: found {exc.found}, expected {exc.expected}") from None
+    if args.grid_V is not None:
+        grid = _grid(args.grid_V)
+    elif interface.input_min_V is not None and interface.input_max_V is not None:
+        grid = np.linspace(interface.input_min_V, interface.input_max_V, 7)
+    else:
+        grid = np.linspace(D.AMPLIFIER_MIN_V, D.AMPLIFIER_MAX_V, 7)
+    t0 = time.perf_counter()
+    with FmuPlant(args.fmu, None, "identify-fmu", input_name=args.input, output_name=args.output,
+                  output_unit=args.output_unit, require_effective_input=False) as plant:
+        report, _, _ = identify_fmu(plant, grid, 1.0 / args.rate_hz, args.modes)
+    report["wall_s"] = time.perf_counter() - t0
+    _print(report, args.json, f"Identification of {args.fmu} (input {args.input!r}, output {args.output!r})")
+    return 0
+
+
+def _add_identify_fmu(sub) -> None:
+    """The ``identify-fmu`` subcommand."""
+    sp = sub.add_parser("identify-fmu", help="identify any plant FMU by experiments (FORC + frequency response)")
+    sp.add_argument("fmu", metavar="FMU", help="an FMI 2.0 Co-Simulation .fmu")
+    sp.add_argument("--input", default="V", help="the drive voltage input (default V)")
+    sp.add_argument("--output", default="tip_displacement", help="the tip displacement output")
+    sp.add_argument("--output-unit", choices=("m", "um"), default="m", help="unit of the output (default m)")
+    sp.add_argument("--grid-V", metavar="START:STOP:STEP", help="FORC grid, V (default 7 lines over the "
+                    "input's declared min-max, else 0-60 V)")
+    sp.add_argument("--modes", type=int, help="modes to fit (default: every resonance found)")
+    sp.add_argument("--rate-hz", type=float, default=D.LOOP_RATE_HZ, help="step rate (default 20 kHz)")
+    sp.add_argument("--json", action="store_true", help="machine-readable output")
+    sp.set_defaults(func=cmd_identify_fmu)
+
+
+def _add_scenario_option(sp) -> None:
+    """``--scenario FILE``: report on that scenario's plant (its beam and FORC files)."""
+    sp.add_argument("--scenario", metavar="FILE", help="a scenario file: its [plant] bimorph_file and forc_file")
+
+
 def _version() -> str:
     from piezobench import __version__
     return __version__
@@ -180,6 +264,7 @@ def _parser() -> argparse.ArgumentParser:
     sp.add_argument("--modes", type=int, default=4, help="bending modes to report (default 4)")
     sp.add_argument("--ep-reading", choices=("short_circuit", "open_circuit"), default="short_circuit",
                     help="which modulus Table 1's 5.8e10 Pa is (models.bimorph)")
+    _add_scenario_option(sp)
     sp.set_defaults(func=cmd_plant)
 
     sp = sub.add_parser("identify", help="identify the Preisach polarization term from Table 2")
@@ -191,6 +276,7 @@ def _parser() -> argparse.ArgumentParser:
                     help="keep the negative Preisach density (exact fit) or clip it to zero")
     sp.add_argument("--ep-reading", choices=("short_circuit", "open_circuit"), default="short_circuit",
                     help="which modulus Table 1's 5.8e10 Pa is (sets the FE gain)")
+    _add_scenario_option(sp)
     sp.set_defaults(func=cmd_identify)
 
     def plant_options(sp):
@@ -231,6 +317,7 @@ def _parser() -> argparse.ArgumentParser:
     sp.add_argument("--jobs", type=int, default=1, help="parallel processes (results do not depend on it)")
     sp.add_argument("--quiet", action="store_true", help="no progress lines")
     sp.set_defaults(func=cmd_run)
+    _add_identify_fmu(sub)
     return p
 
 

@@ -1,0 +1,93 @@
+"""A plant FMU the user brings: interface checks, identification as on a bench, designs on the identified model."""
+
+import json
+import shutil
+
+import numpy as np
+import pytest
+
+from piezobench.fmus.export import export_fmu
+from piezobench.models.plant import build_plant
+from piezobench.models.tables import load_forc
+from piezobench.testbench.cli import main
+from piezobench.testbench.cosim import FmuPlant
+from piezobench.testbench.experiments import identify_fmu
+from piezobench.testbench.scenario import load_scenario
+
+from user_fmu_build import build_boucwen_fmu
+
+pytestmark = pytest.mark.slow
+
+
+@pytest.fixture(scope="module")
+def boucwen_fmu(tmp_path_factory):
+    if shutil.which("cc") is None and shutil.which("gcc") is None:
+        pytest.skip("no C compiler")
+    return build_boucwen_fmu(tmp_path_factory.mktemp("boucwen"))
+
+
+@pytest.mark.parametrize("calibration", [{}, {"frequencies_hz": [103.1, 647.3, 1812.0, 3551.0],
+                                              "static_gain_um_per_V": 15.0}], ids=["default", "paper_beam"])
+def test_own_fmu_as_a_black_box(tmp_path, calibration):
+    spec = build_plant(**calibration)
+    with FmuPlant(export_fmu(spec, tmp_path / "plant.fmu")) as plant:
+        report, _, forc = identify_fmu(plant, np.arange(0.0, 61.0, 10.0))
+    # the issue's tolerances: 1 % on frequencies, 20 % on damping, 1 um on the FORC table (measured:
+    # ~5e-5 relative, ~0.2 %, ~5e-5 um: the fit models the sampled loop exactly, the dwell waits for settling)
+    np.testing.assert_allclose(report["natural_frequencies_hz"], spec.modal.frequencies_hz, rtol=0.01)
+    np.testing.assert_allclose(report["damping"], spec.modal.damping, rtol=0.2)
+    assert np.nanmax(np.abs(forc.displacement_um - load_forc().displacement_um)) < 1.0
+    # quasi-statically the plant is Table 2 whatever its linear calibration: the secant 855.76 um / 60 V
+    assert report["static_gain_um_per_V"] == pytest.approx(855.76 / 60.0, rel=1e-4)
+    assert report["forc_unsettled_points"] == 0
+
+
+def test_identify_fmu_cli_json(boucwen_fmu, capsys):
+    assert main(["identify-fmu", str(boucwen_fmu), "--input", "drive", "--output", "position_um",
+                 "--output-unit", "um", "--grid-V", "0:50:10", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    # the fixture's mode: 220 Hz, zeta 0.02 (model.c); its Bouc-Wen loop makes the small-signal response
+    # slightly amplitude dependent, hence 1 % / 20 % as for the project's FMU
+    assert out["natural_frequencies_hz"] == pytest.approx([220.0], rel=0.01)
+    assert out["damping"] == pytest.approx([0.02], rel=0.2)
+    assert out["forc"]["grid_V"] == [0.0, 10.0, 20.0, 30.0, 40.0, 50.0]
+    assert out["forc"]["displacement_um"][0][1] is None  # above the diagonal
+    assert out["fit_error_pct"] < 10.0 and out["simulated_s"] > 0
+
+
+@pytest.mark.parametrize("text, key", [
+    ('input = "V"', "plant.input"),
+    ('output_unit = "m"', "plant.output_unit"),
+    ('parameters = { nope = 1.0 }', "plant.parameters.nope"),
+    ('parameters = { zeta = true }', "plant.parameters.zeta"),
+    ('modes = 2', "plant.modes"),
+])
+def test_user_fmu_interface_is_checked_before_running(boucwen_fmu, tmp_path, text, key):
+    shutil.copy(boucwen_fmu, tmp_path / "actuator.fmu")
+    base = {"input": 'input = "drive"', "output": 'output = "position_um"', "output_unit": 'output_unit = "um"'}
+    lines = [text] + [v for k, v in base.items() if not text.startswith(k + " ")]
+    (tmp_path / "s.toml").write_text('[command]\ntype = "step"\namplitude_um = 10\n[plant]\nfmu = "actuator.fmu"\n'
+                                     + "\n".join(lines) + "\n")
+    from piezobench.errors import ScenarioError
+    with pytest.raises(ScenarioError) as info:
+        load_scenario(tmp_path / "s.toml")
+    assert info.value.key == key
+
+
+def test_hinf_cancel_designed_from_the_foreign_fmus_identification_settles(boucwen_fmu, tmp_path):
+    from piezobench.testbench.runner import run_suite
+    shutil.copy(boucwen_fmu, tmp_path / "actuator.fmu")
+    scenario = tmp_path / "bw_step.toml"
+    scenario.write_text('controllers = ["hinf_cancel"]\n[command]\ntype = "step"\namplitude_um = 50\n'
+                        '[plant]\nfmu = "actuator.fmu"\ninput = "drive"\noutput = "position_um"\noutput_unit = "um"\n'
+                        'parameters = { zeta = 0.02 }\n[plant.design]\nfrom = "identified"\nmodes = 1\n')
+    sc = load_scenario(scenario)
+    assert (sc.amplifier.min_V, sc.amplifier.max_V) == (0.0, 50.0)  # the input's declared min and max
+    summary = run_suite([scenario], out_dir=tmp_path / "out", progress=False)
+    row = summary.iloc[0]
+    assert row["plant_source"] == "fmu" and row["design_model"] == "identified"
+    assert len(row["plant_fmu_sha256"]) == 64
+    manifest = json.loads((tmp_path / "out" / "manifest.json").read_text())
+    assert "hinf" in json.dumps(manifest)
+    # stable on the identified model and settles the 50 um step within the run (2 % band)
+    assert np.isfinite(row["settling_time_s"]) and row["settling_time_s"] < 0.1
