@@ -168,8 +168,19 @@ def _grid_errors_um(table: EverettTable, forc: ForcData, gain_m_per_V: float) ->
     return pred - y
 
 
+def _table(forc: ForcData, g: float, negative_density: str, preisach_density: str) -> EverettTable:
+    """The Everett table of a density: Eqs 8-9 on the data ("paper") or the smooth fit."""
+    if preisach_density == "paper":
+        return everett_from_forc(forc, g, negative_density)
+    if preisach_density == "smooth":
+        from piezobench.models.smooth_density import fit_smooth_density
+        return fit_smooth_density(forc, g).everett
+    raise ValueError(f"preisach_density must be 'paper' or 'smooth', got {preisach_density!r}")
+
+
 def identify(forc: ForcData, fe_gain_m_per_V: float, gain_reading: str = "fe",
-             negative_density: str = "keep", holdout_step_V: float = 20.0) -> Identification:
+             negative_density: str = "keep", holdout_step_V: float = 20.0,
+             preisach_density: str = "paper") -> Identification:
     """Identify the polarization term from Table 2 through the static FE gain (Eqs 22-23).
 
     Parameters
@@ -184,12 +195,16 @@ def identify(forc: ForcData, fe_gain_m_per_V: float, gain_reading: str = "fe",
         Handling of negative Preisach mass.
     holdout_step_V : float
         Grid of the hold-out identification (default the 20 V sub-grid).
+    preisach_density : {"paper", "smooth"}
+        Eqs 8-9 on the data (default) or the smooth non-negative density fitted to them
+        (``models.smooth_density``; ``negative_density`` then does not apply).
 
     Returns
     -------
     Identification
         ``report`` holds: ``gain_reading``, ``linear_gain_um_per_V``, ``fe_gain_um_per_V``,
-        ``max_grid_error_um`` (all points), ``output_at_60V_um``, ``linear_part_at_60V_um``,
+        ``preisach_density``, ``max_grid_error_um`` and ``rms_grid_error_um`` (all points),
+        ``output_at_60V_um``, ``linear_part_at_60V_um``,
         ``polarization_part_at_60V_um``, ``polarization_share_at_60V`` (0..1),
         ``negative_density_cells`` (cells with mass below minus half the data's
         quantisation step, 1.55 um), ``negative_mass_share``, ``branches_monotone``,
@@ -198,7 +213,7 @@ def identify(forc: ForcData, fe_gain_m_per_V: float, gain_reading: str = "fe",
         NaN when the data hold no point off the sub-grid).
     """
     g = linear_gain_m_per_V(forc, fe_gain_m_per_V, gain_reading)
-    table = everett_from_forc(forc, g, negative_density)
+    table = _table(forc, g, negative_density, preisach_density)
     grid_err = _grid_errors_um(table, forc, g)
     top_V = float(forc.alpha_V[-1])
     y_top_um = float(forc.displacement_um[-1, -1])
@@ -214,7 +229,7 @@ def identify(forc: ForcData, fe_gain_m_per_V: float, gain_reading: str = "fe",
     total_abs = float(np.abs(np.tril(mass_um)).sum())
 
     coarse = subgrid(forc, holdout_step_V)
-    coarse_table = everett_from_forc(coarse, g, negative_density)
+    coarse_table = _table(coarse, g, negative_density, preisach_density)
     alpha, beta, y = forc.points()
     held_out = ~(np.isclose(np.mod(alpha, holdout_step_V), 0) & np.isclose(np.mod(beta, holdout_step_V), 0))
     pred = np.array([forc_response(coarse_table, a, b) for a, b in zip(alpha, beta)]) * g * 1e6
@@ -223,10 +238,12 @@ def identify(forc: ForcData, fe_gain_m_per_V: float, gain_reading: str = "fe",
     report = {
         "gain_reading": gain_reading,
         "negative_density": negative_density,
+        "preisach_density": preisach_density,
         "linear_gain_um_per_V": g * 1e6,
         "fe_gain_um_per_V": fe_gain_m_per_V * 1e6,
         "n_points": int(y.size),
         "max_grid_error_um": float(np.max(np.abs(grid_err))),
+        "rms_grid_error_um": float(np.sqrt(np.mean(grid_err ** 2))),
         "output_at_60V_um": y_top_um,
         "linear_part_at_60V_um": linear_um,
         "polarization_part_at_60V_um": y_top_um - linear_um,

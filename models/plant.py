@@ -10,19 +10,31 @@ Static correction. A truncated modal model misses the static flexibility of the
 dropped modes (0.8 % with 4 modes, 3 % with 2, 11 % with 1: the piezo load is a tip moment; reported as ``dc_truncation_error``). The mode gains
 are scaled by one common factor so the truncated model's DC gain equals the linear gain
 the Everett table was identified with; quasi-static sweeps then reproduce Table 2.
+
+Realistic physics, both off by default (the paper's plant): ``preisach_density = "smooth"``
+replaces the Everett table by the smooth non-negative density of ``models.smooth_density``
+(small-signal hysteresis), and ``creep_pct_per_decade > 0`` lets the actuation relax through the
+spectrum of ``models.creep`` (creep, rate-dependent loops). The spec carries both tables
+(``densities``): the FMU holds both and selects one with its ``preisach_density`` parameter.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
+from piezobench import defaults as D
 from piezobench.models.bimorph import BimorphFE
+from piezobench.models.creep import CreepSpectrum, creep_spectrum
 from piezobench.models.identify import Identification, identify
 from piezobench.models.modal import ModalPlant, dc_gain_error, modal_plant
 from piezobench.models.preisach import EverettTable
+from piezobench.models.smooth_density import fit_smooth_density
 from piezobench.models.tables import BimorphSpec, ForcData, load_bimorph, load_forc
 
-__all__ = ["PlantSpec", "build_plant"]
+__all__ = ["PREISACH_DENSITIES", "PlantSpec", "build_plant"]
+
+#: Preisach densities of the plant, in the order of the FMU's ``preisach_density`` values (0, 1).
+PREISACH_DENSITIES = ("paper", "smooth")
 
 
 @dataclass(frozen=True)
@@ -45,7 +57,14 @@ class PlantSpec:
         Share of the static FE gain the truncated modes miss, before the static correction
         (``models.modal.dc_gain_error``; positive: the truncation is too soft).
     identification : Identification
-        The identification report.
+        The identification report (Eqs 22-23 on Table 2, the paper's density, whichever density
+        the plant uses: it is what the designs' uncertainty bound is derived from).
+    preisach_density : str
+        "paper" or "smooth": which of ``densities`` is ``everett``.
+    creep : CreepSpectrum
+        The creep relaxations (``models.creep``; all weights zero when off).
+    densities : dict of str to EverettTable
+        The Everett table of every density of ``PREISACH_DENSITIES`` identified from the same data.
     """
 
     modal: ModalPlant
@@ -55,6 +74,14 @@ class PlantSpec:
     gain_reading: str
     dc_truncation_error: float
     identification: Identification
+    preisach_density: str = D.PREISACH_DENSITY
+    creep: CreepSpectrum = field(default_factory=lambda: creep_spectrum(0.0))
+    densities: dict = field(default_factory=dict)
+
+    @property
+    def creep_pct_per_decade(self) -> float:
+        """The creep coefficient, % per decade (0 = off)."""
+        return self.creep.pct_per_decade
 
     @property
     def static_gain_m_per_V(self) -> float:
@@ -65,7 +92,9 @@ def build_plant(n_modes: int = 4, gain_reading: str = "measured", *, n_elements:
                 damping=None, frequencies_hz=None, static_gain_um_per_V=None,
                 forc: ForcData | None = None, bimorph: BimorphSpec | None = None,
                 ep_reading: str = "short_circuit", negative_density: str = "keep",
-                deadband_V: float = 1e-3, memory_capacity: int = 64) -> PlantSpec:
+                deadband_V: float = 1e-3, memory_capacity: int = 64,
+                preisach_density: str = D.PREISACH_DENSITY,
+                creep_pct_per_decade: float = D.CREEP_PCT_PER_DECADE) -> PlantSpec:
     """Build the plant from the data files.
 
     Parameters
@@ -85,7 +114,15 @@ def build_plant(n_modes: int = 4, gain_reading: str = "measured", *, n_elements:
         FORC data (default Table 2); the design model passes perturbed or coarser data.
     bimorph : BimorphSpec, optional
         Geometry and materials (default Table 1).
+    preisach_density : {"paper", "smooth"}
+        The Everett table the plant uses: Eqs 8-9 on the data (default) or the smooth
+        non-negative density fitted to them (``models.smooth_density``).
+    creep_pct_per_decade : float
+        Creep, % per decade of time after a step (``models.creep``); 0 = off (default).
     """
+    if preisach_density not in PREISACH_DENSITIES:
+        raise ValueError(f"preisach_density must be one of {PREISACH_DENSITIES}, got {preisach_density!r}")
+    creep = creep_spectrum(creep_pct_per_decade)
     bimorph = bimorph or load_bimorph()
     forc = forc or load_forc()
     fe = BimorphFE(bimorph, n_elements=n_elements, ep_reading=ep_reading)
@@ -103,4 +140,6 @@ def build_plant(n_modes: int = 4, gain_reading: str = "measured", *, n_elements:
                                  static_gain_m_per_V=ident.gain_m_per_V)
     else:
         modal = modal.with_gain(ident.gain_m_per_V)
-    return PlantSpec(modal, ident.everett, deadband_V, memory_capacity, ident.gain_reading, dc_error, ident)
+    densities = {"paper": ident.everett, "smooth": fit_smooth_density(forc, ident.gain_m_per_V).everett}
+    return PlantSpec(modal, densities[preisach_density], deadband_V, memory_capacity, ident.gain_reading, dc_error,
+                     ident, preisach_density, creep, densities)

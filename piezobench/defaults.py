@@ -35,6 +35,23 @@ GAIN_READING = "measured"
 #: Preisach memory: minor loops narrower than this are forgotten, V; and the stack's capacity.
 PREISACH_DEADBAND_V = 1e-3
 PREISACH_MEMORY_CAPACITY = 64
+#: Preisach density of the truth plant: "paper" (Eqs 8-9 on Table 2) or "smooth" (models.smooth_density).
+PREISACH_DENSITY = "paper"
+#: The smooth density: node spacing of its Everett table and knot spacing of its hat functions, V.
+SMOOTH_STEP_V = 0.5
+SMOOTH_KNOT_STEP_V = 5.0
+#: Creep of the truth plant, % per decade of time after a step (0 = off; models.creep).
+CREEP_PCT_PER_DECADE = 0.0
+#: Largest creep accepted, % per decade (PZT: 1-2; the weights stay positive far beyond).
+CREEP_MAX_PCT_PER_DECADE = 10.0
+#: Reference time of the vendors' log law dL(t) = dL(t0) (1 + gamma log10(t / t0)), s.
+CREEP_T0_S = 0.1
+#: The relaxation spectrum: log-spaced times from CREEP_TAU_MIN_S to CREEP_TAU_MAX_S, s.
+CREEP_TAU_MIN_S = 1e-3
+CREEP_TAU_MAX_S = 100.0
+CREEP_TAUS_PER_DECADE = 2
+#: Dwell at each FORC point with which the creeping plant reproduces Table 2 (the relaxed loop), s.
+TABLE2_DWELL_S = 500.0
 
 # --- the design model and the designs -------------------------------------------------------------
 DESIGN_MODES = 2

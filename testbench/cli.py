@@ -101,7 +101,7 @@ def cmd_identify(args) -> int:
     from piezobench.models.identify import identify
     spec, forc = _load_data(args)
     gain = BimorphFE(spec, n_elements=args.elements, ep_reading=args.ep_reading).static_tip_per_volt()
-    ident = identify(forc, gain, args.gain_reading, args.negative_density)
+    ident = identify(forc, gain, args.gain_reading, args.negative_density, preisach_density=args.preisach_density)
     _print(ident.report, args.json, f"Preisach identification from Table 2 (gain reading '{args.gain_reading}')")
     return 0
 
@@ -189,6 +189,8 @@ def _parser() -> argparse.ArgumentParser:
                          "shows the polarization share) or calibrated to Table 2 (the plant's default)")
     sp.add_argument("--negative-density", choices=("keep", "clip"), default="keep",
                     help="keep the negative Preisach density (exact fit) or clip it to zero")
+    sp.add_argument("--preisach-density", choices=("paper", "smooth"), default=D.PREISACH_DENSITY,
+                    help="Eqs 8-9 on Table 2 (default) or the smooth non-negative density fitted to it")
     sp.add_argument("--ep-reading", choices=("short_circuit", "open_circuit"), default="short_circuit",
                     help="which modulus Table 1's 5.8e10 Pa is (sets the FE gain)")
     sp.set_defaults(func=cmd_identify)

@@ -19,6 +19,7 @@
 /* optional hooks model.c provides (fmu_layer.h) */
 #define MODEL_SET_REAL
 #define MODEL_GET_INTEGER
+#define MODEL_SET_INTEGER
 #define MODEL_GET_BOOLEAN
 #define MODEL_SET_BOOLEAN
 #define MODEL_CHECK_DATA
@@ -27,8 +28,10 @@
 #define STACK_SIZE (PLANT_MEMORY_CAPACITY + 2)
 
 typedef struct {
-    /* parameter and input */
+    /* parameters and input */
     int32_t hysteresis;            /* fmi2Boolean */
+    int32_t density;               /* preisach_density: index into PLANT_DENSITIES (0 paper, 1 smooth) */
+    double creep_pct;              /* creep_pct_per_decade, % per decade; 0 = off */
     int32_t input_clamped;         /* fmi2Boolean: V was clamped over the last step */
     double V;                      /* input as set by the importer (unclamped) */
     /* outputs */
@@ -44,12 +47,16 @@ typedef struct {
     double y;                      /* current Preisach output = V_eff */
     double ext[STACK_SIZE];
     double out[STACK_SIZE];
+    /* creep relaxation states z_k (V), models.creep */
+    double z[PLANT_N_CREEP];
 } ModelData;
 
 typedef struct {
     double h;                      /* step size of phi/gam; 0 = none yet (steps have h > 0) */
     double phi[PLANT_N_MODES][4];  /* e^{A_i h}, row major */
     double gam[PLANT_N_MODES][2];  /* A_i^{-1}(e^{A_i h} - I) B_i */
+    double decay[PLANT_N_CREEP];   /* e^{-h / tau_k} */
+    double psi[PLANT_N_MODES][PLANT_N_CREEP][2]; /* response of mode i to the input e^{-t / tau_k} over h */
 } ModelCache;
 
 #define WARN_CLAMP 1u

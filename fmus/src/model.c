@@ -4,9 +4,17 @@
  *
  *   y_i'' + 2 zeta_i w_i y_i' + w_i^2 y_i = w_i^2 g_i V_eff,   tip = sum_i y_i
  *
- * Each fmi2DoStep(h): V_eff = Preisach(clamp(V)) (held over the step), then
- * x_i <- Phi_i(h) x_i + Gamma_i(h) V_eff with Phi = e^{A h} and
+ * Each fmi2DoStep(h): u = Preisach(clamp(V)) (held over the step), then
+ * x_i <- Phi_i(h) x_i + Gamma_i(h) u with Phi = e^{A h} and
  * Gamma = A^{-1}(Phi - I) B in closed form (any zeta >= 0), cached per h.
+ *
+ * Creep (models.creep, parameter creep_pct_per_decade > 0): the actuation is
+ * V_eff = c0 u + c sum_k z_k with z_k' = (u - z_k) / tau_k, i.e. u plus
+ * c sum_k (z_k - u) e^{-t / tau_k} over the step. Exactly: z_k <- u + (z_k - u)
+ * e^{-h / tau_k} and x_i gains c sum_k (z_k - u) Psi_ik with Psi_ik =
+ * (A_i + I / tau_k)^{-1} (Phi_i - e^{-h / tau_k} I) B_i (cached per h).
+ * The Preisach density (parameter preisach_density) selects one of the
+ * generated Everett tables.
  *
  * The Preisach algorithm is a port of models.preisach (PreisachOperator.step,
  * which models.reference uses; the Python version also interpolates on the
@@ -28,35 +36,37 @@
  * ------------------------------------------------------------------------ */
 
 /* clamp(bisect_right(nodes, a) - 1, 0, m - 2) */
-static int cell_index(double a) {
-    int lo = 0, hi = PLANT_N_NODES, i;
+static int cell_index(const PlantEverett *t, double a) {
+    int lo = 0, hi = t->n, i;
     while (lo < hi) {
         int mid = (lo + hi) / 2;
-        if (a < PLANT_EVERETT_NODES_V[mid]) hi = mid;
+        if (a < t->nodes[mid]) hi = mid;
         else lo = mid + 1;
     }
     i = lo - 1;
     if (i < 0) i = 0;
-    if (i > PLANT_N_NODES - 2) i = PLANT_N_NODES - 2;
+    if (i > t->n - 2) i = t->n - 2;
     return i;
 }
 
-static double everett(double alpha, double beta) {
-    const double *n = PLANT_EVERETT_NODES_V;
+static double everett(const ModelData *d, double alpha, double beta) {
+    const PlantEverett *tab = &PLANT_DENSITIES[d->density];
+    const double *n = tab->nodes, *v = tab->values;
+    const int m = tab->n;
     int i, j;
     if (beta > alpha) beta = alpha;
-    i = cell_index(alpha);
-    j = cell_index(beta);
+    i = cell_index(tab, alpha);
+    j = cell_index(tab, beta);
     if (i > j) { /* bilinear, Eq 8 */
         double s = (alpha - n[i]) / (n[i + 1] - n[i]);
         double t = (beta - n[j]) / (n[j + 1] - n[j]);
-        return (1.0 - s) * (1.0 - t) * PLANT_EVERETT_VALUES_V[i][j]
-             + s * (1.0 - t) * PLANT_EVERETT_VALUES_V[i + 1][j]
-             + (1.0 - s) * t * PLANT_EVERETT_VALUES_V[i][j + 1]
-             + s * t * PLANT_EVERETT_VALUES_V[i + 1][j + 1];
+        return (1.0 - s) * (1.0 - t) * v[i * m + j]
+             + s * (1.0 - t) * v[(i + 1) * m + j]
+             + (1.0 - s) * t * v[i * m + j + 1]
+             + s * t * v[(i + 1) * m + j + 1];
     }
     /* i == j: triangle plane, Eq 9 */
-    return PLANT_EVERETT_VALUES_V[i + 1][i] * (alpha - beta) / (n[i + 1] - n[i]);
+    return v[(i + 1) * m + i] * (alpha - beta) / (n[i + 1] - n[i]);
 }
 
 /* --------------------------------------------------------------------------
@@ -67,11 +77,11 @@ static void preisach_reset(ModelData *d) {
     d->n = 0;
     memset(d->ext, 0, sizeof d->ext);
     memset(d->out, 0, sizeof d->out);
-    d->ext[0] = PLANT_EVERETT_NODES_V[0];
+    d->ext[0] = PLANT_DENSITIES[d->density].nodes[0];
     d->out[0] = 0.0;
     d->dir = +1;
     d->u = PLANT_INPUT_MIN_V;
-    d->y = d->out[0] + everett(d->u, d->ext[0]);
+    d->y = d->out[0] + everett(d, d->u, d->ext[0]);
 }
 
 static void preisach_commit(ModelData *d, double e, double value) {
@@ -106,8 +116,8 @@ static double preisach_step(ModelData *d, double u_new) {
                          (d->dir == -1 && u_new <= d->ext[d->n - 1]))) {
         d->n -= 2; /* wiping-out */
     }
-    if (d->dir == +1) d->y = d->out[d->n] + everett(u_new, d->ext[d->n]);
-    else d->y = d->out[d->n] - everett(d->ext[d->n], u_new);
+    if (d->dir == +1) d->y = d->out[d->n] + everett(d, u_new, d->ext[d->n]);
+    else d->y = d->out[d->n] - everett(d, d->ext[d->n], u_new);
     d->u = u_new;
     return d->y;
 }
@@ -152,13 +162,37 @@ static void discretize_mode(double f_hz, double zeta, double g, double h,
     gam[1] = g * w * w * phi[1];
 }
 
+/* Psi = (A + lam I)^{-1} (Phi - e^{-lam h} I) B of one mode, B = [0, w^2 g]: its response over h
+ * to the input e^{-lam t}. det(A + lam I) = lam^2 - 2 zeta w lam + w^2 > 0 for zeta < 1; the
+ * export refuses an overdamped mode with a pole at a relaxation rate. */
+static void creep_coupling(double f_hz, double zeta, double g, double lam, double decay,
+                           const double phi[4], double psi[2]) {
+    const double w = TWO_PI * f_hz;
+    const double det = lam * (lam - 2.0 * zeta * w) + w * w;
+    const double k = w * w * g / det;
+    psi[0] = k * ((lam - 2.0 * zeta * w) * phi[1] - (phi[3] - decay));
+    psi[1] = k * (w * w * phi[1] + lam * (phi[3] - decay));
+}
+
 static void ensure_cache(ModelInstance *inst, double h) {
-    int i;
+    int i, k;
     if (inst->cache.h == h) return;
-    for (i = 0; i < PLANT_N_MODES; i++)
+    for (k = 0; k < PLANT_N_CREEP; k++) inst->cache.decay[k] = exp(-h / PLANT_CREEP_TAU_S[k]);
+    for (i = 0; i < PLANT_N_MODES; i++) {
         discretize_mode(PLANT_FREQUENCIES_HZ[i], PLANT_DAMPING[i], PLANT_MODE_GAINS_M_PER_V[i], h,
                         inst->cache.phi[i], inst->cache.gam[i]);
+        for (k = 0; k < PLANT_N_CREEP; k++)
+            creep_coupling(PLANT_FREQUENCIES_HZ[i], PLANT_DAMPING[i], PLANT_MODE_GAINS_M_PER_V[i],
+                           1.0 / PLANT_CREEP_TAU_S[k], inst->cache.decay[k], inst->cache.phi[i],
+                           inst->cache.psi[i][k]);
+    }
     inst->cache.h = h;
+}
+
+/* the equal creep weight c = gamma / (m + gamma S(t0)) of models.creep.creep_spectrum */
+static double creep_weight(const ModelData *d) {
+    const double gamma = d->creep_pct / 100.0;
+    return gamma / (PLANT_CREEP_TAUS_PER_DECADE + gamma * PLANT_CREEP_S_T0);
 }
 
 /* --------------------------------------------------------------------------
@@ -167,12 +201,15 @@ static void ensure_cache(ModelInstance *inst, double h) {
 
 void model_set_start_values(ModelInstance *inst) {
     inst->data.hysteresis = PLANT_HYSTERESIS_DEFAULT ? fmi2True : fmi2False;
+    inst->data.density = PLANT_PREISACH_DENSITY_DEFAULT;
+    inst->data.creep_pct = PLANT_CREEP_PCT_DEFAULT;
     inst->data.V = 0.0;
 }
 
 void model_initialize(ModelInstance *inst) {
     ModelData *d = &inst->data;
     memset(d->x, 0, sizeof d->x);
+    memset(d->z, 0, sizeof d->z); /* relaxed at V_eff = 0 */
     preisach_reset(d);
     d->tip = 0.0;
     /* at rest, as models.reference.ReferencePlant.reset: V_eff = 0 until the
@@ -193,6 +230,7 @@ fmi2Status model_get_real(ModelInstance *inst, fmi2ValueReference vr, fmi2Real *
     case VR_INPUT_MIN: *value = PLANT_INPUT_MIN_V; return fmi2OK;
     case VR_INPUT_MAX: *value = PLANT_INPUT_MAX_V; return fmi2OK;
     case VR_DEADBAND: *value = PLANT_DEADBAND_V; return fmi2OK;
+    case VR_CREEP_PCT_PER_DECADE: *value = d->creep_pct; return fmi2OK;
     default: break;
     }
     fmu_log(inst, fmi2Error, LOG_STATUS_ERROR, "model: no Real variable with vr %u.", (unsigned)vr);
@@ -209,6 +247,16 @@ fmi2Status model_set_real(ModelInstance *inst, fmi2ValueReference vr, fmi2Real v
         inst->data.V = value;
         return fmi2OK;
     }
+    if (vr == VR_CREEP_PCT_PER_DECADE) {
+        if (!(value >= 0.0 && value <= PLANT_CREEP_MAX_PCT)) {
+            fmu_log(inst, fmi2Error, LOG_STATUS_ERROR,
+                    "fmi2SetReal: creep_pct_per_decade must be in [0, %.17g] (got %.17g); it was not changed.",
+                    PLANT_CREEP_MAX_PCT, value);
+            return fmi2Error;
+        }
+        inst->data.creep_pct = value;
+        return fmi2OK;
+    }
     fmu_log(inst, fmi2Error, LOG_STATUS_ERROR, "model: Real vr %u is not settable.", (unsigned)vr);
     return fmi2Error;
 }
@@ -218,9 +266,25 @@ fmi2Status model_get_integer(ModelInstance *inst, fmi2ValueReference vr, fmi2Int
     case VR_N_MODES: *value = PLANT_N_MODES; return fmi2OK;
     case VR_MEMORY_CAPACITY: *value = PLANT_MEMORY_CAPACITY; return fmi2OK;
     case VR_MEMORY_ENTRIES: *value = (fmi2Integer)preisach_entries(&inst->data); return fmi2OK;
+    case VR_PREISACH_DENSITY: *value = inst->data.density; return fmi2OK;
     default: break;
     }
     fmu_log(inst, fmi2Error, LOG_STATUS_ERROR, "model: no Integer variable with vr %u.", (unsigned)vr);
+    return fmi2Error;
+}
+
+fmi2Status model_set_integer(ModelInstance *inst, fmi2ValueReference vr, fmi2Integer value) {
+    if (vr == VR_PREISACH_DENSITY) {
+        if (value < 0 || value >= PLANT_N_DENSITIES) {
+            fmu_log(inst, fmi2Error, LOG_STATUS_ERROR,
+                    "fmi2SetInteger: preisach_density must be 0 (paper) or 1 (smooth) (got %d); it was not changed.",
+                    (int)value);
+            return fmi2Error;
+        }
+        inst->data.density = value;
+        return fmi2OK;
+    }
+    fmu_log(inst, fmi2Error, LOG_STATUS_ERROR, "model: Integer vr %u is not settable.", (unsigned)vr);
     return fmi2Error;
 }
 
@@ -284,23 +348,40 @@ static void preisach_restore(ModelData *d, const PreisachUndo *s) {
  * with the Preisach step, only once it is known to be finite */
 fmi2Status model_do_step(ModelInstance *inst, double h) {
     ModelData *d = &inst->data;
-    double v = d->V, v_eff, tip = 0.0;
-    double x_new[2 * PLANT_N_MODES];
+    double v = d->V, u, v_eff, tip = 0.0;
+    double x_new[2 * PLANT_N_MODES], z_new[PLANT_N_CREEP], dz[PLANT_N_CREEP];
     PreisachUndo undo;
     const int clamped = v < PLANT_INPUT_MIN_V || v > PLANT_INPUT_MAX_V;
-    int i;
+    const int creep = d->creep_pct > 0.0;
+    const double c = creep ? creep_weight(d) : 0.0;
+    int i, k;
 
     if (clamped) v = v < PLANT_INPUT_MIN_V ? PLANT_INPUT_MIN_V : PLANT_INPUT_MAX_V;
     preisach_save(d, &undo);
-    v_eff = d->hysteresis ? preisach_step(d, v) : v;
+    u = d->hysteresis ? preisach_step(d, v) : v;
 
     ensure_cache(inst, h);
+    v_eff = u;
+    if (creep) {
+        v_eff = (1.0 - PLANT_N_CREEP * c) * u;
+        for (k = 0; k < PLANT_N_CREEP; k++) {
+            dz[k] = c * (d->z[k] - u);
+            z_new[k] = u + (d->z[k] - u) * inst->cache.decay[k];
+            v_eff += c * z_new[k];
+        }
+    }
     for (i = 0; i < PLANT_N_MODES; i++) {
         const double *p = inst->cache.phi[i];
         const double *g = inst->cache.gam[i];
         const double y = d->x[2 * i], yd = d->x[2 * i + 1];
-        x_new[2 * i] = p[0] * y + p[1] * yd + g[0] * v_eff;
-        x_new[2 * i + 1] = p[2] * y + p[3] * yd + g[1] * v_eff;
+        x_new[2 * i] = p[0] * y + p[1] * yd + g[0] * u;
+        x_new[2 * i + 1] = p[2] * y + p[3] * yd + g[1] * u;
+        if (creep) {
+            for (k = 0; k < PLANT_N_CREEP; k++) {
+                x_new[2 * i] += dz[k] * inst->cache.psi[i][k][0];
+                x_new[2 * i + 1] += dz[k] * inst->cache.psi[i][k][1];
+            }
+        }
         tip += x_new[2 * i];
     }
     if (!isfinite(tip) || !finite_all(x_new, 2 * PLANT_N_MODES)) {
@@ -310,6 +391,7 @@ fmi2Status model_do_step(ModelInstance *inst, double h) {
         return fmi2Error;
     }
     memcpy(d->x, x_new, sizeof x_new);
+    if (creep) memcpy(d->z, z_new, sizeof z_new);
     d->tip = tip;
     d->V_eff = v_eff;
     d->V_applied = v;
@@ -327,6 +409,9 @@ fmi2Status model_do_step(ModelInstance *inst, double h) {
 fmi2Status model_check_data(ModelInstance *inst, const ModelData *d) {
     const char *why = NULL;
     if (d->hysteresis != fmi2True && d->hysteresis != fmi2False) why = "hysteresis flag";
+    else if (d->density < 0 || d->density >= PLANT_N_DENSITIES) why = "Preisach density";
+    else if (!(d->creep_pct >= 0.0 && d->creep_pct <= PLANT_CREEP_MAX_PCT)) why = "creep parameter";
+    else if (!finite_all(d->z, PLANT_N_CREEP)) why = "non-finite creep state";
     else if (d->input_clamped != fmi2True && d->input_clamped != fmi2False) why = "input_clamped flag";
     else if (!isfinite(d->V) || !isfinite(d->tip) || !isfinite(d->V_eff) || !isfinite(d->V_applied))
         why = "non-finite input/output";
@@ -336,7 +421,7 @@ fmi2Status model_check_data(ModelInstance *inst, const ModelData *d) {
         why = "Preisach direction";
     else if (!(d->u >= PLANT_INPUT_MIN_V && d->u <= PLANT_INPUT_MAX_V) || !isfinite(d->y))
         why = "Preisach input/output";
-    else if (d->ext[0] != PLANT_EVERETT_NODES_V[0] || d->out[0] != 0.0) why = "Preisach base entry";
+    else if (d->ext[0] != PLANT_DENSITIES[d->density].nodes[0] || d->out[0] != 0.0) why = "Preisach base entry";
     else if (!finite_all(d->ext, d->n + 1) || !finite_all(d->out, d->n + 1)) why = "Preisach stack values";
     if (why != NULL) {
         fmu_log(inst, fmi2Error, LOG_STATUS_ERROR, "corrupt FMU state: %s.", why);
