@@ -98,7 +98,8 @@ def test_every_variable_reads_back_by_its_value_reference(spec, fmu_path, tmp_pa
                         "V_applied": applied, "input_min": ev.input_min_V, "input_max": ev.input_max_V,
                         "deadband": spec.deadband_V, "hysteresis": True, "input_clamped": v != applied,
                         "n_modes": spec.modal.n_modes, "memory_capacity": spec.memory_capacity,
-                        "memory_entries": entries}
+                        "memory_entries": entries, "creep_pct_per_decade": spec.creep_pct_per_decade,
+                        "preisach_density": 0}
             assert set(expected) == {var.name for var in VARIABLES}
             get = {"Real": fmu.getReal, "Integer": fmu.getInteger, "Boolean": fmu.getBoolean}
             for var in VARIABLES:

@@ -28,10 +28,8 @@
 #define STACK_SIZE (PLANT_MEMORY_CAPACITY + 2)
 
 typedef struct {
-    /* parameters and input */
+    /* parameter and input */
     int32_t hysteresis;            /* fmi2Boolean */
-    int32_t density;               /* preisach_density: index into PLANT_DENSITIES (0 paper, 1 smooth) */
-    double creep_pct;              /* creep_pct_per_decade, % per decade; 0 = off */
     int32_t input_clamped;         /* fmi2Boolean: V was clamped over the last step */
     double V;                      /* input as set by the importer (unclamped) */
     /* outputs */
@@ -49,6 +47,9 @@ typedef struct {
     double out[STACK_SIZE];
     /* creep relaxation states z_k (V), models.creep */
     double z[PLANT_N_CREEP];
+    /* parameters of the realistic physics (after the original layout) */
+    double creep_pct;              /* creep_pct_per_decade, % per decade; 0 = off */
+    int32_t density;               /* preisach_density: index into PLANT_DENSITIES (0 paper, 1 smooth) */
 } ModelData;
 
 typedef struct {
