@@ -22,6 +22,9 @@ import numpy as np
 from piezobench import defaults as D
 from piezobench.models.identify import GAIN_READINGS
 
+#: Preisach densities of the truth plant (``models.plant.PREISACH_DENSITIES``, without importing the FE stack).
+PREISACH_DENSITIES = ("paper", "smooth")
+
 __all__ = [
     "BUILTIN_CONTROLLERS", "COMMAND_TYPES", "CONTROLLER_KINDS", "DEFAULT_CONTROLLERS", "MAX_RUN_SAMPLES",
     "NAME_PATTERN", "PERIODIC_TYPES", "PREISACH_DATA", "WEIGHT_SOURCES",
@@ -288,6 +291,12 @@ class PlantConfig:
         Damping ratios (one, or one per mode; 0 < zeta < 1); ``None`` = the modal model's defaults.
     static_gain_um_per_V : float or None
         Static gain to calibrate the beam to, um/V; ``None`` = from ``gain_reading``.
+    creep_pct_per_decade : float
+        Creep of the truth, % per decade of time after a step (``models.creep``); 0 = off.
+    preisach_density : str
+        The truth's Preisach density: ``paper`` (Eqs 8-9 on Table 2) or ``smooth`` (non-negative,
+        fitted to Table 2: small-signal hysteresis; ``models.smooth_density``). The design model
+        keeps the paper's.
     design : DesignConfig
         The design model (``[plant.design]``).
     """
@@ -298,6 +307,8 @@ class PlantConfig:
     frequencies_hz: tuple[float, ...] | None = _f(None, "numbers", "Hz", 0.0, 1e6, open_low=True)
     damping: tuple[float, ...] | None = _f(None, "numbers_or_number", "", 0.0, 0.999, open_low=True)
     static_gain_um_per_V: float | None = _f(None, "number", "um/V", 0.0, 1e4, open_low=True)
+    creep_pct_per_decade: float = _f(D.CREEP_PCT_PER_DECADE, "number", "%/decade", 0.0, D.CREEP_MAX_PCT_PER_DECADE)
+    preisach_density: str = _f(D.PREISACH_DENSITY, "string", choices=PREISACH_DENSITIES)
     design: DesignConfig = field(default=DesignConfig(), metadata={"section": DesignConfig})
 
     def __post_init__(self):

@@ -157,7 +157,8 @@ def design_controllers(cfg: PlantConfig, fs_hz: float = D.LOOP_RATE_HZ) -> Desig
 @lru_cache(maxsize=16)
 def _design_controllers(cfg: PlantConfig, fs_hz: float) -> DesignSet:
     design = cfg.design
-    truth = build_plant(**cfg.modal_kwargs(cfg.modes))
+    truth = build_plant(**cfg.modal_kwargs(cfg.modes), preisach_density=cfg.preisach_density,
+                        creep_pct_per_decade=cfg.creep_pct_per_decade)
     model = build_plant(**cfg.modal_kwargs(design.modes), forc=_design_forc(cfg))
     G0 = model.modal.state_space(unit="um")
     # Eqs 29a-31b: the relative cancellation-error bound from the identification method's
