@@ -13,7 +13,9 @@ that copies u to y), then times N x (fmi2SetReal, fmi2DoStep, fmi2GetReal) of ea
 * from C (fmus/src/driver/fmu_driver.c, dlopen + direct calls), if a compiler is present.
 
 The difference plant - pass-through is the plant's own per-step cost (Preisach step +
-4 modes); the pass-through time is the layer + importer overhead. The ratio that matters
+4 modes); the pass-through time is the layer + importer overhead. The C driver also times the
+realistic plant (smooth Preisach density and creep 1.5 %/decade as the FMU's start values: 11
+relaxations and their coupling into the 4 modes on every step). The ratio that matters
 for the test bench is the one on the FmuPlant-style path.
 
     python3 bench/fmu_step.py [N]
@@ -119,6 +121,10 @@ def main(n: int = 200_000) -> None:
         tmp = Path(tmp)
         plant_path = export_fmu(build_plant(), tmp / "BimorphPlant.fmu")
         pass_path = export_passthrough_fmu(tmp / "PassThrough.fmu")
+        real_path = export_fmu(build_plant(preisach_density="smooth", creep_pct_per_decade=1.5),
+                               tmp / "realistic" / "BimorphPlant.fmu")
+        rmd = read_model_description(str(real_path))
+        rdir = extract(str(real_path), str(tmp / "realistic" / "unzipped"))
         pmd, pdir, plant = _load(plant_path, tmp)
         qmd, qdir, passthrough = _load(pass_path, tmp)
         print(f"{n} steps of (fmi2SetReal, fmi2DoStep h=50 us, fmi2GetReal), best of 3\n")
@@ -134,13 +140,15 @@ def main(n: int = 200_000) -> None:
         passthrough.freeInstance()
         nc = 20 * n
         c = _c_driver({"plant": (Path(pdir) / "binaries/linux64/BimorphPlant.so", pmd.guid),
+                       "realistic": (Path(rdir) / "binaries/linux64/BimorphPlant.so", rmd.guid),
                        "pass-through": (Path(qdir) / "binaries/linux64/PassThrough.so", qmd.guid)},
                       nc, tmp)
         if c:
             print(f"C driver (dlopen, direct calls), {nc} steps:")
             for name, sec in c.items():
                 print(f"  {name:12s} {nc / sec:14,.0f} steps/s  ({sec / nc * 1e9:7.1f} ns/step)")
-            print(f"  plant's own cost {(c['plant'] - c['pass-through']) / nc * 1e9:.1f} ns/step (difference)")
+            for name in ("plant", "realistic"):
+                print(f"  {name}'s own cost {(c[name] - c['pass-through']) / nc * 1e9:.1f} ns/step (difference)")
 
 
 if __name__ == "__main__":
