@@ -36,7 +36,7 @@ import numpy as np
 
 from piezobench import defaults as D
 
-__all__ = ["CreepSpectrum", "creep_spectrum", "relax"]
+__all__ = ["CreepSpectrum", "creep_spectrum", "creep_taus_s", "relax"]
 
 
 @dataclass(frozen=True)
