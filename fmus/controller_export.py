@@ -174,6 +174,8 @@ def _data_header_body(plan: ControllerPlan) -> str:
               f"static const double CTRL_C[CTRL_N_STATES_ALLOC] = {arr(C)};"]
     if plan.canceller is not None:
         ev = _check_spec(plan.canceller)
+        nodes, flat = ev["tables"][ev["density"]]  # the design model's own density
+        ev["nodes"], ev["values"] = nodes, np.asarray(flat).reshape(len(nodes), len(nodes))
         defines += [f"#define CTRL_N_NODES {len(ev['nodes'])}", f"#define CTRL_INPUT_MIN_V {_c(ev['lo'])}",
                     f"#define CTRL_INPUT_MAX_V {_c(ev['hi'])}", f"#define CTRL_DEADBAND_V {_c(ev['deadband'])}",
                     f"#define CTRL_MEMORY_CAPACITY {ev['cap']}"]

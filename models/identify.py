@@ -235,8 +235,18 @@ def _grid_errors_um(table: EverettTable, forc: ForcData, gain_m_per_V: float) ->
     return pred - y
 
 
+def _table(forc: ForcData, g: float, negative_density: str, preisach_density: str) -> EverettTable:
+    """The Everett table of a density: Eqs 8-9 on the data ("paper") or the smooth fit."""
+    if preisach_density == "paper":
+        return everett_from_forc(forc, g, negative_density)
+    if preisach_density == "smooth":
+        from piezobench.models.smooth_density import fit_smooth_density
+        return fit_smooth_density(forc, g).everett
+    raise ValueError(f"preisach_density must be 'paper' or 'smooth', got {preisach_density!r}")
+
+
 def identify(forc: ForcData, fe_gain_m_per_V: float, gain_reading: str = "fe",
-             negative_density: str = "keep") -> Identification:
+             negative_density: str = "keep", preisach_density: str = "paper") -> Identification:
     """Identify the polarization term from FORC data through the static FE gain (Eqs 22-23).
 
     Parameters
@@ -249,13 +259,16 @@ def identify(forc: ForcData, fe_gain_m_per_V: float, gain_reading: str = "fe",
         Which linear gain carries V (module docstring).
     negative_density : {"keep", "clip"}
         Handling of negative Preisach mass.
+    preisach_density : {"paper", "smooth"}
+        Eqs 8-9 on the data (default) or the smooth non-negative density fitted to them
+        (``models.smooth_density``; ``negative_density`` then does not apply).
 
     Returns
     -------
     Identification
         ``report`` holds: ``gain_reading``, ``linear_gain_um_per_V``, ``fe_gain_um_per_V``,
-        ``grid_V`` (the voltages), ``quantum_um`` (the data's quantisation step, detected by
-        :func:`detect_quantum_um`; None when there is none), ``max_grid_error_um`` (all points),
+        ``preisach_density``, ``grid_V`` (the voltages), ``quantum_um`` (the data's quantisation step, detected by
+        :func:`detect_quantum_um`; None when there is none), ``max_grid_error_um`` and ``rms_grid_error_um`` (all points),
         ``top_V`` (the grid's highest voltage), ``output_at_top_um``, ``linear_part_at_top_um``,
         ``polarization_part_at_top_um``, ``polarization_share_at_top`` (0..1; the rise from the grid's
         lowest voltage), ``negative_density_cells`` (cells with mass below minus half the quantum,
@@ -266,7 +279,7 @@ def identify(forc: ForcData, fe_gain_m_per_V: float, gain_reading: str = "fe",
         point off the sub-grid).
     """
     g = linear_gain_m_per_V(forc, fe_gain_m_per_V, gain_reading)
-    table = everett_from_forc(forc, g, negative_density)
+    table = _table(forc, g, negative_density, preisach_density)
     grid_err = _grid_errors_um(table, forc, g)
     bottom_V, top_V = float(forc.alpha_V[0]), float(forc.alpha_V[-1])
     y_bottom_um, y_top_um = float(forc.displacement_um[0, 0]), float(forc.displacement_um[-1, -1])
@@ -285,7 +298,7 @@ def identify(forc: ForcData, fe_gain_m_per_V: float, gain_reading: str = "fe",
     total_abs = float(np.abs(np.tril(mass_um)).sum())
 
     coarse = holdout_subgrid(forc)
-    coarse_table = everett_from_forc(coarse, g, negative_density)
+    coarse_table = _table(coarse, g, negative_density, preisach_density)
     alpha, beta, y = forc.points()
     held_out = ~(np.isin(alpha, coarse.alpha_V) & np.isin(beta, coarse.beta_V))
     pred = np.array([forc_response(coarse_table, a, b) for a, b in zip(alpha, beta)]) * g * 1e6
@@ -294,12 +307,14 @@ def identify(forc: ForcData, fe_gain_m_per_V: float, gain_reading: str = "fe",
     report = {
         "gain_reading": gain_reading,
         "negative_density": negative_density,
+        "preisach_density": preisach_density,
         "linear_gain_um_per_V": g * 1e6,
         "fe_gain_um_per_V": fe_gain_m_per_V * 1e6,
         "grid_V": [float(v) for v in forc.alpha_V],
         "quantum_um": quantum_um,
         "n_points": int(y.size),
         "max_grid_error_um": float(np.max(np.abs(grid_err))),
+        "rms_grid_error_um": float(np.sqrt(np.mean(grid_err ** 2))),
         "top_V": top_V,
         "output_at_top_um": y_top_um,
         "linear_part_at_top_um": linear_um,

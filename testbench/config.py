@@ -22,6 +22,9 @@ import numpy as np
 from piezobench import defaults as D
 from piezobench.models.identify import GAIN_READINGS
 
+#: Preisach densities of the truth plant (``models.plant.PREISACH_DENSITIES``, without importing the FE stack).
+PREISACH_DENSITIES = ("paper", "smooth")
+
 __all__ = [
     "BUILTIN_CONTROLLERS", "COMMAND_TYPES", "CONTROLLER_KINDS", "DEFAULT_CONTROLLERS", "MAX_RUN_SAMPLES",
     "MODEL_SOURCES", "NAME_PATTERN", "OUTPUT_UNITS", "PERIODIC_TYPES", "PREISACH_DATA", "WEIGHT_SOURCES",
@@ -331,6 +334,12 @@ class PlantConfig:
         Unit of that output: ``m`` or ``um``.
     parameters : tuple of (str, float or bool)
         Start values of FMU parameters, ``{ name = value }`` in the file.
+    creep_pct_per_decade : float
+        Creep of the truth, % per decade of time after a step (``models.creep``); 0 = off.
+    preisach_density : str
+        The truth's Preisach density: ``paper`` (Eqs 8-9 on Table 2) or ``smooth`` (non-negative,
+        fitted to Table 2: small-signal hysteresis; ``models.smooth_density``). The design model
+        keeps the paper's.
     design : DesignConfig
         The design model (``[plant.design]``).
     """
@@ -349,6 +358,8 @@ class PlantConfig:
     output_unit: str = _f("m", "string", choices=tuple(OUTPUT_UNITS))
     parameters: tuple[tuple[str, float | bool], ...] = _f((), "parameters")
     fmu_sha256: str | None = None
+    creep_pct_per_decade: float = _f(D.CREEP_PCT_PER_DECADE, "number", "%/decade", 0.0, D.CREEP_MAX_PCT_PER_DECADE)
+    preisach_density: str = _f(D.PREISACH_DENSITY, "string", choices=PREISACH_DENSITIES)
     design: DesignConfig = field(default=DesignConfig(), metadata={"section": DesignConfig})
 
     def __post_init__(self):

@@ -187,7 +187,8 @@ def _truth(cfg: PlantConfig) -> PlantSpec | None:
     if cfg.fmu is not None:
         return None
     return build_plant(**cfg.modal_kwargs(cfg.modes), bimorph=load_bimorph(cfg.bimorph_file),
-                       forc=load_forc(cfg.forc_file))
+                       forc=load_forc(cfg.forc_file), preisach_density=cfg.preisach_density,
+                       creep_pct_per_decade=cfg.creep_pct_per_decade)
 
 
 def truth_fmu(cfg: PlantConfig, truth: PlantSpec | None):

@@ -5,7 +5,10 @@
  * two in step.
  *
  * The including model.c defines, before including this header:
- *   PREISACH_N_NODES, PREISACH_NODES_V[], PREISACH_VALUES_V[][]  the Everett grid and values
+ *   the Everett table, either as fixed arrays
+ *       PREISACH_N_NODES, PREISACH_NODES_V[], PREISACH_VALUES_V[][]
+ *   or through accessors of the instance d (a table chosen at run time):
+ *       PREISACH_NODE_COUNT(d), PREISACH_NODE(d, i), PREISACH_VALUE(d, i, j)
  *   PREISACH_INPUT_MIN_V, PREISACH_DEADBAND_V, PREISACH_MEMORY_CAPACITY
  *   PreisachData  a struct type with the fields
  *       int32_t n, dir; double u, y; double ext[], out[]  (at least capacity + 2 entries)
@@ -17,40 +20,47 @@
 #include <math.h>
 #include <string.h>
 
+#ifndef PREISACH_NODE /* a fixed table */
+#define PREISACH_NODE_COUNT(d) PREISACH_N_NODES
+#define PREISACH_NODE(d, i) PREISACH_NODES_V[i]
+#define PREISACH_VALUE(d, i, j) PREISACH_VALUES_V[i][j]
+#endif
+
 /* --------------------------------------------------------------------------
  * Everett function F(alpha, beta) on the generated grid
  * ------------------------------------------------------------------------ */
 
 /* clamp(bisect_right(nodes, a) - 1, 0, m - 2) */
-static inline int cell_index(double a) {
-    int lo = 0, hi = PREISACH_N_NODES, i;
+static inline int cell_index(const PreisachData *d, double a) {
+    const int m = PREISACH_NODE_COUNT(d);
+    int lo = 0, hi = m, i;
+    (void)d;
     while (lo < hi) {
         int mid = (lo + hi) / 2;
-        if (a < PREISACH_NODES_V[mid]) hi = mid;
+        if (a < PREISACH_NODE(d, mid)) hi = mid;
         else lo = mid + 1;
     }
     i = lo - 1;
     if (i < 0) i = 0;
-    if (i > PREISACH_N_NODES - 2) i = PREISACH_N_NODES - 2;
+    if (i > m - 2) i = m - 2;
     return i;
 }
 
-static inline double everett(double alpha, double beta) {
-    const double *n = PREISACH_NODES_V;
+static inline double everett(const PreisachData *d, double alpha, double beta) {
     int i, j;
     if (beta > alpha) beta = alpha;
-    i = cell_index(alpha);
-    j = cell_index(beta);
+    i = cell_index(d, alpha);
+    j = cell_index(d, beta);
     if (i > j) { /* bilinear, Eq 8 */
-        double s = (alpha - n[i]) / (n[i + 1] - n[i]);
-        double t = (beta - n[j]) / (n[j + 1] - n[j]);
-        return (1.0 - s) * (1.0 - t) * PREISACH_VALUES_V[i][j]
-             + s * (1.0 - t) * PREISACH_VALUES_V[i + 1][j]
-             + (1.0 - s) * t * PREISACH_VALUES_V[i][j + 1]
-             + s * t * PREISACH_VALUES_V[i + 1][j + 1];
+        double s = (alpha - PREISACH_NODE(d, i)) / (PREISACH_NODE(d, i + 1) - PREISACH_NODE(d, i));
+        double t = (beta - PREISACH_NODE(d, j)) / (PREISACH_NODE(d, j + 1) - PREISACH_NODE(d, j));
+        return (1.0 - s) * (1.0 - t) * PREISACH_VALUE(d, i, j)
+             + s * (1.0 - t) * PREISACH_VALUE(d, i + 1, j)
+             + (1.0 - s) * t * PREISACH_VALUE(d, i, j + 1)
+             + s * t * PREISACH_VALUE(d, i + 1, j + 1);
     }
     /* i == j: triangle plane, Eq 9 */
-    return PREISACH_VALUES_V[i + 1][i] * (alpha - beta) / (n[i + 1] - n[i]);
+    return PREISACH_VALUE(d, i + 1, i) * (alpha - beta) / (PREISACH_NODE(d, i + 1) - PREISACH_NODE(d, i));
 }
 
 /* --------------------------------------------------------------------------
@@ -61,11 +71,11 @@ static inline void preisach_reset(PreisachData *d) {
     d->n = 0;
     memset(d->ext, 0, sizeof d->ext);
     memset(d->out, 0, sizeof d->out);
-    d->ext[0] = PREISACH_NODES_V[0];
+    d->ext[0] = PREISACH_NODE(d, 0);
     d->out[0] = 0.0;
     d->dir = +1;
     d->u = PREISACH_INPUT_MIN_V;
-    d->y = d->out[0] + everett(d->u, d->ext[0]);
+    d->y = d->out[0] + everett(d, d->u, d->ext[0]);
 }
 
 static inline void preisach_commit(PreisachData *d, double e, double value) {
@@ -100,8 +110,8 @@ static inline double preisach_step(PreisachData *d, double u_new) {
                          (d->dir == -1 && u_new <= d->ext[d->n - 1]))) {
         d->n -= 2; /* wiping-out */
     }
-    if (d->dir == +1) d->y = d->out[d->n] + everett(u_new, d->ext[d->n]);
-    else d->y = d->out[d->n] - everett(d->ext[d->n], u_new);
+    if (d->dir == +1) d->y = d->out[d->n] + everett(d, u_new, d->ext[d->n]);
+    else d->y = d->out[d->n] - everett(d, d->ext[d->n], u_new);
     d->u = u_new;
     return d->y;
 }

@@ -111,7 +111,7 @@ static double preisach_track(PreisachData *d, double y_target) {
     for (;;) {
         top = d->ext[d->n];
         y_top = d->out[d->n];
-        y0 = direction > 0 ? y_top + everett(x0, top) : y_top - everett(top, x0);
+        y0 = direction > 0 ? y_top + everett(d, x0, top) : y_top - everett(d, top, x0);
         if ((y0 - y_target) * direction >= 0) { /* inside the jump of a forgotten minor loop */
             u = x0;
             y = y0;
@@ -121,7 +121,7 @@ static double preisach_track(PreisachData *d, double y_target) {
             limit = d->n >= 2 ? d->ext[d->n - 1] : CTRL_INPUT_MAX_V;
             for (k = first_node_above(x0); k < CTRL_N_NODES && nodes[k] < limit; k++) {
                 x1 = nodes[k];
-                y1 = y_top + everett(x1, top);
+                y1 = y_top + everett(d, x1, top);
                 if (y1 >= y_target) {
                     u = x0 + (y_target - y0) / (y1 - y0) * (x1 - x0);
                     y = y_target;
@@ -130,7 +130,7 @@ static double preisach_track(PreisachData *d, double y_target) {
                 x0 = x1;
                 y0 = y1;
             }
-            y1 = y_top + everett(limit, top);
+            y1 = y_top + everett(d, limit, top);
             if (y1 >= y_target) {
                 u = x0 + (y_target - y0) / (y1 - y0) * (limit - x0);
                 y = y_target;
@@ -140,7 +140,7 @@ static double preisach_track(PreisachData *d, double y_target) {
             limit = d->n >= 2 ? d->ext[d->n - 1] : CTRL_INPUT_MIN_V;
             for (k = last_node_below(x0); k >= 0 && nodes[k] > limit; k--) {
                 x1 = nodes[k];
-                y1 = y_top - everett(top, x1);
+                y1 = y_top - everett(d, top, x1);
                 if (y1 <= y_target) {
                     u = x0 + (y_target - y0) / (y1 - y0) * (x1 - x0);
                     y = y_target;
@@ -149,7 +149,7 @@ static double preisach_track(PreisachData *d, double y_target) {
                 x0 = x1;
                 y0 = y1;
             }
-            y1 = y_top - everett(top, limit);
+            y1 = y_top - everett(d, top, limit);
             if (y1 <= y_target) {
                 u = x0 + (y_target - y0) / (y1 - y0) * (limit - x0);
                 y = y_target;
