@@ -11,7 +11,9 @@ The distribution installs one namespace. Its subpackages are the repository's to
 ``piezobench.scenarios``
     The shipped scenario suites (package data).
 
-Project-wide pieces live here: :mod:`piezobench.errors` (the error hierarchy),
+``from piezobench import run`` runs scenarios from a notebook or script and returns a
+:class:`~piezobench.testbench.runner.Results` (summary DataFrame, time series, figures); files are written
+only when asked (``out_dir=`` or ``Results.write``). Project-wide pieces live here: :mod:`piezobench.errors` (the error hierarchy),
 :mod:`piezobench.defaults` (every default in one place) and :mod:`piezobench.atomic` (atomic writes).
 """
 
@@ -21,3 +23,14 @@ try:
     __version__ = _metadata.version("piezobench")
 except _metadata.PackageNotFoundError:  # running from a source tree that is not installed
     __version__ = "0+unknown"
+
+
+def __getattr__(name: str):
+    # the one-call API, imported on first use so that `import piezobench` stays light
+    if name in ("run", "Results"):
+        from piezobench.testbench import runner
+        return getattr(runner, name)
+    raise AttributeError(f"module 'piezobench' has no attribute {name!r}")
+
+
+__all__ = ["Results", "__version__", "run"]

@@ -48,7 +48,7 @@ from piezobench.testbench.designcache import CompiledDesign, compiled_design
 from piezobench.testbench.scenario import load_scenarios
 from piezobench.testbench.scoring import next_step_duration_s, score_params, score_run, settling, verify_window_s
 
-__all__ = ["PAPER_SUITE", "Run", "build", "build_controller", "controller_matrices", "design", "execute", "load", "plan", "plant_fmu",
+__all__ = ["PAPER_SUITE", "Results", "Run", "run", "build", "build_controller", "controller_matrices", "design", "execute", "load", "plan", "plant_fmu",
            "run_suite", "score"]
 
 #: The paper's scenario suite (shipped as package data).
@@ -94,8 +94,21 @@ class Run:
 
 
 def load(paths=None) -> list[Scenario]:
-    """Stage 1: parse and validate scenario files and folders (default: the paper's suite)."""
-    return load_scenarios([Path(p) for p in (paths or [PAPER_SUITE])])
+    """Stage 1: parse and validate scenario files and folders (default: the paper's suite).
+
+    ``paths`` may also hold :class:`Scenario` objects (built in code), which are validated as files are.
+    """
+    from piezobench.testbench.scenario import validate
+    items = list(paths) if isinstance(paths, (list, tuple)) else [paths] if paths is not None else [PAPER_SUITE]
+    scenarios = []
+    for item in items:
+        scenarios += [validate(item)] if isinstance(item, Scenario) else load_scenarios([Path(item)])
+    names = [sc.name for sc in scenarios]
+    for i, name in enumerate(names):
+        if names.index(name) != i:
+            raise ScenarioError(str(scenarios[i].source or name), "name", f"{name!r}, the name of another scenario "
+                                "of this run too", "a name no other scenario of the run has")
+    return scenarios
 
 
 def plan(scenarios: list[Scenario]) -> list[Run]:
@@ -291,8 +304,112 @@ def score(runs: list[Run]) -> pd.DataFrame:
     return pd.DataFrame([run.row for run in runs])
 
 
+@dataclass
+class Results:
+    """What a run of scenarios produced: the summary, every run's time series, the scenarios and designs.
+
+    Attributes
+    ----------
+    summary : pandas.DataFrame
+        One row per scenario x controller (the columns of ``summary.csv``).
+    runs : list of Run
+        The runs, with their time series (``Run.series``) and summary rows.
+    scenarios : list of Scenario
+    designs : dict of str to CompiledDesign
+        The designs used, by cache key.
+    """
+
+    summary: pd.DataFrame
+    runs: list[Run]
+    scenarios: list[Scenario]
+    designs: dict
+
+    def series(self, scenario: str, controller: str) -> pd.DataFrame:
+        """The time series of one run (columns ``t_s, r_um, y_um, y_meas_um, V_hat_V, V_cmd_V, V_V, V_eff_V``)."""
+        for run in self.runs:
+            if run.scenario.name == scenario and run.controller == controller:
+                return run.series
+        raise KeyError(f"no run {scenario!r} / {controller!r}; runs: {[r.label for r in self.runs]}")
+
+    def _of(self, scenario: str) -> tuple[Scenario, dict]:
+        sc = next((s for s in self.scenarios if s.name == scenario), None)
+        if sc is None:
+            raise KeyError(f"no scenario {scenario!r}; scenarios: {[s.name for s in self.scenarios]}")
+        return sc, {run.controller: run.series for run in self.runs if run.scenario is sc}
+
+    def plot(self, scenario: str):
+        """The scenario's response figure: step response, or tracking for other commands (a Figure)."""
+        from piezobench.testbench import report
+        from piezobench.testbench.scoring import score_params, steady_window
+        sc, series = self._of(scenario)
+        title = sc.description or sc.name
+        if sc.command.type == "step":
+            return report.figure_step(series, title)
+        window = steady_window(score_params(sc), sc.duration_s) if sc.command.is_periodic else None
+        return report.figure_tracking(series, window, title)
+
+    def plot_loops(self, scenario: str):
+        """The scenario's steady-state loops (voltage- and command-displacement; periodic commands)."""
+        from piezobench.testbench import report
+        from piezobench.testbench.scoring import score_params, steady_window
+        sc, series = self._of(scenario)
+        if not sc.command.is_periodic:
+            raise ValueError(f"scenario {scenario!r} has a {sc.command.type} command: loops need a periodic one")
+        return report.figure_loops(series, steady_window(score_params(sc), sc.duration_s), sc.description or sc.name)
+
+    def write(self, out_dir, jobs: int = 1) -> list[str]:
+        """Write the result files into ``out_dir`` (as ``piezobench run --out``); returns them (relative)."""
+        from piezobench.testbench import output
+        with output.prepare(out_dir) as folder:
+            return output.write(folder, self.scenarios, self.runs, self.summary, self.designs, jobs)
+
+
+def run(scenarios=None, out_dir=None, jobs: int = 1, progress: bool = False) -> Results:
+    """Run scenarios: the one-call API (``from piezobench import run``).
+
+    Parameters
+    ----------
+    scenarios : path, Scenario, or list of them, optional
+        Scenario files, folders, or :class:`Scenario` objects (default: the paper's suite).
+    out_dir : str or Path, optional
+        Also write the result files there (as ``piezobench run --out``); None (default): write nothing.
+    jobs : int
+        Parallel worker processes (results do not depend on it).
+    progress : bool
+        Print what is happening on stderr.
+
+    Returns
+    -------
+    Results
+        The summary DataFrame, each run's time series, the scenarios and designs, and figures.
+
+    Examples
+    --------
+    >>> from piezobench import run
+    >>> results = run("scenarios/paper/step_100um.toml")          # doctest: +SKIP
+    >>> results.summary[["controller", "settling_time_s"]]        # doctest: +SKIP
+    >>> results.plot("step_100um")                               # doctest: +SKIP
+    """
+    from piezobench.testbench import output
+
+    say = _stderr if progress else None
+    scenarios = load(scenarios)
+    runs = plan(scenarios)
+    designs = design(runs, say)
+    build(runs, say)
+    if out_dir is None:
+        execute(runs, jobs, say)
+        return Results(score(runs), runs, scenarios, designs)
+    with output.prepare(out_dir) as folder:  # writable and locked before any loop runs
+        execute(runs, jobs, say)
+        results = Results(score(runs), runs, scenarios, designs)
+        _say(say, f"writing results to {folder.path}")
+        output.write(folder, scenarios, runs, results.summary, designs, jobs)
+    return results
+
+
 def run_suite(paths=None, out_dir="results", jobs: int = 1, progress=True) -> pd.DataFrame:
-    """Run scenarios and write the results; returns the summary table of this run.
+    """Run scenarios and write the results (``piezobench run``); returns the summary table of this run.
 
     Parameters
     ----------
@@ -306,20 +423,7 @@ def run_suite(paths=None, out_dir="results", jobs: int = 1, progress=True) -> pd
     progress : bool
         Print what is happening, and one line per finished run, on stderr.
     """
-    from piezobench.testbench import output
-
-    say = _stderr if progress else None
-    scenarios = load(paths)
-    runs = plan(scenarios)
-    designs = design(runs, say)
-    build(runs, say)
-    out = output.prepare(out_dir)  # writable and locked before any loop runs
-    with out:
-        execute(runs, jobs, say)
-        summary = score(runs)
-        _say(say, f"writing results to {out.path}")
-        output.write(out, scenarios, runs, summary, designs, jobs)
-    return summary
+    return run(paths, out_dir=out_dir, jobs=jobs, progress=progress).summary
 
 
 def _stderr(message: str) -> None:
