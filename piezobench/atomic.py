@@ -84,79 +84,22 @@ def _atomic_open(path: str | Path, mode: str, **open_kwargs: Any) -> Iterator[IO
 
 
 def write_bytes_atomic(path: str | Path, data: bytes) -> Path:
-    """Write ``data`` to ``path`` atomically.
-
-    Parameters
-    ----------
-    path : str or pathlib.Path
-        Target file; its folder must exist.
-    data : bytes
-        Content.
-
-    Returns
-    -------
-    pathlib.Path
-        The target.
-
-    Raises
-    ------
-    NotRegularFileError
-        The target exists and is not a regular file (nothing is written).
-    """
+    """Write ``data`` to ``path`` (whose folder must exist) atomically; returns the path."""
     with _atomic_open(path, "wb") as handle:
         handle.write(data)
     return Path(path)
 
 
 def write_text_atomic(path: str | Path, text: str, encoding: str = "utf-8") -> Path:
-    """Write ``text`` to ``path`` atomically (newlines written as ``\\n``).
-
-    Parameters
-    ----------
-    path : str or pathlib.Path
-        Target file; its folder must exist.
-    text : str
-        Content.
-    encoding : str, optional
-        Text encoding (default UTF-8).
-
-    Returns
-    -------
-    pathlib.Path
-        The target.
-
-    Raises
-    ------
-    NotRegularFileError
-        The target exists and is not a regular file (nothing is written).
-    """
+    """Write ``text`` to ``path`` atomically, newlines as ``\\n``, in ``encoding``; returns the path."""
     with _atomic_open(path, "w", encoding=encoding, newline="\n") as handle:
         handle.write(text)
     return Path(path)
 
 
 def write_csv_atomic(df: Any, path: str | Path, **to_csv_kwargs: Any) -> Path:
-    """Write a pandas DataFrame as CSV atomically.
-
-    Parameters
-    ----------
-    df : pandas.DataFrame
-        The table.
-    path : str or pathlib.Path
-        Target file; its folder must exist.
-    **to_csv_kwargs
-        Passed to :meth:`pandas.DataFrame.to_csv` (default ``index=False``).
-
-    Returns
-    -------
-    pathlib.Path
-        The target.
-
-    Raises
-    ------
-    NotRegularFileError
-        The target exists and is not a regular file (nothing is written).
-    """
+    """Write the pandas DataFrame ``df`` as CSV atomically; ``to_csv_kwargs`` go to ``DataFrame.to_csv``
+    (default ``index=False``). Returns the path."""
     to_csv_kwargs.setdefault("index", False)
     with _atomic_open(path, "w", encoding="utf-8", newline="") as handle:
         df.to_csv(handle, **to_csv_kwargs)
@@ -164,27 +107,8 @@ def write_csv_atomic(df: Any, path: str | Path, **to_csv_kwargs: Any) -> Path:
 
 
 def save_figure_atomic(fig: Any, path: str | Path, **savefig_kwargs: Any) -> Path:
-    """Save a matplotlib figure atomically.
-
-    Parameters
-    ----------
-    fig : matplotlib.figure.Figure
-        The figure.
-    path : str or pathlib.Path
-        Target file; the format follows its suffix (e.g. ``.png``) unless ``format`` is given.
-    **savefig_kwargs
-        Passed to :meth:`matplotlib.figure.Figure.savefig`.
-
-    Returns
-    -------
-    pathlib.Path
-        The target.
-
-    Raises
-    ------
-    NotRegularFileError
-        The target exists and is not a regular file (nothing is written).
-    """
+    """Save the matplotlib figure ``fig`` atomically, in the format of the suffix unless ``format`` is
+    given; ``savefig_kwargs`` go to ``Figure.savefig``. Returns the path."""
     savefig_kwargs.setdefault("format", Path(path).suffix.lstrip(".") or "png")
     with _atomic_open(path, "wb") as handle:
         fig.savefig(handle, **savefig_kwargs)

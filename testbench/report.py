@@ -5,7 +5,10 @@
 run (e.g. columns ``scenario``, ``controller`` and the keys of :func:`testbench.scoring.score_run`).
 Every file is written atomically (:mod:`piezobench.atomic`).
 
-Figures are drawn on :class:`matplotlib.figure.Figure` objects with the Agg canvas, without pyplot: importing
+The ``figure_*`` functions take ``runs`` (label -> run DataFrame), optionally a time ``window`` ``(t0, t1)``
+in s (``t0 <= t < t1``, e.g. :func:`testbench.scoring.steady_window`; None = all) and a ``title``, and
+return a :class:`matplotlib.figure.Figure`; each ``plot_*`` saves its ``figure_*`` as a PNG atomically and
+returns the path. Figures are drawn with the Agg canvas, without pyplot: importing
 this module does not choose or change the user's matplotlib backend, and no figure is registered with
 pyplot. User text (titles, run labels) is drawn as plain text: no mathtext and no TeX, so ``$`` or a
 backslash in a scenario's description is shown as written.
@@ -115,20 +118,7 @@ def _finish(fig: Figure, axes, title: str) -> Figure:
 
 
 def figure_step(runs: Runs, title: str = "Step response") -> Figure:
-    """Step responses (Figs 14-15): (a) tip displacement and command, (b) applied voltage, vs time.
-
-    Parameters
-    ----------
-    runs : mapping of str to pandas.DataFrame
-        Label -> run.
-    title : str, optional
-        Figure title.
-
-    Returns
-    -------
-    matplotlib.figure.Figure
-        On the Agg canvas, unknown to pyplot (``fig.savefig(...)`` or show it in a notebook).
-    """
+    """Step responses (Figs 14-15): (a) tip displacement and command, (b) applied voltage, vs time."""
     fig = _figure((7, 6))
     ax_y, ax_v = fig.subplots(2, 1, sharex=True)
     first = next(iter(runs.values()))
@@ -142,22 +132,7 @@ def figure_step(runs: Runs, title: str = "Step response") -> Figure:
 
 
 def figure_tracking(runs: Runs, window: Window = None, title: str = "Tracking") -> Figure:
-    """Periodic tracking (Figs 16-17): (a) command and tip displacement, (b) tracking error, vs time.
-
-    Parameters
-    ----------
-    runs : mapping of str to pandas.DataFrame
-        Label -> run.
-    window : (float, float) or None, optional
-        Time window ``t0 <= t < t1`` shown, s (e.g. :func:`testbench.scoring.steady_window`); None = all.
-    title : str, optional
-        Figure title.
-
-    Returns
-    -------
-    matplotlib.figure.Figure
-        On the Agg canvas, unknown to pyplot (``fig.savefig(...)`` or show it in a notebook).
-    """
+    """Periodic tracking (Figs 16-17): (a) command and tip displacement, (b) tracking error, vs time."""
     fig = _figure((7, 6))
     ax_y, ax_e = fig.subplots(2, 1, sharex=True)
     first = _select(next(iter(runs.values())), window)
@@ -199,19 +174,6 @@ def figure_loops(runs: Runs, window: Window = None, title: str = "Hysteresis loo
     line in V subtracted (:func:`linear_residual`, per run), which shows the hysteresis that the
     ~14 um/V slope hides in (a); (c) ``y_um`` vs the command ``r_um``, with ``y = r``.
 
-    Parameters
-    ----------
-    runs : mapping of str to pandas.DataFrame
-        Label -> run.
-    window : (float, float) or None, optional
-        Time window plotted, s (one or more steady-state periods); None = the whole run.
-    title : str, optional
-        Figure title.
-
-    Returns
-    -------
-    matplotlib.figure.Figure
-        On the Agg canvas, unknown to pyplot (``fig.savefig(...)`` or show it in a notebook).
     """
     fig = _figure((15, 4.5))
     ax_v, ax_h, ax_r = fig.subplots(1, 3)
@@ -243,11 +205,6 @@ def figure_robustness(freq_hz: np.ndarray, curves: Mapping[str, np.ndarray],
         ``"1/|Wu|"``, ``"1/|Wa|"``. Names starting with ``1/`` (the bounds) are drawn dashed.
     title : str, optional
         Figure title.
-
-    Returns
-    -------
-    matplotlib.figure.Figure
-        On the Agg canvas, unknown to pyplot (``fig.savefig(...)`` or show it in a notebook).
     """
     fig = _figure((7, 4.5))
     ax = fig.subplots()

@@ -225,20 +225,8 @@ def _first_crossing(t: np.ndarray, y: np.ndarray, level: float) -> float:
 
 
 def rise_time_s(t_s: np.ndarray, y: np.ndarray, t_step_s: float, y_initial: float, step_size: float) -> float:
-    """10-90 % rise time of a step response.
-
-    Parameters
-    ----------
-    t_s : array_like
-        Sample times, s.
-    y : array_like
-        Response, unit of ``step_size``.
-    t_step_s : float
-        Time of the step, s.
-    y_initial : float
-        Command before the step, unit of ``y``.
-    step_size : float
-        Step size (negative for a step down), unit of ``y``.
+    """10-90 % rise time of a step response (``t_s`` in s; ``y``, ``y_initial`` — the command before the
+    step — and ``step_size``, negative for a step down, in one unit; ``t_step_s`` the step time, s).
 
     Returns
     -------
@@ -256,20 +244,7 @@ def rise_time_s(t_s: np.ndarray, y: np.ndarray, t_step_s: float, y_initial: floa
 
 
 def overshoot_pct(t_s: np.ndarray, y: np.ndarray, t_step_s: float, y_final: float, step_size: float) -> float:
-    """Percent overshoot of a step response.
-
-    Parameters
-    ----------
-    t_s : array_like
-        Sample times, s.
-    y : array_like
-        Response, unit of ``step_size``.
-    t_step_s : float
-        Time of the step, s.
-    y_final : float
-        Final command, unit of ``y``.
-    step_size : float
-        Step size (negative for a step down), unit of ``y``.
+    """Percent overshoot of a step response (arguments as :func:`settling`: ``y_final`` the final command).
 
     Returns
     -------

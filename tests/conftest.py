@@ -28,3 +28,21 @@ def default_design():
 def plant_fmu_path(default_design):
     """BimorphPlant.fmu of the default truth plant."""
     return plant_fmu(default_design)
+
+
+@pytest.fixture(scope="session")
+def two_mode_beam():
+    """``beam(total_um_per_V)``: a two-mode beam (150.1 / 940.8 Hz, damping 1.5 % / 1 %) whose mode 2 carries
+    3 % of the static gain, as a python-control state space from V_eff (V) to the tip (um)."""
+    from piezobench.models.modal import ModalPlant
+
+    def beam(total_um_per_V: float):
+        gains = (0.97e-6 * total_um_per_V, 0.03e-6 * total_um_per_V)
+        return ModalPlant((150.1, 940.8), (0.015, 0.01), gains).state_space(unit="um")
+    return beam
+
+
+@pytest.fixture(scope="session")
+def measured(two_mode_beam):
+    """The two-mode beam at Table 2's measured gain, 855.76 um / 60 V = 14.26 um/V."""
+    return two_mode_beam(14.26)

@@ -16,7 +16,6 @@ import numpy as np
 import control as ct
 import pytest
 
-from piezobench.models.modal import ModalPlant
 
 from piezobench.errors import SynthesisError
 from piezobench.testbench.hinf import (
@@ -25,23 +24,10 @@ from piezobench.testbench.hinf import (
 from piezobench.testbench.loopanalysis import DesignResult, hinf_norm_grid
 from piezobench.testbench.weights import weight_a_from_error, weight_e, weight_n, weight_u
 
-F_HZ = (150.1, 940.8)
-ZETA = (0.015, 0.01)
-
-
-def plant(total):
-    """Two-mode beam, mode 2 carrying 3 % of the static gain (um/V)."""
-    return ModalPlant(F_HZ, ZETA, (0.97e-6 * total, 0.03e-6 * total)).state_space(unit="um")
-
 
 @pytest.fixture(scope="module")
-def measured():
-    return plant(14.26)  # Table 2: 855.76 um / 60 V
-
-
-@pytest.fixture(scope="module")
-def fe():
-    return plant(3.69)   # analytic / FE static gain
+def fe(two_mode_beam):
+    return two_mode_beam(3.69)   # analytic / FE static gain
 
 
 @pytest.fixture(scope="module")

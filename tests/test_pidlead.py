@@ -13,25 +13,11 @@ import numpy as np
 import control as ct
 import pytest
 
-from piezobench.models.modal import ModalPlant
 from piezobench.errors import SynthesisError
 from piezobench.testbench.loopanalysis import DesignResult, loop_margins, margins_dense
 from piezobench.testbench.pidlead import (
     CROSSOVER_PER_FIRST_MODE, PHASE_MARGIN_DEG, first_mode_hz, pi_double_lead_design,
 )
-
-F_HZ = (150.1, 940.8)
-ZETA = (0.015, 0.01)
-
-
-def plant(total):
-    return ModalPlant(F_HZ, ZETA, (0.97e-6 * total, 0.03e-6 * total)).state_space(unit="um")
-
-
-@pytest.fixture(scope="module")
-def measured():
-    return plant(14.26)
-
 
 @pytest.fixture(scope="module")
 def design(measured):
@@ -113,8 +99,8 @@ def test_impulsive_effort(design, measured):
     assert design.lead_ratio ** 2 > 5
 
 
-def test_gain_scaling_fe_vs_measured(design):
-    d_fe = pi_double_lead_design(plant(3.69))
+def test_gain_scaling_fe_vs_measured(design, two_mode_beam):
+    d_fe = pi_double_lead_design(two_mode_beam(3.69))
     assert d_fe.gain_V_per_um == pytest.approx(design.gain_V_per_um * 14.26 / 3.69, rel=1e-9)
     assert d_fe.phase_margin_deg == pytest.approx(design.phase_margin_deg, abs=1e-6)
 
