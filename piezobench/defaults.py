@@ -75,3 +75,14 @@ def cache_dir() -> Path:
         return Path(env)
     xdg = os.environ.get("XDG_CACHE_HOME")
     return (Path(xdg) if xdg else Path.home() / ".cache") / "piezobench"
+
+# --- sweeps (piezobench sweep) ----------------------------------------------------------------------
+SWEEP_SAMPLES = 100
+SWEEP_SEED = 1
+#: Bounded-response check: a run whose |tip| or |V_eff| leaves these bounds stops, scored unstable.
+SWEEP_MAX_ABS_Y_UM = 5000.0
+SWEEP_MAX_ABS_V_EFF_V = 1000.0
+#: Loop samples between two bounded-response checks (the check costs nothing in between).
+BOUND_CHECK_SAMPLES = 256
+#: Samples per committed chunk of a sweep's results (a kill loses at most the chunks in flight).
+SWEEP_CHUNK_SAMPLES = 4

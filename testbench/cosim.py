@@ -31,6 +31,7 @@ import pandas as pd
 from fmpy import extract, read_model_description
 from fmpy.fmi2 import FMU2Slave
 
+from piezobench import defaults as D
 from piezobench.errors import FmuError
 
 __all__ = ["FmuPlant", "FmuError", "run_loop", "LOOP_COLUMNS"]
@@ -51,10 +52,14 @@ class FmuPlant:
         Value of the FMU's ``hysteresis`` parameter.
     instance_name : str
         FMI instance name (several instances may live in one process).
+    parameters : mapping of str to float, optional
+        Real parameters set before each initialisation (e.g. ``frequency_1``, ``gain_scale``); the others
+        keep their start values. :attr:`parameters` may be replaced between runs: :meth:`reset` applies it.
     """
 
-    def __init__(self, fmu_path, hysteresis: bool = True, instance_name: str = "plant"):
+    def __init__(self, fmu_path, hysteresis: bool = True, instance_name: str = "plant", parameters=None):
         self.path = Path(fmu_path)
+        self.parameters = dict(parameters or {})
         self._fmu = None
         try:
             md = read_model_description(str(self.path))
@@ -101,6 +106,11 @@ class FmuPlant:
     def _initialize(self) -> None:
         fmu = self._fmu
         fmu.setBoolean([self._vr["hysteresis"]], [self.hysteresis])
+        if self.parameters:
+            unknown = sorted(set(self.parameters) - set(self._vr))
+            if unknown:
+                raise FmuError(f"{self.path}: the FMU has no parameter {unknown[0]!r}")
+            fmu.setReal([self._vr[k] for k in self.parameters], [float(v) for v in self.parameters.values()])
         fmu.setupExperiment(startTime=0.0)
         fmu.enterInitializationMode()
         fmu.exitInitializationMode()
@@ -111,7 +121,7 @@ class FmuPlant:
                        self._u, self._vr_out, self._n_out, self._y, self._t_arg, self._h_arg)
 
     def reset(self) -> None:
-        """Back to the initial state (``fmi2Reset``), the same parameters."""
+        """Back to the initial state (``fmi2Reset``), with :attr:`hysteresis` and :attr:`parameters`."""
         self._fmu.reset()
         self._initialize()
 
@@ -159,7 +169,8 @@ class FmuPlant:
 
 
 def run_loop(plant, controller, sensor, amplifier, reference_um: np.ndarray, dt_s: float,
-             computation_delay_samples: int = 0) -> pd.DataFrame:
+             computation_delay_samples: int = 0, max_abs_y_um: float = math.inf,
+             max_abs_V_eff_V: float = math.inf) -> pd.DataFrame:
     """Run the fixed-rate loop over the whole reference; returns the time series.
 
     Parameters
@@ -178,6 +189,12 @@ def run_loop(plant, controller, sensor, amplifier, reference_um: np.ndarray, dt_
         d >= 0: the command computed at sample k reaches the amplifier at sample k + d (dSPACE-like
         hardware applies it one sample later: d = 1); before sample d the amplifier is commanded 0 V,
         i.e. holds its initial output. Default 0.
+    max_abs_y_um, max_abs_V_eff_V : float, optional
+        Bounded-response check (default: none): every :data:`~piezobench.defaults.BOUND_CHECK_SAMPLES`
+        samples, a loop whose |tip displacement| (um) or |V_eff| (V) at that sample exceeds its bound (or
+        is not a number) stops; the series then ends at that sample and ``attrs["unbounded_at_s"]`` is
+        its time (None for a run that stayed bounded). The samples in between run unchecked, so the check
+        costs one comparison per block.
 
     Returns
     -------
@@ -202,20 +219,28 @@ def run_loop(plant, controller, sensor, amplifier, reference_um: np.ndarray, dt_
     pending = collections.deque([0.0] * d)  # commands computed but not applied yet, oldest first
     sense, control, amplify, step = sensor.step, controller.step, amplifier.step, plant.do_step
     y = 0.0
+    bound_m, block = max_abs_y_um * 1e-6, D.BOUND_CHECK_SAMPLES
+    unbounded_at = None
     t0 = time.perf_counter()
-    for k, r_k in enumerate(r):  # each signal stored once, as its block returns it; y scaled to um after the loop
-        y_m[k] = y
-        y_meas[k] = ym = sense(y)
-        v_cmd[k] = vc = control(r_k, ym)
-        if with_v_hat:
-            v_hat[k] = controller.V_hat_V
-        if d:
-            pending.append(vc)
-            vc = pending.popleft()
-        v_out[k] = v = amplify(vc)
-        y, v_eff[k] = step(v, dt_s)
+    for k0 in range(0, n, block):
+        for k in range(k0, min(k0 + block, n)):  # each signal stored once, as its block returns it; y in um later
+            y_m[k] = y
+            y_meas[k] = ym = sense(y)
+            v_cmd[k] = vc = control(r[k], ym)
+            if with_v_hat:
+                v_hat[k] = controller.V_hat_V
+            if d:
+                pending.append(vc)
+                vc = pending.popleft()
+            v_out[k] = v = amplify(vc)
+            y, v_eff[k] = step(v, dt_s)
+        if not (abs(y) <= bound_m and abs(v_eff[k]) <= max_abs_V_eff_V):
+            n, unbounded_at = k + 1, (k + 1) * dt_s
+            break
     wall = time.perf_counter() - t0
-    df = pd.DataFrame({"t_s": np.arange(n) * dt_s, "r_um": r, "y_um": np.array(y_m) * 1e6, "y_meas_um": y_meas,
-                       "V_hat_V": v_hat, "V_cmd_V": v_cmd, "V_V": v_out, "V_eff_V": v_eff})
+    df = pd.DataFrame({"t_s": np.arange(n) * dt_s, "r_um": r[:n], "y_um": np.array(y_m[:n]) * 1e6,
+                       "y_meas_um": y_meas[:n], "V_hat_V": v_hat[:n], "V_cmd_V": v_cmd[:n], "V_V": v_out[:n],
+                       "V_eff_V": v_eff[:n]})
     df.attrs["wall_s"] = wall
+    df.attrs["unbounded_at_s"] = unbounded_at
     return df

@@ -73,6 +73,11 @@ class Run:
         Settling verification window of this run, s (from the loop's slowest pole).
     row : dict or None
         Summary row, set by :func:`score`.
+    fmu_parameters : dict
+        FMU parameters set before the run (``FmuPlant.parameters``; empty: the FMU's start values).
+    bounds : tuple of float
+        ``(max_abs_y_um, max_abs_V_eff_V)``: the loop stops when the response leaves them
+        (:func:`~piezobench.testbench.cosim.run_loop`); ``inf`` = no check.
     """
 
     scenario: Scenario
@@ -83,6 +88,8 @@ class Run:
     wall_s: float = 0.0
     verify_s: float = D.SETTLING_VERIFY_S
     row: dict | None = None
+    fmu_parameters: dict = field(default_factory=dict)
+    bounds: tuple[float, float] = (math.inf, math.inf)
 
     @property
     def label(self) -> str:
@@ -181,12 +188,13 @@ def build_controller(sc: Scenario, name: str, design: CompiledDesign, amplifier:
 _PLANTS: dict[Path, FmuPlant] = {}
 
 
-def _plant(fmu_path: Path, hysteresis: bool) -> FmuPlant:
-    """This process's instance of ``fmu_path``, with the ``hysteresis`` parameter its next reset applies."""
+def _plant(fmu_path: Path, hysteresis: bool, parameters: dict | None = None) -> FmuPlant:
+    """This process's instance of ``fmu_path``, with the ``hysteresis`` and other parameters its next reset applies."""
     plant = _PLANTS.get(fmu_path)
     if plant is None:
         plant = _PLANTS[fmu_path] = FmuPlant(fmu_path, hysteresis=hysteresis, instance_name="piezobench")
     plant.hysteresis = hysteresis
+    plant.parameters = dict(parameters or {})
     return plant
 
 
@@ -201,7 +209,8 @@ def _loop(run: Run) -> tuple[pd.DataFrame, float, float]:
     A step without an explicit ``duration_s`` is run again with a longer record (doubling, up to
     :data:`piezobench.defaults.STEP_MAX_DURATION_S`) until its settling is verified: the response must
     stay in the band for the verification window, max(20 ms, 3 time constants of the loop's slowest
-    pole on the truth's linear part), before the record ends.
+    pole on the truth's linear part), before the record ends. A run that leaves ``run.bounds`` stops
+    there (``series.attrs["unbounded_at_s"]``) and is not extended.
     """
     sc = run.scenario
     dt, delay = sc.loop_period_s, sc.loop.computation_delay_samples
@@ -214,10 +223,11 @@ def _loop(run: Run) -> tuple[pd.DataFrame, float, float]:
         t = np.arange(n) * dt
         sensor = Sensor(dt, n, **asdict(sc.sensor))
         t0 = time.perf_counter()
-        series = run_loop(_plant(run.fmu_path, sc.plant.hysteresis), controller, sensor, amplifier,
-                          sc.command.reference(t), dt, computation_delay_samples=delay)
+        series = run_loop(_plant(run.fmu_path, sc.plant.hysteresis, run.fmu_parameters), controller, sensor,
+                          amplifier, sc.command.reference(t), dt, computation_delay_samples=delay,
+                          max_abs_y_um=run.bounds[0], max_abs_V_eff_V=run.bounds[1])
         wall += time.perf_counter() - t0
-        if sc.command.type != "step" or sc.duration_explicit:
+        if sc.command.type != "step" or sc.duration_explicit or series.attrs["unbounded_at_s"] is not None:
             return series, wall, verify_s
         cmd = sc.command
         result = settling(series["t_s"].to_numpy(), series["y_um"].to_numpy(), cmd.start_s,
