@@ -5,6 +5,7 @@
     piezobench identify [--json]     Preisach identification report
     piezobench design [--json]       controller designs
     piezobench export-fmu [-o PATH]  the plant FMU for other tools
+    piezobench sweep SWEEP.toml [--out DIR] [--samples N] [--workers N | --scheduler ADDRESS] [--seed S]
 
 Every command exits with status 2 and a one-line reason on bad input (a
 ``piezobench.errors.PiezobenchError``); anything else is a bug and shows its traceback.
@@ -161,6 +162,32 @@ def cmd_run(args) -> int:
     return 0
 
 
+def cmd_sweep(args) -> int:
+    from piezobench.testbench.sweep import run_sweep, yields
+    if args.workers is not None and args.workers < 1:
+        raise UsageError("piezobench sweep: --workers must be >= 1")
+    table = run_sweep(args.sweep, out_dir=args.out, samples=args.samples, workers=args.workers,
+                      scheduler=args.scheduler, seed=args.seed, progress=not args.quiet)
+    for _, row in yields(table, table["controller"].unique()).iterrows():
+        print(f"{row.controller:20s} yield {100 * row['yield']:5.1f} % ({row.passed}/{row.runs}; 95 % CI "
+              f"{100 * row.ci_low:.1f}-{100 * row.ci_high:.1f} %), unstable {row.unstable}")
+    return 0
+
+
+def _sweep_parser(sub) -> None:
+    """``piezobench sweep SWEEP.toml [--out DIR] [--samples N] [--workers N | --scheduler ADDRESS] [--seed S]``."""
+    sp = sub.add_parser("sweep", help="run a robustness sweep (Monte-Carlo or grid) on Dask")
+    sp.add_argument("sweep", metavar="SWEEP.toml", help="sweep file (scenarios/README.md, 'Sweep files')")
+    sp.add_argument("--out", metavar="DIR", help="output folder (default results/sweep_<name>); a rerun resumes")
+    sp.add_argument("--samples", type=int, help="number of samples (a grid: its first N points)")
+    where = sp.add_mutually_exclusive_group()
+    where.add_argument("--workers", type=int, help="local worker processes (default: the machine's cores)")
+    where.add_argument("--scheduler", metavar="ADDRESS", help="an existing Dask scheduler, tcp://HOST:PORT")
+    sp.add_argument("--seed", type=int, help="seed of the sweep (default: the file's)")
+    sp.add_argument("--quiet", action="store_true", help="no progress bar")
+    sp.set_defaults(func=cmd_sweep)
+
+
 def _version() -> str:
     from piezobench import __version__
     return __version__
@@ -236,6 +263,7 @@ def _parser() -> argparse.ArgumentParser:
     sp.add_argument("--jobs", type=int, default=1, help="parallel processes (results do not depend on it)")
     sp.add_argument("--quiet", action="store_true", help="no progress lines")
     sp.set_defaults(func=cmd_run)
+    _sweep_parser(sub)
     return p
 
 

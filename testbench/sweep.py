@@ -1,0 +1,644 @@
+"""Robustness sweeps (``piezobench sweep``): many closed-loop runs over plant uncertainty, on Dask.
+
+::
+
+    load -> design -> build -> plan -> execute (Dask, chunks committed as they finish) -> table -> report
+
+- **load**: the sweep file and its base scenario (:mod:`.sweepfile`), checked before anything runs;
+- **design**: the controllers, once, on the nominal design model (:func:`.runner.design`'s cache; with
+  ``redesign = true`` each sample is designed again on its worker);
+- **build**: one plant FMU for the whole sweep: the sampled plant (mode frequencies, damping, gain scale)
+  is set through the FMU's parameters before each run (``frequency_<i>``, ``damping_<i>``,
+  ``gain_scale``), never by a recompile;
+- **plan**: the samples not yet in ``DIR/parts/`` (a rerun with the same ``--out`` resumes);
+- **execute**: chunks of :data:`~piezobench.defaults.SWEEP_CHUNK_SAMPLES` samples x every controller, on
+  a :class:`dask.distributed.LocalCluster` of ``workers`` processes or on an existing cluster
+  (``scheduler``). The FMU's bytes, the design and the sweep go to every worker once; each worker loads
+  the FMU once and resets it between runs (:func:`.runner._plant`). Each finished chunk is written to
+  ``DIR/parts/`` atomically as it arrives, so a kill loses only the chunks in flight;
+- **table**: ``DIR/sweep.parquet`` and ``DIR/sweep.csv``, one row per (sample, controller), sorted;
+- **report**: ``DIR/report.md`` (yield with a Wilson interval, score percentiles, influence of each
+  parameter) and its plots.
+
+Every run is deterministic (its values and seeds come from the sweep seed and the sample index,
+:func:`.sweepfile.samples_of`), so the table does not depend on the workers or the order runs finish in.
+Unstable loops are stopped by the loop's bounded-response check (``[bounds]``) and scored unstable.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import io
+import json
+import logging
+import math
+import os
+import sys
+import time
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from piezobench import defaults as D
+from piezobench.atomic import save_figure_atomic, write_bytes_atomic, write_csv_atomic, write_text_atomic
+from piezobench.errors import ScenarioError, UsageError
+from piezobench.testbench import runner
+from piezobench.testbench.designcache import CompiledDesign
+from piezobench.testbench.scoring import SCORE_KEYS, SCORE_TEXT_KEYS
+from piezobench.testbench.sweepfile import Sample, SweepConfig, load_sweep, samples_of
+
+__all__ = ["FMU_PARAMETERS", "RUN_COLUMNS", "SweepContext", "influence", "modal_zoh", "passed", "run_chunk", "run_sweep",
+           "sample_plant", "wilson_interval", "write_report", "yields"]
+
+#: Columns of a run's row after the parameters: the scores of summary.csv, then the sweep's own.
+RUN_COLUMNS = SCORE_KEYS + SCORE_TEXT_KEYS + ("steps", "duration_s", "duration_extended", "settling_verify_s",
+                                              "unbounded_at_s", "max_pole_magnitude", "stable", "passed")
+#: Parameters that change the truth plant (the FMU's parameters).
+FMU_PARAMETERS = ("frequency_pct", "damping", "static_gain_pct")
+_PARTS = "parts"
+_MANIFEST = "sweep.json"
+
+
+@dataclass(frozen=True)
+class SweepContext:
+    """What every worker needs, sent to each once.
+
+    Attributes
+    ----------
+    sweep : SweepConfig
+    design : CompiledDesign
+        The nominal designs (and the nominal truth plant).
+    fmu_bytes : bytes
+        The plant FMU: written to the worker's cache folder (workers of a cluster need not share files).
+    fmu_sha256 : str
+    """
+
+    sweep: SweepConfig
+    design: CompiledDesign
+    fmu_bytes: bytes = dataclasses.field(repr=False)
+    fmu_sha256: str
+
+
+# --------------------------------------------------------------------------------------------------
+# One sample, on a worker
+# --------------------------------------------------------------------------------------------------
+
+_WORKER_FMUS: dict[str, Path] = {}
+
+
+def _worker_fmu(ctx: SweepContext) -> Path:
+    """The FMU file on this worker: ``<cache>/sweep-fmus/<sha>/BimorphPlant.fmu``, written once."""
+    path = _WORKER_FMUS.get(ctx.fmu_sha256)
+    if path is None:
+        path = D.cache_dir() / "sweep-fmus" / ctx.fmu_sha256[:16] / "BimorphPlant.fmu"
+        if not path.is_file() or hashlib.sha256(path.read_bytes()).hexdigest() != ctx.fmu_sha256:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            write_bytes_atomic(path, ctx.fmu_bytes)
+        _WORKER_FMUS[ctx.fmu_sha256] = path
+    return path
+
+
+def _per_mode(values: dict, name: str, n: int, nominal) -> np.ndarray:
+    """A per-mode parameter's values (from ``name_<i>``, ``name`` for all modes, or ``nominal``)."""
+    if f"{name}_1" in values:
+        return np.array([values[f"{name}_{i}"] for i in range(1, n + 1)], dtype=float)
+    if name in values:
+        return np.full(n, float(values[name]))
+    return np.asarray(nominal, dtype=float)
+
+
+def sample_plant(design: CompiledDesign, values: dict):
+    """The sample's truth plant (its linear part) and the FMU parameters that give it.
+
+    Frequencies keep each mode's participation ``g_i w_i^2`` and then the nominal static gain
+    (``ModalPlant.calibrated``); ``static_gain_pct`` scales the whole output.
+
+    Returns
+    -------
+    modal : ModalPlant
+    parameters : dict
+        ``frequency_<i>`` (Hz), ``damping_<i>`` and ``gain_scale``; empty when the sweep varies none of
+        them (the FMU's start values are the nominal plant).
+    """
+    nominal = design.truth.modal
+    n = nominal.n_modes
+    pct = _per_mode(values, "frequency_pct", n, np.zeros(n))
+    f_hz = nominal.frequencies_hz * (1.0 + pct / 100.0)
+    zeta = _per_mode(values, "damping", n, nominal.damping)
+    scale = 1.0 + float(values.get("static_gain_pct", 0.0)) / 100.0
+    modal = nominal.calibrated(f_hz, zeta, nominal.static_gain_m_per_V * scale)
+    if not any(key.startswith(FMU_PARAMETERS) for key in values):
+        return modal, {}  # the nominal plant: the FMU's start values
+    parameters = {**{f"frequency_{i + 1}": float(f_hz[i]) for i in range(n)},
+                  **{f"damping_{i + 1}": float(zeta[i]) for i in range(n)}, "gain_scale": scale}
+    return modal, parameters
+
+
+def modal_zoh(modal, dt_s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Zero-order-hold sampling of a modal plant from V_eff (V) to the tip (um), block-diagonal per mode."""
+    from scipy.linalg import expm
+    n = modal.n_modes
+    A, B, C = np.zeros((2 * n, 2 * n)), np.zeros((2 * n, 1)), np.zeros((1, 2 * n))
+    for i, (f, z, g) in enumerate(zip(modal.frequencies_hz, modal.damping, modal.mode_gains_m_per_V)):
+        w = 2.0 * np.pi * f
+        M = np.zeros((3, 3))
+        M[:2, :2] = [[0.0, 1.0], [-w * w, -2.0 * z * w]]
+        M[1, 2] = w * w * g * 1e6
+        E = expm(M * dt_s)
+        A[2 * i:2 * i + 2, 2 * i:2 * i + 2], B[2 * i:2 * i + 2, 0] = E[:2, :2], E[:2, 2]
+        C[0, 2 * i] = 1.0
+    return A, B, C
+
+
+def _canceller_everett(design: CompiledDesign, rms_um: float, seed: int):
+    """The canceller's Everett table identified from Table 2 plus seeded noise, through the design gain."""
+    from piezobench.models.identify import identify, perturbed
+    from piezobench.models.tables import load_forc
+    return identify(perturbed(load_forc(), rms_um, seed), design.model.identification.gain_m_per_V, "fe",
+                    D.NEGATIVE_DENSITY).everett
+
+
+def _sample_design(ctx: SweepContext, values: dict, sample: Sample, modal) -> CompiledDesign:
+    """The designs a sample runs with: the nominal ones (or redesigned), on the sample's truth."""
+    sweep, design = ctx.sweep, ctx.design
+    if sweep.redesign:
+        plant = sweep.scenario.plant
+        plant = replace(plant, frequencies_hz=tuple(map(float, modal.frequencies_hz)),
+                        damping=tuple(map(float, modal.damping)))
+        design = runner._compiled_design_of(replace(sweep.scenario, plant=plant))
+    changes = {"truth_zoh": modal_zoh(modal, sweep.scenario.loop_period_s)}
+    if "everett_perturbation_um" in values:
+        everett = _canceller_everett(design, float(values["everett_perturbation_um"]), sample.everett_seed)
+        changes["model"] = replace(design.model, everett=everett)
+    return replace(design, **changes)
+
+
+def _sample_scenario(sweep: SweepConfig, values: dict, sample: Sample):
+    """The base scenario with the sample's loop, sensor and amplifier, and its own sensor seed."""
+    sc = sweep.scenario
+    sensor = replace(sc.sensor, seed=sample.sensor_seed,
+                     noise_rms_um=float(values.get("sensor_noise_rms_um", sc.sensor.noise_rms_um)))
+    amp = sc.amplifier
+    amplifier = replace(amp, min_V=float(values.get("amplifier_min_V", amp.min_V)),
+                        max_V=float(values.get("amplifier_max_V", amp.max_V)),
+                        slew_V_per_s=values.get("amplifier_slew_V_per_s", amp.slew_V_per_s))
+    loop = replace(sc.loop, computation_delay_samples=int(values.get("computation_delay_samples",
+                                                                     sc.loop.computation_delay_samples)))
+    return replace(sc, sensor=sensor, amplifier=amplifier, loop=loop)
+
+
+def passed(row: dict, criteria) -> bool:
+    """Whether a run's row meets the criteria (a NaN score fails its bound)."""
+    if criteria.stable and not row["stable"]:
+        return False
+    for f in dataclasses.fields(criteria):
+        bound = getattr(criteria, f.name)
+        if f.name.startswith("max_") and bound is not None:
+            value = row[f.name[4:]]
+            if not (isinstance(value, (int, float)) and value <= bound):
+                return False
+    return True
+
+
+def _run_sample(ctx: SweepContext, sample: Sample) -> tuple[list[dict], float]:
+    """Every controller's row for one sample, and the time spent in the loops (s)."""
+    sweep = ctx.sweep
+    values = sample.values
+    modal, parameters = sample_plant(ctx.design, values)
+    design = _sample_design(ctx, values, sample, modal)
+    sc = _sample_scenario(sweep, values, sample)
+    fmu = _worker_fmu(ctx)
+    rows, loop_s = [], 0.0
+    for name in sweep.controllers:
+        run = runner.Run(sc, name, design, fmu, fmu_parameters=parameters,
+                         bounds=(sweep.bounds.max_abs_y_um, sweep.bounds.max_abs_V_eff_V))
+        run.series, run.wall_s, run.verify_s = runner._loop(run)
+        loop_s += run.wall_s
+        summary = runner.score([run]).iloc[0].to_dict()
+        _, feedback = runner.build_controller(sc, name, design)
+        poles = design.closed_loop_poles(feedback, sc.loop.computation_delay_samples)
+        unbounded = run.series.attrs["unbounded_at_s"]
+        row = {"sample": sample.index, "controller": name, **values,
+               **{k: summary[k] for k in RUN_COLUMNS[:-4]},
+               "unbounded_at_s": math.nan if unbounded is None else float(unbounded),
+               "max_pole_magnitude": float(np.max(np.abs(poles)))}
+        row["stable"] = bool(unbounded is None and row["max_pole_magnitude"] < 1.0)
+        row["passed"] = passed(row, sweep.criteria)
+        rows.append(row)
+    return rows, loop_s
+
+
+def run_chunk(ctx: SweepContext, samples: list[Sample]) -> tuple[list[dict], float, float]:
+    """Run a chunk of samples on this process (a Dask task).
+
+    Returns
+    -------
+    rows : list of dict
+        One per (sample, controller).
+    loop_s : float
+        Wall time inside the co-simulation loops, s.
+    task_s : float
+        Wall time of the whole chunk, s (its overhead is ``task_s - loop_s``).
+    """
+    t0 = time.perf_counter()
+    rows, loop_s = [], 0.0
+    for sample in samples:
+        sample_rows, s = _run_sample(ctx, sample)
+        rows += sample_rows
+        loop_s += s
+    return rows, loop_s, time.perf_counter() - t0
+
+
+# --------------------------------------------------------------------------------------------------
+# The output folder
+# --------------------------------------------------------------------------------------------------
+
+
+def _check_frequencies(sweep: SweepConfig, design: CompiledDesign) -> None:
+    """Every sampled mode stays below half the loop rate and the modes stay in order."""
+    spec = next((s for s in sweep.vary if s.name == "frequency_pct"), None)
+    if spec is None:
+        return
+    f = design.truth.modal.frequencies_hz
+    low, high = (1.0 + np.array(spec.extremes) / 100.0)
+    nyquist = sweep.scenario.loop_rate_hz / 2.0
+    file = str(sweep.source)
+    if f[-1] * high >= nyquist:
+        raise ScenarioError(file, "vary.frequency_pct", f"mode {len(f)} up to {f[-1] * high:g} Hz",
+                            f"modes below half the loop rate ({nyquist:g} Hz)")
+    if spec.modes == "each" and np.any(f[1:] * low <= f[:-1] * high):
+        raise ScenarioError(file, "vary.frequency_pct", f"a range that lets modes swap order (nominal {f.round(1)} Hz)",
+                            "a range that keeps every mode below the next")
+
+
+def _design_digest(design: CompiledDesign) -> str:
+    """Digest of what the runs take from the designs: the controllers' matrices and the canceller's table.
+
+    (Not the design cache key, which changes with any edit of the design code, even one that changes
+    no number.)
+    """
+    h = hashlib.sha256()
+    arrays = [m for name in sorted(design.feedback) for m in design.feedback[name]]
+    arrays += [design.model.everett.nodes_V, design.model.everett.values_V, np.array([design.g0_um_per_V])]
+    for a in arrays:
+        h.update(np.ascontiguousarray(a, dtype=float).tobytes())
+    return h.hexdigest()[:16]
+
+
+def _manifest(sweep: SweepConfig, design: CompiledDesign, fmu_sha: str) -> dict:
+    return {"sweep": sweep.name, "identity": sweep.identity(), "design": _design_digest(design), "fmu_sha256": fmu_sha,
+            "controllers": list(sweep.controllers), "columns": list(sweep.columns), "method": sweep.method,
+            "seed": sweep.seed}
+
+
+def _open_out(out: Path, manifest: dict):
+    """Create and lock ``out``; refuse a folder holding another sweep's parts."""
+    from piezobench.testbench.output import LOCK_NAME, OutputError, OutputFolder, _take_lock
+    try:
+        (out / _PARTS).mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise OutputError(f"{out}: cannot create the output folder ({exc.strerror})") from exc
+    _take_lock(out / LOCK_NAME)
+    folder = OutputFolder(out)
+    path = out / _MANIFEST
+    if path.is_file():
+        try:
+            old = json.loads(path.read_text())
+        except (OSError, ValueError):
+            old = {}
+        keys = ("identity", "design", "fmu_sha256", "controllers", "columns")
+        if any(old.get(k) != manifest[k] for k in keys) and any((out / _PARTS).glob("*.parquet")):
+            folder.__exit__()
+            which = next(k for k in keys if old.get(k) != manifest[k])
+            raise OutputError(f"{out}: holds the results of another sweep ({which} differs: another sweep "
+                              "file, seed, base scenario or code); choose another --out or remove it")
+    write_text_atomic(path, json.dumps(manifest, indent=2) + "\n")
+    for leftover in (out / _PARTS).glob(".*.tmp"):
+        leftover.unlink(missing_ok=True)
+    return folder
+
+
+def _read_parts(out: Path) -> pd.DataFrame:
+    parts = sorted((out / _PARTS).glob("*.parquet"))
+    if not parts:
+        return pd.DataFrame()
+    return pd.concat([pd.read_parquet(p) for p in parts], ignore_index=True)
+
+
+def _write_part(out: Path, rows: list[dict]) -> None:
+    df = pd.DataFrame(rows)
+    first, last = int(df["sample"].min()), int(df["sample"].max())
+    buffer = io.BytesIO()
+    df.to_parquet(buffer, index=False)
+    write_bytes_atomic(out / _PARTS / f"{first:07d}-{last:07d}.parquet", buffer.getvalue())
+
+
+def _table(parts: pd.DataFrame, sweep: SweepConfig) -> pd.DataFrame:
+    """The sweep's rows (samples below ``sweep.samples``), sorted by sample and controller order."""
+    order = {name: i for i, name in enumerate(sweep.controllers)}
+    df = parts[parts["sample"] < sweep.samples].copy()
+    df["_order"] = df["controller"].map(order)
+    df = df.sort_values(["sample", "_order"]).drop(columns="_order").reset_index(drop=True)
+    columns = ["sample", "controller", *sweep.columns, *RUN_COLUMNS]
+    return df[columns].astype({"sample": "int64", "steps": "int64", "stable": bool, "passed": bool,
+                               "duration_extended": bool})
+
+
+# --------------------------------------------------------------------------------------------------
+# Execution on Dask
+# --------------------------------------------------------------------------------------------------
+
+
+class _Progress:
+    """A progress bar on stderr: runs done / total, rate and ETA (one line per update off a terminal)."""
+
+    def __init__(self, total: int, done: int, enabled: bool):
+        self.total, self.done, self.start_done = total, done, done
+        self.enabled, self.t0 = enabled, time.perf_counter()
+        self.tty = sys.stderr.isatty()
+        self.last = -math.inf
+
+    def update(self, runs: int) -> None:
+        self.done += runs
+        now = time.perf_counter()
+        if not self.enabled or (not self.tty and now - self.last < 5.0 and self.done < self.total):
+            return
+        self.last = now
+        rate = (self.done - self.start_done) / max(now - self.t0, 1e-9)
+        eta = (self.total - self.done) / rate if rate > 0 else math.inf
+        width = 30
+        filled = int(width * self.done / max(self.total, 1))
+        eta_text = "--" if not math.isfinite(eta) else f"{int(eta // 60)}m{int(eta % 60):02d}s"
+        line = (f"[{'#' * filled}{'.' * (width - filled)}] {self.done}/{self.total} runs, {rate:.2f} runs/s, "
+                f"ETA {eta_text}")
+        print(("\r" + line) if self.tty else line, end="" if self.tty else "\n", file=sys.stderr, flush=True)
+
+    def close(self) -> None:
+        if self.enabled and self.tty:
+            print(file=sys.stderr, flush=True)
+
+
+def _client(workers: int | None, scheduler: str | None):
+    """A Dask client: on the cluster at ``scheduler``, else on a new LocalCluster of ``workers`` processes."""
+    from dask.distributed import Client, LocalCluster
+    if scheduler is not None:
+        try:
+            return Client(scheduler, timeout="20s")
+        except (OSError, TimeoutError) as exc:
+            raise UsageError(f"piezobench sweep: --scheduler {scheduler}: cannot connect ({exc})") from None
+    cluster = LocalCluster(n_workers=workers or os.cpu_count() or 1, threads_per_worker=1, processes=True,
+                           dashboard_address=None, silence_logs=logging.ERROR)
+    return Client(cluster)
+
+
+def _execute(client, ctx: SweepContext, todo: list[Sample], out: Path, progress: _Progress,
+             chunk_samples: int) -> dict:
+    """Run the samples' chunks on the cluster, committing each as it finishes; returns timing totals."""
+    from dask.distributed import as_completed
+    context = client.scatter(ctx, broadcast=True)
+    chunks = [todo[i:i + chunk_samples] for i in range(0, len(todo), chunk_samples)]
+    futures = [client.submit(run_chunk, context, chunk, pure=False) for chunk in chunks]
+    totals = {"loop_s": 0.0, "task_s": 0.0}
+    try:
+        for future in as_completed(futures):
+            rows, loop_s, task_s = future.result()
+            _write_part(out, rows)
+            totals["loop_s"] += loop_s
+            totals["task_s"] += task_s
+            progress.update(len(rows))
+    finally:
+        client.cancel(futures)
+    return totals
+
+
+def run_sweep(path, out_dir=None, samples: int | None = None, workers: int | None = None,
+              scheduler: str | None = None, seed: int | None = None, progress: bool = True,
+              chunk_samples: int = D.SWEEP_CHUNK_SAMPLES) -> pd.DataFrame:
+    """Run a sweep and write its table and report; returns the table.
+
+    Parameters
+    ----------
+    path : str or pathlib.Path
+        The sweep file.
+    out_dir : str or pathlib.Path, optional
+        Output folder (default ``results/sweep_<name>``); a rerun into it resumes (finished chunks are
+        kept), unless it holds another sweep's results (refused).
+    samples, seed : int, optional
+        Override the file's ``samples`` and ``seed``.
+    workers : int, optional
+        Processes of the LocalCluster (default: the machine's cores).
+    scheduler : str, optional
+        Address of an existing Dask scheduler (``tcp://HOST:PORT``); then ``workers`` is not used.
+    progress : bool
+        A progress bar and what is happening on stderr.
+    chunk_samples : int
+        Samples per task and per committed part file (results do not depend on it).
+
+    Returns
+    -------
+    pandas.DataFrame
+        The table of ``DIR/sweep.parquet``. ``attrs["timing"]`` holds ``loop_s`` and ``task_s`` (summed over
+        the runs of this call), ``wall_s`` of the execute stage and ``runs`` run now.
+    """
+    say = runner._stderr if progress else None
+    sweep = load_sweep(path, samples)
+    if seed is not None:
+        if not 0 <= seed < 2**63:
+            raise UsageError(f"piezobench sweep: --seed: found {seed}, expected an integer in [0, 2^63 - 1]")
+        sweep = replace(sweep, seed=seed)
+    runner._say(say, f"designing the controllers for plant {sweep.scenario.plant.key()}")
+    design = runner._compiled_design_of(sweep.scenario)
+    _check_frequencies(sweep, design)
+    runner._say(say, "building the plant FMU")
+    fmu_path = runner.plant_fmu(design)
+    fmu_bytes = fmu_path.read_bytes()
+    fmu_sha = hashlib.sha256(fmu_bytes).hexdigest()
+    out = Path(out_dir) if out_dir is not None else Path("results") / f"sweep_{sweep.name}"
+    with _open_out(out, _manifest(sweep, design, fmu_sha)):
+        parts = _read_parts(out)
+        done = set(parts["sample"].unique().tolist()) if len(parts) else set()
+        todo = [s for s in samples_of(sweep) if s.index not in done]
+        total = sweep.samples * len(sweep.controllers)
+        bar = _Progress(total, total - len(todo) * len(sweep.controllers), progress)
+        timing = {"loop_s": 0.0, "task_s": 0.0, "wall_s": 0.0, "runs": len(todo) * len(sweep.controllers)}
+        if todo:
+            runner._say(say, f"{len(todo)} of {sweep.samples} samples to run x {len(sweep.controllers)} controllers"
+                             f" -> {out}")
+            t0 = time.perf_counter()
+            with _client(workers, scheduler) as client:
+                ctx = SweepContext(sweep, design, fmu_bytes, fmu_sha)
+                try:
+                    timing.update(_execute(client, ctx, todo, out, bar, chunk_samples))
+                finally:
+                    bar.close()
+            timing["wall_s"] = time.perf_counter() - t0
+        table = _table(_read_parts(out), sweep)
+        buffer = io.BytesIO()
+        table.to_parquet(buffer, index=False)
+        write_bytes_atomic(out / "sweep.parquet", buffer.getvalue())
+        write_csv_atomic(table, out / "sweep.csv")
+        write_report(table, sweep, design, out)
+    table.attrs["timing"] = timing
+    return table
+
+
+# --------------------------------------------------------------------------------------------------
+# The report
+# --------------------------------------------------------------------------------------------------
+
+
+def wilson_interval(successes: int, n: int, z: float = 1.959963984540054) -> tuple[float, float]:
+    """Wilson score interval of a binomial proportion (95 % by default); ``(nan, nan)`` for n = 0."""
+    if n == 0:
+        return math.nan, math.nan
+    p = successes / n
+    centre = (p + z * z / (2 * n)) / (1 + z * z / n)
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
+    return max(0.0, centre - half), min(1.0, centre + half)
+
+
+def _primary_score(sweep: SweepConfig) -> str:
+    """The score the influence analysis ranks: the first bounded one, else the command's main one."""
+    for f in dataclasses.fields(sweep.criteria):
+        if f.name.startswith("max_") and getattr(sweep.criteria, f.name) is not None:
+            return f.name[4:]
+    return "settling_time_s" if sweep.scenario.command.type == "step" else "rms_error_pct"
+
+
+def influence(table: pd.DataFrame, sweep: SweepConfig, score: str) -> pd.DataFrame:
+    """|Spearman rank correlation| of each varying parameter with ``score``, per controller.
+
+    A NaN score (e.g. never settled) ranks as the worst (+inf). Constant parameters are left out.
+    """
+    varying = [c for c in sweep.columns if table[c].nunique() > 1]
+    out = {}
+    for name, df in table.groupby("controller", sort=False):
+        s = df[score].astype(float).fillna(math.inf).rank()
+        out[name] = {c: abs(df[c].astype(float).rank().corr(s)) if s.nunique() > 1 else math.nan for c in varying}
+    return pd.DataFrame(out)
+
+
+def _figure(figsize):
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+    fig = Figure(figsize=figsize)
+    FigureCanvasAgg(fig)
+    return fig
+
+
+def _plot_ecdf(table: pd.DataFrame, sweep: SweepConfig, score: str, bound: float | None, path: Path) -> bool:
+    """ECDF of a score per controller (NaN runs never reach it: the curve ends below 1); False if no data."""
+    if not np.isfinite(table[score].astype(float)).any():
+        return False
+    fig = _figure((6.4, 4.0))
+    ax = fig.add_subplot()
+    for name in sweep.controllers:
+        values = table.loc[table["controller"] == name, score].astype(float).to_numpy()
+        finite = np.sort(values[np.isfinite(values)])
+        if finite.size:
+            ax.step(finite, np.arange(1, finite.size + 1) / values.size, where="post", label=name)
+    if bound is not None:
+        ax.axvline(bound, color="k", ls="--", lw=0.8, label=f"criterion {bound:g}")
+    ax.set_xlabel(score)
+    ax.set_ylabel("fraction of samples")
+    ax.set_ylim(0, 1.02)
+    ax.grid(alpha=0.3)
+    ax.legend()
+    ax.set_title(f"{sweep.name}: ECDF of {score}", usetex=False)
+    fig.tight_layout()
+    save_figure_atomic(fig, path, dpi=110)
+    return True
+
+
+def _plot_influence(table: pd.DataFrame, sweep: SweepConfig, score: str, infl: pd.DataFrame, path: Path) -> bool:
+    """Score vs each controller's most influential parameter; non-finite scores drawn at the top."""
+    if infl.empty or infl.isna().all().all():
+        return False
+    fig = _figure((4.2 * len(sweep.controllers), 3.8))
+    for i, name in enumerate(sweep.controllers):
+        ax = fig.add_subplot(1, len(sweep.controllers), i + 1)
+        column = infl[name].idxmax() if infl[name].notna().any() else None
+        df = table[table["controller"] == name]
+        if column is None:
+            ax.set_title(f"{name}: no influence", usetex=False)
+            continue
+        y = df[score].astype(float).to_numpy()
+        finite = np.isfinite(y)
+        top = np.nanmax(y[finite]) if finite.any() else 1.0
+        ax.scatter(df[column][finite], y[finite], s=10, c=np.where(df["passed"][finite], "tab:green", "tab:red"))
+        ax.scatter(df[column][~finite], np.full((~finite).sum(), top * 1.1), s=14, marker="^", c="tab:red")
+        ax.set_xlabel(column)
+        ax.set_ylabel(score)
+        ax.grid(alpha=0.3)
+        ax.set_title(f"{name}: |rho| = {infl.loc[column, name]:.2f}", usetex=False)
+    fig.suptitle(f"{sweep.name}: {score} vs the most influential parameter (red: failed; triangles: no value)",
+                 fontsize=9, usetex=False)
+    fig.tight_layout()
+    save_figure_atomic(fig, path, dpi=110)
+    return True
+
+
+def _md_table(header: list[str], rows: list[list[str]]) -> list[str]:
+    return ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)] + ["| " + " | ".join(r) + " |" for r in rows]
+
+
+def yields(table: pd.DataFrame, controllers) -> pd.DataFrame:
+    """Per controller (in the order given): runs, passed, yield, its 95 % Wilson interval, unstable runs."""
+    rows = []
+    for name in controllers:
+        df = table[table["controller"] == name]
+        n, k = len(df), int(df["passed"].sum())
+        low, high = wilson_interval(k, n)
+        rows.append({"controller": name, "runs": n, "passed": k, "yield": k / n if n else math.nan,
+                     "ci_low": low, "ci_high": high, "unstable": int((~df["stable"]).sum())})
+    return pd.DataFrame(rows)
+
+
+def write_report(table: pd.DataFrame, sweep: SweepConfig, design: CompiledDesign, out: Path) -> Path:
+    """``out/report.md``: yield per controller (Wilson 95 % interval), score percentiles, influence, plots."""
+    criteria = [f"{f.name[4:]} <= {getattr(sweep.criteria, f.name):g}" for f in dataclasses.fields(sweep.criteria)
+                if f.name.startswith("max_") and getattr(sweep.criteria, f.name) is not None]
+    if sweep.criteria.stable:
+        criteria.insert(0, "stable")
+    y = yields(table, sweep.controllers)
+    lines = [f"# Sweep {sweep.name}", "", *([sweep.description, ""] if sweep.description else []),
+             f"Base scenario `{sweep.scenario.name}`, {sweep.samples} samples ({sweep.method}, seed {sweep.seed}), "
+             f"controllers designed {'per sample' if sweep.redesign else 'once on the nominal design model'} "
+             f"(design {design.key}).", "", f"Pass criteria: {', '.join(criteria) or 'none'}.", "",
+             "## Yield", ""]
+    lines += _md_table(["controller", "runs", "passed", "yield", "95 % CI (Wilson)", "unstable"],
+                       [[r.controller, str(r.runs), str(r.passed), f"{100 * r['yield']:.1f} %",
+                         f"{100 * r.ci_low:.1f}-{100 * r.ci_high:.1f} %", str(r.unstable)] for _, r in y.iterrows()])
+    lines += ["", "## Score percentiles", "", "5th / 50th / 95th percentile over the runs with a value "
+              "(`n/a`: runs without one, e.g. a settling never verified).", ""]
+    scores = [k for k in SCORE_KEYS if np.isfinite(table[k].astype(float)).any()]
+    rows = []
+    for k in scores:
+        for name in sweep.controllers:
+            v = table.loc[table["controller"] == name, k].astype(float)
+            f = v[np.isfinite(v)]
+            p = np.percentile(f, [5, 50, 95]) if len(f) else [math.nan] * 3
+            rows.append([k, name, *(f"{x:.4g}" for x in p), str(int(len(v) - len(f)))])
+    lines += _md_table(["score", "controller", "p5", "p50", "p95", "n/a"], rows)
+    score = _primary_score(sweep)
+    infl = influence(table, sweep, score)
+    if not infl.empty:
+        lines += ["", f"## Influence on {score}", "", "|Spearman rank correlation| of each varying parameter with "
+                  f"{score} (no value ranks worst).", ""]
+        lines += _md_table(["parameter", *infl.columns],
+                           [[c, *(f"{v:.2f}" for v in infl.loc[c])] for c in infl.index])
+    figures = []
+    bounds = {f.name[4:]: getattr(sweep.criteria, f.name) for f in dataclasses.fields(sweep.criteria)
+              if f.name.startswith("max_")}
+    for key in ("settling_time_s", "loop_area_um2"):
+        if _plot_ecdf(table, sweep, key, bounds.get(key), out / f"ecdf_{key}.png"):
+            figures.append(f"![ECDF of {key}](ecdf_{key}.png)")
+        else:
+            figures.append(f"No {key} in this sweep (a {sweep.scenario.command.type} command).")
+    if _plot_influence(table, sweep, score, infl, out / "influence.png"):
+        figures.append("![score vs the most influential parameter](influence.png)")
+    lines += ["", "## Figures", "", *[x for f in figures for x in (f, "")]]
+    return write_text_atomic(out / "report.md", "\n".join(lines))
