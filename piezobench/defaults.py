@@ -80,7 +80,8 @@ def cache_dir() -> Path:
 SWEEP_SAMPLES = 100
 SWEEP_SEED = 1
 #: Bounded-response check: a run whose |tip| or |V_eff| leaves these bounds stops, scored unstable.
-SWEEP_MAX_ABS_Y_UM = 5000.0
+#: (the |tip| bound is this factor times the command's largest |value|, unless the sweep file sets one)
+SWEEP_Y_BOUND_FACTOR = 5.0
 SWEEP_MAX_ABS_V_EFF_V = 1000.0
 #: Loop samples between two bounded-response checks (the check costs nothing in between).
 BOUND_CHECK_SAMPLES = 256

@@ -190,11 +190,11 @@ def run_loop(plant, controller, sensor, amplifier, reference_um: np.ndarray, dt_
         hardware applies it one sample later: d = 1); before sample d the amplifier is commanded 0 V,
         i.e. holds its initial output. Default 0.
     max_abs_y_um, max_abs_V_eff_V : float, optional
-        Bounded-response check (default: none): every :data:`~piezobench.defaults.BOUND_CHECK_SAMPLES`
-        samples, a loop whose |tip displacement| (um) or |V_eff| (V) at that sample exceeds its bound (or
-        is not a number) stops; the series then ends at that sample and ``attrs["unbounded_at_s"]`` is
-        its time (None for a run that stayed bounded). The samples in between run unchecked, so the check
-        costs one comparison per block.
+        Bounded-response check (default: none): after every block of
+        :data:`~piezobench.defaults.BOUND_CHECK_SAMPLES` samples, a loop whose |tip displacement| (um) or
+        |V_eff| (V) exceeded its bound within the block stops; the series then ends with that block and
+        ``attrs["unbounded_at_s"]`` is its end time (None for a run that stayed bounded). The samples
+        themselves run unchanged: the check is a max/min over each block's stored values.
 
     Returns
     -------
@@ -234,7 +234,9 @@ def run_loop(plant, controller, sensor, amplifier, reference_um: np.ndarray, dt_
                 vc = pending.popleft()
             v_out[k] = v = amplify(vc)
             y, v_eff[k] = step(v, dt_s)
-        if not (abs(y) <= bound_m and abs(v_eff[k]) <= max_abs_V_eff_V):
+        block_y, block_v = y_m[k0:k + 1], v_eff[k0:k + 1]  # the block's extremes, and the state after it
+        if not (max(max(block_y), -min(block_y), abs(y)) <= bound_m
+                and max(max(block_v), -min(block_v)) <= max_abs_V_eff_V):
             n, unbounded_at = k + 1, (k + 1) * dt_s
             break
     wall = time.perf_counter() - t0

@@ -210,7 +210,8 @@ def _loop(run: Run) -> tuple[pd.DataFrame, float, float]:
     :data:`piezobench.defaults.STEP_MAX_DURATION_S`) until its settling is verified: the response must
     stay in the band for the verification window, max(20 ms, 3 time constants of the loop's slowest
     pole on the truth's linear part), before the record ends. A run that leaves ``run.bounds`` stops
-    there (``series.attrs["unbounded_at_s"]``) and is not extended.
+    there (``series.attrs["unbounded_at_s"]``) and is not extended, nor is a run whose linear loop is
+    unstable (an infinite verification window).
     """
     sc = run.scenario
     dt, delay = sc.loop_period_s, sc.loop.computation_delay_samples
@@ -227,7 +228,8 @@ def _loop(run: Run) -> tuple[pd.DataFrame, float, float]:
                           amplifier, sc.command.reference(t), dt, computation_delay_samples=delay,
                           max_abs_y_um=run.bounds[0], max_abs_V_eff_V=run.bounds[1])
         wall += time.perf_counter() - t0
-        if sc.command.type != "step" or sc.duration_explicit or series.attrs["unbounded_at_s"] is not None:
+        if (sc.command.type != "step" or sc.duration_explicit or series.attrs["unbounded_at_s"] is not None
+                or not math.isfinite(verify_s)):  # an unstable loop's settling can never be verified
             return series, wall, verify_s
         cmd = sc.command
         result = settling(series["t_s"].to_numpy(), series["y_um"].to_numpy(), cmd.start_s,

@@ -214,7 +214,7 @@ def _run_sample(ctx: SweepContext, sample: Sample) -> tuple[list[dict], float]:
     rows, loop_s = [], 0.0
     for name in sweep.controllers:
         run = runner.Run(sc, name, design, fmu, fmu_parameters=parameters,
-                         bounds=(sweep.bounds.max_abs_y_um, sweep.bounds.max_abs_V_eff_V))
+                         bounds=(sweep.bounds.y_bound_um(sc.command), sweep.bounds.max_abs_V_eff_V))
         run.series, run.wall_s, run.verify_s = runner._loop(run)
         loop_s += run.wall_s
         summary = runner.score([run]).iloc[0].to_dict()

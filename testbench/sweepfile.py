@@ -216,14 +216,21 @@ class BoundsConfig:
 
     Attributes
     ----------
-    max_abs_y_um : float
-        Largest |tip displacement|, um (default 5000 um: 6 times the plant's 856 um reach).
+    max_abs_y_um : float or None
+        Largest |tip displacement|, um; default (None): :data:`~piezobench.defaults.SWEEP_Y_BOUND_FACTOR`
+        times the command's largest |value| (:meth:`y_bound_um`).
     max_abs_V_eff_V : float
         Largest |effective voltage| V_eff, V.
     """
 
-    max_abs_y_um: float = _f(D.SWEEP_MAX_ABS_Y_UM, "number", "um", 0.0, 1e9, open_low=True)
+    max_abs_y_um: float | None = _f(None, "number", "um", 0.0, 1e9, open_low=True)
     max_abs_V_eff_V: float = _f(D.SWEEP_MAX_ABS_V_EFF_V, "number", "V", 0.0, 1e9, open_low=True)
+
+    def y_bound_um(self, command) -> float:
+        """The |tip| bound for a command: ``max_abs_y_um``, or the factor times the command's largest |value|."""
+        if self.max_abs_y_um is not None:
+            return self.max_abs_y_um
+        return D.SWEEP_Y_BOUND_FACTOR * max(abs(command.min_um), abs(command.max_um))
 
 
 @dataclass(frozen=True)

@@ -1,0 +1,262 @@
+"""Robustness sweeps: the sweep file, the samples, the bounded loop, and sweeps on a real Dask LocalCluster."""
+
+from __future__ import annotations
+
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from piezobench.errors import ScenarioError
+from piezobench.testbench.cli import main
+from piezobench.testbench.cosim import run_loop
+from piezobench.testbench.sweepfile import NORMAL_TRUNCATION_STD, load_sweep, samples_of
+
+ROOT = Path(__file__).resolve().parents[1]
+STEP = ROOT / "scenarios" / "paper" / "step_100um.toml"
+
+#: A 10-sample sweep over every kind of parameter: the plant (FMU parameters), the canceller's table,
+#: the loop's delay and the sensor.
+SMALL = f"""
+scenario = "{STEP}"
+controllers = ["hinf_cancel", "pi_double_lead"]
+samples = 10
+seed = 7
+[vary.frequency_pct]
+low = -10.0
+high = 10.0
+[vary.damping]
+low = 0.005
+high = 0.03
+[vary.static_gain_pct]
+distribution = "normal"
+mean = 0.0
+std = 3.0
+[vary.everett_perturbation_um]
+value = 3.1
+[vary.computation_delay_samples]
+values = [0, 1]
+[vary.sensor_noise_rms_um]
+distribution = "log_uniform"
+low = 0.01
+high = 0.1
+[criteria]
+max_settling_time_s = 0.05
+max_overshoot_pct = 10.0
+"""
+
+
+def _write(tmp_path: Path, text: str, name: str = "sweep.toml") -> Path:
+    path = tmp_path / name
+    path.write_text(text)
+    return path
+
+
+# --------------------------------------------------------------------------------------------------
+# The sweep file
+# --------------------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("text, key, expected", [
+    ("[vary.frequncy_pct]\nlow = 1\nhigh = 2", "vary.frequncy_pct", "'frequency_pct' (closest valid key)"),
+    ("[vary.damping]\nlow = 0.005\nhigh = 1.5", "vary.damping.high", "a value in (0, 0.999]"),
+    ('method = "grid"\nsamples = 4', "samples", "a grid's size"),
+    ("[criteria]\nmax_settling_time = 0.05", "criteria.max_settling_time", "'max_settling_time_s'"),
+    ("[vary.computation_delay_samples]\nlow = 0.5\nhigh = 2", "vary.computation_delay_samples.low", "an integer"),
+    ("[vary.damping]\nlow = 0.01", "vary.damping.high", "a value for 'high'"),
+    ("[vary.static_gain_pct]\nmean = 0\nstd = 40", "vary.static_gain_pct.std", "a value in [-90, 900] %"),
+    ("[vary.amplifier_max_V]\nlow = 50\nhigh = 70", "vary.amplifier_max_V", "voltages in [0, 60] V"),
+    ('controllers = ["hinf"]', "controllers[0]", "a controller of the base scenario"),
+    ("samples = true", "samples", "an integer"),
+])
+def test_bad_sweep_file_is_rejected_naming_the_key(tmp_path, text, key, expected):
+    path = _write(tmp_path, f'scenario = "{STEP}"\n' + text)
+    with pytest.raises(ScenarioError) as info:
+        load_sweep(path)
+    assert info.value.key == key
+    assert expected in info.value.expected
+    assert str(info.value).startswith(f"{path}: {key}: found ")
+
+
+def test_bad_sweep_file_exits_2_with_file_and_key(tmp_path, capsys):
+    path = _write(tmp_path, f'scenario = "{STEP}"\n[vary.damping]\nlow = -0.1\nhigh = 0.02\n')
+    assert main(["sweep", str(path), "--out", str(tmp_path / "out")]) == 2
+    err = capsys.readouterr().err
+    assert f"{path}: vary.damping.low: found -0.1" in err
+    assert not (tmp_path / "out").exists()  # refused before anything ran or was created
+
+
+def test_base_scenario_errors_are_reported_against_the_scenario_key(tmp_path):
+    bad = _write(tmp_path, '[command]\ntype = "step"\namplitude_um = 2000\n', "bad.toml")
+    with pytest.raises(ScenarioError) as info:
+        load_sweep(_write(tmp_path, f'scenario = "{bad.name}"\n'))
+    assert info.value.key == "scenario" and "command.amplitude_um" in info.value.found
+
+
+def test_samples_depend_on_the_seed_and_index_only(tmp_path):
+    sweep = load_sweep(_write(tmp_path, SMALL))
+    whole = samples_of(sweep)
+    assert [s.index for s in whole] == list(range(10))
+    assert samples_of(sweep, 3, start=4) == whole[4:7]  # any subset is drawn as in the whole sweep
+    assert load_sweep(_write(tmp_path, SMALL), samples=20).samples == 20
+    assert samples_of(load_sweep(_write(tmp_path, SMALL), samples=20))[:10] == whole  # a longer sweep extends
+    values = pd.DataFrame([s.values for s in whole])
+    assert tuple(values.columns) == sweep.columns
+    assert values[[f"frequency_pct_{i}" for i in range(1, 5)]].abs().max().max() <= 10.0
+    assert set(values["computation_delay_samples"]) <= {0, 1}
+    assert values["sensor_noise_rms_um"].between(0.01, 0.1).all()
+    assert values["static_gain_pct"].abs().max() <= NORMAL_TRUNCATION_STD * 3.0
+    assert len({s.sensor_seed for s in whole}) == 10  # every sample its own noise
+
+
+def test_grid_enumerates_the_product_last_parameter_fastest(tmp_path):
+    sweep = load_sweep(_write(tmp_path, f"""scenario = "{STEP}"\nmethod = "grid"
+[vary.frequency_pct]\nmodes = "all"\nlow = -10\nhigh = 10\npoints = 3
+[vary.computation_delay_samples]\nlow = 0\nhigh = 1\n"""))
+    assert sweep.samples == 6 and sweep.columns == ("frequency_pct", "computation_delay_samples")
+    points = [tuple(s.values.values()) for s in samples_of(sweep)]
+    assert points == [(-10.0, 0), (-10.0, 1), (0.0, 0), (0.0, 1), (10.0, 0), (10.0, 1)]
+    assert load_sweep(sweep.source, samples=4).samples == 4  # --samples: the grid's first points
+
+
+def test_wilson_interval_closed_forms():
+    from piezobench.testbench.sweep import wilson_interval
+    z2 = 1.959963984540054 ** 2
+    assert wilson_interval(0, 10) == (0.0, pytest.approx(z2 / (10 + z2)))  # no success: upper = z^2/(n+z^2)
+    assert wilson_interval(10, 10) == (pytest.approx(10 / (10 + z2)), pytest.approx(1.0))
+    low, high = wilson_interval(50, 100)
+    # p = 0.5, n = 100: half-width z sqrt(1/400 + z^2/4e4) / (1 + z^2/100) = 0.0962
+    assert (low + high) / 2 == pytest.approx(0.5) and high - low == pytest.approx(2 * 0.0962, abs=1e-4)
+
+
+# --------------------------------------------------------------------------------------------------
+# The bounded loop
+# --------------------------------------------------------------------------------------------------
+
+
+class _Diverging:
+    """A plant whose tip doubles every 100 steps from 1 um (and V_eff = V)."""
+
+    def reset(self):
+        self.k = 0
+
+    def do_step(self, V, h):
+        self.k += 1
+        return 1e-6 * 2.0 ** (self.k / 100.0), V
+
+
+class _Passthrough:
+    n_samples = 10**6
+
+    def reset(self):
+        pass
+
+    def step(self, x, *args):
+        return x if not args else 0.0
+
+
+def test_run_loop_stops_an_unbounded_response_within_one_block():
+    from piezobench import defaults as D
+    n = 5000
+    df = run_loop(_Diverging(), _Passthrough(), _Passthrough(), _Passthrough(), np.zeros(n), 1e-4,
+                  max_abs_y_um=1000.0)
+    crossing = math.ceil(100 * math.log2(1000.0))  # the step whose output first exceeds 1000 um: 997
+    assert df.attrs["unbounded_at_s"] is not None
+    assert crossing <= len(df) < crossing + D.BOUND_CHECK_SAMPLES
+    assert df.attrs["unbounded_at_s"] == pytest.approx(len(df) * 1e-4)
+    bounded = run_loop(_Diverging(), _Passthrough(), _Passthrough(), _Passthrough(), np.zeros(n), 1e-4)
+    assert len(bounded) == n and bounded.attrs["unbounded_at_s"] is None
+
+
+# --------------------------------------------------------------------------------------------------
+# Sweeps on a real LocalCluster
+# --------------------------------------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def small(tmp_path_factory):
+    """The 10-sample sweep on 2 workers: (sweep file, output folder, table)."""
+    from piezobench.testbench.sweep import run_sweep
+    folder = tmp_path_factory.mktemp("sweep")
+    path = _write(folder, SMALL)
+    table = run_sweep(path, out_dir=folder / "two", workers=2, progress=False)
+    return path, folder, table
+
+
+@pytest.mark.slow
+def test_table_is_identical_with_one_and_two_workers(small):
+    from piezobench.testbench.sweep import run_sweep
+    path, folder, two = small
+    one = run_sweep(path, out_dir=folder / "one", workers=1, progress=False, chunk_samples=3)
+    pd.testing.assert_frame_equal(one, two)
+    pd.testing.assert_frame_equal(pd.read_parquet(folder / "one" / "sweep.parquet"), two)
+    assert len(two) == 20 and list(two["controller"][:2]) == ["hinf_cancel", "pi_double_lead"]
+
+
+@pytest.mark.slow
+def test_table_rows_and_report(small):
+    path, folder, table = small
+    assert list(table["sample"]) == [i for i in range(10) for _ in range(2)]
+    csv = pd.read_csv(folder / "two" / "sweep.csv")
+    assert list(csv.columns) == list(table.columns) and len(csv) == 20
+    assert table["stable"].all()  # +-10 % on a loop with the paper's margins stays stable
+    hinf = table[table.controller == "hinf_cancel"]
+    pi = table[table.controller == "pi_double_lead"]
+    # the paper: canceller + H-infinity settles within 50 ms; the PI + double lead (rise ~65 ms) never does
+    assert hinf["settling_time_s"].max() < 0.05 and hinf["passed"].all()
+    assert not pi["passed"].any()
+    # the plant really varied per sample: the H-infinity settling times are not all the same
+    assert hinf["settling_time_s"].nunique() == 10
+    report = (folder / "two" / "report.md").read_text()
+    assert "| hinf_cancel | 10 | 10 | 100.0 % | 72.2-100.0 % | 0 |" in report  # Wilson: 10/(10+z^2) = 72.2 %
+    assert "| pi_double_lead | 10 | 0 | 0.0 % | 0.0-27.8 % | 0 |" in report
+    for png in ("ecdf_settling_time_s.png", "influence.png"):
+        assert (folder / "two" / png).stat().st_size > 1000
+
+
+@pytest.mark.slow
+def test_resume_after_a_kill_runs_only_the_missing_samples(small, tmp_path):
+    path, _, full = small
+    out = tmp_path / "killed"
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    command = [sys.executable, "-m", "piezobench.testbench.cli", "sweep", str(path), "--out", str(out),
+               "--workers", "2", "--quiet"]
+    proc = subprocess.Popen(command, env=env, start_new_session=True, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.PIPE)
+    deadline = time.monotonic() + 120
+    while not list((out / "parts").glob("*.parquet")) and time.monotonic() < deadline and proc.poll() is None:
+        time.sleep(0.05)
+    os.killpg(proc.pid, signal.SIGKILL)  # the sweep and its cluster, mid-run
+    proc.wait()
+    committed = sorted((out / "parts").glob("*.parquet"))
+    assert committed, "no chunk was committed before the kill"
+    before = pd.concat([pd.read_parquet(p) for p in committed])
+    done = before["sample"].nunique()
+    assert done < 10, "the sweep finished before it could be killed"
+    from piezobench.testbench.sweep import run_sweep
+    resumed = run_sweep(path, out_dir=out, workers=2, progress=False)
+    assert resumed.attrs["timing"]["runs"] == (10 - done) * 2  # only the missing samples ran
+    pd.testing.assert_frame_equal(resumed, full)
+
+
+@pytest.mark.slow
+def test_unstable_sample_is_stopped_and_scored_unstable(tmp_path):
+    from piezobench.testbench.sweep import run_sweep
+    base = _write(tmp_path, "duration_s = 0.5\n" + STEP.read_text(), "long_step.toml")
+    # PI + double lead with 4 samples of delay: a loop pole at |z| = 1.0025 (e-folds in 20 ms)
+    path = _write(tmp_path, f"""scenario = "{base.name}"\ncontrollers = ["pi_double_lead"]\nmethod = "grid"
+[vary.computation_delay_samples]\nvalues = [0, 4]\n[bounds]\nmax_abs_y_um = 200.0\n""")
+    table = run_sweep(path, out_dir=tmp_path / "out", workers=1, progress=False)
+    nominal, delayed = table.iloc[0], table.iloc[1]
+    assert nominal["stable"] and math.isnan(nominal["unbounded_at_s"]) and nominal["steps"] == 10000
+    assert nominal["max_pole_magnitude"] < 1.0
+    assert not delayed["stable"] and not delayed["passed"] and delayed["max_pole_magnitude"] > 1.0
+    assert delayed["unbounded_at_s"] < 0.5 and delayed["steps"] < 10000  # stopped early, not run to the end
+    assert "| pi_double_lead | 2 | 1 | 50.0 % |" in (tmp_path / "out" / "report.md").read_text()
