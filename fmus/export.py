@@ -42,7 +42,7 @@ from piezobench.atomic import check_replaceable, write_bytes_atomic
 from piezobench.defaults import cache_dir
 from piezobench.errors import FmuBuildError
 
-__all__ = ["export_fmu", "export_passthrough_fmu", "FmuBuildError", "Variable", "vr_macro",
+__all__ = ["export_fmu", "export_passthrough_fmu", "FmuBuildError", "Variable", "vr_macro", "plant_variables",
            "MODEL_IDENTIFIER", "VARIABLES", "PASSTHROUGH_VARIABLES", "CFLAGS"]
 
 SRC_DIR = Path(__file__).resolve().parent / "src"
@@ -58,7 +58,7 @@ _LAYER_FILES = ["fmi2_layer.c", "fmu_layer.h"] + _FMI_HEADERS
 _PLANT_FILES = ["model.c", "config.h"]
 _PASSTHROUGH_FILES = ["passthrough/model.c", "passthrough/config.h"]
 _C_SOURCES = ["fmi2_layer.c", "model.c"]
-_EXPORTER_VERSION = "2"
+_EXPORTER_VERSION = "3"
 
 
 class Variable(NamedTuple):
@@ -108,6 +108,29 @@ VARIABLES = [Variable(*v) for v in (
     ("memory_entries", 32, "Integer", "output", "discrete", "calculated", None, None,
      "remembered Preisach extrema (base included): the stack without a newest extremum within the dead-band of V"),
 )]
+
+#: value references of the plant parameters: frequency_<i> at FREQUENCY_VR + i - 1, damping_<i> at
+#: DAMPING_VR + i - 1 (i = 1..n, n <= 32 modes), gain_scale at GAIN_SCALE_VR
+FREQUENCY_VR, DAMPING_VR, GAIN_SCALE_VR = 100, 200, 300
+
+
+def plant_variables(n_modes: int) -> list[Variable]:
+    """The plant FMU's variables for ``n_modes`` modes: :data:`VARIABLES` and the plant parameters.
+
+    The fixed parameters ``frequency_<i>`` (Hz), ``damping_<i>`` and ``gain_scale`` are settable before
+    initialisation; their start values are the exported plant, and the exact zero-order hold is
+    recomputed from them at initialisation (a frequency keeps its mode's participation ``g_i w_i^2``,
+    then the static gain is the exported one times ``gain_scale``, as ``ModalPlant.calibrated``).
+    """
+    modes = [Variable(f"frequency_{i}", FREQUENCY_VR + i - 1, "Real", "parameter", "fixed", "exact", None, None,
+                      f"natural frequency of mode {i}, Hz (the mode's participation g w^2 is kept)")
+             for i in range(1, n_modes + 1)]
+    modes += [Variable(f"damping_{i}", DAMPING_VR + i - 1, "Real", "parameter", "fixed", "exact", None, None,
+                       f"damping ratio of mode {i} (>= 0)") for i in range(1, n_modes + 1)]
+    modes.append(Variable("gain_scale", GAIN_SCALE_VR, "Real", "parameter", "fixed", "exact", None, None,
+                          "factor on the static gain of the whole plant (> 0; 1 = the exported gain)"))
+    return VARIABLES + modes
+
 
 #: the pass-through FMU's variables (bench/fmu_step.py)
 PASSTHROUGH_VARIABLES = [Variable(*v) for v in (
@@ -477,14 +500,17 @@ def export_fmu(spec, path=None, *, hysteresis_default: bool = True) -> Path:
     path = _target(path, MODEL_IDENTIFIER)
     body = _plant_header_body(data, bool(hysteresis_default))
     files = _read_sources(_LAYER_FILES + _PLANT_FILES)
-    files["variables.h"] = _variables_header(MODEL_IDENTIFIER, VARIABLES).encode()
     n = len(data["f"])
+    variables = plant_variables(n)
+    files["variables.h"] = _variables_header(MODEL_IDENTIFIER, variables).encode()
     description = (f"Piezoelectric bimorph plant of Chao et al. (2011): {n} bending modes driven by the "
                    "Preisach effective voltage, exact zero-order-hold stepping")
     # the description with a placeholder for the GUID is part of what the GUID hashes
     xml_template = _model_description(
-        MODEL_IDENTIFIER, _GUID_PLACEHOLDER, description, VARIABLES,
-        starts={"V": "0.0", "hysteresis": "true" if hysteresis_default else "false"},
+        MODEL_IDENTIFIER, _GUID_PLACEHOLDER, description, variables,
+        starts={"V": "0.0", "hysteresis": "true" if hysteresis_default else "false", "gain_scale": "1.0",
+                **{f"frequency_{i + 1}": repr(float(f)) for i, f in enumerate(data["f"])},
+                **{f"damping_{i + 1}": repr(float(z)) for i, z in enumerate(data["zeta"])}},
         units=True, stop_time=DEFAULT_STOP_TIME_S, step_size=DEFAULT_STEP_SIZE_S)
     parts = [_EXPORTER_VERSION.encode(), body.encode(), repr(bool(hysteresis_default)).encode(),
              xml_template.encode(), _cflags_key()]

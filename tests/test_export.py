@@ -14,7 +14,7 @@ from fmpy import extract, read_model_description
 from fmpy.fmi2 import FMU2Slave
 
 from piezobench.fmus import export
-from piezobench.fmus.export import (PASSTHROUGH_VARIABLES, VARIABLES, FmuBuildError, export_fmu,
+from piezobench.fmus.export import (PASSTHROUGH_VARIABLES, VARIABLES, FmuBuildError, export_fmu, plant_variables,
                                     export_passthrough_fmu, vr_macro)
 from piezobench.models.plant import build_plant
 from piezobench.models.preisach import InputClampWarning
@@ -42,9 +42,10 @@ def _header_table(text: str) -> list[tuple[str, str, str]]:
     return re.findall(r'\{(VR_\w+), (VT_\w+), VC_\w+, VV_\w+, "([^"]+)"\}', text)
 
 
-@pytest.mark.parametrize("builder, variables", [("plant", VARIABLES), ("passthrough", PASSTHROUGH_VARIABLES)])
-def test_model_description_and_generated_header_agree(spec, tmp_path, builder, variables):
+@pytest.mark.parametrize("builder", ["plant", "passthrough"])
+def test_model_description_and_generated_header_agree(spec, tmp_path, builder):
     path = export_fmu(spec, tmp_path) if builder == "plant" else export_passthrough_fmu(tmp_path)
+    variables = plant_variables(spec.modal.n_modes) if builder == "plant" else PASSTHROUGH_VARIABLES
     md = read_model_description(str(path))
     with zipfile.ZipFile(path) as zf:
         header = zf.read("sources/variables.h").decode()
@@ -63,7 +64,7 @@ def test_no_value_reference_is_written_by_hand_in_the_c_sources():
         text = (SRC / name).read_text()
         assert not literal.search(text), (name, literal.search(text))
     used = set(re.findall(r"\bVR_[A-Z0-9_]+\b", (SRC / "model.c").read_text()))
-    assert used <= {vr_macro(v.name) for v in VARIABLES}
+    assert used <= {vr_macro(v.name) for v in plant_variables(1)}
 
 
 def test_the_c_driver_value_references_are_the_first_input_and_output():

@@ -260,3 +260,69 @@ def test_unstable_sample_is_stopped_and_scored_unstable(tmp_path):
     assert not delayed["stable"] and not delayed["passed"] and delayed["max_pole_magnitude"] > 1.0
     assert delayed["unbounded_at_s"] < 0.5 and delayed["steps"] < 10000  # stopped early, not run to the end
     assert "| pi_double_lead | 2 | 1 | 50.0 % |" in (tmp_path / "out" / "report.md").read_text()
+
+
+# --------------------------------------------------------------------------------------------------
+# The plant parameters of the FMU
+# --------------------------------------------------------------------------------------------------
+
+
+def test_fmu_parameters_match_the_reference_plant_calibrated_alike(default_design, plant_fmu_path):
+    """frequency_<i>, damping_<i>, gain_scale set before initialisation give the Python reference's plant."""
+    from dataclasses import replace
+
+    from piezobench.models.reference import ReferencePlant
+    from piezobench.testbench.cosim import FmuPlant
+    from piezobench.testbench.sweep import sample_plant
+    values = {"frequency_pct_1": 8.0, "frequency_pct_2": -9.0, "frequency_pct_3": 5.0, "frequency_pct_4": -2.0,
+              "damping_1": 0.005, "damping_2": 0.03, "damping_3": 0.02, "damping_4": 0.01, "static_gain_pct": 7.5}
+    modal, parameters = sample_plant(default_design, values)
+    assert modal.frequencies_hz[0] == pytest.approx(1.08 * default_design.truth.modal.frequencies_hz[0])
+    assert modal.static_gain_m_per_V == pytest.approx(1.075 * default_design.truth.modal.static_gain_m_per_V)
+    reference = ReferencePlant(replace(default_design.truth, modal=modal))
+    V = 30.0 + 25.0 * np.sin(2 * np.pi * 40.0 * np.arange(400) / 20000.0)  # a hysteretic 40 Hz drive
+    with FmuPlant(plant_fmu_path, parameters=parameters) as plant:
+        for attempt in range(2):  # the parameters survive a reset (they are applied before each initialisation)
+            plant.reset()
+            reference.reset()
+            got = np.array([plant.do_step(v, 5e-5) for v in V])
+            want = np.array([reference.do_step(v, 5e-5) for v in V])
+            assert np.abs(got[:, 0] - want[:, 0]).max() <= 1e-9 * np.abs(want[:, 0]).max()
+            assert np.allclose(got[:, 1], want[:, 1], rtol=1e-12, atol=1e-12)
+        # the nominal plant again: empty parameters restore the start values
+        plant.parameters = {}
+        plant.reset()
+        nominal = ReferencePlant(default_design.truth)
+        nominal.reset()
+        got = np.array([plant.do_step(v, 5e-5)[0] for v in V[:100]])
+        want = np.array([nominal.do_step(v, 5e-5)[0] for v in V[:100]])
+        assert np.abs(got - want).max() <= 1e-9 * np.abs(want).max()
+
+
+def test_fmu_plant_parameters_are_fixed_and_checked(plant_fmu_path, tmp_path):
+    from fmpy import extract, read_model_description
+    from fmpy.fmi2 import FMU2Slave
+    from fmpy.validation import validate_fmu
+    assert validate_fmu(str(plant_fmu_path)) == []
+    md = read_model_description(str(plant_fmu_path))
+    by_name = {v.name: v for v in md.modelVariables}
+    assert (by_name["frequency_1"].valueReference, by_name["damping_4"].valueReference,
+            by_name["gain_scale"].valueReference) == (100, 203, 300)
+    assert by_name["gain_scale"].start == "1.0" and by_name["frequency_1"].causality == "parameter"
+    fmu = FMU2Slave(guid=md.guid, unzipDirectory=extract(str(plant_fmu_path), str(tmp_path)),
+                    modelIdentifier="BimorphPlant", instanceName="params")
+    fmu.instantiate()
+    try:
+        with pytest.raises(Exception):
+            fmu.setReal([200], [-0.01])  # a negative damping is refused
+        with pytest.raises(Exception):
+            fmu.setReal([300], [0.0])  # as is a zero gain scale
+        fmu.setReal([100], [160.0])
+        fmu.setupExperiment(startTime=0.0)
+        fmu.enterInitializationMode()
+        fmu.exitInitializationMode()
+        assert fmu.getReal([100, 300]) == [160.0, 1.0]
+        with pytest.raises(Exception):
+            fmu.setReal([100], [170.0])  # fixed: not after initialisation
+    finally:
+        fmu.freeInstance()

@@ -22,6 +22,7 @@
 #define MODEL_GET_BOOLEAN
 #define MODEL_SET_BOOLEAN
 #define MODEL_CHECK_DATA
+#define MODEL_DATA_REPLACED
 
 /* the stack may transiently hold capacity + 1 entries inside commit() */
 #define STACK_SIZE (PLANT_MEMORY_CAPACITY + 2)
@@ -44,10 +45,14 @@ typedef struct {
     double y;                      /* current Preisach output = V_eff */
     double ext[STACK_SIZE];
     double out[STACK_SIZE];
+    /* plant parameters (fixed; start values from the export): the ZOH is recomputed from them */
+    double frequency_hz[PLANT_N_MODES];
+    double damping[PLANT_N_MODES];
+    double gain_scale;
 } ModelData;
 
 typedef struct {
-    double h;                      /* step size of phi/gam; 0 = none yet (steps have h > 0) */
+    double h;                      /* step size of phi/gam; 0 = none yet or stale (steps have h > 0) */
     double phi[PLANT_N_MODES][4];  /* e^{A_i h}, row major */
     double gam[PLANT_N_MODES][2];  /* A_i^{-1}(e^{A_i h} - I) B_i */
 } ModelCache;

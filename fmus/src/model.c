@@ -6,7 +6,9 @@
  *
  * Each fmi2DoStep(h): V_eff = Preisach(clamp(V)) (held over the step), then
  * x_i <- Phi_i(h) x_i + Gamma_i(h) V_eff with Phi = e^{A h} and
- * Gamma = A^{-1}(Phi - I) B in closed form (any zeta >= 0), cached per h.
+ * Gamma = A^{-1}(Phi - I) B in closed form (any zeta >= 0), cached per h and
+ * recomputed after initialisation from the fixed parameters frequency_<i>,
+ * damping_<i> and gain_scale (start values: the exported plant).
  *
  * The Preisach algorithm is a port of models.preisach (PreisachOperator.step,
  * which models.reference uses; the Python version also interpolates on the
@@ -152,13 +154,38 @@ static void discretize_mode(double f_hz, double zeta, double g, double h,
     gam[1] = g * w * w * phi[1];
 }
 
+/* mode gains of the parameters, as models.modal.ModalPlant.calibrated(f, zeta, gain_scale * G):
+ * g_i = G_i (f0_i / f_i)^2 keeps each mode's participation g_i w_i^2, then one factor restores the
+ * exported static gain G = sum G_i times gain_scale (the exported values give G_i exactly) */
+static void mode_gains(const ModelData *d, double g[PLANT_N_MODES]) {
+    double exported = 0.0, shifted = 0.0, r;
+    int i;
+    for (i = 0; i < PLANT_N_MODES; i++) {
+        r = PLANT_FREQUENCIES_HZ[i] / d->frequency_hz[i];
+        g[i] = PLANT_MODE_GAINS_M_PER_V[i] * r * r;
+        exported += PLANT_MODE_GAINS_M_PER_V[i];
+        shifted += g[i];
+    }
+    for (i = 0; i < PLANT_N_MODES; i++) g[i] *= d->gain_scale * exported / shifted;
+}
+
 static void ensure_cache(ModelInstance *inst, double h) {
+    double g[PLANT_N_MODES];
     int i;
     if (inst->cache.h == h) return;
+    mode_gains(&inst->data, g);
     for (i = 0; i < PLANT_N_MODES; i++)
-        discretize_mode(PLANT_FREQUENCIES_HZ[i], PLANT_DAMPING[i], PLANT_MODE_GAINS_M_PER_V[i], h,
+        discretize_mode(inst->data.frequency_hz[i], inst->data.damping[i], g[i], h,
                         inst->cache.phi[i], inst->cache.gam[i]);
     inst->cache.h = h;
+}
+
+/* the ZOH of the current parameters is computed at the next step */
+void model_data_replaced(ModelInstance *inst) { inst->cache.h = 0.0; }
+
+/* index of a per-mode parameter vr in [first, first + PLANT_N_MODES), else -1 */
+static int mode_index(fmi2ValueReference vr, fmi2ValueReference first) {
+    return vr >= first && vr < first + PLANT_N_MODES ? (int)(vr - first) : -1;
 }
 
 /* --------------------------------------------------------------------------
@@ -166,8 +193,14 @@ static void ensure_cache(ModelInstance *inst, double h) {
  * ------------------------------------------------------------------------ */
 
 void model_set_start_values(ModelInstance *inst) {
+    int i;
     inst->data.hysteresis = PLANT_HYSTERESIS_DEFAULT ? fmi2True : fmi2False;
     inst->data.V = 0.0;
+    for (i = 0; i < PLANT_N_MODES; i++) {
+        inst->data.frequency_hz[i] = PLANT_FREQUENCIES_HZ[i];
+        inst->data.damping[i] = PLANT_DAMPING[i];
+    }
+    inst->data.gain_scale = 1.0;
 }
 
 void model_initialize(ModelInstance *inst) {
@@ -180,6 +213,7 @@ void model_initialize(ModelInstance *inst) {
     d->V_applied = PLANT_INPUT_MIN_V;
     d->V_eff = 0.0;
     d->input_clamped = fmi2False;
+    inst->cache.h = 0.0; /* the parameters may have changed: exact ZOH recomputed */
 }
 
 fmi2Status model_get_real(ModelInstance *inst, fmi2ValueReference vr, fmi2Real *value) {
@@ -193,7 +227,16 @@ fmi2Status model_get_real(ModelInstance *inst, fmi2ValueReference vr, fmi2Real *
     case VR_INPUT_MIN: *value = PLANT_INPUT_MIN_V; return fmi2OK;
     case VR_INPUT_MAX: *value = PLANT_INPUT_MAX_V; return fmi2OK;
     case VR_DEADBAND: *value = PLANT_DEADBAND_V; return fmi2OK;
+    case VR_GAIN_SCALE: *value = d->gain_scale; return fmi2OK;
     default: break;
+    }
+    if (mode_index(vr, VR_FREQUENCY_1) >= 0) {
+        *value = d->frequency_hz[mode_index(vr, VR_FREQUENCY_1)];
+        return fmi2OK;
+    }
+    if (mode_index(vr, VR_DAMPING_1) >= 0) {
+        *value = d->damping[mode_index(vr, VR_DAMPING_1)];
+        return fmi2OK;
     }
     fmu_log(inst, fmi2Error, LOG_STATUS_ERROR, "model: no Real variable with vr %u.", (unsigned)vr);
     return fmi2Error;
@@ -207,6 +250,21 @@ fmi2Status model_set_real(ModelInstance *inst, fmi2ValueReference vr, fmi2Real v
             return fmi2Error;
         }
         inst->data.V = value;
+        return fmi2OK;
+    }
+    /* plant parameters: frequencies > 0, damping >= 0, gain scale > 0, all finite */
+    if (mode_index(vr, VR_FREQUENCY_1) >= 0 || mode_index(vr, VR_DAMPING_1) >= 0 || vr == VR_GAIN_SCALE) {
+        const int is_damping = mode_index(vr, VR_DAMPING_1) >= 0;
+        if (!isfinite(value) || (is_damping ? value < 0.0 : value <= 0.0)) {
+            fmu_log(inst, fmi2Error, LOG_STATUS_ERROR,
+                    "fmi2SetReal: vr %u must be finite and %s (got %.17g); not changed.", (unsigned)vr,
+                    is_damping ? ">= 0" : "> 0", value);
+            return fmi2Error;
+        }
+        if (is_damping) inst->data.damping[mode_index(vr, VR_DAMPING_1)] = value;
+        else if (vr == VR_GAIN_SCALE) inst->data.gain_scale = value;
+        else inst->data.frequency_hz[mode_index(vr, VR_FREQUENCY_1)] = value;
+        inst->cache.h = 0.0;
         return fmi2OK;
     }
     fmu_log(inst, fmi2Error, LOG_STATUS_ERROR, "model: Real vr %u is not settable.", (unsigned)vr);
@@ -324,6 +382,15 @@ fmi2Status model_do_step(ModelInstance *inst, double h) {
     return fmi2OK;
 }
 
+static int plant_parameters_valid(const ModelData *d) {
+    int i;
+    if (!(isfinite(d->gain_scale) && d->gain_scale > 0.0)) return 0;
+    for (i = 0; i < PLANT_N_MODES; i++)
+        if (!(isfinite(d->frequency_hz[i]) && d->frequency_hz[i] > 0.0 && isfinite(d->damping[i]) &&
+              d->damping[i] >= 0.0)) return 0;
+    return 1;
+}
+
 fmi2Status model_check_data(ModelInstance *inst, const ModelData *d) {
     const char *why = NULL;
     if (d->hysteresis != fmi2True && d->hysteresis != fmi2False) why = "hysteresis flag";
@@ -338,6 +405,7 @@ fmi2Status model_check_data(ModelInstance *inst, const ModelData *d) {
         why = "Preisach input/output";
     else if (d->ext[0] != PLANT_EVERETT_NODES_V[0] || d->out[0] != 0.0) why = "Preisach base entry";
     else if (!finite_all(d->ext, d->n + 1) || !finite_all(d->out, d->n + 1)) why = "Preisach stack values";
+    else if (!plant_parameters_valid(d)) why = "plant parameters";
     if (why != NULL) {
         fmu_log(inst, fmi2Error, LOG_STATUS_ERROR, "corrupt FMU state: %s.", why);
         return fmi2Error;
