@@ -202,21 +202,28 @@ def test_table_is_identical_with_one_and_two_workers(small):
 
 @pytest.mark.slow
 def test_table_rows_and_report(small):
+    from piezobench.testbench.sweep import wilson_interval
     path, folder, table = small
     assert list(table["sample"]) == [i for i in range(10) for _ in range(2)]
     csv = pd.read_csv(folder / "two" / "sweep.csv")
     assert list(csv.columns) == list(table.columns) and len(csv) == 20
-    assert table["stable"].all()  # +-10 % on a loop with the paper's margins stays stable
     hinf = table[table.controller == "hinf_cancel"]
     pi = table[table.controller == "pi_double_lead"]
-    # the paper: canceller + H-infinity settles within 50 ms; the PI + double lead (rise ~65 ms) never does
-    assert hinf["settling_time_s"].max() < 0.05 and hinf["passed"].all()
-    assert not pi["passed"].any()
+    # stable means bounded and every pole of the sampled loop inside the unit circle
+    assert (table["stable"] == (table["max_pole_magnitude"] < 1.0) & table["unbounded_at_s"].isna()).all()
+    # the paper: canceller + H-infinity settles within 50 ms, as long as mode 1 keeps some damping (its
+    # design model has 1.5 %); at 0.5 % (sample 4, also 7 % low in frequency) a loop pole leaves the unit circle
+    light = hinf["damping_1"] < 0.006
+    assert light.sum() == 1 and not hinf[light]["stable"].any() and hinf[light]["max_pole_magnitude"].max() > 1.0
+    assert hinf[~light]["passed"].all() and hinf[~light]["settling_time_s"].max() < 0.05
+    # the PI + double lead (rise time ~65 ms) never settles within 50 ms
+    assert pi["stable"].all() and not pi["passed"].any() and pi["rise_time_s"].min() > 0.05
     # the plant really varied per sample: the H-infinity settling times are not all the same
-    assert hinf["settling_time_s"].nunique() == 10
+    assert hinf[~light]["settling_time_s"].nunique() == 9
     report = (folder / "two" / "report.md").read_text()
-    assert "| hinf_cancel | 10 | 10 | 100.0 % | 72.2-100.0 % | 0 |" in report  # Wilson: 10/(10+z^2) = 72.2 %
-    assert "| pi_double_lead | 10 | 0 | 0.0 % | 0.0-27.8 % | 0 |" in report
+    low, high = wilson_interval(9, 10)
+    assert f"| hinf_cancel | 10 | 9 | 90.0 % | {100 * low:.1f}-{100 * high:.1f} % | 1 |" in report
+    assert "| pi_double_lead | 10 | 0 | 0.0 % | 0.0-27.8 % | 0 |" in report  # Wilson: z^2/(10+z^2) = 27.8 %
     for png in ("ecdf_settling_time_s.png", "influence.png"):
         assert (folder / "two" / png).stat().st_size > 1000
 
