@@ -138,15 +138,18 @@ def sample_plant(design: CompiledDesign, values: dict):
 
 
 def modal_zoh(modal, dt_s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Zero-order-hold sampling of a modal plant from V_eff (V) to the tip (um), block-diagonal per mode."""
+    """Zero-order-hold sampling of a modal plant from V_eff (V) to the tip (um), block-diagonal per mode.
+
+    Each mode in the states (y_i, y_i' / w_i), whose matrix has norm ~ w_i: well scaled for ``expm``.
+    """
     from scipy.linalg import expm
     n = modal.n_modes
     A, B, C = np.zeros((2 * n, 2 * n)), np.zeros((2 * n, 1)), np.zeros((1, 2 * n))
     for i, (f, z, g) in enumerate(zip(modal.frequencies_hz, modal.damping, modal.mode_gains_m_per_V)):
         w = 2.0 * np.pi * f
         M = np.zeros((3, 3))
-        M[:2, :2] = [[0.0, 1.0], [-w * w, -2.0 * z * w]]
-        M[1, 2] = w * w * g * 1e6
+        M[:2, :2] = [[0.0, w], [-w, -2.0 * z * w]]
+        M[1, 2] = w * g * 1e6
         E = expm(M * dt_s)
         A[2 * i:2 * i + 2, 2 * i:2 * i + 2], B[2 * i:2 * i + 2, 0] = E[:2, :2], E[:2, 2]
         C[0, 2 * i] = 1.0
@@ -390,7 +393,7 @@ def _client(workers: int | None, scheduler: str | None):
         except (OSError, TimeoutError) as exc:
             raise UsageError(f"piezobench sweep: --scheduler {scheduler}: cannot connect ({exc})") from None
     cluster = LocalCluster(n_workers=workers or os.cpu_count() or 1, threads_per_worker=1, processes=True,
-                           dashboard_address=None, silence_logs=logging.ERROR)
+                           dashboard_address=":0", silence_logs=logging.ERROR)
     return Client(cluster)
 
 
@@ -441,7 +444,8 @@ def run_sweep(path, out_dir=None, samples: int | None = None, workers: int | Non
     -------
     pandas.DataFrame
         The table of ``DIR/sweep.parquet``. ``attrs["timing"]`` holds ``loop_s`` and ``task_s`` (summed over
-        the runs of this call), ``wall_s`` of the execute stage and ``runs`` run now.
+        the runs of this call), ``startup_s`` of the cluster (or the connection), ``wall_s`` of the execute
+        stage after it and ``runs`` run now.
     """
     say = runner._stderr if progress else None
     sweep = load_sweep(path, samples)
@@ -463,12 +467,15 @@ def run_sweep(path, out_dir=None, samples: int | None = None, workers: int | Non
         todo = [s for s in samples_of(sweep) if s.index not in done]
         total = sweep.samples * len(sweep.controllers)
         bar = _Progress(total, total - len(todo) * len(sweep.controllers), progress)
-        timing = {"loop_s": 0.0, "task_s": 0.0, "wall_s": 0.0, "runs": len(todo) * len(sweep.controllers)}
+        timing = {"loop_s": 0.0, "task_s": 0.0, "wall_s": 0.0, "startup_s": 0.0,
+                  "runs": len(todo) * len(sweep.controllers)}
         if todo:
             runner._say(say, f"{len(todo)} of {sweep.samples} samples to run x {len(sweep.controllers)} controllers"
                              f" -> {out}")
             t0 = time.perf_counter()
             with _client(workers, scheduler) as client:
+                timing["startup_s"] = time.perf_counter() - t0
+                t0 = time.perf_counter()
                 ctx = SweepContext(sweep, design, fmu_bytes, fmu_sha)
                 try:
                     timing.update(_execute(client, ctx, todo, out, bar, chunk_samples))

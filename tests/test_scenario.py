@@ -63,7 +63,7 @@ def test_paper_scenarios_load():
 
 
 def test_all_shipped_scenarios_load():
-    folders = sorted({p.parent for p in (ROOT / "scenarios").rglob("*.toml")})
+    folders = sorted({p.parent for p in (ROOT / "scenarios").rglob("*.toml")} - {ROOT / "scenarios" / "sweeps"})
     names = [s.name for s in load_scenarios(folders)]
     assert {"staircase", "triangle_5hz", "fe_gain", "custom_pi"} <= set(names)
 

@@ -333,3 +333,27 @@ def test_fmu_plant_parameters_are_fixed_and_checked(plant_fmu_path, tmp_path):
             fmu.setReal([100], [170.0])  # fixed: not after initialisation
     finally:
         fmu.freeInstance()
+
+
+def test_sampled_truth_zoh_gives_the_designs_loop_poles_at_the_nominal(default_design):
+    """modal_zoh (the per-sample truth the verification window and max_pole_magnitude use) = the design's."""
+    from dataclasses import replace
+
+    from piezobench.testbench.runner import _compiled_design_of
+    from piezobench.testbench.scenario import load_scenario
+    from piezobench.testbench.sweep import modal_zoh
+    design = _compiled_design_of(load_scenario(STEP))
+    sampled = replace(design, truth_zoh=modal_zoh(design.truth.modal, 1 / 20000.0))
+    for name, feedback in design.feedback.items():
+        for delay in (0, 1):
+            want = np.sort_complex(design.closed_loop_poles(feedback, delay))
+            got = np.sort_complex(sampled.closed_loop_poles(feedback, delay))
+            assert np.abs(got - want).max() < 1e-12, name
+
+
+def test_shipped_sweeps_load():
+    sweeps = sorted((ROOT / "scenarios" / "sweeps").glob("*.toml"))
+    assert [p.name for p in sweeps] == ["robustness_step.toml"]
+    sweep = load_sweep(sweeps[0])
+    assert sweep.controllers == ("hinf_cancel", "pi_double_lead") and sweep.samples == 200
+    assert sweep.scenario.name == "step_100um" and not sweep.redesign
