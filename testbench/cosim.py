@@ -37,6 +37,7 @@ import pandas as pd
 from fmpy import extract, read_model_description
 from fmpy.fmi2 import FMU2Slave
 
+from piezobench import defaults as D
 from piezobench.errors import FmuError, one_line
 
 __all__ = ["FmuPlant", "FmuError", "FmuInterface", "FmuMismatch", "check_fmu", "run_loop", "LOOP_COLUMNS"]
@@ -193,8 +194,10 @@ class FmuPlant:
         The drive voltage input (V) and the tip displacement output.
     output_unit : {"m", "um"}
         Unit of that output; ``do_step`` returns metres.
-    parameters : dict, optional
-        Parameter start values set before initialisation (and again after each reset).
+    parameters : mapping of str to value, optional
+        Parameter start values set before each initialisation: the user's (e.g. ``{zeta = 0.02}``) or a
+        sweep's (``frequency_1``, ``gain_scale``, ...); the others keep their start values.
+        :attr:`parameters` may be replaced between runs: :meth:`reset` applies it.
     require_effective_input : bool
         Require the project's ``V_eff`` output (default); False: read it if the FMU has one, else
         ``do_step`` returns NaN in its place.
@@ -204,6 +207,7 @@ class FmuPlant:
                  input_name: str = "V", output_name: str = "tip_displacement", output_unit: str = "m",
                  parameters: dict | None = None, require_effective_input: bool = True):
         self.path = Path(fmu_path)
+        self.parameters = dict(parameters or {})
         self._fmu = None
         interface = check_fmu(self.path, input_name, output_name, output_unit, parameters)
         md = read_model_description(str(self.path))
@@ -211,7 +215,6 @@ class FmuPlant:
         self._vr = {v.name: v.valueReference for v in md.modelVariables}
         if hysteresis is not None and "hysteresis" not in self._vr:
             raise FmuError(f"{self.path}: the FMU has no variable 'hysteresis'")
-        self._parameters = dict(parameters or {})
         self._output_scale = {"m": 1.0, "um": 1e-6}[output_unit]
         self._has_effective_input = interface.has_effective_input
         if require_effective_input and not self._has_effective_input:
@@ -254,7 +257,10 @@ class FmuPlant:
         fmu = self._fmu
         if self.hysteresis is not None:
             fmu.setBoolean([self._vr["hysteresis"]], [self.hysteresis])
-        for name, value in self._parameters.items():
+        unknown = sorted(set(self.parameters) - set(self._vr))
+        if unknown:
+            raise FmuError(f"{self.path}: the FMU has no parameter {unknown[0]!r}")
+        for name, value in self.parameters.items():
             setter = {"Boolean": fmu.setBoolean, "Integer": fmu.setInteger}.get(self._variables[name].type, fmu.setReal)
             setter([self._vr[name]], [value])
         fmu.setupExperiment(startTime=0.0)
@@ -268,7 +274,7 @@ class FmuPlant:
                        self._has_effective_input)
 
     def reset(self) -> None:
-        """Back to the initial state (``fmi2Reset``), the same parameters."""
+        """Back to the initial state (``fmi2Reset``), with :attr:`hysteresis` and :attr:`parameters`."""
         self._fmu.reset()
         self._initialize()
 
@@ -318,7 +324,8 @@ class FmuPlant:
 
 
 def run_loop(plant, controller, sensor, amplifier, reference_um: np.ndarray, dt_s: float,
-             computation_delay_samples: int = 0) -> pd.DataFrame:
+             computation_delay_samples: int = 0, max_abs_y_um: float = math.inf,
+             max_abs_V_eff_V: float = math.inf) -> pd.DataFrame:
     """Run the fixed-rate loop over the whole reference; returns the time series.
 
     Parameters
@@ -337,6 +344,12 @@ def run_loop(plant, controller, sensor, amplifier, reference_um: np.ndarray, dt_
         d >= 0: the command computed at sample k reaches the amplifier at sample k + d (dSPACE-like
         hardware applies it one sample later: d = 1); before sample d the amplifier is commanded 0 V,
         i.e. holds its initial output. Default 0.
+    max_abs_y_um, max_abs_V_eff_V : float, optional
+        Bounded-response check (default: none): after every block of
+        :data:`~piezobench.defaults.BOUND_CHECK_SAMPLES` samples, a loop whose |tip displacement| (um) or
+        |V_eff| (V) exceeded its bound within the block stops; the series then ends with that block and
+        ``attrs["unbounded_at_s"]`` is its end time (None for a run that stayed bounded). The samples
+        themselves run unchanged: the check is a max/min over each block's stored values.
 
     Returns
     -------
@@ -361,20 +374,31 @@ def run_loop(plant, controller, sensor, amplifier, reference_um: np.ndarray, dt_
     pending = collections.deque([0.0] * d)  # commands computed but not applied yet, oldest first
     sense, control, amplify, step = sensor.step, controller.step, amplifier.step, plant.do_step
     y = 0.0
+    bound_m, block = max_abs_y_um * 1e-6, D.BOUND_CHECK_SAMPLES
+    unbounded_at = None
     t0 = time.perf_counter()
-    for k, r_k in enumerate(r):  # each signal stored once, as its block returns it; y scaled to um after the loop
-        y_m[k] = y
-        y_meas[k] = ym = sense(y)
-        v_cmd[k] = vc = control(r_k, ym)
-        if with_v_hat:
-            v_hat[k] = controller.V_hat_V
-        if d:
-            pending.append(vc)
-            vc = pending.popleft()
-        v_out[k] = v = amplify(vc)
-        y, v_eff[k] = step(v, dt_s)
+    for k0 in range(0, n, block):
+        for k in range(k0, min(k0 + block, n)):  # each signal stored once, as its block returns it; y in um later
+            y_m[k] = y
+            y_meas[k] = ym = sense(y)
+            v_cmd[k] = vc = control(r[k], ym)
+            if with_v_hat:
+                v_hat[k] = controller.V_hat_V
+            if d:
+                pending.append(vc)
+                vc = pending.popleft()
+            v_out[k] = v = amplify(vc)
+            y, v_eff[k] = step(v, dt_s)
+        block_y, block_v = y_m[k0:k + 1], v_eff[k0:k + 1]  # the block's extremes, and the state after it
+        # (an FMU without V_eff gives NaN there: its bound is checked only when one is given)
+        if not (max(max(block_y), -min(block_y), abs(y)) <= bound_m
+                and (max_abs_V_eff_V == math.inf or max(max(block_v), -min(block_v)) <= max_abs_V_eff_V)):
+            n, unbounded_at = k + 1, (k + 1) * dt_s
+            break
     wall = time.perf_counter() - t0
-    df = pd.DataFrame({"t_s": np.arange(n) * dt_s, "r_um": r, "y_um": np.array(y_m) * 1e6, "y_meas_um": y_meas,
-                       "V_hat_V": v_hat, "V_cmd_V": v_cmd, "V_V": v_out, "V_eff_V": v_eff})
+    df = pd.DataFrame({"t_s": np.arange(n) * dt_s, "r_um": r[:n], "y_um": np.array(y_m[:n]) * 1e6,
+                       "y_meas_um": y_meas[:n], "V_hat_V": v_hat[:n], "V_cmd_V": v_cmd[:n], "V_V": v_out[:n],
+                       "V_eff_V": v_eff[:n]})
     df.attrs["wall_s"] = wall
+    df.attrs["unbounded_at_s"] = unbounded_at
     return df

@@ -63,8 +63,9 @@ def test_paper_scenarios_load():
 
 
 def test_all_shipped_scenarios_load():
-    # folders named data/ hold the example actuators' beam files, not scenarios
-    folders = sorted({p.parent for p in (ROOT / "scenarios").rglob("*.toml") if "data" not in p.parent.parts})
+    # data/ folders hold the example actuators' beam files, sweeps/ the sweep files: not scenarios
+    folders = sorted({p.parent for p in (ROOT / "scenarios").rglob("*.toml")
+                      if "data" not in p.parent.parts and p.parent.name != "sweeps"})
     names = [s.name for s in load_scenarios(folders)]
     assert {"staircase", "triangle_5hz", "fe_gain", "custom_pi"} <= set(names)
 
