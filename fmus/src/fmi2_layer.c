@@ -1,8 +1,9 @@
 /* fmi2_layer.c -- generic FMI 2.0 Co-Simulation layer (model independent).
  *
  * Structure modelled on modelica/Reference-FMUs: this file implements every
- * fmi2 function of the Co-Simulation interface once (the typed get/set pairs
- * come from one macro), the state machine, logging, the value-reference
+ * fmi2 function of the Co-Simulation interface once (the typed get/set pairs,
+ * the status queries and the default hooks each come from one macro; a
+ * rejected argument is one REJECT_IF), the state machine, logging, the value-reference
  * bookkeeping against the generated variable table and the FMU state
  * (get/set/serialize); the model-specific part is reached only through the
  * hooks of fmu_layer.h, with defaults here for the optional ones.
@@ -127,6 +128,9 @@ void fmu_log(ModelInstance *inst, fmi2Status status, LogCategory category,
 }
 
 #define LOG_ERR(inst, ...) fmu_log((inst), fmi2Error, LOG_STATUS_ERROR, __VA_ARGS__)
+/* if cond: log the message as an error and return ret (REJECT_IF: fmi2Error) */
+#define FAIL_IF(inst, cond, ret, ...) do { if (cond) { LOG_ERR((inst), __VA_ARGS__); return (ret); } } while (0)
+#define REJECT_IF(inst, cond, ...) FAIL_IF((inst), (cond), fmi2Error, __VA_ARGS__)
 
 static const char *state_name(FmuState s) {
     switch (s) {
@@ -206,11 +210,8 @@ static int check_settable(ModelInstance *inst, const char *fname, const VarInfo 
 
 static int check_args(ModelInstance *inst, const char *fname, const void *vr,
                       size_t nvr, const void *value) {
-    if (nvr > 0 && (vr == NULL || value == NULL)) {
-        LOG_ERR(inst, "%s: NULL value reference or value array with nvr = %lu.", fname,
-                (unsigned long)nvr);
-        return 0;
-    }
+    FAIL_IF(inst, nvr > 0 && (vr == NULL || value == NULL), 0,
+            "%s: NULL value reference or value array with nvr = %lu.", fname, (unsigned long)nvr);
     return 1;
 }
 
@@ -229,11 +230,8 @@ fmi2Status fmi2SetDebugLogging(fmi2Component c, fmi2Boolean loggingOn,
     size_t i;
     int k;
     if (inst == NULL) return fmi2Error;
-    if (nCategories > 0 && categories == NULL) {
-        LOG_ERR(inst, "fmi2SetDebugLogging: categories is NULL with nCategories = %lu.",
-                (unsigned long)nCategories);
-        return fmi2Error;
-    }
+    REJECT_IF(inst, nCategories > 0 && categories == NULL,
+              "fmi2SetDebugLogging: categories is NULL with nCategories = %lu.", (unsigned long)nCategories);
     for (i = 0; i < nCategories; i++) {
         int found = 0;
         for (k = 0; k < LOG_N_CATEGORIES; k++) {
@@ -242,15 +240,22 @@ fmi2Status fmi2SetDebugLogging(fmi2Component c, fmi2Boolean loggingOn,
                 found = 1;
             }
         }
-        if (!found) {
-            LOG_ERR(inst, "fmi2SetDebugLogging: unknown log category \"%s\".",
-                    categories[i] ? categories[i] : "(null)");
-            return fmi2Error;
-        }
+        REJECT_IF(inst, !found, "fmi2SetDebugLogging: unknown log category \"%s\".",
+                  categories[i] ? categories[i] : "(null)");
     }
     inst->loggingOn = loggingOn ? fmi2True : fmi2False;
     inst->categories = nCategories == 0 ? (1u << LOG_N_CATEGORIES) - 1u : mask;
     return fmi2OK;
+}
+
+/* the instance as fmi2Instantiate leaves it (also fmi2Reset) */
+static void start_over(ModelInstance *inst) {
+    inst->state = ST_INSTANTIATED;
+    inst->time = 0.0;
+    inst->startTime = 0.0;
+    inst->warnedFlags = 0;
+    model_set_start_values(inst);
+    model_initialize(inst);
 }
 
 fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType,
@@ -259,6 +264,7 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType,
                               fmi2Boolean visible, fmi2Boolean loggingOn) {
     ModelInstance tmp;
     ModelInstance *inst;
+    char *name;
     size_t len;
     (void)fmuResourceLocation;
     (void)visible;
@@ -270,48 +276,26 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType,
     tmp.cb = *functions;
     tmp.instanceName = (char *)(instanceName ? instanceName : "?");
 
-    if (functions->allocateMemory == NULL || functions->freeMemory == NULL) {
-        LOG_ERR(&tmp, "fmi2Instantiate: allocateMemory and freeMemory callbacks are required.");
-        return NULL;
-    }
-    if (instanceName == NULL || instanceName[0] == '\0') {
-        LOG_ERR(&tmp, "fmi2Instantiate: missing instanceName.");
-        return NULL;
-    }
-    if (fmuType != fmi2CoSimulation) {
-        LOG_ERR(&tmp, "fmi2Instantiate: %s supports Co-Simulation only (fmuType = %d).",
-                MODEL_IDENTIFIER_STR, (int)fmuType);
-        return NULL;
-    }
-    if (fmuGUID == NULL || strcmp(fmuGUID, MODEL_GUID) != 0) {
-        LOG_ERR(&tmp, "fmi2Instantiate: wrong GUID \"%s\", this binary is \"%s\".",
-                fmuGUID ? fmuGUID : "(null)", MODEL_GUID);
-        return NULL;
-    }
+    FAIL_IF(&tmp, functions->allocateMemory == NULL || functions->freeMemory == NULL, NULL,
+            "fmi2Instantiate: allocateMemory and freeMemory callbacks are required.");
+    FAIL_IF(&tmp, instanceName == NULL || instanceName[0] == '\0', NULL, "fmi2Instantiate: missing instanceName.");
+    FAIL_IF(&tmp, fmuType != fmi2CoSimulation, NULL,
+            "fmi2Instantiate: %s supports Co-Simulation only (fmuType = %d).", MODEL_IDENTIFIER_STR, (int)fmuType);
+    FAIL_IF(&tmp, fmuGUID == NULL || strcmp(fmuGUID, MODEL_GUID) != 0, NULL,
+            "fmi2Instantiate: wrong GUID \"%s\", this binary is \"%s\".", fmuGUID ? fmuGUID : "(null)", MODEL_GUID);
 
+    len = strlen(instanceName);
     inst = (ModelInstance *)functions->allocateMemory(1, sizeof(ModelInstance));
-    if (inst == NULL) {
-        LOG_ERR(&tmp, "fmi2Instantiate: out of memory.");
-        return NULL;
-    }
+    name = inst != NULL ? (char *)functions->allocateMemory(len + 1, 1) : NULL;
+    if (inst != NULL && name == NULL) functions->freeMemory(inst);
+    FAIL_IF(&tmp, name == NULL, NULL, "fmi2Instantiate: out of memory.");
     memset(inst, 0, sizeof *inst);
     inst->cb = *functions;
-    len = strlen(instanceName);
-    inst->instanceName = (char *)functions->allocateMemory(len + 1, 1);
-    if (inst->instanceName == NULL) {
-        LOG_ERR(&tmp, "fmi2Instantiate: out of memory.");
-        functions->freeMemory(inst);
-        return NULL;
-    }
+    inst->instanceName = name;
     memcpy(inst->instanceName, instanceName, len + 1);
     inst->loggingOn = loggingOn ? fmi2True : fmi2False;
     inst->categories = (1u << LOG_N_CATEGORIES) - 1u;
-    inst->state = ST_INSTANTIATED;
-    inst->time = 0.0;
-    inst->startTime = 0.0;
-    inst->warnedFlags = 0;
-    model_set_start_values(inst);
-    model_initialize(inst);
+    start_over(inst);
     fmu_log(inst, fmi2OK, LOG_EVENTS, "fmi2Instantiate: %s instantiated.", MODEL_IDENTIFIER_STR);
     return (fmi2Component)inst;
 }
@@ -333,14 +317,8 @@ fmi2Status fmi2SetupExperiment(fmi2Component c, fmi2Boolean toleranceDefined,
     (void)toleranceDefined;
     (void)tolerance;
     if (!check_state(inst, "fmi2SetupExperiment", ST_INSTANTIATED)) return fmi2Error;
-    if (!isfinite(startTime)) {
-        LOG_ERR(inst, "fmi2SetupExperiment: startTime must be finite.");
-        return fmi2Error;
-    }
-    if (stopTimeDefined && !(stopTime >= startTime)) {
-        LOG_ERR(inst, "fmi2SetupExperiment: stopTime < startTime.");
-        return fmi2Error;
-    }
+    REJECT_IF(inst, !isfinite(startTime), "fmi2SetupExperiment: startTime must be finite.");
+    REJECT_IF(inst, stopTimeDefined && !(stopTime >= startTime), "fmi2SetupExperiment: stopTime < startTime.");
     inst->startTime = startTime;
     inst->time = startTime;
     return fmi2OK;
@@ -373,12 +351,7 @@ fmi2Status fmi2Terminate(fmi2Component c) {
 fmi2Status fmi2Reset(fmi2Component c) {
     ModelInstance *inst = (ModelInstance *)c;
     if (!check_state(inst, "fmi2Reset", ALL_STATES)) return fmi2Error;
-    inst->state = ST_INSTANTIATED;
-    inst->time = 0.0;
-    inst->startTime = 0.0;
-    inst->warnedFlags = 0;
-    model_set_start_values(inst);
-    model_initialize(inst);
+    start_over(inst);
     return fmi2OK;
 }
 
@@ -392,47 +365,32 @@ static fmi2Status no_hook(ModelInstance *inst, const char *what, VarType type, f
     return fmi2Error;
 }
 
+/* a default getter or setter: there is no hook for a variable of this type */
+#define NO_HOOK(FN, CTYPE, WHAT, VT)                                                  \
+    fmi2Status FN(ModelInstance *inst, fmi2ValueReference vr, CTYPE value) {         \
+        (void)value;                                                                 \
+        return no_hook(inst, WHAT, VT, vr);                                          \
+    }
 #ifndef MODEL_SET_REAL
-fmi2Status model_set_real(ModelInstance *inst, fmi2ValueReference vr, fmi2Real value) {
-    (void)value;
-    return no_hook(inst, "no setter for the", VT_REAL, vr);
-}
+NO_HOOK(model_set_real, fmi2Real, "no setter for the", VT_REAL)
 #endif
 #ifndef MODEL_GET_INTEGER
-fmi2Status model_get_integer(ModelInstance *inst, fmi2ValueReference vr, fmi2Integer *value) {
-    (void)value;
-    return no_hook(inst, "no getter for the", VT_INTEGER, vr);
-}
+NO_HOOK(model_get_integer, fmi2Integer *, "no getter for the", VT_INTEGER)
 #endif
 #ifndef MODEL_SET_INTEGER
-fmi2Status model_set_integer(ModelInstance *inst, fmi2ValueReference vr, fmi2Integer value) {
-    (void)value;
-    return no_hook(inst, "no setter for the", VT_INTEGER, vr);
-}
+NO_HOOK(model_set_integer, fmi2Integer, "no setter for the", VT_INTEGER)
 #endif
 #ifndef MODEL_GET_BOOLEAN
-fmi2Status model_get_boolean(ModelInstance *inst, fmi2ValueReference vr, fmi2Boolean *value) {
-    (void)value;
-    return no_hook(inst, "no getter for the", VT_BOOLEAN, vr);
-}
+NO_HOOK(model_get_boolean, fmi2Boolean *, "no getter for the", VT_BOOLEAN)
 #endif
 #ifndef MODEL_SET_BOOLEAN
-fmi2Status model_set_boolean(ModelInstance *inst, fmi2ValueReference vr, fmi2Boolean value) {
-    (void)value;
-    return no_hook(inst, "no setter for the", VT_BOOLEAN, vr);
-}
+NO_HOOK(model_set_boolean, fmi2Boolean, "no setter for the", VT_BOOLEAN)
 #endif
 #ifndef MODEL_GET_STRING
-fmi2Status model_get_string(ModelInstance *inst, fmi2ValueReference vr, fmi2String *value) {
-    (void)value;
-    return no_hook(inst, "no getter for the", VT_STRING, vr);
-}
+NO_HOOK(model_get_string, fmi2String *, "no getter for the", VT_STRING)
 #endif
 #ifndef MODEL_SET_STRING
-fmi2Status model_set_string(ModelInstance *inst, fmi2ValueReference vr, fmi2String value) {
-    (void)value;
-    return no_hook(inst, "no setter for the", VT_STRING, vr);
-}
+NO_HOOK(model_set_string, fmi2String, "no setter for the", VT_STRING)
 #endif
 #ifndef MODEL_CHECK_DATA
 fmi2Status model_check_data(ModelInstance *inst, const ModelData *data) {
@@ -506,28 +464,28 @@ static void capture(const ModelInstance *inst, StatePayload *p) {
 
 static fmi2Status check_payload(ModelInstance *inst, const char *fname, const StatePayload *p) {
     int32_t s = p->fmuState;
-    if (s != ST_INSTANTIATED && s != ST_INIT_MODE && s != ST_STEP_COMPLETE &&
-        s != ST_STEP_FAILED && s != ST_TERMINATED) {
-        LOG_ERR(inst, "%s: corrupt FMU state (state machine value %d).", fname, (int)s);
-        return fmi2Error;
-    }
-    if (!isfinite(p->time) || !isfinite(p->startTime)) {
-        LOG_ERR(inst, "%s: corrupt FMU state (non-finite time).", fname);
-        return fmi2Error;
-    }
+    REJECT_IF(inst, s != ST_INSTANTIATED && s != ST_INIT_MODE && s != ST_STEP_COMPLETE && s != ST_STEP_FAILED &&
+              s != ST_TERMINATED, "%s: corrupt FMU state (state machine value %d).", fname, (int)s);
+    REJECT_IF(inst, !isfinite(p->time) || !isfinite(p->startTime), "%s: corrupt FMU state (non-finite time).", fname);
     return model_check_data(inst, &p->data);
 }
 
 static FmuStateObject *as_state(ModelInstance *inst, const char *fname, fmi2FMUstate s) {
     FmuStateObject *o = (FmuStateObject *)s;
-    if (o == NULL) {
-        LOG_ERR(inst, "%s: FMU state is NULL.", fname);
-        return NULL;
-    }
-    if (o->magic != STATE_MAGIC) {
-        LOG_ERR(inst, "%s: the pointer is not an FMU state of %s.", fname, MODEL_IDENTIFIER_STR);
-        return NULL;
-    }
+    FAIL_IF(inst, o == NULL, NULL, "%s: FMU state is NULL.", fname);
+    FAIL_IF(inst, o->magic != STATE_MAGIC, NULL, "%s: the pointer is not an FMU state of %s.", fname,
+            MODEL_IDENTIFIER_STR);
+    return o;
+}
+
+/* the FMU state object to write into: *FMUstate re-used, or a new one if it is NULL */
+static FmuStateObject *state_to_write(ModelInstance *inst, const char *fname, fmi2FMUstate *FMUstate) {
+    FmuStateObject *o;
+    if (*FMUstate != NULL) return as_state(inst, fname, *FMUstate);
+    o = (FmuStateObject *)inst->cb.allocateMemory(1, sizeof(FmuStateObject));
+    FAIL_IF(inst, o == NULL, NULL, "%s: out of memory.", fname);
+    memset(o, 0, sizeof *o);
+    o->magic = STATE_MAGIC;
     return o;
 }
 
@@ -535,22 +493,9 @@ fmi2Status fmi2GetFMUstate(fmi2Component c, fmi2FMUstate *FMUstate) {
     ModelInstance *inst = (ModelInstance *)c;
     FmuStateObject *o;
     if (!check_state(inst, "fmi2GetFMUstate", ALL_STATES)) return fmi2Error;
-    if (FMUstate == NULL) {
-        LOG_ERR(inst, "fmi2GetFMUstate: FMUstate is NULL.");
-        return fmi2Error;
-    }
-    if (*FMUstate != NULL) {
-        o = as_state(inst, "fmi2GetFMUstate", *FMUstate); /* re-use */
-        if (o == NULL) return fmi2Error;
-    } else {
-        o = (FmuStateObject *)inst->cb.allocateMemory(1, sizeof(FmuStateObject));
-        if (o == NULL) {
-            LOG_ERR(inst, "fmi2GetFMUstate: out of memory.");
-            return fmi2Error;
-        }
-        memset(o, 0, sizeof *o);
-        o->magic = STATE_MAGIC;
-    }
+    REJECT_IF(inst, FMUstate == NULL, "fmi2GetFMUstate: FMUstate is NULL.");
+    o = state_to_write(inst, "fmi2GetFMUstate", FMUstate);
+    if (o == NULL) return fmi2Error;
     capture(inst, &o->payload);
     *FMUstate = (fmi2FMUstate)o;
     return fmi2OK;
@@ -577,10 +522,7 @@ fmi2Status fmi2FreeFMUstate(fmi2Component c, fmi2FMUstate *FMUstate) {
     ModelInstance *inst = (ModelInstance *)c;
     FmuStateObject *o;
     if (inst == NULL) return fmi2Error;
-    if (FMUstate == NULL) {
-        LOG_ERR(inst, "fmi2FreeFMUstate: FMUstate is NULL.");
-        return fmi2Error;
-    }
+    REJECT_IF(inst, FMUstate == NULL, "fmi2FreeFMUstate: FMUstate is NULL.");
     if (*FMUstate == NULL) return fmi2OK;
     o = as_state(inst, "fmi2FreeFMUstate", *FMUstate);
     if (o == NULL) return fmi2Error;
@@ -594,10 +536,7 @@ fmi2Status fmi2SerializedFMUstateSize(fmi2Component c, fmi2FMUstate FMUstate, si
     ModelInstance *inst = (ModelInstance *)c;
     if (!check_state(inst, "fmi2SerializedFMUstateSize", ALL_STATES)) return fmi2Error;
     if (as_state(inst, "fmi2SerializedFMUstateSize", FMUstate) == NULL) return fmi2Error;
-    if (size == NULL) {
-        LOG_ERR(inst, "fmi2SerializedFMUstateSize: size is NULL.");
-        return fmi2Error;
-    }
+    REJECT_IF(inst, size == NULL, "fmi2SerializedFMUstateSize: size is NULL.");
     *size = SERIAL_SIZE;
     return fmi2OK;
 }
@@ -610,15 +549,9 @@ fmi2Status fmi2SerializeFMUstate(fmi2Component c, fmi2FMUstate FMUstate,
     if (!check_state(inst, "fmi2SerializeFMUstate", ALL_STATES)) return fmi2Error;
     o = as_state(inst, "fmi2SerializeFMUstate", FMUstate);
     if (o == NULL) return fmi2Error;
-    if (serializedState == NULL) {
-        LOG_ERR(inst, "fmi2SerializeFMUstate: serializedState is NULL.");
-        return fmi2Error;
-    }
-    if (size < SERIAL_SIZE) {
-        LOG_ERR(inst, "fmi2SerializeFMUstate: buffer of %lu bytes is too small (%lu needed).",
-                (unsigned long)size, (unsigned long)SERIAL_SIZE);
-        return fmi2Error;
-    }
+    REJECT_IF(inst, serializedState == NULL, "fmi2SerializeFMUstate: serializedState is NULL.");
+    REJECT_IF(inst, size < SERIAL_SIZE, "fmi2SerializeFMUstate: buffer of %lu bytes is too small (%lu needed).",
+              (unsigned long)size, (unsigned long)SERIAL_SIZE);
     memset(&h, 0, sizeof h);
     h.magic = SERIAL_MAGIC;
     h.version = SERIAL_VERSION;
@@ -639,66 +572,41 @@ fmi2Status fmi2DeSerializeFMUstate(fmi2Component c, const fmi2Byte serializedSta
     StatePayload p;
     FmuStateObject *o;
     if (!check_state(inst, fn, ALL_STATES)) return fmi2Error;
-    if (serializedState == NULL || FMUstate == NULL) {
-        LOG_ERR(inst, "%s: NULL argument.", fn);
-        return fmi2Error;
-    }
-    if (size != SERIAL_SIZE) {
-        LOG_ERR(inst, "%s: serialized state has %lu bytes, expected %lu.", fn,
-                (unsigned long)size, (unsigned long)SERIAL_SIZE);
-        return fmi2Error;
-    }
+    REJECT_IF(inst, serializedState == NULL || FMUstate == NULL, "%s: NULL argument.", fn);
+    REJECT_IF(inst, size != SERIAL_SIZE, "%s: serialized state has %lu bytes, expected %lu.", fn,
+              (unsigned long)size, (unsigned long)SERIAL_SIZE);
     memcpy(&h, serializedState, sizeof h);
-    if (h.magic != SERIAL_MAGIC) {
-        LOG_ERR(inst, "%s: not a serialized %s state (bad magic).", fn, MODEL_IDENTIFIER_STR);
-        return fmi2Error;
-    }
-    if (h.version != SERIAL_VERSION) {
-        LOG_ERR(inst, "%s: serialized state version %u, this binary reads version %u.", fn,
-                (unsigned)h.version, (unsigned)SERIAL_VERSION);
-        return fmi2Error;
-    }
-    if (h.totalSize != (uint64_t)SERIAL_SIZE) {
-        LOG_ERR(inst, "%s: serialized state declares %lu bytes, expected %lu.", fn,
-                (unsigned long)h.totalSize, (unsigned long)SERIAL_SIZE);
-        return fmi2Error;
-    }
-    if (h.guidHash != guid_hash()) {
-        LOG_ERR(inst, "%s: serialized state was written by a different build (GUID hash mismatch).", fn);
-        return fmi2Error;
-    }
-    if (h.checksum != serial_checksum(serializedState)) {
-        LOG_ERR(inst, "%s: serialized state is corrupt (checksum mismatch).", fn);
-        return fmi2Error;
-    }
+    REJECT_IF(inst, h.magic != SERIAL_MAGIC, "%s: not a serialized %s state (bad magic).", fn, MODEL_IDENTIFIER_STR);
+    REJECT_IF(inst, h.version != SERIAL_VERSION, "%s: serialized state version %u, this binary reads version %u.",
+              fn, (unsigned)h.version, (unsigned)SERIAL_VERSION);
+    REJECT_IF(inst, h.totalSize != (uint64_t)SERIAL_SIZE, "%s: serialized state declares %lu bytes, expected %lu.",
+              fn, (unsigned long)h.totalSize, (unsigned long)SERIAL_SIZE);
+    REJECT_IF(inst, h.guidHash != guid_hash(),
+              "%s: serialized state was written by a different build (GUID hash mismatch).", fn);
+    REJECT_IF(inst, h.checksum != serial_checksum(serializedState),
+              "%s: serialized state is corrupt (checksum mismatch).", fn);
     memcpy(&p, serializedState + sizeof h, sizeof p);
     if (check_payload(inst, fn, &p) != fmi2OK) return fmi2Error;
-    if (*FMUstate != NULL) {
-        o = as_state(inst, fn, *FMUstate);
-        if (o == NULL) return fmi2Error;
-    } else {
-        o = (FmuStateObject *)inst->cb.allocateMemory(1, sizeof(FmuStateObject));
-        if (o == NULL) {
-            LOG_ERR(inst, "%s: out of memory.", fn);
-            return fmi2Error;
-        }
-        memset(o, 0, sizeof *o);
-        o->magic = STATE_MAGIC;
-    }
+    o = state_to_write(inst, fn, FMUstate);
+    if (o == NULL) return fmi2Error;
     memcpy(&o->payload, &p, sizeof p);
     *FMUstate = (fmi2FMUstate)o;
     return fmi2OK;
+}
+
+/* a function of the API that this FMU does not support (its modelDescription.xml says so) */
+static fmi2Status unsupported(fmi2Component c, const char *why) {
+    if (c == NULL) return fmi2Error;
+    LOG_ERR((ModelInstance *)c, "%s", why);
+    return fmi2Error;
 }
 
 fmi2Status fmi2GetDirectionalDerivative(fmi2Component c, const fmi2ValueReference vUnknown_ref[],
                                         size_t nUnknown, const fmi2ValueReference vKnown_ref[],
                                         size_t nKnown, const fmi2Real dvKnown[],
                                         fmi2Real dvUnknown[]) {
-    ModelInstance *inst = (ModelInstance *)c;
     (void)vUnknown_ref; (void)nUnknown; (void)vKnown_ref; (void)nKnown; (void)dvKnown; (void)dvUnknown;
-    if (inst == NULL) return fmi2Error;
-    LOG_ERR(inst, "fmi2GetDirectionalDerivative: not supported (providesDirectionalDerivative=false).");
-    return fmi2Error;
+    return unsupported(c, "fmi2GetDirectionalDerivative: not supported (providesDirectionalDerivative=false).");
 }
 
 /* --------------------------------------------------------------------------
@@ -708,21 +616,15 @@ fmi2Status fmi2GetDirectionalDerivative(fmi2Component c, const fmi2ValueReferenc
 fmi2Status fmi2SetRealInputDerivatives(fmi2Component c, const fmi2ValueReference vr[],
                                        size_t nvr, const fmi2Integer order[],
                                        const fmi2Real value[]) {
-    ModelInstance *inst = (ModelInstance *)c;
     (void)vr; (void)nvr; (void)order; (void)value;
-    if (inst == NULL) return fmi2Error;
-    LOG_ERR(inst, "fmi2SetRealInputDerivatives: not supported (canInterpolateInputs=false).");
-    return fmi2Error;
+    return unsupported(c, "fmi2SetRealInputDerivatives: not supported (canInterpolateInputs=false).");
 }
 
 fmi2Status fmi2GetRealOutputDerivatives(fmi2Component c, const fmi2ValueReference vr[],
                                         size_t nvr, const fmi2Integer order[],
                                         fmi2Real value[]) {
-    ModelInstance *inst = (ModelInstance *)c;
     (void)vr; (void)nvr; (void)order; (void)value;
-    if (inst == NULL) return fmi2Error;
-    LOG_ERR(inst, "fmi2GetRealOutputDerivatives: not supported (maxOutputDerivativeOrder=0).");
-    return fmi2Error;
+    return unsupported(c, "fmi2GetRealOutputDerivatives: not supported (maxOutputDerivativeOrder=0).");
 }
 
 fmi2Status fmi2DoStep(fmi2Component c, fmi2Real currentCommunicationPoint,
@@ -734,15 +636,10 @@ fmi2Status fmi2DoStep(fmi2Component c, fmi2Real currentCommunicationPoint,
     double h = communicationStepSize;
     (void)noSetFMUStatePriorToCurrentPoint;
     if (!check_state(inst, "fmi2DoStep", ST_STEP_COMPLETE)) return fmi2Error;
-    if (!isfinite(h) || !(h > 0.0)) {
-        LOG_ERR(inst, "fmi2DoStep: communicationStepSize must be finite and > 0 (got %g).", h);
-        return fmi2Error;
-    }
-    if (!isfinite(t) || fabs(t - inst->time) > 1e-9 * (1.0 + fabs(inst->time))) {
-        LOG_ERR(inst, "fmi2DoStep: currentCommunicationPoint %.17g does not match the FMU time %.17g.",
-                t, inst->time);
-        return fmi2Error;
-    }
+    REJECT_IF(inst, !isfinite(h) || !(h > 0.0), "fmi2DoStep: communicationStepSize must be finite and > 0 (got %g).",
+              h);
+    REJECT_IF(inst, !isfinite(t) || fabs(t - inst->time) > 1e-9 * (1.0 + fabs(inst->time)),
+              "fmi2DoStep: currentCommunicationPoint %.17g does not match the FMU time %.17g.", t, inst->time);
     status = model_do_step(inst, h);
     if (status > fmi2Warning) {
         inst->state = ST_STEP_FAILED;
@@ -753,61 +650,24 @@ fmi2Status fmi2DoStep(fmi2Component c, fmi2Real currentCommunicationPoint,
 }
 
 fmi2Status fmi2CancelStep(fmi2Component c) {
-    ModelInstance *inst = (ModelInstance *)c;
-    if (inst == NULL) return fmi2Error;
-    LOG_ERR(inst, "fmi2CancelStep: not supported (fmi2DoStep is synchronous).");
-    return fmi2Error;
+    return unsupported(c, "fmi2CancelStep: not supported (fmi2DoStep is synchronous).");
 }
 
-static fmi2Status status_query(ModelInstance *inst, const char *fname, const void *value) {
-    if (!check_state(inst, fname, GET_STATES)) return fmi2Error;
-    if (value == NULL) {
-        LOG_ERR(inst, "%s: value is NULL.", fname);
-        return fmi2Error;
+/* fmi2Get<T>Status (T empty: fmi2GetStatus): after the state and argument checks, *value = VALUE
+ * and fmi2OK if ANSWERED (the kind s is one this FMU answers), else fmi2Discard */
+#define FMI2_GET_STATUS(T, CTYPE, ANSWERED, VALUE)                                                  \
+    fmi2Status fmi2Get##T##Status(fmi2Component c, const fmi2StatusKind s, CTYPE *value) {        \
+        ModelInstance *inst = (ModelInstance *)c;                                                 \
+        if (!check_state(inst, "fmi2Get" #T "Status", GET_STATES)) return fmi2Error;               \
+        REJECT_IF(inst, value == NULL, "fmi2Get" #T "Status: value is NULL.");                     \
+        if (!(ANSWERED)) return fmi2Discard;                                                       \
+        *value = (VALUE);                                                                          \
+        return fmi2OK;                                                                             \
     }
-    return fmi2OK;
-}
 
-fmi2Status fmi2GetStatus(fmi2Component c, const fmi2StatusKind s, fmi2Status *value) {
-    ModelInstance *inst = (ModelInstance *)c;
-    if (status_query(inst, "fmi2GetStatus", value) != fmi2OK) return fmi2Error;
-    if (s == fmi2DoStepStatus) {
-        *value = inst->state == ST_STEP_FAILED ? fmi2Error : fmi2OK;
-        return fmi2OK;
-    }
-    return fmi2Discard;
-}
-
-fmi2Status fmi2GetRealStatus(fmi2Component c, const fmi2StatusKind s, fmi2Real *value) {
-    ModelInstance *inst = (ModelInstance *)c;
-    if (status_query(inst, "fmi2GetRealStatus", value) != fmi2OK) return fmi2Error;
-    if (s == fmi2LastSuccessfulTime) {
-        *value = inst->time;
-        return fmi2OK;
-    }
-    return fmi2Discard;
-}
-
-fmi2Status fmi2GetIntegerStatus(fmi2Component c, const fmi2StatusKind s, fmi2Integer *value) {
-    ModelInstance *inst = (ModelInstance *)c;
-    (void)s;
-    if (status_query(inst, "fmi2GetIntegerStatus", value) != fmi2OK) return fmi2Error;
-    return fmi2Discard;
-}
-
-fmi2Status fmi2GetBooleanStatus(fmi2Component c, const fmi2StatusKind s, fmi2Boolean *value) {
-    ModelInstance *inst = (ModelInstance *)c;
-    if (status_query(inst, "fmi2GetBooleanStatus", value) != fmi2OK) return fmi2Error;
-    if (s == fmi2Terminated) {
-        *value = fmi2False;
-        return fmi2OK;
-    }
-    return fmi2Discard;
-}
-
-fmi2Status fmi2GetStringStatus(fmi2Component c, const fmi2StatusKind s, fmi2String *value) {
-    ModelInstance *inst = (ModelInstance *)c;
-    (void)s;
-    if (status_query(inst, "fmi2GetStringStatus", value) != fmi2OK) return fmi2Error;
-    return fmi2Discard;
-}
+FMI2_GET_STATUS(, fmi2Status, s == fmi2DoStepStatus, inst->state == ST_STEP_FAILED ? fmi2Error : fmi2OK)
+FMI2_GET_STATUS(Real, fmi2Real, s == fmi2LastSuccessfulTime, inst->time)
+FMI2_GET_STATUS(Boolean, fmi2Boolean, s == fmi2Terminated, fmi2False) /* fmi2DoStep is synchronous */
+/* no Integer status is defined, and no String one but fmi2PendingStatus (never pending) */
+FMI2_GET_STATUS(Integer, fmi2Integer, ((void)s, 0), 0)
+FMI2_GET_STATUS(String, fmi2String, ((void)s, 0), NULL)
