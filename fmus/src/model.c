@@ -234,33 +234,6 @@ static int finite_all(const double *a, int n) {
     return 1;
 }
 
-/* Everything a step may change in the Preisach memory: the scalars and the one
- * stack slot preisach_commit may write (index n + 1; wiping-out only lowers n).
- * Restoring it undoes preisach_step exactly, so a failed step leaves ModelData
- * byte-for-byte unchanged without copying the whole stack on every step. */
-typedef struct {
-    int32_t n, dir;
-    double u, y, ext_next, out_next;
-} PreisachUndo;
-
-static void preisach_save(const ModelData *d, PreisachUndo *s) {
-    s->n = d->n;
-    s->dir = d->dir;
-    s->u = d->u;
-    s->y = d->y;
-    s->ext_next = d->ext[d->n + 1]; /* n + 1 < STACK_SIZE (model_check_data, preisach_commit) */
-    s->out_next = d->out[d->n + 1];
-}
-
-static void preisach_restore(ModelData *d, const PreisachUndo *s) {
-    d->ext[s->n + 1] = s->ext_next;
-    d->out[s->n + 1] = s->out_next;
-    d->n = s->n;
-    d->dir = s->dir;
-    d->u = s->u;
-    d->y = s->y;
-}
-
 /* fmi2OK, also for a clamped input (input_clamped tells; the clamp is logged
  * once per instance under logStatusWarning, since importers abort on a
  * fmi2Warning from fmi2DoStep). fmi2Error (non-finite result) leaves ModelData

@@ -18,6 +18,7 @@
 #define PREISACH_H
 
 #include <math.h>
+#include <stdint.h>
 #include <string.h>
 
 #ifndef PREISACH_NODE /* a fixed table */
@@ -95,6 +96,34 @@ static inline void preisach_commit(PreisachData *d, double e, double value) {
  * never counts, the first one included */
 static inline int32_t preisach_entries(const PreisachData *d) {
     return d->n + 1 - (d->n >= 1 && fabs(d->u - d->ext[d->n]) < PREISACH_DEADBAND_V);
+}
+
+/* Everything preisach_step (or a walk on preisach_commit, such as the
+ * controller's preisach_track) may change in the memory: the scalars and the
+ * one stack slot preisach_commit may write (index n + 1; wiping-out only
+ * lowers n). Restoring it undoes the step exactly, so a failed step leaves the
+ * data byte-for-byte unchanged without copying the whole stack on every step. */
+typedef struct {
+    int32_t n, dir;
+    double u, y, ext_next, out_next;
+} PreisachUndo;
+
+static inline void preisach_save(const PreisachData *d, PreisachUndo *s) {
+    s->n = d->n;
+    s->dir = d->dir;
+    s->u = d->u;
+    s->y = d->y;
+    s->ext_next = d->ext[d->n + 1]; /* n + 1 < capacity + 2 (the model's check of its data, preisach_commit) */
+    s->out_next = d->out[d->n + 1];
+}
+
+static inline void preisach_restore(PreisachData *d, const PreisachUndo *s) {
+    d->ext[s->n + 1] = s->ext_next;
+    d->out[s->n + 1] = s->out_next;
+    d->n = s->n;
+    d->dir = s->dir;
+    d->u = s->u;
+    d->y = s->y;
 }
 
 /* u_new is finite and already clamped */

@@ -43,31 +43,6 @@
 typedef ModelData PreisachData;
 #include "preisach.h"
 
-/* Everything the walk below may change in the memory: the scalars and the one
- * slot preisach_commit may write (index n + 1; wiping-out only lowers n). */
-typedef struct {
-    int32_t n, dir;
-    double u, y, ext_next, out_next;
-} PreisachUndo;
-
-static void preisach_save(const PreisachData *d, PreisachUndo *s) {
-    s->n = d->n;
-    s->dir = d->dir;
-    s->u = d->u;
-    s->y = d->y;
-    s->ext_next = d->ext[d->n + 1]; /* n + 1 < STACK_SIZE (model_check_data, preisach_commit) */
-    s->out_next = d->out[d->n + 1];
-}
-
-static void preisach_restore(PreisachData *d, const PreisachUndo *s) {
-    d->ext[s->n + 1] = s->ext_next;
-    d->out[s->n + 1] = s->out_next;
-    d->n = s->n;
-    d->dir = s->dir;
-    d->u = s->u;
-    d->y = s->y;
-}
-
 /* first k with nodes[k] > a (bisect_right) */
 static int first_node_above(double a) {
     int lo = 0, hi = CTRL_N_NODES;
