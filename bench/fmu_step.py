@@ -37,7 +37,7 @@ sys.path.insert(0, str(ROOT))
 from fmpy import extract, read_model_description  # noqa: E402
 from fmpy.fmi2 import FMU2Slave, fmi2Real, fmi2ValueReference  # noqa: E402
 
-from piezobench.fmus.export import export_fmu, export_passthrough_fmu  # noqa: E402
+from piezobench.fmus.export import export_fmu, export_passthrough_fmu, fmi2_headers_dir  # noqa: E402
 from piezobench.models.plant import build_plant  # noqa: E402
 
 
@@ -106,7 +106,7 @@ def _c_driver(libs: dict[str, tuple[Path, str]], n: int, workdir: Path) -> dict[
         return None
     src = ROOT / "fmus" / "src"
     exe = workdir / "fmu_driver"
-    subprocess.run([cc, "-std=c99", "-O2", "-I", str(src), str(src / "driver" / "fmu_driver.c"),
+    subprocess.run([cc, "-std=c99", "-O2", "-I", str(fmi2_headers_dir()), str(src / "driver" / "fmu_driver.c"),
                     "-o", str(exe), "-ldl"], check=True)
     out = {}
     for name, (lib, guid) in libs.items():

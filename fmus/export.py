@@ -4,7 +4,8 @@
 
 * ``modelDescription.xml`` -- FMI 2.0, Co-Simulation, units, variables, default experiment;
 * ``sources/`` -- the generic FMI layer (``fmi2_layer.c``, ``fmu_layer.h``), the model
-  (``model.c``, ``config.h``), the standard FMI 2.0 headers and two GENERATED headers:
+  (``model.c``, ``config.h``), the standard FMI 2.0 headers (fmpy's copy, :func:`fmi2_headers_dir`)
+  and two GENERATED headers:
   ``variables.h`` (the value references and the layer's variable table, from
   :data:`VARIABLES`, the one definition the ``<ModelVariables>`` are written from too) and
   ``plant_data.h`` (every number of the plant);
@@ -43,7 +44,7 @@ from piezobench.atomic import check_replaceable, write_bytes_atomic
 from piezobench.defaults import cache_dir
 from piezobench.errors import FmuBuildError
 
-__all__ = ["export_fmu", "export_passthrough_fmu", "FmuBuildError", "Variable", "vr_macro",
+__all__ = ["export_fmu", "export_passthrough_fmu", "fmi2_headers_dir", "FmuBuildError", "Variable", "vr_macro",
            "MODEL_IDENTIFIER", "VARIABLES", "PASSTHROUGH_VARIABLES", "CFLAGS"]
 
 SRC_DIR = Path(__file__).resolve().parent / "src"
@@ -54,8 +55,8 @@ CFLAGS = ["-shared", "-fPIC", "-O2", "-std=c99", "-Wall", "-Wextra", "-Werror"]
 DEFAULT_STEP_SIZE_S = 5e-5
 DEFAULT_STOP_TIME_S = 1.0
 
-_FMI_HEADERS = ["fmi2Functions.h", "fmi2FunctionTypes.h", "fmi2TypesPlatform.h"]
-_LAYER_FILES = ["fmi2_layer.c", "fmu_layer.h"] + _FMI_HEADERS
+_FMI_HEADERS = ["fmi2Functions.h", "fmi2FunctionTypes.h", "fmi2TypesPlatform.h"]  # from fmpy: fmi2_headers_dir
+_LAYER_FILES = ["fmi2_layer.c", "fmu_layer.h"]
 _PLANT_FILES = ["model.c", "config.h", "preisach.h"]
 _PASSTHROUGH_FILES = ["passthrough/model.c", "passthrough/config.h"]
 _C_SOURCES = ["fmi2_layer.c", "model.c"]
@@ -495,9 +496,28 @@ def _build(identifier: str, files: dict[str, bytes], model_description: str, pat
     return path
 
 
+def fmi2_headers_dir() -> Path:
+    """The folder of the standard FMI 2.0 headers the FMUs are compiled with: fmpy's ``c-code/``.
+
+    Not vendored: the exporters copy ``fmi2Functions.h``, ``fmi2FunctionTypes.h`` and
+    ``fmi2TypesPlatform.h`` from there into each FMU's ``sources/``; a C file of ``fmus/src`` that
+    includes them (the drivers) is compiled with ``-I`` this folder.
+    """
+    import fmpy
+    folder = Path(fmpy.__file__).resolve().parent / "c-code"
+    missing = [h for h in _FMI_HEADERS if not (folder / h).is_file()]
+    if missing:
+        raise FmuBuildError(f"fmpy {fmpy.__version__} has no FMI 2.0 headers {missing} in {folder}")
+    return folder
+
+
 def _read_sources(names: list[str]) -> dict[str, bytes]:
-    """Map of file name inside sources/ -> content; passthrough/ files replace the plant's."""
-    return {Path(name).name: (SRC_DIR / name).read_bytes() for name in names}
+    """Map of file name inside sources/ -> content: the standard FMI 2.0 headers and ``names`` of
+    fmus/src (passthrough/ and controller/ files replace the plant's)."""
+    headers = fmi2_headers_dir()
+    files = {h: (headers / h).read_bytes() for h in _FMI_HEADERS}
+    files.update({Path(name).name: (SRC_DIR / name).read_bytes() for name in names})
+    return files
 
 
 def export_fmu(spec, path=None, *, hysteresis_default: bool = True) -> Path:

@@ -24,7 +24,7 @@ from fmpy.fmi2 import FMU2Slave
 from fmpy.validation import validate_fmu
 
 from piezobench.fmus.controller_export import CONTROLLER_VARIABLES, controller_plan, export_controller_fmu
-from piezobench.fmus.export import vr_macro
+from piezobench.fmus.export import fmi2_headers_dir, vr_macro
 from piezobench.testbench import runner
 from piezobench.testbench.blocks import Amplifier, Sensor
 from piezobench.testbench.cli import main
@@ -373,7 +373,7 @@ def test_wrong_state_and_wrong_variable(hinf_fmu, step_run):
 def _driver(tmp_path, fmu_path):
     cc = shutil.which(os.environ.get("CC", "cc")) or shutil.which("gcc")
     driver = tmp_path / "controller_driver"
-    subprocess.run([cc, "-std=c99", "-O2", "-g", "-Wall", "-Wextra", "-Werror", "-I", str(SRC),
+    subprocess.run([cc, "-std=c99", "-O2", "-g", "-Wall", "-Wextra", "-Werror", "-I", str(fmi2_headers_dir()),
                     str(SRC / "driver" / "controller_driver.c"), "-o", str(driver), "-ldl"], check=True)
     unzipped = extract(str(fmu_path), str(tmp_path / "unzipped"))
     md = read_model_description(str(fmu_path))

@@ -66,6 +66,14 @@ def test_no_value_reference_is_written_by_hand_in_the_c_sources():
     assert used <= {vr_macro(v.name) for v in VARIABLES}
 
 
+def test_the_standard_fmi_headers_are_fmpys_not_vendored(fmu_path):
+    """fmus/src holds no copy of the FMI 2.0 headers: the FMU's sources/ get fmpy's, byte for byte."""
+    assert not list(SRC.glob("fmi2*.h"))
+    with zipfile.ZipFile(fmu_path) as zf:
+        for name in export._FMI_HEADERS:
+            assert zf.read(f"sources/{name}") == (export.fmi2_headers_dir() / name).read_bytes()
+
+
 def test_the_c_driver_value_references_are_the_first_input_and_output():
     # fmus/src/driver/fmu_driver.c steps any of the two FMUs with input vr 0 and output vr 1
     for variables in (VARIABLES, PASSTHROUGH_VARIABLES):

@@ -37,7 +37,7 @@ from fmpy.fmi2 import (FMU2Slave, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFr
 from fmpy import calloc, free
 from fmpy.validation import validate_fmu
 
-from piezobench.fmus.export import FmuBuildError, VARIABLES, export_fmu
+from piezobench.fmus.export import FmuBuildError, VARIABLES, export_fmu, fmi2_headers_dir
 from piezobench.models.modal import ModalPlant
 from piezobench.models.plant import build_plant
 from piezobench.models.preisach import InputClampWarning
@@ -560,7 +560,7 @@ def test_logging_off_keeps_quiet_but_errors_still_reported(md, unzipped):
 def test_valgrind_no_definite_leaks(md, unzipped, tmp_path):
     cc = shutil.which(os.environ.get("CC", "cc")) or shutil.which("gcc")
     driver = tmp_path / "fmu_driver"
-    subprocess.run([cc, "-std=c99", "-O1", "-g", "-Wall", "-Wextra", "-Werror", "-I", str(SRC),
+    subprocess.run([cc, "-std=c99", "-O1", "-g", "-Wall", "-Wextra", "-Werror", "-I", str(fmi2_headers_dir()),
                     str(SRC / "driver" / "fmu_driver.c"), "-o", str(driver), "-ldl"], check=True)
     lib = Path(unzipped) / "binaries" / "linux64" / "BimorphPlant.so"
     proc = subprocess.run(["valgrind", "--leak-check=full", "--errors-for-leak-kinds=definite",

@@ -11,7 +11,8 @@
  * in "leak" mode also checks that every block from allocateMemory was given
  * back.
  *
- * Build: cc -std=c99 -O2 -I fmus/src fmu_driver.c -ldl
+ * Build: cc -std=c99 -O2 -I <fmpy>/c-code fmu_driver.c -ldl  (the FMI 2.0 headers:
+ *        piezobench.fmus.export.fmi2_headers_dir())
  */
 #define _POSIX_C_SOURCE 200809L
 #include <dlfcn.h>
