@@ -18,12 +18,19 @@
  */
 #include "driver_common.h"
 
+/* bench: reference 50 um, the measurement off it by the triangle wave */
+static void bench_inputs(long k, double *u) {
+    const long phase = k % 400;
+    u[0] = 5e-5;
+    u[1] = u[0] + 2e-7 * ((phase < 200 ? (double)phase : (double)(400 - phase)) / 100.0 - 1.0);
+}
+
 int main(int argc, char **argv) {
     void *lib;
     Api f;
     fmi2CallbackFunctions cb;
     const fmi2ValueReference vin[2] = {0, 1}, vout = 2;
-    double h, u[2], V = 0.0, acc = 0.0;
+    double h, u[2], V = 0.0;
     long n, r, k;
     if (argc != 6) {
         fprintf(stderr, "usage: %s library.so guid step_s leak|bench n\n", argv[0]);
@@ -34,24 +41,7 @@ int main(int argc, char **argv) {
     n = atol(argv[5]);
 
     if (strcmp(argv[4], "bench") == 0) {
-        fmi2Component c = f.instantiate("bench", fmi2CoSimulation, argv[2], NULL, &cb, fmi2False, fmi2False);
-        double t = 0.0, t0, t1;
-        if (!c) return 3;
-        TRY(initialise(&f, c));
-        u[0] = 5e-5;
-        t0 = now();
-        for (k = 0; k < n; k++) {
-            const long phase = k % 400;
-            u[1] = u[0] + 2e-7 * ((phase < 200 ? (double)phase : (double)(400 - phase)) / 100.0 - 1.0);
-            f.setReal(c, vin, 2, u);
-            f.doStep(c, t, h, fmi2True);
-            f.getReal(c, &vout, 1, &V);
-            acc += V;
-            t += h;
-        }
-        t1 = now();
-        printf("%ld %.9f %g\n", n, t1 - t0, acc);
-        f.freeInstance(c);
+        TRY(bench(&f, &cb, argv[2], n, h, vin, 2, vout, bench_inputs));
         dlclose(lib);
         return 0;
     }

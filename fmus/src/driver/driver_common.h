@@ -170,4 +170,30 @@ static int leak_result(void) {
     return 0;
 }
 
+/* "bench" mode: n steps of h of one instance, inputs(k, u) written to the
+ * nin inputs vin before step k and the output vout read after it; prints
+ * "<steps> <seconds> <sum of the outputs>" */
+static int bench(const Api *f, const fmi2CallbackFunctions *cb, const char *guid, long n, double h,
+                 const fmi2ValueReference *vin, size_t nin, fmi2ValueReference vout,
+                 void (*inputs)(long k, double *u)) {
+    fmi2Component c = f->instantiate("bench", fmi2CoSimulation, guid, NULL, cb, fmi2False, fmi2False);
+    double t = 0.0, u[2], y = 0.0, acc = 0.0, t0, t1;
+    long k;
+    if (!c || nin > 2) return 3;
+    TRY(initialise(f, c));
+    t0 = now();
+    for (k = 0; k < n; k++) {
+        inputs(k, u);
+        f->setReal(c, vin, nin, u);
+        f->doStep(c, t, h, fmi2True);
+        f->getReal(c, &vout, 1, &y);
+        acc += y;
+        t += h;
+    }
+    t1 = now();
+    printf("%ld %.9f %g\n", n, t1 - t0, acc);
+    f->freeInstance(c);
+    return 0;
+}
+
 #endif /* DRIVER_COMMON_H */

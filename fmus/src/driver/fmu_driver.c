@@ -19,6 +19,11 @@
 /* fmi2DoStep returns fmi2Warning for a step whose input was clamped */
 #define CHECK_STEP(x) do { fmi2Status st_ = (x); if (st_ != fmi2OK && st_ != fmi2Warning) { fprintf(stderr, "line %d: %s failed\n", __LINE__, #x); return 3; } } while (0)
 
+/* bench: V(k) inside the input range */
+static void bench_input(long k, double *u) {
+    u[0] = 30.0 + 25.0 * (double)((k * 7919) % 1000) / 1000.0 - 12.5;
+}
+
 int main(int argc, char **argv) {
     void *lib;
     Api f;
@@ -33,22 +38,7 @@ int main(int argc, char **argv) {
     rounds = atol(argv[4]);
 
     if (strcmp(argv[3], "bench") == 0) {
-        fmi2Component c = f.instantiate("bench", fmi2CoSimulation, argv[2], NULL, &cb, fmi2False, fmi2False);
-        double t = 0.0, h = 5e-5, v, y = 0.0, acc = 0.0, t0, t1;
-        if (!c) return 3;
-        TRY(initialise(&f, c));
-        t0 = now();
-        for (k = 0; k < rounds; k++) {
-            v = 30.0 + 25.0 * (double)((k * 7919) % 1000) / 1000.0 - 12.5;
-            f.setReal(c, &vin, 1, &v);
-            f.doStep(c, t, h, fmi2True);
-            f.getReal(c, &vout, 1, &y);
-            acc += y;
-            t += h;
-        }
-        t1 = now();
-        printf("%ld %.9f %g\n", rounds, t1 - t0, acc);
-        f.freeInstance(c);
+        TRY(bench(&f, &cb, argv[2], rounds, 5e-5, &vin, 1, vout, bench_input));
         dlclose(lib);
         return 0;
     }
