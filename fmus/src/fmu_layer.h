@@ -18,6 +18,7 @@
 #ifndef FMU_LAYER_H
 #define FMU_LAYER_H
 
+#include <math.h>
 #include <stddef.h>
 #include <stdint.h>
 #include "fmi2Functions.h"
@@ -104,6 +105,14 @@ FMU_INTERNAL void fmu_log(ModelInstance *inst, fmi2Status status, LogCategory ca
     __attribute__((format(printf, 4, 5)))
 #endif
     ;
+
+/* for the models' checks: whether all n values of a are finite */
+static inline int fmu_all_finite(const double *a, int n) {
+    int i;
+    for (i = 0; i < n; i++)
+        if (!isfinite(a[i])) return 0;
+    return 1;
+}
 
 /* --- provided by the model (model.c) -------------------------------------
  *

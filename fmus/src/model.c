@@ -37,6 +37,7 @@
 #define PREISACH_NODE(d, i) (PLANT_DENSITIES[(d)->density].nodes[i])
 #define PREISACH_VALUE(d, i, j) (PLANT_DENSITIES[(d)->density].values[(i) * PLANT_DENSITIES[(d)->density].n + (j)])
 #define PREISACH_INPUT_MIN_V PLANT_INPUT_MIN_V
+#define PREISACH_INPUT_MAX_V PLANT_INPUT_MAX_V
 #define PREISACH_DEADBAND_V PLANT_DEADBAND_V
 #define PREISACH_MEMORY_CAPACITY PLANT_MEMORY_CAPACITY
 typedef ModelData PreisachData;
@@ -157,26 +158,25 @@ fmi2Status model_get_real(ModelInstance *inst, fmi2ValueReference vr, fmi2Real *
     return fmi2Error;
 }
 
+/* in a setter: if ok, inst->data.FIELD = value and fmi2OK, else log the message
+ * (printf-like) and return fmi2Error with FIELD unchanged */
+#define SET_CHECKED(FIELD, ok, ...)                                      \
+    do {                                                                 \
+        if (!(ok)) {                                                     \
+            fmu_log(inst, fmi2Error, LOG_STATUS_ERROR, __VA_ARGS__);     \
+            return fmi2Error;                                            \
+        }                                                                \
+        inst->data.FIELD = value;                                        \
+        return fmi2OK;                                                   \
+    } while (0)
+
 fmi2Status model_set_real(ModelInstance *inst, fmi2ValueReference vr, fmi2Real value) {
-    if (vr == VR_V) {
-        if (!isfinite(value)) {
-            fmu_log(inst, fmi2Error, LOG_STATUS_ERROR,
-                    "fmi2SetReal: V must be finite (got %.17g); the input was not changed.", value);
-            return fmi2Error;
-        }
-        inst->data.V = value;
-        return fmi2OK;
-    }
-    if (vr == VR_CREEP_PCT_PER_DECADE) {
-        if (!(value >= 0.0 && value <= PLANT_CREEP_MAX_PCT)) {
-            fmu_log(inst, fmi2Error, LOG_STATUS_ERROR,
+    if (vr == VR_V)
+        SET_CHECKED(V, isfinite(value), "fmi2SetReal: V must be finite (got %.17g); the input was not changed.", value);
+    if (vr == VR_CREEP_PCT_PER_DECADE)
+        SET_CHECKED(creep_pct, value >= 0.0 && value <= PLANT_CREEP_MAX_PCT,
                     "fmi2SetReal: creep_pct_per_decade must be in [0, %.17g] (got %.17g); it was not changed.",
                     PLANT_CREEP_MAX_PCT, value);
-            return fmi2Error;
-        }
-        inst->data.creep_pct = value;
-        return fmi2OK;
-    }
     fmu_log(inst, fmi2Error, LOG_STATUS_ERROR, "model: Real vr %u is not settable.", (unsigned)vr);
     return fmi2Error;
 }
@@ -194,16 +194,10 @@ fmi2Status model_get_integer(ModelInstance *inst, fmi2ValueReference vr, fmi2Int
 }
 
 fmi2Status model_set_integer(ModelInstance *inst, fmi2ValueReference vr, fmi2Integer value) {
-    if (vr == VR_PREISACH_DENSITY) {
-        if (value < 0 || value >= PLANT_N_DENSITIES) {
-            fmu_log(inst, fmi2Error, LOG_STATUS_ERROR,
+    if (vr == VR_PREISACH_DENSITY)
+        SET_CHECKED(density, value >= 0 && value < PLANT_N_DENSITIES,
                     "fmi2SetInteger: preisach_density must be 0 (paper) or 1 (smooth) (got %d); it was not changed.",
                     (int)value);
-            return fmi2Error;
-        }
-        inst->data.density = value;
-        return fmi2OK;
-    }
     fmu_log(inst, fmi2Error, LOG_STATUS_ERROR, "model: Integer vr %u is not settable.", (unsigned)vr);
     return fmi2Error;
 }
@@ -225,13 +219,6 @@ fmi2Status model_set_boolean(ModelInstance *inst, fmi2ValueReference vr, fmi2Boo
     }
     fmu_log(inst, fmi2Error, LOG_STATUS_ERROR, "model: Boolean vr %u is not settable.", (unsigned)vr);
     return fmi2Error;
-}
-
-static int finite_all(const double *a, int n) {
-    int i;
-    for (i = 0; i < n; i++)
-        if (!isfinite(a[i])) return 0;
-    return 1;
 }
 
 /* fmi2OK, also for a clamped input (input_clamped tells; the clamp is logged
@@ -277,7 +264,7 @@ fmi2Status model_do_step(ModelInstance *inst, double h) {
         }
         tip += x_new[2 * i];
     }
-    if (!isfinite(tip) || !finite_all(x_new, 2 * PLANT_N_MODES)) {
+    if (!isfinite(tip) || !fmu_all_finite(x_new, 2 * PLANT_N_MODES)) {
         preisach_restore(d, &undo);
         fmu_log(inst, fmi2Error, LOG_STATUS_ERROR,
                 "fmi2DoStep: non-finite modal state after a step of h = %.17g s; the state was not changed.", h);
@@ -304,18 +291,12 @@ fmi2Status model_check_data(ModelInstance *inst, const ModelData *d) {
     if (d->hysteresis != fmi2True && d->hysteresis != fmi2False) why = "hysteresis flag";
     else if (d->density < 0 || d->density >= PLANT_N_DENSITIES) why = "Preisach density";
     else if (!(d->creep_pct >= 0.0 && d->creep_pct <= PLANT_CREEP_MAX_PCT)) why = "creep parameter";
-    else if (!finite_all(d->z, PLANT_N_CREEP)) why = "non-finite creep state";
+    else if (!fmu_all_finite(d->z, PLANT_N_CREEP)) why = "non-finite creep state";
     else if (d->input_clamped != fmi2True && d->input_clamped != fmi2False) why = "input_clamped flag";
     else if (!isfinite(d->V) || !isfinite(d->tip) || !isfinite(d->V_eff) || !isfinite(d->V_applied))
         why = "non-finite input/output";
-    else if (!finite_all(d->x, 2 * PLANT_N_MODES)) why = "non-finite modal state";
-    else if (d->n < 0 || d->n >= STACK_SIZE - 1) why = "Preisach stack depth";
-    else if (!((d->dir == +1 && d->n % 2 == 0) || (d->dir == -1 && d->n % 2 == 1)))
-        why = "Preisach direction";
-    else if (!(d->u >= PLANT_INPUT_MIN_V && d->u <= PLANT_INPUT_MAX_V) || !isfinite(d->y))
-        why = "Preisach input/output";
-    else if (d->ext[0] != PLANT_DENSITIES[d->density].nodes[0] || d->out[0] != 0.0) why = "Preisach base entry";
-    else if (!finite_all(d->ext, d->n + 1) || !finite_all(d->out, d->n + 1)) why = "Preisach stack values";
+    else if (!fmu_all_finite(d->x, 2 * PLANT_N_MODES)) why = "non-finite modal state";
+    else why = preisach_check(d); /* on the density's table: checked above */
     if (why != NULL) {
         fmu_log(inst, fmi2Error, LOG_STATUS_ERROR, "corrupt FMU state: %s.", why);
         return fmi2Error;

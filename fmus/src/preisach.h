@@ -9,7 +9,7 @@
  *       PREISACH_N_NODES, PREISACH_NODES_V[], PREISACH_VALUES_V[][]
  *   or through accessors of the instance d (a table chosen at run time):
  *       PREISACH_NODE_COUNT(d), PREISACH_NODE(d, i), PREISACH_VALUE(d, i, j)
- *   PREISACH_INPUT_MIN_V, PREISACH_DEADBAND_V, PREISACH_MEMORY_CAPACITY
+ *   PREISACH_INPUT_MIN_V, PREISACH_INPUT_MAX_V, PREISACH_DEADBAND_V, PREISACH_MEMORY_CAPACITY
  *   PreisachData  a struct type with the fields
  *       int32_t n, dir; double u, y; double ext[], out[]  (at least capacity + 2 entries)
  * Everything here is static inline (a model need not use all of it): each model gets its own copy on its own table.
@@ -143,6 +143,23 @@ static inline double preisach_step(PreisachData *d, double u_new) {
     else d->y = d->out[d->n] - everett(d, d->ext[d->n], u_new);
     d->u = u_new;
     return d->y;
+}
+
+/* --------------------------------------------------------------------------
+ * consistency of a memory that came from outside (the models' model_check_data;
+ * fmu_all_finite is fmu_layer.h's)
+ * ------------------------------------------------------------------------ */
+
+/* NULL if d is a memory preisach_step can go on from, else what is wrong */
+static inline const char *preisach_check(const PreisachData *d) {
+    const int32_t size = (int32_t)(sizeof d->ext / sizeof d->ext[0]);
+    if (d->n < 0 || d->n >= size - 1) return "Preisach stack depth";
+    if (!((d->dir == +1 && d->n % 2 == 0) || (d->dir == -1 && d->n % 2 == 1))) return "Preisach direction";
+    if (!(d->u >= PREISACH_INPUT_MIN_V && d->u <= PREISACH_INPUT_MAX_V) || !isfinite(d->y))
+        return "Preisach input/output";
+    if (d->ext[0] != PREISACH_NODE(d, 0) || d->out[0] != 0.0) return "Preisach base entry";
+    if (!fmu_all_finite(d->ext, d->n + 1) || !fmu_all_finite(d->out, d->n + 1)) return "Preisach stack values";
+    return NULL;
 }
 
 #endif /* PREISACH_H */

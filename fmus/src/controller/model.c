@@ -38,6 +38,7 @@
 #define PREISACH_NODES_V CTRL_EVERETT_NODES_V
 #define PREISACH_VALUES_V CTRL_EVERETT_VALUES_V
 #define PREISACH_INPUT_MIN_V CTRL_INPUT_MIN_V
+#define PREISACH_INPUT_MAX_V CTRL_INPUT_MAX_V
 #define PREISACH_DEADBAND_V CTRL_DEADBAND_V
 #define PREISACH_MEMORY_CAPACITY CTRL_MEMORY_CAPACITY
 typedef ModelData PreisachData;
@@ -233,13 +234,6 @@ fmi2Status model_get_boolean(ModelInstance *inst, fmi2ValueReference vr, fmi2Boo
     return fmi2Error;
 }
 
-static int finite_all(const double *a, int n) {
-    int i;
-    for (i = 0; i < n; i++)
-        if (!isfinite(a[i])) return 0;
-    return 1;
-}
-
 /* fmi2Error for a step size other than the loop period, or a non-finite
  * result (an unstable controller): ModelData is then unchanged */
 fmi2Status model_do_step(ModelInstance *inst, double h) {
@@ -263,7 +257,7 @@ fmi2Status model_do_step(ModelInstance *inst, double h) {
         x_new[i] = ax + CTRL_B[i] * u;
     }
     V_hat = CTRL_D * u + cx;
-    if (!isfinite(V_hat) || !finite_all(x_new, CTRL_N_STATES)) {
+    if (!isfinite(V_hat) || !fmu_all_finite(x_new, CTRL_N_STATES)) {
         fmu_log(inst, fmi2Error, LOG_STATUS_ERROR,
                 "fmi2DoStep: non-finite controller state or output (reference %.17g m, y_measured %.17g m); "
                 "the state was not changed.", d->reference, d->y_measured);
@@ -290,17 +284,11 @@ fmi2Status model_check_data(ModelInstance *inst, const ModelData *d) {
     const char *why = NULL;
     if (!isfinite(d->reference) || !isfinite(d->y_measured) || !isfinite(d->V) || !isfinite(d->V_hat))
         why = "non-finite input/output";
-    else if (!finite_all(d->x, CTRL_N_STATES)) why = "non-finite controller state";
-    else if (!finite_all(d->delay, CTRL_DELAY_ALLOC) || d->delay_head < 0 || d->delay_head >= CTRL_DELAY_ALLOC)
+    else if (!fmu_all_finite(d->x, CTRL_N_STATES)) why = "non-finite controller state";
+    else if (!fmu_all_finite(d->delay, CTRL_DELAY_ALLOC) || d->delay_head < 0 || d->delay_head >= CTRL_DELAY_ALLOC)
         why = "delay line";
 #if CTRL_CANCEL
-    else if (d->n < 0 || d->n >= STACK_SIZE - 1) why = "Preisach stack depth";
-    else if (!((d->dir == +1 && d->n % 2 == 0) || (d->dir == -1 && d->n % 2 == 1)))
-        why = "Preisach direction";
-    else if (!(d->u >= CTRL_INPUT_MIN_V && d->u <= CTRL_INPUT_MAX_V) || !isfinite(d->y))
-        why = "Preisach input/output";
-    else if (d->ext[0] != CTRL_EVERETT_NODES_V[0] || d->out[0] != 0.0) why = "Preisach base entry";
-    else if (!finite_all(d->ext, d->n + 1) || !finite_all(d->out, d->n + 1)) why = "Preisach stack values";
+    else why = preisach_check(d);
 #endif
     if (why != NULL) {
         fmu_log(inst, fmi2Error, LOG_STATUS_ERROR, "corrupt FMU state: %s.", why);
