@@ -453,11 +453,17 @@ def _target(path, identifier: str) -> Path:
         target = Path(raw)
         if raw.endswith(("/", os.sep)) or target.is_dir():
             target = target / f"{identifier}.fmu"
+    return _writable(target, "the FMU")
+
+
+def _writable(target: Path, what: str) -> Path:
+    """``target`` checked to be a regular file or a new path, its folder created; else FmuBuildError
+    ("cannot write <what> to <target>: ...")."""
     try:
         check_replaceable(target)
         target.parent.mkdir(parents=True, exist_ok=True)
     except OSError as e:
-        raise FmuBuildError(f"cannot write the FMU to {target}: {e}") from e
+        raise FmuBuildError(f"cannot write {what} to {target}: {e}") from e
     return target
 
 

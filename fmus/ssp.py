@@ -42,8 +42,9 @@ import zipfile
 from pathlib import Path
 from xml.sax.saxutils import quoteattr
 
-from piezobench.atomic import check_replaceable, write_bytes_atomic
+from piezobench.atomic import write_bytes_atomic
 from piezobench.errors import FmuBuildError
+from piezobench.fmus.export import _writable
 
 __all__ = ["export_ssp", "write_ssp", "CONNECTIONS", "SSD_NAMESPACE", "LOOP_ANNOTATION_TYPE"]
 
@@ -126,13 +127,7 @@ def _ssd(*, name: str, description: str, step_size_s: float, stop_time_s: float,
 
 def _target(path) -> Path:
     """``path`` checked to be a regular file or a new path, its folder created."""
-    path = Path(path)
-    try:
-        check_replaceable(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-    except OSError as e:
-        raise FmuBuildError(f"cannot write the SSP archive to {path}: {e}") from e
-    return path
+    return _writable(Path(path), "the SSP archive")
 
 
 def write_ssp(path, plant_fmu, controller_fmu, *, name: str, description: str, step_size_s: float,
