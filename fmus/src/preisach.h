@@ -9,7 +9,7 @@
  *       PREISACH_N_NODES, PREISACH_NODES_V[], PREISACH_VALUES_V[][]
  *   or through accessors of the instance d (a table chosen at run time):
  *       PREISACH_NODE_COUNT(d), PREISACH_NODE(d, i), PREISACH_VALUE(d, i, j)
- *   PREISACH_INPUT_MIN_V, PREISACH_DEADBAND_V, PREISACH_MEMORY_CAPACITY
+ *   PREISACH_INPUT_MIN_V, PREISACH_INPUT_MAX_V, PREISACH_DEADBAND_V, PREISACH_MEMORY_CAPACITY
  *   PreisachData  a struct type with the fields
  *       int32_t n, dir; double u, y; double ext[], out[]  (at least capacity + 2 entries)
  * Everything here is static inline (a model need not use all of it): each model gets its own copy on its own table.
@@ -18,6 +18,7 @@
 #define PREISACH_H
 
 #include <math.h>
+#include <stdint.h>
 #include <string.h>
 
 #ifndef PREISACH_NODE /* a fixed table */
@@ -97,6 +98,34 @@ static inline int32_t preisach_entries(const PreisachData *d) {
     return d->n + 1 - (d->n >= 1 && fabs(d->u - d->ext[d->n]) < PREISACH_DEADBAND_V);
 }
 
+/* Everything preisach_step (or a walk on preisach_commit, such as the
+ * controller's preisach_track) may change in the memory: the scalars and the
+ * one stack slot preisach_commit may write (index n + 1; wiping-out only
+ * lowers n). Restoring it undoes the step exactly, so a failed step leaves the
+ * data byte-for-byte unchanged without copying the whole stack on every step. */
+typedef struct {
+    int32_t n, dir;
+    double u, y, ext_next, out_next;
+} PreisachUndo;
+
+static inline void preisach_save(const PreisachData *d, PreisachUndo *s) {
+    s->n = d->n;
+    s->dir = d->dir;
+    s->u = d->u;
+    s->y = d->y;
+    s->ext_next = d->ext[d->n + 1]; /* n + 1 < capacity + 2 (the model's check of its data, preisach_commit) */
+    s->out_next = d->out[d->n + 1];
+}
+
+static inline void preisach_restore(PreisachData *d, const PreisachUndo *s) {
+    d->ext[s->n + 1] = s->ext_next;
+    d->out[s->n + 1] = s->out_next;
+    d->n = s->n;
+    d->dir = s->dir;
+    d->u = s->u;
+    d->y = s->y;
+}
+
 /* u_new is finite and already clamped */
 static inline double preisach_step(PreisachData *d, double u_new) {
     double delta;
@@ -114,6 +143,23 @@ static inline double preisach_step(PreisachData *d, double u_new) {
     else d->y = d->out[d->n] - everett(d, d->ext[d->n], u_new);
     d->u = u_new;
     return d->y;
+}
+
+/* --------------------------------------------------------------------------
+ * consistency of a memory that came from outside (the models' model_check_data;
+ * fmu_all_finite is fmu_layer.h's)
+ * ------------------------------------------------------------------------ */
+
+/* NULL if d is a memory preisach_step can go on from, else what is wrong */
+static inline const char *preisach_check(const PreisachData *d) {
+    const int32_t size = (int32_t)(sizeof d->ext / sizeof d->ext[0]);
+    if (d->n < 0 || d->n >= size - 1) return "Preisach stack depth";
+    if (!((d->dir == +1 && d->n % 2 == 0) || (d->dir == -1 && d->n % 2 == 1))) return "Preisach direction";
+    if (!(d->u >= PREISACH_INPUT_MIN_V && d->u <= PREISACH_INPUT_MAX_V) || !isfinite(d->y))
+        return "Preisach input/output";
+    if (d->ext[0] != PREISACH_NODE(d, 0) || d->out[0] != 0.0) return "Preisach base entry";
+    if (!fmu_all_finite(d->ext, d->n + 1) || !fmu_all_finite(d->out, d->n + 1)) return "Preisach stack values";
+    return NULL;
 }
 
 #endif /* PREISACH_H */
