@@ -38,7 +38,6 @@ import numpy as np
 import pandas as pd
 
 from piezobench import defaults as D
-from piezobench.defaults import cache_dir
 from piezobench.errors import ScenarioError, SynthesisError
 from piezobench.testbench.blocks import Amplifier, DiscreteStateSpace, Sensor
 from piezobench.testbench.config import PlantConfig, Scenario

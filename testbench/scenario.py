@@ -18,13 +18,10 @@ This module imports no design code.
 from __future__ import annotations
 
 import dataclasses
-import datetime
 import difflib
 import hashlib
 import json
 import math
-import re
-import tomllib
 from collections.abc import Iterable, Mapping, Sequence
 from functools import lru_cache
 from pathlib import Path
@@ -33,13 +30,14 @@ from typing import Any
 import numpy as np
 
 from piezobench import defaults as D
-
 from piezobench.errors import ScenarioError
 from piezobench.files import read_user_file
+from piezobench.testbench.tomlschema import (
+    NAME_EXPECTED, NAME_RE, Table, describe, field_of, read_toml, section, variant_keys_check,
+)
 from piezobench.testbench.config import (
-    BUILTIN_CONTROLLERS, COMMAND_TYPES, CONTROLLER_KINDS, DEFAULT_CONTROLLERS, MAX_MODES, MAX_RUN_SAMPLES,
-    NAME_PATTERN, PERIODIC_TYPES, AmplifierConfig, Command, ControllerSpec, DesignConfig, LoopConfig, PlantConfig,
-    Scenario, ScoringConfig, SensorConfig, toml_key, toml_keys,
+    BUILTIN_CONTROLLERS, COMMAND_TYPES, DEFAULT_CONTROLLERS, MAX_RUN_SAMPLES, AmplifierConfig, Command, ControllerSpec, DesignConfig, LoopConfig, PlantConfig,
+    Scenario, ScoringConfig, SensorConfig, toml_keys,
 )
 
 
@@ -53,199 +51,14 @@ __all__ = [
 DEFAULT_REACH_UM = 855.76
 #: Smallest step or periodic amplitude scored, um (below the sensor's resolution a step has no shape).
 MIN_AMPLITUDE_UM = 1e-3
-#: Longest description, characters.
-MAX_DESCRIPTION_CHARS = 2000
-
-# Unit suffixes of keys, longest first (used to explain a key written without or with another unit).
-_UNIT_SUFFIXES = ("_um_per_V", "_V_per_s", "_pct", "_um", "_hz", "_s", "_V")
-_NAME_RE = re.compile(NAME_PATTERN)
-_NAME_EXPECTED = ("a name of letters, digits, '_', '-' and '.', starting with a letter or digit, "
-                  "at most 64 characters")
 _TOP_SECTIONS = {"sensor": SensorConfig, "amplifier": AmplifierConfig, "scoring": ScoringConfig,
                  "loop": LoopConfig}
 _TOP_KEYS = ("name", "description", "controllers", "loop_rate_hz", "duration_s", "command", "plant",
              "controller") + tuple(_TOP_SECTIONS)
 
 
-def _describe(value: Any) -> str:
-    """Short description of a TOML value for error messages, with its TOML type."""
-    if isinstance(value, bool):
-        text, kind = str(value).lower(), "boolean"
-    elif isinstance(value, int):
-        text, kind = str(value), "integer"
-    elif isinstance(value, float):
-        text, kind = repr(value), "float"
-    elif isinstance(value, str):
-        text, kind = json.dumps(value), "string"
-    elif isinstance(value, list):
-        text, kind = json.dumps(value, default=str), "array"
-    elif isinstance(value, dict):
-        return "a table"
-    elif isinstance(value, (datetime.date, datetime.time)):
-        text, kind = value.isoformat(), "date/time"
-    else:
-        text, kind = repr(value), type(value).__name__
-    if len(text) > 60:
-        text = text[:57] + "..."
-    return f"{text} ({kind})"
-
-
-def _unknown_key_error(file: str, path: str, key: str, allowed: Sequence[str]) -> ScenarioError:
-    where = f"{path}.{key}" if path else key
-    for valid in allowed:
-        unit = next((u for u in _UNIT_SUFFIXES if valid.endswith(u)), None)
-        if unit is None:
-            continue
-        stem = valid[: -len(unit)]
-        if key == stem:
-            return ScenarioError(file, where, f"key '{key}' without a unit",
-                                 f"'{valid}' (the unit {unit[1:]} is part of the key)")
-        if key.startswith(stem + "_"):
-            return ScenarioError(file, where, f"key '{key}' with unit '{key[len(stem) + 1:]}'",
-                                 f"'{valid}' (in {unit[1:]})")
-    close = [valid for valid in allowed if valid.startswith(key + "_")]
-    if len(close) != 1:
-        close = difflib.get_close_matches(key, allowed, n=1, cutoff=0.6)
-    expected = f"'{close[0]}' (closest valid key)" if close else "one of " + ", ".join(allowed)
-    return ScenarioError(file, where, f"unknown key '{key}'", expected)
-
-
-def _is_number(value: Any) -> bool:
-    return isinstance(value, (int, float)) and not isinstance(value, bool)
-
-
-def _range_text(meta: Mapping[str, Any]) -> str:
-    low, high, unit = meta["low"], meta["high"], meta["unit"]
-    text = f"{'(' if meta['open_low'] else '['}{low:g}, {high:g}]"
-    return f"a value in {text}{' ' + unit if unit else ''}"
-
-
-class _Table:
-    """Typed access to one TOML table, with the key path for error messages."""
-
-    def __init__(self, data: Any, path: str, file: str, allowed: Sequence[str]) -> None:
-        if not isinstance(data, dict):
-            raise ScenarioError(file, path, _describe(data), "a table")
-        self.data, self.path, self.file = data, path, file
-        for key in data:
-            if key not in allowed:
-                raise _unknown_key_error(file, path, key, allowed)
-
-    def where(self, key: str) -> str:
-        return f"{self.path}.{key}" if self.path else key
-
-    def error(self, key: str, found: str, expected: str) -> ScenarioError:
-        return ScenarioError(self.file, self.where(key), found, expected)
-
-    def _number(self, where: str, value: Any, meta: Mapping[str, Any], integer: bool = False) -> float | int:
-        if integer and (isinstance(value, bool) or not isinstance(value, int)):
-            raise ScenarioError(self.file, where, _describe(value), "an integer")
-        if not integer and not _is_number(value):
-            raise ScenarioError(self.file, where, _describe(value), "a finite number" if "[" in where else "a number")
-        if not integer and not math.isfinite(value):
-            raise ScenarioError(self.file, where, _describe(value), "a finite number")
-        low, high = meta.get("low"), meta.get("high")
-        if low is not None and not ((value > low if meta["open_low"] else value >= low) and value <= high):
-            unit = f" {meta['unit']}" if meta["unit"] else ""
-            raise ScenarioError(self.file, where, f"{value:g}{unit}", _range_text(meta))
-        return int(value) if integer else float(value)
-
-    def _numbers(self, key: str, value: Any, meta: Mapping[str, Any]) -> tuple[float, ...]:
-        if not isinstance(value, list) or not value:
-            raise self.error(key, _describe(value), "a non-empty array of numbers")
-        if len(value) > 10_000:
-            raise self.error(key, f"an array of {len(value)} values", "at most 10000 values")
-        return tuple(self._number(f"{self.where(key)}[{i}]", v, meta) for i, v in enumerate(value))
-
-    def _matrix(self, key: str, value: Any, meta: Mapping[str, Any]) -> tuple[tuple[float, ...], ...]:
-        if not isinstance(value, list) or not value or not all(isinstance(row, list) for row in value):
-            raise self.error(key, _describe(value), "a non-empty array of rows, e.g. [[1.0, 0.0], [0.0, 1.0]]")
-        if len(value) > 64 or any(len(row) > 64 for row in value):
-            raise self.error(key, "a matrix larger than 64 x 64", "at most 64 states")
-        return tuple(tuple(self._number(f"{self.where(key)}[{i}][{j}]", v, meta) for j, v in enumerate(row))
-                     for i, row in enumerate(value))
-
-    def _parameters(self, key: str, value: Any) -> tuple[tuple[str, float | bool], ...]:
-        if not isinstance(value, dict):
-            raise self.error(key, _describe(value), "a table of FMU parameter start values, e.g. { zeta = 0.02 }")
-        out = []
-        for name, v in value.items():
-            if not (isinstance(v, bool) or (_is_number(v) and math.isfinite(v))):
-                raise ScenarioError(self.file, f"{self.where(key)}.{name}", _describe(v), "a finite number or a boolean")
-            out.append((name, v if isinstance(v, (bool, int)) else float(v)))
-        return tuple(out)
-
-    def _name(self, key: str, value: Any) -> str:
-        if not isinstance(value, str) or not _NAME_RE.fullmatch(value) or ".." in value:
-            raise self.error(key, _describe(value), _NAME_EXPECTED)
-        return value
-
-    def read(self, field: dataclasses.Field, required: bool = False) -> Any:
-        """The value of a config field from this table (its default when absent), type- and range-checked."""
-        key, meta = toml_key(field), field.metadata
-        if key not in self.data:
-            if required:
-                raise self.error(key, "nothing (missing required key)", f"a value for '{key}'")
-            return field.default
-        value, kind = self.data[key], meta["kind"]
-        if kind in ("number", "integer"):
-            return self._number(self.where(key), value, meta, integer=kind == "integer")
-        if kind == "numbers":
-            return self._numbers(key, value, meta)
-        if kind == "numbers_or_number":
-            return (self._number(self.where(key), value, meta),) if _is_number(value) else self._numbers(key, value, meta)
-        if kind == "matrix":
-            return self._matrix(key, value, meta)
-        if kind == "boolean":
-            if not isinstance(value, bool):
-                raise self.error(key, _describe(value), "a boolean (true or false)")
-            return value
-        if kind == "name":
-            return self._name(key, value)
-        if kind == "parameters":
-            return self._parameters(key, value)
-        if kind == "names":
-            if not isinstance(value, list) or not value or not all(isinstance(x, str) for x in value):
-                raise self.error(key, _describe(value), "a non-empty array of controller ids (strings)")
-            return tuple(value)
-        if not isinstance(value, str):  # string, text, path
-            raise self.error(key, _describe(value), "a string")
-        if kind == "text" and len(value) > MAX_DESCRIPTION_CHARS:
-            raise self.error(key, f"a text of {len(value)} characters", f"at most {MAX_DESCRIPTION_CHARS}")
-        if kind == "path" and (not value or "\0" in value or len(value) > 4096):
-            raise self.error(key, _describe(value), "a file path relative to the scenario file")
-        choices = meta["choices"]
-        if choices and value not in choices:
-            close = difflib.get_close_matches(value, choices, n=1, cutoff=0.6)
-            hint = f" ('{close[0]}'?)" if close else ""
-            raise self.error(key, _describe(value), "one of " + ", ".join(choices) + hint)
-        return value
-
-
-def _section(cls: type, data: Any, path: str, source_file: str, variant: str | None = None,
-             required: Sequence[str] = (), **given: Any) -> Any:
-    """A config section from its TOML table: keys = the class's fields (of ``variant``), each read and checked."""
-    table = _Table(data, path, source_file, toml_keys(cls, variant))
-    values = dict(given)
-    for f in dataclasses.fields(cls):
-        if toml_key(f) in table.data and f.name not in values and "kind" in f.metadata:
-            values[f.name] = table.read(f)
-        elif f.name in required and f.name not in values:
-            table.read(f, required=True)
-    return cls(**values)
-
-
-def _variant_keys_check(file: str, path: str, data: dict, cls: type, variant: str, what: str) -> None:
-    """A key of another variant (e.g. ``frequency_hz`` in a step) gets its own message."""
-    allowed = toml_keys(cls, variant)
-    for key in data:
-        if key not in allowed and key in toml_keys(cls):
-            raise ScenarioError(file, f"{path}.{key}", f"key '{key}', which a {variant} {what} does not use",
-                                "one of " + ", ".join(allowed))
-
-
-def _read_csv_command(file: str, table: _Table, base: Path) -> tuple[Path, str, tuple, tuple]:
-    name = table.read(_field(Command, "file"), required=True)
+def _read_csv_command(file: str, table: Table, base: Path) -> tuple[Path, str, tuple, tuple]:
+    name = table.read(field_of(Command, "file"), required=True)
     path = (base / name).resolve()
     try:
         raw = read_user_file(path)
@@ -275,17 +88,13 @@ def _read_csv_command(file: str, table: _Table, base: Path) -> tuple[Path, str, 
     return path, hashlib.sha256(raw).hexdigest(), tuple(map(float, t)), tuple(map(float, r))
 
 
-def _field(cls: type, name: str) -> dataclasses.Field:
-    return next(f for f in dataclasses.fields(cls) if f.name == name)
-
-
 def _parse_command(file: str, data: Any, base: Path) -> Command:
     if not isinstance(data, dict):
-        raise ScenarioError(file, "command", _describe(data), "a table")
+        raise ScenarioError(file, "command", describe(data), "a table")
     if "type" not in data:
         raise ScenarioError(file, "command.type", "nothing (missing required key)", "one of " + ", ".join(COMMAND_TYPES))
-    kind = _Table({"type": data["type"]}, "command", file, ("type",)).read(_field(Command, "type"))
-    _variant_keys_check(file, "command", data, Command, kind, "command")
+    kind = Table({"type": data["type"]}, "command", file, ("type",)).read(field_of(Command, "type"))
+    variant_keys_check(file, "command", data, Command, kind, "command")
     required = {"step": ("amplitude_um",), "sine": ("amplitude_um", "frequency_hz"),
                 "triangle": ("amplitude_um", "frequency_hz"), "staircase": ("levels_um", "dwell_s"),
                 "csv": ("file",)}[kind]
@@ -293,21 +102,21 @@ def _parse_command(file: str, data: Any, base: Path) -> Command:
     if kind == "step" and "start_s" not in data:
         given["start_s"] = D.STEP_START_S
     if kind == "csv":
-        path, digest, times, positions = _read_csv_command(file, _Table(data, "command", file, toml_keys(Command)),
+        path, digest, times, positions = _read_csv_command(file, Table(data, "command", file, toml_keys(Command)),
                                                            base)
         given.update(file=path, file_sha256=digest, samples_time_s=times, samples_position_um=positions)
-    return _section(Command, data, "command", file, kind, required, **given)
+    return section(Command, data, "command", file, kind, required, **given)
 
 
 def _parse_controller(file: str, data: Any, index: int) -> ControllerSpec:
     path = f"controller[{index}]"
     if not isinstance(data, dict):
-        raise ScenarioError(file, path, _describe(data), "a table ([[controller]])")
-    probe = _Table({k: v for k, v in data.items() if k == "kind"}, path, file, ("kind",))
-    kind = probe.read(_field(ControllerSpec, "kind"), required=True)
-    _variant_keys_check(file, path, data, ControllerSpec, kind, "controller")
+        raise ScenarioError(file, path, describe(data), "a table ([[controller]])")
+    probe = Table({k: v for k, v in data.items() if k == "kind"}, path, file, ("kind",))
+    kind = probe.read(field_of(ControllerSpec, "kind"), required=True)
+    variant_keys_check(file, path, data, ControllerSpec, kind, "controller")
     required = ("name", "num", "den") if kind == "tf" else ("name", "A", "B", "C", "D")
-    return _section(ControllerSpec, data, path, file, kind, required)
+    return section(ControllerSpec, data, path, file, kind, required)
 
 
 #: ``[plant]`` keys that build the plant from data: a user FMU replaces them.
@@ -317,7 +126,7 @@ _BUILD_KEYS = ("modes", "hysteresis", "gain_reading", "frequencies_hz", "damping
 _FMU_KEYS = ("input", "output", "output_unit", "parameters")
 
 
-def _user_file(table: _Table, key: str, base: Path) -> tuple[Path, bytes]:
+def _user_file(table: Table, key: str, base: Path) -> tuple[Path, bytes]:
     """A path key resolved against the scenario's folder, and the file's bytes (ScenarioError if unreadable)."""
     name = table.data[key]
     path = (base / name).resolve()
@@ -335,22 +144,22 @@ def _parse_plant(file: str, data: Any, base: Path) -> PlantConfig:
     or row and column; a user FMU whose interface does not fit raises :class:`ScenarioError` on the key.
     """
     from piezobench.models.tables import load_bimorph, load_forc
-    table = _Table(data, "plant", file, toml_keys(PlantConfig) + ("design",))
-    design_table = _Table(table.data.get("design", {}), "plant.design", file, toml_keys(DesignConfig))
+    table = Table(data, "plant", file, toml_keys(PlantConfig) + ("design",))
+    design_table = Table(table.data.get("design", {}), "plant.design", file, toml_keys(DesignConfig))
     loaders = {"bimorph_file": load_bimorph, "forc_file": load_forc}
     given: dict[str, dict[str, Any]] = {"plant": {}, "design": {}}
     for where, tab in (("plant", table), ("design", design_table)):
         for key in (*loaders, "fmu") if where == "plant" else loaders:
             if key in tab.data:
-                tab.read(_field(PlantConfig, key))  # type check: a string path
+                tab.read(field_of(PlantConfig, key))  # type check: a string path
                 path, raw = _user_file(tab, key, base)
                 given[where][key] = path
                 if key in loaders:
                     loaders[key](path)  # DataFileError names the file and the key or row/column
                 else:
                     given[where]["fmu_sha256"] = hashlib.sha256(raw).hexdigest()
-    design = _section(DesignConfig, design_table.data, "plant.design", file, **given["design"])
-    plant = _section(PlantConfig, {k: v for k, v in table.data.items() if k != "design"}, "plant", file,
+    design = section(DesignConfig, design_table.data, "plant.design", file, **given["design"])
+    plant = section(PlantConfig, {k: v for k, v in table.data.items() if k != "design"}, "plant", file,
                      design=design, **given["plant"])
     if plant.fmu is not None:
         clash = [k for k in _BUILD_KEYS if k in table.data]
@@ -375,7 +184,7 @@ def _parse_amplifier(file: str, data: Any, plant: PlantConfig) -> AmplifierConfi
     given = {}
     if isinstance(data, dict) and limits is not None:
         given = {key: value for key, value in zip(("min_V", "max_V"), limits) if key not in data}
-    return _section(AmplifierConfig, data, "amplifier", file, **given)
+    return section(AmplifierConfig, data, "amplifier", file, **given)
 
 
 def input_range_V(plant: PlantConfig) -> tuple[float, float] | None:
@@ -401,19 +210,19 @@ def _default_duration(command: Command, scoring: ScoringConfig) -> float:
 
 
 def _parse(file: str, data: dict, raw: bytes, source: Path | None, default_name: str) -> Scenario:
-    top = _Table(data, "", file, _TOP_KEYS)
+    top = Table(data, "", file, _TOP_KEYS)
     base = source.resolve().parent if source is not None else Path.cwd()
     if "command" not in data:
         raise top.error("command", "nothing (missing required key)", "a value for 'command'")
     command = _parse_command(file, data["command"], base)
     plant = _parse_plant(file, data.get("plant", {}), base)
-    sections = {key: _section(cls, data.get(key, {}), key, file) for key, cls in _TOP_SECTIONS.items()
+    sections = {key: section(cls, data.get(key, {}), key, file) for key, cls in _TOP_SECTIONS.items()
                 if key != "amplifier"}
     sections["amplifier"] = _parse_amplifier(file, data.get("amplifier", {}), plant)
 
     entries = data.get("controller", [])
     if not isinstance(entries, list):
-        raise ScenarioError(file, "controller", _describe(entries), "an array of tables ([[controller]])")
+        raise ScenarioError(file, "controller", describe(entries), "an array of tables ([[controller]])")
     if len(entries) > 64:
         raise ScenarioError(file, "controller", f"{len(entries)} entries", "at most 64 custom controllers")
     custom = tuple(_parse_controller(file, entry, i) for i, entry in enumerate(entries))
@@ -423,11 +232,11 @@ def _parse(file: str, data: dict, raw: bytes, source: Path | None, default_name:
         DEFAULT_CONTROLLERS + tuple(spec.name for spec in custom)
     if "name" in data:
         name = top.read(fields["name"])
-    elif _NAME_RE.fullmatch(default_name) and ".." not in default_name:
+    elif NAME_RE.fullmatch(default_name) and ".." not in default_name:
         name = default_name
     else:
         raise top.error("name", f"no name, and the file stem {json.dumps(default_name)} is not one",
-                        _NAME_EXPECTED + " (set 'name')")
+                        NAME_EXPECTED + " (set 'name')")
     flags = ()
     if plant.design.preisach_data == "exact":
         flags = ("inverse crime: plant.design.preisach_data = 'exact' gives the canceller the plant's own "
@@ -659,20 +468,8 @@ def load_scenario(path: str | Path, reach_um: float | None = None) -> Scenario:
         a missing key or unit, a value out of its range, or any check of :func:`validate`.
     """
     source = Path(path)
-    file = str(path)
-    try:
-        raw = read_user_file(source)
-    except OSError as exc:
-        raise ScenarioError(file, "(file)", f"a file that cannot be read ({exc.strerror})",
-                            "a readable TOML scenario file") from exc
-    try:
-        data = tomllib.loads(raw.decode("utf-8"))
-    except (UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
-        raise ScenarioError(file, "(toml)", f"invalid TOML ({exc})", "a valid TOML 1.0 document") from exc
-    except RecursionError as exc:
-        raise ScenarioError(file, "(toml)", "invalid TOML (arrays or tables nested too deeply)",
-                            "a valid TOML 1.0 document") from exc
-    return validate(_parse(file, data, raw, source, source.stem), reach_um=reach_um)
+    data, raw = read_toml(source, "TOML scenario file")
+    return validate(_parse(str(path), data, raw, source, source.stem), reach_um=reach_um)
 
 
 def load_scenarios(paths: str | Path | Iterable[str | Path], reach_um: float | None = None) -> list[Scenario]:

@@ -6,7 +6,7 @@ grid, and the pass criteria of a run (``[criteria]``). The schema, with defaults
 documented in ``scenarios/README.md`` ("Sweep files"); as for scenarios, the keys a section accepts are
 the fields of its frozen config class and every problem raises
 :class:`~piezobench.errors.ScenarioError` naming the file and the key (the parser's machinery,
-:func:`piezobench.testbench.scenario._section`, is reused).
+:func:`piezobench.testbench.tomlschema.section`, is reused).
 
 Samples are deterministic: sample ``i`` draws its values from ``numpy.random.SeedSequence([seed, i])``,
 never from the order runs are scheduled in, so a sweep gives the same table on any number of workers
@@ -20,7 +20,6 @@ import hashlib
 import itertools
 import json
 import math
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -29,11 +28,11 @@ import numpy as np
 
 from piezobench import defaults as D
 from piezobench.errors import ScenarioError
-from piezobench.files import read_user_file
 from piezobench.testbench.config import (
     AmplifierConfig, DesignConfig, LoopConfig, PlantConfig, Scenario, SensorConfig, _f, toml_keys,
 )
-from piezobench.testbench.scenario import _describe, _section, _Table, load_scenario, plant_limits
+from piezobench.testbench.scenario import load_scenario, plant_limits
+from piezobench.testbench.tomlschema import Table, describe, read_toml, section
 from piezobench.testbench.scoring import SCORE_KEYS
 
 __all__ = ["METHODS", "DISTRIBUTIONS", "PARAMETERS", "BoundsConfig", "Criteria", "Parameter", "ParameterSpec",
@@ -361,19 +360,19 @@ _TOP_KEYS = toml_keys(SweepConfig) + ("vary", "criteria", "bounds")
 
 def _check_value(file: str, where: str, value: float, param: Parameter) -> None:
     meta = param.meta
-    probe = _Table({}, "", file, ())
+    probe = Table({}, "", file, ())
     probe._number(where, value, meta)  # integrality of an integer parameter: _parse_parameter
 
 
 def _parse_parameter(file: str, name: str, data: Any, method: str) -> ParameterSpec:
     path = f"vary.{name}"
     if not isinstance(data, dict):
-        raise ScenarioError(file, path, _describe(data), "a table, e.g. {low = -10, high = 10}")
+        raise ScenarioError(file, path, describe(data), "a table, e.g. {low = -10, high = 10}")
     for key in data:  # a key of the other method gets its own message
         if key in toml_keys(ParameterSpec) and key not in toml_keys(ParameterSpec, method):
             raise ScenarioError(file, f"{path}.{key}", f"key '{key}', which a {method} sweep does not use",
                                 "one of " + ", ".join(toml_keys(ParameterSpec, method)))
-    spec = _section(ParameterSpec, data, path, file, method, name=name)
+    spec = section(ParameterSpec, data, path, file, method, name=name)
     param = spec.parameter
     forms = {"value": spec.value is not None, "values": bool(spec.values),
              "low/high": spec.low is not None or spec.high is not None,
@@ -437,7 +436,7 @@ def _parse_parameter(file: str, name: str, data: Any, method: str) -> ParameterS
 
 
 def _parse(file: str, data: dict, raw: bytes, source: Path, samples: int | None) -> SweepConfig:
-    top = _Table(data, "", file, _TOP_KEYS)
+    top = Table(data, "", file, _TOP_KEYS)
     fields = {f.name: f for f in dataclasses.fields(SweepConfig)}
     method = top.read(fields["method"])
     if "samples" in data and method == "grid":
@@ -458,15 +457,15 @@ def _parse(file: str, data: dict, raw: bytes, source: Path, samples: int | None)
         if c not in known or controllers.index(c) != i:
             raise top.error(f"controllers[{i}]", json.dumps(c)[:80], "a controller of the base scenario, listed once: "
                             + ", ".join(known))
-    vary_table = _Table(data.get("vary", {}), "vary", file, tuple(_BY_NAME))
+    vary_table = Table(data.get("vary", {}), "vary", file, tuple(_BY_NAME))
     vary = tuple(_parse_parameter(file, p.name, vary_table.data[p.name], method)
                  for p in PARAMETERS if p.name in vary_table.data)
     sweep = SweepConfig(
         name=name, scenario=scenario, description=top.read(fields["description"]), controllers=controllers,
         method=method, samples=top.read(fields["samples"]), seed=top.read(fields["seed"]),
         redesign=top.read(fields["redesign"]), vary=vary,
-        criteria=_section(Criteria, data.get("criteria", {}), "criteria", file),
-        bounds=_section(BoundsConfig, data.get("bounds", {}), "bounds", file),
+        criteria=section(Criteria, data.get("criteria", {}), "criteria", file),
+        bounds=section(BoundsConfig, data.get("bounds", {}), "bounds", file),
         source=source, sweep_hash=hashlib.sha256(raw).hexdigest())
     if sweep.method == "grid" and grid_size(sweep) > MAX_SAMPLES:
         raise ScenarioError(file, "vary", f"a grid of {grid_size(sweep)} points", f"at most {MAX_SAMPLES} points")
@@ -512,15 +511,7 @@ def load_sweep(path: str | Path, samples: int | None = None) -> SweepConfig:
     """
     source = Path(path)
     file = str(path)
-    try:
-        raw = read_user_file(source)
-    except OSError as exc:
-        raise ScenarioError(file, "(file)", f"a file that cannot be read ({exc.strerror})",
-                            "a readable TOML sweep file") from exc
-    try:
-        data = tomllib.loads(raw.decode("utf-8"))
-    except (UnicodeDecodeError, tomllib.TOMLDecodeError, RecursionError) as exc:
-        raise ScenarioError(file, "(toml)", f"invalid TOML ({exc})", "a valid TOML 1.0 document") from exc
+    data, raw = read_toml(source, "TOML sweep file")
     if samples is not None and not 1 <= samples <= MAX_SAMPLES:
         raise ScenarioError(file, "--samples", str(samples), f"a count in [1, {MAX_SAMPLES}]")
     return _parse(file, data, raw, source, samples)

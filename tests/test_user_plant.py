@@ -7,7 +7,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from piezobench.errors import DataFileError
 from piezobench.models.bimorph import BimorphFE, bimorph_layers, section_properties
 from piezobench.models.identify import detect_quantum_um, everett_from_forc, forc_response, identify
 from piezobench.models.tables import ForcData, load_bimorph, load_forc
