@@ -60,20 +60,7 @@ Window = tuple[float, float] | None
 
 
 def write_summary(df: pd.DataFrame, out_dir: str | Path) -> Path:
-    """Write the summary table as ``out_dir/summary.csv``.
-
-    Parameters
-    ----------
-    df : pandas.DataFrame
-        One row per run.
-    out_dir : str or pathlib.Path
-        Output folder (created if missing).
-
-    Returns
-    -------
-    pathlib.Path
-        The CSV file.
-    """
+    """Write the summary (one row per run) as ``out_dir/summary.csv`` (the folder is created); returns the file."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     return write_csv_atomic(df, out / "summary.csv")
@@ -292,20 +279,7 @@ def format_table(summary: pd.DataFrame, columns: Sequence[str] | None = None) ->
 
 
 def markdown_table(summary: pd.DataFrame, columns: Sequence[str] | None = None) -> str:
-    """GitHub-flavoured markdown table of the summary, one row per run.
-
-    Parameters
-    ----------
-    summary : pandas.DataFrame
-        One row per run.
-    columns : sequence of str, optional
-        Columns shown; default all.
-
-    Returns
-    -------
-    str
-        The table (numbers with 4 significant digits, NaN as ``-``, numeric columns right-aligned).
-    """
+    """:func:`format_table`'s cells as a GitHub-flavoured markdown table (``columns`` default: all)."""
     header, rows = _cells(summary, list(summary.columns) if columns is None else columns)
     align = ["---:" if pd.api.types.is_numeric_dtype(summary[h]) else ":---" for h in header]
     lines = [header, align] + rows

@@ -32,11 +32,9 @@ import numpy as np
 import pytest
 from fmpy import extract, read_model_description
 from fmpy.fmi1 import FMICallException
-from fmpy.fmi2 import (FMU2Slave, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE,
-                       fmi2CallbackFunctions, fmi2CallbackLoggerTYPE)
-from fmpy import calloc, free
 from fmpy.validation import validate_fmu
 
+from fmu_instance import LoggedInstance
 from piezobench.fmus.export import FmuBuildError, VARIABLES, export_fmu, fmi2_headers_dir
 from piezobench.models.modal import ModalPlant
 from piezobench.models.plant import build_plant
@@ -74,25 +72,13 @@ def md(fmu_path):
     return read_model_description(str(fmu_path))
 
 
-class Slave:
+class Slave(LoggedInstance):
     """One FMU instance with a logger that records (status, category, message)."""
 
     def __init__(self, md, unzipped, name="plant", logging_on=False, hysteresis=None, start=True):
-        self.messages = []
-        self.fmu = FMU2Slave(guid=md.guid, unzipDirectory=unzipped,
-                             modelIdentifier=md.coSimulation.modelIdentifier, instanceName=name)
-        cb = fmi2CallbackFunctions()
-        cb.logger = fmi2CallbackLoggerTYPE(self._log)
-        cb.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
-        cb.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
-        self.callbacks = cb
-        self.fmu.instantiate(callbacks=cb, loggingOn=logging_on)
-        self.t = 0.0
+        super().__init__(md, unzipped, name, logging_on)
         if start:
             self.start(hysteresis)
-
-    def _log(self, env, name, status, category, message):
-        self.messages.append((status, category.decode(), message.decode()))
 
     def start(self, hysteresis=None):
         self.fmu.setupExperiment(startTime=0.0)

@@ -14,12 +14,11 @@ import math
 import struct
 
 import pytest
-from fmpy import calloc, extract, free, read_model_description
+from fmpy import extract, read_model_description
 from fmpy.fmi1 import FMICallException
-from fmpy.fmi2 import (FMU2Slave, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE,
-                       fmi2CallbackFunctions, fmi2CallbackLoggerTYPE, fmi2CoSimulation, fmi2FMUstate,
-                       fmi2ModelExchange, fmi2Real, fmi2ValueReference)
+from fmpy.fmi2 import fmi2CoSimulation, fmi2FMUstate, fmi2ModelExchange, fmi2Real, fmi2ValueReference
 
+from fmu_instance import LoggedInstance
 from piezobench.fmus.export import VARIABLES, export_fmu
 from piezobench.models.plant import build_plant
 
@@ -50,28 +49,17 @@ def fmu(tmp_path_factory):
     return read_model_description(str(path)), extract(str(path), str(tmp_path_factory.mktemp("unzipped")))
 
 
-class Instance:
+class Instance(LoggedInstance):
     def __init__(self, fmu, init=True, logging_on=False):
         md, unzipped = fmu
+        super().__init__(md, unzipped, "misuse", logging_on)
         self.md = md
-        self.messages = []
-        self.fmu = FMU2Slave(guid=md.guid, unzipDirectory=unzipped, modelIdentifier="BimorphPlant",
-                             instanceName="misuse")
-        cb = fmi2CallbackFunctions()
-        cb.logger = fmi2CallbackLoggerTYPE(self._log)
-        cb.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
-        cb.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
-        self.cb = cb
-        self.fmu.instantiate(callbacks=cb, loggingOn=logging_on)
+        self.cb = self.callbacks
         self.c = self.fmu.component
-        self.t = 0.0
         if init:
             self.fmu.setupExperiment(startTime=0.0)
             self.fmu.enterInitializationMode()
             self.fmu.exitInitializationMode()
-
-    def _log(self, env, name, status, category, message):
-        self.messages.append((status, category.decode(), message.decode()))
 
     def step(self, v=10.0, h=1e-4):
         self.fmu.setReal([V], [v])

@@ -33,6 +33,15 @@ def _edited(tmp_path, old, new):
     return path
 
 
+def _assert_refused(load, path, key, expected):
+    """``load(path)`` raises a DataFileError (a PiezobenchError) naming the file, the key and what was expected."""
+    with pytest.raises(DataFileError) as info:
+        load(path)
+    message = str(info.value)
+    assert path.name in message and key in message and expected in message
+    assert isinstance(info.value, PiezobenchError)
+
+
 @pytest.mark.parametrize(
     "old, new, key, expected",
     [
@@ -56,11 +65,7 @@ def _edited(tmp_path, old, new):
 )
 def test_bimorph_malformed_raises_naming_file_and_key(tmp_path, old, new, key, expected):
     path = _edited(tmp_path, old, new)
-    with pytest.raises(DataFileError) as info:
-        load_bimorph(path)
-    message = str(info.value)
-    assert path.name in message and key in message and expected in message
-    assert isinstance(info.value, PiezobenchError)
+    _assert_refused(load_bimorph, path, key, expected)
 
 
 def test_bimorph_patch_order_error_names_x2(tmp_path):
@@ -132,11 +137,7 @@ def test_forc_small_valid_file(tmp_path):
     ],
 )
 def test_forc_malformed_raises_naming_file_row_and_column(tmp_path, header, rows, key, expected):
-    path = _forc_file(tmp_path, header, rows)
-    with pytest.raises(DataFileError) as info:
-        load_forc(path)
-    message = str(info.value)
-    assert path.name in message and key in message and expected in message
+    _assert_refused(load_forc, _forc_file(tmp_path, header, rows), key, expected)
 
 
 def test_forc_empty_file(tmp_path):

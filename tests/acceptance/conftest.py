@@ -25,3 +25,4 @@ def paper_suite(tmp_path_factory):
 def realistic_suite(tmp_path_factory):
     """The same for scenarios/realistic/ (creep, smooth density, one sample of delay, 0.1 um sensor)."""
     return _run(tmp_path_factory, REALISTIC_SUITE, "realistic_suite")
+

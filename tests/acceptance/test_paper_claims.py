@@ -9,15 +9,13 @@ Where a claim does not hold in simulation the test says so (strict xfail) with t
 that was found; it is not tuned to pass.
 """
 
-import math
 from pathlib import Path
 
-import control as ct
 import numpy as np
 import pandas as pd
 import pytest
 
-from piezobench.testbench.design import design_controllers
+from loop_theory import linear_ellipses_um2
 from piezobench.testbench.runner import PAPER_SUITE
 from piezobench.testbench.scenario import load_scenario
 
@@ -65,18 +63,8 @@ def test_loop_areas_are_explained_by_phase_lag(suite):
     # sensor noise, the 10 V grid); the open loop's area is the plant's own phase lag at 10 Hz
     # plus the small loops of its ringing (below).
     sc = load_scenario(PAPER_SUITE / "sine_10hz.toml")
-    design = design_controllers(sc.plant, sc.loop_rate_hz)
-    fs, f, a = sc.loop_rate_hz, sc.command.frequency_hz, sc.command.amplitude_um / 2
-    z = np.exp(2j * math.pi * f / fs)
-    G = ct.sample_system(design.truth.modal.state_space(unit="um"), 1 / fs, "zoh")
-    L = G(z) * ct.ss(design.hinf.K_d)(z)
-    T = L / (1 + L)
-    ellipse = math.pi * a * a * abs(T) * math.sin(-np.angle(T))
+    design, ellipse, plant_ellipse = linear_ellipses_um2(sc)
     assert score(suite, "sine_10hz", "hinf_cancel", "loop_area_um2") == pytest.approx(ellipse, rel=0.25)
-    # the sampled plant G(z) (ZOH), as the loop sees it: it carries the hold's half-sample lag (0.09 deg at
-    # 10 Hz), as large as the beam's own phase lag there (0.1 deg)
-    Gz = G(z) / (design.truth.modal.static_gain_m_per_V * 1e6)
-    plant_ellipse = math.pi * a * a * abs(Gz) * math.sin(-np.angle(Gz))
     open_area = score(suite, "sine_10hz", "open_loop", "loop_area_um2")
     # Inside the first 10 V cell the plant has no hysteresis (Eq 9's plane): its static map is affine in V,
     # with the slope of the plane (not the secant gain g0 the open loop divides by), so the open loop is

@@ -10,14 +10,11 @@ The claims shared with the paper's plant are in test_claims.py; this file checks
 setting and the realistic truth's loop areas.
 """
 
-import math
 from pathlib import Path
 
-import control as ct
-import numpy as np
 import pytest
 
-from piezobench.testbench.design import design_controllers
+from loop_theory import linear_ellipses_um2
 from piezobench.testbench.scenario import load_scenario
 
 pytestmark = pytest.mark.slow
@@ -48,15 +45,8 @@ def test_loop_areas_are_explained_by_phase_lag_and_the_open_loop_shows_hysteresi
     # (more than twice it): hysteresis and creep, which the paper plant did not have (there it was
     # within a factor 2 of the ellipse).
     sc = load_scenario(REALISTIC / "realistic_sine_10hz.toml")
-    design = design_controllers(sc.plant, sc.loop_rate_hz)
-    fs, f, a = sc.loop_rate_hz, sc.command.frequency_hz, sc.command.amplitude_um / 2
-    z = np.exp(2j * math.pi * f / fs)
-    G = ct.sample_system(design.truth.modal.state_space(unit="um"), 1 / fs, "zoh")
-    L = G(z) * ct.ss(design.hinf.K_d)(z)
-    T = L / (1 + L)
-    ellipse = math.pi * a * a * abs(T) * math.sin(-np.angle(T))
+    _, ellipse, plant_ellipse = linear_ellipses_um2(sc)
     assert score(suite, "sine_10hz", "hinf_cancel", "loop_area_um2") == pytest.approx(ellipse, rel=0.25)
-    Gc = design.truth.modal.state_space(unit="um")(2j * math.pi * f) / design.truth.modal.static_gain_m_per_V / 1e6
-    plant_ellipse = math.pi * a * a * abs(Gc) * math.sin(-np.angle(Gc))
+    # the open loop's: the paper plant's 29 um^2 is its sampled lag ellipse (18 um^2) plus mode-1 ringing
     assert score(suite, "sine_10hz", "open_loop", "loop_area_um2") > 2 * plant_ellipse
 
