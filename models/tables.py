@@ -123,16 +123,8 @@ _BIMORPH_OPTIONAL: dict[str, dict[str, tuple[str, tuple[int, ...]]]] = {"piezo":
 
 
 def load_bimorph(path: str | Path | None = None) -> BimorphSpec:
-    """Read and validate the bimorph data file (Table 1).
-
-    Parameters
-    ----------
-    path : str or Path, optional
-        TOML file; default ``models/data/apc856_bimorph.toml``.
-
-    Returns
-    -------
-    BimorphSpec
+    """The :class:`BimorphSpec` of a bimorph data file (TOML; default ``models/data/apc856_bimorph.toml``,
+    Table 1), read and validated.
 
     Raises
     ------

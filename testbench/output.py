@@ -157,19 +157,16 @@ def _safe_relative(name: object) -> str | None:
 
 def _regular_inside(out: Path, rel: str) -> Path | None:
     """``out/rel`` if every component below ``out`` is a real folder and the last a regular file."""
-    current = out
-    parts = Path(rel).parts
+    current, parts = out, Path(rel).parts
     for i, part in enumerate(parts):
         current = current / part
         try:
-            mode = os.lstat(current).st_mode
+            mode = os.lstat(current).st_mode  # lstat: a symbolic link is neither a folder nor a regular file
         except OSError:
             return None
-        if stat.S_ISLNK(mode):
+        if not (stat.S_ISREG if i == len(parts) - 1 else stat.S_ISDIR)(mode):
             return None
-        if i < len(parts) - 1 and not stat.S_ISDIR(mode):
-            return None
-    return current if stat.S_ISREG(mode) else None
+    return current
 
 
 def _file_state(path: Path) -> dict:

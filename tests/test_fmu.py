@@ -97,6 +97,12 @@ class Slave(LoggedInstance):
     def run(self, volts, hs):
         return np.array([self.step(v, h) for v, h in zip(volts, hs)])
 
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.free()
+
     def free(self):
         self.fmu.freeInstance()
 
@@ -164,16 +170,13 @@ def test_model_description(md, fmu_path, spec):
 
 
 def test_info_parameters_read_back(md, unzipped, spec):
-    s = Slave(md, unzipped)
-    try:
+    with Slave(md, unzipped) as s:
         ev = spec.everett
         assert s.fmu.getReal([VR["input_min"], VR["input_max"], VR["deadband"]]) == \
             [ev.input_min_V, ev.input_max_V, spec.deadband_V]
         assert s.fmu.getInteger([VR["n_modes"], VR["memory_capacity"], VR["memory_entries"]]) == \
             [spec.modal.n_modes, spec.memory_capacity, 1]
         assert s.fmu.getBoolean([HYST]) == [True]
-    finally:
-        s.free()
 
 
 def test_export_cache_guid_and_atomic_write(spec, fmu_path, md, tmp_path):
@@ -251,11 +254,8 @@ def test_matches_reference_20kHz_rich_input(md, unzipped, spec, hysteresis):
     h, n = 5e-5, 20000  # 1 s at 20 kHz
     volts = rich_input(n, h)
     hs = np.full(n, h)
-    s = Slave(md, unzipped, hysteresis=hysteresis)
-    try:
+    with Slave(md, unzipped, hysteresis=hysteresis) as s:
         got = s.run(volts, hs)
-    finally:
-        s.free()
     ref = run_reference(spec, volts, hs, hysteresis)
     tip_range, veff_range = np.ptp(ref[:, 0]), np.ptp(ref[:, 1])
     assert tip_range > 1e-4 and veff_range > 50  # the input really exercises the plant
@@ -275,11 +275,8 @@ def test_matches_reference_variable_step(md, unzipped, spec):
     hs = 10 ** rng.uniform(-6, -2.5, n)  # 1 us .. 3 ms, a new h almost every step
     hs[1000:1500] = 5e-5                 # and a stretch with a constant h (cache reused)
     volts = rich_input(n, 5e-5, seed=2)
-    s = Slave(md, unzipped)
-    try:
+    with Slave(md, unzipped) as s:
         got = s.run(volts, hs)
-    finally:
-        s.free()
     ref = run_reference(spec, volts, hs)
     err = np.max(np.abs(got[:, 0] - ref[:, 0]))
     print(f"variable h: max |tip error| = {err:.3e} m = {err / np.ptp(ref[:, 0]):.2e} of range")
@@ -294,15 +291,12 @@ def test_overdamped_and_critical_modes(spec, tmp_path):
     plant = dataclasses.replace(spec, modal=ModalPlant(m.frequencies_hz, zeta, m.mode_gains_m_per_V))
     path = export_fmu(plant, tmp_path)
     pmd = read_model_description(str(path))
-    s = Slave(pmd, extract(str(path), str(tmp_path / "x")))
     rng = np.random.default_rng(3)
     n = 1500
     hs = 10 ** rng.uniform(-6, -1, n)
     volts = rich_input(n, 1e-4, seed=4)
-    try:
+    with Slave(pmd, extract(str(path), str(tmp_path / "x"))) as s:
         got = s.run(volts, hs)
-    finally:
-        s.free()
     ref = run_reference(plant, volts, hs)
     assert np.max(np.abs(got[:, 0] - ref[:, 0])) <= 1e-9 * np.ptp(ref[:, 0])
 
@@ -310,9 +304,8 @@ def test_overdamped_and_critical_modes(spec, tmp_path):
 def test_table2_quasi_static(md, unzipped):
     """Rise 0 -> alpha, then descend to beta, each held for 1 s (> 100 time constants of mode 1)."""
     forc = load_forc()
-    s = Slave(md, unzipped)
     worst = 0.0
-    try:
+    with Slave(md, unzipped) as s:
         for i, alpha in enumerate(forc.alpha_V):
             for j, beta in enumerate(forc.beta_V):
                 if beta > alpha:
@@ -322,8 +315,6 @@ def test_table2_quasi_static(md, unzipped):
                 s.step(alpha, 1.0)
                 tip, _ = s.step(beta, 1.0)
                 worst = max(worst, abs(tip * 1e6 - forc.displacement_um[i, j]))
-    finally:
-        s.free()
     print(f"Table 2: max |FMU - table| = {worst:.4f} um")
     assert worst <= 0.05
 
@@ -331,8 +322,7 @@ def test_table2_quasi_static(md, unzipped):
 def test_table2_slow_sweep_at_20kHz(md, unzipped):
     """The same through a 20 kHz staircase (0.5 V per 2 ms): rate independence of the FMU."""
     forc = load_forc()
-    s = Slave(md, unzipped)
-    try:
+    with Slave(md, unzipped) as s:
         alpha, i = 60.0, list(forc.alpha_V).index(60.0)
         up = np.arange(0.0, alpha + 0.25, 0.5)
         for v in up:
@@ -347,8 +337,6 @@ def test_table2_slow_sweep_at_20kHz(md, unzipped):
                 tip, _ = s.step(v, 1.0)
                 j = list(forc.beta_V).index(v)
                 assert abs(tip * 1e6 - forc.displacement_um[i, j]) <= 0.05, (v, tip * 1e6)
-    finally:
-        s.free()
 
 
 # ------------------------------------------------------------------------------------------
@@ -356,9 +344,8 @@ def test_table2_slow_sweep_at_20kHz(md, unzipped):
 # ------------------------------------------------------------------------------------------
 
 def test_get_set_fmu_state_replays_identically(md, unzipped):
-    s = Slave(md, unzipped)
     volts = rich_input(3000, 5e-5, seed=5)
-    try:
+    with Slave(md, unzipped) as s:
         s.run(volts[:1000], np.full(1000, 5e-5))
         t_saved = s.t
         state = s.fmu.getFMUstate()
@@ -369,8 +356,6 @@ def test_get_set_fmu_state_replays_identically(md, unzipped):
         np.testing.assert_array_equal(first, second)
         state = s.fmu.getFMUstate()  # re-use of an existing state object
         s.fmu.freeFMUstate(state)
-    finally:
-        s.free()
 
 
 def test_serialize_round_trip_and_transfer(md, unzipped):
@@ -422,17 +407,14 @@ def test_state_carries_the_hysteresis_flag(md, unzipped):
 
 
 def test_reset_returns_to_the_initial_state(md, unzipped):
-    s = Slave(md, unzipped)
     volts, hs = rich_input(500, 5e-5, seed=7), np.full(500, 5e-5)
-    try:
+    with Slave(md, unzipped) as s:
         first = s.run(volts, hs)
         s.fmu.reset()
         s.start()
         assert s.fmu.getReal([TIP, VEFF]) == [0.0, 0.0]
         assert s.fmu.getInteger([VR["memory_entries"]]) == [1]
         np.testing.assert_array_equal(s.run(volts, hs), first)
-    finally:
-        s.free()
 
 
 def test_two_instances_do_not_interfere(md, unzipped, spec):
@@ -453,8 +435,7 @@ def test_two_instances_do_not_interfere(md, unzipped, spec):
 
 
 def test_outputs_polarization_and_applied_voltage(md, unzipped):
-    s = Slave(md, unzipped)
-    try:
+    with Slave(md, unzipped) as s:
         s.step(45.0, 1e-3)
         s.step(25.0, 1e-3)
         v_eff, pol, v_app = s.fmu.getReal([VEFF, POL, VAPP])
@@ -462,13 +443,10 @@ def test_outputs_polarization_and_applied_voltage(md, unzipped):
         assert s.fmu.getInteger([VR["memory_entries"]]) == [2]  # base + the maximum at 45 V
         s.step(80.0, 1e-3)
         assert s.fmu.getReal([VAPP]) == [60.0] and s.fmu.getReal([V]) == [80.0]
-    finally:
-        s.free()
 
 
 def test_clamp_returns_ok_flags_the_step_and_logs_once(md, unzipped):
-    s = Slave(md, unzipped, logging_on=True)
-    try:
+    with Slave(md, unzipped, logging_on=True) as s:
         statuses, flags = [], []
         for v in (70.0, 75.0, -3.0, 30.0, 90.0):
             s.fmu.setReal([V], [v])
@@ -480,24 +458,18 @@ def test_clamp_returns_ok_flags_the_step_and_logs_once(md, unzipped):
         assert flags == [True, True, True, False, True]
         warnings_ = [m for m in s.messages if m[1] == "logStatusWarning"]
         assert len(warnings_) == 1 and warnings_[0][0] == 1 and "clamped" in warnings_[0][2]
-    finally:
-        s.free()
 
 
 def test_clamp_is_logged_with_full_precision(md, unzipped):
-    s = Slave(md, unzipped, logging_on=True)
-    try:
+    with Slave(md, unzipped, logging_on=True) as s:
         s.step(np.nextafter(60.0, np.inf), 1e-4)  # one ulp above the range
         (message,) = [m[2] for m in s.messages if m[1] == "logStatusWarning"]
         assert "V = 60.000000000000007 V is outside [0, 60] V" in message, message
         assert s.fmu.getBoolean([CLAMPED]) == [True] and s.fmu.getReal([VAPP]) == [60.0]
-    finally:
-        s.free()
 
 
 def test_clamp_is_logged_once_per_instance_even_with_logging_off(md, unzipped):
-    s = Slave(md, unzipped, logging_on=False)
-    try:
+    with Slave(md, unzipped, logging_on=False) as s:
         s.step(70.0, 1e-4)
         assert s.messages == []
         s.fmu.setDebugLogging(True, [])  # logging on later: the instance has already clamped
@@ -508,33 +480,25 @@ def test_clamp_is_logged_once_per_instance_even_with_logging_off(md, unzipped):
         assert s.fmu.getBoolean([CLAMPED]) == [False]
         s.step(-1.0, 1e-4)
         assert len([m for m in s.messages if m[1] == "logStatusWarning"]) == 1
-    finally:
-        s.free()
 
 
 def test_deadband_applies_from_the_first_reversal_on(md, unzipped, spec):
-    s = Slave(md, unzipped)
     ref = ReferencePlant(spec)
-    try:
+    with Slave(md, unzipped) as s:
         entries = []
         for v in (30.0, 30.0, 29.999999999999996, 30.0, 30.0 - 2 * spec.deadband_V):
             assert s.step(v, 1e-4) == pytest.approx(ref.do_step(v, 1e-4), rel=1e-12, abs=1e-12)
             entries.append(s.fmu.getInteger([VR["memory_entries"]])[0])
         assert entries == [1, 1, 1, 1, 2]  # a reversal by more than the dead-band is remembered
-    finally:
-        s.free()
 
 
 def test_logging_off_keeps_quiet_but_errors_still_reported(md, unzipped):
-    s = Slave(md, unzipped, logging_on=False)
-    try:
+    with Slave(md, unzipped, logging_on=False) as s:
         s.step(70.0, 1e-4)
         assert s.messages == []
         with pytest.raises(FMICallException) as e:
             s.fmu.setReal([V], [float("nan")])
         assert e.value.status == 3 and s.messages and s.messages[-1][0] == 3
-    finally:
-        s.free()
 
 
 # ------------------------------------------------------------------------------------------
@@ -581,12 +545,9 @@ def test_hysteresis_default_false(spec, tmp_path):
     path = export_fmu(spec, tmp_path, hysteresis_default=False)
     pmd = read_model_description(str(path))
     assert {v.name: v for v in pmd.modelVariables}["hysteresis"].start == "false"
-    s = Slave(pmd, extract(str(path), str(tmp_path / "x")))
-    try:
+    with Slave(pmd, extract(str(path), str(tmp_path / "x"))) as s:
         assert s.fmu.getBoolean([HYST]) == [False]
         assert s.step(33.0, 1e-3)[1] == 33.0
-    finally:
-        s.free()
 
 
 def test_sources_in_the_fmu_rebuild_the_binary(fmu_path, md, tmp_path):
@@ -599,11 +560,8 @@ def test_sources_in_the_fmu_rebuild_the_binary(fmu_path, md, tmp_path):
     src = tmp_path / "sources"
     subprocess.run([cc, "-shared", "-fPIC", "-O2", "-std=c99", "-Wall", "-Wextra", "-Werror", "-I", str(src),
                     "-o", str(lib), str(src / "fmi2_layer.c"), str(src / "model.c"), "-lm"], check=True)
-    s = Slave(md, str(tmp_path))
-    try:
+    with Slave(md, str(tmp_path)) as s:
         assert s.step(40.0, 1e-2)[0] > 0
-    finally:
-        s.free()
     exported = subprocess.run(["nm", "-D", "--defined-only", str(lib)], capture_output=True, text=True).stdout
     names = [line.split()[-1] for line in exported.splitlines() if line.strip()]
     assert names and all(n.startswith("fmi2") for n in names), names  # only the FMI API is exported
