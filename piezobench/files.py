@@ -1,4 +1,5 @@
-"""Reading files the user names: only regular files, of bounded size, never a device or a FIFO."""
+"""Files: reading those the user names (only regular files, of bounded size, never a device or a FIFO), and
+telling whether the process that left a lock or a working folder behind still runs."""
 
 from __future__ import annotations
 
@@ -6,7 +7,7 @@ import os
 import stat
 from pathlib import Path
 
-__all__ = ["MAX_INPUT_BYTES", "read_user_file"]
+__all__ = ["MAX_INPUT_BYTES", "process_alive", "read_user_file"]
 
 #: Largest scenario, data or command file read, bytes (a 20 kHz command of an hour as CSV is ~2 GB;
 #: 64 MiB holds about 40 minutes of a 1 kHz CSV command, far more than any scenario needs).
@@ -49,3 +50,14 @@ def read_user_file(path: str | Path, max_bytes: int = MAX_INPUT_BYTES) -> bytes:
     if len(data) > max_bytes:
         raise OSError(0, f"a file larger than the {max_bytes}-byte limit", str(path))
     return data
+
+
+def process_alive(pid: int) -> bool:
+    """Whether process ``pid`` exists (a lock or working folder of a process that does not is stale)."""
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # it exists, as another user's
+        return True
+    return True

@@ -39,6 +39,7 @@ from fmpy.fmi2 import FMU2Slave
 
 from piezobench import defaults as D
 from piezobench.errors import FmuError, one_line
+from piezobench.files import process_alive
 
 __all__ = ["FmuPlant", "FmuError", "FmuInterface", "FmuMismatch", "check_fmu", "run_loop", "LOOP_COLUMNS"]
 
@@ -178,6 +179,20 @@ def check_fmu(path, input_name: str = "V", output_name: str = "tip_displacement"
                         effective is not None and effective.type == "Real" and effective.causality == "output")
 
 
+def _extraction_dir() -> str:
+    """A new folder for an extracted FMU, ``<cache>/extracted/<pid>-<random>``; folders of processes that no
+    longer exist (a run killed before it could clean up) are removed first."""
+    import os
+    import tempfile
+    base = D.cache_dir() / "extracted"
+    base.mkdir(parents=True, exist_ok=True)
+    for folder in base.iterdir():
+        pid = folder.name.split("-", 1)[0]
+        if folder.is_dir() and not folder.is_symlink() and pid.isdigit() and not process_alive(int(pid)):
+            shutil.rmtree(folder, ignore_errors=True)
+    return tempfile.mkdtemp(prefix=f"{os.getpid()}-", dir=base)
+
+
 class FmuPlant:
     """A plant FMU, loaded with fmpy and stepped through raw FMI 2.0 calls.
 
@@ -219,7 +234,7 @@ class FmuPlant:
         self._has_effective_input = interface.has_effective_input
         if require_effective_input and not self._has_effective_input:
             raise FmuError(f"{self.path}: the FMU has no variable 'V_eff'")
-        self._unzipdir = extract(str(self.path))
+        self._unzipdir = extract(str(self.path), unzipdir=_extraction_dir())
         try:
             fmu = FMU2Slave(guid=md.guid, unzipDirectory=self._unzipdir,
                             modelIdentifier=md.coSimulation.modelIdentifier, instanceName=instance_name)

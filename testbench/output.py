@@ -41,6 +41,7 @@ import pandas as pd
 
 from piezobench.atomic import write_csv_atomic, write_text_atomic
 from piezobench.errors import PiezobenchError
+from piezobench.files import process_alive
 
 __all__ = ["OutputError", "OutputFolder", "prepare", "write"]
 
@@ -70,16 +71,6 @@ class OutputFolder:
         self.lock.unlink(missing_ok=True)
 
 
-def _pid_alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
-    return True
-
-
 def _take_lock(lock: Path) -> None:
     for _ in range(2):
         try:
@@ -89,7 +80,7 @@ def _take_lock(lock: Path) -> None:
                 pid = int(lock.read_text().split()[0])
             except (OSError, ValueError, IndexError):
                 pid = -1
-            if pid > 0 and pid != os.getpid() and _pid_alive(pid):
+            if pid > 0 and pid != os.getpid() and process_alive(pid):
                 raise OutputError(f"{lock.parent}: in use by process {pid} (lock {lock}); wait for it, or "
                                   "choose another --out") from None
             lock.unlink(missing_ok=True)  # stale: its process is gone
@@ -326,12 +317,17 @@ def _write(out: Path, scenarios, runs, summary, designs, jobs) -> list[str]:
     }
     write_text_atomic(out / MANIFEST, json.dumps(manifest, indent=2, default=_json_default))
 
-    # files an earlier run wrote for the scenarios rerun now, which this run did not write again
-    now = set(manifest["files"])
-    for name in files:
-        for rel in earlier.get(name, {}).get("files", []) if isinstance(earlier.get(name, {}).get("files"), list) else []:
-            rel = _safe_relative(rel)
-            path = _regular_inside(out, rel) if rel and rel not in now else None
-            if path is not None:
-                path.unlink()
+    for name in files:  # files an earlier run wrote for the scenarios rerun now, not written again
+        listed = earlier.get(name, {}).get("files")
+        remove_stale(out, listed if isinstance(listed, list) else [], set(manifest["files"]))
     return manifest["files"]
+
+
+def remove_stale(out: Path, listed: list, keep: set) -> None:
+    """Remove the files an earlier manifest ``listed`` (untrusted) that are not in ``keep``: only plain
+    relative paths to regular files inside ``out``, reached without a symbolic link."""
+    for rel in listed:
+        rel = _safe_relative(rel)
+        path = _regular_inside(out, rel) if rel and rel not in keep else None
+        if path is not None:
+            path.unlink()

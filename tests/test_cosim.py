@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import os
 import zipfile
+from pathlib import Path
 
 import numpy as np
 import pandas as pd
@@ -356,3 +357,16 @@ def test_clamped_input_still_returns_the_steps_result(plant_fmu_path):
     with FmuPlant(plant_fmu_path) as high, FmuPlant(plant_fmu_path) as top:
         assert high.do_step(70.0, 5e-5) == top.do_step(60.0, 5e-5)
         assert high.do_step(70.0, 5e-5) == top.do_step(60.0, 5e-5) != (0.0, 0.0)
+
+
+def test_extracted_fmu_folders_of_dead_processes_are_removed(plant_fmu_path, tmp_path, monkeypatch):
+    # a run killed with SIGKILL cannot remove its extracted FMU: the next FmuPlant does
+    monkeypatch.setenv("PIEZOBENCH_CACHE", str(tmp_path))
+    stale = tmp_path / "extracted" / "4194305-abc"  # above Linux's largest pid: that process is gone
+    stale.mkdir(parents=True)
+    (stale / "binaries").mkdir()
+    with FmuPlant(plant_fmu_path) as plant:
+        assert not stale.exists()
+        ours = Path(plant._unzipdir)
+        assert ours.parent == tmp_path / "extracted" and ours.name.startswith(f"{os.getpid()}-")
+    assert not ours.exists()  # closed: removed

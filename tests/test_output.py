@@ -1,0 +1,70 @@
+"""The write stage's folder rules: checked and locked before running, leftovers cleared, nothing outside touched."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+
+import pytest
+
+from piezobench.errors import PiezobenchError
+from piezobench.testbench import output
+
+DEAD_PID = 4_194_305  # above Linux's largest pid_max (2^22): no process has it
+
+
+def test_prepare_refuses_what_is_not_a_writable_folder(tmp_path):
+    (tmp_path / "file").write_text("x")
+    for bad, words in (("", "empty path"), (tmp_path / "file", "not a folder"), ("/dev/null", "not a folder")):
+        with pytest.raises(output.OutputError, match=words):
+            output.prepare(bad)
+    locked = tmp_path / "ro"
+    locked.mkdir()
+    locked.chmod(0o500)
+    try:
+        if os.geteuid() != 0:  # root writes anywhere
+            with pytest.raises(output.OutputError, match="not writable"):
+                output.prepare(locked)
+    finally:
+        locked.chmod(0o700)
+    assert issubclass(output.OutputError, PiezobenchError)
+
+
+def test_a_folder_in_use_is_refused_naming_the_lock_and_the_process(tmp_path):
+    holder = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(30)"])
+    try:
+        (tmp_path / "runs").mkdir()
+        (tmp_path / output.LOCK_NAME).write_text(f"{holder.pid}\n")
+        with pytest.raises(output.OutputError, match=rf"in use by process {holder.pid} \(lock .*{output.LOCK_NAME}\)"):
+            output.prepare(tmp_path)
+    finally:
+        holder.kill()
+        holder.wait()
+
+
+def test_a_stale_lock_is_taken_over_and_leftovers_removed(tmp_path):
+    (tmp_path / "runs").mkdir()
+    (tmp_path / output.LOCK_NAME).write_text(f"{DEAD_PID}\n")
+    (tmp_path / "runs" / ".a__b.csv.0123456789ab.tmp").write_text("half a file")
+    (tmp_path / "notes.tmp").write_text("the user's")  # not one of ours (no leading dot): kept
+    with output.prepare(tmp_path) as folder:
+        assert (folder.lock.read_text().split()[0]) == str(os.getpid())
+        assert not list((tmp_path / "runs").glob(".*.tmp")) and (tmp_path / "notes.tmp").exists()
+    assert not (tmp_path / output.LOCK_NAME).exists()  # released
+
+
+def test_cleanup_never_follows_links_or_leaves_the_folder(tmp_path):
+    out, outside = tmp_path / "out", tmp_path / "outside"
+    out.mkdir()
+    outside.mkdir()
+    (outside / "precious.csv").write_text("keep me")
+    (out / "link").symlink_to(outside)
+    (out / "folder").mkdir()
+    (out / "stale.csv").write_text("an earlier run's")
+    listed = ["link/precious.csv", "../outside/precious.csv", str(outside / "precious.csv"), "folder", 7, None,
+              "link", "stale.csv"]
+    output.remove_stale(out, listed, keep=set())
+    assert (outside / "precious.csv").read_text() == "keep me"
+    assert (out / "link").is_symlink() and (out / "folder").is_dir()  # a link or folder named there: untouched
+    assert not (out / "stale.csv").exists()  # what the rule allows is removed
