@@ -357,3 +357,43 @@ def test_shipped_sweeps_load():
     sweep = load_sweep(sweeps[0])
     assert sweep.controllers == ("hinf_cancel", "pi_double_lead") and sweep.samples == 200
     assert sweep.scenario.name == "step_100um" and not sweep.redesign
+
+
+@pytest.mark.slow
+def test_an_existing_cluster_started_with_the_dask_commands_gives_the_same_table(small, tmp_path):
+    # `dask scheduler` and `dask worker` on this machine's loopback, as the README shows for a cluster
+    import shutil
+    import socket
+    from piezobench.testbench.sweep import run_sweep
+    path, folder, two = small
+    dask = shutil.which("dask", path=os.path.dirname(sys.executable)) or shutil.which("dask")
+    with socket.socket() as probe:
+        probe.bind(("127.0.0.1", 0))
+        port = probe.getsockname()[1]
+    address = f"tcp://127.0.0.1:{port}"
+    scheduler = subprocess.Popen([dask, "scheduler", "--host", "127.0.0.1", "--port", str(port), "--no-dashboard"],
+                                 stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    worker = subprocess.Popen([dask, "worker", address, "--nthreads", "1", "--nworkers", "2", "--no-dashboard"],
+                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        table = run_sweep(path, out_dir=tmp_path / "cluster", scheduler=address, progress=False)
+    finally:
+        for process in (worker, scheduler):
+            process.terminate()
+            process.wait(timeout=30)
+    pd.testing.assert_frame_equal(table, two)
+
+
+@pytest.mark.slow
+def test_redesign_designs_each_sample_on_its_own_model(tmp_path):
+    # redesign = true: each sample's controllers are designed on that sample's design model (its modes moved
+    # with the truth's), so a frequency shift the nominal notch would miss is followed by the redesigned one
+    from piezobench.testbench.sweep import run_sweep
+    text = SMALL.replace("samples = 10", "samples = 2").replace("seed = 7", "seed = 7\nredesign = true")
+    table = run_sweep(_write(tmp_path, text), out_dir=tmp_path / "out", workers=1, progress=False)
+    nominal = run_sweep(_write(tmp_path, text.replace("redesign = true", ""), "nominal.toml"),
+                        out_dir=tmp_path / "nominal", workers=1, progress=False)
+    assert list(table["sample"]) == [0, 0, 1, 1]
+    sampled = [c for c in table.columns if c.startswith(("frequency_pct_", "damping_"))]
+    assert sampled and (table[sampled].to_numpy() == nominal[sampled].to_numpy()).all()  # the same samples
+    assert not np.allclose(table["settling_time_s"], nominal["settling_time_s"], equal_nan=True)
