@@ -45,7 +45,7 @@ from piezobench.models.identify import holdout_subgrid, perturbed
 from piezobench.models.plant import PlantSpec, build_plant
 from piezobench.models.tables import ForcData, load_bimorph, load_forc
 from piezobench.testbench.controllers import HysteresisCanceller
-from piezobench.testbench.designcache import CompiledDesign
+from piezobench.testbench.designcache import CompiledDesign, truth_fmu
 from piezobench.testbench.hinf import HinfDesign, hinf_design
 from piezobench.testbench.weights import weight_a_paper
 from piezobench.testbench.pidlead import PIDoubleLeadDesign, pi_double_lead_design
@@ -189,14 +189,6 @@ def _truth(cfg: PlantConfig) -> PlantSpec | None:
     return build_plant(**cfg.modal_kwargs(cfg.modes), bimorph=load_bimorph(cfg.bimorph_file),
                        forc=load_forc(cfg.forc_file), preisach_density=cfg.preisach_density,
                        creep_pct_per_decade=cfg.creep_pct_per_decade)
-
-
-def truth_fmu(cfg: PlantConfig, truth: PlantSpec | None):
-    """The truth plant's FMU file: the user's, or the truth exported once into the cache folder."""
-    if cfg.fmu is not None:
-        return cfg.fmu
-    from piezobench.fmus.export import export_fmu
-    return export_fmu(truth, D.cache_dir() / cfg.truth_key() / "BimorphPlant.fmu")
 
 
 def identification_grid_V(cfg: PlantConfig) -> np.ndarray:

@@ -189,3 +189,12 @@ def compiled_design(plant: PlantConfig, fs_hz: float = D.LOOP_RATE_HZ, cache: bo
         path.parent.mkdir(parents=True, exist_ok=True)
         write_bytes_atomic(path, pickle.dumps(compiled, protocol=pickle.HIGHEST_PROTOCOL))
     return compiled
+
+
+def truth_fmu(cfg: PlantConfig, truth: PlantSpec | None) -> Path:
+    """The truth plant's FMU file: the user's (``[plant] fmu``), or the truth exported once per truth plant
+    into the cache folder (``<cache>/<truth key>/BimorphPlant.fmu``)."""
+    if cfg.fmu is not None:
+        return Path(cfg.fmu)
+    from piezobench.fmus.export import export_fmu
+    return export_fmu(truth, D.cache_dir() / cfg.truth_key() / "BimorphPlant.fmu")

@@ -43,7 +43,7 @@ from piezobench.testbench.blocks import Amplifier, DiscreteStateSpace, Sensor
 from piezobench.testbench.config import PlantConfig, Scenario
 from piezobench.testbench.controllers import FeedbackController
 from piezobench.testbench.cosim import FmuPlant, run_loop
-from piezobench.testbench.designcache import CompiledDesign, compiled_design
+from piezobench.testbench.designcache import CompiledDesign, compiled_design, truth_fmu
 from piezobench.testbench.scenario import load_scenarios
 from piezobench.testbench.scoring import next_step_duration_s, score_params, score_run, settling, verify_window_s
 
@@ -156,8 +156,7 @@ def _compiled_design_of(sc: Scenario) -> CompiledDesign:
 def plant_fmu(design: CompiledDesign) -> Path:
     """The truth plant's FMU: the user's (``[plant] fmu``, checked when the scenario was loaded), or the
     truth exported once per truth plant into the cache folder."""
-    from piezobench.testbench.design import truth_fmu  # exports only when there is no user FMU
-    return Path(truth_fmu(design.plant, design.truth))
+    return truth_fmu(design.plant, design.truth)
 
 
 def build(runs: list[Run], progress=None) -> dict[str, Path]:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
 import zipfile
@@ -43,3 +44,15 @@ def test_scenario_parser_imports_no_design_code():
             "'piezobench.testbench.hinf') if m in sys.modules))")
     out = subprocess.run([sys.executable, "-c", code], check=True, capture_output=True, text=True).stdout
     assert out.strip() == "[]"
+
+
+@pytest.mark.slow
+def test_a_warm_run_imports_no_design_stack(tmp_path):
+    # designs are cached on disk as plain arrays: a second process loads them without python-control
+    code = ("import sys\nfrom piezobench.testbench import runner\n"
+            "runs = runner.plan(runner.load())\nrunner.design(runs)\nrunner.build(runs)\n"
+            "print('control' in sys.modules)")
+    env = {**os.environ, "PIEZOBENCH_CACHE": str(tmp_path)}
+    first = subprocess.run([sys.executable, "-c", code], check=True, capture_output=True, text=True, env=env)
+    second = subprocess.run([sys.executable, "-c", code], check=True, capture_output=True, text=True, env=env)
+    assert first.stdout.split() == ["True"] and second.stdout.split() == ["False"]
