@@ -14,7 +14,10 @@ from typing import Protocol
 
 import numpy as np
 
-__all__ = ["Block", "Sensor", "Amplifier", "DiscreteStateSpace"]
+__all__ = ["NOISE_BLOCK_SAMPLES", "Block", "Sensor", "Amplifier", "DiscreteStateSpace"]
+
+#: Noise samples the sensor draws at a time (2 MiB as a list of floats).
+NOISE_BLOCK_SAMPLES = 65_536
 
 
 class Block(Protocol):
@@ -48,7 +51,10 @@ class Sensor:
     Notes
     -----
     ``step`` takes the true tip displacement in metres and returns the reading in um:
-    ``quantise(lowpass(y) + noise)``.
+    ``quantise(lowpass(y) + noise)``. The noise is drawn from one seeded generator
+    (``numpy.random.default_rng(seed).normal``) in blocks of :data:`NOISE_BLOCK_SAMPLES`, as the
+    steps use it: draws in blocks continue one sequence, so it is the same, bit for bit, as one
+    draw of ``n_samples`` values, and memory stays bounded however long the run.
     """
 
     def __init__(self, dt_s: float, n_samples: int, noise_rms_um: float = 0.05, resolution_um: float = 0.1,
@@ -57,18 +63,34 @@ class Sensor:
             raise ValueError("noise_rms_um and resolution_um must be >= 0")
         self.resolution_um = float(resolution_um)
         self.n_samples = int(n_samples)
-        self._noise = np.random.default_rng(seed).normal(0.0, noise_rms_um, self.n_samples).tolist()
+        self._seed, self._noise_rms_um = seed, float(noise_rms_um)
         self._pole = math.exp(-2 * math.pi * bandwidth_hz * dt_s) if bandwidth_hz else 0.0
         self.reset()
 
     def reset(self) -> None:
+        self._rng = np.random.default_rng(self._seed)
+        self._drawn = 0
+        self._noise: list[float] = []
         self._k = 0
         self._filtered = 0.0
+
+    def _next_block(self) -> list[float]:
+        """The next block of the noise sequence (IndexError once its ``n_samples`` values are used)."""
+        size = min(NOISE_BLOCK_SAMPLES, self.n_samples - self._drawn)
+        if size <= 0:
+            raise IndexError(f"the sensor's noise sequence of {self.n_samples} samples is used up")
+        self._drawn += size
+        self._noise = self._rng.normal(0.0, self._noise_rms_um, size).tolist()
+        return self._noise
 
     def step(self, y_m: float) -> float:
         pole, k = self._pole, self._k
         self._filtered = filtered = pole * self._filtered + (1.0 - pole) * y_m * 1e6
-        reading = filtered + self._noise[k]
+        try:
+            noise = self._noise[k]
+        except IndexError:  # the block is used up (once per NOISE_BLOCK_SAMPLES steps): draw the next
+            noise, k = self._next_block()[0], 0
+        reading = filtered + noise
         self._k = k + 1
         q = self.resolution_um
         return round(reading / q) * q if q else reading

@@ -39,7 +39,8 @@ from fmpy.fmi2 import FMU2Slave
 
 from piezobench.errors import FmuError, one_line
 
-__all__ = ["FmuPlant", "FmuError", "FmuInterface", "FmuMismatch", "check_fmu", "run_loop", "LOOP_COLUMNS"]
+__all__ = ["CHUNK_SAMPLES", "FmuPlant", "FmuError", "FmuInterface", "FmuMismatch", "check_fmu", "run_loop",
+           "LOOP_COLUMNS"]
 
 LOOP_COLUMNS = ("t_s", "r_um", "y_um", "y_meas_um", "V_hat_V", "V_cmd_V", "V_V", "V_eff_V")
 
@@ -317,9 +318,15 @@ class FmuPlant:
             pass
 
 
-def run_loop(plant, controller, sensor, amplifier, reference_um: np.ndarray, dt_s: float,
-             computation_delay_samples: int = 0) -> pd.DataFrame:
-    """Run the fixed-rate loop over the whole reference; returns the time series.
+#: Loop samples run between two hand-overs to the sink (``run_loop``): 65,536 samples of the eight
+#: columns as Python floats take ~20 MB.
+CHUNK_SAMPLES = 65_536
+
+
+def run_loop(plant, controller, sensor, amplifier, reference_um, dt_s: float,
+             computation_delay_samples: int = 0, *, n_samples: int | None = None, sink=None,
+             chunk_samples: int = CHUNK_SAMPLES):
+    """Run the fixed-rate loop over the whole reference, in chunks; returns the time series.
 
     Parameters
     ----------
@@ -329,52 +336,82 @@ def run_loop(plant, controller, sensor, amplifier, reference_um: np.ndarray, dt_
         A controller behind a hysteresis canceller also has ``V_hat_V``: the voltage its linear part
         commanded at the last step (``testbench.controllers``).
     sensor, amplifier : testbench.blocks.Sensor, Amplifier
-    reference_um : ndarray, shape (n,)
-        Reference r(t_k) at t_k = k dt_s, um.
+    reference_um : ndarray of shape (n,), or callable
+        Reference r(t_k) at t_k = k dt_s, um; or a function of the sample times (s, an ndarray) that
+        returns the reference there (e.g. ``Command.reference``), evaluated chunk by chunk for
+        ``k < n_samples``.
     dt_s : float
         Loop period, s.
     computation_delay_samples : int, optional
         d >= 0: the command computed at sample k reaches the amplifier at sample k + d (dSPACE-like
         hardware applies it one sample later: d = 1); before sample d the amplifier is commanded 0 V,
         i.e. holds its initial output. Default 0.
+    n_samples : int, optional
+        Number of samples when ``reference_um`` is a function (required then; ignored otherwise).
+    sink : callable, optional
+        Called with each chunk in order: a dict of ``LOOP_COLUMNS`` to float ndarrays of one length
+        (at most ``chunk_samples``). None (default): the chunks are collected into one DataFrame.
+    chunk_samples : int, optional
+        Samples per chunk (default :data:`CHUNK_SAMPLES`). The blocks' states, the delay line and the
+        plant carry over from chunk to chunk: the result does not depend on it.
 
     Returns
     -------
-    pandas.DataFrame
-        n rows, columns ``LOOP_COLUMNS`` (units in the names): ``V_hat_V`` is the linear compensator's
-        command before the canceller (``V_cmd_V`` for a controller without ``V_hat_V``), ``V_cmd_V``
-        the controller's command computed at sample k, ``V_V`` the amplifier's output over
-        ``[t_k, t_k+1)``; ``attrs["wall_s"]`` is the wall time of the loop alone.
+    pandas.DataFrame or float
+        Without a sink: n rows, columns ``LOOP_COLUMNS`` (units in the names): ``V_hat_V`` is the linear
+        compensator's command before the canceller (``V_cmd_V`` for a controller without ``V_hat_V``),
+        ``V_cmd_V`` the controller's command computed at sample k, ``V_V`` the amplifier's output over
+        ``[t_k, t_k+1)``; ``attrs["wall_s"]`` is the wall time of the loop alone. With a sink: that wall
+        time, s.
     """
     d = operator.index(computation_delay_samples)
     if d < 0:
         raise ValueError(f"computation_delay_samples must be >= 0, got {d}")
-    r = np.asarray(reference_um, dtype=float).tolist()
-    n = len(r)
+    chunk = operator.index(chunk_samples)
+    if chunk < 1:
+        raise ValueError(f"chunk_samples must be >= 1, got {chunk}")
+    if callable(reference_um):
+        reference, n = reference_um, operator.index(n_samples)
+    else:
+        whole = np.asarray(reference_um, dtype=float)
+        reference, n = None, len(whole)
     if getattr(sensor, "n_samples", n) < n:
         raise ValueError(f"the sensor's noise sequence has {sensor.n_samples} samples, the reference {n}")
+    chunks = None
+    if sink is None:
+        chunks = []
+        sink = chunks.append
     for block in (plant, controller, sensor, amplifier):
         block.reset()
-    y_m, y_meas, v_cmd, v_out, v_eff = ([0.0] * n for _ in range(5))
     with_v_hat = hasattr(controller, "V_hat_V")
-    v_hat = [0.0] * n if with_v_hat else v_cmd
     pending = collections.deque([0.0] * d)  # commands computed but not applied yet, oldest first
     sense, control, amplify, step = sensor.step, controller.step, amplifier.step, plant.do_step
-    y = 0.0
-    t0 = time.perf_counter()
-    for k, r_k in enumerate(r):  # each signal stored once, as its block returns it; y scaled to um after the loop
-        y_m[k] = y
-        y_meas[k] = ym = sense(y)
-        v_cmd[k] = vc = control(r_k, ym)
-        if with_v_hat:
-            v_hat[k] = controller.V_hat_V
-        if d:
-            pending.append(vc)
-            vc = pending.popleft()
-        v_out[k] = v = amplify(vc)
-        y, v_eff[k] = step(v, dt_s)
-    wall = time.perf_counter() - t0
-    df = pd.DataFrame({"t_s": np.arange(n) * dt_s, "r_um": r, "y_um": np.array(y_m) * 1e6, "y_meas_um": y_meas,
-                       "V_hat_V": v_hat, "V_cmd_V": v_cmd, "V_V": v_out, "V_eff_V": v_eff})
+    y, wall = 0.0, 0.0
+    for k0 in range(0, n, chunk):
+        t = np.arange(k0, min(n, k0 + chunk)) * dt_s
+        r = (np.asarray(reference(t), dtype=float) if reference is not None else whole[k0:k0 + t.size]).tolist()
+        m = len(r)
+        y_m, y_meas, v_cmd, v_out, v_eff = ([0.0] * m for _ in range(5))
+        v_hat = [0.0] * m if with_v_hat else v_cmd
+        t0 = time.perf_counter()
+        for k, r_k in enumerate(r):  # each signal stored once, as its block returns it; y scaled to um after
+            y_m[k] = y
+            y_meas[k] = ym = sense(y)
+            v_cmd[k] = vc = control(r_k, ym)
+            if with_v_hat:
+                v_hat[k] = controller.V_hat_V
+            if d:
+                pending.append(vc)
+                vc = pending.popleft()
+            v_out[k] = v = amplify(vc)
+            y, v_eff[k] = step(v, dt_s)
+        wall += time.perf_counter() - t0
+        sink({"t_s": t, "r_um": np.array(r), "y_um": np.array(y_m) * 1e6, "y_meas_um": np.array(y_meas),
+              "V_hat_V": np.array(v_hat), "V_cmd_V": np.array(v_cmd), "V_V": np.array(v_out),
+              "V_eff_V": np.array(v_eff)})
+    if chunks is None:
+        return wall
+    df = pd.DataFrame({c: np.concatenate([part[c] for part in chunks]) if chunks else np.zeros(0)
+                       for c in LOOP_COLUMNS})
     df.attrs["wall_s"] = wall
     return df

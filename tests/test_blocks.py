@@ -83,6 +83,25 @@ def test_sensor_seed_reproducibility_and_reset():
     assert run(a) == ra          # reset replays the same noise from its start
 
 
+def test_noise_drawn_in_blocks_is_the_one_draw_sequence(monkeypatch):
+    # numpy's Generator.normal continues one sequence across calls: drawn in blocks of any sizes the
+    # values are those of one draw, bit for bit; the sensor draws its noise in blocks of
+    # NOISE_BLOCK_SAMPLES and so reads the same as with the whole sequence drawn up front
+    import piezobench.testbench.blocks as blocks
+    one = np.random.default_rng(3).normal(0.0, 0.05, 10_000)
+    rng = np.random.default_rng(3)
+    pieces = np.concatenate([rng.normal(0.0, 0.05, size) for size in (1, 2, 4093, 7, 5000, 897)])
+    np.testing.assert_array_equal(pieces, one)
+    monkeypatch.setattr(blocks, "NOISE_BLOCK_SAMPLES", 3)
+    sensor = Sensor(DT, 10_000, noise_rms_um=0.05, resolution_um=0.0, seed=3)
+    readings = [sensor.step(0.0) for _ in range(10_000)]
+    np.testing.assert_array_equal(readings, 0.0 + one)
+    with pytest.raises(IndexError, match="10000 samples"):
+        sensor.step(0.0)
+    sensor.reset()
+    assert [sensor.step(0.0) for _ in range(5)] == readings[:5]
+
+
 def test_sensor_rejects_negative_noise_or_resolution():
     with pytest.raises(ValueError):
         Sensor(DT, 10, noise_rms_um=-0.1)

@@ -104,6 +104,28 @@ def test_v_hat_is_the_command_without_a_canceller(fmu, default_design):
     assert np.abs(df.V_cmd_V - df.V_hat_V).max() > 0.1
 
 
+@pytest.mark.parametrize("delay", [0, 2])
+def test_chunked_loop_equals_the_one_shot_loop_exactly(fmu, default_design, monkeypatch, delay):
+    # tiny chunks (7 samples) and tiny noise blocks (5 draws): the delay line, every block's state and
+    # the sensor's noise sequence carry over chunk boundaries, so the run is the same to the last bit;
+    # a sink sees the chunks in order, and a callable reference gives what the array does
+    import piezobench.testbench.blocks as blocks
+    r = _rich_reference(1200)
+    one_shot = run_loop(fmu, default_design.controller("hinf_cancel"), *_blocks(len(r)), r, DT,
+                        computation_delay_samples=delay, chunk_samples=len(r))
+    monkeypatch.setattr(blocks, "NOISE_BLOCK_SAMPLES", 5)
+    chunked = run_loop(fmu, default_design.controller("hinf_cancel"), *_blocks(len(r)), r, DT,
+                       computation_delay_samples=delay, chunk_samples=7)
+    pd.testing.assert_frame_equal(chunked, one_shot, check_exact=True)
+    seen = []
+    wall = run_loop(fmu, default_design.controller("hinf_cancel"), *_blocks(len(r)),
+                    lambda t: np.interp(t, np.arange(len(r)) * DT, r), DT, computation_delay_samples=delay,
+                    n_samples=len(r), sink=seen.append, chunk_samples=7)
+    assert wall > 0 and [len(c["t_s"]) for c in seen] == [7] * (len(r) // 7) + [len(r) % 7]
+    streamed = pd.DataFrame({c: np.concatenate([chunk[c] for chunk in seen]) for c in LOOP_COLUMNS})
+    pd.testing.assert_frame_equal(streamed, one_shot, check_exact=True, check_like=False)
+
+
 @pytest.mark.parametrize("delay", [1, 3])
 def test_computation_delay_shifts_the_applied_command(default_design, delay):
     # open loop: the command does not depend on the measurement, so a delay of d samples must give
