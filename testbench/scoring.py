@@ -8,6 +8,7 @@ Signals are assumed sampled at the (uniform) loop rate.
 
 from __future__ import annotations
 
+import collections
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass, fields
@@ -24,8 +25,11 @@ __all__ = [
     "SCORE_TEXT_KEYS",
     "SETTLING_VERIFY_S",
     "STEP_MAX_DURATION_S",
+    "EffortStats",
+    "ErrorStats",
     "ScoreParams",
     "Settling",
+    "StreamScore",
     "control_effort",
     "loop_area",
     "mean_loop_area",
@@ -34,6 +38,7 @@ __all__ = [
     "overshoot_pct",
     "rise_time_s",
     "rms_error_um",
+    "sample_interval_s",
     "score_params",
     "score_run",
     "settling",
@@ -319,13 +324,45 @@ def steady_state_error_um(t_s: np.ndarray, e_um: np.ndarray, result: Settling, t
 
 
 def rms_error_um(e_um: np.ndarray) -> float:
-    """Root-mean-square tracking error, ``sqrt(mean(e^2))``, um (``e`` sampled uniformly)."""
-    return float(np.sqrt(np.mean(np.square(np.asarray(e_um, float)))))
+    """Root-mean-square tracking error, ``sqrt(mean(e^2))``, um (``e`` sampled uniformly; NaN if empty)."""
+    errors = ErrorStats()
+    errors.add(e_um)
+    return errors.rms_um
 
 
 def max_error_um(e_um: np.ndarray) -> float:
-    """Largest absolute tracking error, ``max |e|``, um."""
-    return float(np.max(np.abs(np.asarray(e_um, float))))
+    """Largest absolute tracking error, ``max |e|``, um (NaN if empty)."""
+    errors = ErrorStats()
+    errors.add(e_um)
+    return errors.max_um
+
+
+class ErrorStats:
+    """:func:`rms_error_um` and :func:`max_error_um` of a tracking error seen in consecutive chunks.
+
+    The maximum is exact; the RMS equals that of the whole to rounding (the squares are summed per chunk).
+    """
+
+    def __init__(self) -> None:
+        self.samples, self.sum_sq_um2, self._peak_um = 0, 0.0, -math.inf
+
+    def add(self, e_um: np.ndarray) -> None:
+        """Take the next chunk of the error, um."""
+        e = np.asarray(e_um, float)
+        if e.size:
+            self.samples += e.size
+            self.sum_sq_um2 += float(np.sum(np.square(e)))
+            self._peak_um = float(np.maximum(self._peak_um, np.max(np.abs(e))))
+
+    @property
+    def rms_um(self) -> float:
+        """``sqrt(mean(e^2))``, um (NaN before any sample)."""
+        return math.sqrt(self.sum_sq_um2 / self.samples) if self.samples else math.nan
+
+    @property
+    def max_um(self) -> float:
+        """``max |e|``, um (NaN before any sample)."""
+        return self._peak_um if self.samples else math.nan
 
 
 def loop_area(x: np.ndarray, y: np.ndarray) -> float:
@@ -422,7 +459,7 @@ def _reversals(x: np.ndarray) -> int:
 
 
 def mean_loop_area(t_s: np.ndarray, x: np.ndarray, y: np.ndarray, t0_s: float, period_s: float,
-                   periods: int) -> float:
+                   periods: int, interval_s: float | None = None) -> float:
     """:func:`loop_area` per period, averaged over consecutive periods.
 
     Parameters
@@ -437,6 +474,8 @@ def mean_loop_area(t_s: np.ndarray, x: np.ndarray, y: np.ndarray, t0_s: float, p
         Period, s.
     periods : int
         Number of periods averaged (>= 1).
+    interval_s : float, optional
+        Sample interval of the run the samples come from, s (default: the median of ``diff(t_s)``).
 
     Returns
     -------
@@ -447,7 +486,7 @@ def mean_loop_area(t_s: np.ndarray, x: np.ndarray, y: np.ndarray, t0_s: float, p
     t, x, y = (np.asarray(a, float) for a in (t_s, x, y))
     areas = []
     for i in range(periods):
-        one = _window(t, t0_s + i * period_s, t0_s + (i + 1) * period_s)
+        one = _window(t, t0_s + i * period_s, t0_s + (i + 1) * period_s, interval_s)
         areas.append(loop_area(x[one], y[one]))
     return float(np.mean(areas))
 
@@ -484,19 +523,102 @@ def control_effort(t_s: np.ndarray, V_V: np.ndarray, V_cmd_V: np.ndarray, min_V:
         ``peak_voltage_V`` = ``max |V_V|``; ``peak_command_voltage_V`` = ``max |V_cmd_V|`` (shows impulsive
         commands the amplifier clips); ``rms_voltage_V`` = ``sqrt(mean(V_V^2))``; ``peak_slew_V_per_s`` =
         ``max |diff(V_V) / diff(t)|``; ``saturation_time_s`` = (number of samples with ``V_cmd_V`` outside
-        ``[min_V - SATURATION_TOL_V, max_V + SATURATION_TOL_V]``) times the sample interval; ``saturation_fraction`` = that number over the
-        number of samples.
+        ``[min_V - SATURATION_TOL_V, max_V + SATURATION_TOL_V]``) times the sample interval (the median of
+        ``diff(t)``); ``saturation_fraction`` = that number over the number of samples.
     """
-    t, v, v_cmd = (np.asarray(a, float) for a in (t_s, V_V, V_cmd_V))
-    saturated = np.count_nonzero((v_cmd < min_V - SATURATION_TOL_V) | (v_cmd > max_V + SATURATION_TOL_V))
-    return {
-        "peak_voltage_V": float(np.max(np.abs(v))),
-        "peak_command_voltage_V": float(np.max(np.abs(v_cmd))),
-        "rms_voltage_V": float(np.sqrt(np.mean(v**2))),
-        "peak_slew_V_per_s": float(np.max(np.abs(np.diff(v) / np.diff(t)))) if t.size > 1 else 0.0,
-        "saturation_time_s": saturated * (float(np.median(np.diff(t))) if t.size > 1 else 0.0),
-        "saturation_fraction": saturated / t.size,
-    }
+    t = np.asarray(t_s, float)
+    effort = EffortStats(min_V, max_V)
+    effort.add(t, V_V, V_cmd_V)
+    return effort.result(_interval(t))
+
+
+class EffortStats:
+    """The sums and extremes :func:`control_effort` is made of, over a run seen in consecutive chunks.
+
+    Parameters
+    ----------
+    min_V, max_V : float
+        Amplifier output range, V.
+
+    Notes
+    -----
+    ``add`` the chunks in order (the slew across a chunk boundary is kept); ``result`` gives what
+    :func:`control_effort` gives on the whole run: the extremes exactly, the RMS to rounding (the sum of
+    squares is summed per chunk).
+    """
+
+    def __init__(self, min_V: float, max_V: float) -> None:
+        self.min_V, self.max_V = min_V, max_V
+        self.samples, self.saturated = 0, 0
+        self.sum_sq_V2 = 0.0
+        self.peak_V = self.peak_command_V = -np.inf
+        self.peak_slew_V_per_s = 0.0
+        self._last: tuple[float, float] | None = None  # (t, V) of the previous chunk's last sample
+
+    def add(self, t_s: np.ndarray, V_V: np.ndarray, V_cmd_V: np.ndarray) -> None:
+        """Take the next chunk (sample times in s, applied voltage and command in V)."""
+        t, v, v_cmd = (np.asarray(a, float) for a in (t_s, V_V, V_cmd_V))
+        if t.size == 0:
+            return
+        self.samples += t.size
+        self.saturated += int(np.count_nonzero((v_cmd < self.min_V - SATURATION_TOL_V)
+                                               | (v_cmd > self.max_V + SATURATION_TOL_V)))
+        self.sum_sq_V2 += float(np.sum(v**2))
+        self.peak_V = float(np.maximum(self.peak_V, np.max(np.abs(v))))
+        self.peak_command_V = float(np.maximum(self.peak_command_V, np.max(np.abs(v_cmd))))
+        tt, vv = (t, v) if self._last is None else (np.r_[self._last[0], t], np.r_[self._last[1], v])
+        if tt.size > 1:
+            self.peak_slew_V_per_s = float(np.maximum(self.peak_slew_V_per_s,
+                                                      np.max(np.abs(np.diff(vv) / np.diff(tt)))))
+        self._last = (float(t[-1]), float(v[-1]))
+
+    def result(self, interval_s: float) -> dict[str, float]:
+        """The keys of :func:`control_effort`; ``interval_s`` is the run's sample interval, s."""
+        return {
+            "peak_voltage_V": self.peak_V,
+            "peak_command_voltage_V": self.peak_command_V,
+            "rms_voltage_V": math.sqrt(self.sum_sq_V2 / self.samples),
+            "peak_slew_V_per_s": self.peak_slew_V_per_s,
+            "saturation_time_s": self.saturated * interval_s,
+            "saturation_fraction": self.saturated / self.samples,
+        }
+
+
+def _interval(t: np.ndarray) -> float:
+    """Sample interval of a run: the median of ``diff(t)`` (0 for fewer than two samples)."""
+    return float(np.median(np.diff(t))) if t.size > 1 else 0.0
+
+
+def sample_interval_s(n_samples: int, dt_s: float, chunk_samples: int = 1 << 16) -> float:
+    """The sample interval :func:`control_effort` and the windows use on a run ``t_k = k dt_s``, ``k < n``.
+
+    Parameters
+    ----------
+    n_samples : int
+        Samples of the run.
+    dt_s : float
+        Loop period, s.
+    chunk_samples : int, optional
+        Samples looked at at a time.
+
+    Returns
+    -------
+    float
+        ``median(diff(arange(n_samples) * dt_s))``, s, exactly, without holding the whole time grid:
+        the differences take a few distinct values (rounding of ``k dt_s``), counted chunk by chunk.
+    """
+    counts: collections.Counter = collections.Counter()
+    for k0 in range(0, n_samples - 1, chunk_samples):
+        values, found = np.unique(np.diff(np.arange(k0, min(n_samples, k0 + chunk_samples + 1)) * dt_s),
+                                  return_counts=True)
+        counts.update(dict(zip(values.tolist(), found.tolist())))
+    if not counts:
+        return 0.0
+    values = sorted(counts)
+    cumulative = np.cumsum([counts[v] for v in values])
+    m = n_samples - 1  # differences; np.median: the middle one, or the mean of the two middle ones
+    low, high = (values[int(np.searchsorted(cumulative, i, side="right"))] for i in ((m - 1) // 2, m // 2))
+    return float(np.mean([low, high]))
 
 
 # --------------------------------------------------------------------------------------------------
@@ -583,9 +705,10 @@ def steady_window(params: ScoreParams, t_end_s: float) -> tuple[float, float]:
     return t1 - params.steady_periods / f, t1
 
 
-def _window(t: np.ndarray, t0: float, t1: float) -> np.ndarray:
-    """Samples with t0 <= t < t1, robust to rounding of the time grid."""
-    half = 0.5 * float(np.median(np.diff(t))) if t.size > 1 else 0.0
+def _window(t: np.ndarray, t0: float, t1: float, interval_s: float | None = None) -> np.ndarray:
+    """Samples with t0 <= t < t1, robust to rounding of the time grid (of interval ``interval_s``, default
+    the median of ``diff(t)``: a chunk of a run passes the whole run's)."""
+    half = 0.5 * (_interval(t) if interval_s is None else interval_s)
     return (t >= t0 - half) & (t < t1 - half)
 
 
@@ -637,10 +760,10 @@ def score_run(df: pd.DataFrame, spec: Scenario | ScoreParams | Mapping[str, Any]
     p = _as_params(spec)
     t = df["t_s"].to_numpy(float)
     r, y = df["r_um"].to_numpy(float), df[position].to_numpy(float)
-    scores: dict[str, float | str] = dict.fromkeys(SCORE_KEYS, math.nan)
-    scores.update(dict.fromkeys(SCORE_TEXT_KEYS, ""))
+    interval = _interval(t)
+    scores = _blank_scores()
     scores.update(control_effort(t, df["V_V"].to_numpy(float), df["V_cmd_V"].to_numpy(float), p.min_V, p.max_V))
-    active = _window(t, p.start_s, p.end_s)
+    active = _window(t, p.start_s, p.end_s, interval)
 
     if p.command_type == "step":
         ts, ys = t[active], y[active]
@@ -657,19 +780,106 @@ def score_run(df: pd.DataFrame, spec: Scenario | ScoreParams | Mapping[str, Any]
     if p.command_type in PERIODIC_TYPES:
         # the run covers [t[0], t[-1] + dt): its last sample holds until the run's end
         t_end = float(t[-1] + (t[1] - t[0])) if t.size > 1 else float(t[-1])
-        t0, t1 = steady_window(p, t_end)
-        if t0 < p.start_s - 1e-9:
-            return scores
-        window = _window(t, t0, t1)
-        loop = {"loop_area_um2": r, "voltage_loop_area_V_um": df["V_V"].to_numpy(float)}
-        if "V_hat_V" in df.columns:
-            loop["vhat_loop_area_V_um"] = df["V_hat_V"].to_numpy(float)
-        scores.update({key: mean_loop_area(t, x, y, t0, 1.0 / p.frequency_hz, p.steady_periods)
-                       for key, x in loop.items()})
-    else:
-        window = active
-    e = r[window] - y[window]
-    scores.update(rms_error_um=rms_error_um(e), max_error_um=max_error_um(e))
-    scores.update(rms_error_pct=100.0 * scores["rms_error_um"] / p.range_um,
-                  max_error_pct=100.0 * scores["max_error_um"] / p.range_um)
+        scores.update(_steady_scores(p, t_end, interval, df, position))
+        return scores
+    errors = ErrorStats()
+    errors.add(r[active] - y[active])
+    scores.update(_error_scores(p, errors))
     return scores
+
+
+def _blank_scores() -> dict[str, float | str]:
+    scores: dict[str, float | str] = dict.fromkeys(SCORE_KEYS, math.nan)
+    scores.update(dict.fromkeys(SCORE_TEXT_KEYS, ""))
+    return scores
+
+
+def _error_scores(p: ScoreParams, errors: ErrorStats) -> dict[str, float]:
+    """The tracking-error keys of :func:`score_run`, in um and in percent of the command's range."""
+    return {"rms_error_um": errors.rms_um, "max_error_um": errors.max_um,
+            "rms_error_pct": 100.0 * errors.rms_um / p.range_um, "max_error_pct": 100.0 * errors.max_um / p.range_um}
+
+
+def _steady_scores(p: ScoreParams, t_end_s: float, interval_s: float, df: pd.DataFrame, position: str) -> dict:
+    """The loop areas and errors of a periodic command over :func:`steady_window` (``{}`` if the run ends
+    too early); ``df`` holds at least the window's samples of a run ending at ``t_end_s``."""
+    t0, t1 = steady_window(p, t_end_s)
+    if t0 < p.start_s - 1e-9:
+        return {}
+    t = df["t_s"].to_numpy(float)
+    r, y = df["r_um"].to_numpy(float), df[position].to_numpy(float)
+    window = _window(t, t0, t1, interval_s)
+    loop = {"loop_area_um2": r, "voltage_loop_area_V_um": df["V_V"].to_numpy(float)}
+    if "V_hat_V" in df.columns:
+        loop["vhat_loop_area_V_um"] = df["V_hat_V"].to_numpy(float)
+    scores = {key: mean_loop_area(t, x, y, t0, 1.0 / p.frequency_hz, p.steady_periods, interval_s)
+              for key, x in loop.items()}
+    errors = ErrorStats()
+    errors.add(r[window] - y[window])
+    return {**scores, **_error_scores(p, errors)}
+
+
+class StreamScore:
+    """:func:`score_run` of a long run of a periodic, staircase or csv command, fed chunk by chunk.
+
+    What the scores need is kept, nothing else: the samples of a periodic command's
+    :func:`steady_window` at the loop rate (all columns: the loops and the plots need them), and for
+    every command the control effort's and (staircase, csv) the tracking error's sums and extremes
+    (:class:`EffortStats`, :class:`ErrorStats`). The scores are those of :func:`score_run` on the whole
+    run: the same functions on the same samples, the sums of squares added per chunk (RMS values equal
+    to rounding, 1e-15 relative).
+
+    Parameters
+    ----------
+    params : ScoreParams
+        Of a command other than a step.
+    n_samples : int
+        Samples of the run, at ``t_k = k dt_s``.
+    dt_s : float
+        Loop period, s.
+    position : str, optional
+        Column scored as the tip displacement (as in :func:`score_run`).
+    """
+
+    def __init__(self, params: ScoreParams, n_samples: int, dt_s: float, position: str = "y_um") -> None:
+        if params.command_type == "step":
+            raise ValueError("a step run is scored whole (score_run): its settling needs the record")
+        self.params, self.position = params, position
+        self.interval_s = sample_interval_s(n_samples, dt_s)
+        self.t_end_s = (n_samples - 1) * dt_s + dt_s  # as score_run: t[-1] + (t[1] - t[0])
+        self.periodic = params.command_type in PERIODIC_TYPES
+        self.window = steady_window(params, self.t_end_s) if self.periodic else (params.start_s, params.end_s)
+        self.effort = EffortStats(params.min_V, params.max_V)
+        self.errors = ErrorStats()
+        self._kept: list[pd.DataFrame] = []
+
+    def add(self, chunk: Mapping[str, np.ndarray]) -> None:
+        """Take the next chunk: columns ``t_s, r_um, y_um, V_cmd_V, V_V`` (and the others) as arrays."""
+        t = np.asarray(chunk["t_s"], float)
+        self.effort.add(t, chunk["V_V"], chunk["V_cmd_V"])
+        inside = _window(t, *self.window, self.interval_s)
+        if not inside.any():
+            return
+        if self.periodic:
+            self._kept.append(pd.DataFrame({key: np.asarray(v)[inside] for key, v in chunk.items()}))
+        else:
+            self.errors.add(np.asarray(chunk["r_um"], float)[inside] - np.asarray(chunk[self.position], float)[inside])
+
+    @property
+    def steady(self) -> pd.DataFrame | None:
+        """The kept samples of a periodic command's steady-state window (None for other commands)."""
+        if not self.periodic:
+            return None
+        return pd.concat(self._kept, ignore_index=True) if self._kept else pd.DataFrame()
+
+    def result(self) -> dict[str, float | str]:
+        """The dict :func:`score_run` returns for the whole run."""
+        scores = _blank_scores()
+        scores.update(self.effort.result(self.interval_s))
+        if self.periodic:
+            steady = self.steady
+            if len(steady):
+                scores.update(_steady_scores(self.params, self.t_end_s, self.interval_s, steady, self.position))
+        else:
+            scores.update(_error_scores(self.params, self.errors))
+        return scores

@@ -44,6 +44,8 @@ from piezobench.testbench.scoring import (
     SCORE_TEXT_KEYS,
     SETTLING_VERIFY_S,
     Settling,
+    StreamScore,
+    sample_interval_s,
 )
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -407,3 +409,56 @@ def test_saturation_ignores_dither_within_the_tolerance():
     V_cmd = np.where(t < 0.005, -0.5 * SATURATION_TOL_V, -2 * SATURATION_TOL_V)  # dither, then a real demand
     effort = control_effort(t, np.zeros_like(t), V_cmd, 0.0, 60.0)
     assert effort["saturation_time_s"] == pytest.approx(np.count_nonzero(t >= 0.005) * DT)
+
+
+# --------------------------------------------------------------------------------------------------
+# scoring from a stream of chunks
+# --------------------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("n, chunk", [(2, 1), (6001, 7), (60_000, 65_536), (1_200_000, 65_536), (12_000_000, 1 << 20)])
+def test_sample_interval_is_the_median_of_the_whole_grid(n, chunk):
+    assert sample_interval_s(n, DT, chunk) == float(np.median(np.diff(np.arange(n) * DT)))
+
+
+def _chunks(df: pd.DataFrame, size: int):
+    for k0 in range(0, len(df), size):
+        yield {c: df[c].to_numpy()[k0:k0 + size] for c in df.columns}
+
+
+@pytest.mark.parametrize("command", ["sine", "staircase"])
+@pytest.mark.parametrize("chunk", [1, 13, 4096])
+def test_stream_scores_equal_the_whole_run_scores(command, chunk):
+    # a run of a few periods with slew, saturation and a transient; fed in chunks (down to one sample)
+    # the scores are score_run's: extremes and loop areas exactly, sums of squares to rounding
+    n = round(0.35 * RATE)  # 3.5 periods of 10 Hz: the window is periods 2 and 3, not the last half
+    t = np.arange(n) * DT
+    rng = np.random.default_rng(5)
+    r = 50.0 * (1.0 - np.cos(2 * math.pi * 10.0 * t)) if command == "sine" else np.where(t >= 0.1, 60.0, 30.0)
+    y = r - 3.0 * np.sin(2 * math.pi * 10.0 * t + 0.3) - np.where(t < 0.1, 20.0, 0.0) + rng.normal(0, 0.1, n)
+    V_cmd = y / 14.0 + rng.normal(0, 0.5, n)
+    V = np.clip(V_cmd, 0.0, 60.0)
+    df = run_frame(t, r, y, V, V_cmd, V_hat=V_cmd - 0.2)
+    p = ScoreParams(command_type=command, start_s=0.0, range_um=100.0, amplitude_um=100.0,
+                    frequency_hz=10.0 if command == "sine" else None, end_s=0.35)
+    whole = score_run(df, p)
+    stream = StreamScore(p, n, DT)
+    for part in _chunks(df, chunk):
+        stream.add(part)
+    streamed = stream.result()
+    assert streamed.keys() == whole.keys()
+    assert whole["saturation_time_s"] > 0 and whole["rms_error_um"] > 1.0
+    if command == "sine":
+        assert np.isfinite(whole["loop_area_um2"])
+        t0, t1 = steady_window(p, n * DT)
+        pd.testing.assert_frame_equal(stream.steady, df[(t >= t0 - DT / 2) & (t < t1 - DT / 2)].reset_index(drop=True))
+    for key in SCORE_KEYS:
+        assert streamed[key] == pytest.approx(whole[key], rel=1e-12, nan_ok=True), key
+    for key in ("peak_voltage_V", "peak_command_voltage_V", "peak_slew_V_per_s", "saturation_time_s",
+                "saturation_fraction", "max_error_um", "loop_area_um2", "voltage_loop_area_V_um"):
+        assert streamed[key] == whole[key] or (math.isnan(whole[key]) and math.isnan(streamed[key])), key
+
+
+def test_a_step_is_not_scored_from_a_stream():
+    with pytest.raises(ValueError, match="step"):
+        StreamScore(ScoreParams(command_type="step", start_s=0.005, range_um=100.0, amplitude_um=100.0), 100, DT)
