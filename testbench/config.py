@@ -27,8 +27,9 @@ PREISACH_DENSITIES = ("paper", "smooth")
 
 __all__ = [
     "BUILTIN_CONTROLLERS", "COMMAND_TYPES", "CONTROLLER_KINDS", "DEFAULT_CONTROLLERS", "MAX_RUN_SAMPLES",
-    "MODEL_SOURCES", "NAME_PATTERN", "OUTPUT_UNITS", "PERIODIC_TYPES", "PREISACH_DATA", "WEIGHT_SOURCES",
-    "AmplifierConfig", "Command", "ControllerSpec", "DesignConfig", "LoopConfig", "PlantConfig", "Scenario",
+    "MAX_STEP_SAMPLES", "MODEL_SOURCES", "NAME_PATTERN", "OUTPUT_UNITS", "PERIODIC_TYPES", "PREISACH_DATA",
+    "TIME_SERIES_FORMATS", "WEIGHT_SOURCES", "AmplifierConfig", "Command", "ControllerSpec", "DesignConfig",
+    "LoopConfig", "OutputConfig", "PlantConfig", "Scenario",
     "ScoringConfig", "SensorConfig", "config_hash", "toml_keys",
 ]
 
@@ -55,6 +56,11 @@ OUTPUT_UNITS = {"m": 1.0, "um": 1e-6}
 NAME_PATTERN = r"[A-Za-z0-9][A-Za-z0-9_.-]{0,63}"
 #: Most loop samples one run may take: one hour of simulated time at 20 kHz.
 MAX_RUN_SAMPLES = 72_000_000
+#: Most loop samples of a step run with an explicit ``duration_s``: 60 s at 20 kHz. A step's record is
+#: kept whole in memory (its settling is found on it), 64 bytes a sample: at most 77 MB.
+MAX_STEP_SAMPLES = 1_200_000
+#: What ``[output] time_series`` may ask for.
+TIME_SERIES_FORMATS = ("csv", "none")
 #: Bending modes of the FE model: the most a plant may keep.
 MAX_MODES = 32
 #: Most modes of a design model: the H-infinity generalized plant has 2 states per mode plus the weights'.
@@ -457,6 +463,24 @@ class LoopConfig:
 
 
 @dataclass(frozen=True)
+class OutputConfig:
+    """What a run writes of its time series (``[output]``).
+
+    Attributes
+    ----------
+    time_series : str
+        ``csv``: ``runs/<scenario>__<controller>.csv`` (default); ``none``: no time-series file (the run is
+        still scored and plotted). Parquet is not offered: pyarrow is not a dependency.
+    decimate : int
+        Every ``decimate``-th loop sample is written (rows k = 0, N, 2N, ...); 1 = every sample. Scores
+        and plots always use every sample.
+    """
+
+    time_series: str = _f("csv", "string", choices=TIME_SERIES_FORMATS)
+    decimate: int = _f(1, "integer", "", 1, MAX_RUN_SAMPLES)
+
+
+@dataclass(frozen=True)
 class ControllerSpec:
     """A custom controller of a ``[[controller]]`` entry.
 
@@ -511,6 +535,7 @@ class Scenario:
     plant : PlantConfig
     scoring : ScoringConfig
     loop : LoopConfig
+    output : OutputConfig
     custom_controllers : tuple of ControllerSpec
         The ``[[controller]]`` entries.
     source : pathlib.Path or None
@@ -532,6 +557,7 @@ class Scenario:
     plant: PlantConfig = field(default=PlantConfig(), metadata={"section": PlantConfig})
     scoring: ScoringConfig = field(default=ScoringConfig(), metadata={"section": ScoringConfig})
     loop: LoopConfig = field(default=LoopConfig(), metadata={"section": LoopConfig})
+    output: OutputConfig = field(default=OutputConfig(), metadata={"section": OutputConfig})
     custom_controllers: tuple[ControllerSpec, ...] = ()
     duration_explicit: bool = False
     source: Path | None = None

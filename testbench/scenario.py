@@ -38,8 +38,8 @@ from piezobench.errors import ScenarioError
 from piezobench.files import read_user_file
 from piezobench.testbench.config import (
     BUILTIN_CONTROLLERS, COMMAND_TYPES, CONTROLLER_KINDS, DEFAULT_CONTROLLERS, MAX_MODES, MAX_RUN_SAMPLES,
-    NAME_PATTERN, PERIODIC_TYPES, AmplifierConfig, Command, ControllerSpec, DesignConfig, LoopConfig, PlantConfig,
-    Scenario, ScoringConfig, SensorConfig, toml_key, toml_keys,
+    MAX_STEP_SAMPLES, NAME_PATTERN, PERIODIC_TYPES, AmplifierConfig, Command, ControllerSpec, DesignConfig,
+    LoopConfig, OutputConfig, PlantConfig, Scenario, ScoringConfig, SensorConfig, toml_key, toml_keys,
 )
 
 
@@ -62,7 +62,7 @@ _NAME_RE = re.compile(NAME_PATTERN)
 _NAME_EXPECTED = ("a name of letters, digits, '_', '-' and '.', starting with a letter or digit, "
                   "at most 64 characters")
 _TOP_SECTIONS = {"sensor": SensorConfig, "amplifier": AmplifierConfig, "scoring": ScoringConfig,
-                 "loop": LoopConfig}
+                 "loop": LoopConfig, "output": OutputConfig}
 _TOP_KEYS = ("name", "description", "controllers", "loop_rate_hz", "duration_s", "command", "plant",
              "controller") + tuple(_TOP_SECTIONS)
 
@@ -572,6 +572,10 @@ def validate(scenario: Scenario, reach_um: float | None = None) -> Scenario:
     if scenario.n_samples > MAX_RUN_SAMPLES:
         fail("duration_s", f"{scenario.n_samples} loop samples ({scenario.duration_s:g} s at "
              f"{scenario.loop_rate_hz:g} Hz)", f"at most {MAX_RUN_SAMPLES} samples per run")
+    if cmd.type == "step" and scenario.n_samples > MAX_STEP_SAMPLES:
+        fail("duration_s", f"a step record of {scenario.n_samples} loop samples ({scenario.duration_s:g} s at "
+             f"{scenario.loop_rate_hz:g} Hz)", f"at most {MAX_STEP_SAMPLES} samples "
+             f"({MAX_STEP_SAMPLES / scenario.loop_rate_hz:g} s at this rate): a step's record is kept whole")
 
     if amp.max_V <= amp.min_V:
         fail("amplifier.max_V", f"{amp.max_V:g} V", f"more than amplifier.min_V = {amp.min_V:g} V")

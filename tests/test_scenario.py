@@ -92,6 +92,7 @@ def test_minimal_scenario_defaults(tmp_path):
     assert (s.plant.modes, s.plant.hysteresis, s.plant.gain_reading) == (4, True, "measured")
     assert (s.plant.design.modes, s.plant.design.preisach_data, s.plant.design.perturbation_um) == (2, "holdout20", 3.1)
     assert (s.scoring.settling_band_pct, s.scoring.steady_periods, s.scoring.settle_periods) == (2.0, 2, 1)
+    assert (s.output.time_series, s.output.decimate) == ("csv", 1)
     assert s.flags == ()
     assert s.scenario_hash == hashlib.sha256((tmp_path / "case.toml").read_bytes()).hexdigest()
 
@@ -249,6 +250,11 @@ def test_missing_required_keys(tmp_path, text, key):
     ('[command]\ntype = "staircase"\nlevels_um = [10, 1000]\ndwell_s = 0.1\n', "command.levels_um", "up to 1000 um"),
     ("duration_s = 1.5\n" + MINIMAL, "duration_s", "at least 3 s"),
     (MINIMAL + "[amplifier]\nmin_V = 10\nmax_V = 5\n", "amplifier.max_V", "more than amplifier.min_V"),
+    ('duration_s = 60.01\n[command]\ntype = "step"\namplitude_um = 10\n', "duration_s",
+     "at most 1200000 samples (60 s at this rate): a step's record is kept whole"),
+    (MINIMAL + '[output]\ntime_series = "parquet"\n', "output.time_series", "one of csv, none"),
+    (MINIMAL + "[output]\ndecimate = 0\n", "output.decimate", "a value in [1, 7.2e+07]"),
+    (MINIMAL + "[output]\ndecimate = 2.0\n", "output.decimate", "an integer"),
     (MINIMAL + "[plant]\nmodes = 3\nfrequencies_hz = [100, 600]\n", "plant.frequencies_hz", "one per mode"),
     ("controllers = ['hinf_cancel', 'pi_dobule_lead']\n" + MINIMAL, "controllers[1]", "('pi_double_lead'?)"),
     ("controllers = ['open_loop', 'open_loop']\n" + MINIMAL, "controllers[1]", "each controller listed once"),

@@ -19,7 +19,7 @@ from hypothesis import strategies as st
 from piezobench.errors import PiezobenchError, ScenarioError
 from piezobench.testbench.cli import main
 from piezobench.testbench.config import (
-    MAX_RUN_SAMPLES, AmplifierConfig, Command, ControllerSpec, DesignConfig, LoopConfig, PlantConfig,
+    MAX_RUN_SAMPLES, AmplifierConfig, Command, ControllerSpec, DesignConfig, LoopConfig, OutputConfig, PlantConfig,
     ScoringConfig, SensorConfig, toml_keys,
 )
 from piezobench.testbench.scenario import load_scenario
@@ -71,6 +71,7 @@ documents = st.fixed_dictionaries(
         "loop_rate_hz": values, "duration_s": values,
         "sensor": _section(toml_keys(SensorConfig)), "amplifier": _section(toml_keys(AmplifierConfig)),
         "scoring": _section(toml_keys(ScoringConfig)), "loop": _section(toml_keys(LoopConfig)),
+        "output": _section(toml_keys(OutputConfig)),
         "plant": _section(toml_keys(PlantConfig) + toml_keys(DesignConfig)),
     })
 
