@@ -325,7 +325,7 @@ CHUNK_SAMPLES = 65_536
 
 def run_loop(plant, controller, sensor, amplifier, reference_um, dt_s: float,
              computation_delay_samples: int = 0, *, n_samples: int | None = None, sink=None,
-             chunk_samples: int = CHUNK_SAMPLES):
+             chunk_samples: int | None = None):
     """Run the fixed-rate loop over the whole reference, in chunks; returns the time series.
 
     Parameters
@@ -352,7 +352,7 @@ def run_loop(plant, controller, sensor, amplifier, reference_um, dt_s: float,
         Called with each chunk in order: a dict of ``LOOP_COLUMNS`` to float ndarrays of one length
         (at most ``chunk_samples``). None (default): the chunks are collected into one DataFrame.
     chunk_samples : int, optional
-        Samples per chunk (default :data:`CHUNK_SAMPLES`). The blocks' states, the delay line and the
+        Samples per chunk (default: :data:`CHUNK_SAMPLES`). The blocks' states, the delay line and the
         plant carry over from chunk to chunk: the result does not depend on it.
 
     Returns
@@ -367,7 +367,7 @@ def run_loop(plant, controller, sensor, amplifier, reference_um, dt_s: float,
     d = operator.index(computation_delay_samples)
     if d < 0:
         raise ValueError(f"computation_delay_samples must be >= 0, got {d}")
-    chunk = operator.index(chunk_samples)
+    chunk = operator.index(CHUNK_SAMPLES if chunk_samples is None else chunk_samples)
     if chunk < 1:
         raise ValueError(f"chunk_samples must be >= 1, got {chunk}")
     if callable(reference_um):

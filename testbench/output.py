@@ -3,7 +3,8 @@
 Folder ``DIR`` (``--out``) holds::
 
     summary.csv            one row per scenario x controller (rows of scenarios not rerun are kept)
-    runs/<scenario>__<controller>.csv   time series at the loop rate
+    runs/<scenario>__<controller>.csv   time series at the loop rate (every ``[output] decimate``-th
+                           sample; none with ``[output] time_series = "none"``)
     <scenario>_*.png, robustness_*.png  plots
     report.md              scores and figures
     manifest.json          versions, seeds, FMU and scenario hashes, and the files of each scenario
@@ -17,6 +18,9 @@ Rules:
 - every file is written atomically (:mod:`piezobench.atomic`); a file whose content would not change
   (same data digest, same size and modification time as recorded) is not rewritten, which makes a
   warm rerun cheap;
+- the time series of a long run is written while the loop runs, chunk by chunk, to a temporary file in
+  ``runs/`` (:class:`CsvStream`, with its data digest computed on the way); the write stage renames it
+  over ``runs/<label>.csv``, or removes it when the file already holds that content;
 - only the files of the scenarios run now are replaced or removed: the results of other scenarios
   stay. ``manifest.json`` is untrusted input: a listed path is removed only if it is a regular file
   inside ``DIR`` reached without a symbolic link.
@@ -29,6 +33,7 @@ import hashlib
 import json
 import os
 import platform
+import secrets
 import stat
 import sys
 import time
@@ -39,10 +44,10 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from piezobench.atomic import write_csv_atomic, write_text_atomic
+from piezobench.atomic import check_replaceable, write_csv_atomic, write_text_atomic
 from piezobench.errors import PiezobenchError
 
-__all__ = ["OutputError", "OutputFolder", "prepare", "write"]
+__all__ = ["CsvStream", "OutputError", "OutputFolder", "frame_digest", "prepare", "write"]
 
 LOCK_NAME = ".piezobench.lock"
 MANIFEST = "manifest.json"
@@ -188,9 +193,83 @@ def _unchanged(out: Path, rel: str, digest: str, previous: dict) -> bool:
 
 def frame_digest(df: pd.DataFrame) -> str:
     """SHA-256 of a DataFrame's column names and values (what its CSV would hold)."""
-    digest = hashlib.sha256(json.dumps([str(c) for c in df.columns]).encode())
+    digest = _columns_digest(df.columns)
     digest.update(np.ascontiguousarray(df.to_numpy(dtype=float)).tobytes())
     return digest.hexdigest()
+
+
+def _columns_digest(columns) -> hashlib._Hash:
+    return hashlib.sha256(json.dumps([str(c) for c in columns]).encode())
+
+
+class CsvStream:
+    """A run's time series written as CSV chunk by chunk, and its :func:`frame_digest` computed on the way.
+
+    The rows go to a temporary file beside ``path`` (``.<name>.<random>.tmp``, which :func:`prepare`
+    removes if a killed run left it), flushed and fsynced on leaving the ``with`` block (removed on an
+    error); :meth:`commit` renames it over ``path``. The bytes are those :func:`write_csv_atomic` writes
+    for the whole series (of every ``decimate``-th row).
+
+    Parameters
+    ----------
+    path : pathlib.Path or None
+        The CSV file; None: nothing is written, only the digest computed.
+    columns : sequence of str
+        Column names, in file order; each chunk is a mapping of them to arrays of one length.
+    decimate : int, optional
+        Write rows ``k = 0, N, 2N, ...`` of the whole series (counted across chunks). The digest is of
+        every row.
+    """
+
+    def __init__(self, path: Path | None, columns, decimate: int = 1) -> None:
+        self.columns, self.decimate = tuple(columns), int(decimate)
+        self.path = None if path is None else check_replaceable(path)
+        self.tmp: Path | None = None
+        self._digest = _columns_digest(self.columns)
+        self._rows = 0
+        self._handle = None
+        if self.path is not None:
+            self.tmp = self.path.with_name(f".{self.path.name}.{secrets.token_hex(6)}.tmp")
+            fd = os.open(self.tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666)
+            self._handle = open(fd, "w", encoding="utf-8", newline="")
+
+    def add(self, chunk) -> None:
+        """Append the next chunk of rows."""
+        block = np.column_stack([np.asarray(chunk[c], dtype=float) for c in self.columns])
+        self._digest.update(block.tobytes())
+        if self._handle is not None:
+            rows = block[(-self._rows) % self.decimate::self.decimate]
+            if len(rows):
+                pd.DataFrame(rows, columns=list(self.columns)).to_csv(self._handle, header=self._rows == 0,
+                                                                      index=False)
+        self._rows += len(block)
+
+    @property
+    def digest(self) -> str:
+        """:func:`frame_digest` of every row added so far."""
+        return self._digest.hexdigest()
+
+    def __enter__(self) -> CsvStream:
+        return self
+
+    def __exit__(self, exc_type, *exc) -> None:
+        if self._handle is None:
+            return
+        handle, self._handle = self._handle, None
+        try:
+            if exc_type is None:
+                handle.flush()
+                os.fsync(handle.fileno())
+        finally:
+            handle.close()
+            if exc_type is not None:
+                self.tmp.unlink(missing_ok=True)
+
+    @staticmethod
+    def commit(tmp: Path, path: Path) -> None:
+        """Rename a finished stream's temporary file ``tmp`` over ``path`` (only a regular file or a new path)."""
+        check_replaceable(path)
+        os.replace(tmp, path)
 
 
 class _Writer:
@@ -273,17 +352,33 @@ def _write(out: Path, scenarios, runs, summary, designs, jobs) -> list[str]:
     previous = _previous_manifest(out)
     writer = _Writer(out, previous)
     files: dict[str, list[str]] = {sc.name: [] for sc in scenarios}
-    digests = {}
+    digests, notes = {}, []
     for run in runs:
-        digests[run.label] = frame_digest(run.series)
-        rel = writer.file(f"runs/{run.label}.csv", digests[run.label],
-                          lambda path, df=run.series: write_csv_atomic(df, path))
+        # a streamed run's digest was computed while its CSV was written (its series holds only the
+        # steady-state window, or nothing); a streamed run without a temporary file has no CSV to write
+        digests[run.label] = run.digest if run.streamed else frame_digest(run.series)
+        every = run.scenario.output.decimate
+        if run.scenario.output.time_series == "none" or (run.streamed and run.csv_tmp is None):
+            continue
+        key = digests[run.label] + (f"|every {every} samples" if every > 1 else "")
+        if run.streamed:
+            rel = writer.file(f"runs/{run.label}.csv", key, lambda path, tmp=run.csv_tmp: CsvStream.commit(tmp, path))
+            run.csv_tmp.unlink(missing_ok=True)  # not renamed: the file already held this content
+        else:
+            rel = writer.file(f"runs/{run.label}.csv", key,
+                              lambda path, df=run.series if every == 1 else run.series.iloc[::every]:
+                              write_csv_atomic(df, path))
         files[run.scenario.name].append(rel)
 
     for sc in scenarios:
         series = {run.controller: run.series for run in runs if run.scenario is sc}
         title = sc.description or sc.name
         key = "|".join(digests[f"{sc.name}__{name}"] for name in series) + title
+        if any(df is None for df in series.values()):
+            notes.append(f"{sc.name}: no time plot. Its runs were longer than the runner keeps in memory, so "
+                         "they were scored while they ran and only the scores were kept; the time series are "
+                         "in runs/ (unless [output] time_series = \"none\").")
+            continue
         if sc.command.is_periodic:
             window = steady_window(score_params(sc), sc.duration_s)
             for kind, plot in (("tracking", report.plot_tracking), ("loops", report.plot_loops)):
@@ -307,7 +402,7 @@ def _write(out: Path, scenarios, runs, summary, designs, jobs) -> list[str]:
             if rel.endswith(".png"):
                 plots[f"{sc.name}: {Path(rel).stem.split('_')[-1]}"] = out / rel
     plots.update({f"robustness (design {i})": out / rel for i, rel in enumerate(robustness, 1)})
-    report.write_report_md(merged, plots, out)
+    report.write_report_md(merged, plots, out, notes=notes)
 
     earlier = {s["name"]: s for s in previous.get("scenarios", []) if isinstance(s, dict) and "name" in s}
     entries = [e for name, e in earlier.items() if name not in files]  # scenarios of earlier runs, kept

@@ -408,7 +408,7 @@ def _scenario_section(rows: pd.DataFrame) -> list[str]:
 
 
 def write_report_md(summary: pd.DataFrame, plots: Mapping[str, str | Path], out_dir: str | Path,
-                    title: str = "piezobench report") -> Path:
+                    title: str = "piezobench report", notes: Sequence[str] = ()) -> Path:
     """Write ``out_dir/report.md``: a score table per scenario, the metrics' definitions and the plots.
 
     Parameters
@@ -421,6 +421,8 @@ def write_report_md(summary: pd.DataFrame, plots: Mapping[str, str | Path], out_
         Output folder (created if missing).
     title : str, optional
         Report title.
+    notes : sequence of str, optional
+        Remarks listed under "Notes" after the figures (e.g. plots that were not drawn, and why).
 
     Returns
     -------
@@ -442,4 +444,6 @@ def write_report_md(summary: pd.DataFrame, plots: Mapping[str, str | Path], out_
     for caption, image in plots.items():
         rel = Path(os.path.relpath(Path(image).resolve(), out.resolve())).as_posix()
         parts += [f"### {caption}", "", f"![{caption}]({rel})", ""]
+    if notes:
+        parts += ["## Notes", "", *(f"- {note}" for note in notes), ""]
     return write_text_atomic(out / "report.md", "\n".join(parts))

@@ -12,7 +12,10 @@
   the user's own FMU (``[plant] fmu``);
 - **execute**: each run through the co-simulation loop on its FMU (:mod:`.cosim`), in parallel local
   processes with ``jobs > 1``; runs are deterministic (seeded sensor noise), so results do not depend
-  on ``jobs``;
+  on ``jobs``. A run of more than :data:`STREAM_MIN_SAMPLES` samples (not a step: a step's record is
+  short) is streamed: scored while it runs (:class:`~.scoring.StreamScore`, keeping only a periodic
+  command's steady-state window) and its time series written chunk by chunk (:class:`~.output.CsvStream`),
+  so that memory stays bounded however long the run;
 - **score**: the metrics of each run (:mod:`.scoring`), with the design mismatch and where the plant came
   from (``PlantConfig.provenance``: data files, or the user's FMU with its SHA-256; the design model given
   or identified);
@@ -43,16 +46,21 @@ from piezobench.errors import ScenarioError, SynthesisError
 from piezobench.testbench.blocks import Amplifier, DiscreteStateSpace, Sensor
 from piezobench.testbench.config import PlantConfig, Scenario
 from piezobench.testbench.controllers import FeedbackController
-from piezobench.testbench.cosim import FmuPlant, run_loop
+from piezobench.testbench.cosim import LOOP_COLUMNS, FmuPlant, run_loop
 from piezobench.testbench.designcache import CompiledDesign, compiled_design
+from piezobench.testbench.output import CsvStream
 from piezobench.testbench.scenario import load_scenarios
-from piezobench.testbench.scoring import next_step_duration_s, score_params, score_run, settling, verify_window_s
+from piezobench.testbench.scoring import (ScoreParams, StreamScore, next_step_duration_s, score_params, score_run,
+                                          settling, verify_window_s)
 
-__all__ = ["PAPER_SUITE", "Results", "Run", "run", "build", "build_controller", "controller_matrices", "design", "execute", "load", "plan", "plant_fmu",
+__all__ = ["PAPER_SUITE", "STREAM_MIN_SAMPLES", "Results", "Run", "run", "build", "build_controller", "controller_matrices", "design", "execute", "load", "plan", "plant_fmu",
            "run_suite", "score"]
 
 #: The paper's scenario suite (shipped as package data).
 PAPER_SUITE = Path(str(resources.files("piezobench.scenarios") / "paper"))
+#: Runs longer than this many samples (2^20: 52 s at 20 kHz) are streamed (scored while they run, their
+#: time series written chunk by chunk); shorter ones are held whole (:attr:`Run.series`).
+STREAM_MIN_SAMPLES = 1 << 20
 
 
 @dataclass
@@ -69,11 +77,22 @@ class Run:
     fmu_path : pathlib.Path or None
         Set by :func:`build`.
     series : pandas.DataFrame or None
-        Time series at the loop rate, set by :func:`execute`.
+        Time series at the loop rate, set by :func:`execute`: the whole run; for a streamed run only a
+        periodic command's steady-state window (None for other commands).
+    n_samples : int
+        Loop samples of the run.
     wall_s : float
         Wall time of the loop, s.
     verify_s : float
         Settling verification window of this run, s (from the loop's slowest pole).
+    streamed : bool
+        The run was longer than :data:`STREAM_MIN_SAMPLES`: scored while it ran.
+    scores : dict or None
+        A streamed run's scores (the keys of :func:`~.scoring.score_run`).
+    digest : str or None
+        A streamed run's :func:`~.output.frame_digest`, computed while it ran.
+    csv_tmp : pathlib.Path or None
+        A streamed run's time series, written while it ran (renamed into ``runs/`` by the write stage).
     row : dict or None
         Summary row, set by :func:`score`.
     """
@@ -83,8 +102,13 @@ class Run:
     design: CompiledDesign | None = None
     fmu_path: Path | None = None
     series: pd.DataFrame | None = field(default=None, repr=False)
+    n_samples: int = 0
     wall_s: float = 0.0
     verify_s: float = D.SETTLING_VERIFY_S
+    streamed: bool = False
+    scores: dict | None = field(default=None, repr=False)
+    digest: str | None = None
+    csv_tmp: Path | None = None
     row: dict | None = None
 
     @property
@@ -218,13 +242,22 @@ def _close_plants() -> None:
         _PLANTS.popitem()[1].close()
 
 
-def _loop(run: Run) -> tuple[pd.DataFrame, float, float]:
-    """The co-simulation loop of one run: (time series, wall time in s, settling verification window in s).
+def _score_params(sc: Scenario, n_samples: int, verify_s: float) -> ScoreParams:
+    """What a run of ``n_samples`` is scored with (the command's end clipped to the run's)."""
+    return replace(score_params(sc), end_s=min(sc.command.end_s, n_samples * sc.loop_period_s),
+                   settling_verify_s=verify_s)
+
+
+def _loop(run: Run, runs_dir: Path | None = None) -> dict:
+    """The co-simulation loop of one run: the :class:`Run` fields it sets (``series``, ``n_samples``,
+    ``wall_s``, ``verify_s``; for a streamed run also ``streamed``, ``scores``, ``digest``, ``csv_tmp``).
 
     A step without an explicit ``duration_s`` is run again with a longer record (doubling, up to
     :data:`piezobench.defaults.STEP_MAX_DURATION_S`) until its settling is verified: the response must
     stay in the band for the verification window, max(20 ms, 3 time constants of the loop's slowest
-    pole on the truth's linear part), before the record ends.
+    pole on the truth's linear part), before the record ends. A run of more than
+    :data:`STREAM_MIN_SAMPLES` samples (never a step) is streamed: scored chunk by chunk, its CSV written
+    into ``runs_dir`` as it runs (nothing written without ``runs_dir`` or with ``time_series = "none"``).
     """
     sc = run.scenario
     dt, delay = sc.loop_period_s, sc.loop.computation_delay_samples
@@ -232,6 +265,18 @@ def _loop(run: Run) -> tuple[pd.DataFrame, float, float]:
     controller = build_controller(sc, run.controller, run.design, amplifier)
     feedback = controller_matrices(sc, run.controller, run.design)
     verify_s = verify_window_s(run.design.closed_loop_poles(feedback, delay), dt)
+    if sc.command.type != "step" and sc.n_samples > STREAM_MIN_SAMPLES:
+        n = sc.n_samples
+        scorer = StreamScore(_score_params(sc, n, verify_s), n, dt)
+        path = runs_dir / f"{run.label}.csv" if runs_dir is not None and sc.output.time_series == "csv" else None
+        with CsvStream(path, LOOP_COLUMNS, sc.output.decimate) as csv:
+            def sink(chunk: dict) -> None:
+                scorer.add(chunk)
+                csv.add(chunk)
+            wall = run_loop(_plant(run.fmu_path, sc.plant), controller, Sensor(dt, n, **asdict(sc.sensor)), amplifier,
+                            sc.command.reference, dt, computation_delay_samples=delay, n_samples=n, sink=sink)
+        return dict(series=scorer.steady, n_samples=n, wall_s=wall, verify_s=verify_s, streamed=True,
+                    scores=scorer.result(), digest=csv.digest, csv_tmp=csv.tmp)
     duration_s, wall = sc.duration_s, 0.0
     while True:
         n = int(round(duration_s * sc.loop_rate_hz))
@@ -241,14 +286,15 @@ def _loop(run: Run) -> tuple[pd.DataFrame, float, float]:
         series = run_loop(_plant(run.fmu_path, sc.plant), controller, sensor, amplifier,
                           sc.command.reference(t), dt, computation_delay_samples=delay)
         wall += time.perf_counter() - t0
+        done = dict(series=series, n_samples=n, wall_s=wall, verify_s=verify_s)
         if sc.command.type != "step" or sc.duration_explicit:
-            return series, wall, verify_s
+            return done
         cmd = sc.command
         result = settling(series["t_s"].to_numpy(), series["y_um"].to_numpy(), cmd.start_s,
                           cmd.offset_um + cmd.amplitude_um, cmd.amplitude_um, sc.scoring.settling_band_pct, verify_s)
         longer = next_step_duration_s(result, duration_s, verify_s, D.STEP_MAX_DURATION_S)
         if longer is None:
-            return series, wall, verify_s
+            return done
         duration_s = longer
 
 
@@ -261,20 +307,26 @@ def _worker_init() -> None:
     atexit.register(_close_plants)
 
 
-def execute(runs: list[Run], jobs: int = 1, progress=None) -> None:
-    """Stage 5: run every loop (``jobs`` local processes; results do not depend on it)."""
+def execute(runs: list[Run], jobs: int = 1, progress=None, runs_dir: Path | None = None) -> None:
+    """Stage 5: run every loop (``jobs`` local processes; results do not depend on it).
+
+    ``runs_dir`` is the output's ``runs/`` folder, where streamed runs write their time series as they run
+    (None: they write none).
+    """
     t0 = time.perf_counter()
     if jobs > 1:
         with concurrent.futures.ProcessPoolExecutor(max_workers=jobs, initializer=_worker_init) as pool:
-            futures = {pool.submit(_loop, run): run for run in runs}
+            futures = {pool.submit(_loop, run, runs_dir): run for run in runs}
             for done, fut in enumerate(concurrent.futures.as_completed(futures), 1):
                 run = futures[fut]
-                run.series, run.wall_s, run.verify_s = fut.result()
+                for name, value in fut.result().items():
+                    setattr(run, name, value)
                 _progress(progress, done, len(runs), run, t0)
         return
     try:
         for done, run in enumerate(runs, 1):
-            run.series, run.wall_s, run.verify_s = _loop(run)
+            for name, value in _loop(run, runs_dir).items():
+                setattr(run, name, value)
             _progress(progress, done, len(runs), run, t0)
     finally:
         _close_plants()
@@ -288,12 +340,11 @@ def score(runs: list[Run]) -> pd.DataFrame:
     """
     for run in runs:
         sc = run.scenario
-        n = len(run.series)
+        n = run.n_samples
         duration_s = n * sc.loop_period_s
-        params = replace(score_params(sc), end_s=min(sc.command.end_s, duration_s), settling_verify_s=run.verify_s)
+        raw = run.scores if run.streamed else score_run(run.series, _score_params(sc, n, run.verify_s))
         # a score that overflowed (e.g. an overshoot over a vanishing step) is not a number: NaN, never inf
-        scores = {k: (v if not isinstance(v, float) or math.isfinite(v) else math.nan)
-                  for k, v in score_run(run.series, params).items()}
+        scores = {k: (v if not isinstance(v, float) or math.isfinite(v) else math.nan) for k, v in raw.items()}
         run.row = {"scenario": sc.name, "controller": run.controller, "command": sc.command.type,
                    "frequency_hz": sc.command.frequency_hz if sc.command.is_periodic else np.nan,
                    **scores, "steps": n, "duration_s": duration_s,
@@ -324,8 +375,12 @@ class Results:
     scenarios: list[Scenario]
     designs: dict
 
-    def series(self, scenario: str, controller: str) -> pd.DataFrame:
-        """The time series of one run (columns ``t_s, r_um, y_um, y_meas_um, V_hat_V, V_cmd_V, V_V, V_eff_V``)."""
+    def series(self, scenario: str, controller: str) -> pd.DataFrame | None:
+        """The time series of one run (columns ``t_s, r_um, y_um, y_meas_um, V_hat_V, V_cmd_V, V_V, V_eff_V``).
+
+        Of a streamed run (:data:`STREAM_MIN_SAMPLES`) only a periodic command's steady-state window is
+        kept (None for other commands): the whole series is in ``runs/`` when the results are written.
+        """
         for run in self.runs:
             if run.scenario.name == scenario and run.controller == controller:
                 return run.series
@@ -343,6 +398,9 @@ class Results:
         from piezobench.testbench.scoring import score_params, steady_window
         sc, series = self._of(scenario)
         title = sc.description or sc.name
+        if any(df is None for df in series.values()):
+            raise ValueError(f"scenario {scenario!r}: its runs were streamed (over {STREAM_MIN_SAMPLES} samples) "
+                             "and only their scores were kept; the time series are in runs/ of the output folder")
         if sc.command.type == "step":
             return report.figure_step(series, title)
         window = steady_window(score_params(sc), sc.duration_s) if sc.command.is_periodic else None
@@ -401,7 +459,7 @@ def run(scenarios=None, out_dir=None, jobs: int = 1, progress: bool = False) -> 
         execute(runs, jobs, say)
         return Results(score(runs), runs, scenarios, designs)
     with output.prepare(out_dir) as folder:  # writable and locked before any loop runs
-        execute(runs, jobs, say)
+        execute(runs, jobs, say, folder.path / "runs")
         results = Results(score(runs), runs, scenarios, designs)
         _say(say, f"writing results to {folder.path}")
         output.write(folder, scenarios, runs, results.summary, designs, jobs)
@@ -436,5 +494,5 @@ def _say(progress, message: str) -> None:
 
 
 def _progress(progress, done: int, total: int, run: Run, t0: float) -> None:
-    _say(progress, f"[{done}/{total}] {run.scenario.name} / {run.controller}: {len(run.series)} steps in "
+    _say(progress, f"[{done}/{total}] {run.scenario.name} / {run.controller}: {run.n_samples} steps in "
                    f"{run.wall_s:.1f} s (elapsed {time.perf_counter() - t0:.1f} s)")
