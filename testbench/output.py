@@ -198,7 +198,8 @@ def frame_digest(df: pd.DataFrame) -> str:
     return digest.hexdigest()
 
 
-def _columns_digest(columns) -> hashlib._Hash:
+def _columns_digest(columns):
+    """A SHA-256 object fed the column names: :func:`frame_digest` before the values."""
     return hashlib.sha256(json.dumps([str(c) for c in columns]).encode())
 
 
@@ -355,15 +356,17 @@ def _write(out: Path, scenarios, runs, summary, designs, jobs) -> list[str]:
     digests, notes = {}, []
     for run in runs:
         # a streamed run's digest was computed while its CSV was written (its series holds only the
-        # steady-state window, or nothing); a streamed run without a temporary file has no CSV to write
+        # steady-state window, or nothing); without its temporary file (run without an output folder,
+        # or written already) it has no CSV to write
         digests[run.label] = run.digest if run.streamed else frame_digest(run.series)
         every = run.scenario.output.decimate
         if run.scenario.output.time_series == "none" or (run.streamed and run.csv_tmp is None):
             continue
         key = digests[run.label] + (f"|every {every} samples" if every > 1 else "")
-        if run.streamed:
+        if run.streamed:  # the temporary file is used up: renamed, or removed if the file holds its content
             rel = writer.file(f"runs/{run.label}.csv", key, lambda path, tmp=run.csv_tmp: CsvStream.commit(tmp, path))
-            run.csv_tmp.unlink(missing_ok=True)  # not renamed: the file already held this content
+            run.csv_tmp.unlink(missing_ok=True)
+            run.csv_tmp = None
         else:
             rel = writer.file(f"runs/{run.label}.csv", key,
                               lambda path, df=run.series if every == 1 else run.series.iloc[::every]:

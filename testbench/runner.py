@@ -379,7 +379,9 @@ class Results:
         """The time series of one run (columns ``t_s, r_um, y_um, y_meas_um, V_hat_V, V_cmd_V, V_V, V_eff_V``).
 
         Of a streamed run (:data:`STREAM_MIN_SAMPLES`) only a periodic command's steady-state window is
-        kept (None for other commands): the whole series is in ``runs/`` when the results are written.
+        kept (None for other commands): the whole series is in ``runs/`` of the output folder it was run
+        with (``run(..., out_dir=...)``; a streamed run without one writes none, not even later through
+        :meth:`write`).
         """
         for run in self.runs:
             if run.scenario.name == scenario and run.controller == controller:
