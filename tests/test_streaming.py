@@ -131,3 +131,14 @@ def test_a_streamed_staircase_is_scored_without_a_time_plot(monkeypatch, tmp_pat
     assert "stairs: no time plot" in (out / "report.md").read_text()
     with pytest.raises(ValueError, match="streamed"):
         results.plot("stairs")
+
+
+def test_streamed_runs_in_worker_processes_write_the_same_files(whole, streamed, tmp_path):
+    # with jobs = 2 each worker streams its run's CSV into runs/ and returns the temporary file's path
+    held, held_out = whole
+    results = run(_scenario(tmp_path, SINE.format(name="sine")), out_dir=tmp_path / "out", jobs=2)
+    assert all(r.streamed for r in results.runs)
+    for name in ("sine__hinf_cancel.csv", "sine__open_loop.csv"):
+        assert (tmp_path / "out" / "runs" / name).read_bytes() == (held_out / "runs" / name).read_bytes()
+    assert not list((tmp_path / "out" / "runs").glob(".*.tmp"))
+    np.testing.assert_allclose(results.summary["rms_error_um"], held.summary["rms_error_um"], rtol=1e-12)
