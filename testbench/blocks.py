@@ -70,7 +70,7 @@ class Sensor:
     def reset(self) -> None:
         self._rng = np.random.default_rng(self._seed)
         self._drawn = 0
-        self._noise: list[float] = []
+        self._noise: list[float] = self._next_block() if self.n_samples else []  # drawn before the loop runs
         self._k = 0
         self._filtered = 0.0
 
