@@ -41,7 +41,8 @@ from piezobench import defaults as D
 from piezobench.errors import FmuError, one_line
 from piezobench.files import process_alive
 
-__all__ = ["FmuPlant", "FmuError", "FmuInterface", "FmuMismatch", "check_fmu", "run_loop", "LOOP_COLUMNS"]
+__all__ = ["CHUNK_SAMPLES", "FmuPlant", "FmuError", "FmuInterface", "FmuMismatch", "check_fmu", "run_loop",
+           "LOOP_COLUMNS"]
 
 LOOP_COLUMNS = ("t_s", "r_um", "y_um", "y_meas_um", "V_hat_V", "V_cmd_V", "V_V", "V_eff_V")
 
@@ -338,10 +339,15 @@ class FmuPlant:
             pass
 
 
-def run_loop(plant, controller, sensor, amplifier, reference_um: np.ndarray, dt_s: float,
-             computation_delay_samples: int = 0, max_abs_y_um: float = math.inf,
-             max_abs_V_eff_V: float = math.inf) -> pd.DataFrame:
-    """Run the fixed-rate loop over the whole reference; returns the time series.
+#: Loop samples run between two hand-overs to the sink (``run_loop``): 65,536 samples of the eight
+#: columns as Python floats take ~20 MB.
+CHUNK_SAMPLES = 65_536
+
+
+def run_loop(plant, controller, sensor, amplifier, reference_um, dt_s: float,
+             computation_delay_samples: int = 0, *, n_samples: int | None = None, sink=None,
+             chunk_samples: int | None = None, max_abs_y_um: float = math.inf, max_abs_V_eff_V: float = math.inf):
+    """Run the fixed-rate loop over the whole reference, in chunks; returns the time series.
 
     Parameters
     ----------
@@ -351,69 +357,102 @@ def run_loop(plant, controller, sensor, amplifier, reference_um: np.ndarray, dt_
         A controller behind a hysteresis canceller also has ``V_hat_V``: the voltage its linear part
         commanded at the last step (``testbench.controllers``).
     sensor, amplifier : testbench.blocks.Sensor, Amplifier
-    reference_um : ndarray, shape (n,)
-        Reference r(t_k) at t_k = k dt_s, um.
+    reference_um : ndarray of shape (n,), or callable
+        Reference r(t_k) at t_k = k dt_s, um; or a function of the sample times (s, an ndarray) that
+        returns the reference there (e.g. ``Command.reference``), evaluated chunk by chunk for
+        ``k < n_samples``.
     dt_s : float
         Loop period, s.
     computation_delay_samples : int, optional
         d >= 0: the command computed at sample k reaches the amplifier at sample k + d (dSPACE-like
         hardware applies it one sample later: d = 1); before sample d the amplifier is commanded 0 V,
         i.e. holds its initial output. Default 0.
+    n_samples : int, optional
+        Number of samples when ``reference_um`` is a function (required then; ignored otherwise).
+    sink : callable, optional
+        Called with each chunk in order: a dict of ``LOOP_COLUMNS`` to float ndarrays of one length
+        (at most ``chunk_samples``). None (default): the chunks are collected into one DataFrame.
+    chunk_samples : int, optional
+        Samples per chunk (default: :data:`CHUNK_SAMPLES`). The blocks' states, the delay line and the
+        plant carry over from chunk to chunk: the result does not depend on it.
     max_abs_y_um, max_abs_V_eff_V : float, optional
         Bounded-response check (default: none): after every block of
         :data:`~piezobench.defaults.BOUND_CHECK_SAMPLES` samples, a loop whose |tip displacement| (um) or
         |V_eff| (V) exceeded its bound within the block stops; the series then ends with that block and
-        ``attrs["unbounded_at_s"]`` is its end time (None for a run that stayed bounded). The samples
+        ``attrs["unbounded_at_s"]`` is its end time (None for a run that stayed bounded; with a sink the
+        loop simply ends there). The samples
         themselves run unchanged: the check is a max/min over each block's stored values.
 
     Returns
     -------
-    pandas.DataFrame
-        n rows, columns ``LOOP_COLUMNS`` (units in the names): ``V_hat_V`` is the linear compensator's
-        command before the canceller (``V_cmd_V`` for a controller without ``V_hat_V``), ``V_cmd_V``
-        the controller's command computed at sample k, ``V_V`` the amplifier's output over
-        ``[t_k, t_k+1)``; ``attrs["wall_s"]`` is the wall time of the loop alone.
+    pandas.DataFrame or float
+        Without a sink: n rows, columns ``LOOP_COLUMNS`` (units in the names): ``V_hat_V`` is the linear
+        compensator's command before the canceller (``V_cmd_V`` for a controller without ``V_hat_V``),
+        ``V_cmd_V`` the controller's command computed at sample k, ``V_V`` the amplifier's output over
+        ``[t_k, t_k+1)``; ``attrs["wall_s"]`` is the wall time of the loop alone. With a sink: that wall
+        time, s.
     """
     d = operator.index(computation_delay_samples)
     if d < 0:
         raise ValueError(f"computation_delay_samples must be >= 0, got {d}")
-    r = np.asarray(reference_um, dtype=float).tolist()
-    n = len(r)
+    chunk = operator.index(CHUNK_SAMPLES if chunk_samples is None else chunk_samples)
+    if chunk < 1:
+        raise ValueError(f"chunk_samples must be >= 1, got {chunk}")
+    if callable(reference_um):
+        reference, n = reference_um, operator.index(n_samples)
+    else:
+        whole = np.asarray(reference_um, dtype=float)
+        reference, n = None, len(whole)
     if getattr(sensor, "n_samples", n) < n:
         raise ValueError(f"the sensor's noise sequence has {sensor.n_samples} samples, the reference {n}")
+    chunks = None
+    if sink is None:
+        chunks = []
+        sink = chunks.append
     for block in (plant, controller, sensor, amplifier):
         block.reset()
-    y_m, y_meas, v_cmd, v_out, v_eff = ([0.0] * n for _ in range(5))
     with_v_hat = hasattr(controller, "V_hat_V")
-    v_hat = [0.0] * n if with_v_hat else v_cmd
     pending = collections.deque([0.0] * d)  # commands computed but not applied yet, oldest first
     sense, control, amplify, step = sensor.step, controller.step, amplifier.step, plant.do_step
-    y = 0.0
+    y, wall = 0.0, 0.0
     bound_m, block = max_abs_y_um * 1e-6, D.BOUND_CHECK_SAMPLES
     unbounded_at = None
-    t0 = time.perf_counter()
-    for k0 in range(0, n, block):
-        for k in range(k0, min(k0 + block, n)):  # each signal stored once, as its block returns it; y in um later
-            y_m[k] = y
-            y_meas[k] = ym = sense(y)
-            v_cmd[k] = vc = control(r[k], ym)
-            if with_v_hat:
-                v_hat[k] = controller.V_hat_V
-            if d:
-                pending.append(vc)
-                vc = pending.popleft()
-            v_out[k] = v = amplify(vc)
-            y, v_eff[k] = step(v, dt_s)
-        block_y, block_v = y_m[k0:k + 1], v_eff[k0:k + 1]  # the block's extremes, and the state after it
-        # (an FMU without V_eff gives NaN there: its bound is checked only when one is given)
-        if not (max(max(block_y), -min(block_y), abs(y)) <= bound_m
-                and (max_abs_V_eff_V == math.inf or max(max(block_v), -min(block_v)) <= max_abs_V_eff_V)):
-            n, unbounded_at = k + 1, (k + 1) * dt_s
+    for k0 in range(0, n, chunk):
+        t = np.arange(k0, min(n, k0 + chunk)) * dt_s
+        r = (np.asarray(reference(t), dtype=float) if reference is not None else whole[k0:k0 + t.size]).tolist()
+        m = len(r)
+        y_m, y_meas, v_cmd, v_out, v_eff = ([0.0] * m for _ in range(5))
+        v_hat = [0.0] * m if with_v_hat else v_cmd
+        t0 = time.perf_counter()
+        for b0 in range(0, m, block):
+            for k in range(b0, min(b0 + block, m)):  # each signal stored once, as its block returns it
+                y_m[k] = y
+                y_meas[k] = ym = sense(y)
+                v_cmd[k] = vc = control(r[k], ym)
+                if with_v_hat:
+                    v_hat[k] = controller.V_hat_V
+                if d:
+                    pending.append(vc)
+                    vc = pending.popleft()
+                v_out[k] = v = amplify(vc)
+                y, v_eff[k] = step(v, dt_s)
+            # the bounded-response check, on the block's extremes and the state after it (an FMU without V_eff
+            # gives NaN there: that bound is checked only when one is given)
+            block_y, block_v = y_m[b0:k + 1], v_eff[b0:k + 1]
+            if not (max(max(block_y), -min(block_y), abs(y)) <= bound_m
+                    and (max_abs_V_eff_V == math.inf or max(max(block_v), -min(block_v)) <= max_abs_V_eff_V)):
+                m, unbounded_at = k + 1, (k0 + k + 1) * dt_s
+                break
+        wall += time.perf_counter() - t0
+        sink({"t_s": t[:m], "r_um": np.array(r[:m]), "y_um": np.array(y_m[:m]) * 1e6,
+              "y_meas_um": np.array(y_meas[:m]), "V_hat_V": np.array(v_hat[:m]), "V_cmd_V": np.array(v_cmd[:m]),
+              "V_V": np.array(v_out[:m]), "V_eff_V": np.array(v_eff[:m])})
+        if unbounded_at is not None:
             break
-    wall = time.perf_counter() - t0
-    df = pd.DataFrame({"t_s": np.arange(n) * dt_s, "r_um": r[:n], "y_um": np.array(y_m[:n]) * 1e6,
-                       "y_meas_um": y_meas[:n], "V_hat_V": v_hat[:n], "V_cmd_V": v_cmd[:n], "V_V": v_out[:n],
-                       "V_eff_V": v_eff[:n]})
+    if chunks is None:
+        return wall
+    df = pd.DataFrame({c: np.concatenate([part[c] for part in chunks]) if chunks else np.zeros(0)
+                       for c in LOOP_COLUMNS})
     df.attrs["wall_s"] = wall
     df.attrs["unbounded_at_s"] = unbounded_at
     return df

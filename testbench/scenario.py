@@ -36,8 +36,9 @@ from piezobench.testbench.tomlschema import (
     NAME_EXPECTED, NAME_RE, Table, describe, field_of, read_toml, section, variant_keys_check,
 )
 from piezobench.testbench.config import (
-    BUILTIN_CONTROLLERS, COMMAND_TYPES, DEFAULT_CONTROLLERS, MAX_RUN_SAMPLES, AmplifierConfig, Command, ControllerSpec, DesignConfig, LoopConfig, PlantConfig,
-    Scenario, ScoringConfig, SensorConfig, toml_keys,
+    BUILTIN_CONTROLLERS, COMMAND_TYPES, DEFAULT_CONTROLLERS, MAX_RUN_SAMPLES, MAX_STEP_SAMPLES, AmplifierConfig,
+    Command, ControllerSpec, DesignConfig, LoopConfig, OutputConfig, PlantConfig, Scenario, ScoringConfig,
+    SensorConfig, toml_keys,
 )
 
 
@@ -52,7 +53,7 @@ DEFAULT_REACH_UM = 855.76
 #: Smallest step or periodic amplitude scored, um (below the sensor's resolution a step has no shape).
 MIN_AMPLITUDE_UM = 1e-3
 _TOP_SECTIONS = {"sensor": SensorConfig, "amplifier": AmplifierConfig, "scoring": ScoringConfig,
-                 "loop": LoopConfig}
+                 "loop": LoopConfig, "output": OutputConfig}
 _TOP_KEYS = ("name", "description", "controllers", "loop_rate_hz", "duration_s", "command", "plant",
              "controller") + tuple(_TOP_SECTIONS)
 
@@ -381,6 +382,10 @@ def validate(scenario: Scenario, reach_um: float | None = None) -> Scenario:
     if scenario.n_samples > MAX_RUN_SAMPLES:
         fail("duration_s", f"{scenario.n_samples} loop samples ({scenario.duration_s:g} s at "
              f"{scenario.loop_rate_hz:g} Hz)", f"at most {MAX_RUN_SAMPLES} samples per run")
+    if cmd.type == "step" and scenario.n_samples > MAX_STEP_SAMPLES:
+        fail("duration_s", f"a step record of {scenario.n_samples} loop samples ({scenario.duration_s:g} s at "
+             f"{scenario.loop_rate_hz:g} Hz)", f"at most {MAX_STEP_SAMPLES} samples "
+             f"({MAX_STEP_SAMPLES / scenario.loop_rate_hz:g} s at this rate): a step's record is kept whole")
 
     if amp.max_V <= amp.min_V:
         fail("amplifier.max_V", f"{amp.max_V:g} V", f"more than amplifier.min_V = {amp.min_V:g} V")

@@ -218,7 +218,8 @@ def _run_sample(ctx: SweepContext, sample: Sample) -> tuple[list[dict], float]:
     for name in sweep.controllers:
         run = runner.Run(sc, name, design, fmu, fmu_parameters=parameters,
                          bounds=(sweep.bounds.y_bound_um(sc.command), sweep.bounds.max_abs_V_eff_V))
-        run.series, run.wall_s, run.verify_s = runner._loop(run)
+        for field, value in runner._loop(run).items():
+            setattr(run, field, value)
         loop_s += run.wall_s
         summary = runner.score([run]).iloc[0].to_dict()
         feedback = runner.controller_matrices(sc, name, design)
