@@ -404,7 +404,7 @@ def test_steady_window_of_a_loop_run_excludes_the_settling_period():
 
 
 def test_saturation_ignores_dither_within_the_tolerance():
-    from piezobench.testbench.scoring import SATURATION_TOL_V
+    from piezobench.testbench.metrics import SATURATION_TOL_V
     t = grid(0.01)
     V_cmd = np.where(t < 0.005, -0.5 * SATURATION_TOL_V, -2 * SATURATION_TOL_V)  # dither, then a real demand
     effort = control_effort(t, np.zeros_like(t), V_cmd, 0.0, 60.0)
