@@ -141,7 +141,7 @@ class Command:
 
     type: str = _f(None, "string", choices=COMMAND_TYPES)
     amplitude_um: float | None = _f(None, "number", "um", -1e4, 1e4, types=("step", "sine", "triangle"))
-    offset_um: float = _f(0.0, "number", "um", 0.0, 1e4)
+    offset_um: float = _f(0.0, "number", "um", -1e4, 1e4)
     frequency_hz: float | None = _f(None, "number", "Hz", 0.0, 1e5, open_low=True, types=PERIODIC_TYPES)
     start_s: float = _f(0.0, "number", "s", 0.0, 3600.0)
     duration_s: float | None = _f(None, "number", "s", 0.0, 3600.0, open_low=True)

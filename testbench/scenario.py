@@ -396,9 +396,12 @@ def validate(scenario: Scenario, reach_um: float | None = None) -> Scenario:
                  + ("the plant's hysteresis was identified on" if limits is not None else "the plant FMU declares"))
     key = {"staircase": "command.levels_um", "csv": "command.file"}.get(cmd.type, "command.amplitude_um")
     reach = (limits.reach_um(amp.max_V) if limits is not None else math.inf) if reach_um is None else float(reach_um)
-    if cmd.min_um < 0.0:
-        fail("command.offset_um" if cmd.offset_um < 0.0 else key, f"a command down to {cmd.min_um:g} um",
-             "a command >= 0 um (the plant moves one way from rest within the amplifier range)")
+    # the lowest position: the rest position 0 um, or below it what the ascending branch reaches at the
+    # amplifier's min_V (a bipolar actuator's FORC data); unknown for a user FMU: 0 um
+    floor = min(0.0, limits.reach_um(amp.min_V)) if limits is not None else 0.0
+    if cmd.min_um < floor:
+        fail("command.offset_um" if cmd.offset_um < floor else key, f"a command down to {cmd.min_um:g} um",
+             f"a command >= {floor:g} um (the plant's reach from rest at amplifier.min_V = {amp.min_V:g} V)")
     if cmd.max_um > reach:
         fail(key, f"a command up to {cmd.max_um:g} um",
              f"at most {reach:g} um (the plant's reach at amplifier.max_V = {amp.max_V:g} V)")

@@ -246,7 +246,7 @@ def test_missing_required_keys(tmp_path, text, key):
      "below half the loop rate (1000 Hz)"),
     (MINIMAL + "[sensor]\nbandwidth_hz = 10000\n", "sensor.bandwidth_hz", "below half the loop rate"),
     (MINIMAL.replace("100", "900"), "command.amplitude_um", f"at most {DEFAULT_REACH_UM:g} um"),
-    (MINIMAL + "offset_um = -1\n", "command.offset_um", "a value in [0, 10000] um"),
+    (MINIMAL + "offset_um = -1\n", "command.offset_um", "a command down to -1 um"),
     ('[command]\ntype = "step"\namplitude_um = -10\n', "command.amplitude_um", "a command down to -10 um"),
     ('[command]\ntype = "staircase"\nlevels_um = [10, 1000]\ndwell_s = 0.1\n', "command.levels_um", "up to 1000 um"),
     ("duration_s = 1.5\n" + MINIMAL, "duration_s", "at least 3 s"),

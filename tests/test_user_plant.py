@@ -11,6 +11,7 @@ from piezobench.models.bimorph import BimorphFE, bimorph_layers, section_propert
 from piezobench.models.identify import detect_quantum_um, everett_from_forc, forc_response, identify
 from piezobench.models.tables import ForcData, load_bimorph, load_forc
 from piezobench.testbench.cli import main
+from piezobench.errors import ScenarioError
 from piezobench.testbench.scenario import load_scenario
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -146,3 +147,21 @@ def test_three_controllers_run_on_the_example_and_hinf_cancel_settles(tmp_path):
     assert summary.loc["hinf_cancel", "settling_time_s"] < 0.05
     assert summary.loc["hinf_cancel", "plant_source"] == "files"
     assert summary.loc["hinf_cancel", "plant_bimorph_file"].endswith("beam.toml")
+
+
+def test_a_bipolar_actuator_takes_commands_below_zero_down_to_its_reach(tmp_path):
+    # FORC data on -30..30 V (ascending branch y = 10 um/V x V): the plant reaches -300 um at -30 V, so a
+    # command may go below the rest position 0 um, down to that reach, and no further
+    grid = [-30.0, -15.0, 0.0, 15.0, 30.0]
+    rows = ["alpha_V," + ",".join(f"beta_V={b:g}" for b in grid)]
+    for a in grid:
+        rows.append(f"{a:g}," + ",".join(f"{10 * b + 0.5 * (a - b):g}" if b <= a else "" for b in grid))
+    (tmp_path / "forc.csv").write_text("\n".join(rows) + "\n")
+    base = '[plant]\nforc_file = "forc.csv"\n[command]\ntype = "step"\namplitude_um = 50\n'
+    (tmp_path / "low.toml").write_text(base + "offset_um = -250\n")
+    sc = load_scenario(tmp_path / "low.toml")
+    assert (sc.amplifier.min_V, sc.amplifier.max_V) == (-30.0, 30.0) and sc.command.min_um == -250.0
+    (tmp_path / "too_low.toml").write_text(base + "offset_um = -350\n")
+    with pytest.raises(ScenarioError, match=r"command\.offset_um: found a command down to -350 um, expected a "
+                                            r"command >= -300 um"):
+        load_scenario(tmp_path / "too_low.toml")
