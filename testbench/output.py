@@ -393,7 +393,7 @@ def _write(out: Path, scenarios, runs, summary, designs, jobs) -> list[str]:
             if rel.endswith(".png"):
                 plots[f"{sc.name}: {Path(rel).stem.split('_')[-1]}"] = out / rel
     plots.update({f"robustness (design {i})": out / rel for i, rel in enumerate(robustness, 1)})
-    report.write_report_md(merged, plots, out, notes=notes)
+    report.write_report_md(merged, plots, out, notes=notes, designs=[d.report for d in designs.values()])
 
     earlier = {s["name"]: s for s in previous.get("scenarios", []) if isinstance(s, dict) and "name" in s}
     entries = [e for name, e in earlier.items() if name not in files]  # scenarios of earlier runs, kept

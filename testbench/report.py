@@ -338,8 +338,24 @@ def _scenario_section(rows: pd.DataFrame) -> list[str]:
     return parts
 
 
+#: Where a design's loop is analysed (``DesignSet.report()``), and what report.md calls it.
+_LOOP_MODELS = {"design_model": "design model", "truth": "truth (all its modes)",
+                "truth_delay_1": "truth, 1 sample of delay"}
+_MARGIN_KEYS = ("crossover_hz", "phase_margin_deg", "gain_margin_db", "closed_loop_stable", "max_pole_magnitude",
+                "input_disturbance_peak_um_per_V")
+
+
+def margins_table(designs: Sequence[Mapping]) -> pd.DataFrame:
+    """One row per design x controller x loop model: the margins of ``DesignSet.report()`` dicts."""
+    rows = [{"design": i, "controller": name, "loop on": label, **{k: d[name][model].get(k) for k in _MARGIN_KEYS}}
+            for i, d in enumerate(designs, 1) for name in ("hinf", "pi_double_lead") if name in d
+            for model, label in _LOOP_MODELS.items() if model in d[name]]
+    return pd.DataFrame(rows)
+
+
 def write_report_md(summary: pd.DataFrame, plots: Mapping[str, str | Path], out_dir: str | Path,
-                    title: str = "piezobench report", notes: Sequence[str] = ()) -> Path:
+                    title: str = "piezobench report", notes: Sequence[str] = (),
+                    designs: Sequence[Mapping] = ()) -> Path:
     """Write ``out_dir/report.md``: a score table per scenario, the metrics' definitions and the plots.
 
     Parameters
@@ -354,6 +370,9 @@ def write_report_md(summary: pd.DataFrame, plots: Mapping[str, str | Path], out_
         Report title.
     notes : sequence of str, optional
         Remarks listed under "Notes" after the figures (e.g. plots that were not drawn, and why).
+    designs : sequence of dict, optional
+        The designs' reports (``DesignSet.report()``): their margins are tabled under "Designs", on the
+        design model, on the truth and on the truth with one sample of computation delay.
 
     Returns
     -------
@@ -367,6 +386,12 @@ def write_report_md(summary: pd.DataFrame, plots: Mapping[str, str | Path], out_
              "`_pct` percent, `_V_um` volt-micrometres); '-' where a metric does not apply.", ""]
     for _, rows in summary.groupby("scenario", sort=False):
         parts += _scenario_section(rows)
+    margins = margins_table(designs)
+    if len(margins):
+        parts += ["## Designs", "", "Margins of the built-in feedback designs, judged on the design model they were "
+                  "designed on, on the truth plant's linear model (all its modes) and on the truth with one sample "
+                  "of computation delay (dense frequency grid, cross-checked by scaling the gain until a closed-loop "
+                  "pole reaches |z| = 1).", "", markdown_table(margins), ""]
     parts += ["## Metrics", ""]
     parts += [f"- `{key}`: {text.format(verify_ms=1e3 * SETTLING_VERIFY_S)}" for key, text in METRICS.items()]
     parts.append("")

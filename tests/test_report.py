@@ -221,3 +221,16 @@ def test_report_lists_why_steps_did_not_settle(tmp_path):
     assert "- a: not settled" not in text
     header = next(line for line in text.splitlines() if line.startswith("| controller"))
     assert "settling_note" not in header
+
+
+def test_report_tables_the_margins_on_the_truth(tmp_path):
+    loop = {"crossover_hz": 38.0, "phase_margin_deg": 88.0, "gain_margin_db": 22.0, "closed_loop_stable": True,
+            "max_pole_magnitude": 0.999, "input_disturbance_peak_um_per_V": 443.0}
+    design = {"hinf": {"design_model": loop, "truth": {**loop, "gain_margin_db": 21.0},
+                       "truth_delay_1": {**loop, "phase_margin_deg": 87.0}}}
+    summary = pd.DataFrame({"scenario": ["s"], "controller": ["hinf_cancel"], "command": ["step"],
+                            "settling_time_s": [0.03]})
+    text = write_report_md(summary, {}, tmp_path, designs=[design]).read_text()
+    assert "## Designs" in text
+    assert "| 1 | hinf | truth (all its modes) | 38 | 88 | 21 |" in text
+    assert "| 1 | hinf | truth, 1 sample of delay | 38 | 87 | 22 |" in text
