@@ -84,6 +84,8 @@ class Run:
         Wall time of the loop, s.
     verify_s : float
         Settling verification window of this run, s (from the loop's slowest pole).
+    max_pole_magnitude : float
+        Largest |z| of the sampled loop on the truth's linear part (with the computation delay).
     streamed : bool
         The run was longer than :data:`STREAM_MIN_SAMPLES`: scored while it ran.
     scores : dict or None
@@ -109,6 +111,7 @@ class Run:
     n_samples: int = 0
     wall_s: float = 0.0
     verify_s: float = D.SETTLING_VERIFY_S
+    max_pole_magnitude: float = math.nan
     streamed: bool = False
     scores: dict | None = field(default=None, repr=False)
     digest: str | None = None
@@ -273,7 +276,9 @@ def _loop(run: Run, runs_dir: Path | None = None) -> dict:
     amplifier = Amplifier(dt, **asdict(sc.amplifier))
     controller = build_controller(sc, run.controller, run.design, amplifier)
     feedback = controller_matrices(sc, run.controller, run.design)
-    verify_s = verify_window_s(run.design.closed_loop_poles(feedback, delay), dt)
+    poles = run.design.closed_loop_poles(feedback, delay)
+    verify_s = verify_window_s(poles, dt)
+    pole_magnitude = float(np.max(np.abs(poles))) if len(poles) else 0.0
     if sc.command.type != "step" and sc.n_samples > STREAM_MIN_SAMPLES:
         n = sc.n_samples
         scorer = StreamScore(_score_params(sc, n, verify_s), n, dt)
@@ -284,7 +289,8 @@ def _loop(run: Run, runs_dir: Path | None = None) -> dict:
                 csv.add(chunk)
             wall = run_loop(_plant(run.fmu_path, sc.plant), controller, Sensor(dt, n, **asdict(sc.sensor)), amplifier,
                             sc.command.reference, dt, computation_delay_samples=delay, n_samples=n, sink=sink)
-        return dict(series=scorer.steady, n_samples=n, wall_s=wall, verify_s=verify_s, streamed=True,
+        return dict(series=scorer.steady, n_samples=n, wall_s=wall, verify_s=verify_s,
+                    max_pole_magnitude=pole_magnitude, streamed=True,
                     scores=scorer.result(), digest=csv.digest, csv_tmp=csv.tmp)
     duration_s, wall = sc.duration_s, 0.0
     while True:
@@ -296,7 +302,8 @@ def _loop(run: Run, runs_dir: Path | None = None) -> dict:
                           sc.command.reference(t), dt, computation_delay_samples=delay,
                           max_abs_y_um=run.bounds[0], max_abs_V_eff_V=run.bounds[1])
         wall += time.perf_counter() - t0
-        done = dict(series=series, n_samples=len(series), wall_s=wall, verify_s=verify_s)
+        done = dict(series=series, n_samples=len(series), wall_s=wall, verify_s=verify_s,
+                    max_pole_magnitude=pole_magnitude)
         if (sc.command.type != "step" or sc.duration_explicit or series.attrs["unbounded_at_s"] is not None
                 or not math.isfinite(verify_s)):  # an unstable loop's settling can never be verified
             return done
@@ -349,6 +356,12 @@ def score(runs: list[Run]) -> pd.DataFrame:
     Each row says how long the run was (``duration_s``), whether the runner extended a step's record to
     verify its settling (``duration_extended``) and the verification window used (``settling_verify_s``).
     """
+    score_rows(runs)
+    return pd.DataFrame([run.row for run in runs])
+
+
+def score_rows(runs: list[Run]) -> None:
+    """Set each run's summary row (``Run.row``) without building the table (a sweep scores run by run)."""
     for run in runs:
         sc = run.scenario
         n = run.n_samples
@@ -363,7 +376,6 @@ def score(runs: list[Run]) -> pd.DataFrame:
                    "computation_delay_samples": sc.loop.computation_delay_samples, "wall_s": run.wall_s,
                    **{f"mismatch_{k}": v for k, v in run.design.mismatch.items()},
                    **sc.plant.provenance()}
-    return pd.DataFrame([run.row for run in runs])
 
 
 @dataclass

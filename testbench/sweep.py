@@ -221,14 +221,13 @@ def _run_sample(ctx: SweepContext, sample: Sample) -> tuple[list[dict], float]:
         for field, value in runner._loop(run).items():
             setattr(run, field, value)
         loop_s += run.wall_s
-        summary = runner.score([run]).iloc[0].to_dict()
-        feedback = runner.controller_matrices(sc, name, design)
-        poles = design.closed_loop_poles(feedback, sc.loop.computation_delay_samples)
+        runner.score_rows([run])
+        summary = run.row
         unbounded = run.series.attrs["unbounded_at_s"]
         row = {"sample": sample.index, "controller": name, **values,
                **{k: summary[k] for k in RUN_COLUMNS[:-4]},
                "unbounded_at_s": math.nan if unbounded is None else float(unbounded),
-               "max_pole_magnitude": float(np.max(np.abs(poles)))}
+               "max_pole_magnitude": run.max_pole_magnitude}
         row["stable"] = bool(unbounded is None and row["max_pole_magnitude"] < 1.0)
         row["passed"] = passed(row, sweep.criteria)
         rows.append(row)
