@@ -28,6 +28,7 @@ Unstable loops are stopped by the loop's bounded-response check (``[bounds]``) a
 from __future__ import annotations
 
 import dataclasses
+import functools
 import hashlib
 import io
 import json
@@ -156,12 +157,18 @@ def modal_zoh(modal, dt_s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return A, B, C
 
 
-def _canceller_everett(design: CompiledDesign, rms_um: float, seed: int):
-    """The canceller's Everett table identified from Table 2 plus seeded noise, through the design gain."""
-    from piezobench.models.identify import identify, perturbed
+@functools.lru_cache(maxsize=1)
+def _table2():
     from piezobench.models.tables import load_forc
-    return identify(perturbed(load_forc(), rms_um, seed), design.model.identification.gain_m_per_V, "fe",
-                    D.NEGATIVE_DENSITY).everett
+    return load_forc()
+
+
+def _canceller_everett(design: CompiledDesign, rms_um: float, seed: int):
+    """The canceller's Everett table identified from Table 2 plus seeded noise, through the design gain (the
+    table alone: the identification report is not needed per sample)."""
+    from piezobench.models.identify import everett_from_forc, perturbed
+    return everett_from_forc(perturbed(_table2(), rms_um, seed), design.model.identification.gain_m_per_V,
+                             D.NEGATIVE_DENSITY)
 
 
 def _sample_design(ctx: SweepContext, values: dict, sample: Sample, modal) -> CompiledDesign:
