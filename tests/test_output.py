@@ -68,3 +68,45 @@ def test_cleanup_never_follows_links_or_leaves_the_folder(tmp_path):
     assert (outside / "precious.csv").read_text() == "keep me"
     assert (out / "link").is_symlink() and (out / "folder").is_dir()  # a link or folder named there: untouched
     assert not (out / "stale.csv").exists()  # what the rule allows is removed
+
+
+def _children(pid: int) -> list[int]:
+    found = []
+    for entry in os.listdir("/proc"):
+        if entry.isdigit():
+            try:
+                with open(f"/proc/{entry}/stat") as handle:
+                    fields = handle.read().rsplit(")", 1)[1].split()
+            except OSError:
+                continue
+            if int(fields[1]) == pid:  # the field after the state is the parent's pid
+                found.append(int(entry))
+    return found
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="/proc and PR_SET_PDEATHSIG are Linux's")
+def test_workers_end_when_the_parent_is_killed(tmp_path):
+    # `piezobench run --jobs 2` killed with SIGKILL: its worker processes must not stay behind, blocked
+    import signal
+    import time
+    scenario = tmp_path / "long.toml"
+    scenario.write_text('name = "long"\nduration_s = 40\ncontrollers = ["pi_double_lead", "open_loop"]\n'
+                        '[command]\ntype = "sine"\namplitude_um = 20\nfrequency_hz = 1\noffset_um = 10\n')
+    parent = subprocess.Popen([sys.executable, "-m", "piezobench.testbench.cli", "run", str(scenario), "--jobs", "2",
+                               "--quiet", "--out", str(tmp_path / "out")], stdout=subprocess.DEVNULL,
+                              stderr=subprocess.DEVNULL)
+    deadline = time.monotonic() + 120
+    while len(_children(parent.pid)) < 2 and time.monotonic() < deadline and parent.poll() is None:
+        time.sleep(0.2)
+    workers = _children(parent.pid)
+    assert len(workers) >= 2, "the run did not start its workers"
+    parent.send_signal(signal.SIGKILL)
+    parent.wait()
+    deadline = time.monotonic() + 20
+    while any(os.path.exists(f"/proc/{w}") and open(f"/proc/{w}/stat").read().split(")")[-1].split()[0] != "Z"
+              for w in workers) and time.monotonic() < deadline:
+        time.sleep(0.2)
+    alive = [w for w in workers if os.path.exists(f"/proc/{w}")
+             and open(f"/proc/{w}/stat").read().split(")")[-1].split()[0] != "Z"]
+    assert alive == []
