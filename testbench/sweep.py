@@ -121,8 +121,9 @@ def sample_plant(design: CompiledDesign, values: dict):
     -------
     modal : ModalPlant
     parameters : dict
-        ``frequency_<i>`` (Hz), ``damping_<i>`` and ``gain_scale``; empty when the sweep varies none of
-        them (the FMU's start values are the nominal plant).
+        ``frequency_<i>`` (Hz), ``damping_<i>`` and ``gain_scale`` when the sweep varies one of them, and
+        ``creep_pct_per_decade`` when it varies the creep; empty when it varies none (the FMU's start values
+        are the nominal plant).
     """
     nominal = design.truth.modal
     n = nominal.n_modes
@@ -131,10 +132,12 @@ def sample_plant(design: CompiledDesign, values: dict):
     zeta = _per_mode(values, "damping", n, nominal.damping)
     scale = 1.0 + float(values.get("static_gain_pct", 0.0)) / 100.0
     modal = nominal.calibrated(f_hz, zeta, nominal.static_gain_m_per_V * scale)
-    if not any(key.startswith(FMU_PARAMETERS) for key in values):
-        return modal, {}  # the nominal plant: the FMU's start values
-    parameters = {**{f"frequency_{i + 1}": float(f_hz[i]) for i in range(n)},
-                  **{f"damping_{i + 1}": float(zeta[i]) for i in range(n)}, "gain_scale": scale}
+    parameters = {}  # none varied: the nominal plant, the FMU's start values
+    if any(key.startswith(FMU_PARAMETERS) for key in values):
+        parameters = {**{f"frequency_{i + 1}": float(f_hz[i]) for i in range(n)},
+                      **{f"damping_{i + 1}": float(zeta[i]) for i in range(n)}, "gain_scale": scale}
+    if "creep_pct_per_decade" in values:  # the truth's creep: an FMU parameter (the loop's poles ignore it)
+        parameters["creep_pct_per_decade"] = float(values["creep_pct_per_decade"])
     return modal, parameters
 
 

@@ -90,6 +90,8 @@ PARAMETERS = (
     Parameter("damping", _meta(PlantConfig, "damping"), per_mode=True, doc="modal damping ratio"),
     Parameter("static_gain_pct", _range("number", "%", -90.0, 900.0),
               doc="the whole plant's output (linear and hysteretic part), percent off the nominal"),
+    Parameter("creep_pct_per_decade", _meta(PlantConfig, "creep_pct_per_decade"),
+              doc="the truth's creep, % per decade (the FMU parameter creep_pct_per_decade; the designs have none)"),
     Parameter("everett_perturbation_um", _meta(DesignConfig, "perturbation_um"),
               doc="RMS of the seeded noise on Table 2 the canceller's Everett table is identified from"),
     Parameter("computation_delay_samples", _meta(LoopConfig, "computation_delay_samples"), integer=True,

@@ -397,3 +397,20 @@ def test_redesign_designs_each_sample_on_its_own_model(tmp_path):
     sampled = [c for c in table.columns if c.startswith(("frequency_pct_", "damping_"))]
     assert sampled and (table[sampled].to_numpy() == nominal[sampled].to_numpy()).all()  # the same samples
     assert not np.allclose(table["settling_time_s"], nominal["settling_time_s"], equal_nan=True)
+
+
+def test_creep_is_swept_through_the_fmu_parameter(tmp_path):
+    # creep_pct_per_decade varies the truth's creep: the FMU parameter, set per run, not a recompile
+    from piezobench.testbench.sweep import run_sweep
+    path = _write(tmp_path, f"""scenario = "{STEP}"\ncontrollers = ["open_loop"]\nmethod = "grid"
+[vary.creep_pct_per_decade]\nvalues = [0.0, 5.0]\n""")
+    table = run_sweep(path, out_dir=tmp_path / "out", workers=1, progress=False)
+    assert list(table["creep_pct_per_decade"]) == [0.0, 5.0]
+    # the open loop ends short of the 100 um step (not settled, "off by X %" at the end of its 1 s record).
+    # Table 2 is the relaxed loop, so with creep the tip at 1 s is the relaxed one times the log law's
+    # (1 + gamma log10(1 s / 0.1 s)) / (1 + gamma log10(100 s / 0.1 s)), gamma = 0.05: the relaxation spectrum
+    # (1 ms-100 s) is relaxed by 100 s. Within 1 point of the step (rounding of the note, the ringing's tail).
+    import re
+    off = [float(re.search(r"off by ([0-9.]+) %", note).group(1)) for note in table["settling_note"]]
+    expected = 100.0 - (100.0 - off[0]) * (1 + 0.05) / (1 + 3 * 0.05)
+    assert off[1] == pytest.approx(expected, abs=1.0)
