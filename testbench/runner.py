@@ -215,16 +215,19 @@ def controller_matrices(sc: Scenario, name: str, design: CompiledDesign) -> tupl
     return tuple(np.array(m, dtype=float) for m in (spec.A, spec.B, spec.C, spec.D))
 
 
-def build_controller(sc: Scenario, name: str, design: CompiledDesign, amplifier: Amplifier | None = None):
+def build_controller(sc: Scenario, name: str, design: CompiledDesign, amplifier: Amplifier | None = None,
+                     feedback: tuple | None = None):
     """A fresh controller block for a built-in id or one of the scenario's own controllers.
 
-    A canceller models ``amplifier`` (the loop's), so its memory follows the voltage applied.
+    A canceller models ``amplifier`` (the loop's), so its memory follows the voltage applied. ``feedback``:
+    the custom controller's :func:`controller_matrices`, when the caller has them already.
     """
     spec = sc.controller_spec(name)
     if spec is None:
         return design.controller(name, amplifier)
     canceller = design.canceller(amplifier) if spec.cancel else None
-    return FeedbackController(DiscreteStateSpace(*controller_matrices(sc, name, design)), canceller)
+    matrices = feedback if feedback is not None else controller_matrices(sc, name, design)
+    return FeedbackController(DiscreteStateSpace(*matrices), canceller)
 
 
 #: FMU instances of this process, one per FMU file, reused across runs (``run_loop`` resets them).
@@ -274,8 +277,8 @@ def _loop(run: Run, runs_dir: Path | None = None) -> dict:
     sc = run.scenario
     dt, delay = sc.loop_period_s, sc.loop.computation_delay_samples
     amplifier = Amplifier(dt, **asdict(sc.amplifier))
-    controller = build_controller(sc, run.controller, run.design, amplifier)
-    feedback = controller_matrices(sc, run.controller, run.design)
+    feedback = controller_matrices(sc, run.controller, run.design)  # discretised once: for the block and the poles
+    controller = build_controller(sc, run.controller, run.design, amplifier, feedback)
     poles = run.design.closed_loop_poles(feedback, delay)
     verify_s = verify_window_s(poles, dt)
     pole_magnitude = float(np.max(np.abs(poles))) if len(poles) else 0.0
