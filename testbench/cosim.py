@@ -42,7 +42,7 @@ from piezobench.errors import FmuError, one_line
 from piezobench.files import process_alive
 
 __all__ = ["CHUNK_SAMPLES", "FmuPlant", "FmuError", "FmuInterface", "FmuMismatch", "check_fmu", "run_loop",
-           "LOOP_COLUMNS"]
+           "Loop", "loop_frame", "LOOP_COLUMNS"]
 
 LOOP_COLUMNS = ("t_s", "r_um", "y_um", "y_meas_um", "V_hat_V", "V_cmd_V", "V_V", "V_eff_V")
 
@@ -376,83 +376,151 @@ def run_loop(plant, controller, sensor, amplifier, reference_um, dt_s: float,
         Samples per chunk (default: :data:`CHUNK_SAMPLES`). The blocks' states, the delay line and the
         plant carry over from chunk to chunk: the result does not depend on it.
     max_abs_y_um, max_abs_V_eff_V : float, optional
-        Bounded-response check (default: none): after every block of
-        :data:`~piezobench.defaults.BOUND_CHECK_SAMPLES` samples, a loop whose |tip displacement| (um) or
-        |V_eff| (V) exceeded its bound within the block stops; the series then ends with that block and
-        ``attrs["unbounded_at_s"]`` is its end time (None for a run that stayed bounded; with a sink the
-        loop simply ends there). The samples
-        themselves run unchanged: the check is a max/min over each block's stored values.
+        Bounded-response check (default: none), as :class:`Loop`.
 
     Returns
     -------
     pandas.DataFrame or float
-        Without a sink: n rows, columns ``LOOP_COLUMNS`` (units in the names): ``V_hat_V`` is the linear
-        compensator's command before the canceller (``V_cmd_V`` for a controller without ``V_hat_V``),
-        ``V_cmd_V`` the controller's command computed at sample k, ``V_V`` the amplifier's output over
-        ``[t_k, t_k+1)``; ``attrs["wall_s"]`` is the wall time of the loop alone. With a sink: that wall
-        time, s.
+        Without a sink: :func:`loop_frame` of the chunks (n rows, columns ``LOOP_COLUMNS``, units in the
+        names: ``V_hat_V`` is the linear compensator's command before the canceller (``V_cmd_V`` for a
+        controller without ``V_hat_V``), ``V_cmd_V`` the controller's command computed at sample k,
+        ``V_V`` the amplifier's output over ``[t_k, t_k+1)``). With a sink: the wall time of the loop
+        alone, s.
     """
-    d = operator.index(computation_delay_samples)
-    if d < 0:
-        raise ValueError(f"computation_delay_samples must be >= 0, got {d}")
-    chunk = operator.index(CHUNK_SAMPLES if chunk_samples is None else chunk_samples)
-    if chunk < 1:
-        raise ValueError(f"chunk_samples must be >= 1, got {chunk}")
     if callable(reference_um):
-        reference, n = reference_um, operator.index(n_samples)
+        n = operator.index(n_samples)
     else:
-        whole = np.asarray(reference_um, dtype=float)
-        reference, n = None, len(whole)
-    if getattr(sensor, "n_samples", n) < n:
-        raise ValueError(f"the sensor's noise sequence has {sensor.n_samples} samples, the reference {n}")
-    chunks = None
-    if sink is None:
-        chunks = []
-        sink = chunks.append
-    for block in (plant, controller, sensor, amplifier):
-        block.reset()
-    with_v_hat = hasattr(controller, "V_hat_V")
-    pending = collections.deque([0.0] * d)  # commands computed but not applied yet, oldest first
-    sense, control, amplify, step = sensor.step, controller.step, amplifier.step, plant.do_step
-    y, wall = 0.0, 0.0
-    bound_m, block = max_abs_y_um * 1e-6, D.BOUND_CHECK_SAMPLES
-    unbounded_at = None
-    for k0 in range(0, n, chunk):
-        t = np.arange(k0, min(n, k0 + chunk)) * dt_s
-        r = (np.asarray(reference(t), dtype=float) if reference is not None else whole[k0:k0 + t.size]).tolist()
-        m = len(r)
-        y_m, y_meas, v_cmd, v_out, v_eff = ([0.0] * m for _ in range(5))
-        v_hat = [0.0] * m if with_v_hat else v_cmd
-        t0 = time.perf_counter()
-        for b0 in range(0, m, block):
-            for k in range(b0, min(b0 + block, m)):  # each signal stored once, as its block returns it
-                y_m[k] = y
-                y_meas[k] = ym = sense(y)
-                v_cmd[k] = vc = control(r[k], ym)
-                if with_v_hat:
-                    v_hat[k] = controller.V_hat_V
-                if d:
-                    pending.append(vc)
-                    vc = pending.popleft()
-                v_out[k] = v = amplify(vc)
-                y, v_eff[k] = step(v, dt_s)
-            # the bounded-response check, on the block's extremes and the state after it (an FMU without V_eff
-            # gives NaN there: that bound is checked only when one is given)
-            block_y, block_v = y_m[b0:k + 1], v_eff[b0:k + 1]
-            if not (max(max(block_y), -min(block_y), abs(y)) <= bound_m
-                    and (max_abs_V_eff_V == math.inf or max(max(block_v), -min(block_v)) <= max_abs_V_eff_V)):
-                m, unbounded_at = k + 1, (k0 + k + 1) * dt_s
-                break
-        wall += time.perf_counter() - t0
-        sink({"t_s": t[:m], "r_um": np.array(r[:m]), "y_um": np.array(y_m[:m]) * 1e6,
-              "y_meas_um": np.array(y_meas[:m]), "V_hat_V": np.array(v_hat[:m]), "V_cmd_V": np.array(v_cmd[:m]),
-              "V_V": np.array(v_out[:m]), "V_eff_V": np.array(v_eff[:m])})
-        if unbounded_at is not None:
-            break
-    if chunks is None:
-        return wall
+        reference_um = np.asarray(reference_um, dtype=float)
+        n = len(reference_um)
+    loop = Loop(plant, controller, sensor, amplifier, dt_s, computation_delay_samples,
+                max_abs_y_um=max_abs_y_um, max_abs_V_eff_V=max_abs_V_eff_V)
+    chunks = []
+    loop.advance(reference_um, n, sink if sink is not None else chunks.append, chunk_samples)
+    return loop.wall_s if sink is not None else loop_frame(chunks, loop)
+
+
+def loop_frame(chunks: list[dict], loop: "Loop") -> pd.DataFrame:
+    """The chunks a :class:`Loop` handed over, as one DataFrame of ``LOOP_COLUMNS``.
+
+    ``attrs["wall_s"]`` is the loop's wall time so far, s; ``attrs["unbounded_at_s"]`` the time it left
+    its bounds, s (None for a loop that stayed bounded).
+    """
     df = pd.DataFrame({c: np.concatenate([part[c] for part in chunks]) if chunks else np.zeros(0)
                        for c in LOOP_COLUMNS})
-    df.attrs["wall_s"] = wall
-    df.attrs["unbounded_at_s"] = unbounded_at
+    df.attrs["wall_s"] = loop.wall_s
+    df.attrs["unbounded_at_s"] = loop.unbounded_at_s
     return df
+
+
+class Loop:
+    """The fixed-rate loop of one run, advanced segment by segment (:meth:`advance`).
+
+    The blocks are reset when the loop is made; then the blocks' states, the delay line and the plant
+    carry over from one call of :meth:`advance` to the next, so a run advanced in pieces is, sample for
+    sample, the run made in one piece (how the runner extends a step's record until its settling is
+    verified without running it again from the start).
+
+    Parameters
+    ----------
+    plant, controller, sensor, amplifier, dt_s, computation_delay_samples
+        As :func:`run_loop`.
+    max_abs_y_um, max_abs_V_eff_V : float, optional
+        Bounded-response check (default: none): after every block of
+        :data:`~piezobench.defaults.BOUND_CHECK_SAMPLES` samples (counted from sample 0, wherever a
+        segment starts), a loop whose |tip displacement| (um) or |V_eff| (V) exceeded its bound within the
+        block stops; its series then ends with that block and :attr:`unbounded_at_s` is the block's end
+        time. The samples themselves run unchanged: the check is a max/min over each block's stored values.
+
+    Attributes
+    ----------
+    samples : int
+        Samples run so far.
+    wall_s : float
+        Wall time of the loop alone so far, s.
+    unbounded_at_s : float or None
+        When the response left its bounds, s (None while it stays bounded; the loop then runs no more).
+    """
+
+    def __init__(self, plant, controller, sensor, amplifier, dt_s: float, computation_delay_samples: int = 0, *,
+                 max_abs_y_um: float = math.inf, max_abs_V_eff_V: float = math.inf):
+        d = operator.index(computation_delay_samples)
+        if d < 0:
+            raise ValueError(f"computation_delay_samples must be >= 0, got {d}")
+        self._blocks = plant, controller, sensor, amplifier
+        self.dt_s, self.delay = float(dt_s), d
+        self._bound_m, self._bound_V = max_abs_y_um * 1e-6, max_abs_V_eff_V
+        for block in self._blocks:
+            block.reset()
+        self._pending = collections.deque([0.0] * d)  # commands computed but not applied yet, oldest first
+        self._y = 0.0
+        self.samples, self.wall_s, self.unbounded_at_s = 0, 0.0, None
+
+    def advance(self, reference_um, n_samples: int, sink, chunk_samples: int | None = None) -> None:
+        """Run the next ``n_samples`` samples (none once the loop left its bounds), handing them to ``sink``.
+
+        Parameters
+        ----------
+        reference_um : callable or ndarray
+            A function of the sample times (s, an ndarray) that returns r there, um (evaluated chunk by
+            chunk); or the segment's ``n_samples`` values of r.
+        n_samples : int
+            Samples to run.
+        sink : callable
+            Called with each chunk in order: a dict of ``LOOP_COLUMNS`` to float ndarrays of one length.
+        chunk_samples : int, optional
+            Samples per chunk (default: :data:`CHUNK_SAMPLES`); the result does not depend on it.
+        """
+        n = operator.index(n_samples)
+        chunk = operator.index(CHUNK_SAMPLES if chunk_samples is None else chunk_samples)
+        if chunk < 1:
+            raise ValueError(f"chunk_samples must be >= 1, got {chunk}")
+        plant, controller, sensor, amplifier = self._blocks
+        if getattr(sensor, "n_samples", self.samples + n) < self.samples + n:
+            raise ValueError(f"the sensor's noise sequence has {sensor.n_samples} samples, the reference "
+                             f"{self.samples + n}")
+        if self.unbounded_at_s is not None:
+            return
+        dt_s, d, pending, y = self.dt_s, self.delay, self._pending, self._y
+        with_v_hat = hasattr(controller, "V_hat_V")
+        sense, control, amplify, step = sensor.step, controller.step, amplifier.step, plant.do_step
+        bound_m, bound_V, block = self._bound_m, self._bound_V, D.BOUND_CHECK_SAMPLES
+        start = self.samples
+        for c0 in range(0, n, chunk):
+            k0 = start + c0  # the chunk's first sample of the run
+            t = np.arange(k0, k0 + min(chunk, n - c0)) * dt_s
+            r = (np.asarray(reference_um(t), dtype=float) if callable(reference_um)
+                 else reference_um[c0:c0 + t.size]).tolist()
+            m = len(r)
+            y_m, y_meas, v_cmd, v_out, v_eff = ([0.0] * m for _ in range(5))
+            v_hat = [0.0] * m if with_v_hat else v_cmd
+            t0 = time.perf_counter()
+            b0 = 0
+            while b0 < m:
+                b1 = min(m, b0 + block - (k0 + b0) % block)  # blocks of the run, wherever the chunk starts
+                for k in range(b0, b1):  # each signal stored once, as its block returns it
+                    y_m[k] = y
+                    y_meas[k] = ym = sense(y)
+                    v_cmd[k] = vc = control(r[k], ym)
+                    if with_v_hat:
+                        v_hat[k] = controller.V_hat_V
+                    if d:
+                        pending.append(vc)
+                        vc = pending.popleft()
+                    v_out[k] = v = amplify(vc)
+                    y, v_eff[k] = step(v, dt_s)
+                # the bounded-response check, on the block's extremes and the state after it (an FMU without
+                # V_eff gives NaN there: that bound is checked only when one is given)
+                block_y, block_v = y_m[b0:b1], v_eff[b0:b1]
+                if not (max(max(block_y), -min(block_y), abs(y)) <= bound_m
+                        and (bound_V == math.inf or max(max(block_v), -min(block_v)) <= bound_V)):
+                    m, self.unbounded_at_s = b1, (k0 + b1) * dt_s
+                    break
+                b0 = b1
+            self.wall_s += time.perf_counter() - t0
+            self.samples += m
+            self._y = y
+            sink({"t_s": t[:m], "r_um": np.array(r[:m]), "y_um": np.array(y_m[:m]) * 1e6,
+                  "y_meas_um": np.array(y_meas[:m]), "V_hat_V": np.array(v_hat[:m]), "V_cmd_V": np.array(v_cmd[:m]),
+                  "V_V": np.array(v_out[:m]), "V_eff_V": np.array(v_eff[:m])})
+            if self.unbounded_at_s is not None:
+                return

@@ -45,7 +45,7 @@ from piezobench.errors import ScenarioError, SynthesisError
 from piezobench.testbench.blocks import Amplifier, DiscreteStateSpace, Sensor
 from piezobench.testbench.config import PlantConfig, Scenario
 from piezobench.testbench.controllers import FeedbackController
-from piezobench.testbench.cosim import LOOP_COLUMNS, FmuPlant, run_loop
+from piezobench.testbench.cosim import LOOP_COLUMNS, FmuPlant, Loop, loop_frame, run_loop
 from piezobench.testbench.designcache import CompiledDesign, compiled_design, truth_fmu
 from piezobench.testbench.output import CsvStream
 from piezobench.testbench.scenario import load_scenarios
@@ -265,8 +265,9 @@ def _loop(run: Run, runs_dir: Path | None = None) -> dict:
     """The co-simulation loop of one run: the :class:`Run` fields it sets (``series``, ``n_samples``,
     ``wall_s``, ``verify_s``; for a streamed run also ``streamed``, ``scores``, ``digest``, ``csv_tmp``).
 
-    A step without an explicit ``duration_s`` is run again with a longer record (doubling, up to
-    :data:`piezobench.defaults.STEP_MAX_DURATION_S`) until its settling is verified: the response must
+    A step without an explicit ``duration_s`` is continued to a longer record (doubling, up to
+    :data:`piezobench.defaults.STEP_MAX_DURATION_S`; the loop goes on from where it stopped, which gives
+    the samples a longer run from the start would) until its settling is verified: the response must
     stay in the band for the verification window, max(20 ms, 3 time constants of the loop's slowest
     pole on the truth's linear part), before the record ends. A run of more than
     :data:`STREAM_MIN_SAMPLES` samples (never a step) is streamed: scored chunk by chunk, its CSV written
@@ -295,21 +296,19 @@ def _loop(run: Run, runs_dir: Path | None = None) -> dict:
         return dict(series=scorer.steady, n_samples=n, wall_s=wall, verify_s=verify_s,
                     max_pole_magnitude=pole_magnitude, streamed=True,
                     scores=scorer.result(), digest=csv.digest, csv_tmp=csv.tmp)
-    duration_s, wall = sc.duration_s, 0.0
-    while True:
-        n = int(round(duration_s * sc.loop_rate_hz))
-        t = np.arange(n) * dt
-        sensor = Sensor(dt, n, **asdict(sc.sensor))
-        t0 = time.perf_counter()
-        series = run_loop(_plant(run.fmu_path, sc.plant, run.fmu_parameters), controller, sensor, amplifier,
-                          sc.command.reference(t), dt, computation_delay_samples=delay,
-                          max_abs_y_um=run.bounds[0], max_abs_V_eff_V=run.bounds[1])
-        wall += time.perf_counter() - t0
-        done = dict(series=series, n_samples=len(series), wall_s=wall, verify_s=verify_s,
+    extendable = sc.command.type == "step" and not sc.duration_explicit
+    duration_s = sc.duration_s
+    n_max = int(round(max(duration_s, D.STEP_MAX_DURATION_S if extendable else 0.0) * sc.loop_rate_hz))
+    loop = Loop(_plant(run.fmu_path, sc.plant, run.fmu_parameters), controller, Sensor(dt, n_max, **asdict(sc.sensor)),
+                amplifier, dt, delay, max_abs_y_um=run.bounds[0], max_abs_V_eff_V=run.bounds[1])
+    chunks: list[dict] = []
+    while True:  # a step's record is continued (not run again) until its settling is verified
+        loop.advance(sc.command.reference, int(round(duration_s * sc.loop_rate_hz)) - loop.samples, chunks.append)
+        series = loop_frame(chunks, loop)
+        done = dict(series=series, n_samples=len(series), wall_s=loop.wall_s, verify_s=verify_s,
                     max_pole_magnitude=pole_magnitude)
-        if (sc.command.type != "step" or sc.duration_explicit or series.attrs["unbounded_at_s"] is not None
-                or not math.isfinite(verify_s)):  # an unstable loop's settling can never be verified
-            return done
+        if not extendable or loop.unbounded_at_s is not None or not math.isfinite(verify_s):
+            return done  # an unstable loop's settling can never be verified
         cmd = sc.command
         result = settling(series["t_s"].to_numpy(), series["y_um"].to_numpy(), cmd.start_s,
                           cmd.offset_um + cmd.amplitude_um, cmd.amplitude_um, sc.scoring.settling_band_pct, verify_s)
