@@ -57,7 +57,6 @@ from dataclasses import dataclass
 from typing import NamedTuple
 
 import numpy as np
-import scipy.linalg
 
 from .tables import BimorphSpec
 
@@ -431,6 +430,7 @@ class BimorphFE:
         n = n_dof if n is None else int(n)
         if not 1 <= n <= n_dof:
             raise ValueError(f"n must be between 1 and {n_dof}, got {n}")
+        import scipy.linalg  # only a modal solve needs scipy: a run from cached designs never imports it
         omega2, phi = scipy.linalg.eigh(self.K, self.M, subset_by_index=[0, n - 1])
         reference = np.where(np.abs(phi[self.tip_dof]) > 1e-9 * np.abs(phi).max(axis=0),
                              phi[self.tip_dof], phi[np.argmax(np.abs(phi), axis=0), np.arange(n)])

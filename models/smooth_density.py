@@ -47,7 +47,6 @@ from dataclasses import dataclass
 from functools import lru_cache
 
 import numpy as np
-from scipy.optimize import nnls
 
 from piezobench import defaults as D
 from piezobench.models.preisach import EverettTable
@@ -243,6 +242,7 @@ def fit_smooth_density(forc: ForcData, gain_m_per_V: float, step_V: float = D.SM
 
 @lru_cache(maxsize=8)
 def _fit(top_V, grid_step_V, alpha, beta, y, gain, step_V, knot_step_V) -> SmoothFit:
+    from scipy.optimize import nnls  # only a fit needs scipy: a run from cached designs never imports it
     y = np.array(y)
     B, Dreg, n, edges, (rows_p, rows_q) = _basis(top_V, -grid_step_V, step_V, knot_step_V)
     # f(alpha, beta) = g (F(alpha, lower) - F(alpha, beta)): the masses of the cells (p, q) with a
