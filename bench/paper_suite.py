@@ -2,8 +2,8 @@
 
 1. ``piezobench run --quiet --out <tmp>`` on the paper suite, in a subprocess as a user runs it: once to
    fill the caches (designs, FMU, result files), then again: the *warm rerun*, imports included.
-2. The same number of bare FMU steps (``FmuPlant.do_step`` on the suite's plant FMU, constant input), in
-   this process.
+2. The same number of bare FMU steps as the suite's loops run (``FmuPlant.do_step`` on the suite's plant
+   FMU, constant input), in this process.
 3. Their ratio (the target of issue 13: a warm rerun within 4x the bare steps), and the stages of an
    in-process run (``runner.load``/``plan``/``design``/``build``/``execute``/``score``/``output.write``).
 
@@ -51,7 +51,7 @@ def main() -> None:
             output.write(folder, scenarios, runs, result, {r.design.key: r.design for r in runs}, 1)
         stages["write (unchanged files skipped)"] = time.perf_counter() - t
 
-        steps = sum(sc.n_samples * len(sc.controllers) for sc in scenarios)
+        steps = sum(run.n_samples for run in runs)  # the records as run (a step's extended to verify settling)
         dt = scenarios[0].loop_period_s
         with FmuPlant(runs[0].fmu_path) as plant:
             t = time.perf_counter()
