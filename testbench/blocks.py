@@ -9,7 +9,6 @@ nothing per step (plain floats and preallocated arrays).
 from __future__ import annotations
 
 import math
-from operator import mul
 from typing import Protocol
 
 import numpy as np
@@ -144,15 +143,28 @@ class DiscreteStateSpace:
     """x[k+1] = A x[k] + B u[k],  y[k] = C x[k] + D u[k]  (SISO).
 
     The state is transformed to a block-diagonal (real modal) form when that is well
-    conditioned, so that a step costs O(n) float operations in pure Python rather than an
-    O(n^2) matrix product; otherwise the dense form is stepped as it is. The modal state
-    is one flat list, the 2x2 blocks first: the loop then unpacks each block's
-    coefficients once and tests no block sizes.
+    conditioned, so that a step costs O(n) float operations rather than an O(n^2) matrix
+    product; otherwise the dense form is stepped as it is. Either way the step is compiled
+    once, when the block is made, into straight-line Python with every coefficient a
+    literal (:attr:`step_source`): no loop, index or lookup per coefficient, which makes a
+    step several times cheaper than a loop over the coefficients. The operations are those
+    of the recursion written out, in its order: ``y = D u + sum_i C_i x_i`` and
+    ``x_i <- sum_j A_ij x_j + B_i u``, summed left to right; in modal form the 2x2 blocks
+    (complex pairs) come first, then the real poles.
 
     Parameters
     ----------
     A, B, C, D : array_like
-        Discrete-time matrices, shapes (n, n), (n, 1), (1, n), (1, 1).
+        Discrete-time matrices, shapes (n, n), (n, 1), (1, n), (1, 1); finite.
+
+    Attributes
+    ----------
+    n_states : int
+    step : callable
+        ``step(u) -> y``: y[k] for the input u[k], then the state advanced to x[k+1] (the compiled
+        step, an attribute of each block).
+    step_source : str
+        The Python source of ``step``, as compiled.
     """
 
     def __init__(self, A, B, C, D):
@@ -160,22 +172,28 @@ class DiscreteStateSpace:
         n = A.shape[0]
         B = np.asarray(B, dtype=float).reshape(n)
         C = np.asarray(C, dtype=float).reshape(n)
-        self.D = float(np.asarray(D, dtype=float).reshape(-1)[0])
+        D = float(np.asarray(D, dtype=float).reshape(-1)[0])
+        if not (np.isfinite(A).all() and np.isfinite(B).all() and np.isfinite(C).all() and math.isfinite(D)):
+            raise ValueError("DiscreteStateSpace needs finite matrices")
+        self.D = D
         self.n_states = n
         self._blocks = self._modal_blocks(A, B, C)
         if self._blocks is None:
-            self._A = tuple(tuple(row) for row in A.tolist())
-            self._B, self._C = tuple(B.tolist()), tuple(C.tolist())
+            rows = [(A[i].tolist(), float(B[i])) for i in range(n)]
+            self.step_source = _dense_step_source(rows, C.tolist(), D)
         else:
-            # _modal_blocks puts the complex pairs first (eigenvalues sorted by |imag|), so
-            # stepping pairs then scalars sums the output terms in the order of the blocks
-            self._pairs = tuple(b for b in self._blocks if len(b) == 8)
-            self._scalars = tuple(b for b in self._blocks if len(b) == 3)
-        self.reset()
+            self.step_source = _modal_step_source(self._blocks, D)
+        self._x = [0.0] * n
+        namespace: dict = {}
+        exec(compile(self.step_source, f"<DiscreteStateSpace step, n = {n}>", "exec"), namespace)
+        self.step = namespace["make_step"](self._x)
 
     @staticmethod
     def _modal_blocks(A, B, C):
-        """Real block-diagonal form [(a11, a12, a21, a22, b1, b2, c1, c2) or (a, b, c)], or None."""
+        """Real block-diagonal form [(a11, a12, a21, a22, b1, b2, c1, c2) or (a, b, c)], or None.
+
+        The complex pairs come first (eigenvalues sorted by decreasing |imag|), then the real poles.
+        """
         n = A.shape[0]
         if n == 0:
             return []
@@ -218,30 +236,65 @@ class DiscreteStateSpace:
         return [tuple(float(v) for v in b) for b in blocks]
 
     def reset(self) -> None:
-        if self._blocks is not None:
-            self._x = [0.0] * self.n_states
-        else:
-            self._xd = [0.0] * self.n_states
+        self._x[:] = [0.0] * self.n_states  # in place: the compiled step holds this list
 
-    def step(self, u: float) -> float:
-        y = self.D * u
-        if self._blocks is not None:
-            x = self._x
-            i = 0
-            for a11, a12, a21, a22, b1, b2, c1, c2 in self._pairs:
-                x0 = x[i]
-                x1 = x[i + 1]
-                y += c1 * x0 + c2 * x1
-                x[i] = a11 * x0 + a12 * x1 + b1 * u
-                x[i + 1] = a21 * x0 + a22 * x1 + b2 * u
-                i += 2
-            for a, b, c in self._scalars:
-                xi = x[i]
-                y += c * xi
-                x[i] = a * xi + b * u
-                i += 1
-            return y
-        x = self._xd
-        y += sum(map(mul, self._C, x))
-        self._xd = [sum(map(mul, row, x)) + b * u for row, b in zip(self._A, self._B)]
-        return y
+
+#: Terms per statement of a compiled step: a longer sum is continued in the next statement, left to
+#: right as before (``s = s + t17 + ...``), so that no expression nests deeper than this.
+_TERMS_PER_STATEMENT = 16
+
+
+def _sum_statements(target: str, terms: list[str], indent: str = "        ") -> list[str]:
+    """``target = t1 + t2 + ...`` as statements of at most :data:`_TERMS_PER_STATEMENT` terms (left to right)."""
+    lines, head = [], []
+    for k in range(0, len(terms), _TERMS_PER_STATEMENT):
+        lines.append(f"{indent}{target} = {' + '.join(head + terms[k:k + _TERMS_PER_STATEMENT])}")
+        head = [target]
+    return lines
+
+
+def _step_source(n: int, output_terms: list[str], updates: list[tuple[str, list[str]]]) -> str:
+    """``make_step(x)``: the step over the state list ``x``: the sums ``updates`` (the new state ``n_i``,
+    from the old one ``x_i``), y, then the state stored."""
+    state = ", ".join(f"x{i}" for i in range(n))
+    lines = ["def make_step(x):", "    def step(u):"]
+    if n:
+        lines.append(f"        {state}{',' if n == 1 else ''} = x")
+    for target, terms in updates:
+        lines += _sum_statements(target, terms)
+    lines += _sum_statements("y", output_terms)
+    if n:
+        lines.append(f"        x[:] = {', '.join(f'n{i}' for i in range(n))}{',' if n == 1 else ''}")
+    lines += ["        return y", "    return step", ""]
+    return "\n".join(lines)
+
+
+def _dense_step_source(rows: list[tuple[list[float], float]], c: list[float], d: float) -> str:
+    """Step source of the dense recursion: ``y = D u + (C x)``, ``n_i = A_i x + B_i u``."""
+    n = len(rows)
+    products = [f"{ci!r} * x{j}" for j, ci in enumerate(c)]
+    output = [f"{d!r} * u"] + ([f"({' + '.join(products)})"] if len(products) <= _TERMS_PER_STATEMENT else [])
+    updates = [(f"n{i}", [f"{a!r} * x{j}" for j, a in enumerate(row)] + [f"{b!r} * u"]) for i, (row, b) in enumerate(rows)]
+    if len(products) > _TERMS_PER_STATEMENT:  # C x summed apart first, then added to D u
+        updates.insert(0, ("cx", products))
+        output.append("cx")
+    return _step_source(n, output, updates)
+
+
+def _modal_step_source(blocks: list[tuple], d: float) -> str:
+    """Step source of the modal recursion: per 2x2 block ``y += c1 x1 + c2 x2``, ``x <- A_b x + b u``; then
+    per real pole ``y += c x``, ``x <- a x + b u``."""
+    output, updates, i = [f"{d!r} * u"], [], 0
+    for b in blocks:
+        if len(b) == 8:
+            a11, a12, a21, a22, b1, b2, c1, c2 = b
+            output.append(f"({c1!r} * x{i} + {c2!r} * x{i + 1})")
+            updates += [(f"n{i}", [f"{a11!r} * x{i}", f"{a12!r} * x{i + 1}", f"{b1!r} * u"]),
+                        (f"n{i + 1}", [f"{a21!r} * x{i}", f"{a22!r} * x{i + 1}", f"{b2!r} * u"])]
+            i += 2
+        else:
+            a, bu, c = b
+            output.append(f"{c!r} * x{i}")
+            updates.append((f"n{i}", [f"{a!r} * x{i}", f"{bu!r} * u"]))
+            i += 1
+    return _step_source(i, output, updates)
