@@ -262,3 +262,42 @@ def test_dss_near_defective_A_within_1e9(separation):
     A = np.array([[0.9, 1.0], [0.0, 0.9 + separation]])
     rng = np.random.default_rng(0)
     _compare_with_control(A, rng.normal(size=(2, 1)), rng.normal(size=(1, 2)), np.array([[0.0]]), _test_input(seed=5))
+
+
+@pytest.mark.parametrize("modal", [True, False])
+def test_dss_long_sums_are_split_left_to_right(modal):
+    # 20 states: every sum has more than the 16 terms of one compiled statement, and is continued in the
+    # next (modal: the output sum; dense: every row and the output); still the recursion within 1e-9
+    rng = np.random.default_rng(6)
+    n = 20
+    if modal:
+        A = np.diag(np.linspace(-0.9, 0.95, n))
+        T = rng.normal(size=(n, n)) + 4 * np.eye(n)
+        A = T @ A @ np.linalg.inv(T)
+    else:  # a Jordan chain of 0.9 (defective): the dense path
+        A = 0.9 * np.eye(n) + np.diag(np.full(n - 1, 0.05), 1)
+    block = _compare_with_control(A, rng.normal(size=(n, 1)), rng.normal(size=(1, n)), np.array([[0.2]]),
+                                  _test_input(seed=7))
+    assert (block._blocks is not None) == modal
+    if modal:  # the output's 21 terms
+        assert "y = y + " in block.step_source
+    else:      # each row's 21 terms, and C x (summed apart, then added to D u)
+        assert "n0 = n0 + " in block.step_source and "cx = cx + " in block.step_source
+
+
+def test_dss_compiled_step_is_the_recursion_written_out():
+    block = DiscreteStateSpace([[0.5, 0.25], [0.0, 0.5]], [[1.0], [2.0]], [[1.0, -1.0]], [[0.125]])
+    assert block._blocks is None  # a Jordan block: dense
+    assert "n0 = 0.5 * x0 + 0.25 * x1 + 1.0 * u" in block.step_source
+    assert "y = 0.125 * u + (1.0 * x0 + -1.0 * x1)" in block.step_source
+    x = np.zeros(2)
+    A, B, C = np.array([[0.5, 0.25], [0.0, 0.5]]), np.array([1.0, 2.0]), np.array([1.0, -1.0])
+    for u in (1.0, -3.0, 0.5):
+        assert block.step(u) == C @ x + 0.125 * u
+        x = A @ x + B * u
+
+
+@pytest.mark.parametrize("bad", [np.nan, np.inf])
+def test_dss_refuses_non_finite_matrices(bad):
+    with pytest.raises(ValueError, match="finite"):
+        DiscreteStateSpace([[0.5]], [[bad]], [[1.0]], [[0.0]])

@@ -25,7 +25,7 @@ import pytest
 from piezobench.models.preisach import PreisachOperator
 from piezobench.models.reference import ReferencePlant
 from piezobench.testbench.blocks import Amplifier, Sensor
-from piezobench.testbench.cosim import LOOP_COLUMNS, FmuError, FmuPlant, run_loop
+from piezobench.testbench.cosim import LOOP_COLUMNS, FmuError, FmuPlant, Loop, loop_frame, run_loop
 
 DT = 5e-5          # 20 kHz loop
 T_STEP = 0.005     # the step starts at 5 ms, as in scenarios/paper/step_100um.toml
@@ -125,6 +125,23 @@ def test_chunked_loop_equals_the_one_shot_loop_exactly(fmu, default_design, monk
     assert wall > 0 and [len(c["t_s"]) for c in seen] == [7] * (len(r) // 7) + [len(r) % 7]
     streamed = pd.DataFrame({c: np.concatenate([chunk[c] for chunk in seen]) for c in LOOP_COLUMNS})
     pd.testing.assert_frame_equal(streamed, one_shot, check_exact=True, check_like=False)
+
+
+@pytest.mark.parametrize("delay", [0, 2])
+def test_a_loop_advanced_in_segments_is_the_loop_in_one_piece(fmu, default_design, delay):
+    # how the runner extends a step's record: the blocks, the delay line and the plant carry over from one
+    # advance to the next, so segments of 333, 1 and 866 samples give the one-piece run to the last bit
+    r = _rich_reference(1200)
+    one_piece = run_loop(fmu, default_design.controller("hinf_cancel"), *_blocks(len(r)), r, DT,
+                         computation_delay_samples=delay)
+    loop = Loop(fmu, default_design.controller("hinf_cancel"), *_blocks(len(r)), DT, delay)
+    chunks = []
+    for n in (333, 1, 866):
+        loop.advance(lambda t: np.interp(t, np.arange(len(r)) * DT, r), n, chunks.append)
+    assert loop.samples == len(r)
+    pd.testing.assert_frame_equal(loop_frame(chunks, loop), one_piece, check_exact=True)
+    with pytest.raises(ValueError, match="noise sequence has 1200 samples"):
+        loop.advance(r, 1, chunks.append)  # the sensor's sequence is used up
 
 
 @pytest.mark.parametrize("delay", [1, 3])

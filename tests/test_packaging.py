@@ -48,11 +48,12 @@ def test_scenario_parser_imports_no_design_code():
 
 @pytest.mark.slow
 def test_a_warm_run_imports_no_design_stack(tmp_path):
-    # designs are cached on disk as plain arrays: a second process loads them without python-control
+    # designs are cached on disk as plain arrays: a second process loads them without python-control,
+    # and without scipy (only the modal solve and the density fit need it)
     code = ("import sys\nfrom piezobench.testbench import runner\n"
             "runs = runner.plan(runner.load())\nrunner.design(runs)\nrunner.build(runs)\n"
-            "print('control' in sys.modules)")
+            "print('control' in sys.modules, 'scipy' in sys.modules)")
     env = {**os.environ, "PIEZOBENCH_CACHE": str(tmp_path)}
     first = subprocess.run([sys.executable, "-c", code], check=True, capture_output=True, text=True, env=env)
     second = subprocess.run([sys.executable, "-c", code], check=True, capture_output=True, text=True, env=env)
-    assert first.stdout.split() == ["True"] and second.stdout.split() == ["False"]
+    assert first.stdout.split() == ["True", "True"] and second.stdout.split() == ["False", "False"]

@@ -175,6 +175,22 @@ def test_run_loop_stops_an_unbounded_response_within_one_block():
     assert len(bounded) == n and bounded.attrs["unbounded_at_s"] is None
 
 
+
+def test_the_bounded_check_blocks_are_the_run_s_wherever_a_segment_starts():
+    # the check runs on blocks of BOUND_CHECK_SAMPLES counted from sample 0: a loop advanced in uneven
+    # segments stops where the loop run in one piece does
+    from piezobench.testbench.cosim import Loop, loop_frame
+    n = 5000
+    whole = run_loop(_Diverging(), _Passthrough(), _Passthrough(), _Passthrough(), np.zeros(n), 1e-4,
+                     max_abs_y_um=1000.0)
+    loop = Loop(_Diverging(), _Passthrough(), _Passthrough(), _Passthrough(), 1e-4, max_abs_y_um=1000.0)
+    chunks = []
+    for m in (100, 77, 613, 4210):
+        loop.advance(np.zeros(m), m, chunks.append)
+    segmented = loop_frame(chunks, loop)
+    assert len(segmented) == len(whole) and loop.unbounded_at_s == whole.attrs["unbounded_at_s"]
+    assert loop.samples == len(whole)  # no sample runs once the response left its bounds
+
 # --------------------------------------------------------------------------------------------------
 # Sweeps on a real LocalCluster
 # --------------------------------------------------------------------------------------------------
