@@ -488,8 +488,9 @@ class Loop:
         for c0 in range(0, n, chunk):
             k0 = start + c0  # the chunk's first sample of the run
             t = np.arange(k0, k0 + min(chunk, n - c0)) * dt_s
-            r = (np.asarray(reference_um(t), dtype=float) if callable(reference_um)
-                 else reference_um[c0:c0 + t.size]).tolist()
+            r_array = (np.asarray(reference_um(t), dtype=float) if callable(reference_um)
+                       else np.array(reference_um[c0:c0 + t.size], dtype=float))  # a copy: the sink keeps it
+            r = r_array.tolist()
             m = len(r)
             y_m, y_meas, v_cmd, v_out, v_eff = ([0.0] * m for _ in range(5))
             v_hat = [0.0] * m if with_v_hat else v_cmd
@@ -519,8 +520,10 @@ class Loop:
             self.wall_s += time.perf_counter() - t0
             self.samples += m
             self._y = y
-            sink({"t_s": t[:m], "r_um": np.array(r[:m]), "y_um": np.array(y_m[:m]) * 1e6,
-                  "y_meas_um": np.array(y_meas[:m]), "V_hat_V": np.array(v_hat[:m]), "V_cmd_V": np.array(v_cmd[:m]),
-                  "V_V": np.array(v_out[:m]), "V_eff_V": np.array(v_eff[:m])})
+            V_cmd = np.array(v_cmd[:m], dtype=float)
+            sink({"t_s": t[:m], "r_um": r_array[:m], "y_um": np.array(y_m[:m], dtype=float) * 1e6,
+                  "y_meas_um": np.array(y_meas[:m], dtype=float),
+                  "V_hat_V": V_cmd if v_hat is v_cmd else np.array(v_hat[:m], dtype=float),  # no canceller: V_cmd
+                  "V_cmd_V": V_cmd, "V_V": np.array(v_out[:m], dtype=float), "V_eff_V": np.array(v_eff[:m], dtype=float)})
             if self.unbounded_at_s is not None:
                 return

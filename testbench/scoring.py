@@ -248,8 +248,13 @@ def _steady_scores(p: ScoreParams, t_end_s: float, interval_s: float, df: pd.Dat
     loop = {"loop_area_um2": r, "voltage_loop_area_V_um": df["V_V"].to_numpy(float)}
     if "V_hat_V" in df.columns:
         loop["vhat_loop_area_V_um"] = df["V_hat_V"].to_numpy(float)
-    scores = {key: mean_loop_area(t, x, y, t0, 1.0 / p.frequency_hz, p.steady_periods, interval_s)
-              for key, x in loop.items()}
+    scores: dict = {}
+    for key, x in loop.items():
+        # the voltage loops often repeat a signal (V_hat is the command without a canceller, V the command
+        # when the amplifier never clips or slews): its area is taken, not computed again
+        same = next((other for other, seen in loop.items() if other in scores and np.array_equal(seen, x)), None)
+        scores[key] = scores[same] if same is not None else mean_loop_area(
+            t, x, y, t0, 1.0 / p.frequency_hz, p.steady_periods, interval_s)
     errors = ErrorStats()
     errors.add(r[window] - y[window])
     return {**scores, **_error_scores(p, errors)}
