@@ -1,11 +1,15 @@
 """Benchmark: the paper suite's latency, as a ratio measured in one run (not a test).
 
 1. ``piezobench run --quiet --out <tmp>`` on the paper suite, in a subprocess as a user runs it: once to
-   fill the caches (designs, FMU, result files), then again: the *warm rerun*, imports included.
+   fill the caches (designs, FMU, result files, Python's bytecode), then :data:`REPEATS` times again: the
+   *warm rerun*, imports and interpreter start included.
 2. The same number of bare FMU steps as the suite's loops run (``FmuPlant.do_step`` on the suite's plant
-   FMU, constant input), in this process.
+   FMU, constant input), :data:`REPEATS` times in this process.
 3. Their ratio (the target of issue 13: a warm rerun within 4x the bare steps), and the stages of an
    in-process run (``runner.load``/``plan``/``design``/``build``/``execute``/``score``/``output.write``).
+
+Each time is the best of its repeats, as ``timeit`` reports: a virtual machine's jitter only ever adds
+(the spread is printed too).
 
     python3 bench/paper_suite.py
 """
@@ -22,19 +26,31 @@ from pathlib import Path
 from piezobench.testbench import output, runner
 from piezobench.testbench.cosim import FmuPlant
 
+#: Timed repeats of the warm rerun and of the bare steps.
+REPEATS = 5
 
-def _timed_subprocess(args: list[str]) -> float:
+
+def _timed_subprocess(args: list[str], env: dict) -> float:
     t0 = time.perf_counter()
-    subprocess.run(args, check=True, stdout=subprocess.DEVNULL)
+    subprocess.run(args, check=True, stdout=subprocess.DEVNULL, env=env)
     return time.perf_counter() - t0
+
+
+def _bare_steps_s(fmu_path: Path, steps: int, dt_s: float) -> float:
+    with FmuPlant(fmu_path) as plant:
+        t = time.perf_counter()
+        for _ in range(steps):
+            plant.do_step(5.0, dt_s)
+        return time.perf_counter() - t
 
 
 def main() -> None:
     exe = [sys.executable, "-m", "piezobench.testbench.cli", "run", "--quiet"]
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONDONTWRITEBYTECODE"}  # a user's rerun has bytecode
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp) / "results"
-        cold = _timed_subprocess(exe + ["--out", str(out)])
-        warm = _timed_subprocess(exe + ["--out", str(out)])
+        cold = _timed_subprocess(exe + ["--out", str(out)], env)
+        warm = [_timed_subprocess(exe + ["--out", str(out)], env) for _ in range(REPEATS)]
 
         stages = {}
         t = time.perf_counter()
@@ -52,22 +68,17 @@ def main() -> None:
         stages["write (unchanged files skipped)"] = time.perf_counter() - t
 
         steps = sum(run.n_samples for run in runs)  # the records as run (a step's extended to verify settling)
-        dt = scenarios[0].loop_period_s
-        with FmuPlant(runs[0].fmu_path) as plant:
-            t = time.perf_counter()
-            for _ in range(steps):
-                plant.do_step(5.0, dt)
-            bare = time.perf_counter() - t
+        bare = [_bare_steps_s(runs[0].fmu_path, steps, scenarios[0].loop_period_s) for _ in range(REPEATS)]
 
-    print(f"paper suite: {len(runs)} runs, {steps:,} loop steps")
+    print(f"paper suite: {len(runs)} runs, {steps:,} loop steps; best of {REPEATS} (slowest in brackets)")
     print(f"  first run (caches filled as needed)  {cold:6.2f} s")
-    print(f"  warm rerun (subprocess, imports in)  {warm:6.2f} s")
-    print(f"  {steps:,} bare FMU steps (do_step)  {bare:6.2f} s")
-    print(f"  warm rerun / bare FMU steps          {warm / bare:6.2f}x   (target: within 4x)")
+    print(f"  warm rerun (subprocess, imports in)  {min(warm):6.2f} s  ({max(warm):.2f})")
+    print(f"  {steps:,} bare FMU steps (do_step)  {min(bare):6.2f} s  ({max(bare):.2f})")
+    print(f"  warm rerun / bare FMU steps          {min(warm) / min(bare):6.2f}x   (target: within 4x)")
     print("stages of an in-process warm run:")
     for name, sec in stages.items():
         print(f"  {name:36s} {sec:6.2f} s")
-    print(f"  (execute / bare FMU steps: {stages['execute'] / bare:.2f}x)")
+    print(f"  (execute / bare FMU steps: {stages['execute'] / min(bare):.2f}x)")
 
 
 if __name__ == "__main__":

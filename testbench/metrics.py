@@ -334,50 +334,30 @@ def loop_area(x: np.ndarray, y: np.ndarray) -> float:
     x, y = np.asarray(x, float), np.asarray(y, float)
     if _reversals(y) < _reversals(x):  # slab along the smoother signal: fewer lines per slab, same area
         x, y = y, x
-    x1, y1 = np.roll(x, -1), np.roll(y, -1)
-    run = x1 - x
-    slope_all = np.divide(y1 - y, run, out=np.zeros_like(run), where=run != 0.0)
-    events = np.unique(x)
+    run = np.roll(x, -1) - x
+    slope = np.divide(np.roll(y, -1) - y, run, out=np.zeros_like(run), where=run != 0.0)
+    events, rank = np.unique(x, return_inverse=True)  # rank: each point's slab edge (events[rank] == x)
+    if events.size < 2:
+        return 0.0
     # lines that swap by less than this (rounding, at a crossing already cut) do not cross: the area such
     # a swap could hold is below rounding of the result
     tol = 1e-12 * float(np.max(np.abs(y), initial=0.0))
+    rank_next = np.roll(rank, -1)
+    lines = _slab_lines(np.arange(x.size), np.minimum(rank, rank_next), np.maximum(rank, rank_next), events,
+                        x, y, slope)
+    fresh = lines
     while True:
-        if events.size < 2:
-            return 0.0
-        # every (edge, slab) pair: the edge's line across the slab, sorted by slab then height at the middle
-        i0 = np.searchsorted(events, np.minimum(x, x1))
-        span = np.searchsorted(events, np.maximum(x, x1)) - i0  # slabs each edge spans (0: vertical edge)
-        edge = np.repeat(np.arange(x.size), span)
-        slab = np.repeat(i0, span) + np.arange(edge.size) - np.repeat(np.cumsum(span) - span, span)
-        slope = slope_all[edge]
-        yl = y[edge] + slope * (events[slab] - x[edge])
-        yr = y[edge] + slope * (events[slab + 1] - x[edge])
-        order = np.lexsort((yl + yr, slab))
-        slab, yl, yr, slope, edge = slab[order], yl[order], yr[order], slope[order], edge[order]
-        same = slab[1:] == slab[:-1]  # consecutive lines of one slab
-        crossed = same & ((yl[1:] < yl[:-1] - tol) | (yr[1:] < yr[:-1] - tol))
-        if not crossed.any():
+        # the slabs where lines cross are cut at the crossings and sliced again, alone: the other slabs'
+        # lines stay as they are (they had no crossing to cut); a crossing that rounds onto a slab's edge is
+        # below rounding: stop
+        cuts, cut_slabs = _crossing_cuts(fresh, events, tol)
+        if cuts.size == 0:
             break
-        # cut the slabs where lines cross at every crossing of two of their lines (all pairs of lines of
-        # those slabs), and slice again; a crossing that rounds onto a slab's edge is below rounding: stop
-        group = np.flatnonzero(np.r_[True, ~same])
-        end = np.r_[group[1:], slab.size]
-        bad = np.isin(slab[group], slab[:-1][crossed])
-        first, count = group[bad], (end - group)[bad]
-        i = np.repeat(first, count) + np.arange(count.sum()) - np.repeat(np.cumsum(count) - count, count)
-        partners = np.repeat(first + count, count) - i - 1  # lines above line i in its slab
-        a = np.repeat(i, partners)
-        b = a + 1 + np.arange(partners.sum()) - np.repeat(np.cumsum(partners) - partners, partners)
-        left, right = yl[a] - yl[b], yr[a] - yr[b]
-        swap = ((left > tol) & (right < -tol)) | ((left < -tol) & (right > tol))
-        a, b = a[swap], b[swap]
-        xl = events[slab[a]]
-        with np.errstate(divide="ignore", invalid="ignore"):
-            cuts = xl + (yl[a] - yl[b]) / (slope[b] - slope[a])
-        cuts = cuts[(cuts > xl) & (cuts < events[slab[a] + 1])]
-        if np.isin(cuts, events).all():
-            break
-        events = np.unique(np.r_[events, cuts])
+        finer = np.unique(np.r_[events, cuts])
+        lines, fresh = _recut(lines, cut_slabs, events, finer, x, y, slope)
+        events = finer
+    slab, yl, yr, _, edge = lines
+    same = slab[1:] == slab[:-1]  # consecutive lines of one slab
     # winding number above each line: the running sum of the x-directions of the lines below it in its slab
     direction = np.sign(run[edge])
     cum = np.cumsum(direction)
@@ -386,6 +366,66 @@ def loop_area(x: np.ndarray, y: np.ndarray) -> float:
     gap_mid = 0.5 * ((yl[1:] + yr[1:]) - (yl[:-1] + yr[:-1]))
     width = np.diff(events)[slab[:-1]]
     return float(np.sum((np.abs(winding[:-1]) * gap_mid * width)[same]))
+
+
+def _slab_lines(edge: np.ndarray, lo: np.ndarray, hi: np.ndarray, events: np.ndarray, x: np.ndarray,
+                y: np.ndarray, slope: np.ndarray) -> tuple:
+    """Every (edge, slab) pair: the edge's line across the slab, for the edges ``edge`` (ascending) spanning
+    the slabs ``lo <= slab < hi`` (0 slabs: a vertical edge); as ``(slab, y_left, y_right, slope, edge)``
+    sorted by slab, then by height at the slab's middle (ties in edge order)."""
+    span = hi - lo
+    edge = np.repeat(edge, span)
+    slab = np.repeat(lo, span) + np.arange(edge.size) - np.repeat(np.cumsum(span) - span, span)
+    line_slope = slope[edge]
+    yl = y[edge] + line_slope * (events[slab] - x[edge])
+    yr = y[edge] + line_slope * (events[slab + 1] - x[edge])
+    order = np.lexsort((yl + yr, slab))
+    return slab[order], yl[order], yr[order], line_slope[order], edge[order]
+
+
+def _crossing_cuts(lines: tuple, events: np.ndarray, tol: float) -> tuple[np.ndarray, np.ndarray]:
+    """Where two lines of one slab cross inside it: ``(cuts, slabs)``, the crossings' abscissae strictly
+    inside their slabs (none: nothing to cut) and the slabs they cut. Lines that swap by at most ``tol``
+    do not cross."""
+    slab, yl, yr, line_slope, _ = lines
+    same = slab[1:] == slab[:-1]
+    crossed = same & ((yl[1:] < yl[:-1] - tol) | (yr[1:] < yr[:-1] - tol))
+    if not crossed.any():
+        return np.zeros(0), np.zeros(0, dtype=slab.dtype)
+    # every pair of lines of the slabs where two neighbours swap
+    group = np.flatnonzero(np.r_[True, ~same])
+    end = np.r_[group[1:], slab.size]
+    bad = np.isin(slab[group], slab[:-1][crossed])
+    first, count = group[bad], (end - group)[bad]
+    i = np.repeat(first, count) + np.arange(count.sum()) - np.repeat(np.cumsum(count) - count, count)
+    partners = np.repeat(first + count, count) - i - 1  # lines above line i in its slab
+    a = np.repeat(i, partners)
+    b = a + 1 + np.arange(partners.sum()) - np.repeat(np.cumsum(partners) - partners, partners)
+    left, right = yl[a] - yl[b], yr[a] - yr[b]
+    swap = ((left > tol) & (right < -tol)) | ((left < -tol) & (right > tol))
+    a, b = a[swap], b[swap]
+    xl = events[slab[a]]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        cuts = xl + (yl[a] - yl[b]) / (line_slope[b] - line_slope[a])
+    inside = (cuts > xl) & (cuts < events[slab[a] + 1])
+    return cuts[inside], np.unique(slab[a][inside])
+
+
+def _recut(lines: tuple, cut_slabs: np.ndarray, events: np.ndarray, finer: np.ndarray, x: np.ndarray,
+           y: np.ndarray, slope: np.ndarray) -> tuple[tuple, tuple]:
+    """The lines on the finer slab edges ``finer`` (``events`` and the cuts inside ``cut_slabs``):
+    ``(all lines, the new ones)``. The lines of the other slabs are kept (their slab renumbered); those of the
+    cut slabs are sliced again; the result is what :func:`_slab_lines` gives on ``finer`` for every edge."""
+    slab = lines[0]
+    cut = np.isin(slab, cut_slabs)
+    by_edge = np.flatnonzero(cut)[np.argsort(lines[4][cut], kind="stable")]  # (edge, slab) order
+    old = slab[by_edge]
+    fresh = _slab_lines(lines[4][by_edge], np.searchsorted(finer, events[old]), np.searchsorted(finer, events[old + 1]),
+                        finer, x, y, slope)
+    kept = [column[~cut] for column in lines]
+    kept[0] = np.searchsorted(finer, events)[kept[0]]  # each old slab edge's index among the finer ones
+    at = np.searchsorted(kept[0], fresh[0])  # the kept and the new slabs are distinct: a merge
+    return tuple(np.insert(k, at, f) for k, f in zip(kept, fresh)), fresh
 
 
 def _reversals(x: np.ndarray) -> int:

@@ -272,6 +272,38 @@ def test_bowtie_and_doubly_wound_loop():
     assert loop_area([0.0, 1.0, 1.0, 0.0] * 2, [0.0, 0.0, 1.0, 1.0] * 2) == pytest.approx(2.0, rel=1e-15)
 
 
+def _grid_winding_area(x, y, cells=600):
+    """Integral of |winding number| over a cells x cells grid of cell centres (an independent estimate)."""
+    lo_x, hi_x, lo_y, hi_y = x.min(), x.max(), y.min(), y.max()
+    gx = lo_x + (np.arange(cells) + 0.5) * (hi_x - lo_x) / cells
+    gy = lo_y + (np.arange(cells) + 0.5) * (hi_y - lo_y) / cells
+    px, py = np.meshgrid(gx, gy)
+    winding = np.zeros_like(px)
+    for (ax, ay), (bx, by) in zip(zip(x, y), zip(np.roll(x, -1), np.roll(y, -1))):
+        up, down = (ay <= py) & (by > py), (by <= py) & (ay > py)  # the edge crosses the point's row
+        side = (bx - ax) * (py - ay) - (px - ax) * (by - ay)       # > 0: the point lies left of the edge
+        winding += (up & (side > 0)).astype(float) - (down & (side < 0)).astype(float)
+    return np.abs(winding).sum() * (hi_x - lo_x) * (hi_y - lo_y) / cells**2, (hi_x - lo_x) / cells, (hi_y - lo_y) / cells
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_self_crossing_polygons_match_a_grid_of_winding_numbers(seed):
+    # random polygons of 6-16 vertices cross themselves many times: the slabs are cut at the crossings.
+    # The grid estimate errs only in the ~perimeter / h cells an edge passes through (h the cell
+    # diagonal), each by a part of its area hx hy that is uniform in sign and size: a random sum of
+    # standard deviation sqrt(perimeter / h) hx hy / sqrt(12), here ~1e-4; the bound is 6 of them
+    rng = np.random.default_rng(seed)
+    n = 6 + 2 * seed
+    x, y = rng.normal(size=n), rng.normal(size=n)
+    grid, hx, hy = _grid_winding_area(x, y)
+    perimeter = float(np.hypot(np.diff(np.r_[x, x[:1]]), np.diff(np.r_[y, y[:1]])).sum())
+    sigma = math.sqrt(perimeter / math.hypot(hx, hy)) * hx * hy / math.sqrt(12)
+    assert loop_area(x, y) == pytest.approx(grid, abs=6 * sigma)
+    # any start, either sense, shifted and scaled: the same area, to rounding
+    for xs, ys, scale in ((np.roll(x, 3), np.roll(y, 3), 1.0), (x[::-1], y[::-1], 1.0), (2 * x + 1, y - 3, 2.0)):
+        assert loop_area(xs, ys) == pytest.approx(scale * loop_area(x, y), rel=1e-12)
+
+
 def test_mean_loop_area_averages_the_periods():
     # two 10 Hz periods of ellipses with semi-axes (1, 2) and then (1, 4): areas 2 pi and 4 pi (times
     # the regular 2000-gon's factor), mean 3 pi
