@@ -20,6 +20,7 @@ The design stack is imported only by the commands that need it.
 from __future__ import annotations
 
 import argparse
+import gc
 import json
 import sys
 
@@ -185,6 +186,9 @@ def cmd_run(args) -> int:
     from piezobench.testbench.runner import run_suite
     if args.jobs < 1:
         raise UsageError("piezobench run: --jobs must be >= 1")
+    # the modules' objects live as long as this process: the collector need not scan them again in the
+    # full collections the runs trigger (~0.05 s of a warm rerun of the paper suite)
+    gc.freeze()
     summary = run_suite(args.scenarios or None, out_dir=args.out, jobs=args.jobs, progress=not args.quiet)
     print(format_table(summary))
     print(f"results in {args.out}/ (summary.csv, report.md, runs/, plots)")
