@@ -412,6 +412,11 @@ def loop_frame(chunks: list[dict], loop: "Loop") -> pd.DataFrame:
     return df
 
 
+def _column(values: list, m: int) -> np.ndarray:
+    """The first ``m`` samples of a chunk's list as an array (the list is cut only when the loop stopped early)."""
+    return np.array(values if m == len(values) else values[:m], dtype=float)
+
+
 class Loop:
     """The fixed-rate loop of one run, advanced segment by segment (:meth:`advance`).
 
@@ -520,10 +525,9 @@ class Loop:
             self.wall_s += time.perf_counter() - t0
             self.samples += m
             self._y = y
-            V_cmd = np.array(v_cmd[:m], dtype=float)
-            sink({"t_s": t[:m], "r_um": r_array[:m], "y_um": np.array(y_m[:m], dtype=float) * 1e6,
-                  "y_meas_um": np.array(y_meas[:m], dtype=float),
-                  "V_hat_V": V_cmd if v_hat is v_cmd else np.array(v_hat[:m], dtype=float),  # no canceller: V_cmd
-                  "V_cmd_V": V_cmd, "V_V": np.array(v_out[:m], dtype=float), "V_eff_V": np.array(v_eff[:m], dtype=float)})
+            V_cmd = _column(v_cmd, m)
+            sink({"t_s": t[:m], "r_um": r_array[:m], "y_um": _column(y_m, m) * 1e6, "y_meas_um": _column(y_meas, m),
+                  "V_hat_V": V_cmd if v_hat is v_cmd else _column(v_hat, m),  # without a canceller V_hat is V_cmd
+                  "V_cmd_V": V_cmd, "V_V": _column(v_out, m), "V_eff_V": _column(v_eff, m)})
             if self.unbounded_at_s is not None:
                 return

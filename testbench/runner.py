@@ -304,18 +304,19 @@ def _loop(run: Run, runs_dir: Path | None = None) -> dict:
     chunks: list[dict] = []
     while True:  # a step's record is continued (not run again) until its settling is verified
         loop.advance(sc.command.reference, int(round(duration_s * sc.loop_rate_hz)) - loop.samples, chunks.append)
-        series = loop_frame(chunks, loop)
-        done = dict(series=series, n_samples=len(series), wall_s=loop.wall_s, verify_s=verify_s,
-                    max_pole_magnitude=pole_magnitude)
         if not extendable or loop.unbounded_at_s is not None or not math.isfinite(verify_s):
-            return done  # an unstable loop's settling can never be verified
+            break  # an unstable loop's settling can never be verified
         cmd = sc.command
-        result = settling(series["t_s"].to_numpy(), series["y_um"].to_numpy(), cmd.start_s,
-                          cmd.offset_um + cmd.amplitude_um, cmd.amplitude_um, sc.scoring.settling_band_pct, verify_s)
+        t, y = (np.concatenate([chunk[c] for chunk in chunks]) for c in ("t_s", "y_um"))
+        result = settling(t, y, cmd.start_s, cmd.offset_um + cmd.amplitude_um, cmd.amplitude_um,
+                          sc.scoring.settling_band_pct, verify_s)
         longer = next_step_duration_s(result, duration_s, verify_s, D.STEP_MAX_DURATION_S)
         if longer is None:
-            return done
+            break
         duration_s = longer
+    series = loop_frame(chunks, loop)
+    return dict(series=series, n_samples=len(series), wall_s=loop.wall_s, verify_s=verify_s,
+                max_pole_magnitude=pole_magnitude)
 
 
 def _worker_init() -> None:
