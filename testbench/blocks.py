@@ -129,6 +129,8 @@ class Amplifier:
         # min(max(V_cmd, min_V), max_V) written out (builtin calls cost more than the
         # comparisons); the same result, NaN passing through included
         V = self.min_V if V_cmd < self.min_V else (self.max_V if V_cmd > self.max_V else V_cmd)
+        if not self.slew_V_per_s:  # no slew limit: the clipped command is the output, whatever came before
+            return V
         last, max_dV = self._V, self._max_dV
         dV = V - last
         if dV > max_dV:
