@@ -37,7 +37,6 @@ import tempfile
 import zipfile
 from pathlib import Path
 from typing import NamedTuple
-from xml.sax.saxutils import quoteattr
 
 from piezobench import defaults as D
 from piezobench.atomic import check_replaceable, write_bytes_atomic
@@ -208,6 +207,18 @@ static const VarInfo MODEL_VARIABLES[MODEL_N_VARIABLES] = {{
 # ----------------------------------------------------------------------------------------
 # plant data -> C
 # ----------------------------------------------------------------------------------------
+
+def quote_attribute(value: str) -> str:
+    """``value`` as a quoted XML attribute, character for character as ``xml.sax.saxutils.quoteattr``
+    writes it, without importing that module (it pulls in urllib and http.client: 13 ms of every run)."""
+    value = (value.replace("&", "&amp;").replace(">", "&gt;").replace("<", "&lt;")
+             .replace("\n", "&#10;").replace("\r", "&#13;").replace("\t", "&#9;"))
+    if '"' not in value:
+        return f'"{value}"'
+    if "'" not in value:
+        return f"'{value}'"
+    return '"' + value.replace('"', "&quot;") + '"'
+
 
 def _c(x: float) -> str:
     """A C double literal: the float's repr (shortest round trip; it always has a '.' or an exponent)."""
@@ -385,8 +396,8 @@ def _model_description(identifier: str, guid: str, description: str, variables, 
                        starts: dict, units: bool, stop_time: float, step_size: float,
                        variable_step: bool = True) -> str:
     lines = ['<?xml version="1.0" encoding="UTF-8"?>',
-             f'<fmiModelDescription fmiVersion="2.0" modelName={quoteattr(identifier)} guid="{guid}"',
-             f'  description={quoteattr(description)}',
+             f'<fmiModelDescription fmiVersion="2.0" modelName={quote_attribute(identifier)} guid="{guid}"',
+             f'  description={quote_attribute(description)}',
              '  generationTool="piezobench fmus.export" variableNamingConvention="flat" numberOfEventIndicators="0">',
              f'  <CoSimulation modelIdentifier="{identifier}" needsExecutionTool="false"'
              f' canHandleVariableCommunicationStepSize="{str(variable_step).lower()}" canInterpolateInputs="false"'
@@ -414,7 +425,7 @@ def _model_description(identifier: str, guid: str, description: str, variables, 
         attrs = f'name="{name}" valueReference="{vr}" causality="{caus}" variability="{var}"'
         if initial is not None and not (caus == "parameter" and initial == "exact"):
             attrs += f' initial="{initial}"'
-        attrs += f" description={quoteattr(desc)}"
+        attrs += f" description={quote_attribute(desc)}"
         type_attrs = ""
         if unit and units:
             type_attrs += f' unit="{unit}"'

@@ -40,11 +40,10 @@ import io
 import tempfile
 import zipfile
 from pathlib import Path
-from xml.sax.saxutils import quoteattr
 
 from piezobench.atomic import write_bytes_atomic
 from piezobench.errors import FmuBuildError
-from piezobench.fmus.export import _writable
+from piezobench.fmus.export import _writable, quote_attribute
 
 __all__ = ["export_ssp", "write_ssp", "CONNECTIONS", "SSD_NAMESPACE", "LOOP_ANNOTATION_TYPE"]
 
@@ -85,7 +84,7 @@ def _ssd(*, name: str, description: str, step_size_s: float, stop_time_s: float,
     return "\n".join([
         '<?xml version="1.0" encoding="UTF-8"?>',
         f'<ssd:SystemStructureDescription xmlns:ssd="{SSD_NAMESPACE}" xmlns:ssc="{SSC_NAMESPACE}"',
-        f'    version="1.0" name={quoteattr(name)} description={quoteattr(description)}'
+        f'    version="1.0" name={quote_attribute(name)} description={quote_attribute(description)}'
         ' generationTool="piezobench fmus.ssp">',
         '  <ssd:System name="loop" description="the scenario\'s closed loop: controller -> plant -> measurement">',
         "    " + connectors([("reference", "input", "m"), ("tip_displacement", "output", "m")]),
@@ -108,7 +107,7 @@ def _ssd(*, name: str, description: str, step_size_s: float, stop_time_s: float,
         f'  <ssd:DefaultExperiment startTime="0.0" stopTime="{float(stop_time_s)!r}"/>',
         "  <ssd:Annotations>",
         f'    <ssc:Annotation type="{LOOP_ANNOTATION_TYPE}">',
-        f'      <pb:Loop xmlns:pb="{_LOOP_NAMESPACE}" controller={quoteattr(controller)}'
+        f'      <pb:Loop xmlns:pb="{_LOOP_NAMESPACE}" controller={quote_attribute(controller)}'
         f' stepSize_s="{float(step_size_s)!r}" computationDelaySamples="{int(delay_samples)}"'
         ' masterOrder="controller plant"'
         ' delayInside="controller"'

@@ -17,12 +17,8 @@ only when asked (``out_dir=`` or ``Results.write``). Project-wide pieces live he
 :mod:`piezobench.defaults` (every default in one place) and :mod:`piezobench.atomic` (atomic writes).
 """
 
-from importlib import metadata as _metadata
-
-try:
-    __version__ = _metadata.version("piezobench")
-except _metadata.PackageNotFoundError:  # running from a source tree that is not installed
-    __version__ = "0+unknown"
+#: The release (pyproject.toml reads it from here: one place, and no package metadata to parse at import).
+__version__ = "0.1.0"
 
 
 def __getattr__(name: str):

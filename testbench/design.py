@@ -107,7 +107,7 @@ class DesignSet:
             out[key] = r
         extra = {"identification": self.identification["report"]} if self.identification else {}
         return {**out, "mismatch": self.mismatch, "delta_bound": self.delta_bound, "truth_model": truth_model,
-                **extra}
+                "versions": _design_stack_versions(), **extra}
 
     def compile(self, key: str = "") -> CompiledDesign:
         """The designs as numbers (:class:`~piezobench.testbench.designcache.CompiledDesign`)."""
@@ -266,3 +266,9 @@ def _design_controllers(cfg: PlantConfig, fs_hz: float) -> DesignSet:
     }
     return DesignSet(cfg, truth, model, G0, hinf, pid, delta, mismatch, identification)
 
+
+def _design_stack_versions() -> dict:
+    """The versions of the libraries a design is made with (kept with it in the design cache)."""
+    import scipy
+    import slycot
+    return {"numpy": np.__version__, "scipy": scipy.__version__, "control": ct.__version__, "slycot": slycot.__version__}

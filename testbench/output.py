@@ -38,7 +38,6 @@ import stat
 import sys
 import time
 from dataclasses import asdict, dataclass
-from importlib import metadata
 from pathlib import Path
 
 import numpy as np
@@ -278,12 +277,15 @@ class _Writer:
 
 
 def _versions() -> dict:
-    out = {"python": platform.python_version(), "platform": platform.platform()}
-    for pkg in ("piezobench", "numpy", "scipy", "control", "slycot", "fmpy", "pandas", "matplotlib"):
-        try:
-            out[pkg] = metadata.version(pkg)
-        except metadata.PackageNotFoundError:
-            out[pkg] = None
+    """Python, the platform and the packages this run used, from the loaded modules (no package metadata to
+    parse); ``matplotlib`` is null when the run drew no figure. The design stack's versions (scipy, control,
+    slycot) are each design's own, in its entry: the versions that made it, which its cache keeps."""
+    u = platform.uname()
+    libc = "".join(platform.libc_ver())
+    out = {"python": platform.python_version(),
+           "platform": f"{u.system}-{u.release}-{u.machine}" + (f"-with-{libc}" if libc else "")}
+    for name in ("piezobench", "numpy", "fmpy", "pandas", "matplotlib"):
+        out[name] = getattr(sys.modules.get(name), "__version__", None)
     return out
 
 

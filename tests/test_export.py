@@ -157,3 +157,11 @@ def test_targets_that_are_not_regular_files_are_refused(spec, tmp_path):
         with pytest.raises(FmuBuildError, match=match):
             export_fmu(spec, target)
     assert stat.S_ISCHR(os.lstat("/dev/null").st_mode) and stat.S_ISFIFO(os.lstat(fifo).st_mode)
+
+
+@pytest.mark.parametrize("value", ["BimorphPlant", "a & b < c > d", 'say "hi"', "it's \"both\"", "tab\there\nnew\rline",
+                                   "", "&amp; already", "ünïcode µm"])
+def test_quote_attribute_is_quoteattr(value):
+    from xml.sax.saxutils import quoteattr
+    from piezobench.fmus.export import quote_attribute
+    assert quote_attribute(value) == quoteattr(value)

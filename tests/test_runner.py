@@ -6,6 +6,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
+import piezobench
 from piezobench.testbench.design import design_controllers
 from piezobench.testbench.runner import plant_fmu, run_suite
 from piezobench.testbench.scenario import load_scenario
@@ -82,7 +83,12 @@ def test_files_manifest_and_report(serial, scenario_dir):
         ["a_step__hinf_cancel.csv", "a_step__open_loop.csv", "a_step__my_integrator.csv",
          "b_sine__pi_double_lead.csv", "b_sine__cancel_only.csv"])
     manifest = json.loads((out / "manifest.json").read_text())
-    assert manifest["versions"]["fmpy"] and manifest["versions"]["control"]
+    import control
+    import fmpy
+    # the run's packages as loaded, the design stack's as each design was made (and cached) with
+    assert manifest["versions"]["fmpy"] == fmpy.__version__ and manifest["versions"]["pandas"] == pd.__version__
+    assert manifest["versions"]["piezobench"] == piezobench.__version__
+    assert {d["versions"]["control"] for d in manifest["designs"]} == {control.__version__}
     assert [s["name"] for s in manifest["scenarios"]] == ["a_step", "b_sine"]
     assert len(manifest["fmus"][0]["sha256"]) == 64
     assert manifest["scenarios"][0]["sha256"] == load_scenario(scenario_dir / "a_step.toml").scenario_hash
