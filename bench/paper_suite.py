@@ -4,12 +4,13 @@
    fill the caches (designs, FMU, result files, Python's bytecode), then :data:`REPEATS` times again: the
    *warm rerun*, imports and interpreter start included.
 2. The same number of bare FMU steps as the suite's loops run (``FmuPlant.do_step`` on the suite's plant
-   FMU, constant input), :data:`REPEATS` times in this process.
+   FMU, constant input), in this process, after each warm rerun.
 3. Their ratio (the target of issue 13: a warm rerun within 4x the bare steps), and the stages of an
    in-process run (``runner.load``/``plan``/``design``/``build``/``execute``/``score``/``output.write``).
 
 Each time is the best of its repeats, as ``timeit`` reports: a virtual machine's jitter only ever adds
-(the spread is printed too).
+(the spread is printed too). The repeats of the two alternate, so that both see the machine in the same
+state.
 
     python3 bench/paper_suite.py
 """
@@ -27,7 +28,7 @@ from piezobench.testbench import output, runner
 from piezobench.testbench.cosim import FmuPlant
 
 #: Timed repeats of the warm rerun and of the bare steps.
-REPEATS = 5
+REPEATS = 7
 
 
 def _timed_subprocess(args: list[str], env: dict) -> float:
@@ -50,7 +51,6 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp) / "results"
         cold = _timed_subprocess(exe + ["--out", str(out)], env)
-        warm = [_timed_subprocess(exe + ["--out", str(out)], env) for _ in range(REPEATS)]
 
         stages = {}
         t = time.perf_counter()
@@ -68,7 +68,10 @@ def main() -> None:
         stages["write (unchanged files skipped)"] = time.perf_counter() - t
 
         steps = sum(run.n_samples for run in runs)  # the records as run (a step's extended to verify settling)
-        bare = [_bare_steps_s(runs[0].fmu_path, steps, scenarios[0].loop_period_s) for _ in range(REPEATS)]
+        warm, bare = [], []
+        for _ in range(REPEATS):  # interleaved: both see the machine as it is at the time
+            warm.append(_timed_subprocess(exe + ["--out", str(out)], env))
+            bare.append(_bare_steps_s(runs[0].fmu_path, steps, scenarios[0].loop_period_s))
 
     print(f"paper suite: {len(runs)} runs, {steps:,} loop steps; best of {REPEATS} (slowest in brackets)")
     print(f"  first run (caches filled as needed)  {cold:6.2f} s")

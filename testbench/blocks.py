@@ -47,6 +47,11 @@ class Sensor:
         with p = exp(-2 pi f_c dt), i.e. pole and DC gain of the continuous filter, and the
         sample y[k] entering at once (no added sample of delay).
 
+    Attributes
+    ----------
+    step : callable
+        ``step(y_m) -> reading_um``, made by :meth:`reset`.
+
     Notes
     -----
     ``step`` takes the true tip displacement in metres and returns the reading in um:
@@ -67,32 +72,39 @@ class Sensor:
         self.reset()
 
     def reset(self) -> None:
-        self._rng = np.random.default_rng(self._seed)
-        self._drawn = 0
-        self._noise: list[float] = self._next_block() if self.n_samples else []  # drawn before the loop runs
-        self._k = 0
-        self._filtered = 0.0
+        """Back to the start of the noise sequence, the filter at rest (a new :attr:`step`)."""
+        self.step = self._step_function(np.random.default_rng(self._seed))
 
-    def _next_block(self) -> list[float]:
-        """The next block of the noise sequence (IndexError once its ``n_samples`` values are used)."""
-        size = min(NOISE_BLOCK_SAMPLES, self.n_samples - self._drawn)
-        if size <= 0:
-            raise IndexError(f"the sensor's noise sequence of {self.n_samples} samples is used up")
-        self._drawn += size
-        self._noise = self._rng.normal(0.0, self._noise_rms_um, size).tolist()
-        return self._noise
+    def _step_function(self, rng: np.random.Generator):
+        """``step(y_m) -> reading_um`` over its own state (the filter, the noise block being read): a closure,
+        whose state costs a cell access per step where attributes cost a lookup each."""
+        pole, gain, q = self._pole, 1.0 - self._pole, self.resolution_um
+        rms, n_samples = self._noise_rms_um, self.n_samples
+        drawn = 0
 
-    def step(self, y_m: float) -> float:
-        pole, k = self._pole, self._k
-        self._filtered = filtered = pole * self._filtered + (1.0 - pole) * y_m * 1e6
-        try:
-            noise = self._noise[k]
-        except IndexError:  # the block is used up (once per NOISE_BLOCK_SAMPLES steps): draw the next
-            noise, k = self._next_block()[0], 0
-        reading = filtered + noise
-        self._k = k + 1
-        q = self.resolution_um
-        return round(reading / q) * q if q else reading
+        def next_block():
+            """The next block of the noise sequence (IndexError once its ``n_samples`` values are used)."""
+            nonlocal drawn
+            size = min(NOISE_BLOCK_SAMPLES, n_samples - drawn)
+            if size <= 0:
+                raise IndexError(f"the sensor's noise sequence of {n_samples} samples is used up")
+            drawn += size
+            return iter(rng.normal(0.0, rms, size).tolist()).__next__
+
+        noise = next_block() if n_samples else iter(()).__next__  # the first block drawn before the loop runs
+        filtered = 0.0
+
+        def step(y_m: float) -> float:
+            nonlocal filtered, noise
+            filtered = pole * filtered + gain * y_m * 1e6
+            try:
+                reading = filtered + noise()
+            except StopIteration:  # the block is used up (once per NOISE_BLOCK_SAMPLES steps): draw the next
+                noise = next_block()
+                reading = filtered + noise()
+            return round(reading / q) * q if q else reading
+
+        return step
 
 
 class Amplifier:

@@ -128,6 +128,12 @@ def check_fmu(path, input_name: str = "V", output_name: str = "tip_displacement"
     FmuMismatch
         Naming the ``[plant]`` key concerned (``fmu`` for the file itself).
     """
+    return _checked_model_description(path, input_name, output_name, output_unit, parameters)[0]
+
+
+def _checked_model_description(path, input_name: str, output_name: str, output_unit: str,
+                               parameters: dict | None) -> tuple:
+    """:func:`check_fmu`'s checks: ``(FmuInterface, the model description read)``."""
     from fmpy import platform
     path = Path(path)
     try:
@@ -177,7 +183,7 @@ def check_fmu(path, input_name: str = "V", output_name: str = "tip_displacement"
             raise FmuMismatch(path, key, f"{value!r} for a {v.type} parameter", f"a value of type {v.type}")
     effective = variables.get("V_eff")
     return FmuInterface(None if v_in.min is None else float(v_in.min), None if v_in.max is None else float(v_in.max),
-                        effective is not None and effective.type == "Real" and effective.causality == "output")
+                        effective is not None and effective.type == "Real" and effective.causality == "output"), md
 
 
 def _extraction_dir() -> str:
@@ -225,8 +231,7 @@ class FmuPlant:
         self.path = Path(fmu_path)
         self.parameters = dict(parameters or {})
         self._fmu = None
-        interface = check_fmu(self.path, input_name, output_name, output_unit, parameters)
-        md = read_model_description(str(self.path))
+        interface, md = _checked_model_description(self.path, input_name, output_name, output_unit, parameters)
         self._variables = {v.name: v for v in md.modelVariables}
         self._vr = {v.name: v.valueReference for v in md.modelVariables}
         if hysteresis is not None and "hysteresis" not in self._vr:

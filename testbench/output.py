@@ -181,7 +181,7 @@ def _unchanged(out: Path, rel: str, digest: str, previous: dict) -> bool:
 def frame_digest(df: pd.DataFrame) -> str:
     """SHA-256 of a DataFrame's column names and values (what its CSV would hold)."""
     digest = _columns_digest(df.columns)
-    digest.update(np.ascontiguousarray(df.to_numpy(dtype=float)).tobytes())
+    digest.update(memoryview(np.ascontiguousarray(df.to_numpy(dtype=float))))  # the row-major bytes, not copied again
     return digest.hexdigest()
 
 
@@ -224,7 +224,7 @@ class CsvStream:
     def add(self, chunk) -> None:
         """Append the next chunk of rows."""
         block = np.column_stack([np.asarray(chunk[c], dtype=float) for c in self.columns])
-        self._digest.update(block.tobytes())
+        self._digest.update(memoryview(block))
         if self._handle is not None:
             rows = block[(-self._rows) % self.decimate::self.decimate]
             if len(rows):
