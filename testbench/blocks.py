@@ -47,11 +47,6 @@ class Sensor:
         with p = exp(-2 pi f_c dt), i.e. pole and DC gain of the continuous filter, and the
         sample y[k] entering at once (no added sample of delay).
 
-    Attributes
-    ----------
-    step : callable
-        ``step(y_m) -> reading_um``, made by :meth:`reset`.
-
     Notes
     -----
     ``step`` takes the true tip displacement in metres and returns the reading in um:
@@ -72,39 +67,32 @@ class Sensor:
         self.reset()
 
     def reset(self) -> None:
-        """Back to the start of the noise sequence, the filter at rest (a new :attr:`step`)."""
-        self.step = self._step_function(np.random.default_rng(self._seed))
+        self._rng = np.random.default_rng(self._seed)
+        self._drawn = 0
+        self._noise: list[float] = self._next_block() if self.n_samples else []  # drawn before the loop runs
+        self._k = 0
+        self._filtered = 0.0
 
-    def _step_function(self, rng: np.random.Generator):
-        """``step(y_m) -> reading_um`` over its own state (the filter, the noise block being read): a closure,
-        whose state costs a cell access per step where attributes cost a lookup each."""
-        pole, gain, q = self._pole, 1.0 - self._pole, self.resolution_um
-        rms, n_samples = self._noise_rms_um, self.n_samples
-        drawn = 0
+    def _next_block(self) -> list[float]:
+        """The next block of the noise sequence (IndexError once its ``n_samples`` values are used)."""
+        size = min(NOISE_BLOCK_SAMPLES, self.n_samples - self._drawn)
+        if size <= 0:
+            raise IndexError(f"the sensor's noise sequence of {self.n_samples} samples is used up")
+        self._drawn += size
+        self._noise = self._rng.normal(0.0, self._noise_rms_um, size).tolist()
+        return self._noise
 
-        def next_block():
-            """The next block of the noise sequence (IndexError once its ``n_samples`` values are used)."""
-            nonlocal drawn
-            size = min(NOISE_BLOCK_SAMPLES, n_samples - drawn)
-            if size <= 0:
-                raise IndexError(f"the sensor's noise sequence of {n_samples} samples is used up")
-            drawn += size
-            return iter(rng.normal(0.0, rms, size).tolist()).__next__
-
-        noise = next_block() if n_samples else iter(()).__next__  # the first block drawn before the loop runs
-        filtered = 0.0
-
-        def step(y_m: float) -> float:
-            nonlocal filtered, noise
-            filtered = pole * filtered + gain * y_m * 1e6
-            try:
-                reading = filtered + noise()
-            except StopIteration:  # the block is used up (once per NOISE_BLOCK_SAMPLES steps): draw the next
-                noise = next_block()
-                reading = filtered + noise()
-            return round(reading / q) * q if q else reading
-
-        return step
+    def step(self, y_m: float) -> float:
+        pole, k = self._pole, self._k
+        self._filtered = filtered = pole * self._filtered + (1.0 - pole) * y_m * 1e6
+        try:
+            noise = self._noise[k]
+        except IndexError:  # the block is used up (once per NOISE_BLOCK_SAMPLES steps): draw the next
+            noise, k = self._next_block()[0], 0
+        reading = filtered + noise
+        self._k = k + 1
+        q = self.resolution_um
+        return round(reading / q) * q if q else reading
 
 
 class Amplifier:
@@ -163,8 +151,9 @@ class DiscreteStateSpace:
     literal (:attr:`step_source`): no loop, index or lookup per coefficient, which makes a
     step several times cheaper than a loop over the coefficients. The operations are those
     of the recursion written out, in its order: ``y = D u + sum_i C_i x_i`` and
-    ``x_i <- sum_j A_ij x_j + B_i u``, summed left to right; in modal form the 2x2 blocks
-    (complex pairs) come first, then the real poles.
+    ``x_i <- sum_j A_ij x_j + B_i u``, summed left to right (the dense sums from 0.0, as the builtin
+    ``sum`` of Python 3.11 adds), in modal form the 2x2 blocks (complex pairs) first, then the real
+    poles. A block pickles and copies by being made again from its matrices, with its state.
 
     Parameters
     ----------
@@ -191,22 +180,29 @@ class DiscreteStateSpace:
             raise ValueError("DiscreteStateSpace needs finite matrices")
         self.D = D
         self.n_states = n
+        self._matrices = (A, B, C, D)
         self._blocks = self._modal_blocks(A, B, C)
         if self._blocks is None:
             rows = [(A[i].tolist(), float(B[i])) for i in range(n)]
             self.step_source = _dense_step_source(rows, C.tolist(), D)
-        else:
-            self.step_source = _modal_step_source(self._blocks, D)
+        else:  # the complex pairs' 2x2 blocks first, then the real poles
+            ordered = [b for b in self._blocks if len(b) == 8] + [b for b in self._blocks if len(b) == 3]
+            self.step_source = _modal_step_source(ordered, D)
         self._x = [0.0] * n
         namespace: dict = {}
         exec(compile(self.step_source, f"<DiscreteStateSpace step, n = {n}>", "exec"), namespace)
         self.step = namespace["make_step"](self._x)
 
+    def __reduce__(self):
+        # the compiled step is a closure, which does not pickle: a copy is made again, then given the state
+        return _state_space_with_state, (*self._matrices, list(self._x))
+
     @staticmethod
     def _modal_blocks(A, B, C):
         """Real block-diagonal form [(a11, a12, a21, a22, b1, b2, c1, c2) or (a, b, c)], or None.
 
-        The complex pairs come first (eigenvalues sorted by decreasing |imag|), then the real poles.
+        In the order of the eigenvalues by decreasing |imag| (complex pairs first), except where two
+        real poles left coupled by rounding make a 2x2 block among the real ones.
         """
         n = A.shape[0]
         if n == 0:
@@ -253,6 +249,13 @@ class DiscreteStateSpace:
         self._x[:] = [0.0] * self.n_states  # in place: the compiled step holds this list
 
 
+def _state_space_with_state(A, B, C, D, x: list) -> DiscreteStateSpace:
+    """A :class:`DiscreteStateSpace` of these matrices in the state ``x`` (how a block is unpickled)."""
+    block = DiscreteStateSpace(A, B, C, D)
+    block._x[:] = x
+    return block
+
+
 #: Terms per statement of a compiled step: a longer sum is continued in the next statement, left to
 #: right as before (``s = s + t17 + ...``), so that no expression nests deeper than this.
 _TERMS_PER_STATEMENT = 16
@@ -284,20 +287,19 @@ def _step_source(n: int, output_terms: list[str], updates: list[tuple[str, list[
 
 
 def _dense_step_source(rows: list[tuple[list[float], float]], c: list[float], d: float) -> str:
-    """Step source of the dense recursion: ``y = D u + (C x)``, ``n_i = A_i x + B_i u``."""
-    n = len(rows)
-    products = [f"{ci!r} * x{j}" for j, ci in enumerate(c)]
-    output = [f"{d!r} * u"] + ([f"({' + '.join(products)})"] if len(products) <= _TERMS_PER_STATEMENT else [])
-    updates = [(f"n{i}", [f"{a!r} * x{j}" for j, a in enumerate(row)] + [f"{b!r} * u"]) for i, (row, b) in enumerate(rows)]
-    if len(products) > _TERMS_PER_STATEMENT:  # C x summed apart first, then added to D u
-        updates.insert(0, ("cx", products))
-        output.append("cx")
-    return _step_source(n, output, updates)
+    """Step source of the dense recursion: ``cx = 0.0 + C_0 x_0 + ...``, ``y = D u + cx``,
+    ``n_i = 0.0 + A_i0 x_0 + ... + B_i u``: each sum from 0.0, left to right, as Python 3.11's builtin
+    ``sum`` adds (on any Python: 3.12's ``sum`` compensates)."""
+    def products(coefficients: list[float]) -> list[str]:
+        return ["0.0"] + [f"{a!r} * x{j}" for j, a in enumerate(coefficients)]
+
+    updates = [(f"n{i}", products(row) + [f"{b!r} * u"]) for i, (row, b) in enumerate(rows)]
+    return _step_source(len(rows), [f"{d!r} * u", "cx"], [("cx", products(c))] + updates)
 
 
 def _modal_step_source(blocks: list[tuple], d: float) -> str:
-    """Step source of the modal recursion: per 2x2 block ``y += c1 x1 + c2 x2``, ``x <- A_b x + b u``; then
-    per real pole ``y += c x``, ``x <- a x + b u``."""
+    """Step source of the modal recursion, block by block in the order given: a 2x2 block
+    ``y += c1 x1 + c2 x2``, ``x <- A_b x + b u``; a real pole ``y += c x``, ``x <- a x + b u``."""
     output, updates, i = [f"{d!r} * u"], [], 0
     for b in blocks:
         if len(b) == 8:

@@ -436,10 +436,13 @@ class Loop:
         As :func:`run_loop`.
     max_abs_y_um, max_abs_V_eff_V : float, optional
         Bounded-response check (default: none): after every block of
-        :data:`~piezobench.defaults.BOUND_CHECK_SAMPLES` samples (counted from sample 0, wherever a
-        segment starts), a loop whose |tip displacement| (um) or |V_eff| (V) exceeded its bound within the
-        block stops; its series then ends with that block and :attr:`unbounded_at_s` is the block's end
-        time. The samples themselves run unchanged: the check is a max/min over each block's stored values.
+        :data:`~piezobench.defaults.BOUND_CHECK_SAMPLES` samples, counted from sample 0 wherever a
+        segment starts, and at the end of each :meth:`advance` (a segment that ends inside a block checks
+        the part it ran), a loop whose |tip displacement| (um) or |V_eff| (V) exceeded its bound within
+        the block stops; its series then ends with that block and :attr:`unbounded_at_s` is the block's
+        end time. A loop advanced in pieces thus stops in the block where the loop run in one piece stops,
+        or at the end of an earlier piece inside that block. The samples themselves run unchanged: the
+        check is a max/min over each block's stored values.
 
     Attributes
     ----------
@@ -498,7 +501,7 @@ class Loop:
         for c0 in range(0, n, chunk):
             k0 = start + c0  # the chunk's first sample of the run
             t = np.arange(k0, k0 + min(chunk, n - c0)) * dt_s
-            r_array = (np.asarray(reference_um(t), dtype=float) if callable(reference_um)
+            r_array = (np.array(reference_um(t), dtype=float) if callable(reference_um)
                        else np.array(reference_um[c0:c0 + t.size], dtype=float))  # a copy: the sink keeps it
             r = r_array.tolist()
             m = len(r)

@@ -154,7 +154,7 @@ def settling(t_s: np.ndarray, y: np.ndarray, t_step_s: float, y_final: float, st
 
 def next_step_duration_s(result: Settling, duration_s: float, verify_s: float = SETTLING_VERIFY_S,
                          max_duration_s: float = STEP_MAX_DURATION_S) -> float | None:
-    """Record length to run a step again with, or None when the step run need not be extended.
+    """Record length to continue a step's run to, or None when the step run need not be extended.
 
     Parameters
     ----------
@@ -326,12 +326,15 @@ def loop_area(x: np.ndarray, y: np.ndarray) -> float:
     -------
     float
         Area in X*Y (um^2 for the command-displacement loop ``r_um`` vs ``y_um``, V*um for the
-        voltage-displacement loops ``V_V`` or ``V_hat_V`` vs ``y_um``); zero for a curve that retraces
+        voltage-displacement loops ``V_V`` or ``V_hat_V`` vs ``y_um``); NaN if a point is NaN (a plant that
+        answered NaN); zero for a curve that retraces
         itself (perfect tracking: ``r = y``). Sampling a smooth loop with N points per period misses
         O((2 pi / N)^2) of its area (an ellipse sampled uniformly: exactly the factor
         ``sin(2 pi / N) / (2 pi / N)``).
     """
     x, y = np.asarray(x, float), np.asarray(y, float)
+    if np.isnan(x).any() or np.isnan(y).any():  # a curve with a missing point has no area
+        return math.nan
     if _reversals(y) < _reversals(x):  # slab along the smoother signal: fewer lines per slab, same area
         x, y = y, x
     run = np.roll(x, -1) - x

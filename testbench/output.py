@@ -7,7 +7,8 @@ Folder ``DIR`` (``--out``) holds::
                            sample; none with ``[output] time_series = "none"``)
     <scenario>_*.png, robustness_*.png  plots
     report.md              scores and figures
-    manifest.json          versions, seeds, FMU and scenario hashes, and the files of each scenario
+    manifest.json          versions (the run's packages; each design's with it), seeds, FMU and scenario
+                           hashes, and the files of each scenario
     .piezobench.lock       while a run writes here (holds the process id)
 
 Rules:
@@ -276,9 +277,10 @@ class _Writer:
         return rel
 
 
-def _versions() -> dict:
+def _versions(previous: dict) -> dict:
     """Python, the platform and the packages this run used, from the loaded modules (no package metadata to
-    parse); ``matplotlib`` is null when the run drew no figure. The design stack's versions (scipy, control,
+    parse). ``matplotlib`` is the version that drew the figures: this run's if it drew one, else the one the
+    previous manifest names (the figures on disk are unchanged). The design stack's versions (scipy, control,
     slycot) are each design's own, in its entry: the versions that made it, which its cache keeps."""
     u = platform.uname()
     libc = "".join(platform.libc_ver())
@@ -286,6 +288,9 @@ def _versions() -> dict:
            "platform": f"{u.system}-{u.release}-{u.machine}" + (f"-with-{libc}" if libc else "")}
     for name in ("piezobench", "numpy", "fmpy", "pandas", "matplotlib"):
         out[name] = getattr(sys.modules.get(name), "__version__", None)
+    before = previous.get("versions") if isinstance(previous.get("versions"), dict) else {}
+    if out["matplotlib"] is None and isinstance(before.get("matplotlib"), str):
+        out["matplotlib"] = before["matplotlib"]
     return out
 
 
@@ -407,7 +412,7 @@ def _write(out: Path, scenarios, runs, summary, designs, jobs) -> list[str]:
     manifest = {
         "created_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
         "command": sys.argv,
-        "versions": _versions(),
+        "versions": _versions(previous),
         "jobs": jobs,
         "scenarios": entries,
         "fmus": [{"path": str(p), "sha256": _sha256(p)} for p in sorted({run.fmu_path for run in runs})],

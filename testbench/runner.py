@@ -230,7 +230,7 @@ def build_controller(sc: Scenario, name: str, design: CompiledDesign, amplifier:
     return FeedbackController(DiscreteStateSpace(*matrices), canceller)
 
 
-#: FMU instances of this process, one per FMU file, reused across runs (``run_loop`` resets them).
+#: FMU instances of this process, one per FMU file, reused across runs (each run's ``Loop`` resets them).
 _PLANTS: dict[Path, FmuPlant] = {}
 
 

@@ -264,37 +264,97 @@ def test_dss_near_defective_A_within_1e9(separation):
     _compare_with_control(A, rng.normal(size=(2, 1)), rng.normal(size=(1, 2)), np.array([[0.0]]), _test_input(seed=5))
 
 
+def _recursion(A, B, C, D, u, blocks=None):
+    """The recursion as Python 3.11 sums it: dense rows by ``sum`` (from 0, left to right; written out so
+    that 3.12's compensated ``sum`` gives the same); in modal form (``blocks`` of DiscreteStateSpace) the
+    2x2 blocks first, then the real poles, each term added in turn."""
+    if blocks is None:
+        A, B, C = (np.asarray(M, dtype=float).tolist() for M in (A, np.ravel(B), np.ravel(C)))
+        x, out = [0.0] * len(A), []
+        def total(coefficients):
+            s = 0.0
+            for a, xi in zip(coefficients, x):
+                s += a * xi
+            return s
+        for v in u:
+            out.append(D * v + total(C))
+            x = [total(row) + b * v for row, b in zip(A, B)]
+        return out
+    ordered = [b for b in blocks if len(b) == 8] + [b for b in blocks if len(b) == 3]
+    x, out = [0.0] * sum(2 if len(b) == 8 else 1 for b in ordered), []
+    for v in u:
+        y, i = D * v, 0
+        for b in ordered:
+            if len(b) == 8:
+                a11, a12, a21, a22, b1, b2, c1, c2 = b
+                y += c1 * x[i] + c2 * x[i + 1]
+                x[i], x[i + 1] = a11 * x[i] + a12 * x[i + 1] + b1 * v, a21 * x[i] + a22 * x[i + 1] + b2 * v
+                i += 2
+            else:
+                a, bu, c = b
+                y += c * x[i]
+                x[i] = a * x[i] + bu * v
+                i += 1
+        out.append(y)
+    return out
+
+
 @pytest.mark.parametrize("modal", [True, False])
-def test_dss_long_sums_are_split_left_to_right(modal):
-    # 20 states: every sum has more than the 16 terms of one compiled statement, and is continued in the
-    # next (modal: the output sum; dense: every row and the output); still the recursion within 1e-9
+def test_dss_compiled_step_is_the_recursion_to_the_bit(modal):
+    # 20 states: the modal output sum is longer than one compiled statement and continues in the next;
+    # the dense rows are sums of 20 products. Both are the interpreter's recursion, bit for bit
     rng = np.random.default_rng(6)
     n = 20
     if modal:
         A = np.diag(np.linspace(-0.9, 0.95, n))
+        A[:2, :2] = [[0.9, 0.2], [-0.2, 0.9]]  # one complex pair
         T = rng.normal(size=(n, n)) + 4 * np.eye(n)
         A = T @ A @ np.linalg.inv(T)
     else:  # a Jordan chain of 0.9 (defective): the dense path
         A = 0.9 * np.eye(n) + np.diag(np.full(n - 1, 0.05), 1)
-    block = _compare_with_control(A, rng.normal(size=(n, 1)), rng.normal(size=(1, n)), np.array([[0.2]]),
-                                  _test_input(seed=7))
+    B, C = rng.normal(size=(n, 1)), rng.normal(size=(1, n))
+    block = _compare_with_control(A, B, C, np.array([[0.2]]), _test_input(seed=7))
     assert (block._blocks is not None) == modal
-    if modal:  # the output's 21 terms
-        assert "y = y + " in block.step_source
-    else:      # each row's 21 terms, and C x (summed apart, then added to D u)
-        assert "n0 = n0 + " in block.step_source and "cx = cx + " in block.step_source
+    u = _test_input(n=500, seed=8)
+    block.reset()
+    assert [block.step(v) for v in u] == _recursion(A, B, C, 0.2, u, block._blocks)
+    assert ("y = y + " if modal else "n0 = n0 + ") in block.step_source  # a sum continued in a second statement
+
+
+def test_dss_modal_order_is_pairs_first_whatever_the_blocks_order(monkeypatch):
+    # two real poles left coupled by rounding can make a 2x2 block after a real pole (seen in random
+    # 16-state systems); the step still sums the 2x2 blocks first, as the recursion does
+    blocks = [(0.5, 1.0, 0.3), (0.9, 0.2, -0.2, 0.9, 0.5, -0.25, -1.1, 2.0)]
+    monkeypatch.setattr(DiscreteStateSpace, "_modal_blocks", staticmethod(lambda A, B, C: blocks))
+    block = DiscreteStateSpace(np.eye(3), np.ones((3, 1)), np.ones((1, 3)), [[0.1]])
+    u = _test_input(n=300, seed=9)
+    assert [block.step(v) for v in u] == _recursion(None, None, None, 0.1, u, blocks)
+    assert block.step_source.index("-1.1 * x0") < block.step_source.index("0.3 * x2")
 
 
 def test_dss_compiled_step_is_the_recursion_written_out():
-    block = DiscreteStateSpace([[0.5, 0.25], [0.0, 0.5]], [[1.0], [2.0]], [[1.0, -1.0]], [[0.125]])
+    block = DiscreteStateSpace([[0.5, 0.25], [0.0, 0.5]], [[1.0], [2.0]], [[-1.0, -2.0]], [[-0.5]])
     assert block._blocks is None  # a Jordan block: dense
-    assert "n0 = 0.5 * x0 + 0.25 * x1 + 1.0 * u" in block.step_source
-    assert "y = 0.125 * u + (1.0 * x0 + -1.0 * x1)" in block.step_source
-    x = np.zeros(2)
-    A, B, C = np.array([[0.5, 0.25], [0.0, 0.5]]), np.array([1.0, 2.0]), np.array([1.0, -1.0])
-    for u in (1.0, -3.0, 0.5):
-        assert block.step(u) == C @ x + 0.125 * u
-        x = A @ x + B * u
+    assert "n0 = 0.0 + 0.5 * x0 + 0.25 * x1 + 1.0 * u" in block.step_source
+    assert "cx = 0.0 + -1.0 * x0 + -2.0 * x1" in block.step_source and "y = -0.5 * u + cx" in block.step_source
+    # sums start from 0.0, as the builtin sum does: at rest with u = 0 the output is 0.0, not -0.0
+    assert math.copysign(1.0, block.step(0.0)) == 1.0
+
+
+def test_dss_pickles_and_copies_with_its_state():
+    import copy
+    import pickle
+    rng = np.random.default_rng(10)
+    A = np.diag([0.9, 0.5, -0.2]) + 0.01 * rng.normal(size=(3, 3))
+    block = DiscreteStateSpace(A, rng.normal(size=(3, 1)), rng.normal(size=(1, 3)), [[0.0]])
+    for v in (1.0, -0.5, 0.25):
+        block.step(v)
+    for make in (lambda b: pickle.loads(pickle.dumps(b)), copy.deepcopy):
+        twin = make(block)
+        assert twin.step_source == block.step_source
+        assert [twin.step(v) for v in (0.3, 0.1)] == [block.step(v) for v in (0.3, 0.1)]
+        block.step(9.0)                    # the original moves on alone: the copy has its own state
+        assert twin._x != block._x
 
 
 @pytest.mark.parametrize("bad", [np.nan, np.inf])

@@ -110,3 +110,19 @@ def test_workers_end_when_the_parent_is_killed(tmp_path):
     alive = [w for w in workers if os.path.exists(f"/proc/{w}")
              and open(f"/proc/{w}/stat").read().split(")")[-1].split()[0] != "Z"]
     assert alive == []
+
+
+def test_manifest_versions_come_from_the_loaded_modules(monkeypatch):
+    import sys
+
+    import fmpy
+    import piezobench
+    from piezobench.testbench.output import _versions
+    versions = _versions({})
+    assert versions["fmpy"] == fmpy.__version__ and versions["piezobench"] == piezobench.__version__
+    assert versions["python"] and versions["platform"]
+    # a run that drew no figure names the matplotlib of the run that drew those on disk
+    monkeypatch.delitem(sys.modules, "matplotlib", raising=False)
+    assert _versions({"versions": {"matplotlib": "3.0.0"}})["matplotlib"] == "3.0.0"
+    assert _versions({"versions": {"matplotlib": ["not", "a", "version"]}})["matplotlib"] is None
+    assert _versions({})["matplotlib"] is None

@@ -304,6 +304,62 @@ def test_self_crossing_polygons_match_a_grid_of_winding_numbers(seed):
         assert loop_area(xs, ys) == pytest.approx(scale * loop_area(x, y), rel=1e-12)
 
 
+def test_a_curve_with_a_missing_point_has_no_area():
+    theta = np.arange(100) * 2 * math.pi / 100
+    x, y = np.cos(theta), np.sin(theta)
+    for bad in (x, y):
+        bad = bad.copy()
+        bad[37] = np.nan
+        assert math.isnan(loop_area(bad, y)) and math.isnan(loop_area(x, bad))
+
+
+def test_the_recut_lines_are_those_sliced_from_scratch():
+    # loop_area slices again only the slabs cut at crossings: its final lines must be exactly those that
+    # slicing every edge on the final slab edges gives (values, order and ties)
+    from piezobench.testbench import metrics
+    seen = {}
+    recut = metrics._recut
+
+    def spy(lines, cut_slabs, events, finer, x, y, slope):
+        seen["out"] = recut(lines, cut_slabs, events, finer, x, y, slope)
+        seen["args"] = (finer, x, y, slope)
+        return seen["out"]
+
+    rng = np.random.default_rng(11)
+    for trial in range(20):
+        n = rng.integers(8, 60)
+        x, y = np.round(rng.normal(size=n), 2), rng.normal(size=n)  # rounding: shared abscissae, vertical edges
+        if trial % 2:  # traversed twice: every line has a twin, ties in every slab
+            x, y = np.r_[x, x], np.r_[y, y]
+        seen.clear()
+        with pytest.MonkeyPatch.context() as mp:
+            mp.setattr(metrics, "_recut", spy)
+            loop_area(x, y)
+        if not seen:
+            continue
+        finer, xs, ys, slope = seen["args"]
+        lo = np.searchsorted(finer, np.minimum(xs, np.roll(xs, -1)))
+        hi = np.searchsorted(finer, np.maximum(xs, np.roll(xs, -1)))
+        scratch = metrics._slab_lines(np.arange(xs.size), lo, hi, finer, xs, ys, slope)
+        for got, want in zip(seen["out"][0], scratch):
+            np.testing.assert_array_equal(got, want)
+
+
+def test_a_voltage_loop_that_repeats_a_signal_is_not_computed_again(monkeypatch):
+    from piezobench.testbench import scoring
+    calls = []
+    real = scoring.mean_loop_area
+    monkeypatch.setattr(scoring, "mean_loop_area", lambda t, x, *a: calls.append(x) or real(t, x, *a))
+    t = np.arange(4000) * 1e-3
+    r = 50.0 + 40.0 * np.sin(2 * np.pi * t)
+    df = run_frame(t, r, 50.0 + 40.0 * np.sin(2 * np.pi * t - 0.2), V=r / 10.0)  # V_hat = V_cmd = V
+    p = ScoreParams(command_type="sine", start_s=0.0, end_s=4.0, amplitude_um=40.0, offset_um=50.0,
+                    frequency_hz=1.0, range_um=100.0)
+    scores = scoring.score_run(df, p)
+    assert len(calls) == 2  # r_um, then V_V; V_hat_V is V_V
+    assert scores["vhat_loop_area_V_um"] == scores["voltage_loop_area_V_um"] > 0
+
+
 def test_mean_loop_area_averages_the_periods():
     # two 10 Hz periods of ellipses with semi-axes (1, 2) and then (1, 4): areas 2 pi and 4 pi (times
     # the regular 2000-gon's factor), mean 3 pi

@@ -177,23 +177,23 @@ def test_run_loop_stops_an_unbounded_response_within_one_block():
 
 
 def test_the_bounded_check_blocks_are_the_run_s_wherever_a_segment_starts():
-    # the check runs on blocks of BOUND_CHECK_SAMPLES counted from sample 0: a loop advanced in uneven
-    # segments stops where the loop run in one piece does
+    # the check runs on blocks of BOUND_CHECK_SAMPLES counted from sample 0, and at the end of a segment:
+    # a loop advanced in uneven segments stops where the loop run in one piece does, unless a segment
+    # ends inside the block where the response leaves its bounds (then at that segment's end)
+    from piezobench import defaults as D
     from piezobench.testbench.cosim import Loop, loop_frame
     n = 5000
     whole = run_loop(_Diverging(), _Passthrough(), _Passthrough(), _Passthrough(), np.zeros(n), 1e-4,
                      max_abs_y_um=1000.0)
-    loop = Loop(_Diverging(), _Passthrough(), _Passthrough(), _Passthrough(), 1e-4, max_abs_y_um=1000.0)
-    chunks = []
-    for m in (100, 77, 613, 4210):
-        loop.advance(np.zeros(m), m, chunks.append)
-    segmented = loop_frame(chunks, loop)
-    assert len(segmented) == len(whole) and loop.unbounded_at_s == whole.attrs["unbounded_at_s"]
-    assert loop.samples == len(whole)  # no sample runs once the response left its bounds
-
-# --------------------------------------------------------------------------------------------------
-# Sweeps on a real LocalCluster
-# --------------------------------------------------------------------------------------------------
+    stop = len(whole)  # 1024: the end of the block holding the crossing at sample 997
+    for segments, expected in (((100, 77, 613, 4210), stop), ((1000, 4000), 1000)):
+        loop = Loop(_Diverging(), _Passthrough(), _Passthrough(), _Passthrough(), 1e-4, max_abs_y_um=1000.0)
+        chunks = []
+        for m in segments:
+            loop.advance(np.zeros(m), m, chunks.append)
+        assert loop.samples == len(loop_frame(chunks, loop)) == expected  # nothing runs once the bound is left
+        assert loop.unbounded_at_s == pytest.approx(expected * 1e-4)
+    assert stop - D.BOUND_CHECK_SAMPLES < 1000 < stop
 
 
 @pytest.fixture(scope="module")
