@@ -411,7 +411,7 @@ def loop_frame(chunks: list[dict], loop: "Loop") -> pd.DataFrame:
     its bounds, s (None for a loop that stayed bounded).
     """
     df = pd.DataFrame({c: np.concatenate([part[c] for part in chunks]) if chunks else np.zeros(0)
-                       for c in LOOP_COLUMNS})
+                       for c in LOOP_COLUMNS}, copy=False)  # the columns are new arrays: kept, not copied
     df.attrs["wall_s"] = loop.wall_s
     df.attrs["unbounded_at_s"] = loop.unbounded_at_s
     return df
