@@ -69,7 +69,7 @@ class Sensor:
     def reset(self) -> None:
         self._rng = np.random.default_rng(self._seed)
         self._drawn = 0
-        self._noise: list[float] = self._next_block() if self.n_samples else []  # drawn before the loop runs
+        self._noise: list[float] = []  # the first block is drawn by the first step (a reset draws nothing)
         self._k = 0
         self._filtered = 0.0
 
@@ -87,7 +87,7 @@ class Sensor:
         self._filtered = filtered = pole * self._filtered + (1.0 - pole) * y_m * 1e6
         try:
             noise = self._noise[k]
-        except IndexError:  # the block is used up (once per NOISE_BLOCK_SAMPLES steps): draw the next
+        except IndexError:  # no block yet, or it is used up (once per NOISE_BLOCK_SAMPLES steps): draw the next
             noise, k = self._next_block()[0], 0
         reading = filtered + noise
         self._k = k + 1
