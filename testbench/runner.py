@@ -45,7 +45,7 @@ from piezobench.errors import ScenarioError, SynthesisError
 from piezobench.testbench.blocks import Amplifier, DiscreteStateSpace, Sensor
 from piezobench.testbench.config import PlantConfig, Scenario
 from piezobench.testbench.controllers import FeedbackController
-from piezobench.testbench.cosim import LOOP_COLUMNS, FmuPlant, Loop, loop_frame, run_loop
+from piezobench.testbench.cosim import LOOP_COLUMNS, FmuPlant, Loop, loop_frame
 from piezobench.testbench.designcache import CompiledDesign, compiled_design, truth_fmu
 from piezobench.testbench.output import CsvStream
 from piezobench.testbench.scenario import load_scenarios
@@ -86,6 +86,8 @@ class Run:
         Settling verification window of this run, s (from the loop's slowest pole).
     max_pole_magnitude : float
         Largest |z| of the sampled loop on the truth's linear part (with the computation delay).
+    unbounded_at_s : float or None
+        When the response left ``bounds``, s (the loop stopped there); None for a run that stayed bounded.
     streamed : bool
         The run was longer than :data:`STREAM_MIN_SAMPLES`: scored while it ran.
     scores : dict or None
@@ -100,7 +102,7 @@ class Run:
         FMU parameters set before the run (``FmuPlant.parameters``; empty: the FMU's start values).
     bounds : tuple of float
         ``(max_abs_y_um, max_abs_V_eff_V)``: the loop stops when the response leaves them
-        (:func:`~piezobench.testbench.cosim.run_loop`); ``inf`` = no check.
+        (:class:`~piezobench.testbench.cosim.Loop`); ``inf`` = no check.
     """
 
     scenario: Scenario
@@ -112,6 +114,7 @@ class Run:
     wall_s: float = 0.0
     verify_s: float = D.SETTLING_VERIFY_S
     max_pole_magnitude: float = math.nan
+    unbounded_at_s: float | None = None
     streamed: bool = False
     scores: dict | None = field(default=None, repr=False)
     digest: str | None = None
@@ -271,8 +274,9 @@ def _loop(run: Run, runs_dir: Path | None = None) -> dict:
     stay in the band for the verification window, max(20 ms, 3 time constants of the loop's slowest
     pole on the truth's linear part), before the record ends. A run of more than
     :data:`STREAM_MIN_SAMPLES` samples (never a step) is streamed: scored chunk by chunk, its CSV written
-    into ``runs_dir`` as it runs (nothing written without ``runs_dir`` or with ``time_series = "none"``). A run that leaves ``run.bounds`` stops
-    there (``series.attrs["unbounded_at_s"]``) and is not extended, nor is a run whose linear loop is
+    into ``runs_dir`` as it runs (nothing written without ``runs_dir`` or with ``time_series = "none"``).
+    Both run on one :class:`~.cosim.Loop` with the run's FMU parameters and bounds. A run that leaves
+    ``run.bounds`` stops there (``unbounded_at_s``) and is not extended, nor is a run whose linear loop is
     unstable (an infinite verification window).
     """
     sc = run.scenario
@@ -283,6 +287,11 @@ def _loop(run: Run, runs_dir: Path | None = None) -> dict:
     poles = run.design.closed_loop_poles(feedback, delay)
     verify_s = verify_window_s(poles, dt)
     pole_magnitude = float(np.max(np.abs(poles))) if len(poles) else 0.0
+    extendable = sc.command.type == "step" and not sc.duration_explicit
+    duration_s = sc.duration_s
+    n_max = int(round(max(duration_s, D.STEP_MAX_DURATION_S if extendable else 0.0) * sc.loop_rate_hz))
+    loop = Loop(_plant(run.fmu_path, sc.plant, run.fmu_parameters), controller, Sensor(dt, n_max, **asdict(sc.sensor)),
+                amplifier, dt, delay, max_abs_y_um=run.bounds[0], max_abs_V_eff_V=run.bounds[1])
     if sc.command.type != "step" and sc.n_samples > STREAM_MIN_SAMPLES:
         n = sc.n_samples
         scorer = StreamScore(_score_params(sc, n, verify_s), n, dt)
@@ -291,16 +300,10 @@ def _loop(run: Run, runs_dir: Path | None = None) -> dict:
             def sink(chunk: dict) -> None:
                 scorer.add(chunk)
                 csv.add(chunk)
-            wall = run_loop(_plant(run.fmu_path, sc.plant), controller, Sensor(dt, n, **asdict(sc.sensor)), amplifier,
-                            sc.command.reference, dt, computation_delay_samples=delay, n_samples=n, sink=sink)
-        return dict(series=scorer.steady, n_samples=n, wall_s=wall, verify_s=verify_s,
-                    max_pole_magnitude=pole_magnitude, streamed=True,
+            loop.advance(sc.command.reference, n, sink)
+        return dict(series=scorer.steady, n_samples=loop.samples, wall_s=loop.wall_s, verify_s=verify_s,
+                    max_pole_magnitude=pole_magnitude, unbounded_at_s=loop.unbounded_at_s, streamed=True,
                     scores=scorer.result(), digest=csv.digest, csv_tmp=csv.tmp)
-    extendable = sc.command.type == "step" and not sc.duration_explicit
-    duration_s = sc.duration_s
-    n_max = int(round(max(duration_s, D.STEP_MAX_DURATION_S if extendable else 0.0) * sc.loop_rate_hz))
-    loop = Loop(_plant(run.fmu_path, sc.plant, run.fmu_parameters), controller, Sensor(dt, n_max, **asdict(sc.sensor)),
-                amplifier, dt, delay, max_abs_y_um=run.bounds[0], max_abs_V_eff_V=run.bounds[1])
     chunks: list[dict] = []
     while True:  # a step's record is continued (not run again) until its settling is verified
         loop.advance(sc.command.reference, int(round(duration_s * sc.loop_rate_hz)) - loop.samples, chunks.append)
@@ -316,7 +319,7 @@ def _loop(run: Run, runs_dir: Path | None = None) -> dict:
         duration_s = longer
     series = loop_frame(chunks, loop)
     return dict(series=series, n_samples=len(series), wall_s=loop.wall_s, verify_s=verify_s,
-                max_pole_magnitude=pole_magnitude)
+                max_pole_magnitude=pole_magnitude, unbounded_at_s=loop.unbounded_at_s)
 
 
 def _worker_init() -> None:

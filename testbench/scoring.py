@@ -8,6 +8,7 @@ Signals are assumed sampled at the (uniform) loop rate.
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass, fields
@@ -306,12 +307,14 @@ class StreamScore:
         else:
             self.errors.add(np.asarray(chunk["r_um"], float)[inside] - np.asarray(chunk[self.position], float)[inside])
 
-    @property
+    @functools.cached_property
     def steady(self) -> pd.DataFrame | None:
-        """The kept samples of a periodic command's steady-state window (None for other commands)."""
+        """The kept samples of a periodic command's steady-state window (None for other commands): joined once,
+        when first read after the run (the chunks are then let go)."""
         if not self.periodic:
             return None
-        return pd.concat(self._kept, ignore_index=True) if self._kept else pd.DataFrame()
+        kept, self._kept = self._kept, []
+        return pd.concat(kept, ignore_index=True) if kept else pd.DataFrame()
 
     def result(self) -> dict[str, float | str]:
         """The dict :func:`score_run` returns for the whole run."""

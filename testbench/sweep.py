@@ -233,7 +233,7 @@ def _run_sample(ctx: SweepContext, sample: Sample) -> tuple[list[dict], float]:
         loop_s += run.wall_s
         runner.score_rows([run])
         summary = run.row
-        unbounded = run.series.attrs["unbounded_at_s"]
+        unbounded = run.unbounded_at_s
         row = {"sample": sample.index, "controller": name, **values,
                **{k: summary[k] for k in RUN_COLUMNS[:-4]},
                "unbounded_at_s": math.nan if unbounded is None else float(unbounded),

@@ -142,3 +142,29 @@ def test_streamed_runs_in_worker_processes_write_the_same_files(whole, streamed,
         assert (tmp_path / "out" / "runs" / name).read_bytes() == (held_out / "runs" / name).read_bytes()
     assert not list((tmp_path / "out" / "runs").glob(".*.tmp"))
     np.testing.assert_allclose(results.summary["rms_error_um"], held.summary["rms_error_um"], rtol=1e-12)
+
+
+def test_a_streamed_run_honours_the_fmu_parameters_and_the_bounds(monkeypatch):
+    # a sweep sets FMU parameters and bounds on each run; a streamed run steps the same Loop as a held one
+    monkeypatch.setattr(runner, "STREAM_MIN_SAMPLES", 1000)
+    scenario = next(sc for sc in runner.load() if sc.name == "sine_10hz")  # 6,000 samples: streamed here
+
+    def streamed(**fields):
+        done, = runner.plan([scenario])[:1]
+        for name, value in fields.items():
+            setattr(done, name, value)
+        runner.design([done])
+        runner.build([done])
+        runner.execute([done])
+        assert done.streamed
+        return done
+
+    nominal = streamed(controller="open_loop")
+    assert nominal.unbounded_at_s is None and nominal.n_samples == scenario.n_samples
+    # twice the FMU's gain: twice the open loop's displacement, so its RMS error against the same command grows
+    doubled = streamed(controller="open_loop", fmu_parameters={"gain_scale": 2.0})
+    assert doubled.scores["rms_error_um"] > 2 * nominal.scores["rms_error_um"]
+    # a 1 um bound: the loop stops within a check block of leaving it, and says when
+    bounded = streamed(controller="open_loop", bounds=(1.0, math.inf))
+    assert bounded.unbounded_at_s is not None and bounded.n_samples < scenario.n_samples
+    assert bounded.unbounded_at_s == pytest.approx(bounded.n_samples * scenario.loop_period_s)
