@@ -37,7 +37,7 @@ import numpy as np
 
 from piezobench.errors import FmuBuildError
 from piezobench.fmus.export import (_EXPORTER_VERSION, _GUID_PLACEHOLDER, _LAYER_FILES, _build, _c, _c_array, _cflags_key,
-                                    _check_spec, _content_guid, _guid_define, _model_description, _read_sources,
+                                    _check_everett, _content_guid, _guid_define, _model_description, _read_sources,
                                     _target, _variables_header, Variable)
 
 __all__ = ["CONTROLLER_IDENTIFIER", "CONTROLLER_VARIABLES", "ControllerPlan", "controller_plan",
@@ -170,9 +170,8 @@ def _data_header_body(plan: ControllerPlan) -> str:
               f"static const double CTRL_B[CTRL_N_STATES_ALLOC] = {_c_array(B)};",
               f"static const double CTRL_C[CTRL_N_STATES_ALLOC] = {_c_array(C)};"]
     if plan.canceller is not None:
-        ev = _check_spec(plan.canceller)
-        nodes, flat = ev["tables"][ev["density"]]  # the design model's own density
-        ev["nodes"], ev["values"] = nodes, np.asarray(flat).reshape(len(nodes), len(nodes))
+        model = plan.canceller  # the design model: its own Everett table, dead-band and memory capacity
+        ev = _check_everett(model.everett, model.deadband_V, model.memory_capacity)
         defines += [f"#define CTRL_N_NODES {len(ev['nodes'])}", f"#define CTRL_INPUT_MIN_V {_c(ev['lo'])}",
                     f"#define CTRL_INPUT_MAX_V {_c(ev['hi'])}", f"#define CTRL_DEADBAND_V {_c(ev['deadband'])}",
                     f"#define CTRL_MEMORY_CAPACITY {ev['cap']}"]

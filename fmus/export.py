@@ -238,6 +238,34 @@ def _c_array(values) -> str:
     return "{" + ", ".join(map(repr, v.tolist())) + "}"
 
 
+def _check_everett(ev, deadband_V, memory_capacity) -> dict:
+    """Validate a Preisach operator's data (an Everett table, its dead-band and memory capacity), as the
+    plant and the controller's canceller share them: ``nodes`` and ``values`` (lower triangle) arrays,
+    ``lo``, ``hi``, ``deadband``, ``cap``."""
+    import numpy as np
+
+    nodes = np.asarray(ev.nodes_V, dtype=float).reshape(-1)
+    values = np.asarray(ev.values_V, dtype=float)
+    m = nodes.size
+    if m < 2 or not np.all(np.diff(nodes) > 0) or not np.all(np.isfinite(nodes)):
+        raise FmuBuildError("Everett table: nodes_V must be a finite strictly ascending grid of >= 2 nodes")
+    if values.shape != (m, m):
+        raise FmuBuildError(f"Everett table: values_V must have shape ({m}, {m}), got {values.shape}")
+    values = np.tril(values)
+    if not np.all(np.isfinite(values)):
+        raise FmuBuildError("Everett table: values_V must be finite")
+    lo, hi = float(ev.input_min_V), float(ev.input_max_V)
+    if not (math.isfinite(lo) and math.isfinite(hi) and nodes[0] <= lo < hi <= nodes[-1]):
+        raise FmuBuildError("Everett table: need nodes_V[0] <= input_min_V < input_max_V <= nodes_V[-1]")
+    deadband = float(deadband_V)
+    if not (math.isfinite(deadband) and deadband >= 0):
+        raise FmuBuildError(f"deadband_V must be finite and >= 0, got {deadband_V!r}")
+    cap = memory_capacity
+    if int(cap) != cap or int(cap) < 3 or int(cap) > 100000:
+        raise FmuBuildError(f"memory_capacity must be an integer in [3, 100000], got {cap!r}")
+    return dict(nodes=nodes, values=values, lo=lo, hi=hi, deadband=deadband, cap=int(cap))
+
+
 def _check_spec(spec) -> dict:
     """Validate the plant and return plain Python data for the header."""
     import numpy as np
@@ -256,25 +284,8 @@ def _check_spec(spec) -> dict:
         raise FmuBuildError(f"modal data: damping must be finite and >= 0 (zeta >= 1 is supported), got {zeta}")
     if not np.all(np.isfinite(g)):
         raise FmuBuildError(f"modal data: mode_gains_m_per_V must be finite, got {g}")
-    nodes = np.asarray(ev.nodes_V, dtype=float).reshape(-1)
-    values = np.asarray(ev.values_V, dtype=float)
-    m = nodes.size
-    if m < 2 or not np.all(np.diff(nodes) > 0) or not np.all(np.isfinite(nodes)):
-        raise FmuBuildError("Everett table: nodes_V must be a finite strictly ascending grid of >= 2 nodes")
-    if values.shape != (m, m):
-        raise FmuBuildError(f"Everett table: values_V must have shape ({m}, {m}), got {values.shape}")
-    values = np.tril(values)
-    if not np.all(np.isfinite(values)):
-        raise FmuBuildError("Everett table: values_V must be finite")
-    lo, hi = float(ev.input_min_V), float(ev.input_max_V)
-    if not (math.isfinite(lo) and math.isfinite(hi) and nodes[0] <= lo < hi <= nodes[-1]):
-        raise FmuBuildError("Everett table: need nodes_V[0] <= input_min_V < input_max_V <= nodes_V[-1]")
-    deadband = float(spec.deadband_V)
-    if not (math.isfinite(deadband) and deadband >= 0):
-        raise FmuBuildError(f"deadband_V must be finite and >= 0, got {spec.deadband_V!r}")
-    cap = spec.memory_capacity
-    if int(cap) != cap or int(cap) < 3 or int(cap) > 100000:
-        raise FmuBuildError(f"memory_capacity must be an integer in [3, 100000], got {cap!r}")
+    hysteresis = _check_everett(ev, spec.deadband_V, spec.memory_capacity)
+    nodes, lo, hi, deadband, cap = (hysteresis[k] for k in ("nodes", "lo", "hi", "deadband", "cap"))
     from piezobench.models.creep import creep_taus_s
     from piezobench.models.plant import PREISACH_DENSITIES
     tables = []

@@ -421,3 +421,14 @@ def test_cli_export_controller_bad_input(capsys, argv, words):
     assert main(argv) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and words in err
+
+
+def test_the_canceller_exports_from_the_design_model_s_own_table(step_run, tmp_path):
+    # an identified design model has one Everett table and no FE densities: the canceller needs only that
+    # table, its dead-band and memory capacity, and gives the same FMU as with the densities present
+    sc, design, _ = step_run
+    identified = dataclasses.replace(design, model=dataclasses.replace(design.model, densities={}))
+    guids = [read_model_description(str(export_controller_fmu(controller_plan(sc, "hinf_cancel", d),
+                                                              tmp_path / f"{i}.fmu"))).guid
+             for i, d in enumerate((design, identified))]
+    assert guids[0] == guids[1]
