@@ -43,7 +43,7 @@ from pathlib import Path
 
 from piezobench.atomic import write_bytes_atomic
 from piezobench.errors import FmuBuildError
-from piezobench.fmus.export import _writable, quote_attribute
+from piezobench.fmus.export import _member, _writable, quote_attribute
 
 __all__ = ["export_ssp", "write_ssp", "CONNECTIONS", "SSD_NAMESPACE", "LOOP_ANNOTATION_TYPE"]
 
@@ -161,11 +161,7 @@ def write_ssp(path, plant_fmu, controller_fmu, *, name: str, description: str, s
     with zipfile.ZipFile(archive, "w") as zf:
         for member, data in (("SystemStructure.ssd", ssd.encode()), (_CONTROLLER_RESOURCE, Path(controller_fmu).read_bytes()),
                              (_PLANT_RESOURCE, Path(plant_fmu).read_bytes())):
-            info = zipfile.ZipInfo(member)
-            info.compress_type = zipfile.ZIP_DEFLATED
-            info.create_system = 3
-            info.external_attr = 0o100644 << 16
-            zf.writestr(info, data)
+            zf.writestr(_member(member, 0o644), data)
     try:
         write_bytes_atomic(path, archive.getvalue())
     except OSError as e:
