@@ -92,7 +92,7 @@ def build_plant(n_modes: int = 4, gain_reading: str = "measured", *, n_elements:
                 damping=None, frequencies_hz=None, static_gain_um_per_V=None,
                 forc: ForcData | None = None, bimorph: BimorphSpec | None = None,
                 ep_reading: str = "short_circuit", negative_density: str = "keep",
-                deadband_V: float = 1e-3, memory_capacity: int = 64,
+                deadband_V: float = D.PREISACH_DEADBAND_V, memory_capacity: int = D.PREISACH_MEMORY_CAPACITY,
                 preisach_density: str = D.PREISACH_DENSITY,
                 creep_pct_per_decade: float = D.CREEP_PCT_PER_DECADE) -> PlantSpec:
     """Build the plant from the data files.

@@ -60,6 +60,8 @@ PERTURBATION_UM = 3.1
 DESIGN_SEED = 1
 WEIGHTS = "derived"
 HINF_ORDER = 7
+#: W_e's closed-loop natural frequency on the Table 1 beam, Hz (scaled by the beam's first mode for others).
+HINF_WN_HZ = 40.0
 EPS_E = 1e-3   # W_e's low-frequency parameter (Eq 33)
 EPS_U = 0.05   # W_u's high-frequency parameter (Eq 34)
 

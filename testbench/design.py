@@ -163,10 +163,6 @@ def _matrices(K) -> tuple[np.ndarray, ...]:
     return tuple(np.asarray(M, dtype=float) for M in (K.A, K.B, K.C, K.D))
 
 
-#: W_e's closed-loop natural frequency on the Table 1 beam, Hz (``testbench.hinf``'s default).
-HINF_WN_HZ = 40.0
-
-
 @lru_cache(maxsize=1)
 def reference_first_mode_hz() -> float:
     """First mode of the Table 1 FE beam as the default design model sees it, Hz (150.1 Hz)."""
@@ -251,7 +247,7 @@ def _design_controllers(cfg: PlantConfig, fs_hz: float) -> DesignSet:
     weights = {"Wa": weight_a_paper()} if design.weights == "paper" else None  # others: Eqs 33-35
     scale = float(model.modal.frequencies_hz[0]) / reference_first_mode_hz()
     hinf = hinf_design(G0, weights=weights, order=design.order, fs=fs_hz, delta_bound=delta,
-                       eps_e=design.eps_e, eps_u=design.eps_u, wn=2 * np.pi * HINF_WN_HZ * scale)
+                       eps_e=design.eps_e, eps_u=design.eps_u, wn=2 * np.pi * D.HINF_WN_HZ * scale)
     pid = pi_double_lead_design(G0, fs=fs_hz)
     mismatch = {
         "truth_modes": cfg.modes,

@@ -37,7 +37,7 @@ from typing import Optional
 import control as ct
 import numpy as np
 
-from piezobench.defaults import EPS_E, EPS_U, HINF_ORDER, LOOP_RATE_HZ
+from piezobench.defaults import EPS_E, EPS_U, HINF_ORDER, HINF_WN_HZ, LOOP_RATE_HZ
 from piezobench.errors import SynthesisError
 from piezobench.testbench.loopanalysis import (
     LTI, DesignResult, as_siso_ss, hinf_norm_grid, is_stable, margins_dense, settling_time,
@@ -277,7 +277,7 @@ class HinfDesign(DesignResult):
 
 def hinf_design(G0: LTI, weights: Optional[dict] = None, order: int = HINF_ORDER,
                 gamma_margin: float = 1.03, fs: float = LOOP_RATE_HZ,
-                wn: float = 2 * math.pi * 40.0, zeta: float = 0.8,
+                wn: float = 2 * math.pi * HINF_WN_HZ, zeta: float = 0.8,
                 eps_e: float = EPS_E, eps_u: float = EPS_U,
                 delta_bound: float = 0.1,
                 norm_rtol: float = 0.01) -> HinfDesign:

@@ -17,7 +17,7 @@ from typing import Optional
 import control as ct
 import numpy as np
 
-from piezobench.defaults import AMPLIFIER_MAX_V, EPS_E, EPS_U
+from piezobench.defaults import AMPLIFIER_MAX_V, EPS_E, EPS_U, HINF_WN_HZ
 from piezobench.errors import SynthesisError
 from piezobench.testbench.discretise import real_factors
 from piezobench.testbench.loopanalysis import LTI, as_siso_ss, freqresp, is_stable, log_grid
@@ -259,7 +259,7 @@ def check_weights(We: LTI, Wu: LTI, Wn: LTI, Wa: LTI) -> None:
                              % prod)
 
 
-def default_weights(G0: LTI, wn: float = 2 * math.pi * 40.0, zeta: float = 0.8,
+def default_weights(G0: LTI, wn: float = 2 * math.pi * HINF_WN_HZ, zeta: float = 0.8,
                     eps_e: float = EPS_E, delta_bound: float = 0.1,
                     mu: float = AMPLIFIER_MAX_V, wbc: float = 1000.0, eps_u: float = EPS_U,
                     wnc: float = 2 * math.pi * 60.0) -> tuple[dict, dict]:
