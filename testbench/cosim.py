@@ -40,6 +40,7 @@ from fmpy.fmi2 import FMU2Slave
 from piezobench import defaults as D
 from piezobench.errors import FmuError, one_line
 from piezobench.files import process_alive
+from piezobench.testbench.config import OUTPUT_UNITS
 
 __all__ = ["CHUNK_SAMPLES", "FmuPlant", "FmuError", "FmuInterface", "FmuMismatch", "check_fmu", "run_loop",
            "Loop", "loop_frame", "LOOP_COLUMNS"]
@@ -167,7 +168,7 @@ def _checked_model_description(path, input_name: str, output_name: str, output_u
     if v_in.unit is not None and not _unit_is(md, v_in.unit, "V", _VOLT_BASE, 1.0):
         raise FmuMismatch(path, "input", f"{input_name!r} in {v_in.unit!r}", "an input in V")
     v_out = variable("output", output_name, "output")
-    factor = {"m": 1.0, "um": 1e-6}[output_unit]
+    factor = OUTPUT_UNITS[output_unit]
     if v_out.unit is not None and not _unit_is(md, v_out.unit, output_unit, _METRE_BASE, factor):
         raise FmuMismatch(path, "output_unit", f"{output_name!r} in {v_out.unit!r}",
                           f"the unit output_unit = {output_unit!r} says (m or um)")
@@ -236,7 +237,7 @@ class FmuPlant:
         self._vr = {v.name: v.valueReference for v in md.modelVariables}
         if hysteresis is not None and "hysteresis" not in self._vr:
             raise FmuError(f"{self.path}: the FMU has no variable 'hysteresis'")
-        self._output_scale = {"m": 1.0, "um": 1e-6}[output_unit]
+        self._output_scale = OUTPUT_UNITS[output_unit]
         self._has_effective_input = interface.has_effective_input
         if require_effective_input and not self._has_effective_input:
             raise FmuError(f"{self.path}: the FMU has no variable 'V_eff'")

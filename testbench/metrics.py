@@ -482,8 +482,8 @@ def mean_loop_area(t_s: np.ndarray, x: np.ndarray, y: np.ndarray, t0_s: float, p
 SATURATION_TOL_V = 0.01
 
 
-def control_effort(t_s: np.ndarray, V_V: np.ndarray, V_cmd_V: np.ndarray, min_V: float, max_V: float
-                   ) -> dict[str, float]:
+def control_effort(t_s: np.ndarray, V_V: np.ndarray, V_cmd_V: np.ndarray, min_V: float, max_V: float,
+                   interval_s: float | None = None) -> dict[str, float]:
     """Control effort of a run.
 
     Parameters
@@ -496,6 +496,8 @@ def control_effort(t_s: np.ndarray, V_V: np.ndarray, V_cmd_V: np.ndarray, min_V:
         Controller's voltage command before the amplifier, V.
     min_V, max_V : float
         Amplifier output range, V.
+    interval_s : float, optional
+        Sample interval, s (default: the median of ``diff(t_s)``).
 
     Returns
     -------
@@ -509,7 +511,7 @@ def control_effort(t_s: np.ndarray, V_V: np.ndarray, V_cmd_V: np.ndarray, min_V:
     t = np.asarray(t_s, float)
     effort = EffortStats(min_V, max_V)
     effort.add(t, V_V, V_cmd_V)
-    return effort.result(median_interval_s(t))
+    return effort.result(median_interval_s(t) if interval_s is None else interval_s)
 
 
 class EffortStats:

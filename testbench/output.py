@@ -176,7 +176,8 @@ def _unchanged(out: Path, rel: str, digest: str, previous: dict) -> bool:
     path = _regular_inside(out, rel)
     if not isinstance(entry, dict) or path is None or entry.get("data") != digest:
         return False
-    return entry.get("size") == _file_state(path)["size"] and entry.get("mtime_ns") == _file_state(path)["mtime_ns"]
+    state = _file_state(path)
+    return entry.get("size") == state["size"] and entry.get("mtime_ns") == state["mtime_ns"]
 
 
 def frame_digest(df: pd.DataFrame) -> str:

@@ -199,7 +199,8 @@ def score_run(df: pd.DataFrame, spec: Scenario | ScoreParams | Mapping[str, Any]
     r, y = df["r_um"].to_numpy(float), df[position].to_numpy(float)
     interval = median_interval_s(t)
     scores = _blank_scores()
-    scores.update(control_effort(t, df["V_V"].to_numpy(float), df["V_cmd_V"].to_numpy(float), p.min_V, p.max_V))
+    scores.update(control_effort(t, df["V_V"].to_numpy(float), df["V_cmd_V"].to_numpy(float), p.min_V, p.max_V,
+                                 interval))
     active = window_mask(t, p.start_s, p.end_s, interval)
 
     if p.command_type == "step":

@@ -32,7 +32,7 @@ from piezobench.testbench.config import (
     AmplifierConfig, DesignConfig, LoopConfig, PlantConfig, Scenario, SensorConfig, _f, toml_keys,
 )
 from piezobench.testbench.scenario import load_scenario, plant_limits
-from piezobench.testbench.tomlschema import Table, describe, read_toml, section
+from piezobench.testbench.tomlschema import Table, describe, field_of, read_toml, section, variant_keys_check
 from piezobench.testbench.scoring import SCORE_KEYS
 
 __all__ = ["METHODS", "DISTRIBUTIONS", "PARAMETERS", "BoundsConfig", "Criteria", "Parameter", "ParameterSpec",
@@ -49,7 +49,7 @@ MAX_SAMPLES = 1_000_000
 
 
 def _meta(cls: type, name: str) -> dict:
-    return dict(next(f for f in dataclasses.fields(cls) if f.name == name).metadata)
+    return dict(field_of(cls, name).metadata)
 
 
 @dataclass(frozen=True)
@@ -370,10 +370,7 @@ def _parse_parameter(file: str, name: str, data: Any, method: str) -> ParameterS
     path = f"vary.{name}"
     if not isinstance(data, dict):
         raise ScenarioError(file, path, describe(data), "a table, e.g. {low = -10, high = 10}")
-    for key in data:  # a key of the other method gets its own message
-        if key in toml_keys(ParameterSpec) and key not in toml_keys(ParameterSpec, method):
-            raise ScenarioError(file, f"{path}.{key}", f"key '{key}', which a {method} sweep does not use",
-                                "one of " + ", ".join(toml_keys(ParameterSpec, method)))
+    variant_keys_check(file, path, data, ParameterSpec, method, "sweep")  # a key of the other method
     spec = section(ParameterSpec, data, path, file, method, name=name)
     param = spec.parameter
     forms = {"value": spec.value is not None, "values": bool(spec.values),
