@@ -123,26 +123,20 @@ def controller_plan(sc, name: str, design) -> ControllerPlan:
         An unknown controller id.
     """
     from piezobench.testbench.controllers import CONTROLLER_IDS
+    from piezobench.testbench.runner import controller_matrices  # the matrices the Python loop runs
 
     spec = sc.controller_spec(name)
-    cancel = None
-    if spec is not None:
-        if spec.kind == "tf":
-            from piezobench.testbench.discretise import tustin_ss  # only custom controllers need discretising
-            Kd = tustin_ss(spec.num, spec.den, sc.loop_period_s)
-            A, B, C, D = Kd.A, Kd.B, Kd.C, Kd.D
-        else:
-            A, B, C, D = spec.A, spec.B, spec.C, spec.D
-        feedback, cancel = True, design.model if spec.cancel else None
-    elif name in design.feedback:
-        A, B, C, D = design.feedback[name]
-        feedback, cancel = True, design.model if name == "hinf_cancel" else None
-    elif name in ("open_loop", "cancel_only"):
-        A, B, C, D = np.zeros((0, 0)), np.zeros(0), np.zeros(0), 1.0 / design.g0_um_per_V
-        feedback, cancel = False, design.model if name == "cancel_only" else None
-    else:
+    if spec is None and name not in CONTROLLER_IDS:
         known = sorted(set(CONTROLLER_IDS) | {c.name for c in sc.custom_controllers})
         raise FmuBuildError(f"scenario {sc.name!r} has no controller {name!r} (known: {', '.join(known)})")
+    matrices = controller_matrices(sc, name, design)
+    feedback = matrices is not None
+    if feedback:
+        A, B, C, D = matrices
+    else:  # open_loop, cancel_only: the static inverse gain
+        A, B, C, D = np.zeros((0, 0)), np.zeros(0), np.zeros(0), 1.0 / design.g0_um_per_V
+    cancels = spec.cancel if spec is not None else name in ("hinf_cancel", "cancel_only")
+    cancel = design.model if cancels else None
     A = np.atleast_2d(np.asarray(A, dtype=float)) if np.size(A) else np.zeros((0, 0))
     n = A.shape[0]
     return ControllerPlan(name=name, A=A.reshape(n, n), B=np.asarray(B, dtype=float).reshape(n),
