@@ -45,7 +45,7 @@ from piezobench.models.identify import holdout_subgrid, perturbed
 from piezobench.models.plant import PlantSpec, build_plant
 from piezobench.models.tables import ForcData, load_bimorph, load_forc
 from piezobench.testbench.controllers import HysteresisCanceller
-from piezobench.testbench.designcache import CompiledDesign, truth_fmu
+from piezobench.testbench.designcache import CompiledDesign, truth_fmu, truth_plant_options
 from piezobench.testbench.hinf import HinfDesign, hinf_design
 from piezobench.testbench.weights import weight_a_paper
 from piezobench.testbench.pidlead import PIDoubleLeadDesign, pi_double_lead_design
@@ -201,10 +201,7 @@ def identify_truth(cfg: PlantConfig, truth: PlantSpec | None, fs_hz: float):
     """Run the identification experiments through the truth plant's FMU: (report, ModalFit, ForcData)."""
     from piezobench.testbench.cosim import FmuPlant
     from piezobench.testbench.experiments import identify_fmu
-    user = cfg.fmu is not None
-    with FmuPlant(truth_fmu(cfg, truth), None if user else cfg.hysteresis, "identification",
-                  input_name=cfg.input, output_name=cfg.output, output_unit=cfg.output_unit,
-                  parameters=dict(cfg.parameters), require_effective_input=False) as plant:
+    with FmuPlant(truth_fmu(cfg, truth), instance_name="identification", **truth_plant_options(cfg)) as plant:
         return identify_fmu(plant, identification_grid_V(cfg), 1.0 / fs_hz)
 
 

@@ -28,7 +28,7 @@ from piezobench.testbench.blocks import Amplifier, DiscreteStateSpace
 from piezobench.testbench.config import PlantConfig, config_hash
 from piezobench.testbench.controllers import FeedbackController, FeedforwardController, HysteresisCanceller
 
-__all__ = ["CompiledDesign", "compiled_design", "design_key"]
+__all__ = ["CompiledDesign", "compiled_design", "design_key", "truth_fmu", "truth_plant_options"]
 
 _FORMAT = 1
 _PACKAGE = Path(__file__).resolve().parent.parent
@@ -189,6 +189,15 @@ def compiled_design(plant: PlantConfig, fs_hz: float = D.LOOP_RATE_HZ, cache: bo
         path.parent.mkdir(parents=True, exist_ok=True)
         write_bytes_atomic(path, pickle.dumps(compiled, protocol=pickle.HIGHEST_PROTOCOL))
     return compiled
+
+
+def truth_plant_options(cfg: PlantConfig) -> dict:
+    """``FmuPlant``'s keyword arguments for the truth's FMU: the project's, with its ``hysteresis``; or the
+    user's (``[plant] fmu``), with its variable names, output unit and parameters and no ``hysteresis``."""
+    if cfg.fmu is None:
+        return {"hysteresis": cfg.hysteresis}
+    return {"hysteresis": None, "input_name": cfg.input, "output_name": cfg.output, "output_unit": cfg.output_unit,
+            "parameters": dict(cfg.parameters), "require_effective_input": False}
 
 
 def truth_fmu(cfg: PlantConfig, truth: PlantSpec | None) -> Path:

@@ -46,7 +46,7 @@ from piezobench.testbench.blocks import Amplifier, DiscreteStateSpace, Sensor
 from piezobench.testbench.config import PlantConfig, Scenario
 from piezobench.testbench.controllers import FeedbackController
 from piezobench.testbench.cosim import LOOP_COLUMNS, FmuPlant, Loop, loop_frame
-from piezobench.testbench.designcache import CompiledDesign, compiled_design, truth_fmu
+from piezobench.testbench.designcache import CompiledDesign, compiled_design, truth_fmu, truth_plant_options
 from piezobench.testbench.output import CsvStream
 from piezobench.testbench.scenario import load_scenarios
 from piezobench.testbench.scoring import (ScoreParams, StreamScore, next_step_duration_s, score_params, score_run,
@@ -241,15 +241,12 @@ def _plant(fmu_path: Path, cfg: PlantConfig, parameters: dict | None = None) -> 
     """This process's instance of ``fmu_path``, with the parameters its next reset applies: ``hysteresis``
     and ``parameters`` (a sweep's sample), or for a user FMU its own variable names, output unit and
     parameters (``cfg.parameters``, then ``parameters``) and no ``hysteresis``."""
-    user = cfg.fmu is not None
-    hysteresis = None if user else cfg.hysteresis
+    options = truth_plant_options(cfg)
     plant = _PLANTS.get(fmu_path)
     if plant is None:
-        options = dict(input_name=cfg.input, output_name=cfg.output, output_unit=cfg.output_unit,
-                       parameters=dict(cfg.parameters), require_effective_input=False) if user else {}
-        plant = _PLANTS[fmu_path] = FmuPlant(fmu_path, hysteresis=hysteresis, instance_name="piezobench", **options)
-    plant.hysteresis = hysteresis
-    plant.parameters = {**(dict(cfg.parameters) if user else {}), **(parameters or {})}
+        plant = _PLANTS[fmu_path] = FmuPlant(fmu_path, instance_name="piezobench", **options)
+    plant.hysteresis = options["hysteresis"]
+    plant.parameters = {**options.get("parameters", {}), **(parameters or {})}
     return plant
 
 
