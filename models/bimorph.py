@@ -53,15 +53,21 @@ Boundary conditions (Eq 19): clamped at x = 0 (node-0 DOFs removed), free at x =
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import NamedTuple
 
 import numpy as np
 
+from . import exact
 from .tables import BimorphSpec
 
 DOFS_PER_NODE = 3  # (u, w, w_x)
-_GAUSS_POINTS, _GAUSS_WEIGHTS = np.polynomial.legendre.leggauss(4)  # exact up to degree 7 (mass: 6)
+# 4-point Gauss-Legendre rule, exact up to degree 7 (mass: 6), in closed form: correctly rounded square
+# roots give the same bits on every machine (an eigenvalue solver's nodes differ in the last bit).
+_INNER, _OUTER = math.sqrt(3 / 7 - 2 / 7 * math.sqrt(6 / 5)), math.sqrt(3 / 7 + 2 / 7 * math.sqrt(6 / 5))
+_GAUSS_POINTS = np.array([-_OUTER, -_INNER, _INNER, _OUTER])
+_GAUSS_WEIGHTS = np.array([18 - math.sqrt(30), 18 + math.sqrt(30), 18 + math.sqrt(30), 18 - math.sqrt(30)]) / 36
 
 
 # --------------------------------------------------------------------------------------------------
@@ -100,7 +106,7 @@ def piezo_constants(spec: BimorphSpec, ep_reading: str = "short_circuit") -> Pie
     -------
     PiezoConstants
     """
-    coupling = spec.h31_N_per_C**2 / spec.beta33_V_m_per_C  # c^D - c^E (Eq 10 with D eliminated)
+    coupling = spec.h31_N_per_C * spec.h31_N_per_C / spec.beta33_V_m_per_C  # c^D - c^E (Eq 10 with D eliminated)
     if ep_reading == "short_circuit":
         c_E = spec.piezo_youngs_modulus_Pa
     elif ep_reading == "open_circuit":
@@ -181,7 +187,7 @@ def section_properties(layers: list[Layer]) -> Section:
     EA = ES = EI = rhoA = N_V = M_V = 0.0
     for layer in layers:
         z0, z1, b = layer.z_bottom_m, layer.z_top_m, layer.width_m
-        area, first, second = b * (z1 - z0), b * (z1**2 - z0**2) / 2, b * (z1**3 - z0**3) / 3
+        area, first, second = b * (z1 - z0), b * (z1 * z1 - z0 * z0) / 2, b * (z1 * z1 * z1 - z0 * z0 * z0) / 3
         EA += layer.modulus_Pa * area
         ES += layer.modulus_Pa * first
         EI += layer.modulus_Pa * second
@@ -243,10 +249,11 @@ def shape_functions(xi: np.ndarray, length: float) -> tuple[np.ndarray, ...]:
     zero, one = np.zeros_like(xi), np.ones_like(xi)
     N_u = np.stack([1 - xi, zero, zero, xi, zero, zero], axis=1)
     B_u = np.stack([-one / s, zero, zero, one / s, zero, zero], axis=1)
-    N_w = np.stack([zero, 1 - 3 * xi**2 + 2 * xi**3, s * (xi - 2 * xi**2 + xi**3),
-                    zero, 3 * xi**2 - 2 * xi**3, s * (-xi**2 + xi**3)], axis=1)
-    B_w = np.stack([zero, (-6 + 12 * xi) / s**2, (-4 + 6 * xi) / s,
-                    zero, (6 - 12 * xi) / s**2, (-2 + 6 * xi) / s], axis=1)
+    xi2, xi3 = xi * xi, xi * xi * xi  # products, not pow: the same bits with any SIMD pow
+    N_w = np.stack([zero, 1 - 3 * xi2 + 2 * xi3, s * (xi - 2 * xi2 + xi3),
+                    zero, 3 * xi2 - 2 * xi3, s * (-xi2 + xi3)], axis=1)
+    B_w = np.stack([zero, (-6 + 12 * xi) / (s * s), (-4 + 6 * xi) / s,
+                    zero, (6 - 12 * xi) / (s * s), (-2 + 6 * xi) / s], axis=1)
     return N_u, B_u, N_w, B_w
 
 
@@ -273,7 +280,9 @@ def element_matrices(section: Section, length: float) -> tuple[np.ndarray, np.nd
     N_u, B_u, N_w, B_w = shape_functions(xi, length)
 
     def integral(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-        return np.einsum("q,qi,qj->ij", dx, a, b)
+        # correctly rounded sums (math.fsum), not BLAS: the element matrices are the same bits everywhere
+        return np.array([[math.fsum(dx[q] * a[q, i] * b[q, j] for q in range(dx.size)) for j in range(a.shape[1])]
+                         for i in range(a.shape[1])])
 
     def gram(a: np.ndarray) -> np.ndarray:
         product = integral(a, a)
@@ -282,7 +291,8 @@ def element_matrices(section: Section, length: float) -> tuple[np.ndarray, np.nd
     M_e = section.rhoA * (gram(N_u) + gram(N_w))
     coupling = integral(B_u, B_w)
     K_e = section.EA * gram(B_u) - section.ES * (coupling + coupling.T) + section.EI * gram(B_w)
-    f_e = dx @ (section.N_per_V * B_u + section.M_per_V * B_w)
+    load = section.N_per_V * B_u + section.M_per_V * B_w
+    f_e = np.array([math.fsum(dx[q] * load[q, i] for q in range(dx.size)) for i in range(load.shape[1])])
     return M_e, K_e, f_e
 
 
@@ -408,15 +418,22 @@ class BimorphFE:
 
     def static_tip_per_volt(self) -> float:
         """Static tip deflection per volt of V_eff, ``w(L) = [K^-1 c_F]_tip`` (Eq 22), m/V."""
-        return float(np.linalg.solve(self.K, self.load_per_volt)[self.tip_dof])
+        return float(exact.solve(self.K, self.load_per_volt)[self.tip_dof])  # the same bits on every machine
 
-    def eigen(self, n: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+    def eigen(self, n: int | None = None, exact_modes=None) -> tuple[np.ndarray, np.ndarray]:
         """Lowest natural modes of ``K phi = omega^2 M phi``.
+
+        LAPACK's ``eigh`` finds them; the modes in ``exact_modes`` (default: all returned) are then
+        refined in decimal arithmetic (:func:`piezobench.models.exact.refine_eigenpair`): LAPACK's
+        first bending frequency is off by ~1e-10 relative, differently on each BLAS kernel, the
+        refined ones are the float64 nearest to the exact eigenpairs of ``(K, M)`` on every machine.
 
         Parameters
         ----------
         n : int, optional
             Number of modes (default: all ``3 n_elements``).
+        exact_modes : sequence of int, optional
+            Indices (into the n modes) to refine; ``()`` for LAPACK's alone.
 
         Returns
         -------
@@ -432,6 +449,8 @@ class BimorphFE:
             raise ValueError(f"n must be between 1 and {n_dof}, got {n}")
         import scipy.linalg  # only a modal solve needs scipy: a run from cached designs never imports it
         omega2, phi = scipy.linalg.eigh(self.K, self.M, subset_by_index=[0, n - 1])
+        for i in (range(n) if exact_modes is None else exact_modes):
+            omega2[i], phi[:, i] = exact.refine_eigenpair(self.K, self.M, omega2[i], phi[:, i])
         reference = np.where(np.abs(phi[self.tip_dof]) > 1e-9 * np.abs(phi).max(axis=0),
                              phi[self.tip_dof], phi[np.argmax(np.abs(phi), axis=0), np.arange(n)])
         return np.sqrt(omega2), phi * np.sign(reference)

@@ -19,6 +19,7 @@ typical of a clamped piezo bender in air (bonded layers add some damping to the 
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
@@ -225,16 +226,22 @@ def modal_plant(fe: BimorphFE, n_modes: int | None = 4, damping=None) -> ModalPl
         ``g_i = phi_i[tip] phi_i^T c_F / w_i^2`` for the mass-normalised modes, skipping the modes without
         tip participation (the axial modes).
     """
-    omega, phi = fe.eigen()
-    participation = phi[fe.tip_dof] * (phi.T @ fe.load_per_volt)  # b_i = g_i w_i^2, m/s^2 per V
-    bending = np.abs(participation) > 1e-9 * np.abs(participation).max()
+    omega, phi = fe.eigen(exact_modes=())
+    bending = np.abs(_participation(fe, phi)) > 1e-9 * np.abs(_participation(fe, phi)).max()
     n_bending = int(bending.sum())
     n = n_bending if n_modes is None else int(n_modes)
     if not 1 <= n <= n_bending:
         raise ValueError(f"n_modes must be between 1 and the {n_bending} bending modes of the FE model, got {n_modes}")
-    omega, participation = omega[bending][:n], participation[bending][:n]
+    used = np.flatnonzero(bending)[:n]
+    omega, phi = fe.eigen(exact_modes=used)  # the modes kept, exact to float64 (models.exact)
+    omega, participation = omega[used], _participation(fe, phi[:, used])
     zeta = default_damping(n) if damping is None else damping
     return ModalPlant(omega / (2 * np.pi), zeta, participation / omega**2)
+
+
+def _participation(fe: BimorphFE, phi: np.ndarray) -> np.ndarray:
+    """``b_i = phi_i[tip] phi_i^T c_F = g_i w_i^2`` (m/s^2 per V), with correctly rounded sums (no BLAS)."""
+    return np.array([phi[fe.tip_dof, i] * math.fsum(phi[:, i] * fe.load_per_volt) for i in range(phi.shape[1])])
 
 
 def dc_gain_error(fe: BimorphFE, n_modes: int) -> float:

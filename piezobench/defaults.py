@@ -64,6 +64,9 @@ HINF_ORDER = 7
 HINF_WN_HZ = 40.0
 EPS_E = 1e-3   # W_e's low-frequency parameter (Eq 33)
 EPS_U = 0.05   # W_u's high-frequency parameter (Eq 34)
+#: Significant bits of every coefficient of a controller the loop runs (testbench.canonical): the
+#: rounding that makes a design the same bits on every CPU and BLAS kernel.
+CANONICAL_BITS = 28
 
 # --- commands and scoring -------------------------------------------------------------------------
 #: Samples between a measurement and the application of the command computed from it.
