@@ -207,6 +207,9 @@ class DiscreteStateSpace:
         n = A.shape[0]
         if n == 0:
             return []
+        given = _block_diagonal(A, B, C)
+        if given is not None:  # already modal (testbench.canonical): its coefficients, no transformation
+            return given
         lam, V = np.linalg.eig(A)
         if np.linalg.cond(V) > 1e6:  # the transformed recursion errs by ~cond * 4e-17 relative
             return None
@@ -247,6 +250,25 @@ class DiscreteStateSpace:
 
     def reset(self) -> None:
         self._x[:] = [0.0] * self.n_states  # in place: the compiled step holds this list
+
+
+def _block_diagonal(A, B, C) -> list[tuple] | None:
+    """The blocks of an ``A`` that is exactly block diagonal in 1x1 and 2x2 blocks (complex pairs), else None."""
+    n, blocks, k = A.shape[0], [], 0
+    while k < n:
+        size = 2 if k + 1 < n and A[k + 1, k] != 0.0 else 1
+        if size == 2 and (k + 2 < n and A[k + 2, k + 1] != 0.0):
+            return None
+        if np.any(A[k:k + size, :k] != 0.0) or np.any(A[k:k + size, k + size:] != 0.0):
+            return None
+        if size == 2:
+            if A[k, k + 1] == 0.0:  # a coupled pair of real poles: transformed as any other matrix
+                return None
+            blocks.append((A[k, k], A[k, k + 1], A[k + 1, k], A[k + 1, k + 1], B[k], B[k + 1], C[k], C[k + 1]))
+        else:
+            blocks.append((A[k, k], B[k], C[k]))
+        k += size
+    return [tuple(float(v) for v in b) for b in blocks]
 
 
 def _state_space_with_state(A, B, C, D, x: list) -> DiscreteStateSpace:

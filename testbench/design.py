@@ -44,6 +44,7 @@ import numpy as np
 from piezobench.models.identify import holdout_subgrid, perturbed
 from piezobench.models.plant import PlantSpec, build_plant
 from piezobench.models.tables import ForcData, load_bimorph, load_forc
+from piezobench.testbench.canonical import canonical_ss
 from piezobench.testbench.controllers import HysteresisCanceller
 from piezobench.testbench.designcache import CompiledDesign, truth_fmu, truth_plant_options
 from piezobench.testbench.hinf import HinfDesign, hinf_design
@@ -159,8 +160,9 @@ class DesignSet:
 
 
 def _matrices(K) -> tuple[np.ndarray, ...]:
+    """The controller the loop runs: K's canonical rounded realisation (the same bits on every machine)."""
     K = ct.ss(K)
-    return tuple(np.asarray(M, dtype=float) for M in (K.A, K.B, K.C, K.D))
+    return canonical_ss(K.A, K.B, K.C, K.D)
 
 
 @lru_cache(maxsize=1)

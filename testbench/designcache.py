@@ -25,6 +25,7 @@ from piezobench import defaults as D
 from piezobench.atomic import write_bytes_atomic
 from piezobench.models.plant import PlantSpec
 from piezobench.testbench.blocks import Amplifier, DiscreteStateSpace
+from piezobench.testbench.canonical import round_significant
 from piezobench.testbench.config import PlantConfig, config_hash
 from piezobench.testbench.controllers import FeedbackController, FeedforwardController, HysteresisCanceller
 
@@ -118,8 +119,14 @@ class CompiledDesign:
         Returns
         -------
         numpy.ndarray
-            The closed loop's eigenvalues.
+            The closed loop's eigenvalues, real and imaginary parts rounded to
+            ``piezobench.defaults.CANONICAL_BITS`` (:func:`~piezobench.testbench.canonical.round_significant`):
+            LAPACK's last bits differ between BLAS kernels, the verification windows built on them must not.
         """
+        poles = self._poles(feedback, delay_samples)
+        return round_significant(poles.real) + 1j * round_significant(poles.imag)
+
+    def _poles(self, feedback: tuple | None, delay_samples: int) -> np.ndarray:
         Ad, Bd, Cd = self.truth_zoh
         if feedback is None:
             return np.linalg.eigvals(Ad)

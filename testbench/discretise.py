@@ -24,7 +24,7 @@ import scipy.linalg as sla
 
 from piezobench.errors import SynthesisError
 
-__all__ = ["tustin_ss", "bilinear_ss", "balance_ss", "zpk_sections_ss", "real_factors"]
+__all__ = ["tustin_ss", "tustin_zpk", "bilinear_ss", "balance_ss", "zpk_sections_ss", "real_factors"]
 
 
 def real_factors(roots) -> list[np.ndarray]:
@@ -196,11 +196,36 @@ def tustin_ss(num: Sequence[float], den: Sequence[float], dt_s: float,
     if num.size > den.size:
         raise SynthesisError(f"the controller is improper (numerator degree {num.size - 1} > "
                              f"denominator degree {den.size - 1}): add poles")
-    z, p = np.roots(num), np.roots(den)
-    shape = zpk_sections_ss(z, p)
-    # gain: the normalised cascade's leading (highest-power) ratio against num/den's
-    k_shape = _leading_ratio(z, p)
-    sys = balance_ss(ct.ss(shape * ((num[0] / den[0]) / k_shape)))
+    return tustin_zpk(np.roots(num), np.roots(den), num[0] / den[0], dt_s, prewarp_hz)
+
+
+def tustin_zpk(zeros, poles, leading_ratio: float, dt_s: float,
+               prewarp_hz: Optional[float] = None) -> ct.StateSpace:
+    """:func:`tustin_ss` of a controller given by its roots: ``k prod(s - z_i) / prod(s - p_i)``.
+
+    Where the roots are known (a design that places them), this route finds none: a repeated root
+    (a double lead) stays exactly repeated, where the roots of the product polynomial split by ~1e-8.
+
+    Parameters
+    ----------
+    zeros, poles : array_like of complex
+        Roots, rad/s; complex ones in conjugate pairs; no more zeros than poles.
+    leading_ratio : float
+        ``k``: the ratio of the leading (highest-power) coefficients of numerator and denominator.
+    dt_s : float
+        Sampling period, s.
+    prewarp_hz : float, optional
+        Match frequency, Hz.
+
+    Returns
+    -------
+    control.StateSpace
+        Discrete controller, ``dt = dt_s``, of order ``len(poles)``.
+    """
+    shape = zpk_sections_ss(zeros, poles)
+    # gain: the normalised cascade's leading (highest-power) ratio against the controller's
+    k_shape = _leading_ratio(zeros, poles)
+    sys = balance_ss(ct.ss(shape * (float(leading_ratio) / k_shape)))
     return balance_ss(bilinear_ss(sys, dt_s, prewarp_hz))
 
 

@@ -79,7 +79,7 @@ import numpy as np
 
 from piezobench.defaults import LOOP_RATE_HZ
 from piezobench.errors import SynthesisError
-from piezobench.testbench.discretise import tustin_ss
+from piezobench.testbench.discretise import tustin_zpk
 from piezobench.testbench.loopanalysis import (
     DesignResult, as_siso_ss, evalfr, is_stable, margins_dense, settling_time,
 )
@@ -117,7 +117,7 @@ class PIDoubleLeadDesign(DesignResult):
     the design crossover and ``phase_margin_at_crossover_deg`` the phase margin there;
     ``phase_margin_deg`` is the smallest phase margin over *all* gain crossovers (the
     resonance lobes of phase-stabilised modes included). ``K`` is a transfer function (V/um),
-    ``K_d`` a discrete state space (:func:`piezobench.testbench.discretise.tustin_ss`).
+    ``K_d`` a discrete state space (:func:`piezobench.testbench.discretise.tustin_zpk`).
     """
     design_crossover_hz: float
     design_phase_margin_deg: float
@@ -256,7 +256,9 @@ def pi_double_lead_design(G0, crossover_hz: Optional[float] = None,
         raise SynthesisError("PI + double-lead at %.3g Hz / PM %.3g deg gives an unstable "
                              "continuous closed loop (a resonance not phase-stabilised): try a "
                              "crossover nearer the first mode" % (crossover_hz, phase_margin_deg))
-    K_d = tustin_ss(K.num[0][0], K.den[0][0], 1.0 / fs, prewarp_hz=float(crossover_hz))
+    # Tustin from the roots placed above (the polynomial's double lead root would split by ~1e-8)
+    K_d = tustin_zpk([-wi, -wz, -wz], [0.0, -wp, -wp], kc * wp * wp / (wz * wz), 1.0 / fs,
+                     prewarp_hz=float(crossover_hz))
     Ld = ct.ss(ct.sample_system(G, 1.0 / fs, "zoh") * K_d)
     stable_d = is_stable(ct.feedback(Ld, 1))
     if not stable_d:

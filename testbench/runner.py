@@ -43,6 +43,7 @@ import pandas as pd
 from piezobench import defaults as D
 from piezobench.errors import ScenarioError, SynthesisError
 from piezobench.testbench.blocks import Amplifier, DiscreteStateSpace, Sensor
+from piezobench.testbench.canonical import canonical_ss
 from piezobench.testbench.config import PlantConfig, Scenario
 from piezobench.testbench.controllers import FeedbackController
 from piezobench.testbench.cosim import LOOP_COLUMNS, FmuPlant, Loop, loop_frame
@@ -206,7 +207,8 @@ def controller_matrices(sc: Scenario, name: str, design: CompiledDesign) -> tupl
 
     A custom ``tf`` controller is discretised by Tustin through a balanced state-space realisation
     (:func:`~piezobench.testbench.discretise.tustin_ss`: exact to round-off, where polynomials in z lose
-    the low-frequency poles); an ``ss_discrete`` one is taken as given.
+    the low-frequency poles); an ``ss_discrete`` one is taken as given. Both are brought to their canonical
+    rounded realisation (:func:`~piezobench.testbench.canonical.canonical_ss`), as the built-in designs are.
     """
     spec = sc.controller_spec(name)
     if spec is None:
@@ -214,8 +216,8 @@ def controller_matrices(sc: Scenario, name: str, design: CompiledDesign) -> tupl
     if spec.kind == "tf":
         from piezobench.testbench.discretise import tustin_ss  # only custom controllers need discretising
         Kd = tustin_ss(spec.num, spec.den, sc.loop_period_s)
-        return tuple(np.asarray(m, dtype=float) for m in (Kd.A, Kd.B, Kd.C, Kd.D))
-    return tuple(np.array(m, dtype=float) for m in (spec.A, spec.B, spec.C, spec.D))
+        return canonical_ss(Kd.A, Kd.B, Kd.C, Kd.D)
+    return canonical_ss(spec.A, spec.B, spec.C, spec.D)
 
 
 def build_controller(sc: Scenario, name: str, design: CompiledDesign, amplifier: Amplifier | None = None,
