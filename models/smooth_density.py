@@ -49,6 +49,7 @@ from functools import lru_cache
 import numpy as np
 
 from piezobench import defaults as D
+from piezobench.models.exact import round_significant
 from piezobench.models.preisach import EverettTable
 from piezobench.models.tables import ForcData
 
@@ -263,8 +264,11 @@ def _fit(top_V, grid_step_V, alpha, beta, y, gain, step_V, knot_step_V) -> Smoot
         if rms <= target:
             break
     rms, lam, coef, res = best
+    # the same bits on every BLAS kernel (models.exact): NNLS's round-off (~1e-13) below the rounding's
+    # quantum, and a coefficient left at round-off level by its active set taken as zero
+    coef = round_significant(np.where(coef > 1e-9 * coef.max(), coef, 0.0))
     mass_um = np.zeros((n, n))
-    mass_um[rows_p, rows_q] = B @ coef
+    mass_um[rows_p, rows_q] = round_significant(B @ coef)
     values_V = everett_from_masses(mass_um) * 1e-6 / gain
     table = EverettTable(edges, values_V, 0.0, top_V)
     return SmoothFit(table, mass_um, res, float(lam), float(target), bool(rms <= target))
