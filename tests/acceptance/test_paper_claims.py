@@ -9,14 +9,13 @@ Where a claim does not hold in simulation the test says so (strict xfail) with t
 that was found; it is not tuned to pass.
 """
 
-from pathlib import Path
-
 import numpy as np
 import pandas as pd
 import pytest
 
 from loop_theory import linear_ellipses_um2
-from piezobench.testbench.runner import PAPER_SUITE
+from piezobench.testbench.runner import PAPER_SUITE, run_suite
+from reference_summary import assert_matches_reference
 from piezobench.testbench.scenario import load_scenario
 
 pytestmark = pytest.mark.slow
@@ -31,19 +30,21 @@ def score(suite, scenario, controller, key):
     return float(suite[0].loc[(scenario, controller), key])
 
 
-REFERENCE_SUMMARY = Path(__file__).resolve().parents[1] / "data" / "paper_summary.csv"
-
-
 def test_summary_matches_the_committed_reference(suite):
-    # tests/data/paper_summary.csv is the paper suite's summary.csv (without wall_s), refreshed on purpose
-    # only when an issue changes a metric. Text columns must be equal; numbers within 1e-9 relative: the
-    # loop is deterministic, and 1e-9 is far above the round-off a different BLAS can add to the designs
-    # (~1e-13 in the controller matrices) yet far below any change of behaviour.
+    # tests/data/paper_summary.csv, at the tolerance reference_summary.py derives from measured sensitivity
     _, out = suite
-    now = pd.read_csv(out / "summary.csv").drop(columns="wall_s")
-    reference = pd.read_csv(REFERENCE_SUMMARY)
-    assert list(now.columns) == list(reference.columns)
-    pd.testing.assert_frame_equal(now, reference, check_exact=False, rtol=1e-9, atol=1e-12)
+    assert_matches_reference(pd.read_csv(out / "summary.csv"))
+
+
+def test_a_rerun_gives_the_same_bytes(suite, tmp_path):
+    # bit-determinism on one machine: the same suite again (designs and FMU from the cache) writes the
+    # same summary (but wall_s) and the same time series, byte for byte
+    _, out = suite
+    run_suite([PAPER_SUITE], out_dir=tmp_path, jobs=1, progress=False)
+    for name in sorted(p.name for p in (out / "runs").glob("*.csv")):
+        assert (tmp_path / "runs" / name).read_bytes() == (out / "runs" / name).read_bytes(), name
+    first, again = (pd.read_csv(folder / "summary.csv").drop(columns="wall_s") for folder in (out, tmp_path))
+    assert first.to_csv(index=False) == again.to_csv(index=False)
 
 
 def test_suite_writes_every_result_file(suite):
