@@ -38,6 +38,7 @@ import scipy.signal
 
 from piezobench import defaults as D
 from piezobench.errors import PiezobenchError
+from piezobench.models.exact import round_significant
 from piezobench.models.identify import identify
 from piezobench.models.modal import ModalPlant
 from piezobench.models.plant import PlantSpec
@@ -265,7 +266,10 @@ def fit_modes(frf: FrfData, n_modes: int | None = None) -> ModalFit:
     order = np.argsort(result.x[:n_modes])
     w = np.exp(result.x[:n_modes])[order]
     zeta = np.exp(result.x[n_modes:])[order]
-    return ModalFit(w / (2 * np.pi), zeta, coef[:n_modes][order], float(coef[-1]),
+    # rounded to 28 bits: the fit's round-off (its iterations, LAPACK) differs between BLAS kernels, the
+    # design model made of it must not (docs/design_notes.md, "Same numbers on every machine")
+    return ModalFit(round_significant(w / (2 * np.pi)), round_significant(zeta),
+                    round_significant(coef[:n_modes][order]), float(round_significant(coef[-1])),
                     float(100 * np.linalg.norm(H_fit - H) / np.linalg.norm(H)))
 
 
