@@ -58,6 +58,8 @@ from typing import NamedTuple
 
 import numpy as np
 
+from piezobench import defaults as D
+
 from .tables import BimorphSpec
 
 DOFS_PER_NODE = 3  # (u, w, w_x)
@@ -87,7 +89,7 @@ class PiezoConstants(NamedTuple):
     e31_C_per_m2: float
 
 
-def piezo_constants(spec: BimorphSpec, ep_reading: str = "short_circuit") -> PiezoConstants:
+def piezo_constants(spec: BimorphSpec, ep_reading: str = D.EP_READING) -> PiezoConstants:
     """Moduli and stress constant of the piezo layers for one reading of Table 1.
 
     Parameters
@@ -192,7 +194,7 @@ def section_properties(layers: list[Layer]) -> Section:
     return Section(EA, ES, EI, rhoA, N_V, M_V)
 
 
-def bimorph_layers(spec: BimorphSpec, ep_reading: str = "short_circuit") -> tuple[list[Layer], list[Layer]]:
+def bimorph_layers(spec: BimorphSpec, ep_reading: str = D.EP_READING) -> tuple[list[Layer], list[Layer]]:
     """Layers of the bare core and of the patched section.
 
     A bimorph (``spec.piezo_layers == 2``) has a piezo layer on each face, in parallel drive; a unimorph
@@ -389,7 +391,7 @@ class BimorphFE:
         Indices of the u DOFs and of the (w, w_x) DOFs.
     """
 
-    def __init__(self, spec: BimorphSpec, n_elements: int = 16, ep_reading: str = "short_circuit"):
+    def __init__(self, spec: BimorphSpec, n_elements: int = D.FE_ELEMENTS, ep_reading: str = D.EP_READING):
         self.spec = spec
         self.ep_reading = ep_reading
         self.n_elements = int(n_elements)

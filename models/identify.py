@@ -46,6 +46,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
+from piezobench import defaults as D
 from piezobench.models.preisach import EverettTable, PreisachOperator
 from piezobench.models.tables import ForcData
 
@@ -76,7 +77,7 @@ def _everett_from_masses(mass: np.ndarray) -> np.ndarray:
     return values
 
 
-def everett_from_forc(forc: ForcData, gain_m_per_V: float, negative_density: str = "keep") -> EverettTable:
+def everett_from_forc(forc: ForcData, gain_m_per_V: float, negative_density: str = D.NEGATIVE_DENSITY) -> EverettTable:
     """Everett table of the operator V -> V_eff (volts) from FORC data, Eqs 22-23.
 
     Any grid works: uniform or not, any range, unipolar or bipolar (the first ascending branch starts
@@ -246,7 +247,7 @@ def _table(forc: ForcData, g: float, negative_density: str, preisach_density: st
 
 
 def identify(forc: ForcData, fe_gain_m_per_V: float, gain_reading: str = "fe",
-             negative_density: str = "keep", preisach_density: str = "paper") -> Identification:
+             negative_density: str = D.NEGATIVE_DENSITY, preisach_density: str = D.PREISACH_DENSITY) -> Identification:
     """Identify the polarization term from FORC data through the static FE gain (Eqs 22-23).
 
     Parameters

@@ -88,10 +88,10 @@ class PlantSpec:
         return self.modal.static_gain_m_per_V
 
 
-def build_plant(n_modes: int = 4, gain_reading: str = "measured", *, n_elements: int = 16,
+def build_plant(n_modes: int = D.PLANT_MODES, gain_reading: str = D.GAIN_READING, *, n_elements: int = D.FE_ELEMENTS,
                 damping=None, frequencies_hz=None, static_gain_um_per_V=None,
                 forc: ForcData | None = None, bimorph: BimorphSpec | None = None,
-                ep_reading: str = "short_circuit", negative_density: str = "keep",
+                ep_reading: str = D.EP_READING, negative_density: str = D.NEGATIVE_DENSITY,
                 deadband_V: float = D.PREISACH_DEADBAND_V, memory_capacity: int = D.PREISACH_MEMORY_CAPACITY,
                 preisach_density: str = D.PREISACH_DENSITY,
                 creep_pct_per_decade: float = D.CREEP_PCT_PER_DECADE) -> PlantSpec:

@@ -51,6 +51,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from piezobench import defaults as D
+
 __all__ = ["EverettTable", "PreisachOperator", "PreisachState", "InputClampWarning"]
 
 
@@ -157,7 +159,8 @@ class PreisachOperator:
         The identified Everett function.
     deadband_V : float, optional
         Minor loops narrower than this (volts) are forgotten, which bounds the memory
-        under a noisy input. Default 1e-3 V (1.7e-5 of a 60 V range).
+        under a noisy input. Default :data:`piezobench.defaults.PREISACH_DEADBAND_V` (1e-3 V, 1.7e-5
+        of a 60 V range).
     memory_capacity : int, optional
         Maximum number of extrema on the memory stack, the lower limit included.
 
@@ -167,7 +170,8 @@ class PreisachOperator:
     >>> y = op.step(30.0); y_curve = op.apply(np.linspace(30, 0, 31))   # doctest: +SKIP
     """
 
-    def __init__(self, everett: EverettTable, deadband_V: float = 1e-3, memory_capacity: int = 64):
+    def __init__(self, everett: EverettTable, deadband_V: float = D.PREISACH_DEADBAND_V,
+                 memory_capacity: int = D.PREISACH_MEMORY_CAPACITY):
         if not (deadband_V >= 0 and math.isfinite(deadband_V)):
             raise ValueError(f"deadband_V must be a finite number >= 0, got {deadband_V!r}")
         if int(memory_capacity) != memory_capacity or memory_capacity < 3:
