@@ -52,7 +52,7 @@ SRC_DIR = Path(__file__).resolve().parent / "src"
 MODEL_IDENTIFIER = "BimorphPlant"
 PASSTHROUGH_IDENTIFIER = "PassThrough"
 CFLAGS = ["-shared", "-fPIC", "-O2", "-std=c99", "-Wall", "-Wextra", "-Werror"]
-DEFAULT_STEP_SIZE_S = 5e-5
+DEFAULT_STEP_SIZE_S = 1.0 / D.LOOP_RATE_HZ  # the default experiment steps at the loop rate
 DEFAULT_STOP_TIME_S = 1.0
 
 _FMI_HEADERS = ["fmi2Functions.h", "fmi2FunctionTypes.h", "fmi2TypesPlatform.h"]  # from fmpy: fmi2_headers_dir

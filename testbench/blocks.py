@@ -13,6 +13,8 @@ from typing import Protocol
 
 import numpy as np
 
+from piezobench import defaults as D
+
 __all__ = ["NOISE_BLOCK_SAMPLES", "Block", "Sensor", "Amplifier", "DiscreteStateSpace"]
 
 #: Noise samples the sensor draws at a time (2 MiB as a list of floats).
@@ -56,8 +58,9 @@ class Sensor:
     draw of ``n_samples`` values, and memory stays bounded however long the run.
     """
 
-    def __init__(self, dt_s: float, n_samples: int, noise_rms_um: float = 0.05, resolution_um: float = 0.1,
-                 seed: int = 1, bandwidth_hz: float | None = None):
+    def __init__(self, dt_s: float, n_samples: int, noise_rms_um: float = D.SENSOR_NOISE_RMS_UM,
+                 resolution_um: float = D.SENSOR_RESOLUTION_UM, seed: int = D.SENSOR_SEED,
+                 bandwidth_hz: float | None = D.SENSOR_BANDWIDTH_HZ):
         if noise_rms_um < 0 or resolution_um < 0:
             raise ValueError("noise_rms_um and resolution_um must be >= 0")
         self.resolution_um = float(resolution_um)
@@ -113,7 +116,8 @@ class Amplifier:
     ``[min_V, max_V]``, then moves at most ``slew_V_per_s dt_s`` from the previous output.
     """
 
-    def __init__(self, dt_s: float, min_V: float = 0.0, max_V: float = 60.0, slew_V_per_s: float | None = None):
+    def __init__(self, dt_s: float, min_V: float = D.AMPLIFIER_MIN_V, max_V: float = D.AMPLIFIER_MAX_V,
+                 slew_V_per_s: float | None = D.AMPLIFIER_SLEW_V_PER_S):
         if not min_V < max_V:
             raise ValueError(f"amplifier needs min_V < max_V, got {min_V}, {max_V}")
         self.dt_s = float(dt_s)

@@ -345,13 +345,14 @@ def _parser() -> argparse.ArgumentParser:
     def data_options(sp):
         sp.add_argument("--bimorph", metavar="TOML", help="geometry/materials file (default: Table 1)")
         sp.add_argument("--forc", metavar="CSV", help="first-order-reversal data (default: Table 2)")
-        sp.add_argument("--elements", type=int, default=16, help="FE elements (default 16)")
+        sp.add_argument("--elements", type=int, default=D.FE_ELEMENTS, help=f"FE elements (default {D.FE_ELEMENTS})")
         sp.add_argument("--json", action="store_true", help="machine-readable output")
 
     sp = sub.add_parser("plant", help="FE summary of the bimorph")
     data_options(sp)
-    sp.add_argument("--modes", type=int, default=4, help="bending modes to report (default 4)")
-    sp.add_argument("--ep-reading", choices=("short_circuit", "open_circuit"), default="short_circuit",
+    sp.add_argument("--modes", type=int, default=D.PLANT_MODES,
+                    help=f"bending modes to report (default {D.PLANT_MODES})")
+    sp.add_argument("--ep-reading", choices=("short_circuit", "open_circuit"), default=D.EP_READING,
                     help="which modulus Table 1's 5.8e10 Pa is (models.bimorph)")
     _add_scenario_option(sp)
     sp.set_defaults(func=cmd_plant)
@@ -361,11 +362,11 @@ def _parser() -> argparse.ArgumentParser:
     sp.add_argument("--gain-reading", choices=("fe", "measured"), default="fe",
                     help="linear gain carrying V: literal FE (default here: the paper's method, which "
                          "shows the polarization share) or calibrated to Table 2 (the plant's default)")
-    sp.add_argument("--negative-density", choices=("keep", "clip"), default="keep",
+    sp.add_argument("--negative-density", choices=("keep", "clip"), default=D.NEGATIVE_DENSITY,
                     help="keep the negative Preisach density (exact fit) or clip it to zero")
     sp.add_argument("--preisach-density", choices=("paper", "smooth"), default=D.PREISACH_DENSITY,
                     help="Eqs 8-9 on Table 2 (default) or the smooth non-negative density fitted to it")
-    sp.add_argument("--ep-reading", choices=("short_circuit", "open_circuit"), default="short_circuit",
+    sp.add_argument("--ep-reading", choices=("short_circuit", "open_circuit"), default=D.EP_READING,
                     help="which modulus Table 1's 5.8e10 Pa is (sets the FE gain)")
     _add_scenario_option(sp)
     sp.set_defaults(func=cmd_identify)

@@ -23,6 +23,7 @@ records it.
 
 from __future__ import annotations
 
+from piezobench import defaults as D
 from piezobench.models.preisach import EverettTable, PreisachOperator
 from piezobench.testbench.blocks import Amplifier, DiscreteStateSpace
 
@@ -63,7 +64,8 @@ class HysteresisCanceller:
         exactly that and is treated as ideal.
     """
 
-    def __init__(self, everett: EverettTable, deadband_V: float = 1e-3, memory_capacity: int = 64,
+    def __init__(self, everett: EverettTable, deadband_V: float = D.PREISACH_DEADBAND_V,
+                 memory_capacity: int = D.PREISACH_MEMORY_CAPACITY,
                  amplifier: Amplifier | None = None):
         self.model = PreisachOperator(everett, deadband_V, memory_capacity)
         self._lo, self._hi = everett.input_min_V, everett.input_max_V

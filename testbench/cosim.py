@@ -351,7 +351,7 @@ CHUNK_SAMPLES = 65_536
 
 
 def run_loop(plant, controller, sensor, amplifier, reference_um, dt_s: float,
-             computation_delay_samples: int = 0, *, n_samples: int | None = None, sink=None,
+             computation_delay_samples: int = D.COMPUTATION_DELAY_SAMPLES, *, n_samples: int | None = None, sink=None,
              chunk_samples: int | None = None, max_abs_y_um: float = math.inf, max_abs_V_eff_V: float = math.inf):
     """Run the fixed-rate loop over the whole reference, in chunks; returns the time series.
 
@@ -455,7 +455,8 @@ class Loop:
         When the response left its bounds, s (None while it stays bounded; the loop then runs no more).
     """
 
-    def __init__(self, plant, controller, sensor, amplifier, dt_s: float, computation_delay_samples: int = 0, *,
+    def __init__(self, plant, controller, sensor, amplifier, dt_s: float,
+                 computation_delay_samples: int = D.COMPUTATION_DELAY_SAMPLES, *,
                  max_abs_y_um: float = math.inf, max_abs_V_eff_V: float = math.inf):
         d = operator.index(computation_delay_samples)
         if d < 0:

@@ -104,7 +104,8 @@ class CompiledDesign:
             return FeedforwardController(self.g0_um_per_V, self.canceller(amplifier))
         raise ValueError(f"unknown controller {name!r}")
 
-    def closed_loop_poles(self, feedback: tuple | None = None, delay_samples: int = 0) -> np.ndarray:
+    def closed_loop_poles(self, feedback: tuple | None = None,
+                          delay_samples: int = D.COMPUTATION_DELAY_SAMPLES) -> np.ndarray:
         """Poles (z) of the sampled loop on the truth's linear part, the canceller taken as exact.
 
         Parameters

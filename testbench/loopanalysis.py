@@ -26,6 +26,7 @@ import control as ct
 import numpy as np
 import scipy.optimize as so
 
+from piezobench import defaults as D
 from piezobench.errors import SynthesisError
 
 __all__ = [
@@ -367,7 +368,8 @@ def gain_margins_by_poles(L: LTI, k_max: float = 1e4, step: float = 1.01,
     return out[0], out[1]
 
 
-def loop_margins(G: LTI, K_d: LTI, fs_hz: float, delay_samples: int = 0, n: int = 20000) -> dict:
+def loop_margins(G: LTI, K_d: LTI, fs_hz: float, delay_samples: int = D.COMPUTATION_DELAY_SAMPLES,
+                 n: int = 20000) -> dict:
     """Margins of a discrete controller on a continuous plant, with a computation delay.
 
     The plant is sampled with ZOH (exact for the DAC hold), the loop is
@@ -489,7 +491,7 @@ class DesignResult:
             return ct.ss(ct.sample_system(self.G0, 1.0 / self.fs, "zoh") * ct.ss(self.K_d))
         return ct.ss(self.G0 * ct.ss(self.K))
 
-    def margins(self, G: Optional[LTI] = None, delay_samples: int = 0) -> dict:
+    def margins(self, G: Optional[LTI] = None, delay_samples: int = D.COMPUTATION_DELAY_SAMPLES) -> dict:
         """:func:`loop_margins` of ``K_d`` on ``G`` (default: the design model ``G0``)."""
         return loop_margins(self.G0 if G is None else G, self.K_d, self.fs, delay_samples)
 

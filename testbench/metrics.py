@@ -94,7 +94,7 @@ def verify_window_s(poles=None, dt_s: float | None = None, min_s: float = SETTLI
 
 
 def settling(t_s: np.ndarray, y: np.ndarray, t_step_s: float, y_final: float, step_size: float,
-             band_pct: float = 2.0, verify_s: float = SETTLING_VERIFY_S) -> Settling:
+             band_pct: float = D.SETTLING_BAND_PCT, verify_s: float = SETTLING_VERIFY_S) -> Settling:
     """Verified settling time of a step response.
 
     The band is ``|y - y_final| <= band_pct / 100 |step_size|``. The last exit from it is the crossing of

@@ -17,6 +17,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from piezobench import defaults as D
 from piezobench.testbench.config import PERIODIC_TYPES, Scenario
 from piezobench.testbench.metrics import (  # the metrics, re-exported: a run's scores are made of them
     SETTLING_VERIFY_S, STEP_MAX_DURATION_S, EffortStats, ErrorStats, Settling, control_effort, loop_area,
@@ -107,11 +108,11 @@ class ScoreParams:
     offset_um: float = 0.0
     amplitude_um: float = math.nan
     frequency_hz: float | None = None
-    settling_band_pct: float = 2.0
+    settling_band_pct: float = D.SETTLING_BAND_PCT
     settling_verify_s: float = SETTLING_VERIFY_S
-    steady_periods: int = 2
-    min_V: float = 0.0
-    max_V: float = 60.0
+    steady_periods: int = D.STEADY_PERIODS
+    min_V: float = D.AMPLIFIER_MIN_V
+    max_V: float = D.AMPLIFIER_MAX_V
 
 
 def score_params(scenario: Scenario) -> ScoreParams:
