@@ -36,7 +36,11 @@ import numpy as np
 
 from piezobench import defaults as D
 
-__all__ = ["CreepSpectrum", "creep_spectrum", "creep_taus_s", "relax"]
+__all__ = ["TABLE2_DWELL_S", "CreepSpectrum", "creep_spectrum", "creep_taus_s", "relax"]
+
+#: Dwell at each FORC point with which the creeping plant reproduces Table 2 (the relaxed loop), s: five
+#: times the slowest relaxation, which has then decayed to e^-5 of its share.
+TABLE2_DWELL_S = 5.0 * D.CREEP_TAU_MAX_S
 
 
 @dataclass(frozen=True)

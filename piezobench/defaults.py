@@ -50,8 +50,6 @@ CREEP_T0_S = 0.1
 CREEP_TAU_MIN_S = 1e-3
 CREEP_TAU_MAX_S = 100.0
 CREEP_TAUS_PER_DECADE = 2
-#: Dwell at each FORC point with which the creeping plant reproduces Table 2 (the relaxed loop), s.
-TABLE2_DWELL_S = 500.0
 
 # --- the design model and the designs -------------------------------------------------------------
 DESIGN_MODES = 2

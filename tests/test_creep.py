@@ -4,8 +4,7 @@ stepping, rate-dependent loops (the FMU's time series: tests/test_fmu_physics.py
 import numpy as np
 import pytest
 
-from piezobench import defaults as D
-from piezobench.models.creep import creep_spectrum, relax
+from piezobench.models.creep import TABLE2_DWELL_S, creep_spectrum, relax
 from piezobench.models.plant import build_plant
 from piezobench.models.reference import ReferencePlant
 from piezobench.models.tables import load_forc
@@ -46,8 +45,8 @@ def test_forc_sweeps_with_the_documented_dwell_reproduce_table2(creeping):
     forc = load_forc()
     for alpha, beta, y in zip(*forc.points()):
         plant = ReferencePlant(creeping)
-        plant.do_step(alpha, D.TABLE2_DWELL_S)
-        tip_m, _ = plant.do_step(beta, D.TABLE2_DWELL_S)
+        plant.do_step(alpha, TABLE2_DWELL_S)
+        tip_m, _ = plant.do_step(beta, TABLE2_DWELL_S)
         assert tip_m * 1e6 == pytest.approx(y, abs=0.1), (alpha, beta)
     # and with a 1 s dwell the creep is visible: more than 1 um off somewhere
     worst = 0.0
