@@ -49,6 +49,7 @@ from functools import lru_cache
 import numpy as np
 
 from piezobench import defaults as D
+from piezobench.errors import DesignError
 from piezobench.models.preisach import EverettTable
 from piezobench.models.tables import ForcData
 
@@ -235,7 +236,8 @@ def fit_smooth_density(forc: ForcData, gain_m_per_V: float, step_V: float = D.SM
     alpha, beta, y = forc.points()
     grid = np.diff(forc.alpha_V)
     if forc.alpha_V[0] != 0.0 or not np.allclose(grid, grid[0]):
-        raise ValueError("FORC grid must be uniform and start at 0 V")
+        raise DesignError(f"a FORC grid {forc.alpha_V.tolist()} V",
+                          "a uniform grid starting at 0 V (the smooth Preisach density is fitted on it)")
     return _fit(float(forc.alpha_V[-1]), float(grid[0]), tuple(alpha), tuple(beta), tuple(y),
                 float(gain_m_per_V), float(step_V), float(knot_step_V))
 

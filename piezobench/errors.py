@@ -10,8 +10,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
-__all__ = ["PiezobenchError", "ScenarioError", "DataFileError", "SynthesisError", "FmuError", "FmuBuildError",
-           "UsageError"]
+__all__ = ["PiezobenchError", "ScenarioError", "DataFileError", "DesignError", "SynthesisError", "FmuError",
+           "FmuBuildError", "UsageError"]
 
 
 def one_line(text: object) -> str:
@@ -68,6 +68,28 @@ class DataFileError(PiezobenchError):
     def __init__(self, path, key: str, problem: str) -> None:
         self.path, self.key, self.problem = Path(path), key, one_line(problem)
         super().__init__(f"{self.path}: {key}: {self.problem}")
+
+
+class DesignError(PiezobenchError):
+    """A plant or design model that cannot be built from the user's data (e.g. a FORC grid the smooth
+    Preisach density cannot be fitted on).
+
+    Parameters
+    ----------
+    found : str
+        What the data hold.
+    expected : str
+        What the build needs.
+
+    Notes
+    -----
+    ``str(error)`` is one line: ``"found <found>, expected <expected>"``; the runner reports it against the
+    scenario file (:class:`ScenarioError`).
+    """
+
+    def __init__(self, found: str, expected: str) -> None:
+        self.found, self.expected = one_line(found), one_line(expected)
+        super().__init__(f"found {self.found}, expected {self.expected}")
 
 
 class SynthesisError(PiezobenchError):

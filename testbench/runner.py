@@ -41,7 +41,7 @@ import numpy as np
 import pandas as pd
 
 from piezobench import defaults as D
-from piezobench.errors import ScenarioError, SynthesisError
+from piezobench.errors import DesignError, ScenarioError, SynthesisError
 from piezobench.testbench.blocks import Amplifier, DiscreteStateSpace, Sensor
 from piezobench.testbench.config import PlantConfig, Scenario
 from piezobench.testbench.controllers import FeedbackController
@@ -166,7 +166,9 @@ def design(runs: list[Run], progress=None) -> dict[str, CompiledDesign]:
 
 
 def _compiled_design_of(sc: Scenario) -> CompiledDesign:
-    """The scenario's designs; a design that cannot be made is reported against the scenario's keys."""
+    """The scenario's designs; a design that cannot be made for the user's data or options
+    (:class:`~piezobench.errors.SynthesisError`, :class:`~piezobench.errors.DesignError`) is reported against the
+    scenario's keys. Any other exception is a bug and propagates."""
     try:
         return compiled_design(sc.plant, sc.loop_rate_hz)
     except SynthesisError as exc:
@@ -176,11 +178,12 @@ def _compiled_design_of(sc: Scenario) -> CompiledDesign:
         value = getattr(sc.plant.design, exc.key, None)
         raise ScenarioError(str(sc.source or sc.name), f"plant.design.{exc.key}",
                             f"{value!r}, which the design cannot honour", str(exc)) from exc
-    except (np.linalg.LinAlgError, ValueError, ArithmeticError) as exc:
-        raise ScenarioError(str(sc.source or sc.name), "plant (with plant.design and loop_rate_hz)",
-                            f"a configuration the controllers cannot be designed for ({type(exc).__name__}: {exc})",
-                            "values nearer the defaults (scenarios/README.md), e.g. plant.design.order, eps_e, "
-                            "eps_u, damping or the loop rate") from exc
+    except DesignError as exc:
+        holdout = (" (the design model's hold-out, plant.design.preisach_data = \"holdout20\", keeps every other "
+                   "grid line and the last)"
+                   if sc.plant.design.preisach_data == "holdout20" else "")
+        raise ScenarioError(str(sc.source or sc.name), "plant", f"{exc.found}, from which the truth or the design "
+                            f"model cannot be built{holdout}", exc.expected) from exc
 
 
 def plant_fmu(design: CompiledDesign) -> Path:

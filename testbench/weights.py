@@ -244,7 +244,12 @@ def check_weights(We: LTI, Wu: LTI, Wn: LTI, Wa: LTI) -> None:
             num, den = np.trim_zeros(Wx.num[0][0], "f"), np.trim_zeros(Wx.den[0][0], "f")
             if len(num) > len(den):
                 raise SynthesisError("%s is improper" % name)
-        S = as_siso_ss(Wx)
+        try:
+            S = as_siso_ss(Wx)
+        except ArithmeticError as exc:  # slycot: a leading coefficient that underflows, e.g. eps_u = 1e-300
+            raise SynthesisError(f"{name} cannot be realised as a state space: a leading coefficient too small "
+                                 f"against the others ({type(exc).__name__})",
+                                 key={"W_e": "eps_e", "W_u": "eps_u"}.get(name)) from exc
         if S.isdtime(strict=True):
             raise SynthesisError("%s must be continuous-time" % name)
         if not is_stable(S):

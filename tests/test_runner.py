@@ -177,3 +177,48 @@ def test_rerun_of_a_subset_keeps_the_other_scenarios_results(scenario_dir, tmp_p
     assert sorted(zip(merged["scenario"], merged["controller"])) == sorted(zip(first["scenario"], first["controller"]))
     assert (out / "notes.txt").read_text() == "the user's own file"
     assert set(json.loads((out / "manifest.json").read_text())["files"]) >= {"summary.csv", "report.md"}
+
+
+def _step_scenario(folder, plant_table: str):
+    path = folder / "s.toml"
+    path.write_text('[command]\ntype = "step"\namplitude_um = 10\n' + plant_table)
+    return path
+
+
+def test_a_design_model_the_users_data_cannot_make_exits_2_naming_the_scenario(tmp_path, capsys):
+    # a uniform 6-line FORC table: its hold-out sub-grid (0, 20, 40, 50 V) is not uniform, and the smooth
+    # density every plant carries cannot be fitted on it
+    grid = [0, 10, 20, 30, 40, 50]
+    rows = ["alpha_V," + ",".join(f"beta_V={b}" for b in grid)]
+    rows += [f"{a}," + ",".join(f"{2 * b + 0.01 * (a - b) ** 2:g}" if b <= a else "" for b in grid) for a in grid]
+    (tmp_path / "forc.csv").write_text("\n".join(rows) + "\n")
+    scenario = _step_scenario(tmp_path, '[plant]\nforc_file = "forc.csv"\n')
+    from piezobench.testbench.cli import main
+    assert main(["run", str(scenario), "--out", str(tmp_path / "out"), "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "Traceback" not in err
+    assert err.startswith(f"error: {scenario}: plant: found a FORC grid [0.0, 20.0, 40.0, 50.0] V")
+    assert "uniform grid starting at 0 V" in err and not (tmp_path / "out").exists()
+
+
+def test_a_weight_the_options_cannot_realise_exits_2_naming_the_key(tmp_path, capsys):
+    scenario = _step_scenario(tmp_path, "[plant.design]\neps_u = 1e-300\n")  # in the documented range (0, 1]
+    from piezobench.testbench.cli import main
+    assert main(["run", str(scenario), "--out", str(tmp_path / "out"), "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and f"{scenario}: plant.design.eps_u: found 1e-300" in err and "W_u" in err
+
+
+def test_an_internal_error_of_the_design_code_is_a_bug_not_exit_2(tmp_path, monkeypatch):
+    # only PiezobenchError subclasses are the user's; a ValueError from the design code shows its traceback
+    import piezobench.testbench.design as design
+
+    def broken(*args, **kwargs):
+        raise ValueError("an internal error")
+
+    monkeypatch.setenv("PIEZOBENCH_CACHE", str(tmp_path / "cache"))  # no cached design to load instead
+    monkeypatch.setattr(design, "hinf_design", broken)
+    scenario = _step_scenario(tmp_path, "[plant]\ndamping = 0.0137\n")  # a plant no other test designed
+    from piezobench.testbench.cli import main
+    with pytest.raises(ValueError, match="an internal error"):
+        main(["run", str(scenario), "--out", str(tmp_path / "out"), "--quiet"])
