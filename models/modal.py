@@ -25,6 +25,8 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from piezobench import defaults as D
+
 from .bimorph import BimorphFE
 
 if TYPE_CHECKING:
@@ -209,14 +211,14 @@ class ModalPlant:
         return plant if static_gain_m_per_V is None else plant.with_gain(static_gain_m_per_V)
 
 
-def modal_plant(fe: BimorphFE, n_modes: int | None = 4, damping=None) -> ModalPlant:
+def modal_plant(fe: BimorphFE, n_modes: int | None = D.PLANT_MODES, damping=None) -> ModalPlant:
     """Modal plant of the lowest bending modes of an FE model (Eqs 24-27).
 
     Parameters
     ----------
     fe : BimorphFE
     n_modes : int or None, optional
-        Number of bending modes (default 4); None keeps all of them.
+        Number of bending modes (default ``piezobench.defaults.PLANT_MODES``, 4); None keeps all of them.
     damping : array_like, shape (n_modes,), optional
         Damping ratios; default :func:`default_damping`.
 
