@@ -26,7 +26,7 @@ from piezobench import defaults as D
 from piezobench.models.bimorph import BimorphFE
 from piezobench.models.creep import CreepSpectrum, creep_spectrum
 from piezobench.models.identify import Identification, identify
-from piezobench.models.modal import ModalPlant, dc_gain_error, modal_plant
+from piezobench.models.modal import ModalPlant, modal_plant
 from piezobench.models.preisach import EverettTable
 from piezobench.models.smooth_density import fit_smooth_density
 from piezobench.models.tables import BimorphSpec, ForcData, load_bimorph, load_forc
@@ -128,7 +128,7 @@ def build_plant(n_modes: int = D.PLANT_MODES, gain_reading: str = D.GAIN_READING
     fe = BimorphFE(bimorph, n_elements=n_elements, ep_reading=ep_reading)
     fe_gain = fe.static_tip_per_volt()
     modal = modal_plant(fe, n_modes=n_modes, damping=damping)
-    dc_error = dc_gain_error(fe, n_modes)
+    dc_error = 1.0 - modal.static_gain_m_per_V / fe_gain  # models.modal.dc_gain_error, without a second solve
     if static_gain_um_per_V is not None:
         ident = identify(forc, static_gain_um_per_V * 1e-6, "fe", negative_density)
         ident = Identification(ident.everett, ident.gain_m_per_V, "calibrated",
