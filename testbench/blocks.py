@@ -14,6 +14,7 @@ from typing import Protocol
 import numpy as np
 
 from piezobench import defaults as D
+from piezobench.testbench.canonical import modal_form
 
 __all__ = ["NOISE_BLOCK_SAMPLES", "Block", "Sensor", "Amplifier", "DiscreteStateSpace"]
 
@@ -205,59 +206,27 @@ class DiscreteStateSpace:
     def _modal_blocks(A, B, C):
         """Real block-diagonal form [(a11, a12, a21, a22, b1, b2, c1, c2) or (a, b, c)], or None.
 
-        In the order of the eigenvalues by decreasing |imag| (complex pairs first), except where two
-        real poles left coupled by rounding make a 2x2 block among the real ones.
+        A block-diagonal ``A`` (a canonical realisation, :mod:`piezobench.testbench.canonical`) is taken
+        as it is; any other is transformed to the real modal form of :func:`~piezobench.testbench.
+        canonical.modal_form` (unrounded), or None when its poles are repeated or nearly so (the
+        transformation would be ill conditioned: the dense recursion is run instead).
         """
-        n = A.shape[0]
-        if n == 0:
+        if A.shape[0] == 0:
             return []
         given = _block_diagonal(A, B, C)
-        if given is not None:  # already modal (testbench.canonical): its coefficients, no transformation
+        if given is not None:
             return given
-        lam, V = np.linalg.eig(A)
-        if np.linalg.cond(V) > 1e6:  # the transformed recursion errs by ~cond * 4e-17 relative
-            return None
-        T, blocks, used = [], [], np.zeros(n, bool)
-        order = np.argsort(-np.abs(lam.imag))
-        for i in order:
-            if used[i]:
-                continue
-            if abs(lam[i].imag) > 1e-12 * max(1.0, abs(lam[i])):
-                j = next(k for k in range(n) if not used[k] and k != i and np.isclose(lam[k], lam[i].conj()))
-                used[i] = used[j] = True
-                T += [V[:, i].real, V[:, i].imag]
-            else:
-                used[i] = True
-                T.append(V[:, i].real)
-        T = np.array(T).T
-        if np.linalg.cond(T) > 1e6:
-            return None
-        Ti = np.linalg.inv(T)
-        Am, Bm, Cm = Ti @ A @ T, Ti @ B, C @ T
-        k = 0
-        while k < n:
-            if k + 1 < n and abs(Am[k + 1, k]) > 1e-14 * np.abs(Am).max():
-                blocks.append((Am[k, k], Am[k, k + 1], Am[k + 1, k], Am[k + 1, k + 1], Bm[k], Bm[k + 1], Cm[k], Cm[k + 1]))
-                k += 2
-            else:
-                blocks.append((Am[k, k], Bm[k], Cm[k]))
-                k += 1
-        kept = np.zeros_like(Am)  # the block diagonal the step uses: it must be all of Am
-        k = 0
-        for b in blocks:
-            size = 2 if len(b) == 8 else 1
-            kept[k:k + size, k:k + size] = Am[k:k + size, k:k + size]
-            k += size
-        if np.abs(Am - kept).max() > 1e-12 * max(1.0, np.abs(Am).max()):
-            return None
-        return [tuple(float(v) for v in b) for b in blocks]
+        modal = modal_form(A, B.reshape(-1, 1), C.reshape(1, -1))
+        return None if modal is None else _block_diagonal(modal[0], modal[1].ravel(), modal[2].ravel())
 
     def reset(self) -> None:
         self._x[:] = [0.0] * self.n_states  # in place: the compiled step holds this list
 
 
 def _block_diagonal(A, B, C) -> list[tuple] | None:
-    """The blocks of an ``A`` that is exactly block diagonal in 1x1 and 2x2 blocks (complex pairs), else None."""
+    """The blocks of an ``A`` that is exactly block diagonal in 1x1 and 2x2 blocks (complex pairs), else None.
+
+    ``B`` and ``C`` are 1-D (n,)."""
     n, blocks, k = A.shape[0], [], 0
     while k < n:
         size = 2 if k + 1 < n and A[k + 1, k] != 0.0 else 1

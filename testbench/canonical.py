@@ -31,14 +31,24 @@ import numpy as np
 from piezobench import defaults as D
 from piezobench.models.exact import round_significant
 
-__all__ = ["canonical_ss", "round_significant"]
+__all__ = ["canonical_ss", "modal_form"]
 
 #: Largest condition number of the eigenvector matrix for which the modal form is used.
 _MODAL_MAX_COND = 1e6
 
 
-def _modal(A, B, C) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
-    """The canonical real modal form (module docstring) of a controller with distinct poles, or None."""
+def modal_form(A, B, C) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+    """The canonical real modal form (module docstring) of a controller with distinct poles, unrounded, or None.
+
+    Parameters
+    ----------
+    A, B, C : ndarray, shapes (n, n), (n, 1), (1, n)
+
+    Returns
+    -------
+    (A, B, C) : tuple of ndarray, the same shapes; None if the poles are repeated or nearly so (the
+    eigenvector matrix's condition number above 1e6).
+    """
     n = A.shape[0]
     lam, V = np.linalg.eig(A)
     if not np.all(np.isfinite(lam)) or np.linalg.cond(V) > _MODAL_MAX_COND:
@@ -94,7 +104,7 @@ def canonical_ss(A, B, C, D_, bits: int = D.CANONICAL_BITS) -> tuple[np.ndarray,
     B = np.asarray(B, dtype=float).reshape(n, 1)
     C = np.asarray(C, dtype=float).reshape(1, n)
     D_ = np.asarray(D_, dtype=float).reshape(1, 1)
-    modal = _modal(A, B, C) if n else None
+    modal = modal_form(A, B, C) if n else None
     if modal is not None:
         A, B, C = modal
     return tuple(round_significant(M, bits) for M in (A, B, C, D_))
