@@ -253,7 +253,8 @@ def _fit(top_V, grid_step_V, alpha, beta, y, gain, step_V, knot_step_V) -> Smoot
     # the diagonal triangles below beta (reversible and irreversible) included
     def node(v):
         return int(round(v / step_V)) + 1
-    X = np.array([B[(rows_p < node(a)) & (rows_q < node(b))].sum(axis=0) for a, b in zip(alpha, beta)])
+    masks = [(rows_p < node(a)) & (rows_q < node(b)) for a, b in zip(alpha, beta)]
+    X = np.array([B[mask].sum(axis=0) for mask in masks])
     target = QUANTUM_UM / 2.0
     best = None
     for lam in np.logspace(4, -4, 33):                # smoothest first: the first within target wins
@@ -262,15 +263,17 @@ def _fit(top_V, grid_step_V, alpha, beta, y, gain, step_V, knot_step_V) -> Smoot
         res = X @ coef - y
         rms = float(np.sqrt(np.mean(res ** 2)))
         if rms <= target or best is None or rms < best[0]:
-            best = (rms, lam, coef, res)
+            best = (rms, lam, coef)
         if rms <= target:
             break
-    rms, lam, coef, res = best
+    rms, lam, coef = best
     # the same bits on every BLAS kernel (models.exact): NNLS's round-off (~1e-13) below the rounding's
     # quantum, and a coefficient left at round-off level by its active set taken as zero
     coef = round_significant(np.where(coef > 1e-9 * coef.max(), coef, 0.0))
+    cells_um = round_significant(B @ coef)
+    res = np.array([cells_um[mask].sum() for mask in masks]) - y  # of the rounded density the table holds
     mass_um = np.zeros((n, n))
-    mass_um[rows_p, rows_q] = round_significant(B @ coef)
+    mass_um[rows_p, rows_q] = cells_um
     values_V = everett_from_masses(mass_um) * 1e-6 / gain
     table = EverettTable(edges, values_V, 0.0, top_V)
     return SmoothFit(table, mass_um, res, float(lam), float(target), bool(rms <= target))
