@@ -33,7 +33,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from piezobench.testbench.blocks import Amplifier, Sensor  # noqa: E402
-from piezobench.testbench.controllers import CONTROLLER_IDS  # noqa: E402
+from piezobench.testbench import kinds  # noqa: E402
 from piezobench.testbench.cosim import FmuPlant, run_loop  # noqa: E402
 from piezobench.testbench.config import PlantConfig
 from piezobench.testbench.design import design_controllers  # noqa: E402
@@ -162,7 +162,7 @@ def main(repeats: int = 5) -> None:
     print(f"{fmu}\n{DURATION_S:g} s {FREQ_HZ:g} Hz sine, {n} steps at {FS_HZ / 1000:g} kHz, "
           f"{NOISE_UM} um sensor noise; best of {repeats}\n")
     with FmuPlant(fmu, hysteresis=design.plant.hysteresis, instance_name="bench") as plant:
-        loops = {name: time_loop(plant, design, name, r, repeats) for name in CONTROLLER_IDS}
+        loops = {name: time_loop(plant, design, name, r, repeats) for name in kinds.ids()}
         hinf_wall, hinf_df = loops["hinf_cancel"]
         volts = hinf_df["V_V"].tolist()
         bare = time_bare_fmu(plant, volts, repeats, prototyped=False)

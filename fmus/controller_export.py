@@ -1,6 +1,8 @@
 """Export a scenario's designed discrete controller as an FMI 2.0 Co-Simulation FMU.
 
-``export_controller_fmu(controller_plan(sc, name, design), path)`` writes ``BimorphController.fmu``,
+``export_controller_fmu(plan, path)`` writes ``BimorphController.fmu`` from a :class:`ControllerPlan`, the
+controller's plain numbers (the testbench makes one from a scenario's design:
+:func:`piezobench.testbench.interop.controller_plan`; this package imports nothing of the testbench). It is
 built like the plant FMU (:mod:`piezobench.fmus.export`: the same generic FMI layer, content-hash
 GUID, atomic write) from ``fmus/src/controller/`` and two GENERATED headers: ``variables.h`` from
 :data:`CONTROLLER_VARIABLES` (which ``modelDescription.xml`` is written from too) and
@@ -36,12 +38,11 @@ from pathlib import Path
 import numpy as np
 
 from piezobench.errors import FmuBuildError
-from piezobench.fmus.export import (_EXPORTER_VERSION, _GUID_PLACEHOLDER, _LAYER_FILES, _build, _c, _c_array, _cflags_key,
-                                    _check_everett, _content_guid, _guid_define, _model_description, _read_sources,
-                                    _target, _variables_header, Variable)
+from piezobench.fmus.export import (EXPORTER_VERSION, GUID_PLACEHOLDER, LAYER_FILES, Variable, build_fmu_archive,
+                                    c_array, c_double, cflags_key, check_everett, content_guid, fmu_target,
+                                    guid_define, model_description_xml, read_sources, variables_header)
 
-__all__ = ["CONTROLLER_IDENTIFIER", "CONTROLLER_VARIABLES", "ControllerPlan", "controller_plan",
-           "export_controller_fmu"]
+__all__ = ["CONTROLLER_IDENTIFIER", "CONTROLLER_VARIABLES", "ControllerPlan", "export_controller_fmu"]
 
 CONTROLLER_IDENTIFIER = "BimorphController"
 _CONTROLLER_FILES = ["controller/model.c", "controller/config.h", "preisach.h"]
@@ -88,8 +89,9 @@ class ControllerPlan:
         Sample time and the FMU's fixed communication step, s.
     delay_samples : int
         Computation delay inside the FMU, samples.
-    canceller : models.plant.PlantSpec or None
-        The design model whose Everett table, dead-band and memory capacity the canceller uses.
+    canceller : object or None
+        What the canceller is made of: any object with ``everett`` (an Everett table, volts of V_eff),
+        ``deadband_V`` and ``memory_capacity`` (the design model's ``models.plant.PlantSpec``).
     """
 
     name: str
@@ -103,49 +105,6 @@ class ControllerPlan:
     canceller: object | None
 
 
-def controller_plan(sc, name: str, design) -> ControllerPlan:
-    """The :class:`ControllerPlan` of controller ``name`` of scenario ``sc`` on its design.
-
-    The same controller as :func:`piezobench.testbench.runner.build_controller` builds: a built-in id
-    (``hinf_cancel``, ``pi_double_lead``, ``open_loop``, ``cancel_only``) or a ``[[controller]]`` of the
-    scenario (a ``tf`` is discretised by Tustin through a balanced realisation, ``ss_discrete`` as given).
-
-    Parameters
-    ----------
-    sc : piezobench.testbench.config.Scenario
-    name : str
-    design : piezobench.testbench.designcache.CompiledDesign
-        The scenario's design (``runner.design``).
-
-    Raises
-    ------
-    FmuBuildError
-        An unknown controller id.
-    """
-    from piezobench.testbench.controllers import CONTROLLER_IDS
-    from piezobench.testbench.runner import controller_matrices  # the matrices the Python loop runs
-
-    spec = sc.controller_spec(name)
-    if spec is None and name not in CONTROLLER_IDS:
-        known = sorted(set(CONTROLLER_IDS) | {c.name for c in sc.custom_controllers})
-        raise FmuBuildError(f"scenario {sc.name!r} has no controller {name!r} (known: {', '.join(known)})")
-    matrices = controller_matrices(sc, name, design)
-    feedback = matrices is not None
-    if feedback:
-        A, B, C, D = matrices
-    else:  # open_loop, cancel_only: the static inverse gain
-        A, B, C, D = np.zeros((0, 0)), np.zeros(0), np.zeros(0), 1.0 / design.g0_um_per_V
-    cancels = spec.cancel if spec is not None else name in ("hinf_cancel", "cancel_only")
-    cancel = design.model if cancels else None
-    A = np.atleast_2d(np.asarray(A, dtype=float)) if np.size(A) else np.zeros((0, 0))
-    n = A.shape[0]
-    return ControllerPlan(name=name, A=A.reshape(n, n), B=np.asarray(B, dtype=float).reshape(n),
-                          C=np.asarray(C, dtype=float).reshape(n),
-                          D=float(np.asarray(D, dtype=float).reshape(-1)[0]), feedback=feedback,
-                          loop_period_s=float(sc.loop_period_s), delay_samples=int(sc.loop.computation_delay_samples),
-                          canceller=cancel)
-
-
 def _data_header_body(plan: ControllerPlan) -> str:
     """``controller_data.h`` without the GUID: every number of the controller."""
     n, d = plan.A.shape[0], plan.delay_samples
@@ -155,23 +114,23 @@ def _data_header_body(plan: ControllerPlan) -> str:
         raise FmuBuildError(f"controller {plan.name}: computation_delay_samples must be in [0, 100000], got {d}")
     A = plan.A if n else np.zeros((1, 1))
     B, C = (v if n else np.zeros(1) for v in (plan.B, plan.C))
-    rows = ",\n    ".join(_c_array(r) for r in A)
+    rows = ",\n    ".join(c_array(r) for r in A)
     defines = [f"#define CTRL_N_STATES {n}", f"#define CTRL_N_STATES_ALLOC {max(n, 1)}",
                f"#define CTRL_FEEDBACK {int(plan.feedback)}", f"#define CTRL_CANCEL {int(plan.canceller is not None)}",
                f"#define CTRL_DELAY_SAMPLES {d}", f"#define CTRL_DELAY_ALLOC {max(d, 1)}",
-               f"#define CTRL_LOOP_PERIOD_S {_c(plan.loop_period_s)}", f"#define CTRL_D {_c(plan.D)}"]
+               f"#define CTRL_LOOP_PERIOD_S {c_double(plan.loop_period_s)}", f"#define CTRL_D {c_double(plan.D)}"]
     tables = [f"static const double CTRL_A[CTRL_N_STATES_ALLOC][CTRL_N_STATES_ALLOC] = {{\n    {rows}\n}};",
-              f"static const double CTRL_B[CTRL_N_STATES_ALLOC] = {_c_array(B)};",
-              f"static const double CTRL_C[CTRL_N_STATES_ALLOC] = {_c_array(C)};"]
+              f"static const double CTRL_B[CTRL_N_STATES_ALLOC] = {c_array(B)};",
+              f"static const double CTRL_C[CTRL_N_STATES_ALLOC] = {c_array(C)};"]
     if plan.canceller is not None:
         model = plan.canceller  # the design model: its own Everett table, dead-band and memory capacity
-        ev = _check_everett(model.everett, model.deadband_V, model.memory_capacity)
-        defines += [f"#define CTRL_N_NODES {len(ev['nodes'])}", f"#define CTRL_INPUT_MIN_V {_c(ev['lo'])}",
-                    f"#define CTRL_INPUT_MAX_V {_c(ev['hi'])}", f"#define CTRL_DEADBAND_V {_c(ev['deadband'])}",
+        ev = check_everett(model.everett, model.deadband_V, model.memory_capacity)
+        defines += [f"#define CTRL_N_NODES {len(ev['nodes'])}", f"#define CTRL_INPUT_MIN_V {c_double(ev['lo'])}",
+                    f"#define CTRL_INPUT_MAX_V {c_double(ev['hi'])}", f"#define CTRL_DEADBAND_V {c_double(ev['deadband'])}",
                     f"#define CTRL_MEMORY_CAPACITY {ev['cap']}"]
-        values = ",\n    ".join(_c_array(r) for r in ev["values"])
+        values = ",\n    ".join(c_array(r) for r in ev["values"])
         tables += ["/* the design model's Everett function F(alpha = nodes[i], beta = nodes[j]) for i >= j, volts */",
-                   f"static const double CTRL_EVERETT_NODES_V[CTRL_N_NODES] = {_c_array(ev['nodes'])};",
+                   f"static const double CTRL_EVERETT_NODES_V[CTRL_N_NODES] = {c_array(ev['nodes'])};",
                    f"static const double CTRL_EVERETT_VALUES_V[CTRL_N_NODES][CTRL_N_NODES] = {{\n    {values}\n}};"]
     nl = "\n"
     return f"""/* controller_data.h -- GENERATED by fmus/controller_export.py for controller {plan.name!r}.
@@ -221,19 +180,19 @@ def export_controller_fmu(plan: ControllerPlan, path) -> Path:
         if not np.all(np.isfinite(m)):
             raise FmuBuildError(f"controller {plan.name}: non-finite entries in {what}")
     body = _data_header_body(plan)
-    path = _target(path, CONTROLLER_IDENTIFIER)
-    files = _read_sources(_LAYER_FILES + _CONTROLLER_FILES)
-    files["variables.h"] = _variables_header(CONTROLLER_IDENTIFIER, CONTROLLER_VARIABLES).encode()
+    path = fmu_target(path, CONTROLLER_IDENTIFIER)
+    files = read_sources(LAYER_FILES + _CONTROLLER_FILES)
+    files["variables.h"] = variables_header(CONTROLLER_IDENTIFIER, CONTROLLER_VARIABLES).encode()
     kind = ("feedback on r - y" if plan.feedback else "feed-forward on r") + \
         (" behind the hysteresis canceller" if plan.canceller is not None else "")
     description = (f"piezobench controller {plan.name!r}: {plan.A.shape[0]}-state discrete {kind}, "
                    f"sample time {plan.loop_period_s!r} s, computation delay {plan.delay_samples} samples")
-    xml_template = _model_description(
-        CONTROLLER_IDENTIFIER, _GUID_PLACEHOLDER, description, CONTROLLER_VARIABLES,
+    xml_template = model_description_xml(
+        CONTROLLER_IDENTIFIER, GUID_PLACEHOLDER, description, CONTROLLER_VARIABLES,
         starts={"reference": "0.0", "y_measured": "0.0"}, units=True,
         stop_time=1.0, step_size=plan.loop_period_s, variable_step=False)
-    parts = [_EXPORTER_VERSION.encode(), body.encode(), xml_template.encode(), _cflags_key()]
+    parts = [EXPORTER_VERSION.encode(), body.encode(), xml_template.encode(), cflags_key()]
     parts += [name.encode() + b"\0" + files[name] for name in sorted(files)]
-    guid = _content_guid(*parts)
-    files["controller_data.h"] = (body + _guid_define(guid)).encode()
-    return _build(CONTROLLER_IDENTIFIER, files, xml_template.replace(_GUID_PLACEHOLDER, guid), path)
+    guid = content_guid(*parts)
+    files["controller_data.h"] = (body + guid_define(guid)).encode()
+    return build_fmu_archive(CONTROLLER_IDENTIFIER, files, xml_template.replace(GUID_PLACEHOLDER, guid), path)

@@ -21,6 +21,10 @@ The .fmu is written atomically with :func:`piezobench.atomic.write_bytes_atomic`
 under the default umask; its members are stored as 0644, the shared library as 0755), and only
 over a regular file or a new path: a directory, device or FIFO as the target raises
 :class:`FmuBuildError`.
+
+The other exporters (:mod:`piezobench.fmus.controller_export`, :mod:`piezobench.fmus.ssp`) build their archives
+with the public helpers of this module (C literals, variable headers, the model description, the content GUID,
+the compile-and-zip step); they take plain numbers and tables and import nothing of the testbench.
 """
 
 from __future__ import annotations
@@ -44,7 +48,9 @@ from piezobench.defaults import cache_dir
 from piezobench.errors import FmuBuildError
 
 __all__ = ["export_fmu", "export_passthrough_fmu", "fmi2_headers_dir", "FmuBuildError", "Variable", "vr_macro",
-           "plant_variables",
+           "plant_variables", "EXPORTER_VERSION", "GUID_PLACEHOLDER", "LAYER_FILES", "build_fmu_archive", "c_array",
+           "c_double", "cflags_key", "check_everett", "content_guid", "fmu_target", "guid_define",
+           "model_description_xml", "read_sources", "variables_header", "writable_target", "zip_member",
            "MODEL_IDENTIFIER", "VARIABLES", "PASSTHROUGH_VARIABLES", "CFLAGS"]
 
 SRC_DIR = Path(__file__).resolve().parent / "src"
@@ -56,11 +62,13 @@ DEFAULT_STEP_SIZE_S = 5e-5
 DEFAULT_STOP_TIME_S = 1.0
 
 _FMI_HEADERS = ["fmi2Functions.h", "fmi2FunctionTypes.h", "fmi2TypesPlatform.h"]  # from fmpy: fmi2_headers_dir
-_LAYER_FILES = ["fmi2_layer.c", "fmu_layer.h"]
+#: The generic FMI layer every exported FMU is compiled with (files of ``fmus/src``).
+LAYER_FILES = ["fmi2_layer.c", "fmu_layer.h"]
 _PLANT_FILES = ["model.c", "config.h", "preisach.h"]
 _PASSTHROUGH_FILES = ["passthrough/model.c", "passthrough/config.h"]
 _C_SOURCES = ["fmi2_layer.c", "model.c"]
-_EXPORTER_VERSION = "4"
+#: Version of the exporters' generated code, hashed into every GUID.
+EXPORTER_VERSION = "4"
 
 
 class Variable(NamedTuple):
@@ -163,7 +171,7 @@ def vr_macro(name: str) -> str:
     return "VR_" + re.sub(r"\W", "_", name).upper()
 
 
-def _variables_header(identifier: str, variables) -> str:
+def variables_header(identifier: str, variables) -> str:
     """``variables.h``: one ``#define VR_<NAME> <vr>u`` per variable and the layer's ``MODEL_VARIABLES`` table."""
     variables = [Variable(*v) for v in variables]
     for key, what in ((lambda v: v.name, "name"), (lambda v: v.vr, "value reference"),
@@ -220,7 +228,7 @@ def quote_attribute(value: str) -> str:
     return '"' + value.replace('"', "&quot;") + '"'
 
 
-def _c(x: float) -> str:
+def c_double(x: float) -> str:
     """A C double literal: the float's repr (shortest round trip; it always has a '.' or an exponent)."""
     x = float(x)
     if not math.isfinite(x):
@@ -228,17 +236,17 @@ def _c(x: float) -> str:
     return repr(x)
 
 
-def _c_array(values) -> str:
-    """A C array initialiser ``{a, b, ...}`` of :func:`_c` literals (one finiteness check for all)."""
+def c_array(values) -> str:
+    """A C array initialiser ``{a, b, ...}`` of :func:`c_double` literals (one finiteness check for all)."""
     import numpy as np  # as in _check_spec: importing this module needs no numpy
     v = np.asarray(values, dtype=float).ravel()
     bad = np.flatnonzero(~np.isfinite(v))
     if bad.size:
-        _c(v[bad[0]])  # raises, naming the number
+        c_double(v[bad[0]])  # raises, naming the number
     return "{" + ", ".join(map(repr, v.tolist())) + "}"
 
 
-def _check_everett(ev, deadband_V, memory_capacity) -> dict:
+def check_everett(ev, deadband_V, memory_capacity) -> dict:
     """Validate a Preisach operator's data (an Everett table, its dead-band and memory capacity), as the
     plant and the controller's canceller share them: ``nodes`` and ``values`` (lower triangle) arrays,
     ``lo``, ``hi``, ``deadband``, ``cap``."""
@@ -284,7 +292,7 @@ def _check_spec(spec) -> dict:
         raise FmuBuildError(f"modal data: damping must be finite and >= 0 (zeta >= 1 is supported), got {zeta}")
     if not np.all(np.isfinite(g)):
         raise FmuBuildError(f"modal data: mode_gains_m_per_V must be finite, got {g}")
-    hysteresis = _check_everett(ev, spec.deadband_V, spec.memory_capacity)
+    hysteresis = check_everett(ev, spec.deadband_V, spec.memory_capacity)
     nodes, lo, hi, deadband, cap = (hysteresis[k] for k in ("nodes", "lo", "hi", "deadband", "cap"))
     from piezobench.models.creep import creep_taus_s
     from piezobench.models.plant import PREISACH_DENSITIES
@@ -317,8 +325,8 @@ def _plant_header_body(d: dict, hysteresis_default: bool) -> str:
     names = ("PAPER", "SMOOTH")
     sizes = "\n".join(f"#define PLANT_N_NODES_{k} {len(nodes)}" for k, (nodes, _) in zip(names, d["tables"]))
     tables = "\n".join(
-        f"static const double PLANT_NODES_{k}_V[PLANT_N_NODES_{k}] = {_c_array(nodes)};\n"
-        f"static const double PLANT_VALUES_{k}_V[PLANT_N_NODES_{k} * PLANT_N_NODES_{k}] = {_c_array(values)};"
+        f"static const double PLANT_NODES_{k}_V[PLANT_N_NODES_{k}] = {c_array(nodes)};\n"
+        f"static const double PLANT_VALUES_{k}_V[PLANT_N_NODES_{k} * PLANT_N_NODES_{k}] = {c_array(values)};"
         for k, (nodes, values) in zip(names, d["tables"]))
     entries = ", ".join(f"{{PLANT_N_NODES_{k}, PLANT_NODES_{k}_V, PLANT_VALUES_{k}_V}}" for k in names)
     return f"""/* plant_data.h -- GENERATED by fmus/export.py from a models.plant.PlantSpec.
@@ -331,19 +339,19 @@ def _plant_header_body(d: dict, hysteresis_default: bool) -> str:
 #define PLANT_N_DENSITIES {len(d["tables"])}
 {sizes}
 #define PLANT_MEMORY_CAPACITY {d["cap"]}
-#define PLANT_INPUT_MIN_V {_c(d["lo"])}
-#define PLANT_INPUT_MAX_V {_c(d["hi"])}
-#define PLANT_DEADBAND_V {_c(d["deadband"])}
+#define PLANT_INPUT_MIN_V {c_double(d["lo"])}
+#define PLANT_INPUT_MAX_V {c_double(d["hi"])}
+#define PLANT_DEADBAND_V {c_double(d["deadband"])}
 #define PLANT_HYSTERESIS_DEFAULT {1 if hysteresis_default else 0}
 #define PLANT_PREISACH_DENSITY_DEFAULT {d["density"]}
-#define PLANT_CREEP_PCT_DEFAULT {_c(d["creep_pct"])}
+#define PLANT_CREEP_PCT_DEFAULT {c_double(d["creep_pct"])}
 
 /* creep (models.creep): relaxations per decade, their number, the largest creep accepted
  * (% per decade), sum_k exp(-t0 / tau_k) at the log law's t0 */
-#define PLANT_CREEP_TAUS_PER_DECADE {_c(D.CREEP_TAUS_PER_DECADE)}
+#define PLANT_CREEP_TAUS_PER_DECADE {c_double(D.CREEP_TAUS_PER_DECADE)}
 #define PLANT_N_CREEP {len(d["tau"])}
-#define PLANT_CREEP_MAX_PCT {_c(D.CREEP_MAX_PCT_PER_DECADE)}
-#define PLANT_CREEP_S_T0 {_c(d["s_t0"])}
+#define PLANT_CREEP_MAX_PCT {c_double(D.CREEP_MAX_PCT_PER_DECADE)}
+#define PLANT_CREEP_S_T0 {c_double(d["s_t0"])}
 
 #endif /* PLANT_DATA_H */
 
@@ -352,12 +360,12 @@ def _plant_header_body(d: dict, hysteresis_default: bool) -> str:
 #define PLANT_DATA_TABLES_DEFINED
 
 /* mode i: y'' + 2 zeta w y' + w^2 y = w^2 g V_eff, w = 2 pi f */
-static const double PLANT_FREQUENCIES_HZ[PLANT_N_MODES] = {_c_array(d["f"])};
-static const double PLANT_DAMPING[PLANT_N_MODES] = {_c_array(d["zeta"])};
-static const double PLANT_MODE_GAINS_M_PER_V[PLANT_N_MODES] = {_c_array(d["g"])};
+static const double PLANT_FREQUENCIES_HZ[PLANT_N_MODES] = {c_array(d["f"])};
+static const double PLANT_DAMPING[PLANT_N_MODES] = {c_array(d["zeta"])};
+static const double PLANT_MODE_GAINS_M_PER_V[PLANT_N_MODES] = {c_array(d["g"])};
 
 /* creep relaxation times, s */
-static const double PLANT_CREEP_TAU_S[PLANT_N_CREEP] = {_c_array(d["tau"])};
+static const double PLANT_CREEP_TAU_S[PLANT_N_CREEP] = {c_array(d["tau"])};
 
 /* Everett functions F(alpha = nodes[i], beta = nodes[j]) = values[i * n + j] for i >= j, volts,
  * one per Preisach density (the parameter preisach_density: 0 paper, 1 smooth) */
@@ -373,7 +381,8 @@ static const PlantEverett PLANT_DENSITIES[PLANT_N_DENSITIES] = {{{entries}}};
 """
 
 
-def _guid_define(guid: str) -> str:
+def guid_define(guid: str) -> str:
+    """The ``MODEL_GUID`` define appended to a generated data header (``guid``: :func:`content_guid`)."""
     return f"""
 /* content hash of this header, the sources, modelDescription.xml and the compiler flags (fmus/export.py) */
 #ifndef MODEL_GUID
@@ -382,15 +391,17 @@ def _guid_define(guid: str) -> str:
 """
 
 
-_GUID_PLACEHOLDER = "{GUID-PLACEHOLDER}"
+#: Where the GUID goes in a model description while its content hash is computed.
+GUID_PLACEHOLDER = "{GUID-PLACEHOLDER}"
 
 
-def _cflags_key() -> bytes:
+def cflags_key() -> bytes:
     """The compiler flags as they go to the compiler (``CFLAGS`` looked up at call time)."""
     return "\0".join(CFLAGS).encode()
 
 
-def _content_guid(*parts: bytes) -> str:
+def content_guid(*parts: bytes) -> str:
+    """An FMU's GUID: the SHA-256 of ``parts`` (each prefixed by its length), as ``{8-4-4-4-12}`` hex digits."""
     h = hashlib.sha256()
     for p in parts:
         h.update(len(p).to_bytes(8, "little"))
@@ -403,9 +414,12 @@ def _content_guid(*parts: bytes) -> str:
 # modelDescription.xml
 # ----------------------------------------------------------------------------------------
 
-def _model_description(identifier: str, guid: str, description: str, variables, *,
+def model_description_xml(identifier: str, guid: str, description: str, variables, *,
                        starts: dict, units: bool, stop_time: float, step_size: float,
                        variable_step: bool = True) -> str:
+    """``modelDescription.xml`` of an FMU: FMI 2.0 Co-Simulation, ``variables`` (:class:`Variable`) with their
+    ``starts`` (name -> start text), the SI units when ``units``, the default experiment (``stop_time``,
+    ``step_size``, s) and whether the communication step may vary."""
     lines = ['<?xml version="1.0" encoding="UTF-8"?>',
              f'<fmiModelDescription fmiVersion="2.0" modelName={quote_attribute(identifier)} guid="{guid}"',
              f'  description={quote_attribute(description)}',
@@ -487,7 +501,7 @@ def _is_current(path: Path, model_description: str, binary_member: str) -> bool:
         return False
 
 
-def _member(name: str, mode: int) -> zipfile.ZipInfo:
+def zip_member(name: str, mode: int) -> zipfile.ZipInfo:
     """A deflated archive member with Unix permissions ``mode`` (zipfile's default for written data is 0600)."""
     info = zipfile.ZipInfo(name)
     info.compress_type = zipfile.ZIP_DEFLATED
@@ -496,7 +510,7 @@ def _member(name: str, mode: int) -> zipfile.ZipInfo:
     return info
 
 
-def _target(path, identifier: str) -> Path:
+def fmu_target(path, identifier: str) -> Path:
     """The .fmu file that ``path`` names: a directory (existing, or written with a trailing slash) means
     ``<directory>/<identifier>.fmu``; checked to be a regular file or a new path, its folder created."""
     if path is None:
@@ -506,10 +520,10 @@ def _target(path, identifier: str) -> Path:
         target = Path(raw)
         if raw.endswith(("/", os.sep)) or target.is_dir():
             target = target / f"{identifier}.fmu"
-    return _writable(target, "the FMU")
+    return writable_target(target, "the FMU")
 
 
-def _writable(target: Path, what: str) -> Path:
+def writable_target(target: Path, what: str) -> Path:
     """``target`` checked to be a regular file or a new path, its folder created; else FmuBuildError
     ("cannot write <what> to <target>: ...")."""
     try:
@@ -520,7 +534,7 @@ def _writable(target: Path, what: str) -> Path:
     return target
 
 
-def _build(identifier: str, files: dict[str, bytes], model_description: str, path: Path) -> Path:
+def build_fmu_archive(identifier: str, files: dict[str, bytes], model_description: str, path: Path) -> Path:
     """Compile the sources and write the .fmu atomically, unless ``path`` already holds this build."""
     plat, ext = _platform()
     binary_member = f"binaries/{plat}/{identifier}{ext}"
@@ -544,10 +558,10 @@ def _build(identifier: str, files: dict[str, bytes], model_description: str, pat
             raise FmuBuildError(f"compiling {identifier} failed ({' '.join(cmd)}):\n{proc.stderr}")
         archive = io.BytesIO()
         with zipfile.ZipFile(archive, "w") as zf:
-            zf.writestr(_member("modelDescription.xml", 0o644), model_description)
+            zf.writestr(zip_member("modelDescription.xml", 0o644), model_description)
             for name in sorted(files):
-                zf.writestr(_member(f"sources/{name}", 0o644), files[name])
-            zf.writestr(_member(binary_member, 0o755), lib.read_bytes())
+                zf.writestr(zip_member(f"sources/{name}", 0o644), files[name])
+            zf.writestr(zip_member(binary_member, 0o755), lib.read_bytes())
     try:
         write_bytes_atomic(path, archive.getvalue())
     except OSError as e:
@@ -570,7 +584,7 @@ def fmi2_headers_dir() -> Path:
     return folder
 
 
-def _read_sources(names: list[str]) -> dict[str, bytes]:
+def read_sources(names: list[str]) -> dict[str, bytes]:
     """Map of file name inside sources/ -> content: the standard FMI 2.0 headers and ``names`` of
     fmus/src (passthrough/ and controller/ files replace the plant's)."""
     headers = fmi2_headers_dir()
@@ -606,29 +620,29 @@ def export_fmu(spec, path=None, *, hysteresis_default: bool = True) -> Path:
         FIFO, ...), no C compiler, or a compile error (with the compiler output).
     """
     data = _check_spec(spec)
-    path = _target(path, MODEL_IDENTIFIER)
+    path = fmu_target(path, MODEL_IDENTIFIER)
     body = _plant_header_body(data, bool(hysteresis_default))
-    files = _read_sources(_LAYER_FILES + _PLANT_FILES)
+    files = read_sources(LAYER_FILES + _PLANT_FILES)
     n = len(data["f"])
     variables = plant_variables(n)
-    files["variables.h"] = _variables_header(MODEL_IDENTIFIER, variables).encode()
+    files["variables.h"] = variables_header(MODEL_IDENTIFIER, variables).encode()
     description = (f"Piezoelectric bimorph plant of Chao et al. (2011): {n} bending modes driven by the "
                    "Preisach effective voltage, exact zero-order-hold stepping")
     # the description with a placeholder for the GUID is part of what the GUID hashes
-    xml_template = _model_description(
-        MODEL_IDENTIFIER, _GUID_PLACEHOLDER, description, variables,
+    xml_template = model_description_xml(
+        MODEL_IDENTIFIER, GUID_PLACEHOLDER, description, variables,
         starts={"V": "0.0", "hysteresis": "true" if hysteresis_default else "false", "gain_scale": "1.0",
-                "creep_pct_per_decade": _c(data["creep_pct"]), "preisach_density": str(data["density"]),
+                "creep_pct_per_decade": c_double(data["creep_pct"]), "preisach_density": str(data["density"]),
                 **{f"frequency_{i + 1}": repr(float(f)) for i, f in enumerate(data["f"])},
                 **{f"damping_{i + 1}": repr(float(z)) for i, z in enumerate(data["zeta"])}},
         units=True, stop_time=DEFAULT_STOP_TIME_S, step_size=DEFAULT_STEP_SIZE_S)
-    parts = [_EXPORTER_VERSION.encode(), body.encode(), repr(bool(hysteresis_default)).encode(),
-             xml_template.encode(), _cflags_key()]
+    parts = [EXPORTER_VERSION.encode(), body.encode(), repr(bool(hysteresis_default)).encode(),
+             xml_template.encode(), cflags_key()]
     parts += [name.encode() + b"\0" + files[name] for name in sorted(files)]
-    guid = _content_guid(*parts)
-    files["plant_data.h"] = (body + _guid_define(guid)).encode()
-    xml = xml_template.replace(_GUID_PLACEHOLDER, guid)
-    return _build(MODEL_IDENTIFIER, files, xml, path)
+    guid = content_guid(*parts)
+    files["plant_data.h"] = (body + guid_define(guid)).encode()
+    xml = xml_template.replace(GUID_PLACEHOLDER, guid)
+    return build_fmu_archive(MODEL_IDENTIFIER, files, xml, path)
 
 
 def export_passthrough_fmu(path=None) -> Path:
@@ -644,16 +658,16 @@ def export_passthrough_fmu(path=None) -> Path:
     Path
         The .fmu file (reused if it holds the same sources, flags and description).
     """
-    path = _target(path, PASSTHROUGH_IDENTIFIER)
-    files = _read_sources(_LAYER_FILES + _PASSTHROUGH_FILES)
-    files["variables.h"] = _variables_header(PASSTHROUGH_IDENTIFIER, PASSTHROUGH_VARIABLES).encode()
+    path = fmu_target(path, PASSTHROUGH_IDENTIFIER)
+    files = read_sources(LAYER_FILES + _PASSTHROUGH_FILES)
+    files["variables.h"] = variables_header(PASSTHROUGH_IDENTIFIER, PASSTHROUGH_VARIABLES).encode()
     guid = re.search(rb'#define MODEL_GUID "([^"]+)"', files["config.h"]).group(1).decode()
-    parts = [_EXPORTER_VERSION.encode(), _cflags_key()]
+    parts = [EXPORTER_VERSION.encode(), cflags_key()]
     parts += [name.encode() + b"\0" + files[name] for name in sorted(files)]
-    content = _content_guid(*parts)
+    content = content_guid(*parts)
     # the GUID is fixed for the pass-through: the description carries the content hash of the
     # sources and flags, so an FMU with the same description is the same build
-    xml = _model_description(PASSTHROUGH_IDENTIFIER, guid, f"y = u (bench); sources {content}",
+    xml = model_description_xml(PASSTHROUGH_IDENTIFIER, guid, f"y = u (bench); sources {content}",
                              PASSTHROUGH_VARIABLES, starts={"u": "0.0"}, units=False,
                              stop_time=DEFAULT_STOP_TIME_S, step_size=DEFAULT_STEP_SIZE_S)
-    return _build(PASSTHROUGH_IDENTIFIER, files, xml, path)
+    return build_fmu_archive(PASSTHROUGH_IDENTIFIER, files, xml, path)

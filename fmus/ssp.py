@@ -1,10 +1,12 @@
 """The closed loop of a scenario as an SSP 1.0 archive: the plant FMU and the controller FMU, connected.
 
-``export_ssp(sc, controller, path)`` writes ``loop.ssp``, a zip archive of
+``write_ssp(path, plant_fmu, controller_fmu, ...)`` writes ``loop.ssp`` (the testbench's
+:func:`piezobench.testbench.interop.export_ssp` hands it a scenario's two FMUs and loop numbers; this
+module imports nothing of the testbench), a zip archive of
 
 * ``SystemStructure.ssd`` -- one system ``loop`` with the components ``controller``
   (``resources/BimorphController.fmu``, :mod:`piezobench.fmus.controller_export`) and ``plant``
-  (``resources/BimorphPlant.fmu``, the scenario's truth plant, :func:`piezobench.testbench.runner.plant_fmu`),
+  (``resources/BimorphPlant.fmu``, the scenario's truth plant),
   and the connections
 
   ==============  ================================  =====================================
@@ -37,15 +39,14 @@ command one loop period later, i.e. adds one sample of computation delay.
 from __future__ import annotations
 
 import io
-import tempfile
 import zipfile
 from pathlib import Path
 
 from piezobench.atomic import write_bytes_atomic
 from piezobench.errors import FmuBuildError
-from piezobench.fmus.export import _member, _writable, quote_attribute
+from piezobench.fmus.export import quote_attribute, writable_target, zip_member
 
-__all__ = ["export_ssp", "write_ssp", "CONNECTIONS", "SSD_NAMESPACE", "LOOP_ANNOTATION_TYPE"]
+__all__ = ["write_ssp", "CONNECTIONS", "SSD_NAMESPACE", "LOOP_ANNOTATION_TYPE"]
 
 SSD_NAMESPACE = "http://ssp-standard.org/SSP1/SystemStructureDescription"
 SSC_NAMESPACE = "http://ssp-standard.org/SSP1/SystemStructureCommon"
@@ -126,7 +127,7 @@ def _ssd(*, name: str, description: str, step_size_s: float, stop_time_s: float,
 
 def _target(path) -> Path:
     """``path`` checked to be a regular file or a new path, its folder created."""
-    return _writable(Path(path), "the SSP archive")
+    return writable_target(Path(path), "the SSP archive")
 
 
 def write_ssp(path, plant_fmu, controller_fmu, *, name: str, description: str, step_size_s: float,
@@ -143,8 +144,9 @@ def write_ssp(path, plant_fmu, controller_fmu, *, name: str, description: str, s
         Of the system structure (the scenario's).
     step_size_s, stop_time_s : float
         Communication step (the loop period) and the default experiment's stop time, s.
-    amplifier : piezobench.testbench.config.AmplifierConfig
-        Documented in the loop annotation.
+    amplifier : object
+        Its ``min_V``, ``max_V`` and ``slew_V_per_s`` (V, V/s; None: unlimited) are documented in the loop
+        annotation (the scenario's ``AmplifierConfig``).
     delay_samples : int
         The controller FMU's computation delay, documented in the annotation.
     controller : str
@@ -161,43 +163,9 @@ def write_ssp(path, plant_fmu, controller_fmu, *, name: str, description: str, s
     with zipfile.ZipFile(archive, "w") as zf:
         for member, data in (("SystemStructure.ssd", ssd.encode()), (_CONTROLLER_RESOURCE, Path(controller_fmu).read_bytes()),
                              (_PLANT_RESOURCE, Path(plant_fmu).read_bytes())):
-            zf.writestr(_member(member, 0o644), data)
+            zf.writestr(zip_member(member, 0o644), data)
     try:
         write_bytes_atomic(path, archive.getvalue())
     except OSError as e:
         raise FmuBuildError(f"cannot write the SSP archive to {path}: {e}") from e
     return path
-
-
-def export_ssp(sc, controller: str, path, design=None) -> Path:
-    """Write the closed loop of scenario ``sc`` with one of its controllers as an SSP 1.0 archive.
-
-    Parameters
-    ----------
-    sc : piezobench.testbench.config.Scenario
-    controller : str
-        A built-in controller id or one of the scenario's ``[[controller]]`` names.
-    path : str or Path
-        The .ssp file.
-    design : piezobench.testbench.designcache.CompiledDesign, optional
-        The scenario's design; default: designed (or read from the cache) now (``runner.design``).
-
-    Returns
-    -------
-    Path
-    """
-    from piezobench.fmus.controller_export import controller_plan, export_controller_fmu
-    from piezobench.testbench import runner
-
-    path = _target(path)  # before designing and building anything
-    if design is None:
-        run = runner.Run(sc, controller)
-        runner.design([run])
-        design = run.design
-    plan = controller_plan(sc, controller, design)
-    plant = runner.plant_fmu(design)
-    with tempfile.TemporaryDirectory(prefix="piezobench_ssp_") as tmp:
-        ctrl = export_controller_fmu(plan, Path(tmp) / "BimorphController.fmu")
-        return write_ssp(path, plant, ctrl, name=sc.name, description=sc.description or sc.name,
-                         step_size_s=sc.loop_period_s, stop_time_s=sc.duration_s, amplifier=sc.amplifier,
-                         delay_samples=plan.delay_samples, controller=controller)

@@ -3,7 +3,7 @@
     piezobench run [SCENARIO_OR_FOLDER ...] [--out DIR] [--jobs N]   the paper's suite by default
     piezobench plant [--json]        FE summary (frequencies, static gain)
     piezobench identify [--json]     Preisach identification report
-    piezobench design [--json]       controller designs
+    piezobench design [--scenario FILE] [--json]   controller designs (cached, as a run's)
     piezobench export-fmu [-o PATH]  the plant FMU for other tools
     piezobench export-controller NAME [--scenario FILE] -o K.fmu   a designed controller as an FMU
     piezobench export-ssp SCENARIO [--controller NAME] -o loop.ssp the closed loop as SSP 1.0
@@ -20,6 +20,7 @@ The design stack is imported only by the commands that need it.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import gc
 import json
 import sys
@@ -28,8 +29,21 @@ import numpy as np
 
 from piezobench import defaults as D
 from piezobench.errors import PiezobenchError, ScenarioError, UsageError
+from piezobench.testbench import kinds
+from piezobench.testbench.config import toml_key, toml_keys
 
 __all__ = ["main"]
+
+
+#: argparse types of the option kinds of a controller kind's fields.
+_OPTION_TYPES = {"integer": int, "number": float}
+
+
+def _design_option_keys() -> tuple[str, ...]:
+    """``piezobench design``'s options that describe the plant and the designs (``--scenario`` gives them)."""
+    options = [key for kind in kinds.kinds() if kind.options is not None for key in toml_keys(kind.options)]
+    return ("modes", "gain_reading", "frequencies_hz", "damping", "static_gain_um_per_V", "design_modes",
+            "preisach_data", "rate_hz", *options)
 
 
 class _Parser(argparse.ArgumentParser):
@@ -137,44 +151,64 @@ def cmd_identify(args) -> int:
     return 0
 
 
-def _plant_config(args):
-    """The plant configuration the options give, checked like a scenario's ``[plant]`` table."""
+def _scenario_of_options(args):
+    """The scenario the options give (a 100 um step), checked like a scenario file."""
     from piezobench.testbench.scenario import scenario_from_mapping
-    plant = {"modes": args.modes, "gain_reading": args.gain_reading}
-    for key in ("frequencies_hz", "damping", "static_gain_um_per_V"):
+    plant = {}
+    for key in ("modes", "gain_reading", "frequencies_hz", "damping", "static_gain_um_per_V"):
         if getattr(args, key) is not None:
-            plant[key] = list(getattr(args, key)) if key != "static_gain_um_per_V" else getattr(args, key)
-    design = {key: getattr(args, key) for key in ("preisach_data", "weights", "order", "eps_e", "eps_u")
-              if getattr(args, key, None) is not None}
+            value = getattr(args, key)
+            plant[key] = list(value) if isinstance(value, (list, tuple)) else value
+    design = {key: getattr(args, key) for key in ("preisach_data",) if getattr(args, key, None) is not None}
     if getattr(args, "design_modes", None) is not None:
         design["modes"] = args.design_modes
     plant["design"] = design
-    data = {"command": {"type": "step", "amplitude_um": 100.0}, "plant": plant,
-            "loop_rate_hz": getattr(args, "rate_hz", D.LOOP_RATE_HZ)}
+    options = {}
+    for kind in kinds.kinds():
+        given = {key: getattr(args, key) for key in toml_keys(kind.options) if getattr(args, key, None) is not None} \
+            if kind.options is not None else {}
+        if given:
+            options[kind.id] = given
+    data = {"command": {"type": "step", "amplitude_um": 100.0}, "plant": plant, "controller_options": options,
+            "loop_rate_hz": getattr(args, "rate_hz", None) or D.LOOP_RATE_HZ}
     try:
-        return scenario_from_mapping(data, name=args.command).plant
+        return scenario_from_mapping(data, name=args.command)
     except ScenarioError as exc:  # name the option, not the scenario key
-        option = "--" + exc.key.replace("plant.design.modes", "design_modes").replace("plant.design.", "")\
-            .replace("plant.", "").replace("loop_rate_hz", "rate_hz").split("[")[0].replace("_", "-")
+        key = exc.key.replace("plant.design.modes", "design_modes").replace("plant.design.", "")
+        key = key.split(".")[-1] if key.startswith("controller_options.") else key
+        option = "--" + key.replace("plant.", "").replace("loop_rate_hz", "rate_hz").split("[")[0].replace("_", "-")
         raise UsageError(f"piezobench {args.command}: {option}: found {exc.found}, expected {exc.expected}") from None
 
 
 def cmd_design(args) -> int:
+    """The designs of ``--scenario`` (its plant, design model, controller options and loop rate) or of the
+    options, from the design cache a run uses (designed and cached on a miss)."""
     from piezobench.errors import SynthesisError
-    from piezobench.testbench.design import design_controllers
-    try:
-        d = design_controllers(_plant_config(args), args.rate_hz)
-    except SynthesisError as exc:
-        option = f"--{exc.key.replace('_', '-')}: " if exc.key else ""
-        raise UsageError(f"piezobench design: {option}{exc}") from None
-    _print(d.report(), args.json, "Controller designs on the design model")
+    from piezobench.testbench.designcache import compiled_design
+    from piezobench.testbench.runner import design_of
+    if args.scenario is not None:
+        from piezobench.testbench.scenario import load_scenario
+        given = [key for key in _design_option_keys() if getattr(args, key, None) is not None]
+        if given:
+            raise UsageError(f"piezobench design: give --scenario or --{given[0].replace('_', '-')}, not both")
+        scenario = load_scenario(args.scenario)
+        compiled, title = design_of(scenario), f"Controller designs of {args.scenario}"
+    else:
+        scenario = _scenario_of_options(args)
+        try:
+            compiled = compiled_design(scenario.plant, scenario.loop_rate_hz, scenario.controller_options)
+        except SynthesisError as exc:
+            option = f"--{exc.key.replace('_', '-')}: " if exc.key else ""
+            raise UsageError(f"piezobench design: {option}{exc}") from None
+        title = "Controller designs on the design model"
+    _print(compiled.report, args.json, title)
     return 0
 
 
 def cmd_export_fmu(args) -> int:
     from piezobench.fmus.export import export_fmu
     from piezobench.models.plant import build_plant
-    cfg = _plant_config(args)
+    cfg = _scenario_of_options(args).plant
     spec = build_plant(**cfg.modal_kwargs(cfg.modes))
     path = export_fmu(spec, args.output, hysteresis_default=not args.no_hysteresis)
     print(path)
@@ -202,9 +236,8 @@ def _interop_scenario(path):
 
 
 def _interop_controller(command: str, scenario, name: str | None) -> str:
-    """``name`` checked against the built-in ids and the scenario's own controllers (default: its first)."""
-    from piezobench.testbench.controllers import CONTROLLER_IDS
-    known = list(CONTROLLER_IDS) + [c.name for c in scenario.custom_controllers]
+    """``name`` checked against the exportable kinds and the scenario's own controllers (default: its first)."""
+    known = [k.id for k in kinds.kinds() if k.exportable] + [c.name for c in scenario.custom_controllers]
     name = scenario.controllers[0] if name is None else name
     if name not in known:
         raise UsageError(f"piezobench {command}: unknown controller {name!r} for scenario {scenario.name!r} "
@@ -213,18 +246,17 @@ def _interop_controller(command: str, scenario, name: str | None) -> str:
 
 
 def cmd_export_controller(args) -> int:
-    from piezobench.fmus.controller_export import controller_plan, export_controller_fmu
-    from piezobench.testbench import runner
+    from piezobench.fmus.controller_export import export_controller_fmu
+    from piezobench.testbench.interop import controller_plan
+    from piezobench.testbench.runner import design_of
     scenario = _interop_scenario(args.scenario)
     name = _interop_controller(args.command, scenario, args.name)
-    run = runner.Run(scenario, name)
-    runner.design([run])
-    print(export_controller_fmu(controller_plan(scenario, name, run.design), args.output))
+    print(export_controller_fmu(controller_plan(scenario, name, design_of(scenario)), args.output))
     return 0
 
 
 def cmd_export_ssp(args) -> int:
-    from piezobench.fmus.ssp import export_ssp
+    from piezobench.testbench.interop import export_ssp
     scenario = _interop_scenario(args.scenario)
     print(export_ssp(scenario, _interop_controller(args.command, scenario, args.controller), args.output))
     return 0
@@ -235,7 +267,8 @@ def _add_interop_commands(sub) -> None:
     sp = sub.add_parser("export-controller",
                         help="write a scenario's designed controller as an FMU (FMI 2.0 Co-Simulation)")
     sp.add_argument("name", metavar="NAME",
-                    help="hinf_cancel, pi_double_lead, open_loop, cancel_only or a [[controller]] of the scenario")
+                    help=", ".join(k.id for k in kinds.kinds() if k.exportable)
+                    + " or a [[controller]] of the scenario")
     sp.add_argument("--scenario", metavar="FILE", help="scenario TOML (default: the paper's 100 um step)")
     sp.add_argument("-o", "--output", metavar="PATH", required=True, help="the .fmu to write (or a folder/)")
     sp.set_defaults(func=cmd_export_controller)
@@ -370,29 +403,30 @@ def _parser() -> argparse.ArgumentParser:
     _add_scenario_option(sp)
     sp.set_defaults(func=cmd_identify)
 
-    def plant_options(sp):
-        sp.add_argument("--modes", type=int, default=D.PLANT_MODES,
+    def plant_options(sp, defaults=True):
+        sp.add_argument("--modes", type=int, default=D.PLANT_MODES if defaults else None,
                         help=f"truth plant (FMU) bending modes (default {D.PLANT_MODES})")
-        sp.add_argument("--gain-reading", choices=("measured", "fe"), default=D.GAIN_READING,
+        sp.add_argument("--gain-reading", choices=("measured", "fe"), default=D.GAIN_READING if defaults else None,
                         help="linear gain carrying V (default: calibrated to Table 2)")
         sp.add_argument("--frequencies-hz", type=float, nargs="+", help="calibrate mode frequencies (Hz)")
         sp.add_argument("--damping", type=float, nargs="+", help="modal damping ratios")
         sp.add_argument("--static-gain-um-per-V", type=float, help="calibrate the linear static gain (um/V)")
 
-    sp = sub.add_parser("design", help="design the H-infinity and PI + double-lead controllers")
-    plant_options(sp)
-    sp.add_argument("--design-modes", type=int, default=D.DESIGN_MODES,
-                    help=f"design model modes (default {D.DESIGN_MODES})")
-    sp.add_argument("--preisach-data", choices=("holdout20", "perturbed", "exact"), default=D.PREISACH_DATA,
-                    help="data of the design model's Everett table")
-    sp.add_argument("--order", type=int, default=D.HINF_ORDER,
-                    help=f"reduced H-infinity order (default {D.HINF_ORDER})")
-    sp.add_argument("--weights", choices=("derived", "paper"), default=D.WEIGHTS,
-                    help="W_a from our identification error (derived) or the paper's Eq 32")
-    sp.add_argument("--eps-e", type=float, default=D.EPS_E, help="W_e's low-frequency parameter (Eq 33)")
-    sp.add_argument("--eps-u", type=float, default=D.EPS_U, help="W_u's high-frequency parameter (Eq 34)")
-    sp.add_argument("--rate-hz", type=float, default=D.LOOP_RATE_HZ,
-                    help="controller sampling rate (default 20 kHz)")
+    sp = sub.add_parser("design", help="design the registered controllers (H-infinity, PI + double-lead, ...); "
+                                       "cached as a run's designs")
+    sp.add_argument("--scenario", metavar="FILE", help="a scenario file: the designs a run of it uses (its plant, "
+                    "[plant.design], [controller_options] and loop rate); not with the options below")
+    plant_options(sp, defaults=False)
+    sp.add_argument("--design-modes", type=int, help=f"design model modes (default {D.DESIGN_MODES})")
+    sp.add_argument("--preisach-data", choices=("holdout20", "perturbed", "exact"),
+                    help=f"data of the design model's Everett table (default {D.PREISACH_DATA})")
+    for kind in kinds.kinds():  # each kind's options, e.g. --order of [controller_options.hinf_cancel]
+        for f in dataclasses.fields(kind.options) if kind.options is not None else ():
+            meta = f.metadata
+            sp.add_argument("--" + toml_key(f).replace("_", "-"), type=_OPTION_TYPES.get(meta["kind"], str),
+                            choices=meta["choices"] or None,
+                            help=f"{kind.id}: {toml_key(f)} (default {f.default!r}{' ' + meta['unit'] if meta['unit'] else ''})")
+    sp.add_argument("--rate-hz", type=float, help="controller sampling rate (default 20 kHz)")
     sp.add_argument("--json", action="store_true", help="machine-readable output")
     sp.set_defaults(func=cmd_design)
 

@@ -26,17 +26,13 @@ from piezobench.models.identify import GAIN_READINGS
 PREISACH_DENSITIES = ("paper", "smooth")
 
 __all__ = [
-    "BUILTIN_CONTROLLERS", "COMMAND_TYPES", "CONTROLLER_KINDS", "DEFAULT_CONTROLLERS", "MAX_RUN_SAMPLES",
+    "COMMAND_TYPES", "CONTROLLER_KINDS", "MAX_RUN_SAMPLES",
     "MAX_STEP_SAMPLES", "MODEL_SOURCES", "NAME_PATTERN", "OUTPUT_UNITS", "PERIODIC_TYPES", "PREISACH_DATA",
-    "TIME_SERIES_FORMATS", "WEIGHT_SOURCES", "AmplifierConfig", "Command", "ControllerSpec", "DesignConfig",
+    "TIME_SERIES_FORMATS", "AmplifierConfig", "Command", "ControllerSpec", "DesignConfig",
     "LoopConfig", "OutputConfig", "PlantConfig", "Scenario",
-    "ScoringConfig", "SensorConfig", "config_hash", "toml_keys",
+    "ScoringConfig", "SensorConfig", "config_field", "config_hash", "options_of", "toml_keys",
 ]
 
-#: Controllers the testbench provides (``testbench.design.DesignSet.controller``).
-BUILTIN_CONTROLLERS = ("hinf_cancel", "pi_double_lead", "open_loop", "cancel_only")
-#: Controllers run when a scenario does not list any (plus its custom ``[[controller]]`` entries).
-DEFAULT_CONTROLLERS = ("hinf_cancel", "pi_double_lead", "open_loop")
 #: Command types of ``[command] type``.
 COMMAND_TYPES = ("step", "staircase", "sine", "triangle", "csv")
 PERIODIC_TYPES = ("sine", "triangle")
@@ -44,8 +40,6 @@ PERIODIC_TYPES = ("sine", "triangle")
 CONTROLLER_KINDS = ("tf", "ss_discrete")
 #: Data the design model's Everett table is identified from (``testbench.design``).
 PREISACH_DATA = ("holdout20", "perturbed", "exact")
-#: Source of the H-infinity uncertainty weight W_a.
-WEIGHT_SOURCES = ("derived", "paper")
 #: What the design model is built from (``[plant.design] from``): the data files, or the identification
 #: experiments run through the truth plant's FMU (:mod:`piezobench.testbench.experiments`).
 MODEL_SOURCES = ("files", "identified")
@@ -67,12 +61,13 @@ MAX_MODES = 32
 MAX_DESIGN_MODES = 8
 
 
-def _f(default: Any, kind: str, unit: str = "", low: float | None = None, high: float | None = None, *,
-       open_low: bool = False, types: tuple[str, ...] = (), choices: tuple[str, ...] = (), doc: str = "",
-       toml: str | None = None) -> Any:
+def config_field(default: Any, kind: str, unit: str = "", low: float | None = None, high: float | None = None, *,
+                 open_low: bool = False, types: tuple[str, ...] = (), choices: tuple[str, ...] = (), doc: str = "",
+                 toml: str | None = None) -> Any:
     """A config field with its TOML kind, unit and documented range ``[low, high]`` (``(low`` if open_low).
 
-    ``toml`` is the TOML key when it cannot be the field's name (``from``, a Python keyword).
+    ``toml`` is the TOML key when it cannot be the field's name (``from``, a Python keyword). The sections
+    of this module and a controller kind's options (:mod:`piezobench.testbench.kinds`) are made of them.
     """
     meta = {"kind": kind, "unit": unit, "low": low, "high": high, "open_low": open_low, "types": types,
             "choices": choices, "doc": doc}
@@ -81,6 +76,9 @@ def _f(default: Any, kind: str, unit: str = "", low: float | None = None, high: 
     if isinstance(default, (list, dict, set)):
         raise TypeError("mutable default")
     return field(default=default, metadata=meta)
+
+
+_f = config_field  # the short name this module's sections use
 
 
 def toml_key(f: dataclasses.Field) -> str:
@@ -263,7 +261,7 @@ class AmplifierConfig:
 
 @dataclass(frozen=True)
 class DesignConfig:
-    """The model the controllers are designed on, and the design options (``[plant.design]``).
+    """The model the controllers are designed on (``[plant.design]``).
 
     Attributes
     ----------
@@ -277,12 +275,6 @@ class DesignConfig:
         RMS of the noise added to Table 2 for ``perturbed``, um.
     seed : int
         Seed of that noise.
-    weights : str
-        ``derived`` (W_a from the identification error, Eqs 29a-31b) or ``paper`` (Eq 32 verbatim).
-    order : int
-        Reduced order of the H-infinity controller (the paper: 7).
-    eps_e, eps_u : float
-        Parameters of W_e (Eq 33) and W_u (Eq 34).
     bimorph_file, forc_file : pathlib.Path or None
         The design model's beam and FORC data (resolved against the scenario file); ``None`` = the
         truth's. The mismatch rules (fewer modes, ``preisach_data``) apply to these files too.
@@ -298,10 +290,6 @@ class DesignConfig:
     preisach_data: str = _f(D.PREISACH_DATA, "string", choices=PREISACH_DATA)
     perturbation_um: float = _f(D.PERTURBATION_UM, "number", "um", 0.0, 100.0)
     seed: int = _f(D.DESIGN_SEED, "integer", "", 0, 2**63 - 1)
-    weights: str = _f(D.WEIGHTS, "string", choices=WEIGHT_SOURCES)
-    order: int = _f(D.HINF_ORDER, "integer", "", 1, 64)
-    eps_e: float = _f(D.EPS_E, "number", "", 0.0, 0.5, open_low=True)
-    eps_u: float = _f(D.EPS_U, "number", "", 0.0, 1.0, open_low=True)
     bimorph_file: Path | None = _f(None, "path")
     forc_file: Path | None = _f(None, "path")
     model_from: str = _f("files", "string", choices=MODEL_SOURCES, toml="from")
@@ -521,7 +509,8 @@ class Scenario:
     description : str
         Free text (plain text in plots).
     controllers : tuple of str
-        Controller ids to run.
+        Controller ids to run (the parser's default: the registry's default set, :mod:`.kinds`, and the
+        ``[[controller]]`` entries).
     loop_rate_hz : float
         Sampling rate of the controller loop, Hz.
     duration_s : float
@@ -538,6 +527,9 @@ class Scenario:
     output : OutputConfig
     custom_controllers : tuple of ControllerSpec
         The ``[[controller]]`` entries.
+    controller_options : tuple of (str, options)
+        Each registered controller kind's options (``[controller_options.<id>]``, defaults filled in), by id,
+        for every kind that has options.
     source : pathlib.Path or None
         The scenario file.
     scenario_hash : str
@@ -549,7 +541,7 @@ class Scenario:
     name: str = _f(None, "name")
     command: Command = field(default=None, metadata={"section": Command})
     description: str = _f("", "text")
-    controllers: tuple[str, ...] = _f(DEFAULT_CONTROLLERS, "names")
+    controllers: tuple[str, ...] = _f((), "names")
     loop_rate_hz: float = _f(D.LOOP_RATE_HZ, "number", "Hz", 1000.0, 1e6)
     duration_s: float = _f(D.STEP_DURATION_S, "number", "s", 0.0, 3600.0, open_low=True)
     sensor: SensorConfig = field(default=SensorConfig(), metadata={"section": SensorConfig})
@@ -559,6 +551,7 @@ class Scenario:
     loop: LoopConfig = field(default=LoopConfig(), metadata={"section": LoopConfig})
     output: OutputConfig = field(default=OutputConfig(), metadata={"section": OutputConfig})
     custom_controllers: tuple[ControllerSpec, ...] = ()
+    controller_options: tuple[tuple[str, Any], ...] = ()
     duration_explicit: bool = False
     source: Path | None = None
     scenario_hash: str = ""
@@ -578,6 +571,10 @@ class Scenario:
         """The custom controller called ``name``, or None for a built-in id."""
         return next((c for c in self.custom_controllers if c.name == name), None)
 
+    def options(self, kind_id: str) -> Any:
+        """The options of controller kind ``kind_id`` (None for a kind without options)."""
+        return options_of(self.controller_options, kind_id)
+
     def to_dict(self) -> dict[str, Any]:
         """Plain (JSON-serialisable) nested dict of the scenario, for the run manifest.
 
@@ -585,6 +582,11 @@ class Scenario:
         left out (``command.file_sha256`` identifies them).
         """
         return _plain(self)
+
+
+def options_of(controller_options: tuple[tuple[str, Any], ...], kind_id: str) -> Any:
+    """The options of ``kind_id`` in a ``((id, options), ...)`` tuple (None if it has none)."""
+    return next((options for name, options in controller_options if name == kind_id), None)
 
 
 def _plain(value: Any) -> Any:

@@ -1,6 +1,7 @@
-"""The controllers of the paper as discrete co-simulation blocks (20 kHz by default).
+"""The blocks the controllers of the paper are made of, as discrete co-simulation blocks (20 kHz by default).
 
-Every controller maps (reference r_um, measured tip y_meas_um) to a voltage command V_cmd_V
+The controller kinds themselves (which block, on which numbers) are the modules of
+:mod:`piezobench.testbench.kinds`. Every controller maps (reference r_um, measured tip y_meas_um) to a voltage command V_cmd_V
 for the amplifier, through ``reset()`` and ``step(r_um, y_meas_um) -> V_cmd_V``:
 
 * ``hinf_cancel``    H-infinity feedback K(z) on e = r - y_meas gives V_hat (the wanted
@@ -26,9 +27,7 @@ from __future__ import annotations
 from piezobench.models.preisach import EverettTable, PreisachOperator
 from piezobench.testbench.blocks import Amplifier, DiscreteStateSpace
 
-__all__ = ["HysteresisCanceller", "FeedbackController", "FeedforwardController", "CONTROLLER_IDS"]
-
-CONTROLLER_IDS = ("hinf_cancel", "pi_double_lead", "open_loop", "cancel_only")
+__all__ = ["HysteresisCanceller", "FeedbackController", "FeedforwardController"]
 
 
 class HysteresisCanceller:

@@ -44,43 +44,86 @@ import numpy as np
 from piezobench.models.identify import holdout_subgrid, perturbed
 from piezobench.models.plant import PlantSpec, build_plant
 from piezobench.models.tables import ForcData, load_bimorph, load_forc
+from piezobench.testbench import kinds
+from piezobench.testbench.config import PlantConfig, options_of
 from piezobench.testbench.controllers import HysteresisCanceller
-from piezobench.testbench.designcache import CompiledDesign, truth_fmu, truth_plant_options
-from piezobench.testbench.hinf import HinfDesign, hinf_design
-from piezobench.testbench.weights import weight_a_paper
-from piezobench.testbench.pidlead import PIDoubleLeadDesign, pi_double_lead_design
-from piezobench.testbench.config import PlantConfig
+from piezobench.testbench.loopanalysis import loop_margins
+from piezobench.testbench.truth import truth_fmu, truth_plant_options
 from piezobench import defaults as D
 
-__all__ = ["DesignSet", "design_controllers"]
+__all__ = ["DesignModel", "DesignSet", "design_controllers", "design_model"]
+
+
+@dataclass(frozen=True)
+class DesignModel:
+    """What the controllers are designed on (``ControllerKind.design``'s first argument).
+
+    Attributes
+    ----------
+    spec : PlantSpec
+        The design model (fewer modes, its own Everett table).
+    G0 : control.StateSpace
+        Its linear part, V_eff (V) to the tip (um).
+    delta_bound : float
+        Relative cancellation-error bound (Eqs 29a-31b): twice the identification's hold-out error.
+    first_mode_scale : float
+        The design model's first mode over the Table 1 FE beam's (:func:`reference_first_mode_hz`).
+    """
+
+    spec: PlantSpec
+    G0: ct.StateSpace
+    delta_bound: float
+    first_mode_scale: float
 
 
 @dataclass(frozen=True)
 class DesignSet:
-    """The truth plant, the design model and the designs made on it."""
+    """The truth plant, the design model and the designs of the registered controller kinds on it.
+
+    Attributes
+    ----------
+    designs : dict
+        ``{id: design}`` of every registered kind that is designed (``ControllerKind.design``).
+    options : tuple of (str, options)
+        The kinds' options the designs were made with.
+    """
 
     plant: PlantConfig
-    truth: PlantSpec
-    model: PlantSpec
-    G0: ct.StateSpace
-    hinf: HinfDesign
-    pi_double_lead: PIDoubleLeadDesign
-    delta_bound: float
+    fs_hz: float
+    truth: PlantSpec | None
+    design_model: DesignModel
+    options: tuple
+    designs: dict
     mismatch: dict = field(default_factory=dict)
     identification: dict | None = None
+
+    @property
+    def model(self) -> PlantSpec:
+        """The design model."""
+        return self.design_model.spec
+
+    @property
+    def G0(self) -> ct.StateSpace:
+        """The design model's linear part (um/V)."""
+        return self.design_model.G0
 
     @property
     def g0_um_per_V(self) -> float:
         return self.model.static_gain_m_per_V * 1e6
 
+    @cached_property
+    def feedback(self) -> dict:
+        """``{id: (A, B, C, D)}``: each designed kind's discrete controller as matrices."""
+        return {name: _matrices(kinds.get(name).controller(d)) for name, d in self.designs.items()}
+
     def report(self) -> dict:
         """JSON-friendly designs; ``closed_loop_stable`` is judged on the truth plant.
 
-        Each built-in design (``hinf``, ``pi_double_lead``) keeps its design tool's summary
-        (``to_dict``; ``closed_loop_stable_design_model`` is the tool's own verdict) and adds
-        :func:`piezobench.testbench.loopanalysis.loop_margins` of its discrete controller on
-        three plants: ``design_model`` (the design model, as the tool saw it), ``truth`` (the
-        FMU plant's linear model, all its modes, ZOH-sampled) and ``truth_delay_1`` (the same
+        Each designed kind with a report entry (``ControllerKind.report_name``: ``hinf``, ``pi_double_lead``)
+        keeps its design tool's summary (``ControllerKind.report``; ``closed_loop_stable_design_model`` is
+        the tool's own verdict) and adds :func:`piezobench.testbench.loopanalysis.loop_margins` of its
+        discrete controller on three plants: ``design_model`` (the design model, as the tool saw it),
+        ``truth`` (the FMU plant's linear model, all its modes, ZOH-sampled) and ``truth_delay_1`` (the same
         with one sample of computation delay). ``closed_loop_stable`` and
         ``truth_max_pole_magnitude`` are those of ``truth``. For a user FMU the truth's linear model
         is not known: the identified model with all its fitted modes stands in (``truth_model``
@@ -95,67 +138,51 @@ class DesignSet:
             stand_in, truth_model = self.model, "design_model"
         G_truth = stand_in.modal.state_space(unit="um")
         out = {}
-        for key, d in (("hinf", self.hinf), ("pi_double_lead", self.pi_double_lead)):
-            r = d.to_dict()
-            truth = d.margins(G_truth)
+        for name, d in self.designs.items():
+            kind = kinds.get(name)
+            if kind.report_name is None:
+                continue
+            K_d = kind.controller(d)
+            r = kind.report(d)
+            truth = loop_margins(G_truth, K_d, self.fs_hz)
             r["closed_loop_stable_design_model"] = r["closed_loop_stable"]
             r["closed_loop_stable"] = truth["closed_loop_stable"]
             r["truth_max_pole_magnitude"] = truth["max_pole_magnitude"]
-            r["design_model"] = d.margins()
+            r["design_model"] = loop_margins(self.G0, K_d, self.fs_hz)
             r["truth"] = truth
-            r["truth_delay_1"] = d.margins(G_truth, delay_samples=1)
-            out[key] = r
+            r["truth_delay_1"] = loop_margins(G_truth, K_d, self.fs_hz, 1)
+            out[kind.report_name] = r
         extra = {"identification": self.identification["report"]} if self.identification else {}
-        return {**out, "mismatch": self.mismatch, "delta_bound": self.delta_bound, "truth_model": truth_model,
-                "versions": _design_stack_versions(), **extra}
+        return {**out, "mismatch": self.mismatch, "delta_bound": self.design_model.delta_bound,
+                "truth_model": truth_model, "versions": _design_stack_versions(), **extra}
 
-    def compile(self, key: str = "") -> CompiledDesign:
-        """The designs as numbers (:class:`~piezobench.testbench.designcache.CompiledDesign`)."""
-        feedback = {"hinf_cancel": _matrices(self.hinf.K_d), "pi_double_lead": _matrices(self.pi_double_lead.K_d)}
-        # the loop's poles are computed on the truth's linear part; for a user FMU, whose model is unknown,
-        # on the identified (design) model instead, as the report's margins are
+    def truth_zoh(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(A, B, C)`` of the truth's linear part sampled with a zero-order hold at ``fs_hz`` (V_eff -> um).
+
+        The loop's poles are computed on it; for a user FMU, whose model is unknown, on the identified
+        (design) model instead, as the report's margins are.
+        """
         known = self.truth if self.truth is not None else self.model
-        truth_zoh = ct.sample_system(known.modal.state_space(unit="um"), 1.0 / self.hinf.fs, "zoh")
-        return CompiledDesign(key, self.plant, float(self.hinf.fs), self.truth, self.model, feedback,
-                              dict(self.mismatch), self.report(), self.robustness_curves(),
-                              tuple(np.asarray(M, dtype=float) for M in (truth_zoh.A, truth_zoh.B, truth_zoh.C)))
-
-    @cached_property
-    def _compiled(self) -> CompiledDesign:
-        return self.compile()
+        zoh = ct.sample_system(known.modal.state_space(unit="um"), 1.0 / self.fs_hz, "zoh")
+        return tuple(np.asarray(M, dtype=float) for M in (zoh.A, zoh.B, zoh.C))
 
     def canceller(self, amplifier=None) -> HysteresisCanceller:
         """A fresh hysteresis canceller on the design model's Everett table (see ``CompiledDesign``)."""
-        return self._compiled.canceller(amplifier)
+        return HysteresisCanceller(self.model.everett, self.model.deadband_V, self.model.memory_capacity,
+                                   amplifier=amplifier)
 
     def controller(self, name: str, amplifier=None):
-        """A fresh controller block by its identifier (``testbench.controllers``)."""
-        return self._compiled.controller(name, amplifier)
+        """A fresh controller block of a registered kind (:func:`piezobench.testbench.kinds.block`)."""
+        return kinds.block(name, self, amplifier)
 
     def robustness_curves(self) -> tuple[np.ndarray, dict]:
-        """|S|, |KS|, and the inverse weights 1/|W_e|, 1/|W_u|, 1/|W_a| on a log grid (Fig 12, Eqs 38-39).
-
-        Returns
-        -------
-        freq_hz : numpy.ndarray, shape (600,)
-            0.1 Hz to 5 kHz.
-        curves : dict of str to numpy.ndarray
-            Magnitudes (|KS| in V/um), one per label.
-        """
-        f = np.logspace(-1, np.log10(5000), 600)
-        w = 2 * np.pi * f
-
-        def response(sys):  # plain arrays: python-control's NamedSignal would tie the cache to control
-            return np.asarray(np.squeeze(ct.frequency_response(sys, w).complex), dtype=complex)
-
-        def mag(sys):
-            return np.abs(response(sys))
-
-        L, k = response(self.G0 * self.hinf.K), response(self.hinf.K)
-        S = 1.0 / (1.0 + L)
-        W = self.hinf.weights
-        return f, {"|S|": np.abs(S), "|KS| (V/um)": np.abs(k * S), "1/|W_e|": 1 / mag(W["We"]),
-                   "1/|W_u|": 1 / mag(W["Wu"]), "1/|W_a|": 1 / mag(W["Wa"])}
+        """The robustness curves of the first designed kind that draws them (``ControllerKind.curves``;
+        the H-infinity loop's |S|, |KS| and inverse weights, Fig 12); empty if none does."""
+        for name, d in self.designs.items():
+            kind = kinds.get(name)
+            if kind.curves is not None:
+                return kind.curves(d, self.G0)
+        return np.zeros(0), {}
 
 
 def _matrices(K) -> tuple[np.ndarray, ...]:
@@ -205,24 +232,25 @@ def identify_truth(cfg: PlantConfig, truth: PlantSpec | None, fs_hz: float):
         return identify_fmu(plant, identification_grid_V(cfg), 1.0 / fs_hz)
 
 
-def design_controllers(cfg: PlantConfig, fs_hz: float = D.LOOP_RATE_HZ) -> DesignSet:
-    """Build the truth plant and the design model, and design all controllers on the latter.
+def design_controllers(cfg: PlantConfig, fs_hz: float = D.LOOP_RATE_HZ, options: tuple | None = None) -> DesignSet:
+    """Build the truth plant and the design model, and design every registered kind on the latter.
 
-    Designs are cached per process by (configuration, rate): the same call again is free.
+    Designs are cached per process by (configuration, rate, options): the same call again is free.
 
     Parameters
     ----------
     cfg : PlantConfig
     fs_hz : float
         Loop (controller sampling) rate, Hz.
+    options : tuple of (str, options), optional
+        The kinds' options (``Scenario.controller_options``); default: every kind's defaults.
     """
-    return _design_controllers(cfg, float(fs_hz))
+    return _design_controllers(cfg, float(fs_hz), kinds.default_options() if options is None else tuple(options))
 
 
-@lru_cache(maxsize=16)
-def _design_controllers(cfg: PlantConfig, fs_hz: float) -> DesignSet:
+def design_model(cfg: PlantConfig, fs_hz: float, truth: PlantSpec | None) -> tuple[DesignModel, dict, dict | None]:
+    """The design model of a plant configuration: ``(DesignModel, mismatch, identification)``."""
     design = cfg.design
-    truth = _truth(cfg)
     identification = None
     if design.model_from == "identified":
         from piezobench.testbench.experiments import identified_plant
@@ -241,11 +269,7 @@ def _design_controllers(cfg: PlantConfig, fs_hz: float) -> DesignSet:
     validation = (truth.identification if identification is None and truth is not None
                   else (identification["model"] if identification else model).identification).report
     delta = 2.0 * validation["holdout_max_error_pct"] / 100.0
-    weights = {"Wa": weight_a_paper()} if design.weights == "paper" else None  # others: Eqs 33-35
     scale = float(model.modal.frequencies_hz[0]) / reference_first_mode_hz()
-    hinf = hinf_design(G0, weights=weights, order=design.order, fs=fs_hz, delta_bound=delta,
-                       eps_e=design.eps_e, eps_u=design.eps_u, wn=2 * np.pi * D.HINF_WN_HZ * scale)
-    pid = pi_double_lead_design(G0, fs=fs_hz)
     mismatch = {
         "truth_modes": cfg.modes,
         "design_modes": design.modes,
@@ -255,9 +279,22 @@ def _design_controllers(cfg: PlantConfig, fs_hz: float) -> DesignSet:
         "truth_gain_um_per_V": truth.static_gain_m_per_V * 1e6 if truth is not None else math.nan,
         "design_gain_um_per_V": model.static_gain_m_per_V * 1e6,
         "identification_holdout_max_error_pct": validation["holdout_max_error_pct"],
-        "weights": design.weights,
     }
-    return DesignSet(cfg, truth, model, G0, hinf, pid, delta, mismatch, identification)
+    return DesignModel(model, G0, delta, scale), mismatch, identification
+
+
+@lru_cache(maxsize=16)
+def _design_controllers(cfg: PlantConfig, fs_hz: float, options: tuple) -> DesignSet:
+    truth = _truth(cfg)
+    model, mismatch, identification = design_model(cfg, fs_hz, truth)
+    designs = {}
+    for kind in kinds.kinds():
+        if kind.design is not None:
+            kind_options = options_of(options, kind.id)
+            designs[kind.id] = kind.design(model, kind_options, fs_hz)
+            if kind.mismatch is not None:
+                mismatch.update(kind.mismatch(kind_options))
+    return DesignSet(cfg, fs_hz, truth, model, options, designs, mismatch, identification)
 
 
 def _design_stack_versions() -> dict:

@@ -6,14 +6,21 @@ model's static gain, the truth plant (for its FMU), the design report and the ro
 :class:`CompiledDesign` holds exactly those, so a warm run loads it from
 ``<cache>/designs/<key>.pkl`` without importing python-control or designing anything.
 
-The key hashes the plant configuration, the loop rate and the bytes of every source and data file the
-design depends on (``models/``, ``testbench/`` design modules, and the user's beam, FORC and FMU files
-of the configuration), so an edit of the code or of any data file redesigns. The cache is written atomically and a file that cannot be read is ignored and rewritten.
+The key hashes the plant configuration, the loop rate, the options of every designed controller kind
+(:mod:`piezobench.testbench.kinds`) and the bytes of every source and data file the design reads: the
+design-model modules (:data:`DESIGN_MODULES`, ``models/`` with its data), each kind's
+``design_modules``, and the user's beam, FORC and FMU files of the configuration. An edit of that code or
+of any of those files redesigns; an edit of another module (the runner, the report) does not. The cache is
+written atomically and a file that cannot be read is ignored and rewritten.
+
+This module imports no design code: :func:`compiled_design` imports :mod:`piezobench.testbench.design`
+(and python-control with it) only when it designs, so that a warm run loads its designs without it.
 """
 
 from __future__ import annotations
 
 import hashlib
+import importlib.util
 import pickle
 from dataclasses import dataclass, field
 from functools import lru_cache
@@ -24,16 +31,21 @@ import numpy as np
 from piezobench import defaults as D
 from piezobench.atomic import write_bytes_atomic
 from piezobench.models.plant import PlantSpec
-from piezobench.testbench.blocks import Amplifier, DiscreteStateSpace
+from piezobench.testbench import kinds
+from piezobench.testbench.blocks import Amplifier
 from piezobench.testbench.config import PlantConfig, config_hash
-from piezobench.testbench.controllers import FeedbackController, FeedforwardController, HysteresisCanceller
+from piezobench.testbench.controllers import HysteresisCanceller
 
-__all__ = ["CompiledDesign", "compiled_design", "design_key", "truth_fmu", "truth_plant_options"]
+__all__ = ["DESIGN_MODULES", "CompiledDesign", "compile_design", "compiled_design", "design_key"]
 
-_FORMAT = 1
-_PACKAGE = Path(__file__).resolve().parent.parent
-#: Files whose content defines a design (hashed into the cache key).
-_SOURCES = ("models", "testbench")
+_FORMAT = 2
+#: The modules (dotted names; a package: all its files) a design model is built with: their bytes are hashed
+#: into the cache key, with each designed kind's ``ControllerKind.design_modules``.
+DESIGN_MODULES = ("piezobench.testbench.design", "piezobench.testbench.config", "piezobench.testbench.controllers",
+                  "piezobench.testbench.blocks", "piezobench.testbench.loopanalysis",
+                  "piezobench.testbench.experiments", "piezobench.testbench.cosim", "piezobench.testbench.truth",
+                  "piezobench.testbench.scenario",
+                  "piezobench.testbench.kinds.base", "piezobench.models", "piezobench.defaults")
 
 
 @dataclass(frozen=True)
@@ -53,14 +65,14 @@ class CompiledDesign:
     model : PlantSpec
         The design model (its Everett table drives the canceller).
     feedback : dict
-        ``{"hinf_cancel": (A, B, C, D), "pi_double_lead": (A, B, C, D)}``: discrete controllers from the
-        tracking error (um) to V_hat or V (V), sample time ``1 / fs_hz``.
+        ``{id: (A, B, C, D)}`` of every designed kind (:mod:`piezobench.testbench.kinds`): discrete
+        controllers from the tracking error (um) to V_hat or V (V), sample time ``1 / fs_hz``.
     mismatch : dict
         What the design model gets wrong about the truth.
     report : dict
         JSON-friendly design report (``DesignSet.report()``).
     robustness : tuple
-        ``(freq_hz, {label: magnitude})``: the H-infinity loop's robustness curves (Fig 12).
+        ``(freq_hz, {label: magnitude})``: the robustness curves of report.md (the H-infinity loop's, Fig 12).
     truth_zoh : tuple
         ``(A, B, C)`` of the truth plant's linear part sampled with a zero-order hold at ``fs_hz``, from
         V_eff (V) to the tip (um): what the closed-loop poles of a run are computed on (for a user FMU, whose
@@ -93,16 +105,8 @@ class CompiledDesign:
                                    amplifier=amplifier)
 
     def controller(self, name: str, amplifier: Amplifier | None = None):
-        """A fresh controller block by its identifier (``testbench.controllers``)."""
-        if name == "hinf_cancel":
-            return FeedbackController(DiscreteStateSpace(*self.feedback[name]), self.canceller(amplifier))
-        if name == "pi_double_lead":
-            return FeedbackController(DiscreteStateSpace(*self.feedback[name]))
-        if name == "open_loop":
-            return FeedforwardController(self.g0_um_per_V)
-        if name == "cancel_only":
-            return FeedforwardController(self.g0_um_per_V, self.canceller(amplifier))
-        raise ValueError(f"unknown controller {name!r}")
+        """A fresh controller block of a registered kind (:func:`piezobench.testbench.kinds.block`)."""
+        return kinds.block(name, self, amplifier)
 
     def closed_loop_poles(self, feedback: tuple | None = None, delay_samples: int = 0) -> np.ndarray:
         """Poles (z) of the sampled loop on the truth's linear part, the canceller taken as exact.
@@ -138,15 +142,36 @@ class CompiledDesign:
         return np.linalg.eigvals(M)
 
 
-@lru_cache(maxsize=1)
-def _sources_digest() -> str:
+def _module_files(name: str) -> list[Path]:
+    """The files of a module (its source), or of a package (its ``.py``, ``.toml`` and ``.csv`` files)."""
+    spec = importlib.util.find_spec(name)
+    if spec.submodule_search_locations:
+        return [path for folder in spec.submodule_search_locations for path in sorted(Path(folder).rglob("*"))
+                if path.suffix in (".py", ".toml", ".csv") and "__pycache__" not in path.parts]
+    return [Path(spec.origin)]
+
+
+@lru_cache(maxsize=8)
+def _sources_digest(modules: tuple[str, ...]) -> str:
+    """SHA-256 of the modules' names and bytes."""
     digest = hashlib.sha256()
-    for folder in _SOURCES:
-        for path in sorted((_PACKAGE / folder).rglob("*")):
-            if path.suffix in (".py", ".toml", ".csv") and "__pycache__" not in path.parts:
-                digest.update(path.relative_to(_PACKAGE).as_posix().encode())
-                digest.update(path.read_bytes())
+    for name in modules:
+        for path in _module_files(name):
+            digest.update(f"{name}:{path.name}".encode())
+            digest.update(path.read_bytes())
     return digest.hexdigest()
+
+
+def _design_modules() -> tuple[str, ...]:
+    """The modules the designs read: :data:`DESIGN_MODULES` and every designed kind's."""
+    extra = [m for kind in kinds.kinds() if kind.design is not None for m in kind.design_modules]
+    return tuple(dict.fromkeys((*DESIGN_MODULES, *extra)))
+
+
+def _designed_options(options: tuple) -> tuple:
+    """The options of the kinds that are designed (a feed-forward kind's options do not change a design)."""
+    return tuple((name, value) for name, value in options
+                 if kinds.get(name) is not None and kinds.get(name).design is not None)
 
 
 def _user_files_digest(plant: PlantConfig) -> dict:
@@ -154,16 +179,26 @@ def _user_files_digest(plant: PlantConfig) -> dict:
     return {str(path): hashlib.sha256(path.read_bytes()).hexdigest() for path in plant.user_files()}
 
 
-def design_key(plant: PlantConfig, fs_hz: float) -> str:
-    """Cache key of the designs of ``plant`` at ``fs_hz``: configuration, rate, design code and user files."""
-    key = {"format": _FORMAT, "plant": plant, "fs_hz": float(fs_hz), "code": _sources_digest()}
+def design_key(plant: PlantConfig, fs_hz: float, options: tuple | None = None) -> str:
+    """Cache key of the designs of ``plant`` at ``fs_hz`` with the kinds' ``options`` (default: theirs):
+    configuration, rate, options, design code and user files."""
+    options = kinds.default_options() if options is None else options
+    key = {"format": _FORMAT, "plant": plant, "fs_hz": float(fs_hz), "options": _designed_options(options),
+           "code": _sources_digest(_design_modules())}
     files = _user_files_digest(plant)
     if files:  # the shipped data are in the code digest; without user files the key is unchanged
         key["files"] = files
     return config_hash(key)
 
 
-def compiled_design(plant: PlantConfig, fs_hz: float = D.LOOP_RATE_HZ, cache: bool = True) -> CompiledDesign:
+def compile_design(designs, key: str = "") -> CompiledDesign:
+    """A :class:`~piezobench.testbench.design.DesignSet` as numbers (imports python-control: designing only)."""
+    return CompiledDesign(key, designs.plant, designs.fs_hz, designs.truth, designs.model, dict(designs.feedback),
+                          dict(designs.mismatch), designs.report(), designs.robustness_curves(), designs.truth_zoh())
+
+
+def compiled_design(plant: PlantConfig, fs_hz: float = D.LOOP_RATE_HZ, options: tuple | None = None,
+                    cache: bool = True) -> CompiledDesign:
     """The :class:`CompiledDesign` of a plant configuration, from the disk cache or designed now.
 
     Parameters
@@ -171,10 +206,13 @@ def compiled_design(plant: PlantConfig, fs_hz: float = D.LOOP_RATE_HZ, cache: bo
     plant : PlantConfig
     fs_hz : float
         Loop rate, Hz.
+    options : tuple of (str, options), optional
+        The kinds' options (``Scenario.controller_options``); default: every kind's defaults.
     cache : bool
         Read and write ``<cache>/designs/<key>.pkl`` (:func:`piezobench.defaults.cache_dir`).
     """
-    key = design_key(plant, fs_hz)
+    options = kinds.default_options() if options is None else tuple(options)
+    key = design_key(plant, fs_hz, options)
     path = D.cache_dir() / "designs" / f"{key}.pkl"
     if cache and path.is_file():
         try:
@@ -184,26 +222,8 @@ def compiled_design(plant: PlantConfig, fs_hz: float = D.LOOP_RATE_HZ, cache: bo
         except Exception:  # noqa: BLE001 - a stale or damaged cache entry is redesigned, never trusted
             pass
     from piezobench.testbench.design import design_controllers  # the design stack, only when designing
-    compiled = design_controllers(plant, fs_hz).compile(key)
+    compiled = compile_design(design_controllers(plant, fs_hz, options), key)
     if cache:
         path.parent.mkdir(parents=True, exist_ok=True)
         write_bytes_atomic(path, pickle.dumps(compiled, protocol=pickle.HIGHEST_PROTOCOL))
     return compiled
-
-
-def truth_plant_options(cfg: PlantConfig) -> dict:
-    """``FmuPlant``'s keyword arguments for the truth's FMU: the project's, with its ``hysteresis``; or the
-    user's (``[plant] fmu``), with its variable names, output unit and parameters and no ``hysteresis``."""
-    if cfg.fmu is None:
-        return {"hysteresis": cfg.hysteresis}
-    return {"hysteresis": None, "input_name": cfg.input, "output_name": cfg.output, "output_unit": cfg.output_unit,
-            "parameters": dict(cfg.parameters), "require_effective_input": False}
-
-
-def truth_fmu(cfg: PlantConfig, truth: PlantSpec | None) -> Path:
-    """The truth plant's FMU file: the user's (``[plant] fmu``), or the truth exported once per truth plant
-    into the cache folder (``<cache>/<truth key>/BimorphPlant.fmu``)."""
-    if cfg.fmu is not None:
-        return Path(cfg.fmu)
-    from piezobench.fmus.export import export_fmu
-    return export_fmu(truth, D.cache_dir() / cfg.truth_key() / "BimorphPlant.fmu")

@@ -27,6 +27,7 @@ import numpy as np
 import pandas as pd
 
 from piezobench.atomic import save_figure_atomic, write_csv_atomic, write_text_atomic
+from piezobench.testbench import kinds
 from piezobench.testbench.scoring import SETTLING_VERIFY_S
 
 if TYPE_CHECKING:  # matplotlib is imported only when a figure is drawn (a warm rerun draws none)
@@ -346,9 +347,11 @@ _MARGIN_KEYS = ("crossover_hz", "phase_margin_deg", "gain_margin_db", "closed_lo
 
 
 def margins_table(designs: Sequence[Mapping]) -> pd.DataFrame:
-    """One row per design x controller x loop model: the margins of ``DesignSet.report()`` dicts."""
+    """One row per design x controller x loop model: the margins of ``DesignSet.report()`` dicts (the entries
+    of the registered kinds, ``ControllerKind.report_name``)."""
+    names = [kind.report_name for kind in kinds.kinds() if kind.report_name is not None]
     rows = [{"design": i, "controller": name, "loop on": label, **{k: d[name][model].get(k) for k in _MARGIN_KEYS}}
-            for i, d in enumerate(designs, 1) for name in ("hinf", "pi_double_lead") if name in d
+            for i, d in enumerate(designs, 1) for name in names if name in d
             for model, label in _LOOP_MODELS.items() if model in d[name]]
     return pd.DataFrame(rows)
 

@@ -46,13 +46,14 @@ from piezobench.testbench.blocks import Amplifier, DiscreteStateSpace, Sensor
 from piezobench.testbench.config import PlantConfig, Scenario
 from piezobench.testbench.controllers import FeedbackController
 from piezobench.testbench.cosim import LOOP_COLUMNS, FmuPlant, Loop, loop_frame
-from piezobench.testbench.designcache import CompiledDesign, compiled_design, truth_fmu, truth_plant_options
+from piezobench.testbench.designcache import CompiledDesign, compiled_design
 from piezobench.testbench.output import CsvStream
 from piezobench.testbench.scenario import load_scenarios
 from piezobench.testbench.scoring import (ScoreParams, StreamScore, next_step_duration_s, score_params, score_run,
                                           settling, verify_window_s)
+from piezobench.testbench.truth import truth_fmu, truth_plant_options
 
-__all__ = ["PAPER_SUITE", "STREAM_MIN_SAMPLES", "Results", "Run", "run", "build", "build_controller", "controller_matrices", "design", "execute", "load", "plan", "plant_fmu",
+__all__ = ["PAPER_SUITE", "STREAM_MIN_SAMPLES", "Results", "Run", "run", "build", "build_controller", "controller_matrices", "design", "design_of", "execute", "load", "plan", "plant_fmu",
            "run_suite", "score"]
 
 #: The paper's scenario suite (shipped as package data).
@@ -153,34 +154,43 @@ def plan(scenarios: list[Scenario]) -> list[Run]:
 
 
 def design(runs: list[Run], progress=None) -> dict[str, CompiledDesign]:
-    """Stage 3: the designs of each distinct (plant, loop rate), shared by the runs that use it."""
+    """Stage 3: the designs of each distinct (plant, loop rate, controller options), shared by the runs that use it."""
     designs: dict[tuple, CompiledDesign] = {}
     for run in runs:
-        key = (run.scenario.plant, run.scenario.loop_rate_hz)
+        key = (run.scenario.plant, run.scenario.loop_rate_hz, run.scenario.controller_options)
         if key not in designs:
             _say(progress, f"designing the controllers for plant {run.scenario.plant.key()} "
                            f"at {run.scenario.loop_rate_hz:g} Hz")
-            designs[key] = _compiled_design_of(run.scenario)
+            designs[key] = design_of(run.scenario)
         run.design = designs[key]
     return {d.key: d for d in designs.values()}
 
 
-def _compiled_design_of(sc: Scenario) -> CompiledDesign:
+def design_of(sc: Scenario) -> CompiledDesign:
     """The scenario's designs; a design that cannot be made is reported against the scenario's keys."""
     try:
-        return compiled_design(sc.plant, sc.loop_rate_hz)
+        return compiled_design(sc.plant, sc.loop_rate_hz, sc.controller_options)
     except SynthesisError as exc:
         if exc.key is None:
             raise ScenarioError(str(sc.source or sc.name), "plant.design", f"a design that cannot be made ({exc})",
                                 "design options nearer the defaults (scenarios/README.md)") from exc
-        value = getattr(sc.plant.design, exc.key, None)
-        raise ScenarioError(str(sc.source or sc.name), f"plant.design.{exc.key}",
-                            f"{value!r}, which the design cannot honour", str(exc)) from exc
+        where, value = _option_of(sc, exc.key)
+        raise ScenarioError(str(sc.source or sc.name), where, f"{value!r}, which the design cannot honour",
+                            str(exc)) from exc
     except (np.linalg.LinAlgError, ValueError, ArithmeticError) as exc:
         raise ScenarioError(str(sc.source or sc.name), "plant (with plant.design and loop_rate_hz)",
                             f"a configuration the controllers cannot be designed for ({type(exc).__name__}: {exc})",
                             "values nearer the defaults (scenarios/README.md), e.g. plant.design.order, eps_e, "
                             "eps_u, damping or the loop rate") from exc
+
+
+def _option_of(sc: Scenario, key: str) -> tuple[str, object]:
+    """The scenario key of a design option a design could not honour, and its value: a controller kind's
+    option (``controller_options.<id>.<key>``), else a design-model key (``plant.design.<key>``)."""
+    for name, options in sc.controller_options:
+        if hasattr(options, key):
+            return f"controller_options.{name}.{key}", getattr(options, key)
+    return f"plant.design.{key}", getattr(sc.plant.design, key, None)
 
 
 def plant_fmu(design: CompiledDesign) -> Path:
@@ -210,7 +220,7 @@ def controller_matrices(sc: Scenario, name: str, design: CompiledDesign) -> tupl
     """
     spec = sc.controller_spec(name)
     if spec is None:
-        return design.feedback.get(name)
+        return design.feedback.get(name)  # None for a feed-forward kind
     if spec.kind == "tf":
         from piezobench.testbench.discretise import tustin_ss  # only custom controllers need discretising
         Kd = tustin_ss(spec.num, spec.den, sc.loop_period_s)

@@ -22,6 +22,7 @@ import difflib
 import hashlib
 import json
 import math
+import sys
 from collections.abc import Iterable, Mapping, Sequence
 from functools import lru_cache
 from pathlib import Path
@@ -32,18 +33,19 @@ import numpy as np
 from piezobench import defaults as D
 from piezobench.errors import ScenarioError
 from piezobench.files import read_user_file
+from piezobench.testbench import kinds
 from piezobench.testbench.tomlschema import (
     NAME_EXPECTED, NAME_RE, Table, describe, field_of, read_toml, section, variant_keys_check,
 )
 from piezobench.testbench.config import (
-    BUILTIN_CONTROLLERS, COMMAND_TYPES, DEFAULT_CONTROLLERS, MAX_RUN_SAMPLES, MAX_STEP_SAMPLES, AmplifierConfig,
+    COMMAND_TYPES, MAX_RUN_SAMPLES, MAX_STEP_SAMPLES, AmplifierConfig,
     Command, ControllerSpec, DesignConfig, LoopConfig, OutputConfig, PlantConfig, Scenario, ScoringConfig,
     SensorConfig, toml_keys,
 )
 
 
 __all__ = [
-    "BUILTIN_CONTROLLERS", "COMMAND_TYPES", "DEFAULT_CONTROLLERS", "DEFAULT_REACH_UM", "Command", "Scenario",
+    "COMMAND_TYPES", "DEFAULT_REACH_UM", "Command", "Scenario",
     "ScenarioError", "load_scenario", "load_scenarios", "plant_limits", "scenario_from_mapping", "validate",
 ]
 
@@ -55,7 +57,7 @@ MIN_AMPLITUDE_UM = 1e-3
 _TOP_SECTIONS = {"sensor": SensorConfig, "amplifier": AmplifierConfig, "scoring": ScoringConfig,
                  "loop": LoopConfig, "output": OutputConfig}
 _TOP_KEYS = ("name", "description", "controllers", "loop_rate_hz", "duration_s", "command", "plant",
-             "controller") + tuple(_TOP_SECTIONS)
+             "controller", "controller_options") + tuple(_TOP_SECTIONS)
 
 
 def _read_csv_command(file: str, table: Table, base: Path) -> tuple[Path, str, tuple, tuple]:
@@ -118,6 +120,53 @@ def _parse_controller(file: str, data: Any, index: int) -> ControllerSpec:
     variant_keys_check(file, path, data, ControllerSpec, kind, "controller")
     required = ("name", "num", "den") if kind == "tf" else ("name", "A", "B", "C", "D")
     return section(ControllerSpec, data, path, file, kind, required)
+
+
+def _moved_options(file: str, data: dict) -> tuple[dict, dict]:
+    """The controller options still written under ``[plant.design]`` (deprecated), and the document without them.
+
+    Returns ``(document, {id: {key: value}})``; each moved key is checked against its kind's option (errors
+    name ``plant.design.<key>``, as before the move) and announced once on stderr (:func:`_deprecated`).
+    """
+    design = data.get("plant", {}).get("design") if isinstance(data.get("plant"), dict) else None
+    if not isinstance(design, dict):
+        return data, {}
+    moved: dict[str, dict] = {}
+    for kind in kinds.kinds():
+        for key in kind.moved_options:
+            if key in design:
+                new = f"controller_options.{kind.id}.{key}"
+                value = Table({key: design[key]}, "plant.design", file, (key,)).read(field_of(kind.options, key))
+                _deprecated(file, f"plant.design.{key}", new)
+                moved.setdefault(kind.id, {})[key] = value
+    if not moved:
+        return data, {}
+    keys = {key for values in moved.values() for key in values}
+    plant = {**data["plant"], "design": {k: v for k, v in design.items() if k not in keys}}
+    return {**data, "plant": plant}, moved
+
+
+@lru_cache(maxsize=256)
+def _deprecated(file: str, old: str, new: str) -> None:
+    """One line on stderr, once per file and key: an old key that still works."""
+    print(f"{file}: {old} is deprecated: write it as {new} (scenarios/README.md)", file=sys.stderr)
+
+
+def _parse_controller_options(file: str, data: Any, moved: dict) -> tuple[tuple[str, Any], ...]:
+    """``[controller_options.<id>]`` of every registered kind with options, with the moved ``[plant.design]`` keys."""
+    with_options = tuple(k.id for k in kinds.kinds() if k.options is not None)
+    table = Table(data, "controller_options", file, with_options)
+    out = []
+    for name in with_options:
+        kind = kinds.get(name)
+        given = moved.get(name, {})
+        sub = table.data.get(name, {})
+        both = next((key for key in given if isinstance(sub, dict) and key in sub), None)
+        if both is not None:
+            raise ScenarioError(file, f"controller_options.{name}.{both}", f"key '{both}' here and in plant.design",
+                                f"it here only (plant.design.{both} is its deprecated place)")
+        out.append((name, section(kind.options, sub, f"controller_options.{name}", file, **given)))
+    return tuple(out)
 
 
 #: ``[plant]`` keys that build the plant from data: a user FMU replaces them.
@@ -212,6 +261,7 @@ def _default_duration(command: Command, scoring: ScoringConfig) -> float:
 
 def _parse(file: str, data: dict, raw: bytes, source: Path | None, default_name: str) -> Scenario:
     top = Table(data, "", file, _TOP_KEYS)
+    data, moved = _moved_options(file, data)
     base = source.resolve().parent if source is not None else Path.cwd()
     if "command" not in data:
         raise top.error("command", "nothing (missing required key)", "a value for 'command'")
@@ -230,7 +280,8 @@ def _parse(file: str, data: dict, raw: bytes, source: Path | None, default_name:
 
     fields = {f.name: f for f in dataclasses.fields(Scenario)}
     controllers = top.read(fields["controllers"]) if "controllers" in data else \
-        DEFAULT_CONTROLLERS + tuple(spec.name for spec in custom)
+        kinds.default_ids() + tuple(spec.name for spec in custom)
+    options = _parse_controller_options(file, data.get("controller_options", {}), moved)
     if "name" in data:
         name = top.read(fields["name"])
     elif NAME_RE.fullmatch(default_name) and ".." not in default_name:
@@ -248,6 +299,7 @@ def _parse(file: str, data: dict, raw: bytes, source: Path | None, default_name:
                     loop_rate_hz=top.read(fields["loop_rate_hz"]),
                     duration_s=top.read(fields["duration_s"]) if explicit else _default_duration(command, scoring),
                     duration_explicit=explicit, command=command, plant=plant, custom_controllers=custom,
+                    controller_options=options,
                     source=source, scenario_hash=hashlib.sha256(raw).hexdigest(), flags=flags, **sections)
 
 
@@ -310,7 +362,7 @@ def _strip_leading_zeros(coeffs: Sequence[float]) -> list[float]:
 
 def _check_controller(fail, index: int, spec: ControllerSpec) -> None:
     path = f"controller[{index}]"
-    if spec.name in BUILTIN_CONTROLLERS:
+    if kinds.get(spec.name) is not None:
         fail(f"{path}.name", json.dumps(spec.name), "a name that is not a built-in controller id")
     if spec.kind == "tf":
         num, den = _strip_leading_zeros(spec.num), _strip_leading_zeros(spec.den)
@@ -438,7 +490,7 @@ def validate(scenario: Scenario, reach_um: float | None = None) -> Scenario:
         _check_controller(fail, i, spec)
         if names.count(spec.name) > 1:
             fail(f"controller[{i}].name", json.dumps(spec.name), "a name used by one [[controller]] only")
-    known = BUILTIN_CONTROLLERS + tuple(names)
+    known = kinds.ids() + tuple(names)
     for i, name in enumerate(scenario.controllers):
         if name not in known:
             close = difflib.get_close_matches(name, known, n=1, cutoff=0.6)

@@ -181,7 +181,7 @@ def _sample_design(ctx: SweepContext, values: dict, sample: Sample, modal) -> Co
         plant = sweep.scenario.plant
         plant = replace(plant, frequencies_hz=tuple(map(float, modal.frequencies_hz)),
                         damping=tuple(map(float, modal.damping)))
-        design = runner._compiled_design_of(replace(sweep.scenario, plant=plant))
+        design = runner.design_of(replace(sweep.scenario, plant=plant))
     changes = {"truth_zoh": modal_zoh(modal, sweep.scenario.loop_period_s)}
     if "everett_perturbation_um" in values:
         everett = _canceller_everett(design, float(values["everett_perturbation_um"]), sample.everett_seed)
@@ -464,7 +464,7 @@ def run_sweep(path, out_dir=None, samples: int | None = None, workers: int | Non
             raise UsageError(f"piezobench sweep: --seed: found {seed}, expected an integer in [0, 2^63 - 1]")
         sweep = replace(sweep, seed=seed)
     runner._say(say, f"designing the controllers for plant {sweep.scenario.plant.key()}")
-    design = runner._compiled_design_of(sweep.scenario)
+    design = runner.design_of(sweep.scenario)
     _check_frequencies(sweep, design)
     runner._say(say, "building the plant FMU")
     fmu_path = runner.plant_fmu(design)

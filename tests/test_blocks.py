@@ -219,7 +219,7 @@ def test_dss_modal_path_matches_control_on_a_mixed_spectrum():
 
 
 def test_dss_modal_path_matches_control_on_the_hinf_controller(default_design):
-    K = ct.ss(default_design.hinf.K_d)
+    K = ct.ss(default_design.designs["hinf_cancel"].K_d)
     assert K.dt == DT
     block = _compare_with_control(K.A, K.B, K.C, K.D, _test_input(seed=2))
     assert block._blocks is not None
@@ -240,7 +240,7 @@ def test_dss_dense_fallback_for_defective_A(case):
 
 def test_dss_pi_double_lead_controller(default_design):
     # the double lead has a (near) double pole: eig's basis has cond ~1e9, so the dense path
-    K = ct.ss(default_design.pi_double_lead.K_d)
+    K = ct.ss(default_design.designs["pi_double_lead"].K_d)
     block = _compare_with_control(K.A, K.B, K.C, K.D, _test_input(seed=4))
     assert block._blocks is None
 

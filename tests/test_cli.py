@@ -102,3 +102,28 @@ def test_console_script_entry_point():
     r = subprocess.run([sys.executable, "-m", "piezobench.testbench.cli", "identify", "--gain-reading", "x"],
                        capture_output=True, text=True)
     assert r.returncode == 2 and r.stderr.startswith("error:")
+
+
+def test_design_is_served_from_the_design_cache(capsys, monkeypatch):
+    """A second ``design`` call (and a run's designs) read the disk cache: nothing is designed again."""
+    code, first, _ = run_cli(capsys, "design", "--json")
+    assert code == 0
+
+    def no_design(*args, **kwargs):
+        raise AssertionError("designed again instead of reading the design cache")
+
+    monkeypatch.setattr("piezobench.testbench.design.design_controllers", no_design)
+    code, second, _ = run_cli(capsys, "design", "--json")
+    assert code == 0 and json.loads(second) == json.loads(first)
+
+
+def test_design_of_a_scenario_prints_that_scenarios_design(capsys):
+    from pathlib import Path
+    paper = Path(__file__).resolve().parent.parent / "scenarios" / "extra" / "paper_beam.toml"
+    code, out, _ = run_cli(capsys, "design", "--scenario", str(paper), "--json")
+    assert code == 0
+    d = json.loads(out)
+    assert d["mismatch"]["weights"] == "paper"  # the scenario's [controller_options.hinf_cancel]
+    assert d["hinf"]["fs_hz"] == 20000.0 and "truth" in d["pi_double_lead"]
+    code, _, err = run_cli(capsys, "design", "--scenario", str(paper), "--order", "5")
+    assert code == 2 and "give --scenario or --order, not both" in err

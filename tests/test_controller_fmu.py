@@ -23,7 +23,8 @@ from fmpy.fmi1 import FMICallException
 from fmpy.fmi2 import FMU2Slave
 from fmpy.validation import validate_fmu
 
-from piezobench.fmus.controller_export import CONTROLLER_VARIABLES, controller_plan, export_controller_fmu
+from piezobench.fmus.controller_export import CONTROLLER_VARIABLES, export_controller_fmu
+from piezobench.testbench.interop import controller_plan
 from piezobench.fmus.export import fmi2_headers_dir, vr_macro
 from piezobench.testbench import runner
 from piezobench.testbench.blocks import Amplifier, Sensor

@@ -17,7 +17,8 @@ import pytest
 
 from piezobench.models.preisach import PreisachOperator
 from piezobench.testbench.blocks import DiscreteStateSpace
-from piezobench.testbench.controllers import (CONTROLLER_IDS, FeedbackController, FeedforwardController,
+from piezobench.testbench import kinds
+from piezobench.testbench.controllers import (FeedbackController, FeedforwardController,
                                    HysteresisCanceller)
 from piezobench.testbench.design import _matrices
 
@@ -99,7 +100,7 @@ def _errors(n=2000, seed=5):
 
 def test_feedback_controller_is_K_on_the_error(default_design):
     r, y = _errors()
-    for Kd in (default_design.pi_double_lead.K_d, default_design.hinf.K_d):
+    for Kd in (default_design.designs["pi_double_lead"].K_d, default_design.designs["hinf_cancel"].K_d):
         ctrl = FeedbackController(_discrete_block(Kd))
         ref = _discrete_block(Kd)
         got = [ctrl.step(a, b) for a, b in zip(r, y)]
@@ -113,7 +114,7 @@ def test_feedback_controller_behind_the_canceller(default_design):
     r, y = _errors()
     ctrl = default_design.controller("hinf_cancel")
     assert isinstance(ctrl, FeedbackController) and ctrl.canceller is not None
-    K, canceller = _discrete_block(default_design.hinf.K_d), default_design.canceller()
+    K, canceller = _discrete_block(default_design.designs["hinf_cancel"].K_d), default_design.canceller()
     got = [ctrl.step(a, b) for a, b in zip(r, y)]
     assert got == [canceller.step(K.step(a - b)) for a, b in zip(r, y)]
     # reset resets K and the canceller's memory together
@@ -150,8 +151,8 @@ def test_feedforward_rejects_non_positive_gain():
 
 
 def test_design_controller_ids(default_design):
-    kinds = {name: type(default_design.controller(name)) for name in CONTROLLER_IDS}
-    assert kinds == {"hinf_cancel": FeedbackController, "pi_double_lead": FeedbackController,
+    blocks = {name: type(default_design.controller(name)) for name in kinds.ids()}
+    assert blocks == {"hinf_cancel": FeedbackController, "pi_double_lead": FeedbackController,
                      "open_loop": FeedforwardController, "cancel_only": FeedforwardController}
     # every call gives a fresh block (no state shared between runs)
     a, b = default_design.controller("hinf_cancel"), default_design.controller("hinf_cancel")
@@ -220,7 +221,7 @@ def test_slew_limited_step_ends_with_the_unlimited_cancellation_error(default_de
         amp = Amplifier(dt, 0.0, 60.0, slew)
         canceller = HysteresisCanceller(model.everett, model.deadband_V, model.memory_capacity,
                                         amplifier=amp if follow else None)
-        ctrl = FeedbackController(_discrete_block(default_design.hinf.K_d), canceller)
+        ctrl = FeedbackController(_discrete_block(default_design.designs["hinf_cancel"].K_d), canceller)
         df = run_loop(ReferencePlant(model), ctrl, Sensor(dt, n), amp, r, dt)
         tail = t >= 0.15  # settled: the last 50 ms
         return float((df.V_eff_V - df.V_hat_V)[tail].mean()), float(df.V_hat_V[tail].mean())
@@ -236,7 +237,7 @@ def test_slew_limited_step_ends_with_the_unlimited_cancellation_error(default_de
 def test_controllers_behind_the_canceller_expose_v_hat(default_design):
     r, y = _errors(300)
     ctrl = default_design.controller("hinf_cancel")
-    K = _discrete_block(default_design.hinf.K_d)
+    K = _discrete_block(default_design.designs["hinf_cancel"].K_d)
     for a, b in zip(r, y):
         ctrl.step(a, b)
         assert ctrl.V_hat_V == K.step(a - b)

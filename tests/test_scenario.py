@@ -12,8 +12,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from piezobench.testbench import kinds
 from piezobench.testbench.scenario import (
-    DEFAULT_CONTROLLERS,
     DEFAULT_REACH_UM,
     Command,
     ScenarioError,
@@ -85,7 +85,7 @@ def test_folder_expansion_is_sorted_and_stops_at_first_error(tmp_path):
 def test_minimal_scenario_defaults(tmp_path):
     s = load_scenario(write(tmp_path, MINIMAL))
     assert s.name == "case"
-    assert s.controllers == DEFAULT_CONTROLLERS
+    assert s.controllers == kinds.default_ids() == ("hinf_cancel", "pi_double_lead", "open_loop")
     assert s.loop_rate_hz == 20000.0
     assert s.duration_s == pytest.approx(3.0)  # start 0 + (1 settle + 2 steady) periods / 1 Hz
     assert (s.sensor.noise_rms_um, s.sensor.resolution_um, s.sensor.seed, s.sensor.bandwidth_hz) == (0.05, 0.1, 1, None)
@@ -113,7 +113,7 @@ def test_periodic_duration_follows_start_and_periods(tmp_path):
 def test_custom_controllers_join_the_default_list(tmp_path):
     text = MINIMAL + '[[controller]]\nname = "mine"\nkind = "tf"\nnum = [1.0]\nden = [1.0, 1.0]\n'
     s = load_scenario(write(tmp_path, text))
-    assert s.controllers == DEFAULT_CONTROLLERS + ("mine",)
+    assert s.controllers == kinds.default_ids() + ("mine",)
     assert s.controller_spec("mine").den == (1.0, 1.0)
     assert s.controller_spec("open_loop") is None
 
@@ -131,7 +131,7 @@ def test_to_dict_is_json_and_complete(tmp_path):
     assert d["custom_controllers"][1]["cancel"] is True
     assert d["scenario_hash"] == s.scenario_hash
     assert d["plant"]["design"]["preisach_data"] == "holdout20"
-    assert d["plant"]["design"]["weights"] == "derived" and d["plant"]["design"]["order"] == 7
+    assert d["controller_options"] == [["hinf_cancel", {"order": 7, "eps_e": 1e-3, "eps_u": 0.05, "weights": "derived"}]]
 
 
 def test_scenario_from_mapping():
@@ -303,10 +303,40 @@ def test_empty_folder_is_an_error(tmp_path):
 
 def test_design_weights_and_order_are_validated(tmp_path):
     f = tmp_path / "w.toml"
-    f.write_text('[command]\ntype = "step"\namplitude_um = 10.0\n[plant.design]\nweights = "mine"\n')
+    f.write_text('[command]\ntype = "step"\namplitude_um = 10.0\n[controller_options.hinf_cancel]\nweights = "mine"\n')
     with pytest.raises(ScenarioError) as info:
         load_scenario(f)
-    assert "w.toml" in str(info.value) and "plant.design.weights" in str(info.value)
-    f.write_text('[command]\ntype = "step"\namplitude_um = 10.0\n[plant.design]\nweights = "paper"\norder = 5\n')
+    assert "w.toml" in str(info.value) and "controller_options.hinf_cancel.weights" in str(info.value)
+    f.write_text('[command]\ntype = "step"\namplitude_um = 10.0\n[controller_options.hinf_cancel]\nweights = "paper"\n'
+                 'order = 5\n')
     s = load_scenario(f)
-    assert s.plant.design.weights == "paper" and s.plant.design.order == 5
+    assert s.options("hinf_cancel").weights == "paper" and s.options("hinf_cancel").order == 5
+    f.write_text('[command]\ntype = "step"\namplitude_um = 10.0\n[controller_options.open_loop]\ngain = 1.0\n')
+    with pytest.raises(ScenarioError, match=r"controller_options\.open_loop: found unknown key 'open_loop'"):
+        load_scenario(f)
+
+
+def test_design_options_under_plant_design_still_work_with_one_deprecation_line(tmp_path, capsys):
+    f = tmp_path / "old.toml"
+    f.write_text('[command]\ntype = "step"\namplitude_um = 10.0\n[plant.design]\nmodes = 2\nweights = "paper"\n'
+                 'order = 5\n')
+    s = load_scenario(f)
+    assert s.options("hinf_cancel").weights == "paper" and s.options("hinf_cancel").order == 5
+    assert s.plant.design.modes == 2
+    lines = capsys.readouterr().err.splitlines()
+    assert f"{f}: plant.design.weights is deprecated: write it as controller_options.hinf_cancel.weights" in lines[1]
+    assert len(lines) == 2 and "plant.design.order" in lines[0]
+    with pytest.raises(ScenarioError, match=r"old2.toml: plant.design.order: found 0, expected a value in \[1, 64\]"):
+        load_scenario(_write_named(tmp_path, "old2.toml", '[command]\ntype = "step"\namplitude_um = 10.0\n'
+                                   '[plant.design]\norder = 0\n'))
+    both = _write_named(tmp_path, "both.toml", '[command]\ntype = "step"\namplitude_um = 10.0\n[plant.design]\n'
+                        'order = 5\n[controller_options.hinf_cancel]\norder = 6\n')
+    with pytest.raises(ScenarioError, match=r"both.toml: controller_options.hinf_cancel.order: found key 'order' here "
+                                            r"and in plant.design"):
+        load_scenario(both)
+
+
+def _write_named(folder, name: str, text: str):
+    path = folder / name
+    path.write_text(text)
+    return path

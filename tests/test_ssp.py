@@ -11,7 +11,8 @@ import numpy as np
 import pytest
 from fmpy import read_model_description
 
-from piezobench.fmus.ssp import CONNECTIONS, LOOP_ANNOTATION_TYPE, export_ssp
+from piezobench.fmus.ssp import CONNECTIONS, LOOP_ANNOTATION_TYPE
+from piezobench.testbench.interop import export_ssp
 from piezobench.testbench import runner
 from piezobench.testbench.blocks import Amplifier, Sensor
 from piezobench.testbench.cli import main

@@ -355,10 +355,10 @@ def test_sampled_truth_zoh_gives_the_designs_loop_poles_at_the_nominal(default_d
     """modal_zoh (the per-sample truth the verification window and max_pole_magnitude use) = the design's."""
     from dataclasses import replace
 
-    from piezobench.testbench.runner import _compiled_design_of
+    from piezobench.testbench.runner import design_of
     from piezobench.testbench.scenario import load_scenario
     from piezobench.testbench.sweep import modal_zoh
-    design = _compiled_design_of(load_scenario(STEP))
+    design = design_of(load_scenario(STEP))
     sampled = replace(design, truth_zoh=modal_zoh(design.truth.modal, 1 / 20000.0))
     for name, feedback in design.feedback.items():
         for delay in (0, 1):

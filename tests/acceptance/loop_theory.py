@@ -20,7 +20,7 @@ def linear_ellipses_um2(sc):
     fs, f, a = sc.loop_rate_hz, sc.command.frequency_hz, sc.command.amplitude_um / 2
     z = np.exp(2j * math.pi * f / fs)
     G = ct.sample_system(design.truth.modal.state_space(unit="um"), 1 / fs, "zoh")
-    L = G(z) * ct.ss(design.hinf.K_d)(z)
+    L = G(z) * ct.ss(design.designs["hinf_cancel"].K_d)(z)
     T = L / (1 + L)
     Gz = G(z) / (design.truth.modal.static_gain_m_per_V * 1e6)
     ellipse = (lambda H: math.pi * a * a * abs(H) * math.sin(-np.angle(H)))

@@ -1,0 +1,90 @@
+"""Tests of testbench.kinds: the controller registry, and a new controller added in one module only.
+
+The toy ``proportional`` kind below (V = k e, no canceller) is the whole of a new controller: its id, its
+options with unit and range, its design, its report entry. Registering it is enough for a scenario to list
+it, set its options in ``[controller_options.proportional]``, run it and export it; no other file changes.
+"""
+
+from dataclasses import dataclass
+
+import numpy as np
+import pytest
+
+from piezobench.errors import ScenarioError
+from piezobench.testbench import kinds
+from piezobench.testbench.config import config_field
+from piezobench.testbench.scenario import load_scenario
+
+
+@dataclass(frozen=True)
+class ProportionalOptions:
+    """Options of the toy kind: its gain, V/um."""
+
+    gain_V_per_um: float = config_field(0.02, "number", "V/um", 0.0, 1.0, open_low=True)
+
+
+def _design(model, options: ProportionalOptions, fs_hz: float):
+    import control as ct
+    return ct.ss([[0.0]], [[0.0]], [[0.0]], [[options.gain_V_per_um]], 1.0 / fs_hz)
+
+
+PROPORTIONAL = kinds.ControllerKind(
+    id="proportional", summary="V = k (r - y_meas)", options=ProportionalOptions, design=_design,
+    controller=lambda K: K, design_modules=(__name__,))
+
+SCENARIO = """
+controllers = ["proportional", "open_loop"]
+duration_s = 0.05
+
+[command]
+type = "step"
+amplitude_um = 10.0
+
+[controller_options.proportional]
+gain_V_per_um = 0.05
+"""
+
+
+@pytest.fixture
+def proportional():
+    kinds.register(PROPORTIONAL)
+    yield PROPORTIONAL
+    kinds.unregister(PROPORTIONAL.id)
+
+
+def test_the_shipped_kinds_are_registered_in_order():
+    assert kinds.ids() == ("hinf_cancel", "pi_double_lead", "open_loop", "cancel_only")
+    assert kinds.default_ids() == ("hinf_cancel", "pi_double_lead", "open_loop")
+    assert [k.id for k in kinds.kinds() if k.cancels] == ["hinf_cancel", "cancel_only"]
+    assert [name for name, _ in kinds.default_options()] == ["hinf_cancel"]
+    with pytest.raises(ValueError, match="registered already"):
+        kinds.register(kinds.get("open_loop"))
+    with pytest.raises(ValueError, match="unknown controller 'nope'"):
+        kinds.block("nope", None)
+
+
+def test_a_kind_registered_in_one_module_runs_through_a_scenario_end_to_end(proportional, tmp_path):
+    from piezobench.testbench import runner
+    from piezobench.testbench.interop import controller_plan
+    path = tmp_path / "p.toml"
+    path.write_text(SCENARIO)
+    sc = load_scenario(path)
+    assert sc.options("proportional") == ProportionalOptions(0.05)
+    results = runner.run([sc])
+    row = results.summary.set_index("controller").loc["proportional"]
+    # a proportional loop on a plant of ~14 um/V: steady-state error 1 / (1 + k g0) of the step
+    design = results.runs[0].design
+    assert design.feedback["proportional"][3][0, 0] == 0.05
+    expected = 10.0 / (1.0 + 0.05 * design.g0_um_per_V)
+    assert abs(results.series("p", "proportional")["y_um"].iloc[-200:].mean() - (10.0 - expected)) < 0.05 * 10.0
+    assert np.isfinite(row["rms_voltage_V"])
+    plan = controller_plan(sc, "proportional", design)
+    assert plan.feedback and plan.canceller is None and plan.D == 0.05
+
+
+def test_a_kinds_options_are_checked_like_any_key(proportional, tmp_path):
+    path = tmp_path / "bad.toml"
+    path.write_text(SCENARIO.replace("0.05\n", "2.0\n"))
+    with pytest.raises(ScenarioError, match=r"bad.toml: controller_options.proportional.gain_V_per_um: found 2 V/um, "
+                                            r"expected a value in \(0, 1\] V/um"):
+        load_scenario(path)
