@@ -185,14 +185,16 @@ def cmd_design(args) -> int:
     options, from the design cache a run uses (designed and cached on a miss)."""
     from piezobench.errors import SynthesisError
     from piezobench.testbench.designcache import compiled_design
-    from piezobench.testbench.runner import design_of
+    from piezobench.testbench.runner import design_of, truth_of
+    from piezobench.testbench.truth import design_report
     if args.scenario is not None:
         from piezobench.testbench.scenario import load_scenario
         given = [key for key in _design_option_keys() if getattr(args, key, None) is not None]
         if given:
             raise UsageError(f"piezobench design: give --scenario or --{given[0].replace('_', '-')}, not both")
         scenario = load_scenario(args.scenario)
-        compiled, title = design_of(scenario), f"Controller designs of {args.scenario}"
+        title = f"Controller designs of {args.scenario}, judged on its truth plant"
+        compiled = design_of(scenario)
     else:
         scenario = _scenario_of_options(args)
         try:
@@ -200,8 +202,8 @@ def cmd_design(args) -> int:
         except SynthesisError as exc:
             option = f"--{exc.key.replace('_', '-')}: " if exc.key else ""
             raise UsageError(f"piezobench design: {option}{exc}") from None
-        title = "Controller designs on the design model"
-    _print(compiled.report, args.json, title)
+        title = "Controller designs, judged on the design model and on the truth plant"
+    _print(design_report(compiled, truth_of(scenario, compiled)), args.json, title)
     return 0
 
 

@@ -1,7 +1,8 @@
-"""From a plant configuration to the truth plant, the design model and the controllers.
+"""From a plant configuration to the design model and the controllers designed on it.
 
 No inverse crime. The *truth* is the plant FMU built from ``PlantConfig`` (4 modes by
-default, Everett table from all 28 points of Table 2). The controllers only see a
+default, Everett table from all 28 points of Table 2) in the runner's build stage
+(:mod:`piezobench.testbench.truth`), where the designs are also judged on it. The controllers only see a
 *design model*: fewer modes (2 by default) and an Everett table identified from other
 data than the truth's:
 
@@ -12,10 +13,13 @@ data than the truth's:
 * ``exact``: the truth's own table: an inverse crime, allowed for studies and flagged in
   every result (``mismatch`` says so).
 
-The H-infinity controller (``testbench.hinf``) and the PI + double-lead
-(``testbench.pidlead``) are designed on the design model's linear part G0 (um/V); the
-canceller uses the design model's Everett table; ``open_loop`` and ``cancel_only`` use its
-static gain.
+Every registered controller kind with a design (:mod:`piezobench.testbench.kinds`: the H-infinity
+controller of ``hinf_cancel``, the PI + double-lead) is designed on the design model's linear part G0
+(um/V, :class:`DesignModel`); the canceller uses the design model's Everett table; the feed-forward
+kinds (``open_loop``, ``cancel_only``) use its static gain. The design reads the truth's data files (the
+hold-out error of their identification sets the uncertainty weight) but never builds the truth, except to
+run the identification experiments through its FMU when the design model is identified (``from =
+"identified"``), as on a bench.
 
 The user's data. ``[plant] bimorph_file`` / ``forc_file`` replace Table 1 / Table 2 for the truth,
 ``[plant.design]``'s for the design model (default: the truth's files); the hold-out sub-grid is every
@@ -34,7 +38,6 @@ describe the amplifier and the sensor and are not scaled.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 from functools import cached_property, lru_cache
 
@@ -48,7 +51,7 @@ from piezobench.testbench import kinds
 from piezobench.testbench.config import PlantConfig, options_of
 from piezobench.testbench.controllers import HysteresisCanceller
 from piezobench.testbench.loopanalysis import loop_margins
-from piezobench.testbench.truth import truth_fmu, truth_plant_options
+from piezobench.testbench.truth import build_truth, truth_fmu, truth_plant_options
 from piezobench import defaults as D
 
 __all__ = ["DesignModel", "DesignSet", "design_controllers", "design_model"]
@@ -78,7 +81,8 @@ class DesignModel:
 
 @dataclass(frozen=True)
 class DesignSet:
-    """The truth plant, the design model and the designs of the registered controller kinds on it.
+    """The design model and the designs of the registered controller kinds on it (the truth is not here:
+    it is the build stage's, :mod:`piezobench.testbench.truth`).
 
     Attributes
     ----------
@@ -86,11 +90,13 @@ class DesignSet:
         ``{id: design}`` of every registered kind that is designed (``ControllerKind.design``).
     options : tuple of (str, options)
         The kinds' options the designs were made with.
+    identification : dict or None
+        With ``from = "identified"``: ``report`` (the experiments') and ``model`` (the identified plant with
+        all its fitted modes).
     """
 
     plant: PlantConfig
     fs_hz: float
-    truth: PlantSpec | None
     design_model: DesignModel
     options: tuple
     designs: dict
@@ -117,54 +123,28 @@ class DesignSet:
         return {name: _matrices(kinds.get(name).controller(d)) for name, d in self.designs.items()}
 
     def report(self) -> dict:
-        """JSON-friendly designs; ``closed_loop_stable`` is judged on the truth plant.
+        """JSON-friendly designs, judged on the design model.
 
         Each designed kind with a report entry (``ControllerKind.report_name``: ``hinf``, ``pi_double_lead``)
         keeps its design tool's summary (``ControllerKind.report``; ``closed_loop_stable_design_model`` is
-        the tool's own verdict) and adds :func:`piezobench.testbench.loopanalysis.loop_margins` of its
-        discrete controller on three plants: ``design_model`` (the design model, as the tool saw it),
-        ``truth`` (the FMU plant's linear model, all its modes, ZOH-sampled) and ``truth_delay_1`` (the same
-        with one sample of computation delay). ``closed_loop_stable`` and
-        ``truth_max_pole_magnitude`` are those of ``truth``. For a user FMU the truth's linear model
-        is not known: the identified model with all its fitted modes stands in (``truth_model``
-        says which), or the design model when nothing was identified. With ``from = "identified"``
-        ``identification`` holds the experiments' report.
+        the tool's own verdict) and adds ``design_model``: :func:`piezobench.testbench.loopanalysis.loop_margins`
+        of its discrete controller on the design model, as the tool saw it. The margins on the truth and the
+        verdict ``closed_loop_stable`` on it are added where the truth is known
+        (:func:`piezobench.testbench.truth.design_report`). With ``from = "identified"`` ``identification``
+        holds the experiments' report.
         """
-        if self.truth is not None:
-            stand_in, truth_model = self.truth, "truth"
-        elif self.identification is not None:
-            stand_in, truth_model = self.identification["model"], "identified"
-        else:
-            stand_in, truth_model = self.model, "design_model"
-        G_truth = stand_in.modal.state_space(unit="um")
         out = {}
         for name, d in self.designs.items():
             kind = kinds.get(name)
             if kind.report_name is None:
                 continue
-            K_d = kind.controller(d)
             r = kind.report(d)
-            truth = loop_margins(G_truth, K_d, self.fs_hz)
             r["closed_loop_stable_design_model"] = r["closed_loop_stable"]
-            r["closed_loop_stable"] = truth["closed_loop_stable"]
-            r["truth_max_pole_magnitude"] = truth["max_pole_magnitude"]
-            r["design_model"] = loop_margins(self.G0, K_d, self.fs_hz)
-            r["truth"] = truth
-            r["truth_delay_1"] = loop_margins(G_truth, K_d, self.fs_hz, 1)
+            r["design_model"] = loop_margins(self.G0, kind.controller(d), self.fs_hz)
             out[kind.report_name] = r
         extra = {"identification": self.identification["report"]} if self.identification else {}
         return {**out, "mismatch": self.mismatch, "delta_bound": self.design_model.delta_bound,
-                "truth_model": truth_model, "versions": _design_stack_versions(), **extra}
-
-    def truth_zoh(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """``(A, B, C)`` of the truth's linear part sampled with a zero-order hold at ``fs_hz`` (V_eff -> um).
-
-        The loop's poles are computed on it; for a user FMU, whose model is unknown, on the identified
-        (design) model instead, as the report's margins are.
-        """
-        known = self.truth if self.truth is not None else self.model
-        zoh = ct.sample_system(known.modal.state_space(unit="um"), 1.0 / self.fs_hz, "zoh")
-        return tuple(np.asarray(M, dtype=float) for M in (zoh.A, zoh.B, zoh.C))
+                "versions": _design_stack_versions(), **extra}
 
     def canceller(self, amplifier=None) -> HysteresisCanceller:
         """A fresh hysteresis canceller on the design model's Everett table (see ``CompiledDesign``)."""
@@ -205,13 +185,11 @@ def _design_forc(cfg: PlantConfig, forc: ForcData) -> ForcData:
     return forc
 
 
-def _truth(cfg: PlantConfig) -> PlantSpec | None:
-    """The truth plant built from the data files; None for a user FMU."""
-    if cfg.fmu is not None:
-        return None
-    return build_plant(**cfg.modal_kwargs(cfg.modes), bimorph=load_bimorph(cfg.bimorph_file),
-                       forc=load_forc(cfg.forc_file), preisach_density=cfg.preisach_density,
-                       creep_pct_per_decade=cfg.creep_pct_per_decade)
+def _truth_data_identification(cfg: PlantConfig):
+    """The identification of the truth's data (its beam and FORC files), as the truth's own is made (the
+    truth's hold-out error; its modes, density, creep and hysteresis switch play no part)."""
+    return build_plant(**cfg.modal_kwargs(cfg.design.modes), bimorph=load_bimorph(cfg.bimorph_file),
+                       forc=load_forc(cfg.forc_file)).identification
 
 
 def identification_grid_V(cfg: PlantConfig) -> np.ndarray:
@@ -224,16 +202,19 @@ def identification_grid_V(cfg: PlantConfig) -> np.ndarray:
     return np.linspace(low, high, 7)
 
 
-def identify_truth(cfg: PlantConfig, truth: PlantSpec | None, fs_hz: float):
-    """Run the identification experiments through the truth plant's FMU: (report, ModalFit, ForcData)."""
+def identify_truth(cfg: PlantConfig, fs_hz: float):
+    """Run the identification experiments through the truth plant's FMU, as on a bench (the one place the
+    design stage needs the truth: its FMU, :func:`piezobench.testbench.truth.truth_fmu`): (report, ModalFit,
+    ForcData)."""
     from piezobench.testbench.cosim import FmuPlant
     from piezobench.testbench.experiments import identify_fmu
-    with FmuPlant(truth_fmu(cfg, truth), instance_name="identification", **truth_plant_options(cfg)) as plant:
+    fmu = truth_fmu(cfg, build_truth(cfg))
+    with FmuPlant(fmu, instance_name="identification", **truth_plant_options(cfg)) as plant:
         return identify_fmu(plant, identification_grid_V(cfg), 1.0 / fs_hz)
 
 
 def design_controllers(cfg: PlantConfig, fs_hz: float = D.LOOP_RATE_HZ, options: tuple | None = None) -> DesignSet:
-    """Build the truth plant and the design model, and design every registered kind on the latter.
+    """Build the design model, and design every registered kind on it.
 
     Designs are cached per process by (configuration, rate, options): the same call again is free.
 
@@ -248,13 +229,14 @@ def design_controllers(cfg: PlantConfig, fs_hz: float = D.LOOP_RATE_HZ, options:
     return _design_controllers(cfg, float(fs_hz), kinds.default_options() if options is None else tuple(options))
 
 
-def design_model(cfg: PlantConfig, fs_hz: float, truth: PlantSpec | None) -> tuple[DesignModel, dict, dict | None]:
-    """The design model of a plant configuration: ``(DesignModel, mismatch, identification)``."""
+def design_model(cfg: PlantConfig, fs_hz: float) -> tuple[DesignModel, dict, dict | None]:
+    """The design model of a plant configuration: ``(DesignModel, mismatch, identification)`` (the mismatch's
+    design side; the truth's is :func:`piezobench.testbench.truth.truth_analysis`'s)."""
     design = cfg.design
     identification = None
     if design.model_from == "identified":
         from piezobench.testbench.experiments import identified_plant
-        report, fit, measured = identify_truth(cfg, truth, fs_hz)
+        report, fit, measured = identify_truth(cfg, fs_hz)
         model = identified_plant(fit, _design_forc(cfg, measured), design.modes)
         full = identified_plant(fit, measured)
         identification = {"report": report, "model": full}
@@ -266,17 +248,18 @@ def design_model(cfg: PlantConfig, fs_hz: float, truth: PlantSpec | None) -> tup
     # validation on the measured data (the hold-out error of every other grid line, % of range -- for
     # Table 2 the 20 V sub-grid -- as the identification of the whole table reports it), doubled to
     # refer it to mid-range outputs. The table is the truth's data, or the one measured on the FMU.
-    validation = (truth.identification if identification is None and truth is not None
-                  else (identification["model"] if identification else model).identification).report
+    if identification is not None:
+        validation = identification["model"].identification.report
+    elif cfg.fmu is None:
+        validation = _truth_data_identification(cfg).report
+    else:
+        validation = model.identification.report
     delta = 2.0 * validation["holdout_max_error_pct"] / 100.0
     scale = float(model.modal.frequencies_hz[0]) / reference_first_mode_hz()
     mismatch = {
-        "truth_modes": cfg.modes,
         "design_modes": design.modes,
         "preisach_data": design.preisach_data,
         "inverse_crime": design.preisach_data == "exact",
-        "gain_reading": truth.gain_reading if truth is not None else "(user FMU)",
-        "truth_gain_um_per_V": truth.static_gain_m_per_V * 1e6 if truth is not None else math.nan,
         "design_gain_um_per_V": model.static_gain_m_per_V * 1e6,
         "identification_holdout_max_error_pct": validation["holdout_max_error_pct"],
     }
@@ -285,8 +268,7 @@ def design_model(cfg: PlantConfig, fs_hz: float, truth: PlantSpec | None) -> tup
 
 @lru_cache(maxsize=16)
 def _design_controllers(cfg: PlantConfig, fs_hz: float, options: tuple) -> DesignSet:
-    truth = _truth(cfg)
-    model, mismatch, identification = design_model(cfg, fs_hz, truth)
+    model, mismatch, identification = design_model(cfg, fs_hz)
     designs = {}
     for kind in kinds.kinds():
         if kind.design is not None:
@@ -294,7 +276,7 @@ def _design_controllers(cfg: PlantConfig, fs_hz: float, options: tuple) -> Desig
             designs[kind.id] = kind.design(model, kind_options, fs_hz)
             if kind.mismatch is not None:
                 mismatch.update(kind.mismatch(kind_options))
-    return DesignSet(cfg, fs_hz, truth, model, options, designs, mismatch, identification)
+    return DesignSet(cfg, fs_hz, model, options, designs, mismatch, identification)
 
 
 def _design_stack_versions() -> dict:

@@ -2,16 +2,18 @@
 
 A :class:`~piezobench.testbench.design.DesignSet` holds python-control objects; running a scenario needs
 only numbers: each feedback controller's discrete matrices, the canceller's Everett table, the design
-model's static gain, the truth plant (for its FMU), the design report and the robustness curves. A
-:class:`CompiledDesign` holds exactly those, so a warm run loads it from
+model's static gain, the design report and the robustness curves (the truth plant is the build stage's,
+:mod:`piezobench.testbench.truth`). A :class:`CompiledDesign` holds exactly those, so a warm run loads it from
 ``<cache>/designs/<key>.pkl`` without importing python-control or designing anything.
 
-The key hashes the plant configuration, the loop rate, the options of every designed controller kind
-(:mod:`piezobench.testbench.kinds`) and the bytes of every source and data file the design reads: the
-design-model modules (:data:`DESIGN_MODULES`, ``models/`` with its data), each kind's
-``design_modules``, and the user's beam, FORC and FMU files of the configuration. An edit of that code or
-of any of those files redesigns; an edit of another module (the runner, the report) does not. The cache is
-written atomically and a file that cannot be read is ignored and rewritten.
+The key hashes what the design reads: the plant configuration without the keys only the truth reads
+(:data:`TRUTH_ONLY_KEYS`; all of it for a design model identified through the truth's FMU), the loop rate,
+the options of every designed controller kind (:mod:`piezobench.testbench.kinds`) and the bytes of every
+source and data file the design reads: the design-model modules (:data:`DESIGN_MODULES`, ``models/`` with
+its data), each kind's ``design_modules``, and the user's beam, FORC and FMU files of the configuration. An
+edit of that code or of any of those files redesigns; an edit of another module (the runner, the report) or
+of a truth-only key (e.g. the truth's creep) does not. The cache is written atomically and a file that
+cannot be read is ignored and rewritten (:func:`disk_cached`, which the truth analyses use too).
 
 This module imports no design code: :func:`compiled_design` imports :mod:`piezobench.testbench.design`
 (and python-control with it) only when it designs, so that a warm run loads its designs without it.
@@ -19,14 +21,13 @@ This module imports no design code: :func:`compiled_design` imports :mod:`piezob
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import importlib.util
 import pickle
 from dataclasses import dataclass, field
 from functools import lru_cache
 from pathlib import Path
-
-import numpy as np
 
 from piezobench import defaults as D
 from piezobench.atomic import write_bytes_atomic
@@ -36,9 +37,13 @@ from piezobench.testbench.blocks import Amplifier
 from piezobench.testbench.config import PlantConfig, config_hash
 from piezobench.testbench.controllers import HysteresisCanceller
 
-__all__ = ["DESIGN_MODULES", "CompiledDesign", "compile_design", "compiled_design", "design_key"]
+__all__ = ["DESIGN_MODULES", "TRUTH_ONLY_KEYS", "CompiledDesign", "compile_design", "compiled_design", "design_key",
+           "design_view", "disk_cached", "sources_digest", "user_files_digest"]
 
-_FORMAT = 2
+_FORMAT = 3
+#: ``[plant]`` keys that only the truth reads: its modes (the design model has its own), the hysteresis
+#: switch, the creep and the Preisach density (the design model keeps the paper's).
+TRUTH_ONLY_KEYS = ("modes", "hysteresis", "creep_pct_per_decade", "preisach_density")
 #: The modules (dotted names; a package: all its files) a design model is built with: their bytes are hashed
 #: into the cache key, with each designed kind's ``ControllerKind.design_modules``.
 DESIGN_MODULES = ("piezobench.testbench.design", "piezobench.testbench.config", "piezobench.testbench.controllers",
@@ -57,13 +62,15 @@ class CompiledDesign:
     key : str
         Cache key (:func:`design_key`).
     plant : PlantConfig
-        The configuration designed for.
+        The configuration designed for (the first one: scenarios whose plants differ only in
+        :data:`TRUTH_ONLY_KEYS` share the design).
     fs_hz : float
         Loop rate, Hz.
-    truth : PlantSpec or None
-        The truth plant (what its FMU bakes in); None for a user FMU.
     model : PlantSpec
         The design model (its Everett table drives the canceller).
+    identified : PlantSpec or None
+        With ``from = "identified"``: the identified plant with all its fitted modes (what stands in for
+        the truth's linear model of a user FMU).
     feedback : dict
         ``{id: (A, B, C, D)}`` of every designed kind (:mod:`piezobench.testbench.kinds`): discrete
         controllers from the tracking error (um) to V_hat or V (V), sample time ``1 / fs_hz``.
@@ -73,22 +80,17 @@ class CompiledDesign:
         JSON-friendly design report (``DesignSet.report()``).
     robustness : tuple
         ``(freq_hz, {label: magnitude})``: the robustness curves of report.md (the H-infinity loop's, Fig 12).
-    truth_zoh : tuple
-        ``(A, B, C)`` of the truth plant's linear part sampled with a zero-order hold at ``fs_hz``, from
-        V_eff (V) to the tip (um): what the closed-loop poles of a run are computed on (for a user FMU, whose
-        model is unknown, the identified design model's).
     """
 
     key: str
     plant: PlantConfig
     fs_hz: float
-    truth: PlantSpec | None
     model: PlantSpec
+    identified: PlantSpec | None
     feedback: dict
     mismatch: dict
     report: dict
     robustness: tuple = field(repr=False)
-    truth_zoh: tuple = field(repr=False)
 
     @property
     def g0_um_per_V(self) -> float:
@@ -108,39 +110,6 @@ class CompiledDesign:
         """A fresh controller block of a registered kind (:func:`piezobench.testbench.kinds.block`)."""
         return kinds.block(name, self, amplifier)
 
-    def closed_loop_poles(self, feedback: tuple | None = None, delay_samples: int = 0) -> np.ndarray:
-        """Poles (z) of the sampled loop on the truth's linear part, the canceller taken as exact.
-
-        Parameters
-        ----------
-        feedback : tuple (A, B, C, D) or None
-            Discrete controller from the tracking error (um) to the voltage (V); None: no feedback (a
-            feed-forward controller), the truth's own poles.
-        delay_samples : int
-            Computation delay: the command computed at sample k is applied from sample k + d.
-
-        Returns
-        -------
-        numpy.ndarray
-            The closed loop's eigenvalues.
-        """
-        Ad, Bd, Cd = self.truth_zoh
-        if feedback is None:
-            return np.linalg.eigvals(Ad)
-        A, B, C, D = (np.atleast_2d(np.asarray(m, dtype=float)) for m in feedback)
-        n, m, d = Ad.shape[0], A.shape[0], int(delay_samples)
-        u_cmd = np.hstack([-(D @ Cd), C, np.zeros((1, d))])  # u_k = C xc_k + D (r_k - y_k), r = 0
-        M = np.zeros((n + m + d, n + m + d))
-        M[:n, :n] = Ad
-        M[n:n + m, :n], M[n:n + m, n:n + m] = -B @ Cd, A
-        if d == 0:
-            M[:n] += Bd @ u_cmd
-        else:  # a shift register of the d commands not yet applied, the oldest first
-            M[:n, n + m] = Bd[:, 0]
-            M[n + m:n + m + d - 1, n + m + 1:] = np.eye(d - 1)
-            M[n + m + d - 1] = u_cmd[0]
-        return np.linalg.eigvals(M)
-
 
 def _module_files(name: str) -> list[Path]:
     """The files of a module (its source), or of a package (its ``.py``, ``.toml`` and ``.csv`` files)."""
@@ -152,7 +121,7 @@ def _module_files(name: str) -> list[Path]:
 
 
 @lru_cache(maxsize=8)
-def _sources_digest(modules: tuple[str, ...]) -> str:
+def sources_digest(modules: tuple[str, ...]) -> str:
     """SHA-256 of the modules' names and bytes."""
     digest = hashlib.sha256()
     for name in modules:
@@ -174,27 +143,37 @@ def _designed_options(options: tuple) -> tuple:
                  if kinds.get(name) is not None and kinds.get(name).design is not None)
 
 
-def _user_files_digest(plant: PlantConfig) -> dict:
+def user_files_digest(plant: PlantConfig) -> dict:
     """SHA-256 of each user file's bytes (beam, FORC, FMU), by path."""
     return {str(path): hashlib.sha256(path.read_bytes()).hexdigest() for path in plant.user_files()}
+
+
+def design_view(plant: PlantConfig) -> dict:
+    """What the design reads of a plant configuration: all of it but :data:`TRUTH_ONLY_KEYS` (all of it when
+    the design model is identified through the truth's FMU, whose every key the experiments see)."""
+    view = dataclasses.asdict(plant)
+    if plant.design.model_from == "identified":
+        return view
+    return {key: value for key, value in view.items() if key not in TRUTH_ONLY_KEYS}
 
 
 def design_key(plant: PlantConfig, fs_hz: float, options: tuple | None = None) -> str:
     """Cache key of the designs of ``plant`` at ``fs_hz`` with the kinds' ``options`` (default: theirs):
     configuration, rate, options, design code and user files."""
     options = kinds.default_options() if options is None else options
-    key = {"format": _FORMAT, "plant": plant, "fs_hz": float(fs_hz), "options": _designed_options(options),
-           "code": _sources_digest(_design_modules())}
-    files = _user_files_digest(plant)
+    key = {"format": _FORMAT, "plant": design_view(plant), "fs_hz": float(fs_hz),
+           "options": _designed_options(options), "code": sources_digest(_design_modules())}
+    files = user_files_digest(plant)
     if files:  # the shipped data are in the code digest; without user files the key is unchanged
         key["files"] = files
     return config_hash(key)
 
 
 def compile_design(designs, key: str = "") -> CompiledDesign:
-    """A :class:`~piezobench.testbench.design.DesignSet` as numbers (imports python-control: designing only)."""
-    return CompiledDesign(key, designs.plant, designs.fs_hz, designs.truth, designs.model, dict(designs.feedback),
-                          dict(designs.mismatch), designs.report(), designs.robustness_curves(), designs.truth_zoh())
+    """A :class:`~piezobench.testbench.design.DesignSet` as numbers."""
+    identified = designs.identification["model"] if designs.identification else None
+    return CompiledDesign(key, designs.plant, designs.fs_hz, designs.model, identified, dict(designs.feedback),
+                          dict(designs.mismatch), designs.report(), designs.robustness_curves())
 
 
 def compiled_design(plant: PlantConfig, fs_hz: float = D.LOOP_RATE_HZ, options: tuple | None = None,
@@ -213,17 +192,30 @@ def compiled_design(plant: PlantConfig, fs_hz: float = D.LOOP_RATE_HZ, options: 
     """
     options = kinds.default_options() if options is None else tuple(options)
     key = design_key(plant, fs_hz, options)
-    path = D.cache_dir() / "designs" / f"{key}.pkl"
+
+    def make() -> CompiledDesign:
+        from piezobench.testbench.design import design_controllers  # the design stack, only when designing
+        return compile_design(design_controllers(plant, fs_hz, options), key)
+
+    return disk_cached("designs", key, CompiledDesign, make, cache)
+
+
+def disk_cached(folder: str, key: str, cls: type, make, cache: bool = True):
+    """``<cache>/<folder>/<key>.pkl`` if it holds a ``cls`` with this ``key``, else ``make()``, written there.
+
+    An entry that cannot be read, or is stale, is made again and rewritten (atomically), never trusted;
+    ``cache=False`` neither reads nor writes.
+    """
+    path = D.cache_dir() / folder / f"{key}.pkl"
     if cache and path.is_file():
         try:
             found = pickle.loads(path.read_bytes())
-            if isinstance(found, CompiledDesign) and found.key == key:
+            if isinstance(found, cls) and found.key == key:
                 return found
-        except Exception:  # noqa: BLE001 - a stale or damaged cache entry is redesigned, never trusted
+        except Exception:  # noqa: BLE001 - a stale or damaged cache entry is made again, never trusted
             pass
-    from piezobench.testbench.design import design_controllers  # the design stack, only when designing
-    compiled = compile_design(design_controllers(plant, fs_hz, options), key)
+    made = make()
     if cache:
         path.parent.mkdir(parents=True, exist_ok=True)
-        write_bytes_atomic(path, pickle.dumps(compiled, protocol=pickle.HIGHEST_PROTOCOL))
-    return compiled
+        write_bytes_atomic(path, pickle.dumps(made, protocol=pickle.HIGHEST_PROTOCOL))
+    return made

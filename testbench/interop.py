@@ -21,7 +21,6 @@ from piezobench.fmus.ssp import write_ssp
 from piezobench.testbench import kinds, runner
 from piezobench.testbench.config import Scenario
 from piezobench.testbench.designcache import CompiledDesign
-from piezobench.testbench.truth import truth_fmu
 
 __all__ = ["controller_plan", "export_ssp"]
 
@@ -85,7 +84,7 @@ def export_ssp(sc: Scenario, controller: str, path, design: CompiledDesign | Non
     path = writable_target(Path(path), "the SSP archive")  # before designing and building anything
     design = runner.design_of(sc) if design is None else design
     plan = controller_plan(sc, controller, design)
-    plant = truth_fmu(design.plant, design.truth)
+    plant = runner.plant_fmu(sc.plant, runner.truth_of(sc, design))
     with tempfile.TemporaryDirectory(prefix="piezobench_ssp_") as tmp:
         ctrl = export_controller_fmu(plan, Path(tmp) / "BimorphController.fmu")
         return write_ssp(path, plant, ctrl, name=sc.name, description=sc.description or sc.name,

@@ -6,10 +6,11 @@
 
 - **load**: parse and validate every scenario file before anything runs (:mod:`.scenario`);
 - **plan**: one :class:`Run` per scenario x controller;
-- **design**: one :class:`~.designcache.CompiledDesign` per distinct (plant configuration, loop rate),
-  from the disk cache or designed now;
-- **build**: one plant FMU per distinct truth plant, cached by content hash (:mod:`piezobench.fmus`), or
-  the user's own FMU (``[plant] fmu``);
+- **design**: one :class:`~.designcache.CompiledDesign` per distinct (design model, loop rate, controller
+  options), from the disk cache or designed now; it sees the design model only;
+- **build**: the truth plant (:mod:`.truth`): one plant FMU per distinct truth plant, cached by content hash
+  (:mod:`piezobench.fmus`), or the user's own FMU (``[plant] fmu``); and each design judged on its truth
+  (:class:`~.truth.TruthAnalysis`: margins, the sampled truth the loop's poles are computed on), cached;
 - **execute**: each run through the co-simulation loop on its FMU (:mod:`.cosim`), in parallel local
   processes with ``jobs > 1``; runs are deterministic (seeded sensor noise), so results do not depend
   on ``jobs``. A run of more than :data:`STREAM_MIN_SAMPLES` samples (not a step: a step's record is
@@ -51,10 +52,12 @@ from piezobench.testbench.output import CsvStream
 from piezobench.testbench.scenario import load_scenarios
 from piezobench.testbench.scoring import (ScoreParams, StreamScore, next_step_duration_s, score_params, score_run,
                                           settling, verify_window_s)
-from piezobench.testbench.truth import truth_fmu, truth_plant_options
+from piezobench.testbench.truth import (TruthAnalysis, design_report, mismatch, truth_analysis,
+                                        truth_fmu, truth_plant_options)
 
-__all__ = ["PAPER_SUITE", "STREAM_MIN_SAMPLES", "Results", "Run", "run", "build", "build_controller", "controller_matrices", "design", "design_of", "execute", "load", "plan", "plant_fmu",
-           "run_suite", "score"]
+__all__ = ["PAPER_SUITE", "STREAM_MIN_SAMPLES", "DesignReport", "Results", "Run", "run", "build", "build_controller",
+           "controller_matrices", "design", "design_of", "design_reports", "execute", "load", "plan", "plant_fmu",
+           "run_suite", "score", "truth_of"]
 
 #: The paper's scenario suite (shipped as package data).
 PAPER_SUITE = Path(str(resources.files("piezobench.scenarios") / "paper"))
@@ -76,6 +79,8 @@ class Run:
         Set by :func:`design`.
     fmu_path : pathlib.Path or None
         Set by :func:`build`.
+    truth : TruthAnalysis or None
+        The design judged on the scenario's truth plant, set by :func:`build`.
     series : pandas.DataFrame or None
         Time series at the loop rate, set by :func:`execute`: the whole run; for a streamed run only a
         periodic command's steady-state window (None for other commands).
@@ -110,6 +115,7 @@ class Run:
     controller: str
     design: CompiledDesign | None = None
     fmu_path: Path | None = None
+    truth: TruthAnalysis | None = None
     series: pd.DataFrame | None = field(default=None, repr=False)
     n_samples: int = 0
     wall_s: float = 0.0
@@ -193,20 +199,31 @@ def _option_of(sc: Scenario, key: str) -> tuple[str, object]:
     return f"plant.design.{key}", getattr(sc.plant.design, key, None)
 
 
-def plant_fmu(design: CompiledDesign) -> Path:
+def truth_of(sc: Scenario, design: CompiledDesign) -> TruthAnalysis:
+    """The scenario's design judged on its truth plant (:func:`~.truth.truth_analysis`, cached)."""
+    return truth_analysis(sc.plant, design)
+
+
+def plant_fmu(cfg: PlantConfig, truth: TruthAnalysis) -> Path:
     """The truth plant's FMU: the user's (``[plant] fmu``, checked when the scenario was loaded), or the
     truth exported once per truth plant into the cache folder."""
-    return truth_fmu(design.plant, design.truth)
+    return truth_fmu(cfg, truth.spec)
 
 
 def build(runs: list[Run], progress=None) -> dict[str, Path]:
-    """Stage 4: one plant FMU per distinct truth plant."""
+    """Stage 4: the truth plants: one plant FMU per distinct truth plant, each design judged on its truth."""
     fmus: dict[str, Path] = {}
+    truths: dict[tuple, TruthAnalysis] = {}
     for run in runs:
-        key = run.design.plant.truth_key()
+        cfg = run.scenario.plant
+        pair = (cfg, run.design.key)
+        if pair not in truths:
+            truths[pair] = truth_of(run.scenario, run.design)
+        run.truth = truths[pair]
+        key = cfg.truth_key()
         if key not in fmus:
             _say(progress, f"building the plant FMU {key}")
-            fmus[key] = plant_fmu(run.design)
+            fmus[key] = plant_fmu(cfg, run.truth)
         run.fmu_path = fmus[key]
     return fmus
 
@@ -291,7 +308,7 @@ def _loop(run: Run, runs_dir: Path | None = None) -> dict:
     amplifier = Amplifier(dt, **asdict(sc.amplifier))
     feedback = controller_matrices(sc, run.controller, run.design)  # discretised once: for the block and the poles
     controller = build_controller(sc, run.controller, run.design, amplifier, feedback)
-    poles = run.design.closed_loop_poles(feedback, delay)
+    poles = run.truth.closed_loop_poles(feedback, delay)
     verify_s = verify_window_s(poles, dt)
     pole_magnitude = float(np.max(np.abs(poles))) if len(poles) else 0.0
     extendable = sc.command.type == "step" and not sc.duration_explicit
@@ -387,8 +404,41 @@ def score_rows(runs: list[Run]) -> None:
                    **scores, "steps": n, "duration_s": duration_s,
                    "duration_extended": n != sc.n_samples, "settling_verify_s": run.verify_s,
                    "computation_delay_samples": sc.loop.computation_delay_samples, "wall_s": run.wall_s,
-                   **{f"mismatch_{k}": v for k, v in run.design.mismatch.items()},
+                   **{f"mismatch_{k}": v for k, v in mismatch(run.design, run.truth).items()},
                    **sc.plant.provenance()}
+
+
+@dataclass(frozen=True)
+class DesignReport:
+    """A design as the results show it: judged on the truth of the scenarios that ran it.
+
+    Attributes
+    ----------
+    key : str
+        ``<design key>-<truth analysis key>``.
+    plant : PlantConfig
+        The scenario's plant configuration.
+    report : dict
+        :func:`~.truth.design_report`: the design report with the margins on the truth.
+    robustness : tuple
+        The design's robustness curves (``CompiledDesign.robustness``).
+    """
+
+    key: str
+    plant: PlantConfig
+    report: dict
+    robustness: tuple = field(repr=False)
+
+
+def design_reports(runs: list[Run]) -> dict[str, DesignReport]:
+    """One :class:`DesignReport` per distinct (design, truth) of the runs, in the runs' order."""
+    reports: dict[str, DesignReport] = {}
+    for run in runs:
+        key = f"{run.design.key}-{run.truth.key}"
+        if key not in reports:
+            reports[key] = DesignReport(key, run.scenario.plant, design_report(run.design, run.truth),
+                                        run.design.robustness)
+    return reports
 
 
 @dataclass
@@ -402,8 +452,8 @@ class Results:
     runs : list of Run
         The runs, with their time series (``Run.series``) and summary rows.
     scenarios : list of Scenario
-    designs : dict of str to CompiledDesign
-        The designs used, by cache key.
+    designs : dict of str to DesignReport
+        The designs used, each judged on its truth plant, by key.
     """
 
     summary: pd.DataFrame
@@ -491,8 +541,9 @@ def run(scenarios=None, out_dir=None, jobs: int = 1, progress: bool = False) -> 
     say = _stderr if progress else None
     scenarios = load(scenarios)
     runs = plan(scenarios)
-    designs = design(runs, say)
+    design(runs, say)
     build(runs, say)
+    designs = design_reports(runs)
     if out_dir is None:
         execute(runs, jobs, say)
         return Results(score(runs), runs, scenarios, designs)

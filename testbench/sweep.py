@@ -46,10 +46,12 @@ import pandas as pd
 from piezobench import defaults as D
 from piezobench.atomic import save_figure_atomic, write_bytes_atomic, write_csv_atomic, write_text_atomic
 from piezobench.errors import ScenarioError, UsageError
+from piezobench.models.plant import PlantSpec
 from piezobench.testbench import runner
 from piezobench.testbench.designcache import CompiledDesign
 from piezobench.testbench.scoring import SCORE_KEYS, SCORE_TEXT_KEYS
 from piezobench.testbench.sweepfile import Sample, SweepConfig, load_sweep, samples_of
+from piezobench.testbench.truth import TruthAnalysis
 
 __all__ = ["FMU_PARAMETERS", "RUN_COLUMNS", "SweepContext", "influence", "modal_zoh", "passed", "run_chunk", "run_sweep",
            "sample_plant", "wilson_interval", "write_report", "yields"]
@@ -71,7 +73,9 @@ class SweepContext:
     ----------
     sweep : SweepConfig
     design : CompiledDesign
-        The nominal designs (and the nominal truth plant).
+        The nominal designs.
+    truth : TruthAnalysis
+        The nominal truth plant, with the nominal designs judged on it.
     fmu_bytes : bytes
         The plant FMU: written to the worker's cache folder (workers of a cluster need not share files).
     fmu_sha256 : str
@@ -79,6 +83,7 @@ class SweepContext:
 
     sweep: SweepConfig
     design: CompiledDesign
+    truth: TruthAnalysis
     fmu_bytes: bytes = dataclasses.field(repr=False)
     fmu_sha256: str
 
@@ -111,8 +116,8 @@ def _per_mode(values: dict, name: str, n: int, nominal) -> np.ndarray:
     return np.asarray(nominal, dtype=float)
 
 
-def sample_plant(design: CompiledDesign, values: dict):
-    """The sample's truth plant (its linear part) and the FMU parameters that give it.
+def sample_plant(truth: PlantSpec, values: dict):
+    """The sample's truth plant (its linear part, from the nominal ``truth``) and the FMU parameters that give it.
 
     Frequencies keep each mode's participation ``g_i w_i^2`` and then the nominal static gain
     (``ModalPlant.calibrated``); ``static_gain_pct`` scales the whole output.
@@ -125,7 +130,7 @@ def sample_plant(design: CompiledDesign, values: dict):
         ``creep_pct_per_decade`` when it varies the creep; empty when it varies none (the FMU's start values
         are the nominal plant).
     """
-    nominal = design.truth.modal
+    nominal = truth.modal
     n = nominal.n_modes
     pct = _per_mode(values, "frequency_pct", n, np.zeros(n))
     f_hz = nominal.frequencies_hz * (1.0 + pct / 100.0)
@@ -174,19 +179,20 @@ def _canceller_everett(design: CompiledDesign, rms_um: float, seed: int):
                              D.NEGATIVE_DENSITY)
 
 
-def _sample_design(ctx: SweepContext, values: dict, sample: Sample, modal) -> CompiledDesign:
-    """The designs a sample runs with: the nominal ones (or redesigned), on the sample's truth."""
+def _sample_design(ctx: SweepContext, values: dict, sample: Sample, modal) -> tuple[CompiledDesign, TruthAnalysis]:
+    """The designs a sample runs with (the nominal ones, or redesigned) and the sample's truth (its sampled
+    linear part, what the loop's poles are computed on)."""
     sweep, design = ctx.sweep, ctx.design
     if sweep.redesign:
         plant = sweep.scenario.plant
         plant = replace(plant, frequencies_hz=tuple(map(float, modal.frequencies_hz)),
                         damping=tuple(map(float, modal.damping)))
         design = runner.design_of(replace(sweep.scenario, plant=plant))
-    changes = {"truth_zoh": modal_zoh(modal, sweep.scenario.loop_period_s)}
+    truth = replace(ctx.truth, zoh=modal_zoh(modal, sweep.scenario.loop_period_s))
     if "everett_perturbation_um" in values:
         everett = _canceller_everett(design, float(values["everett_perturbation_um"]), sample.everett_seed)
-        changes["model"] = replace(design.model, everett=everett)
-    return replace(design, **changes)
+        design = replace(design, model=replace(design.model, everett=everett))
+    return design, truth
 
 
 def _sample_scenario(sweep: SweepConfig, values: dict, sample: Sample):
@@ -220,13 +226,13 @@ def _run_sample(ctx: SweepContext, sample: Sample) -> tuple[list[dict], float]:
     """Every controller's row for one sample, and the time spent in the loops (s)."""
     sweep = ctx.sweep
     values = sample.values
-    modal, parameters = sample_plant(ctx.design, values)
-    design = _sample_design(ctx, values, sample, modal)
+    modal, parameters = sample_plant(ctx.truth.spec, values)
+    design, truth = _sample_design(ctx, values, sample, modal)
     sc = _sample_scenario(sweep, values, sample)
     fmu = _worker_fmu(ctx)
     rows, loop_s = [], 0.0
     for name in sweep.controllers:
-        run = runner.Run(sc, name, design, fmu, fmu_parameters=parameters,
+        run = runner.Run(sc, name, design, fmu, truth, fmu_parameters=parameters,
                          bounds=(sweep.bounds.y_bound_um(sc.command), sweep.bounds.max_abs_V_eff_V))
         for field, value in runner._loop(run).items():
             setattr(run, field, value)
@@ -270,12 +276,12 @@ def run_chunk(ctx: SweepContext, samples: list[Sample]) -> tuple[list[dict], flo
 # --------------------------------------------------------------------------------------------------
 
 
-def _check_frequencies(sweep: SweepConfig, design: CompiledDesign) -> None:
+def _check_frequencies(sweep: SweepConfig, truth: TruthAnalysis) -> None:
     """Every sampled mode stays below half the loop rate and the modes stay in order."""
     spec = next((s for s in sweep.vary if s.name == "frequency_pct"), None)
     if spec is None:
         return
-    f = design.truth.modal.frequencies_hz
+    f = truth.spec.modal.frequencies_hz
     low, high = (1.0 + np.array(spec.extremes) / 100.0)
     nyquist = sweep.scenario.loop_rate_hz / 2.0
     file = str(sweep.source)
@@ -465,9 +471,10 @@ def run_sweep(path, out_dir=None, samples: int | None = None, workers: int | Non
         sweep = replace(sweep, seed=seed)
     runner._say(say, f"designing the controllers for plant {sweep.scenario.plant.key()}")
     design = runner.design_of(sweep.scenario)
-    _check_frequencies(sweep, design)
     runner._say(say, "building the plant FMU")
-    fmu_path = runner.plant_fmu(design)
+    truth = runner.truth_of(sweep.scenario, design)
+    _check_frequencies(sweep, truth)
+    fmu_path = runner.plant_fmu(sweep.scenario.plant, truth)
     fmu_bytes = fmu_path.read_bytes()
     fmu_sha = hashlib.sha256(fmu_bytes).hexdigest()
     out = Path(out_dir) if out_dir is not None else Path("results") / f"sweep_{sweep.name}"
@@ -486,7 +493,7 @@ def run_sweep(path, out_dir=None, samples: int | None = None, workers: int | Non
             with _client(workers, scheduler) as client:
                 timing["startup_s"] = time.perf_counter() - t0
                 t0 = time.perf_counter()
-                ctx = SweepContext(sweep, design, fmu_bytes, fmu_sha)
+                ctx = SweepContext(sweep, design, truth, fmu_bytes, fmu_sha)
                 try:
                     timing.update(_execute(client, ctx, todo, out, bar, chunk_samples))
                 finally:

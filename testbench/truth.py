@@ -1,18 +1,197 @@
-"""The truth plant's FMU: the user's, or the truth exported once per truth plant into the cache folder.
+"""The truth plant, built where it is known (the runner's build stage), and what is judged on it.
 
-The runner's build stage (:func:`piezobench.testbench.runner.build`) and the identification experiments of a
-design model identified through the FMU (:func:`piezobench.testbench.design.identify_truth`) both use it.
+The design stage sees only the design model (:mod:`piezobench.testbench.design`); the truth plant -- the
+FMU's data, or the user's own FMU -- is the build stage's (:func:`piezobench.testbench.runner.build`):
+
+* :func:`build_truth`: the truth's :class:`~piezobench.models.plant.PlantSpec` from its data files
+  (None for a user FMU);
+* :func:`truth_fmu`: its FMU, exported once per truth plant into the cache folder, or the user's;
+* :func:`truth_analysis`: a design judged on the truth -- its loop margins on the truth's linear model
+  (all its modes; for a user FMU the identified model, else the design model, stands in), the sampled
+  truth the loop's poles are computed on, and the truth's side of the mismatch -- cached on disk by the
+  whole plant configuration, the design's key and the bytes of the code and files it reads, as designs are.
+
+A design identified through the truth's FMU (``[plant.design] from = "identified"``) runs its experiments on
+:func:`truth_fmu` too, as on a bench.
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass, field
+from functools import lru_cache
 from pathlib import Path
+
+import numpy as np
 
 from piezobench import defaults as D
 from piezobench.models.plant import PlantSpec
-from piezobench.testbench.config import PlantConfig
+from piezobench.testbench import kinds
+from piezobench.testbench.config import PlantConfig, config_hash
+from piezobench.testbench.designcache import disk_cached, sources_digest, user_files_digest
 
-__all__ = ["truth_fmu", "truth_plant_options"]
+__all__ = ["TRUTH_MODULES", "TruthAnalysis", "build_truth", "design_report", "mismatch", "truth_analysis",
+           "truth_fmu", "truth_plant_options"]
+
+_FORMAT = 1
+#: The modules a truth analysis is made with (hashed into its cache key).
+TRUTH_MODULES = ("piezobench.testbench.truth", "piezobench.testbench.loopanalysis", "piezobench.testbench.config",
+                 "piezobench.testbench.kinds.base", "piezobench.models", "piezobench.defaults")
+#: The mismatch entries of the truth (the others are the design's), in the order of the summary's columns.
+_TRUTH_MISMATCH = ("truth_modes", "gain_reading", "truth_gain_um_per_V")
+_MISMATCH_ORDER = ("truth_modes", "design_modes", "preisach_data", "inverse_crime", "gain_reading",
+                   "truth_gain_um_per_V")
+
+
+@dataclass(frozen=True)
+class TruthAnalysis:
+    """A design judged on the truth plant of a configuration.
+
+    Attributes
+    ----------
+    key : str
+        Cache key (whole plant configuration, the design's key, code and user files).
+    spec : PlantSpec or None
+        The truth plant (what its FMU bakes in); None for a user FMU.
+    zoh : tuple
+        ``(A, B, C)`` of the truth's linear part sampled with a zero-order hold at the loop rate, from V_eff
+        (V) to the tip (um): what the closed-loop poles of a run are computed on (for a user FMU, whose model
+        is unknown, the design model's).
+    mismatch : dict
+        The truth's side of the design mismatch: ``truth_modes``, ``gain_reading``, ``truth_gain_um_per_V``.
+    report : dict
+        Per report entry (``ControllerKind.report_name``): ``closed_loop_stable`` and
+        ``truth_max_pole_magnitude`` (of ``truth``), ``truth`` and ``truth_delay_1``
+        (:func:`~piezobench.testbench.loopanalysis.loop_margins` on the truth, without and with one sample of
+        computation delay); and ``truth_model``: ``truth``, ``identified`` or ``design_model`` (what stood in).
+    """
+
+    key: str
+    spec: PlantSpec | None
+    zoh: tuple = field(repr=False)
+    mismatch: dict
+    report: dict
+
+    def closed_loop_poles(self, feedback: tuple | None = None, delay_samples: int = 0) -> np.ndarray:
+        """Poles (z) of the sampled loop on the truth's linear part, the canceller taken as exact.
+
+        Parameters
+        ----------
+        feedback : tuple (A, B, C, D) or None
+            Discrete controller from the tracking error (um) to the voltage (V); None: no feedback (a
+            feed-forward controller), the truth's own poles.
+        delay_samples : int
+            Computation delay: the command computed at sample k is applied from sample k + d.
+
+        Returns
+        -------
+        numpy.ndarray
+            The closed loop's eigenvalues.
+        """
+        Ad, Bd, Cd = self.zoh
+        if feedback is None:
+            return np.linalg.eigvals(Ad)
+        A, B, C, D = (np.atleast_2d(np.asarray(m, dtype=float)) for m in feedback)
+        n, m, d = Ad.shape[0], A.shape[0], int(delay_samples)
+        u_cmd = np.hstack([-(D @ Cd), C, np.zeros((1, d))])  # u_k = C xc_k + D (r_k - y_k), r = 0
+        M = np.zeros((n + m + d, n + m + d))
+        M[:n, :n] = Ad
+        M[n:n + m, :n], M[n:n + m, n:n + m] = -B @ Cd, A
+        if d == 0:
+            M[:n] += Bd @ u_cmd
+        else:  # a shift register of the d commands not yet applied, the oldest first
+            M[:n, n + m] = Bd[:, 0]
+            M[n + m:n + m + d - 1, n + m + 1:] = np.eye(d - 1)
+            M[n + m + d - 1] = u_cmd[0]
+        return np.linalg.eigvals(M)
+
+
+@lru_cache(maxsize=8)
+def build_truth(cfg: PlantConfig) -> PlantSpec | None:
+    """The truth plant built from the data files; None for a user FMU (the same object for the same
+    configuration in one process)."""
+    if cfg.fmu is not None:
+        return None
+    from piezobench.models.plant import build_plant  # the FE stack, only when building
+    from piezobench.models.tables import load_bimorph, load_forc
+    return build_plant(**cfg.modal_kwargs(cfg.modes), bimorph=load_bimorph(cfg.bimorph_file),
+                       forc=load_forc(cfg.forc_file), preisach_density=cfg.preisach_density,
+                       creep_pct_per_decade=cfg.creep_pct_per_decade)
+
+
+def truth_analysis_key(cfg: PlantConfig, design) -> str:
+    """Cache key of :func:`truth_analysis`: the whole plant configuration, the design's key, code and files."""
+    key = {"format": _FORMAT, "plant": cfg, "design": design.key, "code": sources_digest(TRUTH_MODULES),
+           "files": user_files_digest(cfg)}
+    return config_hash(key)
+
+
+def truth_analysis(cfg: PlantConfig, design, cache: bool = True) -> TruthAnalysis:
+    """A design (``CompiledDesign``) judged on the truth plant of ``cfg``, from the disk cache or made now.
+
+    Parameters
+    ----------
+    cfg : PlantConfig
+        The scenario's plant configuration (the truth and the design model).
+    design : CompiledDesign
+        Its designs (:func:`piezobench.testbench.designcache.compiled_design`).
+    cache : bool
+        Read and write ``<cache>/truths/<key>.pkl`` (:func:`piezobench.defaults.cache_dir`).
+    """
+    key = truth_analysis_key(cfg, design)
+    return disk_cached("truths", key, TruthAnalysis, lambda: _analyse(key, cfg, design), cache)
+
+
+def _analyse(key: str, cfg: PlantConfig, design) -> TruthAnalysis:
+    import control as ct  # the design stack, only when analysing
+    from piezobench.testbench.loopanalysis import loop_margins
+    spec = build_truth(cfg)
+    if spec is not None:
+        stand_in, truth_model = spec, "truth"
+    elif design.identified is not None:
+        stand_in, truth_model = design.identified, "identified"
+    else:
+        stand_in, truth_model = design.model, "design_model"
+    G_truth = stand_in.modal.state_space(unit="um")
+    dt = 1.0 / design.fs_hz
+    report = {}
+    for name, matrices in design.feedback.items():
+        kind = kinds.get(name)
+        if kind is None or kind.report_name is None:
+            continue
+        K_d = ct.ss(*matrices, dt)
+        truth = loop_margins(G_truth, K_d, design.fs_hz)
+        report[kind.report_name] = {"closed_loop_stable": truth["closed_loop_stable"],
+                                    "truth_max_pole_magnitude": truth["max_pole_magnitude"], "truth": truth,
+                                    "truth_delay_1": loop_margins(G_truth, K_d, design.fs_hz, 1)}
+    report["truth_model"] = truth_model
+    known = spec if spec is not None else design.model  # the loop's poles: for a user FMU, on the design model
+    zoh = ct.sample_system(known.modal.state_space(unit="um"), dt, "zoh")
+    mismatch_truth = {"truth_modes": cfg.modes,
+                      "gain_reading": spec.gain_reading if spec is not None else "(user FMU)",
+                      "truth_gain_um_per_V": spec.static_gain_m_per_V * 1e6 if spec is not None else float("nan")}
+    return TruthAnalysis(key, spec, tuple(np.asarray(M, dtype=float) for M in (zoh.A, zoh.B, zoh.C)),
+                         mismatch_truth, report)
+
+
+def mismatch(design, truth: TruthAnalysis) -> dict:
+    """What the design model gets wrong about the truth: the truth's entries and the design's, in one order
+    (``truth_modes, design_modes, preisach_data, inverse_crime, gain_reading, truth_gain_um_per_V``, then the
+    design's others: the design model's gain, its identification error, the kinds' entries)."""
+    both = {**design.mismatch, **truth.mismatch}
+    return {**{k: both[k] for k in _MISMATCH_ORDER}, **{k: v for k, v in design.mismatch.items()
+                                                         if k not in _MISMATCH_ORDER}}
+
+
+def design_report(design, truth: TruthAnalysis) -> dict:
+    """The design report of a run (manifest, report.md, ``piezobench design``): the design's, each entry with
+    its margins on the truth, ``closed_loop_stable`` judged on the truth, and the whole mismatch."""
+    out = {}
+    for name, entry in design.report.items():
+        extra = truth.report.get(name) if isinstance(entry, dict) else None
+        out[name] = {**entry, **extra} if extra is not None else entry
+    out["mismatch"] = mismatch(design, truth)
+    out["truth_model"] = truth.report["truth_model"]
+    return out
 
 
 def truth_plant_options(cfg: PlantConfig) -> dict:

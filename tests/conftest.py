@@ -2,7 +2,7 @@
 
 ``design_controllers`` is ``lru_cache``d in-process, so tests in other files calling it with
 ``PlantConfig()`` get the same object; building it takes ~10 s the first time (H-infinity
-synthesis). The FMU goes through ``testbench.runner.plant_fmu``, the runner's own route:
+synthesis). The FMU goes through ``testbench.truth.truth_fmu``, the runner's own route:
 it is cached on disk by content hash (``piezobench.defaults.cache_dir()/<plant key>/``),
 so it is compiled only when the plant's content changes.
 """
@@ -13,7 +13,7 @@ import pytest
 
 from piezobench.testbench.config import PlantConfig
 from piezobench.testbench.design import design_controllers
-from piezobench.testbench.runner import plant_fmu
+from piezobench.testbench.truth import build_truth, truth_fmu
 
 
 @pytest.fixture(scope="session")
@@ -27,7 +27,7 @@ def default_design():
 @pytest.fixture(scope="session")
 def plant_fmu_path(default_design):
     """BimorphPlant.fmu of the default truth plant."""
-    return plant_fmu(default_design)
+    return truth_fmu(default_design.plant, build_truth(default_design.plant))
 
 
 @pytest.fixture(scope="session")

@@ -15,6 +15,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from piezobench.testbench.truth import build_truth
 from piezobench.models.preisach import PreisachOperator
 from piezobench.testbench.blocks import DiscreteStateSpace
 from piezobench.testbench import kinds
@@ -87,7 +88,7 @@ def test_canceller_knows_only_the_design_model(default_design):
     # no inverse crime by default: the canceller's table is not the truth's
     c = default_design.canceller()
     assert c.model.everett is default_design.model.everett
-    assert c.model.everett is not default_design.truth.everett
+    assert c.model.everett is not build_truth(default_design.plant).everett
     assert not default_design.mismatch["inverse_crime"]
 
 

@@ -22,6 +22,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
+from piezobench.testbench.truth import build_truth
 from piezobench.models.preisach import PreisachOperator
 from piezobench.models.reference import ReferencePlant
 from piezobench.testbench.blocks import Amplifier, Sensor
@@ -53,8 +54,8 @@ def _blocks(n, **sensor):
 
 def _range_um(design):
     # the truth's output range: static gain times the 60 V input range (855.76 um, Table 2)
-    ev = design.truth.everett
-    return design.truth.static_gain_m_per_V * 1e6 * (ev.input_max_V - ev.input_min_V)
+    ev = build_truth(design.plant).everett
+    return build_truth(design.plant).static_gain_m_per_V * 1e6 * (ev.input_max_V - ev.input_min_V)
 
 
 @pytest.fixture
@@ -150,7 +151,7 @@ def test_computation_delay_shifts_the_applied_command(default_design, delay):
     # exactly the undelayed run's applied voltage shifted by d samples, 0 V (the amplifier's initial
     # output) before that, and the plant's response shifted by the same d samples
     r = _rich_reference(2000)
-    plant = ReferencePlant(default_design.truth)
+    plant = ReferencePlant(build_truth(default_design.plant))
     base = run_loop(plant, default_design.controller("open_loop"), *_blocks(len(r)), r, DT)
     late = run_loop(plant, default_design.controller("open_loop"), *_blocks(len(r)), r, DT,
                     computation_delay_samples=delay)
@@ -180,7 +181,7 @@ def test_fmu_loop_equals_reference_plant_loop(plant_fmu_path, default_design, na
     r = _rich_reference(4000)
     with FmuPlant(plant_fmu_path, hysteresis=hysteresis) as fmu:
         df_fmu = _run(fmu, default_design, name, r)
-    ref = ReferencePlant(default_design.truth, hysteresis=hysteresis)
+    ref = ReferencePlant(build_truth(default_design.plant), hysteresis=hysteresis)
     df_ref = _run(ref, default_design, name, r)   # fresh controller, sensor (same seed), amplifier
     y_tol = 1e-9 * _range_um(default_design)
     v_tol = 1e-9 * 60.0
@@ -290,7 +291,7 @@ def _modal_envelope_um(design, v_eff, elapsed_s):
     """Bound of |y(t) - y_ss| for a V_eff step held since t = 0: each mode's step response
     g_i V_eff (1 - e^{-z w t}(cos w_d t + z / sqrt(1 - z^2) sin w_d t)) deviates from g_i V_eff
     by at most |g_i V_eff| e^{-z w t} / sqrt(1 - z^2)."""
-    m = design.truth.modal
+    m = build_truth(design.plant).modal
     g, w, z = np.abs(np.asarray(m.mode_gains_m_per_V)), np.asarray(m.omega), np.asarray(m.damping)
     terms = (g * 1e6 * abs(v_eff))[:, None] * np.exp(-np.outer(z * w, elapsed_s)) / np.sqrt(1 - z ** 2)[:, None]
     return terms.sum(axis=0)
@@ -306,9 +307,10 @@ def test_feedforward_step_settles_to_the_quasi_static_plant_response(fmu, defaul
     V = df.V_V.to_numpy()[after]
     assert np.all(V == V[0]) and np.all(df.V_V.to_numpy()[~after] == 0.0)
     # quasi-static response of the truth: g * P_truth(V), from the truth's own Preisach operator
-    p_truth = PreisachOperator(design.truth.everett, design.truth.deadband_V, design.truth.memory_capacity).step(V[0])
+    truth = build_truth(design.plant)
+    p_truth = PreisachOperator(truth.everett, truth.deadband_V, truth.memory_capacity).step(V[0])
     assert np.all(np.abs(df.V_eff_V.to_numpy()[after] - p_truth) <= 1e-12)
-    y_ss = design.truth.static_gain_m_per_V * 1e6 * p_truth
+    y_ss = build_truth(design.plant).static_gain_m_per_V * 1e6 * p_truth
     # stable and converging: inside the modal envelope around y_ss at every sample after the
     # step (plus the FMU's 1e-9-of-range exactness); at rest before it
     elapsed = t[after] - t[after][0]
@@ -332,7 +334,7 @@ def test_feedforward_step_settles_to_the_quasi_static_plant_response(fmu, defaul
         assert p_hat == pytest.approx(STEP_UM / g0, abs=1e-9)
         bound = design.mismatch["identification_holdout_max_error_pct"] / 100 * _range_um(design)
         assert abs(y_ss - STEP_UM) <= bound
-        open_loop_error = abs(g0 * (PreisachOperator(design.truth.everett).step(STEP_UM / g0) - STEP_UM / g0))
+        open_loop_error = abs(g0 * (PreisachOperator(truth.everett).step(STEP_UM / g0) - STEP_UM / g0))
         assert abs(y_ss - STEP_UM) < 0.5 * open_loop_error
 
 
@@ -384,7 +386,7 @@ def test_close_is_idempotent_and_removes_the_extracted_files(plant_fmu_path):
 
 
 def test_sensor_shorter_than_the_reference_is_refused_before_running(default_design):
-    plant = ReferencePlant(default_design.truth)
+    plant = ReferencePlant(build_truth(default_design.plant))
     with pytest.raises(ValueError, match="noise sequence"):
         run_loop(plant, default_design.controller("open_loop"), Sensor(5e-5, 10), Amplifier(5e-5),
                  np.zeros(11), 5e-5)

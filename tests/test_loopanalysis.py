@@ -133,7 +133,11 @@ def test_loop_margins_rejects_bad_inputs():
 # --------------------------------------------------------------------------- the design report
 
 def test_report_truth_margins_with_and_without_delay(default_design):
-    r = default_design.report()
+    from piezobench.testbench.designcache import compile_design
+    from piezobench.testbench.truth import design_report, truth_analysis
+    compiled = compile_design(default_design)
+    r = design_report(compiled, truth_analysis(default_design.plant, compiled, cache=False))
+    assert r["truth_model"] == "truth" and r["mismatch"]["truth_modes"] == 4
     for key in ("hinf", "pi_double_lead"):
         for sub in ("design_model", "truth", "truth_delay_1"):
             m = r[key][sub]

@@ -7,8 +7,9 @@ import pandas as pd
 import pytest
 
 import piezobench
+from piezobench.testbench.truth import build_truth, truth_fmu
 from piezobench.testbench.design import design_controllers
-from piezobench.testbench.runner import plant_fmu, run_suite
+from piezobench.testbench.runner import run_suite
 from piezobench.testbench.scenario import load_scenario
 
 STEP = """
@@ -111,12 +112,13 @@ def test_calibrated_plant_matches_the_measured_beam(tmp_path):
         "[plant]\nfrequencies_hz = [103.1, 647.3, 1812.0, 3551.0]\nstatic_gain_um_per_V = 15.0\n")
     sc = load_scenario(tmp_path / "cal.toml")
     design = design_controllers(sc.plant, sc.loop_rate_hz)
-    np.testing.assert_allclose(design.truth.modal.frequencies_hz, [103.1, 647.3, 1812.0, 3551.0], rtol=1e-12)
+    truth = build_truth(sc.plant)
+    np.testing.assert_allclose(truth.modal.frequencies_hz, [103.1, 647.3, 1812.0, 3551.0], rtol=1e-12)
     np.testing.assert_allclose(design.model.modal.frequencies_hz, [103.1, 647.3], rtol=1e-12)
-    assert design.truth.static_gain_m_per_V == pytest.approx(15e-6, rel=1e-12)
+    assert truth.static_gain_m_per_V == pytest.approx(15e-6, rel=1e-12)
     assert design.model.static_gain_m_per_V == pytest.approx(15e-6, rel=1e-12)
     from fmpy import read_model_description
-    md = read_model_description(str(plant_fmu(design)))
+    md = read_model_description(str(truth_fmu(sc.plant, build_truth(sc.plant))))
     assert md.guid  # built (cached by content hash) for this plant
 
 

@@ -54,7 +54,8 @@ def test_resources_are_the_two_fmus_and_the_annotation_documents_the_loop(loop, 
         ssd = ElementTree.fromstring(zf.read("SystemStructure.ssd"))
         zf.extractall(tmp_path)
     plant = read_model_description(str(tmp_path / "resources" / "BimorphPlant.fmu"))
-    assert plant.guid == read_model_description(str(runner.plant_fmu(design))).guid  # the scenario's truth plant
+    truth_fmu = runner.plant_fmu(sc.plant, runner.truth_of(sc, design))
+    assert plant.guid == read_model_description(str(truth_fmu)).guid  # the scenario's truth plant
     ctrl = read_model_description(str(tmp_path / "resources" / "BimorphController.fmu"))
     assert float(ctrl.defaultExperiment.stepSize) == sc.loop_period_s and "pi_double_lead" in ctrl.description
     ns = {"ssc": "http://ssp-standard.org/SSP1/SystemStructureCommon", "pb": "urn:piezobench:loop:1"}
@@ -91,7 +92,8 @@ def test_fmpy_ssp_master_runs_the_loop_as_documented(loop):
             out, self.pending, self.r_prev = self.pending, self.block.step(self.r_prev, y), r
             return out
 
-    with FmuPlant(runner.plant_fmu(design)) as plant:
+    truth_fmu = runner.plant_fmu(sc.plant, runner.truth_of(sc, design))
+    with FmuPlant(truth_fmu) as plant:
         ref = run_loop(plant, Late(runner.build_controller(sc, "pi_double_lead", design)),
                        Sensor(dt, n + 1, **dataclasses.asdict(sc.sensor)), Amplifier(dt, **dataclasses.asdict(sc.amplifier)),
                        r_um, dt)

@@ -14,6 +14,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
+from piezobench.testbench.truth import build_truth
 from piezobench.errors import ScenarioError
 from piezobench.testbench.cli import main
 from piezobench.testbench.cosim import run_loop
@@ -299,10 +300,11 @@ def test_fmu_parameters_match_the_reference_plant_calibrated_alike(default_desig
     from piezobench.testbench.sweep import sample_plant
     values = {"frequency_pct_1": 8.0, "frequency_pct_2": -9.0, "frequency_pct_3": 5.0, "frequency_pct_4": -2.0,
               "damping_1": 0.005, "damping_2": 0.03, "damping_3": 0.02, "damping_4": 0.01, "static_gain_pct": 7.5}
-    modal, parameters = sample_plant(default_design, values)
-    assert modal.frequencies_hz[0] == pytest.approx(1.08 * default_design.truth.modal.frequencies_hz[0])
-    assert modal.static_gain_m_per_V == pytest.approx(1.075 * default_design.truth.modal.static_gain_m_per_V)
-    reference = ReferencePlant(replace(default_design.truth, modal=modal))
+    truth = build_truth(default_design.plant)
+    modal, parameters = sample_plant(truth, values)
+    assert modal.frequencies_hz[0] == pytest.approx(1.08 * truth.modal.frequencies_hz[0])
+    assert modal.static_gain_m_per_V == pytest.approx(1.075 * truth.modal.static_gain_m_per_V)
+    reference = ReferencePlant(replace(truth, modal=modal))
     V = 30.0 + 25.0 * np.sin(2 * np.pi * 40.0 * np.arange(400) / 20000.0)  # a hysteretic 40 Hz drive
     with FmuPlant(plant_fmu_path, parameters=parameters) as plant:
         for attempt in range(2):  # the parameters survive a reset (they are applied before each initialisation)
@@ -315,7 +317,7 @@ def test_fmu_parameters_match_the_reference_plant_calibrated_alike(default_desig
         # the nominal plant again: empty parameters restore the start values
         plant.parameters = {}
         plant.reset()
-        nominal = ReferencePlant(default_design.truth)
+        nominal = ReferencePlant(build_truth(default_design.plant))
         nominal.reset()
         got = np.array([plant.do_step(v, 5e-5)[0] for v in V[:100]])
         want = np.array([nominal.do_step(v, 5e-5)[0] for v in V[:100]])
@@ -355,14 +357,16 @@ def test_sampled_truth_zoh_gives_the_designs_loop_poles_at_the_nominal(default_d
     """modal_zoh (the per-sample truth the verification window and max_pole_magnitude use) = the design's."""
     from dataclasses import replace
 
-    from piezobench.testbench.runner import design_of
+    from piezobench.testbench.runner import design_of, truth_of
     from piezobench.testbench.scenario import load_scenario
     from piezobench.testbench.sweep import modal_zoh
-    design = design_of(load_scenario(STEP))
-    sampled = replace(design, truth_zoh=modal_zoh(design.truth.modal, 1 / 20000.0))
+    sc = load_scenario(STEP)
+    design = design_of(sc)
+    truth = truth_of(sc, design)
+    sampled = replace(truth, zoh=modal_zoh(truth.spec.modal, 1 / 20000.0))
     for name, feedback in design.feedback.items():
         for delay in (0, 1):
-            want = np.sort_complex(design.closed_loop_poles(feedback, delay))
+            want = np.sort_complex(truth.closed_loop_poles(feedback, delay))
             got = np.sort_complex(sampled.closed_loop_poles(feedback, delay))
             assert np.abs(got - want).max() < 1e-12, name
 

@@ -5,6 +5,7 @@ import math
 import control as ct
 import numpy as np
 
+from piezobench.testbench.truth import build_truth
 from piezobench.testbench.design import design_controllers
 
 
@@ -19,9 +20,9 @@ def linear_ellipses_um2(sc):
     design = design_controllers(sc.plant, sc.loop_rate_hz)
     fs, f, a = sc.loop_rate_hz, sc.command.frequency_hz, sc.command.amplitude_um / 2
     z = np.exp(2j * math.pi * f / fs)
-    G = ct.sample_system(design.truth.modal.state_space(unit="um"), 1 / fs, "zoh")
+    G = ct.sample_system(build_truth(design.plant).modal.state_space(unit="um"), 1 / fs, "zoh")
     L = G(z) * ct.ss(design.designs["hinf_cancel"].K_d)(z)
     T = L / (1 + L)
-    Gz = G(z) / (design.truth.modal.static_gain_m_per_V * 1e6)
+    Gz = G(z) / (build_truth(design.plant).modal.static_gain_m_per_V * 1e6)
     ellipse = (lambda H: math.pi * a * a * abs(H) * math.sin(-np.angle(H)))
     return design, ellipse(T), ellipse(Gz)

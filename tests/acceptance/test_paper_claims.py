@@ -16,6 +16,7 @@ import pandas as pd
 import pytest
 
 from loop_theory import linear_ellipses_um2
+from piezobench.testbench.truth import build_truth
 from piezobench.testbench.runner import PAPER_SUITE
 from piezobench.testbench.scenario import load_scenario
 
@@ -77,8 +78,9 @@ def test_loop_areas_are_explained_by_phase_lag(suite):
     from piezobench.testbench import runner
     run = pd.read_csv(suite[1] / "runs" / "sine_10hz__open_loop.csv")
     V = run["V_V"].to_numpy()[run["t_s"].to_numpy() >= 0.1]
-    op = PreisachOperator(design.truth.everett, design.truth.deadband_V, design.truth.memory_capacity)
-    y_static = design.truth.static_gain_m_per_V * 1e6 * op.apply(run["V_V"].to_numpy())[-V.size:]
+    truth = build_truth(design.plant)
+    op = PreisachOperator(truth.everett, truth.deadband_V, truth.memory_capacity)
+    y_static = truth.static_gain_m_per_V * 1e6 * op.apply(run["V_V"].to_numpy())[-V.size:]
     slope, _ = np.polyfit(V, y_static, 1)
     assert np.ptp(y_static - slope * V) < 1e-6 * np.ptp(y_static)  # affine: no hysteresis in this cell
     open_ellipse = plant_ellipse * slope / design.g0_um_per_V

@@ -11,6 +11,7 @@ import control as ct
 import numpy as np
 import pytest
 
+from piezobench.testbench.truth import build_truth
 from piezobench.testbench.design import design_controllers
 from piezobench.testbench.discretise import tustin_ss
 from piezobench.testbench.runner import run_suite
@@ -27,7 +28,7 @@ def test_paper_controller_is_slower_than_its_linear_prediction_by_the_cancellati
     summary = run_suite([SCENARIO], out_dir=tmp_path, progress=False).set_index("controller")
     design = design_controllers(sc.plant, sc.loop_rate_hz)
     spec, dt = sc.controller_spec("paper_K"), sc.loop_period_s
-    G = ct.sample_system(design.truth.modal.state_space(unit="um"), dt, "zoh")
+    G = ct.sample_system(build_truth(design.plant).modal.state_space(unit="um"), dt, "zoh")
     T = ct.feedback(G * tustin_ss(spec.num, spec.den, dt), 1)
     assert np.max(np.abs(T.poles())) < 1.0  # the paper's K stabilises the beam it was designed for
     t = np.arange(int(0.4 / dt)) * dt
