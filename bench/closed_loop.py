@@ -1,7 +1,7 @@
 """Benchmark: the closed loop's step rate against the bare FMU's (not a test).
 
 On one plant FMU (the default ``PlantConfig``, built once and cached by
-``testbench.runner.plant_fmu``) and in one run, times
+``testbench.truth.truth_fmu``) and in one run, times
 
 * the bare FMU: N x (fmi2SetReal, fmi2DoStep, fmi2GetReal) through raw ctypes calls
   with arrays made once, on prototype-less handles with arguments already of the C types
@@ -37,7 +37,7 @@ from piezobench.testbench import kinds  # noqa: E402
 from piezobench.testbench.cosim import FmuPlant, run_loop  # noqa: E402
 from piezobench.testbench.config import PlantConfig
 from piezobench.testbench.design import design_controllers  # noqa: E402
-from piezobench.testbench.runner import plant_fmu  # noqa: E402
+from piezobench.testbench.truth import build_truth, truth_fmu  # noqa: E402
 
 FS_HZ = 20_000.0
 DT_S = 1.0 / FS_HZ
@@ -156,7 +156,7 @@ def block_costs(design, df, repeats: int) -> dict[str, float]:
 
 def main(repeats: int = 5) -> None:
     design = design_controllers(PlantConfig(), FS_HZ)
-    fmu = plant_fmu(design)
+    fmu = truth_fmu(design.plant, build_truth(design.plant))
     n = int(round(DURATION_S * FS_HZ))
     r = reference_um(n)
     print(f"{fmu}\n{DURATION_S:g} s {FREQ_HZ:g} Hz sine, {n} steps at {FS_HZ / 1000:g} kHz, "

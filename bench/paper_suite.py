@@ -64,7 +64,7 @@ def main() -> None:
             stages[name] = time.perf_counter() - t
         t = time.perf_counter()
         with output.prepare(out) as folder:
-            output.write(folder, scenarios, runs, result, {r.design.key: r.design for r in runs}, 1)
+            output.write(folder, scenarios, runs, result, runner.design_reports(runs), 1)
         stages["write (unchanged files skipped)"] = time.perf_counter() - t
 
         steps = sum(run.n_samples for run in runs)  # the records as run (a step's extended to verify settling)

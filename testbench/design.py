@@ -226,7 +226,7 @@ def design_controllers(cfg: PlantConfig, fs_hz: float = D.LOOP_RATE_HZ, options:
     options : tuple of (str, options), optional
         The kinds' options (``Scenario.controller_options``); default: every kind's defaults.
     """
-    return _design_controllers(cfg, float(fs_hz), kinds.default_options() if options is None else tuple(options))
+    return _design_controllers(cfg, float(fs_hz), kinds.complete_options(() if options is None else options))
 
 
 def design_model(cfg: PlantConfig, fs_hz: float) -> tuple[DesignModel, dict, dict | None]:

@@ -160,7 +160,7 @@ def design_view(plant: PlantConfig) -> dict:
 def design_key(plant: PlantConfig, fs_hz: float, options: tuple | None = None) -> str:
     """Cache key of the designs of ``plant`` at ``fs_hz`` with the kinds' ``options`` (default: theirs):
     configuration, rate, options, design code and user files."""
-    options = kinds.default_options() if options is None else options
+    options = kinds.complete_options(() if options is None else options)
     key = {"format": _FORMAT, "plant": design_view(plant), "fs_hz": float(fs_hz),
            "options": _designed_options(options), "code": sources_digest(_design_modules())}
     files = user_files_digest(plant)
@@ -190,7 +190,7 @@ def compiled_design(plant: PlantConfig, fs_hz: float = D.LOOP_RATE_HZ, options: 
     cache : bool
         Read and write ``<cache>/designs/<key>.pkl`` (:func:`piezobench.defaults.cache_dir`).
     """
-    options = kinds.default_options() if options is None else tuple(options)
+    options = kinds.complete_options(() if options is None else options)
     key = design_key(plant, fs_hz, options)
 
     def make() -> CompiledDesign:

@@ -402,7 +402,9 @@ def validate(scenario: Scenario, reach_um: float | None = None) -> Scenario:
     Returns
     -------
     Scenario
-        The same scenario, for chaining.
+        The same scenario, for chaining (a copy for one built in code without ``controllers`` or
+        ``controller_options``: with the registry's default set and its ``[[controller]]`` names, and every
+        kind's default options).
 
     Raises
     ------
@@ -410,6 +412,11 @@ def validate(scenario: Scenario, reach_um: float | None = None) -> Scenario:
         On the first problem, naming the key.
     """
     file = str(scenario.source) if scenario.source is not None else scenario.name
+    options = kinds.complete_options(scenario.controller_options)
+    if not scenario.controllers or options != scenario.controller_options:  # built in code without them
+        custom = tuple(c.name for c in scenario.custom_controllers)
+        scenario = dataclasses.replace(scenario, controllers=scenario.controllers or kinds.default_ids() + custom,
+                                       controller_options=options)
 
     def fail(key: str, found: str, expected: str) -> None:
         raise ScenarioError(file, key, found, expected)

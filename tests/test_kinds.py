@@ -56,7 +56,7 @@ def test_the_shipped_kinds_are_registered_in_order():
     assert kinds.ids() == ("hinf_cancel", "pi_double_lead", "open_loop", "cancel_only")
     assert kinds.default_ids() == ("hinf_cancel", "pi_double_lead", "open_loop")
     assert [k.id for k in kinds.kinds() if k.cancels] == ["hinf_cancel", "cancel_only"]
-    assert [name for name, _ in kinds.default_options()] == ["hinf_cancel"]
+    assert [name for name, _ in kinds.complete_options(())] == ["hinf_cancel"]
     with pytest.raises(ValueError, match="registered already"):
         kinds.register(kinds.get("open_loop"))
     with pytest.raises(ValueError, match="unknown controller 'nope'"):
@@ -88,3 +88,13 @@ def test_a_kinds_options_are_checked_like_any_key(proportional, tmp_path):
     with pytest.raises(ScenarioError, match=r"bad.toml: controller_options.proportional.gain_V_per_um: found 2 V/um, "
                                             r"expected a value in \(0, 1\] V/um"):
         load_scenario(path)
+
+
+def test_a_scenario_built_in_code_gets_the_default_set_and_options():
+    from dataclasses import replace
+
+    from piezobench.testbench.scenario import scenario_from_mapping, validate
+    sc = scenario_from_mapping({"command": {"type": "step", "amplitude_um": 10.0}}, name="inline")
+    bare = validate(replace(sc, controllers=(), controller_options=()))
+    assert bare.controllers == kinds.default_ids() and bare.controller_options == sc.controller_options
+    assert bare.options("hinf_cancel").order == 7

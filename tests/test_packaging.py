@@ -13,6 +13,31 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 
 
+def _imports(path: Path) -> set[str]:
+    """The modules a source file imports (absolute names, at any depth)."""
+    import ast
+    names = set()
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, ast.Import):
+            names |= {alias.name for alias in node.names}
+        elif isinstance(node, ast.ImportFrom) and node.module:
+            names |= {node.module} | {f"{node.module}.{alias.name}" for alias in node.names}
+    return names
+
+
+def test_fmus_imports_nothing_of_the_testbench():
+    for path in sorted((ROOT / "fmus").glob("*.py")):
+        assert not [name for name in _imports(path) if name.startswith("piezobench.testbench")], path.name
+
+
+def test_the_design_does_not_import_its_cache():
+    # one way: the cache imports the design (when designing), the design never the cache
+    design = _imports(ROOT / "testbench" / "design.py")
+    assert not [n for n in design if n.startswith("piezobench.testbench.designcache")]
+    assert not [n for n in _imports(ROOT / "testbench" / "truth.py") if n.startswith("piezobench.testbench.design.")
+                or n == "piezobench.testbench.design"]
+
+
 @pytest.mark.slow
 def test_wheel_installs_one_namespace_with_its_data(tmp_path):
     # a real build (pip's isolated build environment), as `pip install .` makes it
@@ -24,7 +49,7 @@ def test_wheel_installs_one_namespace_with_its_data(tmp_path):
     for needed in ("piezobench/scenarios/paper/step_100um.toml", "piezobench/scenarios/paper/sine_1hz.toml",
                    "piezobench/models/data/forc_table2.csv", "piezobench/models/data/apc856_bimorph.toml",
                    "piezobench/fmus/src/fmi2_layer.c", "piezobench/fmus/src/model.c",
-                   "piezobench/testbench/cli.py"):
+                   "piezobench/testbench/cli.py", "piezobench/testbench/kinds/hinf_cancel.py"):
         assert needed in names
     assert not [n for n in names if "/build/" in n or n.endswith((".fmu", ".so", ".pkl"))]
 

@@ -167,6 +167,25 @@ def test_design_options_validated_before_running(tmp_path, table, key):
         load_scenario(f)
 
 
+@pytest.mark.parametrize("table, key", [
+    ("", "controller_options.hinf_cancel.order"),
+    ("[controller_options.hinf_cancel]\norder = 5\n", "controller_options.hinf_cancel.order"),
+])
+def test_a_design_the_synthesis_cannot_make_names_the_controller_option(tmp_path, monkeypatch, table, key):
+    from piezobench.errors import ScenarioError, SynthesisError
+    from piezobench.testbench import runner
+
+    def refuse(*args, **kwargs):
+        raise SynthesisError("no controller of this order", key="order")
+
+    monkeypatch.setattr(runner, "compiled_design", refuse)
+    f = tmp_path / "hard.toml"
+    f.write_text(f'[command]\ntype = "step"\namplitude_um = 10.0\n{table}')
+    with pytest.raises(ScenarioError, match=rf"hard.toml: {key.replace('.', '[.]')}: found (7|5), which the design "
+                                            "cannot honour"):
+        runner.design_of(load_scenario(f))
+
+
 def test_rerun_of_a_subset_keeps_the_other_scenarios_results(scenario_dir, tmp_path):
     out = tmp_path / "out"
     first = run_suite([scenario_dir], out_dir=out, progress=False)

@@ -35,10 +35,10 @@ from __future__ import annotations
 import importlib
 import pkgutil
 
-from piezobench.testbench.kinds.base import (ControllerKind, block, default_ids, default_options, get, ids, kinds,
+from piezobench.testbench.kinds.base import (ControllerKind, block, complete_options, default_ids, get, ids, kinds,
                                              register, unregister)
 
-__all__ = ["ControllerKind", "block", "builtin_modules", "default_ids", "default_options", "get", "ids", "kinds",
+__all__ = ["ControllerKind", "block", "builtin_modules", "complete_options", "default_ids", "get", "ids", "kinds",
            "register", "unregister"]
 
 

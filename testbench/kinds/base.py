@@ -12,7 +12,7 @@ from typing import Any
 from piezobench.testbench.blocks import Amplifier, DiscreteStateSpace
 from piezobench.testbench.controllers import FeedbackController, FeedforwardController
 
-__all__ = ["ControllerKind", "block", "default_ids", "default_options", "get", "ids", "kinds",
+__all__ = ["ControllerKind", "block", "complete_options", "default_ids", "get", "ids", "kinds",
            "register", "unregister"]
 
 
@@ -110,9 +110,11 @@ def default_ids() -> tuple[str, ...]:
     return tuple(k.id for k in _KINDS.values() if k.default)
 
 
-def default_options() -> tuple[tuple[str, Any], ...]:
-    """``((id, options), ...)`` with every kind's default options (kinds without options left out)."""
-    return tuple((k.id, k.options()) for k in _KINDS.values() if k.options is not None)
+def complete_options(options: tuple) -> tuple[tuple[str, Any], ...]:
+    """``((id, options), ...)`` of every kind with options: those given (``Scenario.controller_options``), the
+    kind's defaults for the others, in registration order."""
+    given = dict(options)
+    return tuple((k.id, given.get(k.id) or k.options()) for k in _KINDS.values() if k.options is not None)
 
 
 def block(kind_id: str, design, amplifier: Amplifier | None = None):
