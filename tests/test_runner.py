@@ -7,8 +7,9 @@ import pandas as pd
 import pytest
 
 import piezobench
+from piezobench.testbench.truth import build_truth, truth_fmu
 from piezobench.testbench.design import design_controllers
-from piezobench.testbench.runner import plant_fmu, run_suite
+from piezobench.testbench.runner import run_suite
 from piezobench.testbench.scenario import load_scenario
 
 STEP = """
@@ -111,12 +112,13 @@ def test_calibrated_plant_matches_the_measured_beam(tmp_path):
         "[plant]\nfrequencies_hz = [103.1, 647.3, 1812.0, 3551.0]\nstatic_gain_um_per_V = 15.0\n")
     sc = load_scenario(tmp_path / "cal.toml")
     design = design_controllers(sc.plant, sc.loop_rate_hz)
-    np.testing.assert_allclose(design.truth.modal.frequencies_hz, [103.1, 647.3, 1812.0, 3551.0], rtol=1e-12)
+    truth = build_truth(sc.plant)
+    np.testing.assert_allclose(truth.modal.frequencies_hz, [103.1, 647.3, 1812.0, 3551.0], rtol=1e-12)
     np.testing.assert_allclose(design.model.modal.frequencies_hz, [103.1, 647.3], rtol=1e-12)
-    assert design.truth.static_gain_m_per_V == pytest.approx(15e-6, rel=1e-12)
+    assert truth.static_gain_m_per_V == pytest.approx(15e-6, rel=1e-12)
     assert design.model.static_gain_m_per_V == pytest.approx(15e-6, rel=1e-12)
     from fmpy import read_model_description
-    md = read_model_description(str(plant_fmu(design)))
+    md = read_model_description(str(truth_fmu(sc.plant, build_truth(sc.plant))))
     assert md.guid  # built (cached by content hash) for this plant
 
 
@@ -163,6 +165,25 @@ def test_design_options_validated_before_running(tmp_path, table, key):
     f.write_text(f'[command]\ntype = "step"\namplitude_um = 10.0\n{table}\n')
     with pytest.raises(ScenarioError, match=key.replace(".", r"\.")):
         load_scenario(f)
+
+
+@pytest.mark.parametrize("table, key", [
+    ("", "controller_options.hinf_cancel.order"),
+    ("[controller_options.hinf_cancel]\norder = 5\n", "controller_options.hinf_cancel.order"),
+])
+def test_a_design_the_synthesis_cannot_make_names_the_controller_option(tmp_path, monkeypatch, table, key):
+    from piezobench.errors import ScenarioError, SynthesisError
+    from piezobench.testbench import runner
+
+    def refuse(*args, **kwargs):
+        raise SynthesisError("no controller of this order", key="order")
+
+    monkeypatch.setattr(runner, "compiled_design", refuse)
+    f = tmp_path / "hard.toml"
+    f.write_text(f'[command]\ntype = "step"\namplitude_um = 10.0\n{table}')
+    with pytest.raises(ScenarioError, match=rf"hard.toml: {key.replace('.', '[.]')}: found (7|5), which the design "
+                                            "cannot honour"):
+        runner.design_of(load_scenario(f))
 
 
 def test_rerun_of_a_subset_keeps_the_other_scenarios_results(scenario_dir, tmp_path):
