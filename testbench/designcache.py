@@ -46,8 +46,9 @@ _FORMAT = 3
 TRUTH_ONLY_KEYS = ("modes", "hysteresis", "creep_pct_per_decade", "preisach_density")
 #: The modules (dotted names; a package: all its files) a design model is built with: their bytes are hashed
 #: into the cache key, with each designed kind's ``ControllerKind.design_modules``.
-DESIGN_MODULES = ("piezobench.testbench.design", "piezobench.testbench.config", "piezobench.testbench.controllers",
-                  "piezobench.testbench.blocks", "piezobench.testbench.loopanalysis",
+DESIGN_MODULES = ("piezobench.testbench.design", "piezobench.testbench.designcache", "piezobench.testbench.canonical",
+                  "piezobench.testbench.config", "piezobench.testbench.controllers", "piezobench.testbench.blocks",
+                  "piezobench.testbench.loopanalysis",
                   "piezobench.testbench.experiments", "piezobench.testbench.cosim", "piezobench.testbench.truth",
                   "piezobench.testbench.scenario",
                   "piezobench.testbench.kinds.base", "piezobench.models", "piezobench.defaults")

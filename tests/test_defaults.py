@@ -33,7 +33,7 @@ def _modules() -> list[Path]:
     files = []
     for package in PACKAGES:
         folder, = importlib.util.find_spec(package).submodule_search_locations
-        files += sorted(Path(folder).glob("*.py"))
+        files += sorted(Path(folder).rglob("*.py"))
     return files
 
 

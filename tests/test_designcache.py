@@ -1,5 +1,8 @@
 """Tests of testbench.designcache: the design cache key covers what the design reads, and nothing else."""
 
+import os
+import subprocess
+import sys
 from dataclasses import replace
 
 import pytest
@@ -30,6 +33,26 @@ def test_the_design_key_hashes_the_design_code_and_not_the_report_or_the_runner(
     assert {"design.py", "hinf.py", "pidlead.py", "weights.py", "hinf_cancel.py", "pi_double_lead.py",
             "plant.py", "forc_table2.csv"} <= files
     assert not files & {"report.py", "runner.py", "output.py", "cli.py", "sweep.py", "scoring.py", "metrics.py"}
+
+
+#: Modules a design loads that cannot change its numbers: package markers, errors, file helpers, and the
+#: registry's package (whose kinds are hashed one by one) with its feed-forward kinds (nothing to design).
+NOT_DESIGN_CODE = {"piezobench", "piezobench.atomic", "piezobench.errors", "piezobench.files", "piezobench.testbench",
+                   "piezobench.testbench.kinds", "piezobench.testbench.kinds.open_loop",
+                   "piezobench.testbench.kinds.cancel_only"}
+
+
+def test_every_module_a_design_loads_is_hashed(tmp_path):
+    # in a fresh process: the piezobench modules loaded by designing the default plant, uncached
+    code = ("import sys; from piezobench.testbench import designcache, kinds; "
+            "from piezobench.testbench.config import PlantConfig; "
+            "designcache.compiled_design(PlantConfig(), 20000.0, cache=False); "
+            "print(' '.join(m for m in sys.modules if m.startswith('piezobench')))")
+    env = {**os.environ, "PIEZOBENCH_CACHE": str(tmp_path)}
+    loaded = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True).stdout
+    hashed = set(designcache._design_modules())
+    unhashed = {m for m in loaded.split() if not any(m == h or m.startswith(h + ".") for h in hashed)}
+    assert unhashed <= NOT_DESIGN_CODE, sorted(unhashed - NOT_DESIGN_CODE)
 
 
 def test_a_truth_only_change_reuses_the_cached_design_and_judges_it_on_the_new_truth(monkeypatch):
