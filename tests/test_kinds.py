@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from piezobench.errors import ScenarioError
+from piezobench.models.exact import round_significant
 from piezobench.testbench import kinds
 from piezobench.testbench.config import config_field
 from piezobench.testbench.scenario import load_scenario
@@ -74,12 +75,12 @@ def test_a_kind_registered_in_one_module_runs_through_a_scenario_end_to_end(prop
     row = results.summary.set_index("controller").loc["proportional"]
     # a proportional loop on a plant of ~14 um/V: steady-state error 1 / (1 + k g0) of the step
     design = results.runs[0].design
-    assert design.feedback["proportional"][3][0, 0] == 0.05
+    assert design.feedback["proportional"][3][0, 0] == round_significant(0.05)  # its canonical form (28 bits)
     expected = 10.0 / (1.0 + 0.05 * design.g0_um_per_V)
     assert abs(results.series("p", "proportional")["y_um"].iloc[-200:].mean() - (10.0 - expected)) < 0.05 * 10.0
     assert np.isfinite(row["rms_voltage_V"])
     plan = controller_plan(sc, "proportional", design)
-    assert plan.feedback and plan.canceller is None and plan.D == 0.05
+    assert plan.feedback and plan.canceller is None and plan.D == round_significant(0.05)  # what the loop runs
 
 
 def test_a_kinds_options_are_checked_like_any_key(proportional, tmp_path):

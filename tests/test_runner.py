@@ -223,22 +223,23 @@ def test_a_design_model_the_users_data_cannot_make_exits_2_naming_the_scenario(t
 
 
 def test_a_weight_the_options_cannot_realise_exits_2_naming_the_key(tmp_path, capsys):
-    scenario = _step_scenario(tmp_path, "[plant.design]\neps_u = 1e-300\n")  # in the documented range (0, 1]
+    scenario = _step_scenario(tmp_path, "[controller_options.hinf_cancel]\neps_u = 1e-300\n")  # in range (0, 1]
     from piezobench.testbench.cli import main
     assert main(["run", str(scenario), "--out", str(tmp_path / "out"), "--quiet"]) == 2
     err = capsys.readouterr().err
-    assert err.count("\n") == 1 and f"{scenario}: plant.design.eps_u: found 1e-300" in err and "W_u" in err
+    assert err.count("\n") == 1 and "W_u" in err
+    assert f"{scenario}: controller_options.hinf_cancel.eps_u: found 1e-300" in err
 
 
 def test_an_internal_error_of_the_design_code_is_a_bug_not_exit_2(tmp_path, monkeypatch):
     # only PiezobenchError subclasses are the user's; a ValueError from the design code shows its traceback
-    import piezobench.testbench.design as design
+    import piezobench.testbench.hinf as hinf
 
     def broken(*args, **kwargs):
         raise ValueError("an internal error")
 
     monkeypatch.setenv("PIEZOBENCH_CACHE", str(tmp_path / "cache"))  # no cached design to load instead
-    monkeypatch.setattr(design, "hinf_design", broken)
+    monkeypatch.setattr(hinf, "hinf_design", broken)
     scenario = _step_scenario(tmp_path, "[plant]\ndamping = 0.0137\n")  # a plant no other test designed
     from piezobench.testbench.cli import main
     with pytest.raises(ValueError, match="an internal error"):
