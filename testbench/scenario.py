@@ -33,7 +33,7 @@ from piezobench import defaults as D
 from piezobench.errors import ScenarioError
 from piezobench.files import read_user_file
 from piezobench.testbench.tomlschema import (
-    NAME_EXPECTED, NAME_RE, Table, describe, field_of, read_toml, section, variant_keys_check,
+    NAME_EXPECTED, Table, describe, field_of, is_name, read_toml, section, variant_keys_check,
 )
 from piezobench.testbench.config import (
     BUILTIN_CONTROLLERS, COMMAND_TYPES, DEFAULT_CONTROLLERS, MAX_RUN_SAMPLES, MAX_STEP_SAMPLES, AmplifierConfig,
@@ -233,7 +233,7 @@ def _parse(file: str, data: dict, raw: bytes, source: Path | None, default_name:
         DEFAULT_CONTROLLERS + tuple(spec.name for spec in custom)
     if "name" in data:
         name = top.read(fields["name"])
-    elif NAME_RE.fullmatch(default_name) and ".." not in default_name:
+    elif is_name(default_name):
         name = default_name
     else:
         raise top.error("name", f"no name, and the file stem {json.dumps(default_name)} is not one",

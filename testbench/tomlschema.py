@@ -23,7 +23,7 @@ from piezobench.errors import ScenarioError
 from piezobench.files import read_user_file
 from piezobench.testbench.config import NAME_PATTERN, toml_key, toml_keys
 
-__all__ = ["MAX_DESCRIPTION_CHARS", "NAME_EXPECTED", "NAME_RE", "Table", "describe", "field_of", "read_toml",
+__all__ = ["MAX_DESCRIPTION_CHARS", "NAME_EXPECTED", "NAME_RE", "Table", "describe", "field_of", "is_name", "read_toml",
            "section", "variant_keys_check"]
 
 #: Longest description, characters.
@@ -33,7 +33,13 @@ MAX_DESCRIPTION_CHARS = 2000
 _UNIT_SUFFIXES = ("_um_per_V", "_V_per_s", "_pct", "_um", "_hz", "_s", "_V")
 NAME_RE = re.compile(NAME_PATTERN)
 NAME_EXPECTED = ("a name of letters, digits, '_', '-' and '.', starting with a letter or digit, "
-                  "at most 64 characters")
+                  "at most 64 characters, without '..' or '__' (a run's file is runs/<scenario>__<controller>.csv)")
+
+
+def is_name(value: Any) -> bool:
+    """Whether ``value`` is a scenario or controller name (:data:`NAME_EXPECTED`). Without ``__`` the run
+    labels ``<scenario>__<controller>`` are unique: ``a__b`` with ``c`` and ``a`` with ``b__c`` cannot both be."""
+    return isinstance(value, str) and NAME_RE.fullmatch(value) is not None and ".." not in value and "__" not in value
 
 
 def describe(value: Any) -> str:
@@ -145,7 +151,7 @@ class Table:
         return tuple(out)
 
     def _name(self, key: str, value: Any) -> str:
-        if not isinstance(value, str) or not NAME_RE.fullmatch(value) or ".." in value:
+        if not is_name(value):
             raise self.error(key, describe(value), NAME_EXPECTED)
         return value
 

@@ -310,3 +310,14 @@ def test_design_weights_and_order_are_validated(tmp_path):
     f.write_text('[command]\ntype = "step"\namplitude_um = 10.0\n[plant.design]\nweights = "paper"\norder = 5\n')
     s = load_scenario(f)
     assert s.plant.design.weights == "paper" and s.plant.design.order == 5
+
+
+def test_names_with_a_double_underscore_are_refused_so_run_files_cannot_collide(tmp_path):
+    # scenario a__b with open_loop and scenario a with b__open_loop would both write runs/a__b__open_loop.csv
+    custom = '[[controller]]\nname = "b__open_loop"\nkind = "tf"\nnum = [1.0]\nden = [1.0, 1.0]\n'
+    for text, name, key in ((f'name = "a__b"\n{MINIMAL}', "case.toml", "name"),
+                            (MINIMAL, "a__b.toml", "name"),
+                            (f'name = "a"\n{MINIMAL}{custom}', "case.toml", "controller[0].name")):
+        with pytest.raises(ScenarioError, match="without '..' or '__'") as info:
+            load_scenario(write(tmp_path, text, name))
+        assert info.value.key == key and info.value.file.endswith(name) and "\n" not in str(info.value)
