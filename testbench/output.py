@@ -9,13 +9,14 @@ Folder ``DIR`` (``--out``) holds::
     report.md              scores and figures
     manifest.json          versions (the run's packages; each design's with it), seeds, FMU and scenario
                            hashes, and the files of each scenario
-    .piezobench.lock       while a run writes here (holds the process id)
+    .piezobench.lock       while a run writes here (flocked; holds the process id)
 
 Rules:
 
-- before anything runs, ``DIR`` must be (or become) a writable folder, and it is locked: a second run
-  into a folder in use stops with the lock's path and the process holding it; the lock of a process
-  that no longer exists is taken over, and temporary files a killed run left are removed;
+- before anything runs, ``DIR`` must be (or become) a writable folder whose ``runs/`` is a real folder
+  (not a symbolic link), and it is locked with :func:`fcntl.flock` for the whole run: a second run into a
+  folder in use stops with the lock's path and the process holding it; the lock of a killed run is
+  released by the kernel, and temporary files a killed run left are removed;
 - every file is written atomically (:mod:`piezobench.atomic`); a file whose content would not change
   (same data digest, same size and modification time as recorded) is not rewritten, which makes a
   warm rerun cheap;
@@ -29,6 +30,7 @@ Rules:
 
 from __future__ import annotations
 
+import contextlib
 import errno
 import hashlib
 import json
@@ -46,7 +48,6 @@ import pandas as pd
 
 from piezobench.atomic import check_replaceable, write_csv_atomic, write_text_atomic
 from piezobench.errors import PiezobenchError
-from piezobench.files import process_alive
 
 __all__ = ["CsvStream", "OutputError", "OutputFolder", "frame_digest", "prepare", "write"]
 
@@ -61,9 +62,19 @@ class OutputError(PiezobenchError):
 
 @dataclass
 class OutputFolder:
-    """A checked, locked output folder (a context manager that releases the lock)."""
+    """A checked, locked output folder (a context manager that releases the lock).
+
+    Attributes
+    ----------
+    path : pathlib.Path
+        The folder.
+    lock_fd : int or None
+        The open lock file, on which this process holds an exclusive :func:`fcntl.flock` (the kernel drops it
+        when the process ends, however it ends); None once released.
+    """
 
     path: Path
+    lock_fd: int | None = None
 
     @property
     def lock(self) -> Path:
@@ -73,37 +84,87 @@ class OutputFolder:
         return self
 
     def __exit__(self, *exc) -> None:
-        self.lock.unlink(missing_ok=True)
+        fd, self.lock_fd = self.lock_fd, None
+        if fd is None:
+            return
+        try:  # remove the lock file only if it is still ours (the flock is held: nobody else can own it now)
+            if _same_file(fd, self.lock):
+                self.lock.unlink()
+        finally:
+            os.close(fd)
 
 
-def _take_lock(lock: Path) -> None:
-    for _ in range(2):
+def _same_file(fd: int, path: Path) -> bool:
+    """Whether ``path`` (not followed if a link) is the file open as ``fd``."""
+    try:
+        here, there = os.fstat(fd), os.lstat(path)
+    except FileNotFoundError:
+        return False
+    return (here.st_dev, here.st_ino) == (there.st_dev, there.st_ino)
+
+
+def _take_lock(lock: Path) -> int:
+    """Hold an exclusive :func:`fcntl.flock` on ``lock`` (created if absent); returns its descriptor.
+
+    The lock file holds the holder's process id, for the message of a run that is refused. Its existence
+    means nothing: a file whose flock nobody holds (its run was killed) is simply locked again. A holder
+    removes the file while it holds the flock, so a waiter that then locks the removed file sees that it
+    is no longer the one at ``lock`` and tries again.
+    """
+    import fcntl
+    for _ in range(100):
+        fd = os.open(lock, os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW | getattr(os, "O_CLOEXEC", 0), 0o644)
         try:
-            fd = os.open(lock, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o644)
-        except FileExistsError:
-            try:
-                pid = int(lock.read_text().split()[0])
-            except (OSError, ValueError, IndexError):
-                pid = -1
-            if pid > 0 and pid != os.getpid() and process_alive(pid):
-                raise OutputError(f"{lock.parent}: in use by process {pid} (lock {lock}); wait for it, or "
-                                  "choose another --out") from None
-            lock.unlink(missing_ok=True)  # stale: its process is gone
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            text = os.pread(fd, 32, 0).decode("ascii", "replace").split()
+            os.close(fd)
+            holder = f"process {text[0]}" if text and text[0].isdigit() else "another process"
+            raise OutputError(f"{lock.parent}: in use by {holder} (lock {lock}); wait for it, or choose another "
+                              "--out") from None
+        except BaseException:
+            os.close(fd)
+            raise
+        if not _same_file(fd, lock):  # locked a lock file its holder has just removed
+            os.close(fd)
             continue
-        with os.fdopen(fd, "w") as handle:
-            handle.write(f"{os.getpid()}\n")
-        return
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
+        return fd
     raise OutputError(f"{lock.parent}: could not take the lock {lock}")
 
 
-def prepare(out_dir: str | Path) -> OutputFolder:
-    """Check that ``out_dir`` is a writable folder (creating it), lock it and clear leftovers.
+def _real_folder(path: Path) -> None:
+    """Create the folder ``path`` inside an output folder, or refuse what is there if it is not a real
+    folder (a symbolic link would send the run's writes and clean-up outside ``--out``)."""
+    try:
+        with contextlib.suppress(FileExistsError):  # what is there is checked below
+            path.mkdir()
+        mode = os.lstat(path).st_mode
+    except OSError as exc:
+        raise OutputError(f"{path}: cannot create the folder ({exc.strerror})") from exc
+    if not stat.S_ISDIR(mode):
+        kind = "a symbolic link" if stat.S_ISLNK(mode) else "not a folder"
+        raise OutputError(f"{path}: {kind}; the results are written only into real folders inside --out "
+                          "(remove it)")
+
+
+def prepare(out_dir: str | Path, subfolder: str = "runs") -> OutputFolder:
+    """Check that ``out_dir`` is a writable folder (creating it and ``subfolder``), lock it and clear leftovers.
+
+    Parameters
+    ----------
+    out_dir : str or pathlib.Path
+        The output folder (``--out``).
+    subfolder : str
+        The folder inside it that the run writes into as it runs: ``runs`` (time series) or ``parts`` (a
+        sweep's chunks). It must be a real folder, not a symbolic link.
 
     Raises
     ------
     OutputError
         For an empty path, a path that is a file or device, a folder that cannot be created or written,
-        or a folder in use by another run.
+        a ``subfolder`` that is a symbolic link or a file, or a folder in use by another run.
     """
     if str(out_dir) == "":
         raise OutputError("--out: an empty path; give a folder for the results")
@@ -111,20 +172,27 @@ def prepare(out_dir: str | Path) -> OutputFolder:
     if out.exists() and not out.is_dir():
         raise OutputError(f"{out}: not a folder (--out names the folder the results go to)")
     try:
-        (out / "runs").mkdir(parents=True, exist_ok=True)
+        out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise OutputError(f"{out}: cannot create the output folder ({exc.strerror})") from exc
-    if not os.access(out, os.W_OK | os.X_OK) or not os.access(out / "runs", os.W_OK | os.X_OK):
+    inner = out / subfolder
+    _real_folder(inner)
+    if not os.access(out, os.W_OK | os.X_OK) or not os.access(inner, os.W_OK | os.X_OK):
         raise OutputError(f"{out}: the output folder is not writable")
     try:
-        _take_lock(out / LOCK_NAME)
+        folder = OutputFolder(out, _take_lock(out / LOCK_NAME))
     except OSError as exc:
         raise OutputError(f"{out}: cannot write in the output folder ({exc.strerror})") from exc
-    for folder in (out, out / "runs"):  # temporary files of a run that was killed while writing
-        for leftover in folder.glob(".*.tmp"):
-            if leftover.is_file() and not leftover.is_symlink():
-                leftover.unlink(missing_ok=True)
-    return OutputFolder(out)
+    try:
+        _real_folder(inner)  # again, now that the folder is ours
+        for where in (out, inner):  # temporary files of a run that was killed while writing
+            for leftover in where.glob(".*.tmp"):
+                if stat.S_ISREG(os.lstat(leftover).st_mode):
+                    leftover.unlink(missing_ok=True)
+    except BaseException:
+        folder.__exit__()
+        raise
+    return folder
 
 
 # --------------------------------------------------------------------------------------------------

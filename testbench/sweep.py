@@ -308,14 +308,9 @@ def _manifest(sweep: SweepConfig, design: CompiledDesign, fmu_sha: str) -> dict:
 
 
 def _open_out(out: Path, manifest: dict):
-    """Create and lock ``out``; refuse a folder holding another sweep's parts."""
-    from piezobench.testbench.output import LOCK_NAME, OutputError, OutputFolder, _take_lock
-    try:
-        (out / _PARTS).mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise OutputError(f"{out}: cannot create the output folder ({exc.strerror})") from exc
-    _take_lock(out / LOCK_NAME)
-    folder = OutputFolder(out)
+    """Create and lock ``out`` (with a real folder ``parts/``); refuse a folder holding another sweep's parts."""
+    from piezobench.testbench.output import OutputError, prepare
+    folder = prepare(out, _PARTS)
     path = out / _MANIFEST
     if path.is_file():
         try:
@@ -329,8 +324,6 @@ def _open_out(out: Path, manifest: dict):
             raise OutputError(f"{out}: holds the results of another sweep ({which} differs: another sweep "
                               "file, seed, base scenario or code); choose another --out or remove it")
     write_text_atomic(path, json.dumps(manifest, indent=2) + "\n")
-    for leftover in (out / _PARTS).glob(".*.tmp"):
-        leftover.unlink(missing_ok=True)
     return folder
 
 

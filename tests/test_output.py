@@ -32,15 +32,18 @@ def test_prepare_refuses_what_is_not_a_writable_folder(tmp_path):
 
 
 def test_a_folder_in_use_is_refused_naming_the_lock_and_the_process(tmp_path):
-    holder = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(30)"])
+    holder = subprocess.Popen([sys.executable, "-c", "import sys, time\nfrom piezobench.testbench import output\n"
+                               f"folder = output.prepare({str(tmp_path)!r})\nprint('locked', flush=True)\n"
+                               "time.sleep(30)"], stdout=subprocess.PIPE, text=True)
     try:
-        (tmp_path / "runs").mkdir()
-        (tmp_path / output.LOCK_NAME).write_text(f"{holder.pid}\n")
+        assert holder.stdout.readline().strip() == "locked"
         with pytest.raises(output.OutputError, match=rf"in use by process {holder.pid} \(lock .*{output.LOCK_NAME}\)"):
             output.prepare(tmp_path)
     finally:
         holder.kill()
         holder.wait()
+    with output.prepare(tmp_path):  # the kernel released a killed holder's lock
+        pass
 
 
 def test_a_stale_lock_is_taken_over_and_leftovers_removed(tmp_path):
@@ -126,3 +129,74 @@ def test_manifest_versions_come_from_the_loaded_modules(monkeypatch):
     assert _versions({"versions": {"matplotlib": "3.0.0"}})["matplotlib"] == "3.0.0"
     assert _versions({"versions": {"matplotlib": ["not", "a", "version"]}})["matplotlib"] is None
     assert _versions({})["matplotlib"] is None
+
+
+# --------------------------------------------------------------------------------------------------
+# the folder under attack and under races
+# --------------------------------------------------------------------------------------------------
+
+
+def test_a_symlinked_runs_folder_is_refused_and_nothing_outside_is_touched(tmp_path):
+    out, outside = tmp_path / "out", tmp_path / "outside"
+    out.mkdir()
+    outside.mkdir()
+    (outside / ".x.tmp").write_text("decoy")  # what the clean-up of leftovers would have removed
+    (out / "runs").symlink_to(outside)
+    with pytest.raises(output.OutputError, match=rf"^{out / 'runs'}: a symbolic link; ") as info:
+        output.prepare(out)
+    assert "\n" not in str(info.value) and isinstance(info.value, PiezobenchError)
+    assert (outside / ".x.tmp").read_text() == "decoy" and sorted(os.listdir(outside)) == [".x.tmp"]
+    assert not (out / output.LOCK_NAME).exists()  # refused before locking; a file named runs: refused too
+    (out / "runs").unlink()
+    (out / "runs").write_text("")
+    with pytest.raises(output.OutputError, match="runs: not a folder"):
+        output.prepare(out)
+
+
+def _hold(out, log: str, trials: int) -> None:
+    """A forked racer: ``trials`` attempts at the lock; each success appends ``start end`` (ns) to ``log``."""
+    import time
+    fd = os.open(log, os.O_WRONLY | os.O_APPEND)
+    for _ in range(trials):
+        try:
+            folder = output.prepare(out)
+        except output.OutputError:
+            continue
+        with folder:
+            start = time.monotonic_ns()
+            time.sleep(0.0005)
+            end = time.monotonic_ns()
+        os.write(fd, f"{start} {end}\n".encode())  # one write of a short line: O_APPEND keeps lines whole
+    os.close(fd)
+
+
+def test_the_lock_has_one_holder_at_a_time_under_forked_racers(tmp_path):
+    log = tmp_path / "holders.log"
+    log.write_text("")
+    children = []
+    for _ in range(3):
+        pid = os.fork()
+        if pid == 0:  # the child: race, and leave without running pytest's exit handlers
+            code = 1
+            try:
+                _hold(tmp_path / "out", str(log), 50)
+                code = 0
+            finally:
+                os._exit(code)
+        children.append(pid)
+    assert all(os.waitpid(pid, 0)[1] == 0 for pid in children)
+    intervals = sorted(tuple(map(int, line.split())) for line in log.read_text().splitlines())
+    assert len(intervals) >= 3  # the lock was taken, often
+    overlaps = [(a, b) for a, b in zip(intervals, intervals[1:]) if b[0] < a[1]]
+    assert overlaps == []
+    assert not (tmp_path / "out" / output.LOCK_NAME).exists()  # each holder removed its own lock
+
+
+def test_release_removes_only_its_own_lock(tmp_path):
+    folder = output.prepare(tmp_path)
+    folder.lock.unlink()  # someone removed it, and another run took the folder
+    other = output.prepare(tmp_path)
+    folder.__exit__()
+    assert other.lock.read_text().split()[0] == str(os.getpid())  # the other run's lock is still there
+    other.__exit__()
+    assert not other.lock.exists()

@@ -430,3 +430,27 @@ def test_creep_is_swept_through_the_fmu_parameter(tmp_path):
     off = [float(re.search(r"off by ([0-9.]+) %", note).group(1)) for note in table["settling_note"]]
     expected = 100.0 - (100.0 - off[0]) * (1 + 0.05) / (1 + 3 * 0.05)
     assert off[1] == pytest.approx(expected, abs=1.0)
+
+
+# --------------------------------------------------------------------------------------------------
+# the output folder: its own files are untrusted
+# --------------------------------------------------------------------------------------------------
+
+_MANIFEST = {"identity": "i", "design": "d", "fmu_sha256": "f", "controllers": ["open_loop"], "columns": []}
+
+
+def test_a_symlinked_parts_folder_is_refused_and_nothing_outside_is_touched(tmp_path):
+    from piezobench.testbench.output import LOCK_NAME, OutputError
+    from piezobench.testbench.sweep import _open_out
+    out, outside = tmp_path / "out", tmp_path / "outside"
+    out.mkdir()
+    outside.mkdir()
+    (outside / ".x.tmp").write_text("decoy")
+    (outside / "0000000-0000003.parquet").write_text("decoy")
+    (out / "parts").symlink_to(outside)
+    with pytest.raises(OutputError, match=rf"^{out / 'parts'}: a symbolic link; ") as info:
+        _open_out(out, _MANIFEST)
+    assert "\n" not in str(info.value)
+    assert sorted(os.listdir(outside)) == [".x.tmp", "0000000-0000003.parquet"]
+    assert all((outside / name).read_text() == "decoy" for name in os.listdir(outside))
+    assert not (out / LOCK_NAME).exists() and not (out / "sweep.json").exists()
