@@ -298,9 +298,18 @@ class CsvStream:
         if self._handle is not None:
             rows = block[(-self._rows) % self.decimate::self.decimate]
             if len(rows):
-                pd.DataFrame(rows, columns=list(self.columns)).to_csv(self._handle, header=self._rows == 0,
-                                                                      index=False)
+                try:
+                    pd.DataFrame(rows, columns=list(self.columns)).to_csv(self._handle, header=self._rows == 0,
+                                                                          index=False)
+                except OSError as exc:
+                    raise self._error(exc) from exc
         self._rows += len(block)
+
+    def _error(self, exc: OSError) -> OutputError:
+        """The one-line error of a failed write (the ``with`` block then removes the temporary file)."""
+        code = errno.errorcode.get(exc.errno, "") if exc.errno else ""
+        why = f"{exc.strerror}, {code}" if exc.strerror and code else (exc.strerror or str(exc))
+        return OutputError(f"{self.path}: cannot write the time series ({why}); its temporary file is removed")
 
     @property
     def digest(self) -> str:
@@ -318,10 +327,16 @@ class CsvStream:
             if exc_type is None:
                 handle.flush()
                 os.fsync(handle.fileno())
-        finally:
             handle.close()
-            if exc_type is not None:
-                self.tmp.unlink(missing_ok=True)
+        except OSError as exc:  # a full disk shows here at the latest
+            with contextlib.suppress(OSError):
+                handle.close()
+            self.tmp.unlink(missing_ok=True)
+            if exc_type is None:
+                raise self._error(exc) from exc
+            return
+        if exc_type is not None:
+            self.tmp.unlink(missing_ok=True)
 
     @staticmethod
     def commit(tmp: Path, path: Path) -> None:
@@ -405,9 +420,10 @@ def write(folder: OutputFolder, scenarios, runs, summary: pd.DataFrame, designs:
     try:
         return _write(folder.path, scenarios, runs, summary, designs, jobs)
     except OSError as exc:
+        where = exc.filename or folder.path
         if exc.errno == errno.ENOSPC:
-            raise OutputError(f"{folder.path}: the disk is full; no result file was left half-written") from exc
-        raise OutputError(f"{folder.path}: cannot write the results ({exc.strerror or exc})") from exc
+            raise OutputError(f"{where}: the disk is full (ENOSPC); no result file was left half-written") from exc
+        raise OutputError(f"{where}: cannot write the results ({exc.strerror or exc})") from exc
 
 
 def _write(out: Path, scenarios, runs, summary, designs, jobs) -> list[str]:

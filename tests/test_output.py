@@ -200,3 +200,43 @@ def test_release_removes_only_its_own_lock(tmp_path):
     assert other.lock.read_text().split()[0] == str(os.getpid())  # the other run's lock is still there
     other.__exit__()
     assert not other.lock.exists()
+
+
+def test_a_full_disk_mid_stream_removes_the_temporary_and_names_the_file(tmp_path, monkeypatch):
+    import errno
+
+    import numpy as np
+    import pandas as pd
+    calls = []
+    real = pd.DataFrame.to_csv
+
+    def full_disk(self, *args, **kwargs):
+        calls.append(1)
+        if len(calls) > 2:
+            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+        return real(self, *args, **kwargs)
+    monkeypatch.setattr(pd.DataFrame, "to_csv", full_disk)
+    path = tmp_path / "runs" / "long__open_loop.csv"
+    path.parent.mkdir()
+    with pytest.raises(output.OutputError) as info:
+        with output.CsvStream(path, ("t_s", "y_um")) as stream:
+            for k in range(5):
+                stream.add({"t_s": np.arange(1000.0) + 1000 * k, "y_um": np.zeros(1000)})
+    message = str(info.value)
+    assert message.startswith(str(path)) and "ENOSPC" in message and "\n" not in message
+    assert os.listdir(path.parent) == []  # no temporary file left, no half file
+
+
+def test_a_full_disk_at_the_flush_removes_the_temporary(tmp_path, monkeypatch):
+    import errno
+
+    import numpy as np
+
+    def full_disk(fd):
+        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+    path = tmp_path / "a__b.csv"
+    with pytest.raises(output.OutputError, match="ENOSPC"):
+        with output.CsvStream(path, ("t_s",)) as stream:
+            stream.add({"t_s": np.arange(10.0)})
+            monkeypatch.setattr(os, "fsync", full_disk)
+    assert os.listdir(tmp_path) == []
