@@ -107,3 +107,7 @@ SWEEP_MAX_ABS_V_EFF_V = 1000.0
 BOUND_CHECK_SAMPLES = 256
 #: Samples per committed chunk of a sweep's results (a kill loses at most the chunks in flight).
 SWEEP_CHUNK_SAMPLES = 4
+
+# --- the output folder (piezobench run / sweep --out) -------------------------------------------------
+#: Largest manifest.json or sweep.json read back, bytes (a suite's manifest is a few tens of kB).
+OUTPUT_MANIFEST_MAX_BYTES = 16 * 2**20

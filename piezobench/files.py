@@ -1,13 +1,15 @@
-"""Files: reading those the user names (only regular files, of bounded size, never a device or a FIFO), and
-telling whether the process that left a lock or a working folder behind still runs."""
+"""Files: reading those the user names (only regular files, of bounded size, never a device or a FIFO), reading
+back a JSON object a run wrote (untrusted: anything else is "not ours"), and telling whether the process that
+left a working folder behind still runs."""
 
 from __future__ import annotations
 
+import json
 import os
 import stat
 from pathlib import Path
 
-__all__ = ["MAX_INPUT_BYTES", "process_alive", "read_user_file"]
+__all__ = ["MAX_INPUT_BYTES", "process_alive", "read_json_object", "read_user_file"]
 
 #: Largest scenario, data or command file read, bytes (a 20 kHz command of an hour as CSV is ~2 GB;
 #: 64 MiB holds about 40 minutes of a 1 kHz CSV command, far more than any scenario needs).
@@ -50,6 +52,40 @@ def read_user_file(path: str | Path, max_bytes: int = MAX_INPUT_BYTES) -> bytes:
     if len(data) > max_bytes:
         raise OSError(0, f"a file larger than the {max_bytes}-byte limit", str(path))
     return data
+
+
+def read_json_object(path: str | Path, max_bytes: int) -> tuple[dict | None, str | None]:
+    """A JSON object read back from a file a run wrote (a manifest), which is untrusted input.
+
+    Parameters
+    ----------
+    path : str or pathlib.Path
+        The file.
+    max_bytes : int
+        Size limit, bytes.
+
+    Returns
+    -------
+    (dict or None, str or None)
+        The object and None; or None and why the file is not one (None, None: there is no such file). A
+        file that is not a regular file, too large, not UTF-8, not JSON, nested too deep for the parser or
+        not an object is never an exception.
+    """
+    try:
+        data = read_user_file(path, max_bytes)
+    except FileNotFoundError:
+        return None, None
+    except OSError as exc:
+        return None, exc.strerror or str(exc)
+    try:
+        found = json.loads(data.decode("utf-8"))
+    except (ValueError, UnicodeDecodeError) as exc:
+        return None, f"not JSON ({str(exc).splitlines()[0][:80]})"
+    except RecursionError:
+        return None, "JSON nested too deep"
+    if not isinstance(found, dict):
+        return None, f"a JSON {type(found).__name__}, not an object"
+    return found, None
 
 
 def process_alive(pid: int) -> bool:

@@ -24,8 +24,10 @@ Rules:
   ``runs/`` (:class:`CsvStream`, with its data digest computed on the way); the write stage renames it
   over ``runs/<label>.csv``, or removes it when the file already holds that content;
 - only the files of the scenarios run now are replaced or removed: the results of other scenarios
-  stay. ``manifest.json`` is untrusted input: a listed path is removed only if it is a regular file
-  inside ``DIR`` reached without a symbolic link.
+  stay;
+- ``manifest.json`` is untrusted input: one that is not a manifest of ours is ignored (with a
+  one-line warning), as are its entries of the wrong shape; a listed path is removed only if it is a
+  regular file inside ``DIR`` reached without a symbolic link.
 """
 
 from __future__ import annotations
@@ -46,8 +48,10 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from piezobench import defaults as D
 from piezobench.atomic import check_replaceable, write_csv_atomic, write_text_atomic
 from piezobench.errors import PiezobenchError
+from piezobench.files import read_json_object
 
 __all__ = ["CsvStream", "OutputError", "OutputFolder", "frame_digest", "prepare", "write"]
 
@@ -200,13 +204,38 @@ def prepare(out_dir: str | Path, subfolder: str = "runs") -> OutputFolder:
 # --------------------------------------------------------------------------------------------------
 
 
+def _warn(message: str) -> None:
+    print(f"piezobench: warning: {message}", file=sys.stderr, flush=True)
+
+
+def _is_files(value: object) -> bool:
+    return isinstance(value, list) and all(isinstance(f, str) for f in value)
+
+
 def _previous_manifest(out: Path) -> dict:
-    """The earlier run's manifest, or an empty one (it is untrusted input: every field is checked)."""
-    try:
-        found = json.loads((out / MANIFEST).read_text())
-    except (OSError, ValueError, UnicodeDecodeError):
+    """The earlier run's manifest, or an empty one.
+
+    It is untrusted input: a manifest that is not one of ours (not a JSON object, nested too deep) is
+    ignored as a whole, and within one the scenario entries and digests of the wrong shape are dropped,
+    each with a one-line warning. What is ignored is never kept nor reused: its files are written again.
+    """
+    path = out / MANIFEST
+    found, problem = read_json_object(path, D.OUTPUT_MANIFEST_MAX_BYTES)
+    if problem is not None:
+        _warn(f"{path}: {problem}; not a manifest of piezobench's, ignored (no earlier result is kept)")
         return {}
-    return found if isinstance(found, dict) else {}
+    if found is None:
+        return {}
+    scenarios = found.get("scenarios")
+    good = [e for e in scenarios if isinstance(e, dict) and isinstance(e.get("name"), str)
+            and _is_files(e.get("files"))] if isinstance(scenarios, list) else []
+    if not isinstance(scenarios, list) or len(good) < len(scenarios):
+        _warn(f"{path}: scenarios: entries without a name string and a list of files; ignored")
+    digests = found.get("digests")
+    kept = {rel: v for rel, v in digests.items() if isinstance(v, dict)} if isinstance(digests, dict) else {}
+    if not isinstance(digests, dict) or len(kept) < len(digests):
+        _warn(f"{path}: digests: entries that are not objects; ignored")
+    return {**found, "scenarios": good, "digests": kept}
 
 
 def _safe_relative(name: object) -> str | None:
@@ -240,7 +269,7 @@ def _file_state(path: Path) -> dict:
 
 def _unchanged(out: Path, rel: str, digest: str, previous: dict) -> bool:
     """Whether ``out/rel`` already holds content of ``digest`` (as recorded, untouched since)."""
-    entry = previous.get("digests", {}).get(rel) if isinstance(previous.get("digests"), dict) else None
+    entry = previous.get("digests", {}).get(rel)
     path = _regular_inside(out, rel)
     if not isinstance(entry, dict) or path is None or entry.get("data") != digest:
         return False
@@ -398,7 +427,7 @@ def _sha256(path: Path) -> str:
 def _merged_summary(out: Path, summary: pd.DataFrame, previous: dict) -> pd.DataFrame:
     """This run's rows, after the earlier rows of scenarios this run did not rerun."""
     names = set(summary["scenario"])
-    kept = {s.get("name") for s in previous.get("scenarios", []) if isinstance(s, dict)} - names
+    kept = {s["name"] for s in previous.get("scenarios", [])} - names
     try:
         earlier = pd.read_csv(out / SUMMARY) if kept else None
     except (OSError, ValueError, pd.errors.ParserError):
@@ -487,13 +516,13 @@ def _write(out: Path, scenarios, runs, summary, designs, jobs) -> list[str]:
     plots.update({f"robustness (design {i})": out / rel for i, rel in enumerate(robustness, 1)})
     report.write_report_md(merged, plots, out, notes=notes, designs=[d.report for d in designs.values()])
 
-    earlier = {s["name"]: s for s in previous.get("scenarios", []) if isinstance(s, dict) and "name" in s}
+    earlier = {s["name"]: s for s in previous.get("scenarios", [])}
     entries = [e for name, e in earlier.items() if name not in files]  # scenarios of earlier runs, kept
     entries += [{"name": sc.name, "file": str(sc.source), "sha256": sc.scenario_hash,
                  "sensor_seed": sc.sensor.seed, "design_seed": sc.plant.design.seed,
                  "flags": list(sc.flags), "files": files[sc.name]} for sc in scenarios]
-    kept_digests = {rel: v for rel, v in (previous.get("digests") or {}).items()
-                    if any(rel in e.get("files", []) for e in entries if e.get("name") not in files)}
+    kept_digests = {rel: v for rel, v in previous.get("digests", {}).items()
+                    if any(rel in e["files"] for e in entries if e["name"] not in files)}
     manifest = {
         "created_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
         "command": sys.argv,
@@ -508,8 +537,7 @@ def _write(out: Path, scenarios, runs, summary, designs, jobs) -> list[str]:
     write_text_atomic(out / MANIFEST, json.dumps(manifest, indent=2, default=_json_default))
 
     for name in files:  # files an earlier run wrote for the scenarios rerun now, not written again
-        listed = earlier.get(name, {}).get("files")
-        remove_stale(out, listed if isinstance(listed, list) else [], set(manifest["files"]))
+        remove_stale(out, earlier.get(name, {}).get("files", []), set(manifest["files"]))
     return manifest["files"]
 
 

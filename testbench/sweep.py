@@ -45,7 +45,8 @@ import pandas as pd
 
 from piezobench import defaults as D
 from piezobench.atomic import save_figure_atomic, write_bytes_atomic, write_csv_atomic, write_text_atomic
-from piezobench.errors import ScenarioError, UsageError
+from piezobench.errors import ScenarioError, UsageError, one_line
+from piezobench.files import read_json_object, read_user_file
 from piezobench.testbench import runner
 from piezobench.testbench.designcache import CompiledDesign
 from piezobench.testbench.scoring import SCORE_KEYS, SCORE_TEXT_KEYS
@@ -308,30 +309,44 @@ def _manifest(sweep: SweepConfig, design: CompiledDesign, fmu_sha: str) -> dict:
 
 
 def _open_out(out: Path, manifest: dict):
-    """Create and lock ``out`` (with a real folder ``parts/``); refuse a folder holding another sweep's parts."""
+    """Create and lock ``out`` (with a real folder ``parts/``); refuse a folder holding another sweep's parts.
+
+    ``sweep.json`` is untrusted input: one that is not a JSON object (or not a sweep's) counts as another
+    sweep's when there are parts, and is replaced when there are none.
+    """
     from piezobench.testbench.output import OutputError, prepare
     folder = prepare(out, _PARTS)
     path = out / _MANIFEST
-    if path.is_file():
-        try:
-            old = json.loads(path.read_text())
-        except (OSError, ValueError):
-            old = {}
-        keys = ("identity", "design", "fmu_sha256", "controllers", "columns")
-        if any(old.get(k) != manifest[k] for k in keys) and any((out / _PARTS).glob("*.parquet")):
-            folder.__exit__()
-            which = next(k for k in keys if old.get(k) != manifest[k])
-            raise OutputError(f"{out}: holds the results of another sweep ({which} differs: another sweep "
-                              "file, seed, base scenario or code); choose another --out or remove it")
+    old, _ = read_json_object(path, D.OUTPUT_MANIFEST_MAX_BYTES)
+    old = old or {}
+    keys = ("identity", "design", "fmu_sha256", "controllers", "columns")
+    if any(old.get(k) != manifest[k] for k in keys) and any((out / _PARTS).glob("*.parquet")):
+        folder.__exit__()
+        which = next(k for k in keys if old.get(k) != manifest[k])
+        raise OutputError(f"{out}: holds the results of another sweep ({which} differs in {path}: another sweep "
+                          "file, seed, base scenario or code); choose another --out or remove it")
     write_text_atomic(path, json.dumps(manifest, indent=2) + "\n")
     return folder
 
 
-def _read_parts(out: Path) -> pd.DataFrame:
-    parts = sorted((out / _PARTS).glob("*.parquet"))
-    if not parts:
-        return pd.DataFrame()
-    return pd.concat([pd.read_parquet(p) for p in parts], ignore_index=True)
+def _read_parts(out: Path, sweep: SweepConfig) -> pd.DataFrame:
+    """The rows of the committed parts. A part is untrusted input: one that is not a regular file, cannot be
+    read as Parquet or lacks the sweep's columns is left out with a one-line warning (its samples run again)."""
+    columns = {"sample", "controller", *sweep.columns, *RUN_COLUMNS}
+    frames = []
+    for p in sorted((out / _PARTS).glob("*.parquet")):
+        try:
+            df = pd.read_parquet(io.BytesIO(read_user_file(p)))
+            problem = None if columns <= set(df.columns) else "not a part of this sweep (columns differ)"
+        except (OSError, ValueError, ImportError) as exc:  # pyarrow's ArrowInvalid is a ValueError
+            problem = f"not a Parquet file ({one_line(exc)[:80]})"
+        except Exception as exc:  # noqa: BLE001 - the Parquet reader's own errors on a damaged file
+            problem = f"a damaged Parquet file ({type(exc).__name__}: {one_line(exc)[:80]})"
+        if problem is None:
+            frames.append(df)
+        else:
+            print(f"piezobench sweep: warning: {p}: {problem}; ignored, its samples run again", file=sys.stderr)
+    return pd.concat(frames, ignore_index=True) if frames else pd.DataFrame()
 
 
 def _write_part(out: Path, rows: list[dict]) -> None:
@@ -465,7 +480,7 @@ def run_sweep(path, out_dir=None, samples: int | None = None, workers: int | Non
     fmu_sha = hashlib.sha256(fmu_bytes).hexdigest()
     out = Path(out_dir) if out_dir is not None else Path("results") / f"sweep_{sweep.name}"
     with _open_out(out, _manifest(sweep, design, fmu_sha)):
-        parts = _read_parts(out)
+        parts = _read_parts(out, sweep)
         done = set(parts["sample"].unique().tolist()) if len(parts) else set()
         todo = [s for s in samples_of(sweep) if s.index not in done]
         total = sweep.samples * len(sweep.controllers)
@@ -485,7 +500,7 @@ def run_sweep(path, out_dir=None, samples: int | None = None, workers: int | Non
                 finally:
                     bar.close()
             timing["wall_s"] = time.perf_counter() - t0
-        table = _table(_read_parts(out), sweep)
+        table = _table(_read_parts(out, sweep), sweep)
         buffer = io.BytesIO()
         table.to_parquet(buffer, index=False)
         write_bytes_atomic(out / "sweep.parquet", buffer.getvalue())

@@ -240,3 +240,49 @@ def test_a_full_disk_at_the_flush_removes_the_temporary(tmp_path, monkeypatch):
             stream.add({"t_s": np.arange(10.0)})
             monkeypatch.setattr(os, "fsync", full_disk)
     assert os.listdir(tmp_path) == []
+
+
+STEP = ('description = "short step"\ncontrollers = ["open_loop", "pi_double_lead"]\nduration_s = 0.02\n'
+        '[command]\ntype = "step"\namplitude_um = 20.0\n')
+
+
+@pytest.fixture(scope="module")
+def step_results(tmp_path_factory):
+    """A short step run (its Results; nothing written)."""
+    from piezobench.testbench.runner import run
+    path = tmp_path_factory.mktemp("scenario") / "step.toml"
+    path.write_text(STEP)
+    return run(path)
+
+
+@pytest.mark.parametrize("text, words", [
+    ("[" * 100_000 + "]" * 100_000, "nested too deep"),
+    ("[1, 2]", "a JSON list, not an object"),
+    ('{"complete": true, "digests": [1], "scenarios": []}', "digests: "),
+    ('{"complete": true, "digests": {}, "scenarios": [{"name": ["a", "list"], "files": ["summary.csv"]}]}',
+     "scenarios: "),
+    ("\xff not text", "not JSON"),
+])
+def test_a_manifest_that_is_not_ours_is_ignored_with_one_warning_line(step_results, tmp_path, capsys, text,
+                                                                      words):
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "manifest.json").write_bytes(text.encode("utf-8", "surrogateescape") if "\xff" not in text
+                                        else b"\xff not text")
+    assert step_results.write(out)  # no traceback: the folder is not bricked
+    warning = capsys.readouterr().err.strip().splitlines()
+    assert len(warning) == 1 and words in warning[0] and str(out / "manifest.json") in warning[0]
+    assert step_results.write(out) and capsys.readouterr().err == ""  # the manifest written is ours
+
+
+def test_the_command_line_refuses_a_symlinked_runs_folder_in_one_line(tmp_path, capsys):
+    from piezobench.testbench.cli import main
+    scenario = tmp_path / "step.toml"
+    scenario.write_text(STEP)
+    (tmp_path / "outside").mkdir()
+    (tmp_path / "out").mkdir()
+    (tmp_path / "out" / "runs").symlink_to(tmp_path / "outside")
+    assert main(["run", str(scenario), "--quiet", "--out", str(tmp_path / "out")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and str(tmp_path / "out" / "runs") in err[0] and "symbolic link" in err[0]
+    assert os.listdir(tmp_path / "outside") == []

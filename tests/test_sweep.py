@@ -454,3 +454,41 @@ def test_a_symlinked_parts_folder_is_refused_and_nothing_outside_is_touched(tmp_
     assert sorted(os.listdir(outside)) == [".x.tmp", "0000000-0000003.parquet"]
     assert all((outside / name).read_text() == "decoy" for name in os.listdir(outside))
     assert not (out / LOCK_NAME).exists() and not (out / "sweep.json").exists()
+
+
+@pytest.mark.parametrize("text", ["[1, 2]", "[" * 100_000 + "]" * 100_000, '"text"', "{"])
+def test_a_sweep_json_that_is_not_an_object_is_another_sweeps_or_replaced(tmp_path, text):
+    import json
+
+    from piezobench.testbench.output import OutputError
+    from piezobench.testbench.sweep import _open_out
+    out = tmp_path / "out"
+    (out / "parts").mkdir(parents=True)
+    (out / "sweep.json").write_text(text)
+    with _open_out(out, _MANIFEST):  # no parts: nothing to protect, the file is replaced
+        pass
+    assert json.loads((out / "sweep.json").read_text()) == _MANIFEST
+    (out / "sweep.json").write_text(text)
+    (out / "parts" / "0000000-0000003.parquet").write_bytes(b"")
+    with pytest.raises(OutputError, match=r"holds the results of another sweep \(identity differs in .*sweep.json") \
+            as info:
+        _open_out(out, _MANIFEST)
+    assert "\n" not in str(info.value)
+
+
+def test_a_corrupt_part_is_ignored_with_one_warning_line_and_its_samples_run_again(tmp_path, capsys):
+    from piezobench.testbench.sweep import RUN_COLUMNS, _read_parts
+    sweep = load_sweep(_write(tmp_path, SMALL))
+    parts = tmp_path / "out" / "parts"
+    parts.mkdir(parents=True)
+    good = pd.DataFrame({"sample": [0], "controller": ["hinf_cancel"], **{c: [0.0] for c in sweep.columns},
+                         **{c: [0.0] for c in RUN_COLUMNS}})
+    good.to_parquet(parts / "0000000-0000000.parquet", index=False)
+    (parts / "0000001-0000001.parquet").write_bytes(b"PAR1 not really")
+    pd.DataFrame({"x": [1]}).to_parquet(parts / "0000002-0000002.parquet", index=False)  # another table
+    (parts / "0000003-0000003.parquet").mkdir()  # not a file
+    found = _read_parts(tmp_path / "out", sweep)
+    assert list(found["sample"]) == [0]
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert len(lines) == 3 and all("warning" in line and "ignored" in line for line in lines)
+    assert [name in line for name, line in zip(("0000001", "0000002", "0000003"), lines)] == [True] * 3
