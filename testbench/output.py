@@ -7,8 +7,9 @@ Folder ``DIR`` (``--out``) holds::
                            sample; none with ``[output] time_series = "none"``)
     <scenario>_*.png, robustness_*.png  plots
     report.md              scores and figures
-    manifest.json          versions (the run's packages; each design's with it), seeds, FMU and scenario
-                           hashes, and the files of each scenario
+    manifest.json          written last, ``"complete": true``: versions (the run's packages; each design's
+                           with it), seeds, FMU and scenario hashes, the files of each scenario, and every
+                           file's size, time and SHA-256 (``digests``)
     .piezobench.lock       while a run writes here (flocked; holds the process id)
 
 Rules:
@@ -25,7 +26,11 @@ Rules:
   over ``runs/<label>.csv``, or removes it when the file already holds that content;
 - only the files of the scenarios run now are replaced or removed: the results of other scenarios
   stay;
-- ``manifest.json`` is untrusted input: one that is not a manifest of ours is ignored (with a
+- a reader trusts only what a complete manifest lists with its SHA-256 (:func:`read_result_set`): a
+  write stage stopped part-way leaves the previous manifest, which the files replaced by then no longer
+  match; a rerun trusts the folder the same way (the earlier summary rows are kept only from the summary
+  that manifest recorded);
+- ``manifest.json`` is untrusted input: one that is not a complete manifest of ours is ignored (with a
   one-line warning), as are its entries of the wrong shape; a listed path is removed only if it is a
   regular file inside ``DIR`` reached without a symbolic link.
 """
@@ -53,7 +58,7 @@ from piezobench.atomic import check_replaceable, write_csv_atomic, write_text_at
 from piezobench.errors import PiezobenchError
 from piezobench.files import read_json_object
 
-__all__ = ["CsvStream", "OutputError", "OutputFolder", "frame_digest", "prepare", "write"]
+__all__ = ["CsvStream", "OutputError", "OutputFolder", "frame_digest", "prepare", "read_result_set", "write"]
 
 LOCK_NAME = ".piezobench.lock"
 MANIFEST = "manifest.json"
@@ -215,12 +220,15 @@ def _is_files(value: object) -> bool:
 def _previous_manifest(out: Path) -> dict:
     """The earlier run's manifest, or an empty one.
 
-    It is untrusted input: a manifest that is not one of ours (not a JSON object, nested too deep) is
-    ignored as a whole, and within one the scenario entries and digests of the wrong shape are dropped,
-    each with a one-line warning. What is ignored is never kept nor reused: its files are written again.
+    It is untrusted input: a manifest that is not a complete one of ours (not a JSON object, nested too
+    deep, not marked ``"complete": true``) is ignored as a whole, and within one the scenario entries and
+    digests of the wrong shape are dropped, each with a one-line warning. What is ignored is never kept
+    nor reused: its files are written again.
     """
     path = out / MANIFEST
     found, problem = read_json_object(path, D.OUTPUT_MANIFEST_MAX_BYTES)
+    if found is not None and found.get("complete") is not True:
+        problem = "not marked complete"
     if problem is not None:
         _warn(f"{path}: {problem}; not a manifest of piezobench's, ignored (no earlier result is kept)")
         return {}
@@ -384,10 +392,18 @@ class _Writer:
     def file(self, rel: str, digest: str, write) -> str:
         """Write ``out/rel`` with ``write(path)`` unless it already holds ``digest``; returns ``rel``."""
         digest = hashlib.sha256((digest + self._code).encode()).hexdigest()
-        if not _unchanged(self.out, rel, digest, self.previous):
+        if _unchanged(self.out, rel, digest, self.previous):
+            sha = self.previous["digests"][rel].get("sha256")
+            self.digests[rel] = {"data": digest, **_file_state(self.out / rel),
+                                 "sha256": sha if isinstance(sha, str) else _sha256(self.out / rel)}
+        else:
             write(self.out / rel)
-        self.digests[rel] = {"data": digest, **_file_state(self.out / rel)}
+            self.record(rel, data=digest)
         return rel
+
+    def record(self, rel: str, **entry) -> None:
+        """Record the state and SHA-256 of the file ``out/rel`` just written."""
+        self.digests[rel] = {**entry, **_file_state(self.out / rel), "sha256": _sha256(self.out / rel)}
 
 
 def _versions(previous: dict) -> dict:
@@ -425,11 +441,18 @@ def _sha256(path: Path) -> str:
 
 
 def _merged_summary(out: Path, summary: pd.DataFrame, previous: dict) -> pd.DataFrame:
-    """This run's rows, after the earlier rows of scenarios this run did not rerun."""
+    """This run's rows, after the earlier rows of scenarios this run did not rerun (read from the summary
+    the earlier manifest lists, only if it is the file that manifest recorded)."""
     names = set(summary["scenario"])
     kept = {s["name"] for s in previous.get("scenarios", [])} - names
+    entry = previous.get("digests", {}).get(SUMMARY, {})
+    path = _regular_inside(out, SUMMARY)
+    if kept and (path is None or entry.get("sha256") != _sha256(path)):
+        _warn(f"{out / SUMMARY}: not the file {out / MANIFEST} lists; the rows of {', '.join(sorted(kept))} "
+              "are not kept")
+        return summary
     try:
-        earlier = pd.read_csv(out / SUMMARY) if kept else None
+        earlier = pd.read_csv(path) if kept else None
     except (OSError, ValueError, pd.errors.ParserError):
         earlier = None
     if earlier is None or "scenario" not in earlier:
@@ -508,6 +531,7 @@ def _write(out: Path, scenarios, runs, summary, designs, jobs) -> list[str]:
 
     merged = _merged_summary(out, summary, previous)
     report.write_summary(merged, out)
+    writer.record(SUMMARY)
     plots = {}
     for sc in scenarios:
         for rel in files[sc.name]:
@@ -515,15 +539,18 @@ def _write(out: Path, scenarios, runs, summary, designs, jobs) -> list[str]:
                 plots[f"{sc.name}: {Path(rel).stem.split('_')[-1]}"] = out / rel
     plots.update({f"robustness (design {i})": out / rel for i, rel in enumerate(robustness, 1)})
     report.write_report_md(merged, plots, out, notes=notes, designs=[d.report for d in designs.values()])
+    writer.record("report.md")
 
     earlier = {s["name"]: s for s in previous.get("scenarios", [])}
-    entries = [e for name, e in earlier.items() if name not in files]  # scenarios of earlier runs, kept
+    kept = set(merged["scenario"]) - set(files)  # scenarios of earlier runs whose rows were kept
+    entries = [e for name, e in earlier.items() if name in kept]
     entries += [{"name": sc.name, "file": str(sc.source), "sha256": sc.scenario_hash,
                  "sensor_seed": sc.sensor.seed, "design_seed": sc.plant.design.seed,
                  "flags": list(sc.flags), "files": files[sc.name]} for sc in scenarios]
     kept_digests = {rel: v for rel, v in previous.get("digests", {}).items()
                     if any(rel in e["files"] for e in entries if e["name"] not in files)}
     manifest = {
+        "complete": True,
         "created_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
         "command": sys.argv,
         "versions": _versions(previous),
@@ -539,6 +566,31 @@ def _write(out: Path, scenarios, runs, summary, designs, jobs) -> list[str]:
     for name in files:  # files an earlier run wrote for the scenarios rerun now, not written again
         remove_stale(out, earlier.get(name, {}).get("files", []), set(manifest["files"]))
     return manifest["files"]
+
+
+def read_result_set(out_dir: str | Path) -> dict[str, Path]:
+    """The result files of ``out_dir`` a reader can trust: those its complete manifest lists, each still
+    the file recorded there (same SHA-256).
+
+    The manifest is written last, marked ``"complete": true``: a write stage that stopped part-way left
+    the previous manifest, and the files it had replaced by then no longer match it.
+
+    Returns
+    -------
+    dict
+        Relative path -> path, for every listed file that matches (``manifest.json`` itself included);
+        empty when there is no complete manifest.
+    """
+    out = Path(out_dir)
+    previous = _previous_manifest(out)
+    if not previous:
+        return {}
+    found = {MANIFEST: out / MANIFEST}
+    for rel, entry in previous["digests"].items():
+        path = _regular_inside(out, rel) if _safe_relative(rel) == rel else None
+        if path is not None and entry.get("sha256") == _sha256(path):
+            found[rel] = path
+    return found
 
 
 def remove_stale(out: Path, listed: list, keep: set) -> None:

@@ -255,12 +255,45 @@ def step_results(tmp_path_factory):
     return run(path)
 
 
+def test_an_interrupted_write_stage_leaves_the_previous_complete_set(step_results, tmp_path, monkeypatch):
+    import json
+
+    from piezobench.testbench import report
+    out = tmp_path / "out"
+    step_results.write(out)
+    first = output.read_result_set(out)
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert manifest["complete"] is True and set(first) == {*manifest["files"], "manifest.json"}
+    before = {rel: p.read_bytes() for rel, p in first.items()}
+
+    run = step_results.runs[0]
+    run.series = run.series.assign(y_um=run.series["y_um"] + 1.0)  # new content: its CSV and plot change
+
+    def killed(*args, **kwargs):
+        raise KeyboardInterrupt  # the write stage stops after the time series and the plot
+    monkeypatch.setattr(report, "write_summary", killed)
+    with pytest.raises(KeyboardInterrupt):
+        step_results.write(out)
+    seen = output.read_result_set(out)
+    changed = {"runs/step__open_loop.csv", "step_step.png"}
+    assert set(first) - set(seen) == changed  # the replaced files are not the set's any more
+    assert all(p.read_bytes() == before[rel] for rel, p in seen.items())  # what is trusted is the old set
+    assert not (out / output.LOCK_NAME).exists()
+
+    monkeypatch.undo()
+    step_results.write(out)  # the rerun trusts only what matches: it writes the set again, complete
+    again = output.read_result_set(out)
+    assert set(again) == set(first) and again["runs/step__open_loop.csv"].read_bytes() != before[
+        "runs/step__open_loop.csv"]
+
+
 @pytest.mark.parametrize("text, words", [
     ("[" * 100_000 + "]" * 100_000, "nested too deep"),
     ("[1, 2]", "a JSON list, not an object"),
     ('{"complete": true, "digests": [1], "scenarios": []}', "digests: "),
     ('{"complete": true, "digests": {}, "scenarios": [{"name": ["a", "list"], "files": ["summary.csv"]}]}',
      "scenarios: "),
+    ('{"scenarios": []}', "not marked complete"),
     ("\xff not text", "not JSON"),
 ])
 def test_a_manifest_that_is_not_ours_is_ignored_with_one_warning_line(step_results, tmp_path, capsys, text,
@@ -272,7 +305,7 @@ def test_a_manifest_that_is_not_ours_is_ignored_with_one_warning_line(step_resul
     assert step_results.write(out)  # no traceback: the folder is not bricked
     warning = capsys.readouterr().err.strip().splitlines()
     assert len(warning) == 1 and words in warning[0] and str(out / "manifest.json") in warning[0]
-    assert step_results.write(out) and capsys.readouterr().err == ""  # the manifest written is ours
+    assert len(output.read_result_set(out)) == 1 + len(step_results.write(out))
 
 
 def test_the_command_line_refuses_a_symlinked_runs_folder_in_one_line(tmp_path, capsys):
