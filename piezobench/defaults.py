@@ -111,3 +111,5 @@ SWEEP_CHUNK_SAMPLES = 4
 # --- the output folder (piezobench run / sweep --out) -------------------------------------------------
 #: Largest manifest.json or sweep.json read back, bytes (a suite's manifest is a few tens of kB).
 OUTPUT_MANIFEST_MAX_BYTES = 16 * 2**20
+#: Seconds a ``git`` query for the manifest's source commit may take before it is given up.
+GIT_TIMEOUT_S = 5.0

@@ -8,8 +8,8 @@ Folder ``DIR`` (``--out``) holds::
     <scenario>_*.png, robustness_*.png  plots
     report.md              scores and figures
     manifest.json          written last, ``"complete": true``: versions (the run's packages; each design's
-                           with it), seeds, FMU and scenario hashes, the files of each scenario, and every
-                           file's size, time and SHA-256 (``digests``)
+                           with it), the code's git commit (``source``), seeds, FMU and scenario hashes,
+                           the files of each scenario, and every file's size, time and SHA-256 (``digests``)
     .piezobench.lock       while a run writes here (flocked; holds the process id)
 
 Rules:
@@ -58,7 +58,8 @@ from piezobench.atomic import check_replaceable, write_csv_atomic, write_text_at
 from piezobench.errors import PiezobenchError
 from piezobench.files import read_json_object
 
-__all__ = ["CsvStream", "OutputError", "OutputFolder", "frame_digest", "prepare", "read_result_set", "write"]
+__all__ = ["CsvStream", "OutputError", "OutputFolder", "frame_digest", "prepare", "read_result_set", "source_revision",
+           "write"]
 
 LOCK_NAME = ".piezobench.lock"
 MANIFEST = "manifest.json"
@@ -423,6 +424,40 @@ def _versions(previous: dict) -> dict:
     return out
 
 
+def source_revision(where: Path | None = None) -> dict:
+    """The git commit of the code that ran and whether its tree had changes, for the manifest.
+
+    Parameters
+    ----------
+    where : pathlib.Path, optional
+        A folder of the checkout (default: the one this module is in).
+
+    Returns
+    -------
+    dict
+        ``commit`` (40 hex digits) and ``dirty`` (bool), both None when they cannot be known; then ``note``
+        says why (no git, not a git checkout, git took longer than
+        :data:`~piezobench.defaults.GIT_TIMEOUT_S`). Never raises.
+    """
+    import subprocess
+    where = Path(__file__).resolve().parent if where is None else where
+
+    def git(*args: str) -> str:
+        return subprocess.run(["git", "-C", str(where), *args], capture_output=True, text=True, check=True,
+                              timeout=D.GIT_TIMEOUT_S, stdin=subprocess.DEVNULL).stdout
+    try:
+        git("ls-files", "--error-unmatch", "--", ".")  # a folder git tracks, not one inside some other checkout
+        commit = git("rev-parse", "--verify", "HEAD").strip()
+        dirty = bool(git("status", "--porcelain", "--untracked-files=no").strip())
+    except FileNotFoundError:
+        return {"commit": None, "dirty": None, "note": "git not found"}
+    except subprocess.TimeoutExpired:
+        return {"commit": None, "dirty": None, "note": f"git took longer than {D.GIT_TIMEOUT_S:g} s"}
+    except (subprocess.CalledProcessError, OSError):
+        return {"commit": None, "dirty": None, "note": "not a git checkout"}
+    return {"commit": commit, "dirty": dirty}
+
+
 def _json_default(x):
     if isinstance(x, np.generic):
         return x.item()
@@ -554,6 +589,7 @@ def _write(out: Path, scenarios, runs, summary, designs, jobs) -> list[str]:
         "created_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
         "command": sys.argv,
         "versions": _versions(previous),
+        "source": source_revision(),
         "jobs": jobs,
         "scenarios": entries,
         "fmus": [{"path": str(p), "sha256": _sha256(p)} for p in sorted({run.fmu_path for run in runs})],

@@ -264,6 +264,7 @@ def test_an_interrupted_write_stage_leaves_the_previous_complete_set(step_result
     first = output.read_result_set(out)
     manifest = json.loads((out / "manifest.json").read_text())
     assert manifest["complete"] is True and set(first) == {*manifest["files"], "manifest.json"}
+    assert {"commit", "dirty"} <= set(manifest["source"])
     before = {rel: p.read_bytes() for rel, p in first.items()}
 
     run = step_results.runs[0]
@@ -306,6 +307,25 @@ def test_a_manifest_that_is_not_ours_is_ignored_with_one_warning_line(step_resul
     warning = capsys.readouterr().err.strip().splitlines()
     assert len(warning) == 1 and words in warning[0] and str(out / "manifest.json") in warning[0]
     assert len(output.read_result_set(out)) == 1 + len(step_results.write(out))
+
+
+def test_the_manifest_names_the_code_that_ran(tmp_path, monkeypatch):
+    import re
+    import shutil
+
+    import piezobench
+    here = output.source_revision()
+    if here["commit"] is not None:  # run from a git checkout
+        assert re.fullmatch("[0-9a-f]{40}", here["commit"]) and isinstance(here["dirty"], bool)
+    assert output.source_revision(tmp_path) == {"commit": None, "dirty": None, "note": "not a git checkout"}
+    sleep = shutil.which("sleep")
+    monkeypatch.setenv("PATH", str(tmp_path))  # no git on the path
+    assert output.source_revision() == {"commit": None, "dirty": None, "note": "git not found"}
+    (tmp_path / "git").write_text(f"#!/bin/sh\nexec {sleep} 10\n")  # a git that hangs
+    (tmp_path / "git").chmod(0o755)
+    monkeypatch.setattr(output.D, "GIT_TIMEOUT_S", 0.2)
+    assert output.source_revision() == {"commit": None, "dirty": None, "note": "git took longer than 0.2 s"}
+    assert output._versions({})["piezobench"] == piezobench.__version__
 
 
 def test_the_command_line_refuses_a_symlinked_runs_folder_in_one_line(tmp_path, capsys):
