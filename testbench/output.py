@@ -7,15 +7,17 @@ Folder ``DIR`` (``--out``) holds::
                            sample; none with ``[output] time_series = "none"``)
     <scenario>_*.png, robustness_*.png  plots
     report.md              scores and figures
-    manifest.json          versions (the run's packages; each design's with it), seeds, FMU and scenario
-                           hashes, and the files of each scenario
-    .piezobench.lock       while a run writes here (holds the process id)
+    manifest.json          written last, ``"complete": true``: versions (the run's packages; each design's
+                           with it), the code's git commit (``source``), seeds, FMU and scenario hashes,
+                           the files of each scenario, and every file's size, time and SHA-256 (``digests``)
+    .piezobench.lock       while a run writes here (flocked; holds the process id)
 
 Rules:
 
-- before anything runs, ``DIR`` must be (or become) a writable folder, and it is locked: a second run
-  into a folder in use stops with the lock's path and the process holding it; the lock of a process
-  that no longer exists is taken over, and temporary files a killed run left are removed;
+- before anything runs, ``DIR`` must be (or become) a writable folder whose ``runs/`` is a real folder
+  (not a symbolic link), and it is locked with :func:`fcntl.flock` for the whole run: a second run into a
+  folder in use stops with the lock's path and the process holding it; the lock of a killed run is
+  released by the kernel, and temporary files a killed run left are removed;
 - every file is written atomically (:mod:`piezobench.atomic`); a file whose content would not change
   (same data digest, same size and modification time as recorded) is not rewritten, which makes a
   warm rerun cheap;
@@ -23,12 +25,19 @@ Rules:
   ``runs/`` (:class:`CsvStream`, with its data digest computed on the way); the write stage renames it
   over ``runs/<label>.csv``, or removes it when the file already holds that content;
 - only the files of the scenarios run now are replaced or removed: the results of other scenarios
-  stay. ``manifest.json`` is untrusted input: a listed path is removed only if it is a regular file
-  inside ``DIR`` reached without a symbolic link.
+  stay;
+- a reader trusts only what a complete manifest lists with its SHA-256 (:func:`read_result_set`): a
+  write stage stopped part-way leaves the previous manifest, which the files replaced by then no longer
+  match; a rerun trusts the folder the same way (the earlier summary rows are kept only from the summary
+  that manifest recorded);
+- ``manifest.json`` is untrusted input: one that is not a complete manifest of ours is ignored (with a
+  one-line warning), as are its entries of the wrong shape; a listed path is removed only if it is a
+  regular file inside ``DIR`` reached without a symbolic link.
 """
 
 from __future__ import annotations
 
+import contextlib
 import errno
 import hashlib
 import json
@@ -44,11 +53,13 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from piezobench import defaults as D
 from piezobench.atomic import check_replaceable, write_csv_atomic, write_text_atomic
 from piezobench.errors import PiezobenchError
-from piezobench.files import process_alive
+from piezobench.files import read_json_object
 
-__all__ = ["CsvStream", "OutputError", "OutputFolder", "frame_digest", "prepare", "write"]
+__all__ = ["CsvStream", "OutputError", "OutputFolder", "frame_digest", "prepare", "read_result_set", "source_revision",
+           "write"]
 
 LOCK_NAME = ".piezobench.lock"
 MANIFEST = "manifest.json"
@@ -61,9 +72,19 @@ class OutputError(PiezobenchError):
 
 @dataclass
 class OutputFolder:
-    """A checked, locked output folder (a context manager that releases the lock)."""
+    """A checked, locked output folder (a context manager that releases the lock).
+
+    Attributes
+    ----------
+    path : pathlib.Path
+        The folder.
+    lock_fd : int or None
+        The open lock file, on which this process holds an exclusive :func:`fcntl.flock` (the kernel drops it
+        when the process ends, however it ends); None once released.
+    """
 
     path: Path
+    lock_fd: int | None = None
 
     @property
     def lock(self) -> Path:
@@ -73,37 +94,87 @@ class OutputFolder:
         return self
 
     def __exit__(self, *exc) -> None:
-        self.lock.unlink(missing_ok=True)
+        fd, self.lock_fd = self.lock_fd, None
+        if fd is None:
+            return
+        try:  # remove the lock file only if it is still ours (the flock is held: nobody else can own it now)
+            if _same_file(fd, self.lock):
+                self.lock.unlink()
+        finally:
+            os.close(fd)
 
 
-def _take_lock(lock: Path) -> None:
-    for _ in range(2):
+def _same_file(fd: int, path: Path) -> bool:
+    """Whether ``path`` (not followed if a link) is the file open as ``fd``."""
+    try:
+        here, there = os.fstat(fd), os.lstat(path)
+    except FileNotFoundError:
+        return False
+    return (here.st_dev, here.st_ino) == (there.st_dev, there.st_ino)
+
+
+def _take_lock(lock: Path) -> int:
+    """Hold an exclusive :func:`fcntl.flock` on ``lock`` (created if absent); returns its descriptor.
+
+    The lock file holds the holder's process id, for the message of a run that is refused. Its existence
+    means nothing: a file whose flock nobody holds (its run was killed) is simply locked again. A holder
+    removes the file while it holds the flock, so a waiter that then locks the removed file sees that it
+    is no longer the one at ``lock`` and tries again.
+    """
+    import fcntl
+    for _ in range(100):
+        fd = os.open(lock, os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW | getattr(os, "O_CLOEXEC", 0), 0o644)
         try:
-            fd = os.open(lock, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o644)
-        except FileExistsError:
-            try:
-                pid = int(lock.read_text().split()[0])
-            except (OSError, ValueError, IndexError):
-                pid = -1
-            if pid > 0 and pid != os.getpid() and process_alive(pid):
-                raise OutputError(f"{lock.parent}: in use by process {pid} (lock {lock}); wait for it, or "
-                                  "choose another --out") from None
-            lock.unlink(missing_ok=True)  # stale: its process is gone
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            text = os.pread(fd, 32, 0).decode("ascii", "replace").split()
+            os.close(fd)
+            holder = f"process {text[0]}" if text and text[0].isdigit() else "another process"
+            raise OutputError(f"{lock.parent}: in use by {holder} (lock {lock}); wait for it, or choose another "
+                              "--out") from None
+        except BaseException:
+            os.close(fd)
+            raise
+        if not _same_file(fd, lock):  # locked a lock file its holder has just removed
+            os.close(fd)
             continue
-        with os.fdopen(fd, "w") as handle:
-            handle.write(f"{os.getpid()}\n")
-        return
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
+        return fd
     raise OutputError(f"{lock.parent}: could not take the lock {lock}")
 
 
-def prepare(out_dir: str | Path) -> OutputFolder:
-    """Check that ``out_dir`` is a writable folder (creating it), lock it and clear leftovers.
+def _real_folder(path: Path) -> None:
+    """Create the folder ``path`` inside an output folder, or refuse what is there if it is not a real
+    folder (a symbolic link would send the run's writes and clean-up outside ``--out``)."""
+    try:
+        with contextlib.suppress(FileExistsError):  # what is there is checked below
+            path.mkdir()
+        mode = os.lstat(path).st_mode
+    except OSError as exc:
+        raise OutputError(f"{path}: cannot create the folder ({exc.strerror})") from exc
+    if not stat.S_ISDIR(mode):
+        kind = "a symbolic link" if stat.S_ISLNK(mode) else "not a folder"
+        raise OutputError(f"{path}: {kind}; the results are written only into real folders inside --out "
+                          "(remove it)")
+
+
+def prepare(out_dir: str | Path, subfolder: str = "runs") -> OutputFolder:
+    """Check that ``out_dir`` is a writable folder (creating it and ``subfolder``), lock it and clear leftovers.
+
+    Parameters
+    ----------
+    out_dir : str or pathlib.Path
+        The output folder (``--out``).
+    subfolder : str
+        The folder inside it that the run writes into as it runs: ``runs`` (time series) or ``parts`` (a
+        sweep's chunks). It must be a real folder, not a symbolic link.
 
     Raises
     ------
     OutputError
         For an empty path, a path that is a file or device, a folder that cannot be created or written,
-        or a folder in use by another run.
+        a ``subfolder`` that is a symbolic link or a file, or a folder in use by another run.
     """
     if str(out_dir) == "":
         raise OutputError("--out: an empty path; give a folder for the results")
@@ -111,20 +182,27 @@ def prepare(out_dir: str | Path) -> OutputFolder:
     if out.exists() and not out.is_dir():
         raise OutputError(f"{out}: not a folder (--out names the folder the results go to)")
     try:
-        (out / "runs").mkdir(parents=True, exist_ok=True)
+        out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise OutputError(f"{out}: cannot create the output folder ({exc.strerror})") from exc
-    if not os.access(out, os.W_OK | os.X_OK) or not os.access(out / "runs", os.W_OK | os.X_OK):
+    inner = out / subfolder
+    _real_folder(inner)
+    if not os.access(out, os.W_OK | os.X_OK) or not os.access(inner, os.W_OK | os.X_OK):
         raise OutputError(f"{out}: the output folder is not writable")
     try:
-        _take_lock(out / LOCK_NAME)
+        folder = OutputFolder(out, _take_lock(out / LOCK_NAME))
     except OSError as exc:
         raise OutputError(f"{out}: cannot write in the output folder ({exc.strerror})") from exc
-    for folder in (out, out / "runs"):  # temporary files of a run that was killed while writing
-        for leftover in folder.glob(".*.tmp"):
-            if leftover.is_file() and not leftover.is_symlink():
-                leftover.unlink(missing_ok=True)
-    return OutputFolder(out)
+    try:
+        _real_folder(inner)  # again, now that the folder is ours
+        for where in (out, inner):  # temporary files of a run that was killed while writing
+            for leftover in where.glob(".*.tmp"):
+                if stat.S_ISREG(os.lstat(leftover).st_mode):
+                    leftover.unlink(missing_ok=True)
+    except BaseException:
+        folder.__exit__()
+        raise
+    return folder
 
 
 # --------------------------------------------------------------------------------------------------
@@ -132,13 +210,41 @@ def prepare(out_dir: str | Path) -> OutputFolder:
 # --------------------------------------------------------------------------------------------------
 
 
+def _warn(message: str) -> None:
+    print(f"piezobench: warning: {message}", file=sys.stderr, flush=True)
+
+
+def _is_files(value: object) -> bool:
+    return isinstance(value, list) and all(isinstance(f, str) for f in value)
+
+
 def _previous_manifest(out: Path) -> dict:
-    """The earlier run's manifest, or an empty one (it is untrusted input: every field is checked)."""
-    try:
-        found = json.loads((out / MANIFEST).read_text())
-    except (OSError, ValueError, UnicodeDecodeError):
+    """The earlier run's manifest, or an empty one.
+
+    It is untrusted input: a manifest that is not a complete one of ours (not a JSON object, nested too
+    deep, not marked ``"complete": true``) is ignored as a whole, and within one the scenario entries and
+    digests of the wrong shape are dropped, each with a one-line warning. What is ignored is never kept
+    nor reused: its files are written again.
+    """
+    path = out / MANIFEST
+    found, problem = read_json_object(path, D.OUTPUT_MANIFEST_MAX_BYTES)
+    if found is not None and found.get("complete") is not True:
+        problem = "not marked complete"
+    if problem is not None:
+        _warn(f"{path}: {problem}; not a manifest of piezobench's, ignored (no earlier result is kept)")
         return {}
-    return found if isinstance(found, dict) else {}
+    if found is None:
+        return {}
+    scenarios = found.get("scenarios")
+    good = [e for e in scenarios if isinstance(e, dict) and isinstance(e.get("name"), str)
+            and _is_files(e.get("files"))] if isinstance(scenarios, list) else []
+    if not isinstance(scenarios, list) or len(good) < len(scenarios):
+        _warn(f"{path}: scenarios: entries without a name string and a list of files; ignored")
+    digests = found.get("digests")
+    kept = {rel: v for rel, v in digests.items() if isinstance(v, dict)} if isinstance(digests, dict) else {}
+    if not isinstance(digests, dict) or len(kept) < len(digests):
+        _warn(f"{path}: digests: entries that are not objects; ignored")
+    return {**found, "scenarios": good, "digests": kept}
 
 
 def _safe_relative(name: object) -> str | None:
@@ -172,7 +278,7 @@ def _file_state(path: Path) -> dict:
 
 def _unchanged(out: Path, rel: str, digest: str, previous: dict) -> bool:
     """Whether ``out/rel`` already holds content of ``digest`` (as recorded, untouched since)."""
-    entry = previous.get("digests", {}).get(rel) if isinstance(previous.get("digests"), dict) else None
+    entry = previous.get("digests", {}).get(rel)
     path = _regular_inside(out, rel)
     if not isinstance(entry, dict) or path is None or entry.get("data") != digest:
         return False
@@ -230,9 +336,18 @@ class CsvStream:
         if self._handle is not None:
             rows = block[(-self._rows) % self.decimate::self.decimate]
             if len(rows):
-                pd.DataFrame(rows, columns=list(self.columns)).to_csv(self._handle, header=self._rows == 0,
-                                                                      index=False)
+                try:
+                    pd.DataFrame(rows, columns=list(self.columns)).to_csv(self._handle, header=self._rows == 0,
+                                                                          index=False)
+                except OSError as exc:
+                    raise self._error(exc) from exc
         self._rows += len(block)
+
+    def _error(self, exc: OSError) -> OutputError:
+        """The one-line error of a failed write (the ``with`` block then removes the temporary file)."""
+        code = errno.errorcode.get(exc.errno, "") if exc.errno else ""
+        why = f"{exc.strerror}, {code}" if exc.strerror and code else (exc.strerror or str(exc))
+        return OutputError(f"{self.path}: cannot write the time series ({why}); its temporary file is removed")
 
     @property
     def digest(self) -> str:
@@ -242,7 +357,7 @@ class CsvStream:
     def __enter__(self) -> CsvStream:
         return self
 
-    def __exit__(self, exc_type, *exc) -> None:
+    def __exit__(self, exc_type, *_) -> None:
         if self._handle is None:
             return
         handle, self._handle = self._handle, None
@@ -250,10 +365,16 @@ class CsvStream:
             if exc_type is None:
                 handle.flush()
                 os.fsync(handle.fileno())
-        finally:
             handle.close()
-            if exc_type is not None:
-                self.tmp.unlink(missing_ok=True)
+        except OSError as exc:  # a full disk shows here at the latest
+            with contextlib.suppress(OSError):
+                handle.close()
+            self.tmp.unlink(missing_ok=True)
+            if exc_type is None:
+                raise self._error(exc) from exc
+            return
+        if exc_type is not None:
+            self.tmp.unlink(missing_ok=True)
 
     @staticmethod
     def commit(tmp: Path, path: Path) -> None:
@@ -272,10 +393,18 @@ class _Writer:
     def file(self, rel: str, digest: str, write) -> str:
         """Write ``out/rel`` with ``write(path)`` unless it already holds ``digest``; returns ``rel``."""
         digest = hashlib.sha256((digest + self._code).encode()).hexdigest()
-        if not _unchanged(self.out, rel, digest, self.previous):
+        if _unchanged(self.out, rel, digest, self.previous):
+            sha = self.previous["digests"][rel].get("sha256")
+            self.digests[rel] = {"data": digest, **_file_state(self.out / rel),
+                                 "sha256": sha if isinstance(sha, str) else _sha256(self.out / rel)}
+        else:
             write(self.out / rel)
-        self.digests[rel] = {"data": digest, **_file_state(self.out / rel)}
+            self.record(rel, data=digest)
         return rel
+
+    def record(self, rel: str, **entry) -> None:
+        """Record the state and SHA-256 of the file ``out/rel`` just written."""
+        self.digests[rel] = {**entry, **_file_state(self.out / rel), "sha256": _sha256(self.out / rel)}
 
 
 def _versions(previous: dict) -> dict:
@@ -293,6 +422,40 @@ def _versions(previous: dict) -> dict:
     if out["matplotlib"] is None and isinstance(before.get("matplotlib"), str):
         out["matplotlib"] = before["matplotlib"]
     return out
+
+
+def source_revision(where: Path | None = None) -> dict:
+    """The git commit of the code that ran and whether its tree had changes, for the manifest.
+
+    Parameters
+    ----------
+    where : pathlib.Path, optional
+        A folder of the checkout (default: the one this module is in).
+
+    Returns
+    -------
+    dict
+        ``commit`` (40 hex digits) and ``dirty`` (bool), both None when they cannot be known; then ``note``
+        says why (no git, not a git checkout, git took longer than
+        :data:`~piezobench.defaults.GIT_TIMEOUT_S`). Never raises.
+    """
+    import subprocess
+    where = Path(__file__).resolve().parent if where is None else where
+
+    def git(*args: str) -> str:
+        return subprocess.run(["git", "-C", str(where), *args], capture_output=True, text=True, check=True,
+                              timeout=D.GIT_TIMEOUT_S, stdin=subprocess.DEVNULL).stdout
+    try:
+        git("ls-files", "--error-unmatch", "--", ".")  # a folder git tracks, not one inside some other checkout
+        commit = git("rev-parse", "--verify", "HEAD").strip()
+        dirty = bool(git("status", "--porcelain", "--untracked-files=no").strip())
+    except FileNotFoundError:
+        return {"commit": None, "dirty": None, "note": "git not found"}
+    except subprocess.TimeoutExpired:
+        return {"commit": None, "dirty": None, "note": f"git took longer than {D.GIT_TIMEOUT_S:g} s"}
+    except (subprocess.CalledProcessError, OSError):
+        return {"commit": None, "dirty": None, "note": "not a git checkout"}
+    return {"commit": commit, "dirty": dirty}
 
 
 def _json_default(x):
@@ -313,11 +476,18 @@ def _sha256(path: Path) -> str:
 
 
 def _merged_summary(out: Path, summary: pd.DataFrame, previous: dict) -> pd.DataFrame:
-    """This run's rows, after the earlier rows of scenarios this run did not rerun."""
+    """This run's rows, after the earlier rows of scenarios this run did not rerun (read from the summary
+    the earlier manifest lists, only if it is the file that manifest recorded)."""
     names = set(summary["scenario"])
-    kept = {s.get("name") for s in previous.get("scenarios", []) if isinstance(s, dict)} - names
+    kept = {s["name"] for s in previous.get("scenarios", [])} - names
+    entry = previous.get("digests", {}).get(SUMMARY, {})
+    path = _regular_inside(out, SUMMARY)
+    if kept and (path is None or entry.get("sha256") != _sha256(path)):
+        _warn(f"{out / SUMMARY}: not the file {out / MANIFEST} lists; the rows of {', '.join(sorted(kept))} "
+              "are not kept")
+        return summary
     try:
-        earlier = pd.read_csv(out / SUMMARY) if kept else None
+        earlier = pd.read_csv(path) if kept else None
     except (OSError, ValueError, pd.errors.ParserError):
         earlier = None
     if earlier is None or "scenario" not in earlier:
@@ -337,9 +507,10 @@ def write(folder: OutputFolder, scenarios, runs, summary: pd.DataFrame, designs:
     try:
         return _write(folder.path, scenarios, runs, summary, designs, jobs)
     except OSError as exc:
+        where = exc.filename or folder.path
         if exc.errno == errno.ENOSPC:
-            raise OutputError(f"{folder.path}: the disk is full; no result file was left half-written") from exc
-        raise OutputError(f"{folder.path}: cannot write the results ({exc.strerror or exc})") from exc
+            raise OutputError(f"{where}: the disk is full (ENOSPC); no result file was left half-written") from exc
+        raise OutputError(f"{where}: cannot write the results ({exc.strerror or exc})") from exc
 
 
 def _write(out: Path, scenarios, runs, summary, designs, jobs) -> list[str]:
@@ -395,6 +566,7 @@ def _write(out: Path, scenarios, runs, summary, designs, jobs) -> list[str]:
 
     merged = _merged_summary(out, summary, previous)
     report.write_summary(merged, out)
+    writer.record(SUMMARY)
     plots = {}
     for sc in scenarios:
         for rel in files[sc.name]:
@@ -402,18 +574,22 @@ def _write(out: Path, scenarios, runs, summary, designs, jobs) -> list[str]:
                 plots[f"{sc.name}: {Path(rel).stem.split('_')[-1]}"] = out / rel
     plots.update({f"robustness (design {i})": out / rel for i, rel in enumerate(robustness, 1)})
     report.write_report_md(merged, plots, out, notes=notes, designs=[d.report for d in designs.values()])
+    writer.record("report.md")
 
-    earlier = {s["name"]: s for s in previous.get("scenarios", []) if isinstance(s, dict) and "name" in s}
-    entries = [e for name, e in earlier.items() if name not in files]  # scenarios of earlier runs, kept
+    earlier = {s["name"]: s for s in previous.get("scenarios", [])}
+    kept = set(merged["scenario"]) - set(files)  # scenarios of earlier runs whose rows were kept
+    entries = [e for name, e in earlier.items() if name in kept]
     entries += [{"name": sc.name, "file": str(sc.source), "sha256": sc.scenario_hash,
                  "sensor_seed": sc.sensor.seed, "design_seed": sc.plant.design.seed,
                  "flags": list(sc.flags), "files": files[sc.name]} for sc in scenarios]
-    kept_digests = {rel: v for rel, v in (previous.get("digests") or {}).items()
-                    if any(rel in e.get("files", []) for e in entries if e.get("name") not in files)}
+    kept_digests = {rel: v for rel, v in previous.get("digests", {}).items()
+                    if any(rel in e["files"] for e in entries if e["name"] not in files)}
     manifest = {
+        "complete": True,
         "created_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
         "command": sys.argv,
         "versions": _versions(previous),
+        "source": source_revision(),
         "jobs": jobs,
         "scenarios": entries,
         "fmus": [{"path": str(p), "sha256": _sha256(p)} for p in sorted({run.fmu_path for run in runs})],
@@ -424,9 +600,33 @@ def _write(out: Path, scenarios, runs, summary, designs, jobs) -> list[str]:
     write_text_atomic(out / MANIFEST, json.dumps(manifest, indent=2, default=_json_default))
 
     for name in files:  # files an earlier run wrote for the scenarios rerun now, not written again
-        listed = earlier.get(name, {}).get("files")
-        remove_stale(out, listed if isinstance(listed, list) else [], set(manifest["files"]))
+        remove_stale(out, earlier.get(name, {}).get("files", []), set(manifest["files"]))
     return manifest["files"]
+
+
+def read_result_set(out_dir: str | Path) -> dict[str, Path]:
+    """The result files of ``out_dir`` a reader can trust: those its complete manifest lists, each still
+    the file recorded there (same SHA-256).
+
+    The manifest is written last, marked ``"complete": true``: a write stage that stopped part-way left
+    the previous manifest, and the files it had replaced by then no longer match it.
+
+    Returns
+    -------
+    dict
+        Relative path -> path, for every listed file that matches (``manifest.json`` itself included);
+        empty when there is no complete manifest.
+    """
+    out = Path(out_dir)
+    previous = _previous_manifest(out)
+    if not previous:
+        return {}
+    found = {MANIFEST: out / MANIFEST}
+    for rel, entry in previous["digests"].items():
+        path = _regular_inside(out, rel) if _safe_relative(rel) == rel else None
+        if path is not None and entry.get("sha256") == _sha256(path):
+            found[rel] = path
+    return found
 
 
 def remove_stale(out: Path, listed: list, keep: set) -> None:
