@@ -1,4 +1,5 @@
-"""The paper suite gives the same numbers under every OpenBLAS kernel and BLAS thread count.
+"""The paper suite gives the same numbers under every OpenBLAS kernel and BLAS thread count (and the realistic
+suite under a second kernel).
 
 Each configuration runs ``piezobench run`` on scenarios/paper/ in its own process with its own, empty
 cache folder, so that the truth plant, its FMU and the designs are made anew under that kernel. The
@@ -25,6 +26,8 @@ pytestmark = pytest.mark.slow
 
 #: (OPENBLAS_CORETYPE, BLAS threads); None: as the machine has it.
 CONFIGURATIONS = [(None, None), ("Prescott", None), ("Sandybridge", None), ("Haswell", None), (None, 1), (None, 2)]
+#: The realistic suite, compared under Prescott with the session's run under the machine's kernel.
+REALISTIC_SUITE = Path(__file__).resolve().parents[2] / "scenarios" / "realistic"
 #: CPU flags each kernel needs (a kernel the CPU cannot run would stop on an illegal instruction).
 KERNEL_FLAGS = {"Prescott": {"sse3"}, "Sandybridge": {"avx"}, "Haswell": {"avx2", "fma"}}
 
@@ -52,6 +55,17 @@ def _environment(tmp: Path, coretype, threads) -> dict:
     return env
 
 
+def _start(tmp: Path, name: str, coretype, threads, *folders: str) -> subprocess.Popen:
+    cmd = [sys.executable, "-m", "piezobench.testbench.cli", "run", "--quiet", "--out", str(tmp / name), *folders]
+    return subprocess.Popen(cmd, env=_environment(tmp, coretype, threads), cwd=tmp, stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT, text=True)
+
+
+def _finish(name: str, process: subprocess.Popen) -> None:
+    log, _ = process.communicate()
+    assert process.returncode == 0, f"{name}: piezobench run exited {process.returncode}\n{log[-3000:]}"
+
+
 @pytest.fixture(scope="module")
 def runs(tmp_path_factory):
     """{configuration name: output folder}, two processes at a time (the machine has two cores)."""
@@ -66,12 +80,9 @@ def runs(tmp_path_factory):
         for coretype, threads in runnable[start:start + 2]:
             name = _name(coretype, threads)
             out[name] = tmp / name
-            cmd = [sys.executable, "-m", "piezobench.testbench.cli", "run", "--quiet", "--out", str(out[name])]
-            started.append((name, subprocess.Popen(cmd, env=_environment(tmp, coretype, threads), cwd=tmp,
-                                                   stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)))
+            started.append((name, _start(tmp, name, coretype, threads)))
         for name, process in started:
-            log, _ = process.communicate()
-            assert process.returncode == 0, f"{name}: piezobench run exited {process.returncode}\n{log[-3000:]}"
+            _finish(name, process)
     return out
 
 
@@ -90,3 +101,11 @@ def test_time_series_are_the_same_bytes_under_every_kernel_and_thread_count(runs
 def test_summary_matches_the_committed_reference_under_every_kernel(runs):
     for name, folder in runs.items():
         assert_matches_reference(pd.read_csv(folder / "summary.csv"), name)
+
+
+def test_realistic_suite_is_the_same_bytes_under_another_kernel(realistic_suite, tmp_path):
+    # the realistic truth adds the smooth Preisach density (an NNLS fit) and creep: its time series under
+    # Prescott, made from an empty cache, are those the session's realistic suite wrote
+    _, session = realistic_suite
+    _finish("realistic Prescott", _start(tmp_path, "realistic", "Prescott", None, str(REALISTIC_SUITE)))
+    assert _digests(tmp_path / "realistic") == _digests(session)
