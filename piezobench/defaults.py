@@ -27,6 +27,10 @@ SENSOR_BANDWIDTH_HZ = None  # ideal
 
 # --- the FE model and the truth plant -------------------------------------------------------------
 FE_ELEMENTS = 16
+#: Elements of an FE mesh: at least one per segment [0, x1], [x1, x2], [x2, L]; at most this many (the
+#: model is dense and solved whole: 128 elements, 384 degrees of freedom, take ~10 s for ``plant``).
+FE_MIN_ELEMENTS = 3
+FE_MAX_ELEMENTS = 128
 EP_READING = "short_circuit"
 NEGATIVE_DENSITY = "keep"
 PLANT_MODES = 4
@@ -98,6 +102,10 @@ def cache_dir() -> Path:
 
 # --- sweeps (piezobench sweep) ----------------------------------------------------------------------
 SWEEP_SAMPLES = 100
+#: Most samples (runs per controller) of one sweep.
+SWEEP_MAX_SAMPLES = 1_000_000
+#: Most worker processes ``piezobench run --jobs`` and ``sweep --workers`` start.
+MAX_PROCESSES = 1024
 SWEEP_SEED = 1
 #: Bounded-response check: a run whose |tip| or |V_eff| leaves these bounds stops, scored unstable.
 #: (the |tip| bound is this factor times the command's largest |value|, unless the sweep file sets one)

@@ -23,6 +23,7 @@ import argparse
 import dataclasses
 import gc
 import json
+import math
 import sys
 
 import numpy as np
@@ -30,13 +31,55 @@ import numpy as np
 from piezobench import defaults as D
 from piezobench.errors import PiezobenchError, ScenarioError, UsageError
 from piezobench.testbench import kinds
-from piezobench.testbench.config import toml_key, toml_keys
+from piezobench.testbench.config import MAX_MODES, DesignConfig, PlantConfig, Scenario, toml_key, toml_keys
+from piezobench.testbench.tomlschema import range_text
 
 __all__ = ["main"]
 
 
-#: argparse types of the option kinds of a controller kind's fields.
-_OPTION_TYPES = {"integer": int, "number": float}
+class Bounded:
+    """The argparse type of a numeric option: an integer or a finite number in a documented range.
+
+    Parameters
+    ----------
+    integer : bool
+        An integer (else a finite float).
+    low, high : float
+        The range ``[low, high]`` (``(low, high]`` if ``open_low``).
+    unit : str, optional
+        The unit the range is in, for the message.
+    open_low : bool, optional
+        Whether ``low`` itself is refused.
+
+    Notes
+    -----
+    A value outside is refused by argparse: ``argument --modes: found 0, expected a value in [1, 32]``
+    (exit 2). Every numeric option of every subcommand has one (tests/test_cli.py checks).
+    """
+
+    def __init__(self, integer: bool, low: float, high: float, unit: str = "", open_low: bool = False):
+        self.integer, self.meta = integer, {"low": low, "high": high, "unit": unit, "open_low": open_low}
+
+    @classmethod
+    def of(cls, section: type, name: str) -> "Bounded":
+        """The range of config field ``name`` of ``section`` (the one its scenario key has)."""
+        meta = next(f.metadata for f in dataclasses.fields(section) if f.name == name)
+        return cls(meta["kind"] == "integer", meta["low"], meta["high"], meta["unit"], meta["open_low"])
+
+    def __call__(self, text: str):
+        try:
+            value = int(text) if self.integer else float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"found {text!r}, expected {'an integer' if self.integer else 'a number'}"
+                                             ) from None
+        low, high = self.meta["low"], self.meta["high"]
+        if not (math.isfinite(value) and (value > low if self.meta["open_low"] else value >= low) and value <= high):
+            raise argparse.ArgumentTypeError(f"found {text}, expected {range_text(self.meta)}")
+        return value
+
+
+_ELEMENTS = Bounded(True, D.FE_MIN_ELEMENTS, D.FE_MAX_ELEMENTS)
+_PROCESSES = Bounded(True, 1, D.MAX_PROCESSES)
 
 
 def _design_option_keys() -> tuple[str, ...]:
@@ -122,6 +165,9 @@ def _scenario_files(args):
 def cmd_plant(args) -> int:
     from piezobench.models.bimorph import BimorphFE
     from piezobench.models.modal import dc_gain_error, modal_plant
+    if args.modes > 2 * args.elements:
+        raise UsageError(f"piezobench plant: --modes: found {args.modes}, expected at most the "
+                         f"{2 * args.elements} bending modes of --elements {args.elements} (2 per element)")
     spec, _ = _load_data(args)
     fe = BimorphFE(spec, n_elements=args.elements, ep_reading=args.ep_reading)
     gain = fe.static_tip_per_volt()
@@ -220,8 +266,6 @@ def cmd_export_fmu(args) -> int:
 def cmd_run(args) -> int:
     from piezobench.testbench.report import format_table
     from piezobench.testbench.runner import run_suite
-    if args.jobs < 1:
-        raise UsageError("piezobench run: --jobs must be >= 1")
     # the modules' objects live as long as this process: the collector need not scan them again in the
     # full collections the runs trigger (~0.05 s of a warm rerun of the paper suite)
     gc.freeze()
@@ -329,8 +373,10 @@ def _add_identify_fmu(sub) -> None:
     sp.add_argument("--output-unit", choices=("m", "um"), default="m", help="unit of the output (default m)")
     sp.add_argument("--grid-V", metavar="START:STOP:STEP", help="FORC grid, V (default 7 lines over the "
                     "input's declared min-max, else 0-60 V)")
-    sp.add_argument("--modes", type=int, help="modes to fit (default: every resonance found)")
-    sp.add_argument("--rate-hz", type=float, default=D.LOOP_RATE_HZ, help="step rate (default 20 kHz)")
+    sp.add_argument("--modes", type=Bounded.of(PlantConfig, "modes"),
+                    help=f"modes to fit, at most {MAX_MODES} (default: every resonance found)")
+    sp.add_argument("--rate-hz", type=Bounded.of(Scenario, "loop_rate_hz"), default=D.LOOP_RATE_HZ,
+                    help="step rate (default 20 kHz)")
     sp.add_argument("--json", action="store_true", help="machine-readable output")
     sp.set_defaults(func=cmd_identify_fmu)
 
@@ -340,8 +386,6 @@ def _add_scenario_option(sp) -> None:
     sp.add_argument("--scenario", metavar="FILE", help="a scenario file: its [plant] bimorph_file and forc_file")
 def cmd_sweep(args) -> int:
     from piezobench.testbench.sweep import run_sweep, yields
-    if args.workers is not None and args.workers < 1:
-        raise UsageError("piezobench sweep: --workers must be >= 1")
     table = run_sweep(args.sweep, out_dir=args.out, samples=args.samples, workers=args.workers,
                       scheduler=args.scheduler, seed=args.seed, progress=not args.quiet)
     for _, row in yields(table, table["controller"].unique()).iterrows():
@@ -355,11 +399,12 @@ def _sweep_parser(sub) -> None:
     sp = sub.add_parser("sweep", help="run a robustness sweep (Monte-Carlo or grid) on Dask")
     sp.add_argument("sweep", metavar="SWEEP.toml", help="sweep file (scenarios/README.md, 'Sweep files')")
     sp.add_argument("--out", metavar="DIR", help="output folder (default results/sweep_<name>); a rerun resumes")
-    sp.add_argument("--samples", type=int, help="number of samples (a grid: its first N points)")
+    sp.add_argument("--samples", type=Bounded(True, 1, D.SWEEP_MAX_SAMPLES),
+                    help="number of samples (a grid: its first N points)")
     where = sp.add_mutually_exclusive_group()
-    where.add_argument("--workers", type=int, help="local worker processes (default: the machine's cores)")
+    where.add_argument("--workers", type=_PROCESSES, help="local worker processes (default: the machine's cores)")
     where.add_argument("--scheduler", metavar="ADDRESS", help="an existing Dask scheduler, tcp://HOST:PORT")
-    sp.add_argument("--seed", type=int, help="seed of the sweep (default: the file's)")
+    sp.add_argument("--seed", type=Bounded.of(DesignConfig, "seed"), help="seed of the sweep (default: the file's)")
     sp.add_argument("--quiet", action="store_true", help="no progress bar")
     sp.set_defaults(func=cmd_sweep)
 
@@ -380,13 +425,14 @@ def _parser() -> argparse.ArgumentParser:
     def data_options(sp):
         sp.add_argument("--bimorph", metavar="TOML", help="geometry/materials file (default: Table 1)")
         sp.add_argument("--forc", metavar="CSV", help="first-order-reversal data (default: Table 2)")
-        sp.add_argument("--elements", type=int, default=D.FE_ELEMENTS, help=f"FE elements (default {D.FE_ELEMENTS})")
+        sp.add_argument("--elements", type=_ELEMENTS, default=D.FE_ELEMENTS,
+                        help=f"FE elements, {D.FE_MIN_ELEMENTS}-{D.FE_MAX_ELEMENTS} (default {D.FE_ELEMENTS})")
         sp.add_argument("--json", action="store_true", help="machine-readable output")
 
     sp = sub.add_parser("plant", help="FE summary of the bimorph")
     data_options(sp)
-    sp.add_argument("--modes", type=int, default=D.PLANT_MODES,
-                    help=f"bending modes to report (default {D.PLANT_MODES})")
+    sp.add_argument("--modes", type=Bounded.of(PlantConfig, "modes"), default=D.PLANT_MODES,
+                    help=f"bending modes to report, at most {MAX_MODES} and 2 per element (default {D.PLANT_MODES})")
     sp.add_argument("--ep-reading", choices=("short_circuit", "open_circuit"), default=D.EP_READING,
                     help="which modulus Table 1's 5.8e10 Pa is (models.bimorph)")
     _add_scenario_option(sp)
@@ -407,29 +453,32 @@ def _parser() -> argparse.ArgumentParser:
     sp.set_defaults(func=cmd_identify)
 
     def plant_options(sp, defaults=True):
-        sp.add_argument("--modes", type=int, default=D.PLANT_MODES if defaults else None,
+        sp.add_argument("--modes", type=Bounded.of(PlantConfig, "modes"), default=D.PLANT_MODES if defaults else None,
                         help=f"truth plant (FMU) bending modes (default {D.PLANT_MODES})")
         sp.add_argument("--gain-reading", choices=("measured", "fe"), default=D.GAIN_READING if defaults else None,
                         help="linear gain carrying V (default: calibrated to Table 2)")
-        sp.add_argument("--frequencies-hz", type=float, nargs="+", help="calibrate mode frequencies (Hz)")
-        sp.add_argument("--damping", type=float, nargs="+", help="modal damping ratios")
-        sp.add_argument("--static-gain-um-per-V", type=float, help="calibrate the linear static gain (um/V)")
+        sp.add_argument("--frequencies-hz", type=Bounded.of(PlantConfig, "frequencies_hz"), nargs="+",
+                        help="calibrate mode frequencies (Hz)")
+        sp.add_argument("--damping", type=Bounded.of(PlantConfig, "damping"), nargs="+", help="modal damping ratios")
+        sp.add_argument("--static-gain-um-per-V", type=Bounded.of(PlantConfig, "static_gain_um_per_V"),
+                        help="calibrate the linear static gain (um/V)")
 
     sp = sub.add_parser("design", help="design the registered controllers (H-infinity, PI + double-lead, ...); "
                                        "cached as a run's designs")
     sp.add_argument("--scenario", metavar="FILE", help="a scenario file: the designs a run of it uses (its plant, "
                     "[plant.design], [controller_options] and loop rate); not with the options below")
     plant_options(sp, defaults=False)
-    sp.add_argument("--design-modes", type=int, help=f"design model modes (default {D.DESIGN_MODES})")
+    sp.add_argument("--design-modes", type=Bounded.of(DesignConfig, "modes"), help=f"design model modes (default {D.DESIGN_MODES})")
     sp.add_argument("--preisach-data", choices=("holdout20", "perturbed", "exact"),
                     help=f"data of the design model's Everett table (default {D.PREISACH_DATA})")
     for kind in kinds.kinds():  # each kind's options, e.g. --order of [controller_options.hinf_cancel]
         for f in dataclasses.fields(kind.options) if kind.options is not None else ():
             meta = f.metadata
-            sp.add_argument("--" + toml_key(f).replace("_", "-"), type=_OPTION_TYPES.get(meta["kind"], str),
+            numeric = meta["kind"] in ("integer", "number")
+            sp.add_argument("--" + toml_key(f).replace("_", "-"), type=Bounded.of(kind.options, f.name) if numeric else str,
                             choices=meta["choices"] or None,
                             help=f"{kind.id}: {toml_key(f)} (default {f.default!r}{' ' + meta['unit'] if meta['unit'] else ''})")
-    sp.add_argument("--rate-hz", type=float, help="controller sampling rate (default 20 kHz)")
+    sp.add_argument("--rate-hz", type=Bounded.of(Scenario, "loop_rate_hz"), help="controller sampling rate (default 20 kHz)")
     sp.add_argument("--json", action="store_true", help="machine-readable output")
     sp.set_defaults(func=cmd_design)
 
@@ -443,7 +492,7 @@ def _parser() -> argparse.ArgumentParser:
     sp = sub.add_parser("run", help="run scenarios (default: the paper's suite) and score them")
     sp.add_argument("scenarios", nargs="*", metavar="SCENARIO_OR_FOLDER", help="TOML files or folders")
     sp.add_argument("--out", default="results", metavar="DIR", help="output folder (default results/)")
-    sp.add_argument("--jobs", type=int, default=1, help="parallel processes (results do not depend on it)")
+    sp.add_argument("--jobs", type=_PROCESSES, default=1, help="parallel processes (results do not depend on it)")
     sp.add_argument("--quiet", action="store_true", help="no progress lines")
     sp.set_defaults(func=cmd_run)
     _add_identify_fmu(sub)
@@ -454,8 +503,6 @@ def _parser() -> argparse.ArgumentParser:
 def main(argv=None) -> int:
     try:
         args = _parser().parse_args(argv)
-        if getattr(args, "elements", 1) < 1:
-            raise UsageError(f"piezobench {args.command}: --elements must be >= 1")
         return args.func(args)
     except PiezobenchError as exc:  # bad input; anything else is a bug and shows its traceback
         print(f"error: {exc}".splitlines()[0], file=sys.stderr)

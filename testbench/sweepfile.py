@@ -45,7 +45,7 @@ DISTRIBUTIONS = ("uniform", "normal", "log_uniform")
 #: A normal parameter is truncated at this many standard deviations from its mean.
 NORMAL_TRUNCATION_STD = 3.0
 #: Most samples (runs per controller) of one sweep.
-MAX_SAMPLES = 1_000_000
+MAX_SAMPLES = D.SWEEP_MAX_SAMPLES
 
 
 def _meta(cls: type, name: str) -> dict:

@@ -89,7 +89,8 @@ def _is_number(value: Any) -> bool:
     return isinstance(value, (int, float)) and not isinstance(value, bool)
 
 
-def _range_text(meta: Mapping[str, Any]) -> str:
+def range_text(meta: Mapping[str, Any]) -> str:
+    """``a value in [low, high] unit`` (``(low`` if open_low) of a config field's metadata."""
     low, high, unit = meta["low"], meta["high"], meta["unit"]
     text = f"{'(' if meta['open_low'] else '['}{low:g}, {high:g}]"
     return f"a value in {text}{' ' + unit if unit else ''}"
@@ -122,7 +123,7 @@ class Table:
         low, high = meta.get("low"), meta.get("high")
         if low is not None and not ((value > low if meta["open_low"] else value >= low) and value <= high):
             unit = f" {meta['unit']}" if meta["unit"] else ""
-            raise ScenarioError(self.file, where, f"{value:g}{unit}", _range_text(meta))
+            raise ScenarioError(self.file, where, f"{value:g}{unit}", range_text(meta))
         return int(value) if integer else float(value)
 
     def _numbers(self, key: str, value: Any, meta: Mapping[str, Any]) -> tuple[float, ...]:

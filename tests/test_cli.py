@@ -1,5 +1,6 @@
 """Tests of testbench.cli: the commands' JSON contracts and their one-line errors (exit 2)."""
 
+import argparse
 import json
 import subprocess
 import sys
@@ -60,6 +61,13 @@ def test_design_json_contract(capsys):
     (["design", "--order", "100"], "--order: found 100, expected a value in [1, 64]"),
     (["design", "--design-modes", "5"], "--design-modes: found 5, expected at most plant.modes = 4"),
     (["run", "--jobs", "0"], "--jobs"),
+    (["plant", "--modes", "0"], "argument --modes: found 0, expected a value in [1, 32]"),
+    (["plant", "--modes", "50"], "argument --modes: found 50, expected a value in [1, 32]"),
+    (["identify-fmu", "x.fmu", "--modes", "0"], "argument --modes: found 0, expected a value in [1, 32]"),
+    (["plant", "--elements", "100000"], "argument --elements: found 100000, expected a value in [3, 128]"),
+    (["plant", "--elements", "3", "--modes", "8"], "--modes: found 8, expected at most the 6 bending modes"),
+    (["design", "--damping", "nan"], "argument --damping: found nan, expected a value in (0, 0.999]"),
+    (["sweep", "x.toml", "--samples", "x"], "argument --samples: found 'x', expected an integer"),
     (["frobnicate"], "invalid choice"),
 ])
 def test_bad_input_exits_2_with_one_line(capsys, argv, words):
@@ -67,6 +75,20 @@ def test_bad_input_exits_2_with_one_line(capsys, argv, words):
     assert code == 2
     assert err.count("\n") == 1 and words in err
     assert "Traceback" not in err
+
+
+def test_every_numeric_option_has_a_bound():
+    """Every option that takes a number, of every subcommand, refuses values outside a documented range."""
+    from piezobench.testbench.cli import Bounded, _parser
+    subparsers = next(a for a in _parser()._actions if isinstance(a, argparse._SubParsersAction))
+    numeric = 0
+    for name, sp in subparsers.choices.items():
+        for action in sp._actions:
+            assert action.type not in (int, float), f"{name} {action.option_strings}: unbounded number"
+            if isinstance(action.type, Bounded):
+                numeric += 1
+                assert action.type.meta["low"] is not None and action.type.meta["high"] is not None
+    assert numeric >= 15
 
 
 def test_malformed_scenario_names_file_and_key(capsys, tmp_path):
