@@ -70,6 +70,14 @@ EPS_U = 0.05   # W_u's high-frequency parameter (Eq 34)
 #: rounding that makes a design the same bits on every CPU and BLAS kernel.
 CANONICAL_BITS = 28
 
+# --- custom [[controller]] kind = "tf" (testbench.discretise.tustin_ss works on its roots) -----------
+#: Highest degree of a custom tf's denominator (the roots of a longer polynomial lose their accuracy).
+TF_MAX_ORDER = 20
+#: A pole beyond this many times 2 fs (a negligible leading coefficient: a near-improper K) is refused.
+TF_MAX_POLE_FACTOR = 1e6
+#: A pole within this relative distance of s = 2 fs is the Tustin map's singular point.
+TF_TUSTIN_POLE_RTOL = 1e-9
+
 # --- commands and scoring -------------------------------------------------------------------------
 #: Samples between a measurement and the application of the command computed from it.
 COMPUTATION_DELAY_SAMPLES = 0

@@ -360,7 +360,7 @@ def _strip_leading_zeros(coeffs: Sequence[float]) -> list[float]:
     return values
 
 
-def _check_controller(fail, index: int, spec: ControllerSpec) -> None:
+def _check_controller(fail, index: int, spec: ControllerSpec, loop_rate_hz: float) -> None:
     path = f"controller[{index}]"
     if kinds.get(spec.name) is not None:
         fail(f"{path}.name", json.dumps(spec.name), "a name that is not a built-in controller id")
@@ -371,8 +371,19 @@ def _check_controller(fail, index: int, spec: ControllerSpec) -> None:
         if len(num) > len(den):
             fail(f"{path}.num", f"an improper transfer function (deg num {len(num) - 1} > deg den {len(den) - 1})",
                  "deg num <= deg den")
-        if len(den) > 41:
-            fail(f"{path}.den", f"a polynomial of degree {len(den) - 1}", "degree at most 40")
+        if len(den) > D.TF_MAX_ORDER + 1:
+            fail(f"{path}.den", f"a polynomial of degree {len(den) - 1}", f"degree at most {D.TF_MAX_ORDER}")
+        tustin = 2.0 * loop_rate_hz  # s = 2/T maps to z = infinity
+        with np.errstate(all="ignore"):
+            poles = np.roots(den)
+        if not np.all(np.isfinite(poles)) or np.any(np.abs(poles) > D.TF_MAX_POLE_FACTOR * tustin):
+            fail(f"{path}.den", f"a pole at |s| = {np.abs(poles).max():g} (a negligible leading coefficient "
+                 f"{den[0]:g})", f"poles within {D.TF_MAX_POLE_FACTOR:g} x 2 loop_rate_hz")
+        if np.count_nonzero(poles == 0.0) > 1:
+            fail(f"{path}.den", f"{np.count_nonzero(poles == 0.0)} poles at s = 0", "at most one integrator")
+        if np.any(np.abs(poles - tustin) <= D.TF_TUSTIN_POLE_RTOL * tustin):
+            fail(f"{path}.den", f"a pole at s = {tustin:g} (2 / loop period: the Tustin map's singular point)",
+                 "no pole at s = 2 loop_rate_hz")
         return
     n = len(spec.A)
     if any(len(row) != n for row in spec.A):
@@ -494,7 +505,7 @@ def validate(scenario: Scenario, reach_um: float | None = None) -> Scenario:
 
     names = [spec.name for spec in scenario.custom_controllers]
     for i, spec in enumerate(scenario.custom_controllers):
-        _check_controller(fail, i, spec)
+        _check_controller(fail, i, spec, scenario.loop_rate_hz)
         if names.count(spec.name) > 1:
             fail(f"controller[{i}].name", json.dumps(spec.name), "a name used by one [[controller]] only")
     known = kinds.ids() + tuple(names)

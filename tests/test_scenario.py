@@ -267,6 +267,14 @@ def test_missing_required_keys(tmp_path, text, key):
      'C = [[1.0]]\nD = [[0.0]]\n', "controller[0].B", "1x1"),
     (MINIMAL + '[[controller]]\nname = "open_loop"\nkind = "tf"\nnum = [1.0]\nden = [1.0]\n',
      "controller[0].name", "not a built-in controller id"),
+    (MINIMAL + '[[controller]]\nname = "k"\nkind = "tf"\nnum = [1.0]\nden = [1.0, 0.0, 0.0]\n',
+     "controller[0].den", "2 poles at s = 0, expected at most one integrator"),
+    (MINIMAL + '[[controller]]\nname = "k"\nkind = "tf"\nnum = [1.0]\nden = [1e-300, 1.0]\n',
+     "controller[0].den", "a pole at |s| = 1e+300 (a negligible leading coefficient 1e-300)"),
+    (MINIMAL + '[[controller]]\nname = "k"\nkind = "tf"\nnum = [1.0]\nden = [1.0, -40000.0]\n',
+     "controller[0].den", "a pole at s = 40000 (2 / loop period"),
+    (MINIMAL + '[[controller]]\nname = "k"\nkind = "tf"\nnum = [1.0]\nden = [1.0' + ', 1.0' * 30 + ']\n',
+     "controller[0].den", "a polynomial of degree 30, expected degree at most 20"),
 ])
 def test_value_checks(tmp_path, text, key, fragment):
     error = error_of(tmp_path, text)
