@@ -310,7 +310,7 @@ def _check_spec(spec) -> dict:
     w = 2 * np.pi * f
     for lam in 1.0 / tau:  # det(A_i + lambda I) / w^2 of each mode and relaxation (model.c's creep_coupling)
         det = (lam / w) ** 2 - 2 * zeta * (lam / w) + 1.0
-        if np.any(det < 1e-6):
+        if np.any(np.abs(det) < 1e-6):  # between the two real poles of an overdamped mode det < 0: no pole
             raise FmuBuildError(f"modal data: an overdamped mode has a pole at a creep relaxation rate ({lam:g} 1/s); "
                                 "move its damping")
     pct = float(spec.creep.pct_per_decade)

@@ -36,6 +36,9 @@ NEGATIVE_DENSITY = "keep"
 PLANT_MODES = 4
 PLANT_HYSTERESIS = True
 GAIN_READING = "measured"
+#: Largest modal damping ratio accepted: critically (1) and over-damped (> 1) modes are exact in the FMU's
+#: and models.reference's closed-form discretisation (series near 1, combined exponentials above).
+MAX_DAMPING = 10.0
 #: Preisach memory: minor loops narrower than this are forgotten, V; and the stack's capacity.
 PREISACH_DEADBAND_V = 1e-3
 PREISACH_MEMORY_CAPACITY = 64

@@ -66,7 +66,7 @@ def test_design_json_contract(capsys):
     (["identify-fmu", "x.fmu", "--modes", "0"], "argument --modes: found 0, expected a value in [1, 32]"),
     (["plant", "--elements", "100000"], "argument --elements: found 100000, expected a value in [3, 128]"),
     (["plant", "--elements", "3", "--modes", "8"], "--modes: found 8, expected at most the 6 bending modes"),
-    (["design", "--damping", "nan"], "argument --damping: found nan, expected a value in (0, 0.999]"),
+    (["design", "--damping", "nan"], "argument --damping: found nan, expected a value in (0, 10]"),
     (["sweep", "x.toml", "--samples", "x"], "argument --samples: found 'x', expected an integer"),
     (["frobnicate"], "invalid choice"),
 ])

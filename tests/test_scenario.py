@@ -359,3 +359,39 @@ def test_names_with_a_double_underscore_are_refused_so_run_files_cannot_collide(
         with pytest.raises(ScenarioError, match="without '..' or '__'") as info:
             load_scenario(write(tmp_path, text, name))
         assert info.value.key == key and info.value.file.endswith(name) and "\n" not in str(info.value)
+
+
+def test_critically_and_over_damped_modes_run_exactly(tmp_path):
+    """plant.damping >= 1 is physical and accepted: the scenario's plant FMU steps as models.reference."""
+    from fmpy import extract, read_model_description
+    from fmpy.fmi2 import FMU2Slave
+    from piezobench.fmus.export import export_fmu
+    from piezobench.models.plant import build_plant
+    from piezobench.models.reference import ReferencePlant
+    path = tmp_path / "s.toml"
+    path.write_text(MINIMAL + "[plant]\ndamping = [1.0, 5.0, 0.01, 0.01]\n")
+    cfg = load_scenario(path).plant
+    assert cfg.damping == (1.0, 5.0, 0.01, 0.01)
+    spec = build_plant(**cfg.modal_kwargs(cfg.modes))
+    fmu = export_fmu(spec, tmp_path / "P.fmu")
+    md = read_model_description(str(fmu))
+    vr = {v.name: v.valueReference for v in md.modelVariables}
+    slave = FMU2Slave(guid=md.guid, unzipDirectory=extract(str(fmu), str(tmp_path / "x")),
+                      modelIdentifier=md.coSimulation.modelIdentifier, instanceName="p")
+    slave.instantiate()
+    slave.setupExperiment(startTime=0.0)
+    slave.enterInitializationMode()
+    slave.exitInitializationMode()
+    ref, h, t, got, want = ReferencePlant(spec), 5e-5, 0.0, [], []
+    volts = 30 + 25 * np.sign(np.sin(2 * np.pi * 20 * np.arange(2000) * h))
+    for v in volts:
+        slave.setReal([vr["V"]], [float(v)])
+        slave.doStep(t, h)
+        t += h
+        got.append(slave.getReal([vr["tip_displacement"]])[0])
+        want.append(ref.do_step(v, h)[0])
+    slave.terminate()
+    slave.freeInstance()
+    assert np.ptp(want) > 1e-5
+    assert np.max(np.abs(np.subtract(got, want))) <= 1e-9 * np.ptp(want)
+    assert error_of(tmp_path, MINIMAL + "[plant]\ndamping = 11.0\n").key == "plant.damping"
