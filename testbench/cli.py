@@ -308,6 +308,26 @@ def cmd_export_ssp(args) -> int:
     return 0
 
 
+def _add_parents_option(sp) -> None:
+    """``--parents``: create the missing folders of ``-o`` (else a missing folder is refused)."""
+    sp.add_argument("--parents", action="store_true", help="create the missing folders of -o (as mkdir -p)")
+
+
+def _check_output_folder(args) -> None:
+    """Refuse an exporter's ``-o`` whose folder does not exist, unless ``--parents`` is given.
+
+    The folder is ``-o`` itself when it ends with a slash (a folder to write into), else its parent.
+    """
+    from pathlib import Path
+    if args.output is None or args.parents:
+        return
+    text = str(args.output)
+    folder = Path(text) if text.endswith(("/", "\\")) else Path(text).parent
+    if not folder.is_dir():
+        raise UsageError(f"piezobench {args.command}: -o: found {text!r} in a folder that does not exist "
+                         f"({folder}), expected an existing folder (or give --parents)")
+
+
 def _add_interop_commands(sub) -> None:
     """``export-controller`` and ``export-ssp``: the loop's other half, and the whole loop, for other tools."""
     sp = sub.add_parser("export-controller",
@@ -317,12 +337,14 @@ def _add_interop_commands(sub) -> None:
                     + " or a [[controller]] of the scenario")
     sp.add_argument("--scenario", metavar="FILE", help="scenario TOML (default: the paper's 100 um step)")
     sp.add_argument("-o", "--output", metavar="PATH", required=True, help="the .fmu to write (or a folder/)")
+    _add_parents_option(sp)
     sp.set_defaults(func=cmd_export_controller)
 
     sp = sub.add_parser("export-ssp", help="write a scenario's closed loop (plant + controller FMUs) as SSP 1.0")
     sp.add_argument("scenario", metavar="SCENARIO", help="scenario TOML")
     sp.add_argument("--controller", metavar="NAME", help="controller id (default: the scenario's first)")
     sp.add_argument("-o", "--output", metavar="PATH", required=True, help="the .ssp to write")
+    _add_parents_option(sp)
     sp.set_defaults(func=cmd_export_ssp)
 
 
@@ -486,6 +508,7 @@ def _parser() -> argparse.ArgumentParser:
     plant_options(sp)
     sp.add_argument("-o", "--output", metavar="PATH", help="the .fmu to write (default: the cache folder, $PIEZOBENCH_CACHE or ~/.cache/piezobench)")
     sp.add_argument("--no-hysteresis", action="store_true", help="export with the hysteresis parameter off")
+    _add_parents_option(sp)
     sp.set_defaults(func=cmd_export_fmu)
     _add_interop_commands(sub)
 
@@ -503,6 +526,8 @@ def _parser() -> argparse.ArgumentParser:
 def main(argv=None) -> int:
     try:
         args = _parser().parse_args(argv)
+        if hasattr(args, "parents"):
+            _check_output_folder(args)
         return args.func(args)
     except PiezobenchError as exc:  # bad input; anything else is a bug and shows its traceback
         print(f"error: {exc}".splitlines()[0], file=sys.stderr)

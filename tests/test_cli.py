@@ -4,10 +4,13 @@ import argparse
 import json
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 
 from piezobench.testbench.cli import main
+
+PAPER_STEP = Path(__file__).resolve().parent.parent / "scenarios" / "paper" / "step_100um.toml"
 
 
 def run_cli(capsys, *argv):
@@ -117,6 +120,24 @@ def test_export_fmu_writes_a_loadable_fmu(capsys, tmp_path):
     md = read_model_description(str(path))
     assert md.coSimulation.modelIdentifier == "BimorphPlant"
     assert {v.name for v in md.modelVariables} >= {"V", "tip_displacement", "V_eff", "hysteresis"}
+
+
+@pytest.mark.parametrize("argv", [["export-fmu"], ["export-controller", "hinf_cancel"],
+                                  ["export-ssp", str(PAPER_STEP)]])
+def test_exporters_refuse_a_missing_output_folder(capsys, tmp_path, argv):
+    """Every exporter's -o in a missing folder exits 2 in one line (nothing created) unless --parents."""
+    target = tmp_path / "no" / "such" / "x.fmu"
+    code, _, err = run_cli(capsys, *argv, "-o", str(target))
+    assert code == 2 and err.count("\n") == 1 and "-o:" in err and "--parents" in err
+    assert not (tmp_path / "no").exists()
+    code, _, err = run_cli(capsys, *argv, "-o", str(tmp_path / "missing") + "/")
+    assert code == 2 and "does not exist" in err
+
+
+def test_export_fmu_parents_creates_the_folders(capsys, tmp_path):
+    target = tmp_path / "a" / "b" / "Plant.fmu"
+    code, _, _ = run_cli(capsys, "export-fmu", "--modes", "2", "--parents", "-o", str(target))
+    assert code == 0 and target.is_file()
 
 
 def test_console_script_entry_point():

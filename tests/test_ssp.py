@@ -105,7 +105,7 @@ def test_fmpy_ssp_master_runs_the_loop_as_documented(loop):
 
 def test_cli_export_ssp(capsys, tmp_path):
     target = tmp_path / "sub" / "loop.ssp"
-    assert main(["export-ssp", str(STEP), "--controller", "hinf_cancel", "-o", str(target)]) == 0
+    assert main(["export-ssp", str(STEP), "--controller", "hinf_cancel", "--parents", "-o", str(target)]) == 0
     assert capsys.readouterr().out.strip() == str(target)
     ssd_reader.read_ssd(str(target), validate=True)
 
