@@ -27,11 +27,18 @@ SENSOR_BANDWIDTH_HZ = None  # ideal
 
 # --- the FE model and the truth plant -------------------------------------------------------------
 FE_ELEMENTS = 16
+#: Elements of an FE mesh: at least one per segment [0, x1], [x1, x2], [x2, L]; at most this many (the
+#: model is dense and solved whole: 128 elements, 384 degrees of freedom, take ~10 s for ``plant``).
+FE_MIN_ELEMENTS = 3
+FE_MAX_ELEMENTS = 128
 EP_READING = "short_circuit"
 NEGATIVE_DENSITY = "keep"
 PLANT_MODES = 4
 PLANT_HYSTERESIS = True
 GAIN_READING = "measured"
+#: Largest modal damping ratio accepted: critically (1) and over-damped (> 1) modes are exact in the FMU's
+#: and models.reference's closed-form discretisation (series near 1, combined exponentials above).
+MAX_DAMPING = 10.0
 #: Preisach memory: minor loops narrower than this are forgotten, V; and the stack's capacity.
 PREISACH_DEADBAND_V = 1e-3
 PREISACH_MEMORY_CAPACITY = 64
@@ -66,6 +73,14 @@ EPS_U = 0.05   # W_u's high-frequency parameter (Eq 34)
 #: rounding that makes a design the same bits on every CPU and BLAS kernel.
 CANONICAL_BITS = 28
 
+# --- custom [[controller]] kind = "tf" (testbench.discretise.tustin_ss works on its roots) -----------
+#: Highest degree of a custom tf's denominator (the roots of a longer polynomial lose their accuracy).
+TF_MAX_ORDER = 20
+#: A pole beyond this many times 2 fs (a negligible leading coefficient: a near-improper K) is refused.
+TF_MAX_POLE_FACTOR = 1e6
+#: A pole within this relative distance of s = 2 fs is the Tustin map's singular point.
+TF_TUSTIN_POLE_RTOL = 1e-9
+
 # --- commands and scoring -------------------------------------------------------------------------
 #: Samples between a measurement and the application of the command computed from it.
 COMPUTATION_DELAY_SAMPLES = 0
@@ -98,6 +113,10 @@ def cache_dir() -> Path:
 
 # --- sweeps (piezobench sweep) ----------------------------------------------------------------------
 SWEEP_SAMPLES = 100
+#: Most samples (runs per controller) of one sweep.
+SWEEP_MAX_SAMPLES = 1_000_000
+#: Most worker processes ``piezobench run --jobs`` and ``sweep --workers`` start.
+MAX_PROCESSES = 1024
 SWEEP_SEED = 1
 #: Bounded-response check: a run whose |tip| or |V_eff| leaves these bounds stops, scored unstable.
 #: (the |tip| bound is this factor times the command's largest |value|, unless the sweep file sets one)

@@ -1,12 +1,16 @@
 """Tests of testbench.cli: the commands' JSON contracts and their one-line errors (exit 2)."""
 
+import argparse
 import json
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 
 from piezobench.testbench.cli import main
+
+PAPER_STEP = Path(__file__).resolve().parent.parent / "scenarios" / "paper" / "step_100um.toml"
 
 
 def run_cli(capsys, *argv):
@@ -60,6 +64,13 @@ def test_design_json_contract(capsys):
     (["design", "--order", "100"], "--order: found 100, expected a value in [1, 64]"),
     (["design", "--design-modes", "5"], "--design-modes: found 5, expected at most plant.modes = 4"),
     (["run", "--jobs", "0"], "--jobs"),
+    (["plant", "--modes", "0"], "argument --modes: found 0, expected a value in [1, 32]"),
+    (["plant", "--modes", "50"], "argument --modes: found 50, expected a value in [1, 32]"),
+    (["identify-fmu", "x.fmu", "--modes", "0"], "argument --modes: found 0, expected a value in [1, 32]"),
+    (["plant", "--elements", "100000"], "argument --elements: found 100000, expected a value in [3, 128]"),
+    (["plant", "--elements", "3", "--modes", "8"], "--modes: found 8, expected at most the 6 bending modes"),
+    (["design", "--damping", "nan"], "argument --damping: found nan, expected a value in (0, 10]"),
+    (["sweep", "x.toml", "--samples", "x"], "argument --samples: found 'x', expected an integer"),
     (["frobnicate"], "invalid choice"),
 ])
 def test_bad_input_exits_2_with_one_line(capsys, argv, words):
@@ -67,6 +78,20 @@ def test_bad_input_exits_2_with_one_line(capsys, argv, words):
     assert code == 2
     assert err.count("\n") == 1 and words in err
     assert "Traceback" not in err
+
+
+def test_every_numeric_option_has_a_bound():
+    """Every option that takes a number, of every subcommand, refuses values outside a documented range."""
+    from piezobench.testbench.cli import Bounded, _parser
+    subparsers = next(a for a in _parser()._actions if isinstance(a, argparse._SubParsersAction))
+    numeric = 0
+    for name, sp in subparsers.choices.items():
+        for action in sp._actions:
+            assert action.type not in (int, float), f"{name} {action.option_strings}: unbounded number"
+            if isinstance(action.type, Bounded):
+                numeric += 1
+                assert action.type.meta["low"] is not None and action.type.meta["high"] is not None
+    assert numeric >= 15
 
 
 def test_malformed_scenario_names_file_and_key(capsys, tmp_path):
@@ -95,6 +120,24 @@ def test_export_fmu_writes_a_loadable_fmu(capsys, tmp_path):
     md = read_model_description(str(path))
     assert md.coSimulation.modelIdentifier == "BimorphPlant"
     assert {v.name for v in md.modelVariables} >= {"V", "tip_displacement", "V_eff", "hysteresis"}
+
+
+@pytest.mark.parametrize("argv", [["export-fmu"], ["export-controller", "hinf_cancel"],
+                                  ["export-ssp", str(PAPER_STEP)]])
+def test_exporters_refuse_a_missing_output_folder(capsys, tmp_path, argv):
+    """Every exporter's -o in a missing folder exits 2 in one line (nothing created) unless --parents."""
+    target = tmp_path / "no" / "such" / "x.fmu"
+    code, _, err = run_cli(capsys, *argv, "-o", str(target))
+    assert code == 2 and err.count("\n") == 1 and "-o:" in err and "--parents" in err
+    assert not (tmp_path / "no").exists()
+    code, _, err = run_cli(capsys, *argv, "-o", str(tmp_path / "missing") + "/")
+    assert code == 2 and "does not exist" in err
+
+
+def test_export_fmu_parents_creates_the_folders(capsys, tmp_path):
+    target = tmp_path / "a" / "b" / "Plant.fmu"
+    code, _, _ = run_cli(capsys, "export-fmu", "--modes", "2", "--parents", "-o", str(target))
+    assert code == 0 and target.is_file()
 
 
 def test_console_script_entry_point():
