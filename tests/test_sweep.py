@@ -67,7 +67,7 @@ def _write(tmp_path: Path, text: str, name: str = "sweep.toml") -> Path:
 
 @pytest.mark.parametrize("text, key, expected", [
     ("[vary.frequncy_pct]\nlow = 1\nhigh = 2", "vary.frequncy_pct", "'frequency_pct' (closest valid key)"),
-    ("[vary.damping]\nlow = 0.005\nhigh = 1.5", "vary.damping.high", "a value in (0, 0.999]"),
+    ("[vary.damping]\nlow = 0.005\nhigh = 15", "vary.damping.high", "a value in (0, 10]"),
     ('method = "grid"\nsamples = 4', "samples", "a grid's size"),
     ("[criteria]\nmax_settling_time = 0.05", "criteria.max_settling_time", "'max_settling_time_s'"),
     ("[vary.computation_delay_samples]\nlow = 0.5\nhigh = 2", "vary.computation_delay_samples.low", "an integer"),
