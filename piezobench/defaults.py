@@ -79,7 +79,7 @@ TF_MAX_ORDER = 20
 #: A pole beyond this many times 2 fs (a negligible leading coefficient: a near-improper K) is refused.
 TF_MAX_POLE_FACTOR = 1e6
 #: A pole within this relative distance of s = 2 fs is the Tustin map's singular point.
-TF_TUSTIN_POLE_REL_TOL = 1e-9
+TF_TUSTIN_POLE_CLEARANCE = 1e-9
 
 # --- commands and scoring -------------------------------------------------------------------------
 #: Samples between a measurement and the application of the command computed from it.

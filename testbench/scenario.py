@@ -381,7 +381,7 @@ def _check_controller(fail, index: int, spec: ControllerSpec, loop_rate_hz: floa
                  f"{den[0]:g})", f"poles within {D.TF_MAX_POLE_FACTOR:g} x 2 loop_rate_hz")
         if np.count_nonzero(poles == 0.0) > 1:
             fail(f"{path}.den", f"{np.count_nonzero(poles == 0.0)} poles at s = 0", "at most one integrator")
-        if np.any(np.abs(poles - tustin) <= D.TF_TUSTIN_POLE_REL_TOL * tustin):
+        if np.any(np.abs(poles - tustin) <= D.TF_TUSTIN_POLE_CLEARANCE * tustin):
             fail(f"{path}.den", f"a pole at s = {tustin:g} (2 / loop period: the Tustin map's singular point)",
                  "no pole at s = 2 loop_rate_hz")
         return
