@@ -4,13 +4,17 @@
     piezobench plant [--json]        FE summary (frequencies, static gain)
     piezobench identify [--json]     Preisach identification report
     piezobench design [--scenario FILE] [--json]   controller designs (cached, as a run's)
-    piezobench export-fmu [-o PATH]  the plant FMU for other tools
-    piezobench export-controller NAME [--scenario FILE] -o K.fmu   a designed controller as an FMU
-    piezobench export-ssp SCENARIO [--controller NAME] -o loop.ssp the closed loop as SSP 1.0
+    piezobench export-fmu [-o PATH] [--json]  the plant FMU for other tools
+    piezobench export-controller NAME [--scenario FILE] -o K.fmu [--json]   a designed controller as an FMU
+    piezobench export-ssp SCENARIO [--controller NAME] -o loop.ssp [--json] the closed loop as SSP 1.0
     piezobench plant --scenario FILE / identify --scenario FILE   the same for a scenario's own plant
     piezobench identify-fmu FMU --input V --output tip_displacement [--grid-V 0:60:10] [--json]
                                      identification experiments through any plant FMU
     piezobench sweep SWEEP.toml [--out DIR] [--samples N] [--workers N | --scheduler ADDRESS] [--seed S]
+
+Every command takes ``--json``: its result as one strict JSON document on stdout (a non-finite number is
+``null``): ``run`` the summary rows and the output folder, ``sweep`` the yields, the exporters the path
+written (``{"path": ...}``), the reports their report.
 
 Every command exits with status 2 and a one-line reason on bad input (a
 ``piezobench.errors.PiezobenchError``); anything else is a bug and shows its traceback.
@@ -117,6 +121,11 @@ def _print(report: dict, as_json: bool, title: str) -> None:
                 print(f"    {str(k2):30s} {_fmt(v2)}")
         else:
             print(f"  {key:32s} {_fmt(value)}")
+
+
+def _print_path(path, as_json: bool) -> None:
+    """An exporter's result: the file written (``{"path": ...}`` with ``--json``)."""
+    print(json.dumps({"path": str(path)}) if as_json else path)
 
 
 def _jsonable(x):
@@ -259,7 +268,7 @@ def cmd_export_fmu(args) -> int:
     cfg = _scenario_of_options(args).plant
     spec = build_plant(**cfg.modal_kwargs(cfg.modes))
     path = export_fmu(spec, args.output, hysteresis_default=not args.no_hysteresis)
-    print(path)
+    _print_path(path, args.json)
     return 0
 
 
@@ -270,6 +279,9 @@ def cmd_run(args) -> int:
     # full collections the runs trigger (~0.05 s of a warm rerun of the paper suite)
     gc.freeze()
     summary = run_suite(args.scenarios or None, out_dir=args.out, jobs=args.jobs, progress=not args.quiet)
+    if args.json:
+        _print({"out": args.out, "summary": summary.to_dict("records")}, True, "")
+        return 0
     print(format_table(summary))
     print(f"results in {args.out}/ (summary.csv, report.md, runs/, plots)")
     return 0
@@ -297,20 +309,22 @@ def cmd_export_controller(args) -> int:
     from piezobench.testbench.runner import design_of
     scenario = _interop_scenario(args.scenario)
     name = _interop_controller(args.command, scenario, args.name)
-    print(export_controller_fmu(controller_plan(scenario, name, design_of(scenario)), args.output))
+    _print_path(export_controller_fmu(controller_plan(scenario, name, design_of(scenario)), args.output), args.json)
     return 0
 
 
 def cmd_export_ssp(args) -> int:
     from piezobench.testbench.interop import export_ssp
     scenario = _interop_scenario(args.scenario)
-    print(export_ssp(scenario, _interop_controller(args.command, scenario, args.controller), args.output))
+    _print_path(export_ssp(scenario, _interop_controller(args.command, scenario, args.controller), args.output),
+                args.json)
     return 0
 
 
 def _add_parents_option(sp) -> None:
     """``--parents``: create the missing folders of ``-o`` (else a missing folder is refused)."""
     sp.add_argument("--parents", action="store_true", help="create the missing folders of -o (as mkdir -p)")
+    sp.add_argument("--json", action="store_true", help='machine-readable output: {"path": ...}')
 
 
 def _check_output_folder(args) -> None:
@@ -410,6 +424,9 @@ def cmd_sweep(args) -> int:
     from piezobench.testbench.sweep import run_sweep, yields
     table = run_sweep(args.sweep, out_dir=args.out, samples=args.samples, workers=args.workers,
                       scheduler=args.scheduler, seed=args.seed, progress=not args.quiet)
+    if args.json:
+        _print({"yields": yields(table, table["controller"].unique()).to_dict("records")}, True, "")
+        return 0
     for _, row in yields(table, table["controller"].unique()).iterrows():
         print(f"{row.controller:20s} yield {100 * row['yield']:5.1f} % ({row.passed}/{row.runs}; 95 % CI "
               f"{100 * row.ci_low:.1f}-{100 * row.ci_high:.1f} %), unstable {row.unstable}")
@@ -428,6 +445,7 @@ def _sweep_parser(sub) -> None:
     where.add_argument("--scheduler", metavar="ADDRESS", help="an existing Dask scheduler, tcp://HOST:PORT")
     sp.add_argument("--seed", type=Bounded.of(DesignConfig, "seed"), help="seed of the sweep (default: the file's)")
     sp.add_argument("--quiet", action="store_true", help="no progress bar")
+    sp.add_argument("--json", action="store_true", help="machine-readable output: the yields")
     sp.set_defaults(func=cmd_sweep)
 
 
@@ -517,6 +535,7 @@ def _parser() -> argparse.ArgumentParser:
     sp.add_argument("--out", default="results", metavar="DIR", help="output folder (default results/)")
     sp.add_argument("--jobs", type=_PROCESSES, default=1, help="parallel processes (results do not depend on it)")
     sp.add_argument("--quiet", action="store_true", help="no progress lines")
+    sp.add_argument("--json", action="store_true", help="machine-readable output: the summary rows and the folder")
     sp.set_defaults(func=cmd_run)
     _add_identify_fmu(sub)
     _sweep_parser(sub)
