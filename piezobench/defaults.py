@@ -92,6 +92,12 @@ STEP_MAX_DURATION_S = 1.0
 SETTLING_VERIFY_S = 0.02
 STEP_START_S = 0.005
 SETTLING_BAND_PCT = 2.0
+#: The step plot's time axis ends this many slowest settling times after the step, and begins this
+#: fraction of its span before it (the whole record when no run settled).
+STEP_PLOT_SETTLING_TIMES = 2.0
+STEP_PLOT_LEAD_FRACTION = 0.1
+#: Half-height of the step plot's panel near the target, in settling band half-widths.
+STEP_PLOT_NEAR_BANDS = 4.0
 STEADY_PERIODS = 2
 SETTLE_PERIODS = 1
 

@@ -556,8 +556,11 @@ def _write(out: Path, scenarios, runs, summary, designs, jobs) -> list[str]:
                     f"{sc.name}_{kind}.png", f"{kind}|{key}|{window}",
                     lambda path, plot=plot: plot(series, path, window, title=title)))
         else:
-            files[sc.name].append(writer.file(f"{sc.name}_step.png", f"step|{key}",
-                                              lambda path: report.plot_step(series, path, title=title)))
+            band_pct = sc.scoring.settling_band_pct
+            settling_s = {run.controller: run.row["settling_time_s"] for run in runs if run.scenario is sc}
+            files[sc.name].append(writer.file(
+                f"{sc.name}_step.png", f"step|{key}|{band_pct!r}|{sorted(settling_s.items())}",
+                lambda path: report.plot_step(series, path, title, sc.command, band_pct, settling_s)))
     robustness = []
     for i, d in enumerate(designs.values(), 1):
         f_hz, curves = d.robustness

@@ -26,11 +26,13 @@ from typing import TYPE_CHECKING
 import numpy as np
 import pandas as pd
 
+from piezobench import defaults as D
 from piezobench.atomic import save_figure_atomic, write_csv_atomic, write_text_atomic
 from piezobench.testbench import kinds
 from piezobench.testbench.scoring import SETTLING_VERIFY_S
 
 if TYPE_CHECKING:  # matplotlib is imported only when a figure is drawn (a warm rerun draws none)
+    from piezobench.testbench.config import Command
     from matplotlib.figure import Figure
     from matplotlib.text import Text
 
@@ -105,18 +107,81 @@ def _finish(fig: Figure, axes, title: str) -> Figure:
     return fig
 
 
-def figure_step(runs: Runs, title: str = "Step response") -> Figure:
-    """Step responses (Figs 14-15): (a) tip displacement and command, (b) applied voltage, vs time."""
-    fig = _figure((7, 6))
-    ax_y, ax_v = fig.subplots(2, 1, sharex=True)
+def figure_step(runs: Runs, title: str = "Step response", step: Command | None = None,
+                band_pct: float = D.SETTLING_BAND_PCT, settling_s: Mapping[str, float] | None = None) -> Figure:
+    """Step responses (Figs 14-15): (a) tip displacement and command, (b) the same near the target, (c) applied
+    voltage, vs time.
+
+    The time axis is zoomed on the transient: from just before the step to
+    :data:`~piezobench.defaults.STEP_PLOT_SETTLING_TIMES` times the slowest settling time after it
+    (the whole record when no run settled). Panels (a) and (b) show the settling band around the target;
+    (b), whose height is a few bands, marks each settled run's settling time on its response.
+
+    Parameters
+    ----------
+    runs : mapping of str to DataFrame
+        Label -> run (columns ``t_s``, ``r_um``, ``y_um``, ``V_V``).
+    title : str
+        Figure title (plain text).
+    step : Command, optional
+        The step command (``start_s``, ``offset_um``, ``amplitude_um``); None: read off the first run's
+        ``r_um`` (offset ``r_um[0]``, the step at its first change).
+    band_pct : float
+        Settling band half-width, percent of the step size (the scenario's ``scoring.settling_band_pct``).
+    settling_s : mapping of str to float, optional
+        Label -> settling time after the step, s (the summary's ``settling_time_s``); a NaN or missing
+        label (not settled) is not marked.
+    """
+    fig = _figure((7, 8.5))
+    ax_y, ax_near, ax_v = fig.subplots(3, 1, sharex=True, height_ratios=(3, 2, 2))
     first = next(iter(runs.values()))
+    start_s, offset_um, amplitude_um = _step_of(first, step)
+    target_um, band_um = offset_um + amplitude_um, band_pct / 100.0 * abs(amplitude_um)
     ax_y.plot(1e3 * first["t_s"], first["r_um"], "k--", lw=1, label="command r")
+    for ax in (ax_y, ax_near):
+        band = ax.axhspan(target_um - band_um, target_um + band_um, color="0.5", alpha=0.25, lw=0,
+                          label=f"+-{band_pct:g} % settling band")
+        band.set_gid("settling_band")
+    settled = {}
     for label, df in runs.items():
-        ax_y.plot(1e3 * df["t_s"], df["y_um"], label=label)
+        (line,) = ax_y.plot(1e3 * df["t_s"], df["y_um"], label=label)
+        ax_near.plot(1e3 * df["t_s"], df["y_um"], color=line.get_color(), label=f"_{label}")
         ax_v.plot(1e3 * df["t_s"], df["V_V"], label=label)
+        time_s = (settling_s or {}).get(label, math.nan)
+        if time_s is not None and math.isfinite(time_s):
+            settled[label] = time_s
+            at_s = start_s + time_s
+            (mark,) = ax_near.plot([1e3 * at_s], [np.interp(at_s, df["t_s"], df["y_um"])], "o", mfc="none", ms=8,
+                                   mew=1.5, color=line.get_color(), label=f"{label} settled at {1e3 * time_s:.1f} ms")
+            mark.set_gid(f"settling:{label}")
+    ax_y.set_xlim(*(1e3 * t for t in _step_window(first["t_s"], start_s, settled.values())))
+    if band_um > 0.0:  # a step of zero size has no band to zoom on
+        ax_near.set_ylim(target_um - D.STEP_PLOT_NEAR_BANDS * band_um, target_um + D.STEP_PLOT_NEAR_BANDS * band_um)
     ax_y.set(ylabel="tip displacement y (um)", title="(a) tip displacement")
-    ax_v.set(xlabel="time t (ms)", ylabel="applied voltage V (V)", title="(b) control effort")
-    return _finish(fig, (ax_y, ax_v), title)
+    ax_near.set(ylabel="y (um)", title="(b) near the target: settling band and settling times")
+    ax_v.set(xlabel="time t (ms)", ylabel="applied voltage V (V)", title="(c) control effort")
+    return _finish(fig, (ax_y, ax_near, ax_v), title)
+
+
+def _step_of(run: pd.DataFrame, step: Command | None) -> tuple[float, float, float]:
+    """``(start_s, offset_um, amplitude_um)`` of the step: the command's, else read off ``run``'s ``r_um``."""
+    if step is not None:
+        return step.start_s, step.offset_um, step.amplitude_um
+    t, r = np.asarray(run["t_s"], float), np.asarray(run["r_um"], float)
+    changed = np.flatnonzero(r != r[0])
+    return (t[changed[0]] if changed.size else t[0]), r[0], r[-1] - r[0]
+
+
+def _step_window(t_s, start_s: float, settling_s) -> tuple[float, float]:
+    """The step plot's time range, s: :data:`~piezobench.defaults.STEP_PLOT_SETTLING_TIMES` x the slowest
+    settling time after the step, led by :data:`~piezobench.defaults.STEP_PLOT_LEAD_FRACTION` of that span
+    (inside the record); the whole record when nothing settled."""
+    t0, t1 = float(t_s.iloc[0]), float(t_s.iloc[-1])
+    slowest = max(settling_s, default=math.nan)
+    if not math.isfinite(slowest) or slowest <= 0.0:
+        return t0, t1
+    span = D.STEP_PLOT_SETTLING_TIMES * slowest
+    return max(t0, start_s - D.STEP_PLOT_LEAD_FRACTION * span), min(t1, start_s + span)
 
 
 def figure_tracking(runs: Runs, window: Window = None, title: str = "Tracking") -> Figure:
@@ -208,9 +273,10 @@ def figure_robustness(freq_hz: np.ndarray, curves: Mapping[str, np.ndarray],
     return fig
 
 
-def plot_step(runs: Runs, path: str | Path, title: str = "Step response") -> Path:
+def plot_step(runs: Runs, path: str | Path, title: str = "Step response", step: Command | None = None,
+              band_pct: float = D.SETTLING_BAND_PCT, settling_s: Mapping[str, float] | None = None) -> Path:
     """:func:`figure_step` saved as a PNG at ``path`` (atomically); returns the path."""
-    return _save(figure_step(runs, title), path)
+    return _save(figure_step(runs, title, step, band_pct, settling_s), path)
 
 
 def plot_tracking(runs: Runs, path: str | Path, window: Window = None, title: str = "Tracking") -> Path:

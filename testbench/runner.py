@@ -504,7 +504,8 @@ class Results:
             raise ValueError(f"scenario {scenario!r}: its runs were streamed (over {STREAM_MIN_SAMPLES} samples) "
                              "and only their scores were kept; the time series are in runs/ of the output folder")
         if sc.command.type == "step":
-            return report.figure_step(series, title)
+            settling_s = {run.controller: run.row["settling_time_s"] for run in self.runs if run.scenario is sc}
+            return report.figure_step(series, title, sc.command, sc.scoring.settling_band_pct, settling_s)
         window = steady_window(score_params(sc), sc.duration_s) if sc.command.is_periodic else None
         return report.figure_tracking(series, window, title)
 
