@@ -37,7 +37,7 @@ from piezobench.testbench.blocks import Amplifier
 from piezobench.testbench.config import PlantConfig, config_hash
 from piezobench.testbench.controllers import HysteresisCanceller
 
-__all__ = ["DESIGN_MODULES", "TRUTH_ONLY_KEYS", "CompiledDesign", "compile_design", "compiled_design", "design_key",
+__all__ = ["DESIGN_MODULES", "TRUTH_ONLY_KEYS", "CompiledDesign", "cache_file", "compile_design", "compiled_design", "design_key",
            "design_view", "disk_cached", "sources_digest", "user_files_digest"]
 
 _FORMAT = 3
@@ -201,13 +201,18 @@ def compiled_design(plant: PlantConfig, fs_hz: float = D.LOOP_RATE_HZ, options: 
     return disk_cached("designs", key, CompiledDesign, make, cache)
 
 
+def cache_file(folder: str, key: str) -> Path:
+    """``<cache>/<folder>/<key>.pkl``: where :func:`disk_cached` keeps the entry of ``key``."""
+    return D.cache_dir() / folder / f"{key}.pkl"
+
+
 def disk_cached(folder: str, key: str, cls: type, make, cache: bool = True):
     """``<cache>/<folder>/<key>.pkl`` if it holds a ``cls`` with this ``key``, else ``make()``, written there.
 
     An entry that cannot be read, or is stale, is made again and rewritten (atomically), never trusted;
     ``cache=False`` neither reads nor writes.
     """
-    path = D.cache_dir() / folder / f"{key}.pkl"
+    path = cache_file(folder, key)
     if cache and path.is_file():
         try:
             found = pickle.loads(path.read_bytes())

@@ -496,8 +496,12 @@ def _merged_summary(out: Path, summary: pd.DataFrame, previous: dict) -> pd.Data
     return pd.concat([earlier, summary], ignore_index=True) if len(earlier) else summary
 
 
-def write(folder: OutputFolder, scenarios, runs, summary: pd.DataFrame, designs: dict, jobs: int) -> list[str]:
+def write(folder: OutputFolder, scenarios, runs, summary: pd.DataFrame, designs: dict, jobs: int,
+          progress=None) -> list[str]:
     """Write the results of ``runs`` into ``folder``; returns the files of this run (relative paths).
+
+    ``progress`` (a callable, or None) gets one line per file group as it goes: ``time series n/N``,
+    ``plots n/N``, then ``summary, report and manifest``.
 
     Raises
     ------
@@ -505,7 +509,7 @@ def write(folder: OutputFolder, scenarios, runs, summary: pd.DataFrame, designs:
         When the disk is full or a file cannot be written (nothing half-written is left).
     """
     try:
-        return _write(folder.path, scenarios, runs, summary, designs, jobs)
+        return _write(folder.path, scenarios, runs, summary, designs, jobs, progress or (lambda message: None))
     except OSError as exc:
         where = exc.filename or folder.path
         if exc.errno == errno.ENOSPC:
@@ -513,7 +517,7 @@ def write(folder: OutputFolder, scenarios, runs, summary: pd.DataFrame, designs:
         raise OutputError(f"{where}: cannot write the results ({exc.strerror or exc})") from exc
 
 
-def _write(out: Path, scenarios, runs, summary, designs, jobs) -> list[str]:
+def _write(out: Path, scenarios, runs, summary, designs, jobs, say) -> list[str]:
     from piezobench.testbench import report
     from piezobench.testbench.scoring import score_params, steady_window
 
@@ -521,7 +525,8 @@ def _write(out: Path, scenarios, runs, summary, designs, jobs) -> list[str]:
     writer = _Writer(out, previous)
     files: dict[str, list[str]] = {sc.name: [] for sc in scenarios}
     digests, notes = {}, []
-    for run in runs:
+    for done, run in enumerate(runs, 1):
+        say(f"time series {done}/{len(runs)}: runs/{run.label}.csv")
         # a streamed run's digest was computed while its CSV was written (its series holds only the
         # steady-state window, or nothing); without its temporary file (run without an output folder,
         # or written already) it has no CSV to write
@@ -540,7 +545,8 @@ def _write(out: Path, scenarios, runs, summary, designs, jobs) -> list[str]:
                               write_csv_atomic(df, path))
         files[run.scenario.name].append(rel)
 
-    for sc in scenarios:
+    for done, sc in enumerate(scenarios, 1):
+        say(f"plots {done}/{len(scenarios) + len(designs)}: {sc.name}")
         series = {run.controller: run.series for run in runs if run.scenario is sc}
         title = sc.description or sc.name
         key = "|".join(digests[f"{sc.name}__{name}"] for name in series) + title
@@ -563,10 +569,12 @@ def _write(out: Path, scenarios, runs, summary, designs, jobs) -> list[str]:
                 lambda path: report.plot_step(series, path, title, sc.command, band_pct, settling_s)))
     robustness = []
     for i, d in enumerate(designs.values(), 1):
+        say(f"plots {len(scenarios) + i}/{len(scenarios) + len(designs)}: robustness of design {i}")
         f_hz, curves = d.robustness
         robustness.append(writer.file(f"robustness_{i}.png", f"robustness|{d.key}",
                                       lambda path, f_hz=f_hz, curves=curves: report.plot_robustness(f_hz, curves, path)))
 
+    say("summary, report and manifest")
     merged = _merged_summary(out, summary, previous)
     report.write_summary(merged, out)
     writer.record(SUMMARY)

@@ -48,7 +48,7 @@ from piezobench.testbench.canonical import canonical_ss
 from piezobench.testbench.config import PlantConfig, Scenario
 from piezobench.testbench.controllers import FeedbackController
 from piezobench.testbench.cosim import LOOP_COLUMNS, FmuPlant, Loop, loop_frame
-from piezobench.testbench.designcache import CompiledDesign, compiled_design
+from piezobench.testbench.designcache import CompiledDesign, cache_file, compiled_design, design_key
 from piezobench.testbench.output import CsvStream
 from piezobench.testbench.scenario import load_scenarios
 from piezobench.testbench.scoring import (ScoreParams, StreamScore, next_step_duration_s, score_params, score_run,
@@ -161,13 +161,17 @@ def plan(scenarios: list[Scenario]) -> list[Run]:
 
 
 def design(runs: list[Run], progress=None) -> dict[str, CompiledDesign]:
-    """Stage 3: the designs of each distinct (plant, loop rate, controller options), shared by the runs that use it."""
+    """Stage 3: the designs of each distinct (plant, loop rate, controller options), shared by the runs that use it.
+
+    ``progress`` (a callable, or None) gets one line per distinct design: from the cache, or being designed.
+    """
     designs: dict[tuple, CompiledDesign] = {}
     for run in runs:
         key = (run.scenario.plant, run.scenario.loop_rate_hz, run.scenario.controller_options)
         if key not in designs:
-            _say(progress, f"designing the controllers for plant {run.scenario.plant.key()} "
-                           f"at {run.scenario.loop_rate_hz:g} Hz")
+            what = f"plant {run.scenario.plant.key()} at {run.scenario.loop_rate_hz:g} Hz"
+            cached = cache_file("designs", design_key(*key)).is_file()
+            _say(progress, f"designs for {what} from the cache" if cached else f"designing the controllers for {what}")
             designs[key] = design_of(run.scenario)
         run.design = designs[key]
     return {d.key: d for d in designs.values()}
@@ -224,7 +228,11 @@ def plant_fmu(cfg: PlantConfig, truth: TruthAnalysis) -> Path:
 
 
 def build(runs: list[Run], progress=None) -> dict[str, Path]:
-    """Stage 4: the truth plants: one plant FMU per distinct truth plant, each design judged on its truth."""
+    """Stage 4: the truth plants: one plant FMU per distinct truth plant, each design judged on its truth.
+
+    ``progress`` (a callable, or None) gets one line per plant FMU: built now, from the cache, or the
+    scenario's own.
+    """
     fmus: dict[str, Path] = {}
     truths: dict[tuple, TruthAnalysis] = {}
     for run in runs:
@@ -235,8 +243,14 @@ def build(runs: list[Run], progress=None) -> dict[str, Path]:
         run.truth = truths[pair]
         key = cfg.truth_key()
         if key not in fmus:
-            _say(progress, f"building the plant FMU {key}")
+            started_ns, t0 = time.time_ns(), time.perf_counter()
             fmus[key] = plant_fmu(cfg, run.truth)
+            if cfg.fmu is not None:
+                _say(progress, f"plant FMU {cfg.fmu} (the scenario's own)")
+            elif fmus[key].stat().st_mtime_ns >= started_ns:  # written now: exported and compiled
+                _say(progress, f"built the plant FMU {key} in {time.perf_counter() - t0:.1f} s")
+            else:
+                _say(progress, f"plant FMU {key} from the cache")
         run.fmu_path = fmus[key]
     return fmus
 
@@ -566,7 +580,7 @@ def run(scenarios=None, out_dir=None, jobs: int = 1, progress: bool = False) -> 
         execute(runs, jobs, say, folder.path / "runs")
         results = Results(score(runs), runs, scenarios, designs)
         _say(say, f"writing results to {folder.path}")
-        output.write(folder, scenarios, runs, results.summary, designs, jobs)
+        output.write(folder, scenarios, runs, results.summary, designs, jobs, say)
     return results
 
 
