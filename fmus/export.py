@@ -96,9 +96,12 @@ VARIABLES = [Variable(*v) for v in (
     ("tip_displacement", 1, "Real", "output", "continuous", "calculated", "m", "um",
      "tip displacement sum_i y_i at the end of the step"),
     ("V_eff", 2, "Real", "output", "continuous", "calculated", "V", None,
-     "effective voltage V + 0.5 h_p alphaP(V) (Eq 23) applied over the last step"),
+     "effective voltage driving the modes at the end of the last step: with creep off (creep_pct_per_decade = 0) "
+     "the Preisach output V + 0.5 h_p alphaP(V) (Eq 23), held over the step; with creep on, that output through "
+     "the creep relaxations (it includes the creep)"),
     ("polarization_term", 3, "Real", "output", "continuous", "calculated", "V", None,
-     "V_eff - V_applied, the hysteretic part 0.5 h_p alphaP(V)"),
+     "V_eff - V_applied: with creep off the hysteretic part 0.5 h_p alphaP(V); with creep on that part plus "
+     "the creep's part of V_eff"),
     ("V_applied", 4, "Real", "output", "continuous", "calculated", "V", None,
      "the input actually applied over the last step, clamp(V)"),
     ("input_min", 10, "Real", "calculatedParameter", "fixed", "calculated", "V", None,
@@ -108,7 +111,7 @@ VARIABLES = [Variable(*v) for v in (
     ("deadband", 12, "Real", "calculatedParameter", "fixed", "calculated", "V", None,
      "Preisach minor loops narrower than this are forgotten; an extremum within it of the input is not counted"),
     ("hysteresis", 20, "Boolean", "parameter", "fixed", "exact", None, None,
-     "true: Preisach operator V -> V_eff; false: V_eff = clamp(V)"),
+     "true: Preisach operator on clamp(V); false: none, V_eff = clamp(V) (through the creep when it is on)"),
     ("input_clamped", 21, "Boolean", "output", "discrete", "calculated", None, None,
      "true if V was outside [input_min, input_max] over the last step (V_applied is the clamped value)"),
     ("creep_pct_per_decade", 13, "Real", "parameter", "fixed", "exact", None, None,
