@@ -18,7 +18,8 @@ from piezobench import defaults as D
 
 __all__ = [
     "SETTLING_VERIFY_S", "STEP_MAX_DURATION_S", "EffortStats", "ErrorStats", "Settling", "control_effort",
-    "loop_area", "max_error_um", "mean_loop_area", "median_interval_s", "next_step_duration_s", "overshoot_pct", "rise_time_s",
+    "loop_area", "max_error_um", "mean_loop_area", "median_interval_s", "next_step_duration_s", "overshoot_pct",
+    "peak_slew_V_per_s", "rise_time_s",
     "rms_error_um", "sample_interval_s", "settling", "steady_state_error_um", "verify_window_s", "window_mask",
 ]
 
@@ -564,6 +565,28 @@ class EffortStats:
             "saturation_time_s": self.saturated * interval_s,
             "saturation_fraction": self.saturated / self.samples,
         }
+
+
+def peak_slew_V_per_s(t_s: np.ndarray, V_V: np.ndarray) -> float:
+    """Largest rate of change of a voltage between consecutive samples, V/s.
+
+    Parameters
+    ----------
+    t_s : array_like
+        Sample times, s (increasing).
+    V_V : array_like
+        Voltage, V.
+
+    Returns
+    -------
+    float
+        ``max |diff(V_V) / diff(t_s)|``; NaN for fewer than two samples. Over a periodic command's
+        steady-state window it is the steady-state slew (``steady_slew_V_per_s``), which leaves out the
+        start-up transient that ``peak_slew_V_per_s`` over the whole run may be; a sine of amplitude A and
+        frequency f gives 2 pi f A (to the sampling: the factor ``sin(pi f dt) / (pi f dt)``).
+    """
+    t, v = np.asarray(t_s, float), np.asarray(V_V, float)
+    return float(np.max(np.abs(np.diff(v) / np.diff(t)))) if t.size > 1 else math.nan
 
 
 def median_interval_s(t: np.ndarray) -> float:

@@ -372,7 +372,10 @@ METRICS = {
                            "linear controller sees it (small when the cancellation works).",
     "peak_voltage_V": "Largest applied voltage; peak_command_voltage_V: largest command before the amplifier.",
     "rms_voltage_V": "RMS of the applied voltage.",
-    "peak_slew_V_per_s": "Largest rate of change of the applied voltage.",
+    "peak_slew_V_per_s": "Largest rate of change of the applied voltage over the whole run (a step's or a loop's "
+                         "start-up transient included).",
+    "steady_slew_V_per_s": "Periodic: largest rate of change of the applied voltage over the scored steady-state "
+                           "periods (no start-up transient; a sine of amplitude A V at f Hz: 2 pi f A V/s).",
     "saturation_time_s": "Time the command spent outside the amplifier's range (clipped); saturation_fraction: "
                          "the same as a fraction of the run.",
     "duration_s": "Record length; duration_extended: the runner extended a step's record to verify settling.",

@@ -21,7 +21,7 @@ from piezobench import defaults as D
 from piezobench.testbench.config import PERIODIC_TYPES, Scenario
 from piezobench.testbench.metrics import (  # the metrics, re-exported: a run's scores are made of them
     SETTLING_VERIFY_S, STEP_MAX_DURATION_S, EffortStats, ErrorStats, Settling, control_effort, loop_area,
-    max_error_um, mean_loop_area, next_step_duration_s, overshoot_pct, rise_time_s, rms_error_um,
+    max_error_um, mean_loop_area, next_step_duration_s, overshoot_pct, peak_slew_V_per_s, rise_time_s, rms_error_um,
     median_interval_s, sample_interval_s, settling, steady_state_error_um, verify_window_s, window_mask,
 )
 
@@ -57,7 +57,7 @@ SCORE_KEYS = (
     "settling_time_s", "rise_time_s", "overshoot_pct", "steady_state_error_um",
     "rms_error_um", "rms_error_pct", "max_error_um", "max_error_pct",
     "loop_area_um2", "voltage_loop_area_V_um", "vhat_loop_area_V_um",
-    "peak_voltage_V", "peak_command_voltage_V", "rms_voltage_V", "peak_slew_V_per_s",
+    "peak_voltage_V", "peak_command_voltage_V", "rms_voltage_V", "peak_slew_V_per_s", "steady_slew_V_per_s",
     "saturation_time_s", "saturation_fraction",
 )
 
@@ -190,10 +190,14 @@ def score_run(df: pd.DataFrame, spec: Scenario | ScoreParams | Mapping[str, Any]
           ``steady_periods`` periods of that window: ``loop_area_um2`` (``r_um`` vs ``y``),
           ``voltage_loop_area_V_um`` (applied voltage ``V_V`` vs ``y``) and ``vhat_loop_area_V_um``
           (``V_hat_V`` vs ``y``: the plant as the linear controller sees it; NaN without that column);
-          all NaN if the run holds fewer than ``steady_periods`` periods.
-        - staircase/csv: ``rms_error_*`` and ``max_error_*`` over ``start_s <= t < end_s``; loops NaN.
-        - step: tracking errors and loop areas NaN.
-        - all commands: :func:`control_effort` over the whole run.
+          ``steady_slew_V_per_s``: :func:`peak_slew_V_per_s` of ``V_V`` over the same window (the steady
+          state's slew, without the start-up transient); all NaN if the run holds fewer than
+          ``steady_periods`` periods.
+        - staircase/csv: ``rms_error_*`` and ``max_error_*`` over ``start_s <= t < end_s``; loops and
+          ``steady_slew_V_per_s`` NaN.
+        - step: tracking errors, loop areas and ``steady_slew_V_per_s`` NaN (a step's slew is its transient).
+        - all commands: :func:`control_effort` over the whole run (``peak_slew_V_per_s``: the whole run's,
+          start-up transient included).
     """
     p = _as_params(spec)
     t = df["t_s"].to_numpy(float)
@@ -260,7 +264,8 @@ def _steady_scores(p: ScoreParams, t_end_s: float, interval_s: float, df: pd.Dat
             t, x, y, t0, 1.0 / p.frequency_hz, p.steady_periods, interval_s)
     errors = ErrorStats()
     errors.add(r[window] - y[window])
-    return {**scores, **_error_scores(p, errors)}
+    slew = peak_slew_V_per_s(t[window], df["V_V"].to_numpy(float)[window])
+    return {**scores, **_error_scores(p, errors), "steady_slew_V_per_s": slew}
 
 
 class StreamScore:
