@@ -1,6 +1,7 @@
 """The ``piezobench`` command.
 
     piezobench run [SCENARIO_OR_FOLDER ...] [--out DIR] [--jobs N]   the paper's suite by default
+    piezobench scenarios [--json]    the shipped suites, scenarios and sweeps (names for run and sweep)
     piezobench plant [--json]        FE summary (frequencies, static gain)
     piezobench identify [--json]     Preisach identification report
     piezobench design [--scenario FILE] [--json]   controller designs (cached, as a run's)
@@ -12,6 +13,8 @@
                                      identification experiments through any plant FMU
     piezobench sweep SWEEP.toml [--out DIR] [--samples N] [--workers N | --scheduler ADDRESS] [--seed S]
 
+A scenario or sweep argument is a path, or the name of a shipped one (``paper``, ``step_100um``,
+``paper/step_100um``, ``robustness_step``); an existing path wins (:mod:`piezobench.testbench.catalog`).
 Every command exits with status 2 and a one-line reason on bad input (a
 ``piezobench.errors.PiezobenchError``); anything else is a bug and shows its traceback.
 The design stack is imported only by the commands that need it.
@@ -275,6 +278,36 @@ def cmd_run(args) -> int:
     return 0
 
 
+def cmd_scenarios(args) -> int:
+    """List the shipped scenarios (suite, name, description) and sweep files."""
+    from piezobench.testbench.catalog import shipped
+    scenarios, sweeps = shipped().scenarios(), shipped().sweeps()
+    if args.json:
+        print(json.dumps({"scenarios": [e.to_dict() for e in scenarios], "sweeps": [e.to_dict() for e in sweeps]},
+                         indent=2))
+        return 0
+    suite_width = max(len("suite"), *(len(e.suite) for e in scenarios + sweeps))
+    name_width = max(len("name"), *(len(e.name) for e in scenarios + sweeps))
+    print(f"{'suite':{suite_width}s}  {'name':{name_width}s}  description")
+    for entry in scenarios + sweeps:
+        print(f"{entry.suite:{suite_width}s}  {entry.name:{name_width}s}  {entry.description}")
+    print("piezobench run SUITE | NAME | SUITE/NAME runs them; piezobench sweep NAME the sweeps")
+    return 0
+
+
+def _resolve_names(args) -> None:
+    """The scenario and sweep arguments as paths: an existing path as given, else a shipped name (:mod:`.catalog`)."""
+    from piezobench.testbench.catalog import shipped
+    where = f"piezobench {args.command}: "
+    if args.command == "run":
+        args.scenarios = [shipped().scenario_target(text, where + "SCENARIO_OR_FOLDER") for text in args.scenarios]
+    elif args.command == "sweep":
+        args.sweep = shipped().sweep_file(args.sweep, where + "SWEEP")
+    elif getattr(args, "scenario", None) is not None:
+        option = "SCENARIO" if args.command == "export-ssp" else "--scenario"
+        args.scenario = shipped().scenario_file(args.scenario, where + option)
+
+
 def _interop_scenario(path):
     """The scenario of ``export-controller``/``export-ssp`` (default: the paper's 100 um step)."""
     from piezobench.testbench import runner
@@ -335,13 +368,14 @@ def _add_interop_commands(sub) -> None:
     sp.add_argument("name", metavar="NAME",
                     help=", ".join(k.id for k in kinds.kinds() if k.exportable)
                     + " or a [[controller]] of the scenario")
-    sp.add_argument("--scenario", metavar="FILE", help="scenario TOML (default: the paper's 100 um step)")
+    sp.add_argument("--scenario", metavar="FILE", help="scenario TOML or shipped name (default: the paper's "
+                    "100 um step)")
     sp.add_argument("-o", "--output", metavar="PATH", required=True, help="the .fmu to write (or a folder/)")
     _add_parents_option(sp)
     sp.set_defaults(func=cmd_export_controller)
 
     sp = sub.add_parser("export-ssp", help="write a scenario's closed loop (plant + controller FMUs) as SSP 1.0")
-    sp.add_argument("scenario", metavar="SCENARIO", help="scenario TOML")
+    sp.add_argument("scenario", metavar="SCENARIO", help="scenario TOML or shipped name (piezobench scenarios)")
     sp.add_argument("--controller", metavar="NAME", help="controller id (default: the scenario's first)")
     sp.add_argument("-o", "--output", metavar="PATH", required=True, help="the .ssp to write")
     _add_parents_option(sp)
@@ -405,7 +439,8 @@ def _add_identify_fmu(sub) -> None:
 
 def _add_scenario_option(sp) -> None:
     """``--scenario FILE``: report on that scenario's plant (its beam and FORC files)."""
-    sp.add_argument("--scenario", metavar="FILE", help="a scenario file: its [plant] bimorph_file and forc_file")
+    sp.add_argument("--scenario", metavar="FILE", help="a scenario file or shipped name: its [plant] bimorph_file "
+                    "and forc_file")
 def cmd_sweep(args) -> int:
     from piezobench.testbench.sweep import run_sweep, yields
     table = run_sweep(args.sweep, out_dir=args.out, samples=args.samples, workers=args.workers,
@@ -419,7 +454,8 @@ def cmd_sweep(args) -> int:
 def _sweep_parser(sub) -> None:
     """``piezobench sweep SWEEP.toml [--out DIR] [--samples N] [--workers N | --scheduler ADDRESS] [--seed S]``."""
     sp = sub.add_parser("sweep", help="run a robustness sweep (Monte-Carlo or grid) on Dask")
-    sp.add_argument("sweep", metavar="SWEEP.toml", help="sweep file (scenarios/README.md, 'Sweep files')")
+    sp.add_argument("sweep", metavar="SWEEP.toml", help="sweep file (scenarios/README.md, 'Sweep files') or shipped "
+                    "name (robustness_step)")
     sp.add_argument("--out", metavar="DIR", help="output folder (default results/sweep_<name>); a rerun resumes")
     sp.add_argument("--samples", type=Bounded(True, 1, D.SWEEP_MAX_SAMPLES),
                     help="number of samples (a grid: its first N points)")
@@ -487,7 +523,8 @@ def _parser() -> argparse.ArgumentParser:
 
     sp = sub.add_parser("design", help="design the registered controllers (H-infinity, PI + double-lead, ...); "
                                        "cached as a run's designs")
-    sp.add_argument("--scenario", metavar="FILE", help="a scenario file: the designs a run of it uses (its plant, "
+    sp.add_argument("--scenario", metavar="FILE", help="a scenario file or shipped name: the designs a run of it "
+                    "uses (its plant, "
                     "[plant.design], [controller_options] and loop rate); not with the options below")
     plant_options(sp, defaults=False)
     sp.add_argument("--design-modes", type=Bounded.of(DesignConfig, "modes"), help=f"design model modes (default {D.DESIGN_MODES})")
@@ -513,11 +550,15 @@ def _parser() -> argparse.ArgumentParser:
     _add_interop_commands(sub)
 
     sp = sub.add_parser("run", help="run scenarios (default: the paper's suite) and score them")
-    sp.add_argument("scenarios", nargs="*", metavar="SCENARIO_OR_FOLDER", help="TOML files or folders")
+    sp.add_argument("scenarios", nargs="*", metavar="SCENARIO_OR_FOLDER",
+                    help="TOML files or folders, or shipped suites and scenarios by name (piezobench scenarios)")
     sp.add_argument("--out", default="results", metavar="DIR", help="output folder (default results/)")
     sp.add_argument("--jobs", type=_PROCESSES, default=1, help="parallel processes (results do not depend on it)")
     sp.add_argument("--quiet", action="store_true", help="no progress lines")
     sp.set_defaults(func=cmd_run)
+    sp = sub.add_parser("scenarios", help="list the shipped suites, scenarios and sweeps (the names run and sweep take)")
+    sp.add_argument("--json", action="store_true", help="machine-readable output")
+    sp.set_defaults(func=cmd_scenarios)
     _add_identify_fmu(sub)
     _sweep_parser(sub)
     return p
@@ -528,6 +569,7 @@ def main(argv=None) -> int:
         args = _parser().parse_args(argv)
         if hasattr(args, "parents"):
             _check_output_folder(args)
+        _resolve_names(args)
         return args.func(args)
     except PiezobenchError as exc:  # bad input; anything else is a bug and shows its traceback
         print(f"error: {exc}".splitlines()[0], file=sys.stderr)

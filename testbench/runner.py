@@ -140,13 +140,17 @@ class Run:
 def load(paths=None) -> list[Scenario]:
     """Stage 1: parse and validate scenario files and folders (default: the paper's suite).
 
-    ``paths`` may also hold :class:`Scenario` objects (built in code), which are validated as files are.
+    ``paths`` may also hold shipped names (a suite, ``paper``; a scenario, ``step_100um`` or
+    ``paper/step_100um``; an existing path wins: :mod:`.catalog`) and :class:`Scenario` objects (built in
+    code), which are validated as files are.
     """
+    from piezobench.testbench.catalog import shipped
     from piezobench.testbench.scenario import validate
     items = list(paths) if isinstance(paths, (list, tuple)) else [paths] if paths is not None else [PAPER_SUITE]
     scenarios = []
     for item in items:
-        scenarios += [validate(item)] if isinstance(item, Scenario) else load_scenarios([Path(item)])
+        scenarios += [validate(item)] if isinstance(item, Scenario) else load_scenarios(
+            [shipped().scenario_target(item, "piezobench.run: scenarios")])
     names = [sc.name for sc in scenarios]
     for i, name in enumerate(names):
         if names.index(name) != i:
@@ -530,7 +534,8 @@ def run(scenarios=None, out_dir=None, jobs: int = 1, progress: bool = False) -> 
     Parameters
     ----------
     scenarios : path, Scenario, or list of them, optional
-        Scenario files, folders, or :class:`Scenario` objects (default: the paper's suite).
+        Scenario files, folders, shipped names (``"realistic"``, ``"step_100um"``: :func:`load`) or
+        :class:`Scenario` objects (default: the paper's suite).
     out_dir : str or Path, optional
         Also write the result files there (as ``piezobench run --out``); None (default): write nothing.
     jobs : int
@@ -546,7 +551,7 @@ def run(scenarios=None, out_dir=None, jobs: int = 1, progress: bool = False) -> 
     Examples
     --------
     >>> from piezobench import run
-    >>> results = run("scenarios/paper/step_100um.toml")          # doctest: +SKIP
+    >>> results = run("step_100um")                               # doctest: +SKIP
     >>> results.summary[["controller", "settling_time_s"]]        # doctest: +SKIP
     >>> results.plot("step_100um")                               # doctest: +SKIP
     """
@@ -575,7 +580,7 @@ def run_suite(paths=None, out_dir="results", jobs: int = 1, progress=True) -> pd
     Parameters
     ----------
     paths : list of str or Path, optional
-        Scenario files or folders (default: the paper's suite).
+        Scenario files or folders, or shipped names (default: the paper's suite).
     out_dir : str or Path
         Output folder (created). Only the files of the scenarios run now are replaced; results of other
         scenarios in the folder are kept (:mod:`.output`).

@@ -49,6 +49,7 @@ from piezobench.errors import ScenarioError, UsageError, one_line
 from piezobench.files import read_json_object, read_user_file
 from piezobench.models.plant import PlantSpec
 from piezobench.testbench import runner
+from piezobench.testbench.catalog import shipped
 from piezobench.testbench.designcache import CompiledDesign
 from piezobench.testbench.scoring import SCORE_KEYS, SCORE_TEXT_KEYS
 from piezobench.testbench.sweepfile import Sample, SweepConfig, load_sweep, samples_of
@@ -449,7 +450,7 @@ def run_sweep(path, out_dir=None, samples: int | None = None, workers: int | Non
     Parameters
     ----------
     path : str or pathlib.Path
-        The sweep file.
+        The sweep file, or a shipped sweep's name (``"robustness_step"``; an existing path wins: :mod:`.catalog`).
     out_dir : str or pathlib.Path, optional
         Output folder (default ``results/sweep_<name>``); a rerun into it resumes (finished chunks are
         kept), unless it holds another sweep's results (refused).
@@ -472,7 +473,7 @@ def run_sweep(path, out_dir=None, samples: int | None = None, workers: int | Non
         stage after it and ``runs`` run now.
     """
     say = runner._stderr if progress else None
-    sweep = load_sweep(path, samples)
+    sweep = load_sweep(shipped().sweep_file(path, "run_sweep: path"), samples)
     if seed is not None:
         if not 0 <= seed < 2**63:
             raise UsageError(f"piezobench sweep: --seed: found {seed}, expected an integer in [0, 2^63 - 1]")
