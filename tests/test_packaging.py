@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
+import json
 import os
 import subprocess
 import sys
 import zipfile
 from pathlib import Path
 
+import pandas as pd
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -52,6 +54,53 @@ def test_wheel_installs_one_namespace_with_its_data(tmp_path):
                    "piezobench/testbench/cli.py", "piezobench/testbench/kinds/hinf_cancel.py"):
         assert needed in names
     assert not [n for n in names if "/build/" in n or n.endswith((".fmu", ".so", ".pkl"))]
+
+
+@pytest.mark.slow
+def test_an_installed_copy_runs_shipped_scenarios_by_name_from_any_folder(tmp_path):
+    # a non-editable install (`pip install .`), imported instead of the checkout, used from an unrelated folder;
+    # PIEZOBENCH_CACHE is inherited, so the designs and the FMU of the checkout's runs are reused
+    subprocess.run([sys.executable, "-m", "pip", "wheel", "-q", "--no-deps", "-w", str(tmp_path / "wheel"), str(ROOT)],
+                   check=True, capture_output=True)
+    wheel, = (tmp_path / "wheel").glob("piezobench-*.whl")
+    site = tmp_path / "site"
+    subprocess.run([sys.executable, "-m", "pip", "install", "-q", "--no-deps", "--target", str(site), str(wheel)],
+                   check=True, capture_output=True)
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    env = {**os.environ, "PYTHONPATH": str(site)}
+
+    def installed(*argv):
+        return subprocess.run([str(site / "bin" / "piezobench"), *argv], cwd=elsewhere, env=env, capture_output=True,
+                              text=True)
+
+    # the installed copy is the one imported, and every shipped scenario and sweep loads from it (data files too)
+    code = ("import piezobench\nfrom piezobench.testbench import catalog, runner, sweepfile\n"
+            "print(piezobench.__file__)\nprint(catalog.shipped().root)\n"
+            "print(len(runner.load(list(catalog.shipped().suites()))))\n"
+            "print(sweepfile.load_sweep(catalog.shipped().sweep_file('robustness_step', 'X')).scenario.source)")
+    lines = subprocess.run([sys.executable, "-c", code], cwd=elsewhere, env=env, check=True, capture_output=True,
+                           text=True).stdout.splitlines()
+    package = site / "piezobench"
+    assert Path(lines[0]) == package / "__init__.py" and Path(lines[1]) == package / "scenarios"
+    assert int(lines[2]) == len([p for p in (ROOT / "scenarios").glob("*/*.toml") if p.parent.name != "sweeps"])
+    assert Path(lines[3]).resolve() == (package / "scenarios" / "paper" / "step_100um.toml").resolve()
+
+    listing = installed("scenarios", "--json")
+    assert listing.returncode == 0, listing.stderr
+    assert {e["name"] for e in json.loads(listing.stdout)["sweeps"]} == {"robustness_step"}
+    assert all(Path(e["path"]).is_relative_to(package) for e in json.loads(listing.stdout)["scenarios"])
+    # one shipped scenario by name (the cheapest that exercises a whole run: a step, three controllers,
+    # ~10 s warm; the paper suite's two sinusoids would take ~1 min more for the same code path)
+    done = installed("run", "step_100um", "--quiet", "--out", "out")
+    assert done.returncode == 0 and not done.stderr, done.stderr
+    out = elsewhere / "out"
+    summary = pd.read_csv(out / "summary.csv")
+    assert list(summary["scenario"]) == ["step_100um"] * 3
+    assert sorted(p.name for p in (out / "runs").iterdir()) == [
+        f"step_100um__{c}.csv" for c in sorted(summary["controller"])]
+    assert (out / "report.md").is_file() and json.loads((out / "manifest.json").read_text())["complete"] is True
+    assert sorted(os.listdir(elsewhere)) == ["out"]  # nothing written beside it
 
 
 def test_version_answers_without_the_design_stack():
