@@ -239,3 +239,35 @@ def test_sweep_by_name_from_another_folder(capsys, tmp_path, monkeypatch):
     table = pd.read_csv(tmp_path / "sw" / "sweep.csv")
     assert sorted(table["controller"]) == ["hinf_cancel", "pi_double_lead"] and set(table["sample"]) == {0}
     assert len(out.splitlines()) == 2  # one yield line per controller
+
+
+# --- the docs' examples ---------------------------------------------------------------------------------
+
+def _doc_arguments() -> list[tuple[str, str]]:
+    """Every (command, argument) of README.md and scenarios/README.md that names a scenario or a sweep:
+    ``piezobench run A B``, ``sweep A``, ``export-ssp A``, ``--scenario A`` and ``run("A")`` (placeholders
+    such as ``SCENARIO`` or ``FILE`` left out)."""
+    import re
+    found = []
+    for doc in (SCENARIOS.parent / "README.md", SCENARIOS / "README.md"):
+        text = doc.read_text(encoding="utf-8")
+        for command, rest in re.findall(r"piezobench (run|sweep|export-ssp)((?: \w[\w./]*)*)", text):
+            words = rest.split() if command == "run" else rest.split()[:1]
+            found += [(command, w) for w in words]
+        found += [("--scenario", w) for w in re.findall(r"--scenario (\w[\w./]*)", text)]
+        found += [("run", w) for w in re.findall(r'\brun\("([^"]*)"\)', text)]
+    return [(c, w) for c, w in found if not w.split(".")[0].isupper()]
+
+
+def test_the_docs_examples_name_shipped_files_from_any_folder(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)  # not the checkout: names, not paths into it
+    arguments = _doc_arguments()
+    assert {c for c, _ in arguments} == {"run", "sweep", "export-ssp", "--scenario"}
+    own = [w for _, w in arguments if w == "my_scenario.toml"]
+    assert own, "the README keeps one example of a user's own file"
+    for command, word in arguments:
+        if word in own:
+            continue
+        path = (shipped().sweep_file(word, command) if command == "sweep" else
+                shipped().scenario_target(word, command) if command == "run" else shipped().scenario_file(word, command))
+        assert path.is_relative_to(shipped().root), (command, word)
