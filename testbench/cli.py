@@ -11,7 +11,7 @@
     piezobench plant --scenario FILE / identify --scenario FILE   the same for a scenario's own plant
     piezobench identify-fmu FMU --input V --output tip_displacement [--grid-V 0:60:10] [--json]
                                      identification experiments through any plant FMU
-    piezobench sweep SWEEP.toml [--out DIR] [--samples N] [--workers N | --scheduler ADDRESS] [--seed S]
+    piezobench sweep SWEEP [--out DIR] [--samples N] [--workers N | --scheduler ADDRESS] [--seed S]
 
 A scenario or sweep argument is a path, or the name of a shipped one (``paper``, ``step_100um``,
 ``paper/step_100um``, ``robustness_step``); an existing path wins (:mod:`piezobench.testbench.catalog`).
@@ -452,9 +452,9 @@ def cmd_sweep(args) -> int:
 
 
 def _sweep_parser(sub) -> None:
-    """``piezobench sweep SWEEP.toml [--out DIR] [--samples N] [--workers N | --scheduler ADDRESS] [--seed S]``."""
+    """``piezobench sweep SWEEP [--out DIR] [--samples N] [--workers N | --scheduler ADDRESS] [--seed S]``."""
     sp = sub.add_parser("sweep", help="run a robustness sweep (Monte-Carlo or grid) on Dask")
-    sp.add_argument("sweep", metavar="SWEEP.toml", help="sweep file (scenarios/README.md, 'Sweep files') or shipped "
+    sp.add_argument("sweep", metavar="SWEEP", help="sweep file (scenarios/README.md, 'Sweep files') or shipped "
                     "name (robustness_step)")
     sp.add_argument("--out", metavar="DIR", help="output folder (default results/sweep_<name>); a rerun resumes")
     sp.add_argument("--samples", type=Bounded(True, 1, D.SWEEP_MAX_SAMPLES),
