@@ -524,8 +524,7 @@ def _parser() -> argparse.ArgumentParser:
     sp = sub.add_parser("design", help="design the registered controllers (H-infinity, PI + double-lead, ...); "
                                        "cached as a run's designs")
     sp.add_argument("--scenario", metavar="FILE", help="a scenario file or shipped name: the designs a run of it "
-                    "uses (its plant, "
-                    "[plant.design], [controller_options] and loop rate); not with the options below")
+                    "uses (its plant, [plant.design], [controller_options] and loop rate); not with the options below")
     plant_options(sp, defaults=False)
     sp.add_argument("--design-modes", type=Bounded.of(DesignConfig, "modes"), help=f"design model modes (default {D.DESIGN_MODES})")
     sp.add_argument("--preisach-data", choices=("holdout20", "perturbed", "exact"),
