@@ -50,7 +50,7 @@ from piezobench.errors import FmuBuildError
 __all__ = ["export_fmu", "export_passthrough_fmu", "fmi2_headers_dir", "FmuBuildError", "Variable", "vr_macro",
            "plant_variables", "EXPORTER_VERSION", "GUID_PLACEHOLDER", "LAYER_FILES", "build_fmu_archive", "c_array",
            "c_double", "cflags_key", "check_everett", "content_guid", "fmu_target", "guid_define",
-           "model_description_xml", "read_sources", "variables_header", "writable_target", "zip_member",
+           "model_description_xml", "output_target", "read_sources", "variables_header", "writable_target", "zip_member",
            "MODEL_IDENTIFIER", "VARIABLES", "PASSTHROUGH_VARIABLES", "CFLAGS"]
 
 SRC_DIR = Path(__file__).resolve().parent / "src"
@@ -511,16 +511,32 @@ def zip_member(name: str, mode: int) -> zipfile.ZipInfo:
 
 
 def fmu_target(path, identifier: str) -> Path:
-    """The .fmu file that ``path`` names: a directory (existing, or written with a trailing slash) means
-    ``<directory>/<identifier>.fmu``; checked to be a regular file or a new path, its folder created."""
+    """The .fmu file that ``path`` names (:func:`output_target`, ``<identifier>.fmu`` in a folder); None: the
+    cache folder's."""
     if path is None:
-        target = cache_dir() / f"{identifier}.fmu"
-    else:
-        raw = os.fspath(path)
-        target = Path(raw)
-        if raw.endswith(("/", os.sep)) or target.is_dir():
-            target = target / f"{identifier}.fmu"
-    return writable_target(target, "the FMU")
+        return writable_target(cache_dir() / f"{identifier}.fmu", "the FMU")
+    return output_target(path, f"{identifier}.fmu", "the FMU")
+
+
+def output_target(path, file_name: str, what: str) -> Path:
+    """The file an exporter's ``path`` names: a directory (existing, or written with a trailing slash) means
+    ``<directory>/<file_name>``; checked to be a regular file or a new path, its folder created.
+
+    Raises
+    ------
+    FmuBuildError
+        For an empty path (it would mean the current folder), a name the system refuses (too long), or a
+        target that is not a regular file or a new path.
+    """
+    raw = os.fspath(path)
+    if raw == "":
+        raise FmuBuildError(f"cannot write {what} to an empty path: give a file, or a folder ending in /")
+    target = Path(raw)
+    try:
+        folder = raw.endswith(("/", os.sep)) or target.is_dir()
+    except OSError as e:  # e.g. a name longer than the file system allows
+        raise FmuBuildError(f"cannot write {what} to {target}: {e}") from e
+    return writable_target(target / file_name if folder else target, what)
 
 
 def writable_target(target: Path, what: str) -> Path:

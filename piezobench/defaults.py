@@ -81,6 +81,13 @@ TF_MAX_POLE_FACTOR = 1e6
 #: A pole within this relative distance of s = 2 fs is the Tustin map's singular point.
 TF_TUSTIN_POLE_CLEARANCE = 1e-9
 
+# --- identification of a plant FMU (piezobench identify-fmu) ----------------------------------------
+#: Most voltages of a FORC grid: a 1 V grid over the 0-60 V drive, 1891 reversal points (~70 times the
+#: 28 points of Table 2's 7-line grid, minutes of simulation).
+FORC_MAX_GRID_POINTS = 61
+#: Largest user FMU read, bytes (a plant FMU is a few hundred kB; its sources and binaries stay far below).
+USER_FMU_MAX_BYTES = 2**30
+
 # --- commands and scoring -------------------------------------------------------------------------
 #: Samples between a measurement and the application of the command computed from it.
 COMPUTATION_DELAY_SAMPLES = 0
@@ -97,6 +104,14 @@ SETTLE_PERIODS = 1
 
 # --- where generated files go ---------------------------------------------------------------------
 CACHE_ENV = "PIEZOBENCH_CACHE"
+
+
+#: Longest name (one path component) and path the file systems in use accept, bytes (NAME_MAX and PATH_MAX
+#: of Linux; a longer ``--out`` or ``-o`` is refused before anything runs).
+MAX_NAME_BYTES = 255
+MAX_PATH_BYTES = 4095
+#: Bytes the atomic writers add to a file's name for their temporary file ``.<name>.<12 hex digits>.tmp``.
+TMP_NAME_EXTRA_BYTES = 18
 
 
 def cache_dir() -> Path:

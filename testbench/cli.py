@@ -314,15 +314,27 @@ def _add_parents_option(sp) -> None:
 
 
 def _check_output_folder(args) -> None:
-    """Refuse an exporter's ``-o`` whose folder does not exist, unless ``--parents`` is given.
+    """Refuse an exporter's ``-o`` that is empty (it would mean the current folder), whose names are too long
+    for the file system, or whose folder does not exist unless ``--parents`` is given.
 
     The folder is ``-o`` itself when it ends with a slash (a folder to write into), else its parent.
     """
     from pathlib import Path
-    if args.output is None or args.parents:
+
+    from piezobench.files import long_name
+    if args.output is None:
         return
     text = str(args.output)
-    folder = Path(text) if text.endswith(("/", "\\")) else Path(text).parent
+    into_folder = text.endswith(("/", "\\"))
+    if text == "":
+        raise UsageError(f"piezobench {args.command}: -o: found an empty path, expected a file to write, or a "
+                         "folder ending in /")
+    problem = long_name(text, 0 if into_folder else D.TMP_NAME_EXTRA_BYTES)
+    if problem is not None:
+        raise UsageError(f"piezobench {args.command}: -o: found {problem}")
+    if args.parents:
+        return
+    folder = Path(text) if into_folder else Path(text).parent
     if not folder.is_dir():
         raise UsageError(f"piezobench {args.command}: -o: found {text!r} in a folder that does not exist "
                          f"({folder}), expected an existing folder (or give --parents)")
@@ -343,38 +355,65 @@ def _add_interop_commands(sub) -> None:
     sp = sub.add_parser("export-ssp", help="write a scenario's closed loop (plant + controller FMUs) as SSP 1.0")
     sp.add_argument("scenario", metavar="SCENARIO", help="scenario TOML")
     sp.add_argument("--controller", metavar="NAME", help="controller id (default: the scenario's first)")
-    sp.add_argument("-o", "--output", metavar="PATH", required=True, help="the .ssp to write")
+    sp.add_argument("-o", "--output", metavar="PATH", required=True,
+                    help="the .ssp to write (or a folder/: <scenario name>.ssp in it)")
     _add_parents_option(sp)
     sp.set_defaults(func=cmd_export_ssp)
 
 
-def _grid(text: str):
-    """``start:stop:step`` (stop included) or ``v0,v1,...`` in volts."""
+def _grid(text: str) -> np.ndarray:
+    """``--grid-V``: ``start:stop:step`` (stop included) or ``v0,v1,...`` in volts, finite, strictly ascending, of
+    at least 2 and at most :data:`~piezobench.defaults.FORC_MAX_GRID_POINTS` voltages (counted before any array
+    is made)."""
+    def refuse(found: str, expected: str = "START:STOP:STEP (e.g. 0:60:10) or a comma-separated list of volts"):
+        raise UsageError(f"piezobench identify-fmu: --grid-V: found {found}, expected {expected}")
     try:
-        if ":" in text:
-            start, stop, step = (float(x) for x in text.split(":"))
-            if step <= 0 or stop <= start:
-                raise ValueError
-            return np.arange(start, stop + 0.5 * step, step)
-        return np.array([float(x) for x in text.split(",")])
+        values = [float(x) for x in text.split(":" if ":" in text else ",")]
     except ValueError:
-        raise UsageError(f"piezobench identify-fmu: --grid-V: found {text!r}, expected START:STOP:STEP "
-                         "(e.g. 0:60:10) or a comma-separated list of volts") from None
+        refuse(repr(text))
+    if not all(math.isfinite(v) for v in values):
+        refuse(repr(text), "finite voltages")
+    if ":" in text:
+        if len(values) != 3:
+            refuse(repr(text))
+        start, stop, step = values
+        if step <= 0 or stop <= start:
+            refuse(repr(text), "STOP above START and a positive STEP")
+        count = math.ceil((stop - start) / step + 0.5)  # np.arange(start, stop + step / 2, step)'s length
+        if not 2 <= count <= D.FORC_MAX_GRID_POINTS:
+            refuse(f"{text!r} ({count:.3g} voltages)", f"2 to {D.FORC_MAX_GRID_POINTS} voltages")
+        return start + step * np.arange(count)
+    if len(values) > D.FORC_MAX_GRID_POINTS:
+        refuse(f"{len(values)} voltages", f"at most {D.FORC_MAX_GRID_POINTS} voltages")
+    if len(values) < 2 or any(b <= a for a, b in zip(values, values[1:])):
+        refuse(repr(text), "at least 2 strictly ascending voltages")
+    return np.array(values)
 
 
 def cmd_identify_fmu(args) -> int:
     import time
+    from piezobench.files import check_regular_file
     from piezobench.testbench.cosim import FmuMismatch, FmuPlant, check_fmu
     from piezobench.testbench.experiments import identify_fmu
+    grid = None if args.grid_V is None else _grid(args.grid_V)  # before the FMU is opened
+    try:  # a FIFO or device would block the FMU reader forever
+        check_regular_file(args.fmu, D.USER_FMU_MAX_BYTES)
+    except OSError as exc:
+        raise UsageError(f"piezobench identify-fmu: FMU: found {args.fmu!r}, which cannot be read "
+                         f"({exc.strerror or exc}), expected a regular .fmu file") from None
     try:
         interface = check_fmu(args.fmu, args.input, args.output, args.output_unit)
     except FmuMismatch as exc:
         option = {"fmu": "FMU", "output_unit": "--output-unit"}.get(exc.key, f"--{exc.key}")
         raise UsageError(f"piezobench identify-fmu: {option}: found {exc.found}, expected {exc.expected}") from None
-    if args.grid_V is not None:
-        grid = _grid(args.grid_V)
-    elif interface.input_min_V is not None and interface.input_max_V is not None:
-        grid = np.linspace(interface.input_min_V, interface.input_max_V, 7)
+    low, high = interface.input_min_V, interface.input_max_V
+    if grid is not None:
+        if (low is not None and grid[0] < low) or (high is not None and grid[-1] > high):
+            declared = f"[{'-inf' if low is None else f'{low:g}'}, {'inf' if high is None else f'{high:g}'}] V"
+            raise UsageError(f"piezobench identify-fmu: --grid-V: found {grid[0]:g}-{grid[-1]:g} V, expected "
+                             f"voltages in {declared}, the range the FMU declares for its input {args.input!r}")
+    elif low is not None and high is not None:
+        grid = np.linspace(low, high, 7)
     else:
         grid = np.linspace(D.AMPLIFIER_MIN_V, D.AMPLIFIER_MAX_V, 7)
     t0 = time.perf_counter()
@@ -393,8 +432,9 @@ def _add_identify_fmu(sub) -> None:
     sp.add_argument("--input", default="V", help="the drive voltage input (default V)")
     sp.add_argument("--output", default="tip_displacement", help="the tip displacement output")
     sp.add_argument("--output-unit", choices=("m", "um"), default="m", help="unit of the output (default m)")
-    sp.add_argument("--grid-V", metavar="START:STOP:STEP", help="FORC grid, V (default 7 lines over the "
-                    "input's declared min-max, else 0-60 V)")
+    sp.add_argument("--grid-V", metavar="START:STOP:STEP", help="FORC grid, V, or v0,v1,...: at most "
+                    f"{D.FORC_MAX_GRID_POINTS} voltages in the input's declared min-max (default 7 lines over it, "
+                    "else 0-60 V)")
     sp.add_argument("--modes", type=Bounded.of(PlantConfig, "modes"),
                     help=f"modes to fit, at most {MAX_MODES} (default: every resonance found)")
     sp.add_argument("--rate-hz", type=Bounded.of(Scenario, "loop_rate_hz"), default=D.LOOP_RATE_HZ,

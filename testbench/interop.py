@@ -16,7 +16,7 @@ import numpy as np
 
 from piezobench.errors import FmuBuildError
 from piezobench.fmus.controller_export import ControllerPlan, export_controller_fmu
-from piezobench.fmus.export import writable_target
+from piezobench.fmus.export import output_target
 from piezobench.fmus.ssp import write_ssp
 from piezobench.testbench import kinds, runner
 from piezobench.testbench.config import Scenario
@@ -73,7 +73,8 @@ def export_ssp(sc: Scenario, controller: str, path, design: CompiledDesign | Non
     controller : str
         An exportable kind's id or one of the scenario's ``[[controller]]`` names.
     path : str or Path
-        The .ssp file (:func:`piezobench.fmus.ssp.write_ssp`).
+        The .ssp file (:func:`piezobench.fmus.ssp.write_ssp`); an existing folder, or a path ending with a
+        slash, means ``<folder>/<scenario name>.ssp`` (as the FMU exporters).
     design : CompiledDesign, optional
         The scenario's design; default: designed (or read from the cache) now (:func:`.runner.design_of`).
 
@@ -81,7 +82,7 @@ def export_ssp(sc: Scenario, controller: str, path, design: CompiledDesign | Non
     -------
     Path
     """
-    path = writable_target(Path(path), "the SSP archive")  # before designing and building anything
+    path = output_target(path, f"{sc.name}.ssp", "the SSP archive")  # before designing and building anything
     design = runner.design_of(sc) if design is None else design
     plan = controller_plan(sc, controller, design)
     plant = runner.plant_fmu(sc.plant, runner.truth_of(sc, design))

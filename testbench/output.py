@@ -56,7 +56,7 @@ import pandas as pd
 from piezobench import defaults as D
 from piezobench.atomic import check_replaceable, write_csv_atomic, write_text_atomic
 from piezobench.errors import PiezobenchError
-from piezobench.files import read_json_object
+from piezobench.files import long_name, read_json_object
 
 __all__ = ["CsvStream", "OutputError", "OutputFolder", "frame_digest", "prepare", "read_result_set", "source_revision",
            "write"]
@@ -173,15 +173,19 @@ def prepare(out_dir: str | Path, subfolder: str = "runs") -> OutputFolder:
     Raises
     ------
     OutputError
-        For an empty path, a path that is a file or device, a folder that cannot be created or written,
-        a ``subfolder`` that is a symbolic link or a file, or a folder in use by another run.
+        For an empty path, a name longer than the file system allows, a path that is a file or device, a
+        folder that cannot be created or written, a ``subfolder`` that is a symbolic link or a file, or a
+        folder in use by another run.
     """
     if str(out_dir) == "":
         raise OutputError("--out: an empty path; give a folder for the results")
+    problem = long_name(out_dir)
+    if problem is not None:
+        raise OutputError(f"--out: found {problem}")
     out = Path(out_dir)
-    if out.exists() and not out.is_dir():
-        raise OutputError(f"{out}: not a folder (--out names the folder the results go to)")
     try:
+        if out.exists() and not out.is_dir():
+            raise OutputError(f"{out}: not a folder (--out names the folder the results go to)")
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise OutputError(f"{out}: cannot create the output folder ({exc.strerror})") from exc

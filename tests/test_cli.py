@@ -170,3 +170,79 @@ def test_design_of_a_scenario_prints_that_scenarios_design(capsys):
     assert d["hinf"]["fs_hz"] == 20000.0 and "truth" in d["pi_double_lead"]
     code, _, err = run_cli(capsys, "design", "--scenario", str(paper), "--order", "5")
     assert code == 2 and "give --scenario or --order, not both" in err
+
+
+@pytest.mark.parametrize("argv, words", [
+    (["--rate-hz", "0"], "argument --rate-hz: found 0, expected a value in [1000, 1e+06] Hz"),
+    (["--rate-hz", "-20000"], "argument --rate-hz: found -20000, expected a value in [1000, 1e+06] Hz"),
+    (["--rate-hz", "nan"], "argument --rate-hz: found nan, expected a value in [1000, 1e+06] Hz"),
+    (["--rate-hz", "1e12"], "argument --rate-hz: found 1e12, expected a value in [1000, 1e+06] Hz"),
+    (["--modes", "-1"], "argument --modes: found -1, expected a value in [1, 32]"),
+    (["--grid-V", "0:60:1e-9"], "--grid-V: found '0:60:1e-9' (6e+10 voltages), expected 2 to 61 voltages"),
+    (["--grid-V", "nan,1"], "--grid-V: found 'nan,1', expected finite voltages"),
+    (["--grid-V", "0:inf:1"], "--grid-V: found '0:inf:1', expected finite voltages"),
+    (["--grid-V", "5,1"], "--grid-V: found '5,1', expected at least 2 strictly ascending voltages"),
+    (["--grid-V", "0:1:2"], "--grid-V: found '0:1:2' (1 voltages), expected 2 to 61 voltages"),
+    (["--grid-V", ",".join(str(v) for v in range(62))], "--grid-V: found 62 voltages, expected at most 61"),
+    (["--grid-V", "0:60"], "--grid-V: found '0:60', expected START:STOP:STEP"),
+])
+def test_identify_fmu_options_are_refused_before_the_fmu_is_opened(capsys, tmp_path, argv, words):
+    """Bad options exit 2 in one line naming the option; the FMU (here a missing file) is never reached."""
+    code, _, err = run_cli(capsys, "identify-fmu", str(tmp_path / "missing.fmu"), *argv)
+    assert code == 2 and err.count("\n") == 1 and words in err and "Traceback" not in err
+
+
+def test_identify_fmu_grid_is_the_grid_given():
+    from piezobench.testbench.cli import _grid
+    assert _grid("0:60:10").tolist() == [0.0, 10.0, 20.0, 30.0, 40.0, 50.0, 60.0]
+    assert _grid("0:54:10").tolist() == [0.0, 10.0, 20.0, 30.0, 40.0, 50.0]  # 60 is more than half a step past stop: left out
+    assert _grid("0:60:1").size == 61  # the largest grid accepted (defaults.FORC_MAX_GRID_POINTS)
+    assert _grid("-5,0,2.5").tolist() == [-5.0, 0.0, 2.5]
+
+
+def test_identify_fmu_refuses_a_fifo_without_blocking(capsys, tmp_path):
+    """A FIFO (or a folder) as the FMU is refused by the regular-file check: nothing opens it for reading."""
+    import os
+    fifo = tmp_path / "plant.fmu"
+    os.mkfifo(fifo)
+    code, _, err = run_cli(capsys, "identify-fmu", str(fifo))
+    assert code == 2 and err.count("\n") == 1
+    assert "FMU: found" in err and "plant.fmu" in err and "not a regular file" in err
+    code, _, err = run_cli(capsys, "identify-fmu", str(tmp_path))
+    assert code == 2 and "a folder" in err
+
+
+LONG_NAME = "n" * 300  # beyond NAME_MAX (255 bytes): the system refuses it with ENAMETOOLONG
+
+
+@pytest.mark.parametrize("argv", [["export-fmu", "--modes", "2"], ["export-controller", "hinf_cancel"],
+                                  ["export-ssp", str(PAPER_STEP)]])
+def test_exporters_refuse_an_empty_or_too_long_output(capsys, tmp_path, monkeypatch, argv):
+    """``-o ''`` would write into the current folder and a name over 255 bytes is ENAMETOOLONG: both exit 2 in
+    one line naming -o, before anything is built."""
+    monkeypatch.chdir(tmp_path)
+    code, _, err = run_cli(capsys, *argv, "-o", "")
+    assert code == 2 and err.count("\n") == 1 and "-o: found an empty path" in err
+    for target in (LONG_NAME + ".fmu", LONG_NAME + "/", "a/" + LONG_NAME + "/x.fmu"):
+        code, _, err = run_cli(capsys, *argv, "-o", str(tmp_path / target), "--parents")
+        assert code == 2 and err.count("\n") == 1 and "-o: found a name of 30" in err and "Traceback" not in err
+    # the file's name leaves room for the atomic writer's temporary name (.<name>.<12 hex>.tmp, 18 bytes more)
+    code, _, err = run_cli(capsys, *argv, "-o", str(tmp_path / ("m" * 240)))
+    assert code == 2 and "-o: found a name of 240 bytes" in err and "at most 237 bytes" in err
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_run_refuses_a_too_long_out_folder(capsys, tmp_path):
+    code, _, err = run_cli(capsys, "run", str(PAPER_STEP), "--quiet", "--out", str(tmp_path / LONG_NAME))
+    assert code == 2 and err.count("\n") == 1 and "--out: found a name of 300 bytes" in err
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_export_ssp_into_a_folder_with_a_slash(capsys, tmp_path):
+    """``export-ssp -o dir/`` writes ``dir/<scenario name>.ssp``, as the FMU exporters write into ``dir/``."""
+    import zipfile
+    code, out, _ = run_cli(capsys, "export-ssp", str(PAPER_STEP), "-o", str(tmp_path / "loop") + "/", "--parents")
+    assert code == 0 and out.strip() == str(tmp_path / "loop" / "step_100um.ssp")
+    assert zipfile.is_zipfile(tmp_path / "loop" / "step_100um.ssp")
+    code, out, _ = run_cli(capsys, "export-ssp", str(PAPER_STEP), "-o", str(tmp_path / "loop"))  # an existing folder
+    assert code == 0 and out.strip() == str(tmp_path / "loop" / "step_100um.ssp")

@@ -91,3 +91,13 @@ def test_hinf_cancel_designed_from_the_foreign_fmus_identification_settles(boucw
     assert "hinf" in json.dumps(manifest)
     # stable on the identified model and settles the 50 um step within the run (2 % band)
     assert np.isfinite(row["settling_time_s"]) and row["settling_time_s"] < 0.1
+
+
+@pytest.mark.parametrize("grid", ["0:60:10", "-10,0,10"])
+def test_identify_fmu_grid_outside_the_declared_input_range_is_refused(boucwen_fmu, capsys, grid):
+    """The fixture declares its input ``drive`` in [0, 50] V: a grid beyond it is refused naming that range."""
+    code = main(["identify-fmu", str(boucwen_fmu), "--input", "drive", "--output", "position_um",
+                 "--output-unit", "um", f"--grid-V={grid}"])
+    err = capsys.readouterr().err
+    assert code == 2 and err.count("\n") == 1
+    assert "--grid-V: found" in err and "voltages in [0, 50] V, the range the FMU declares for its input 'drive'" in err
