@@ -130,7 +130,8 @@ def cache_dir() -> Path:
 SWEEP_SAMPLES = 100
 #: Most samples (runs per controller) of one sweep.
 SWEEP_MAX_SAMPLES = 1_000_000
-#: Most worker processes ``piezobench run --jobs`` and ``sweep --workers`` start.
+#: Most worker processes ``piezobench run --jobs`` and ``sweep --workers`` accept; a run starts at most one
+#: per run (scenario x controller), a sweep at most one per chunk of samples.
 MAX_PROCESSES = 1024
 SWEEP_SEED = 1
 #: Bounded-response check: a run whose |tip| or |V_eff| leaves these bounds stops, scored unstable.
@@ -139,6 +140,10 @@ SWEEP_Y_BOUND_FACTOR = 5.0
 SWEEP_MAX_ABS_V_EFF_V = 1000.0
 #: Loop samples between two bounded-response checks (the check costs nothing in between).
 BOUND_CHECK_SAMPLES = 256
+#: Seconds ``sweep --scheduler`` waits for the scheduler to answer before it gives up (one line, exit 2).
+DASK_CONNECT_TIMEOUT_S = 20.0
+#: Seconds the sweep's Dask client, then its local cluster, may take to close at the end.
+DASK_CLOSE_TIMEOUT_S = 10.0
 #: Samples per committed chunk of a sweep's results (a kill loses at most the chunks in flight).
 SWEEP_CHUNK_SAMPLES = 4
 

@@ -464,8 +464,10 @@ def _sweep_parser(sub) -> None:
     sp.add_argument("--samples", type=Bounded(True, 1, D.SWEEP_MAX_SAMPLES),
                     help="number of samples (a grid: its first N points)")
     where = sp.add_mutually_exclusive_group()
-    where.add_argument("--workers", type=_PROCESSES, help="local worker processes (default: the machine's cores)")
-    where.add_argument("--scheduler", metavar="ADDRESS", help="an existing Dask scheduler, tcp://HOST:PORT")
+    where.add_argument("--workers", type=_PROCESSES, help=f"local worker processes, 1-{D.MAX_PROCESSES} (default: the "
+                       "machine's cores); at most one per chunk of samples is started")
+    where.add_argument("--scheduler", metavar="ADDRESS", help="an existing Dask scheduler, tcp://HOST:PORT (given up "
+                       f"after {D.DASK_CONNECT_TIMEOUT_S:g} s)")
     sp.add_argument("--seed", type=Bounded.of(DesignConfig, "seed"), help="seed of the sweep (default: the file's)")
     sp.add_argument("--quiet", action="store_true", help="no progress bar")
     sp.set_defaults(func=cmd_sweep)
@@ -555,7 +557,8 @@ def _parser() -> argparse.ArgumentParser:
     sp = sub.add_parser("run", help="run scenarios (default: the paper's suite) and score them")
     sp.add_argument("scenarios", nargs="*", metavar="SCENARIO_OR_FOLDER", help="TOML files or folders")
     sp.add_argument("--out", default="results", metavar="DIR", help="output folder (default results/)")
-    sp.add_argument("--jobs", type=_PROCESSES, default=1, help="parallel processes (results do not depend on it)")
+    sp.add_argument("--jobs", type=_PROCESSES, default=1, help=f"parallel processes, 1-{D.MAX_PROCESSES}; at most one "
+                    "per run (scenario x controller) is started (results do not depend on it)")
     sp.add_argument("--quiet", action="store_true", help="no progress lines")
     sp.set_defaults(func=cmd_run)
     _add_identify_fmu(sub)

@@ -370,12 +370,13 @@ def _worker_init() -> None:
 
 
 def execute(runs: list[Run], jobs: int = 1, progress=None, runs_dir: Path | None = None) -> None:
-    """Stage 5: run every loop (``jobs`` local processes; results do not depend on it).
+    """Stage 5: run every loop (``jobs`` local processes, at most one per run; results do not depend on it).
 
     ``runs_dir`` is the output's ``runs/`` folder, where streamed runs write their time series as they run
     (None: they write none).
     """
     t0 = time.perf_counter()
+    jobs = min(jobs, len(runs))  # at most one process per run
     if jobs > 1:
         with concurrent.futures.ProcessPoolExecutor(max_workers=jobs, initializer=_worker_init) as pool:
             futures = {pool.submit(_loop, run, runs_dir): run for run in runs}

@@ -32,9 +32,9 @@ import functools
 import hashlib
 import io
 import json
-import logging
 import math
 import os
+import stat
 import sys
 import time
 from dataclasses import dataclass, replace
@@ -48,7 +48,7 @@ from piezobench.atomic import save_figure_atomic, write_bytes_atomic, write_csv_
 from piezobench.errors import ScenarioError, UsageError, one_line
 from piezobench.files import read_json_object, read_user_file
 from piezobench.models.plant import PlantSpec
-from piezobench.testbench import runner
+from piezobench.testbench import daskcluster, runner
 from piezobench.testbench.designcache import CompiledDesign
 from piezobench.testbench.scoring import SCORE_KEYS, SCORE_TEXT_KEYS
 from piezobench.testbench.sweepfile import Sample, SweepConfig, load_sweep, samples_of
@@ -64,6 +64,8 @@ RUN_COLUMNS = SCORE_KEYS + SCORE_TEXT_KEYS + ("steps", "duration_s", "duration_e
 FMU_PARAMETERS = ("frequency_pct", "damping", "static_gain_pct")
 _PARTS = "parts"
 _MANIFEST = "sweep.json"
+#: The sweep's own files directly in ``--out`` (besides its plots): each is a regular file or absent.
+_OWN_FILES = (_MANIFEST, "sweep.parquet", "sweep.csv", "report.md")
 
 
 @dataclass(frozen=True)
@@ -318,10 +320,18 @@ def _open_out(out: Path, manifest: dict):
     """Create and lock ``out`` (with a real folder ``parts/``); refuse a folder holding another sweep's parts.
 
     ``sweep.json`` is untrusted input: one that is not a JSON object (or not a sweep's) counts as another
-    sweep's when there are parts, and is replaced when there are none.
+    sweep's when there are parts, and is replaced when there are none. The sweep's own files that exist as
+    anything but a regular file (a symbolic link, a folder) are refused before anything runs.
     """
     from piezobench.testbench.output import OutputError, prepare
     folder = prepare(out, _PARTS)
+    for name in _OWN_FILES:  # a link would be read through, or refused only after the runs
+        mode = os.lstat(out / name).st_mode if os.path.lexists(out / name) else None
+        if mode is not None and not stat.S_ISREG(mode):
+            folder.__exit__()
+            kind = "a symbolic link" if stat.S_ISLNK(mode) else "not a regular file"
+            raise OutputError(f"{out / name}: {kind}, not a file of piezobench's; the sweep writes only regular "
+                              "files inside --out (remove it, or choose another --out)")
     path = out / _MANIFEST
     old, _ = read_json_object(path, D.OUTPUT_MANIFEST_MAX_BYTES)
     old = old or {}
@@ -408,19 +418,6 @@ class _Progress:
             print(file=sys.stderr, flush=True)
 
 
-def _client(workers: int | None, scheduler: str | None):
-    """A Dask client: on the cluster at ``scheduler``, else on a new LocalCluster of ``workers`` processes."""
-    from dask.distributed import Client, LocalCluster
-    if scheduler is not None:
-        try:
-            return Client(scheduler, timeout="20s")
-        except (OSError, TimeoutError) as exc:
-            raise UsageError(f"piezobench sweep: --scheduler {scheduler}: cannot connect ({exc})") from None
-    cluster = LocalCluster(n_workers=workers or os.cpu_count() or 1, threads_per_worker=1, processes=True,
-                           dashboard_address=":0", silence_logs=logging.ERROR)
-    return Client(cluster)
-
-
 def _execute(client, ctx: SweepContext, todo: list[Sample], out: Path, progress: _Progress,
              chunk_samples: int) -> dict:
     """Run the samples' chunks on the cluster, committing each as it finishes; returns timing totals."""
@@ -456,7 +453,7 @@ def run_sweep(path, out_dir=None, samples: int | None = None, workers: int | Non
     samples, seed : int, optional
         Override the file's ``samples`` and ``seed``.
     workers : int, optional
-        Processes of the LocalCluster (default: the machine's cores).
+        Processes of the LocalCluster (default: the machine's cores), at most one per chunk to run.
     scheduler : str, optional
         Address of an existing Dask scheduler (``tcp://HOST:PORT``); then ``workers`` is not used.
     progress : bool
@@ -472,6 +469,8 @@ def run_sweep(path, out_dir=None, samples: int | None = None, workers: int | Non
         stage after it and ``runs`` run now.
     """
     say = runner._stderr if progress else None
+    if scheduler is not None:
+        daskcluster.scheduler_address(scheduler)  # before anything is designed
     sweep = load_sweep(path, samples)
     if seed is not None:
         if not 0 <= seed < 2**63:
@@ -498,7 +497,7 @@ def run_sweep(path, out_dir=None, samples: int | None = None, workers: int | Non
             runner._say(say, f"{len(todo)} of {sweep.samples} samples to run x {len(sweep.controllers)} controllers"
                              f" -> {out}")
             t0 = time.perf_counter()
-            with _client(workers, scheduler) as client:
+            with daskcluster.client(workers, scheduler, math.ceil(len(todo) / chunk_samples)) as client:
                 timing["startup_s"] = time.perf_counter() - t0
                 t0 = time.perf_counter()
                 ctx = SweepContext(sweep, design, truth, fmu_bytes, fmu_sha)
@@ -510,9 +509,14 @@ def run_sweep(path, out_dir=None, samples: int | None = None, workers: int | Non
         table = _table(_read_parts(out, sweep), sweep)
         buffer = io.BytesIO()
         table.to_parquet(buffer, index=False)
-        write_bytes_atomic(out / "sweep.parquet", buffer.getvalue())
-        write_csv_atomic(table, out / "sweep.csv")
-        write_report(table, sweep, design, out)
+        try:
+            write_bytes_atomic(out / "sweep.parquet", buffer.getvalue())
+            write_csv_atomic(table, out / "sweep.csv")
+            write_report(table, sweep, design, out)
+        except OSError as exc:  # e.g. a plot's name taken by a link since (atomic writers refuse it), a full disk
+            from piezobench.testbench.output import OutputError
+            raise OutputError(f"{exc.filename or out}: cannot write the sweep's results ({exc.strerror or exc}); "
+                              "the runs are kept in parts/, a rerun writes them") from exc
     table.attrs["timing"] = timing
     return table
 

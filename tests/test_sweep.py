@@ -496,3 +496,60 @@ def test_a_corrupt_part_is_ignored_with_one_warning_line_and_its_samples_run_aga
     lines = capsys.readouterr().err.strip().splitlines()
     assert len(lines) == 3 and all("warning" in line and "ignored" in line for line in lines)
     assert [name in line for name, line in zip(("0000001", "0000002", "0000003"), lines)] == [True] * 3
+
+
+@pytest.mark.parametrize("name", ["sweep.csv", "sweep.json", "sweep.parquet", "report.md"])
+def test_a_symlinked_sweep_file_is_refused_in_one_line_before_anything_runs(tmp_path, capsys, name):
+    """A link in --out where the sweep writes one of its files is not ours: exit 2 in one line naming it, the
+    link's target untouched (neither read as the sweep's manifest nor replaced)."""
+    out, outside = tmp_path / "out", tmp_path / "outside.txt"
+    out.mkdir()
+    outside.write_text("not yours")
+    (out / name).symlink_to(outside)
+    code = main(["sweep", str(_write(tmp_path, SMALL)), "--out", str(out), "--samples", "1", "--workers", "1",
+                 "--quiet"])
+    err = capsys.readouterr().err
+    assert code == 2 and err.count("\n") == 1 and "Traceback" not in err
+    assert f"{out / name}: a symbolic link, not a file of piezobench's" in err
+    assert outside.read_text() == "not yours" and (out / name).is_symlink()
+    assert not list((out / "parts").iterdir())  # nothing ran
+
+
+@pytest.mark.parametrize("address", ["garbage", "tcp://host", "tcp://host:port", "tcp://:8786", "http://h:1",
+                                     "tcp://h:0", "tcp://h:99999", "tcp://h: 1"])
+def test_a_scheduler_address_that_is_not_host_and_port_is_refused_before_anything_runs(tmp_path, capsys, address):
+    code = main(["sweep", str(_write(tmp_path, SMALL)), "--out", str(tmp_path / "out"), "--scheduler", address])
+    err = capsys.readouterr().err
+    assert code == 2 and err.count("\n") == 1
+    assert f"--scheduler: found {address!r}, expected an address tcp://HOST:PORT" in err
+    assert not (tmp_path / "out").exists()
+
+
+def test_an_unreachable_scheduler_is_given_up_after_the_timeout_in_one_line(tmp_path, capsys, monkeypatch):
+    """Nothing listens on port 1: the connection is retried until defaults.DASK_CONNECT_TIMEOUT_S (here 1 s)."""
+    from piezobench import defaults as D
+    monkeypatch.setattr(D, "DASK_CONNECT_TIMEOUT_S", 1.0)
+    t0 = time.perf_counter()
+    code = main(["sweep", str(_write(tmp_path, SMALL)), "--out", str(tmp_path / "out"), "--samples", "1",
+                 "--scheduler", "tcp://127.0.0.1:1", "--quiet"])
+    err = capsys.readouterr().err
+    assert code == 2 and err.count("\n") == 1 and "Traceback" not in err
+    assert "--scheduler: cannot connect to tcp://127.0.0.1:1 within 1 s" in err
+    assert time.perf_counter() - t0 < 60.0  # the design is cached; the wait is the 1 s timeout, not 20 s
+
+
+def test_a_local_cluster_starts_at_most_one_worker_per_task():
+    from piezobench.testbench import daskcluster
+    with daskcluster.client(64, None, tasks=1) as client:
+        assert len(client.scheduler_info()["workers"]) == 1
+
+
+@pytest.mark.slow
+def test_a_clean_sweep_prints_nothing_after_its_yields(tmp_path):
+    """The client, then the local cluster, are closed in order: no Dask ERROR or traceback at the end."""
+    r = subprocess.run([sys.executable, "-m", "piezobench.testbench.cli", "sweep", str(_write(tmp_path, SMALL)),
+                        "--samples", "2", "--workers", "1", "--out", str(tmp_path / "out"), "--quiet"],
+                       capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr
+    assert [line.split()[0] for line in r.stdout.splitlines()] == ["hinf_cancel", "pi_double_lead"]
+    assert "Traceback" not in r.stderr and "ERROR" not in r.stderr, r.stderr
