@@ -36,6 +36,10 @@ NEGATIVE_DENSITY = "keep"
 PLANT_MODES = 4
 PLANT_HYSTERESIS = True
 GAIN_READING = "measured"
+#: Lowest mode frequency accepted (``plant.frequencies_hz``, ``--frequencies-hz``), Hz: a bending mode of a
+#: positioning actuator is tens of Hz and up; a calibration to far below scales the mode's gain by
+#: (f_FE / f)^2, which overflows (1e-300 Hz) long before it means anything.
+MIN_MODE_FREQUENCY_HZ = 1.0
 #: Largest modal damping ratio accepted: critically (1) and over-damped (> 1) modes are exact in the FMU's
 #: and models.reference's closed-form discretisation (series near 1, combined exponentials above).
 MAX_DAMPING = 10.0

@@ -246,7 +246,7 @@ def cmd_design(args) -> int:
         try:
             compiled = compiled_design(scenario.plant, scenario.loop_rate_hz, scenario.controller_options)
         except SynthesisError as exc:
-            option = f"--{exc.key.replace('_', '-')}: " if exc.key else ""
+            option = f"--{exc.key.replace('loop_rate_hz', 'rate_hz').replace('_', '-')}: " if exc.key else ""
             raise UsageError(f"piezobench design: {option}{exc}") from None
         title = "Controller designs, judged on the design model and on the truth plant"
     _print(design_report(compiled, truth_of(scenario, compiled)), args.json, title)

@@ -341,7 +341,7 @@ class PlantConfig:
     modes: int = _f(D.PLANT_MODES, "integer", "", 1, MAX_MODES)
     hysteresis: bool = _f(D.PLANT_HYSTERESIS, "boolean")
     gain_reading: str = _f(D.GAIN_READING, "string", choices=GAIN_READINGS)
-    frequencies_hz: tuple[float, ...] | None = _f(None, "numbers", "Hz", 0.0, 1e6, open_low=True)
+    frequencies_hz: tuple[float, ...] | None = _f(None, "numbers", "Hz", D.MIN_MODE_FREQUENCY_HZ, 1e6)
     damping: tuple[float, ...] | None = _f(None, "numbers_or_number", "", 0.0, D.MAX_DAMPING, open_low=True)
     static_gain_um_per_V: float | None = _f(None, "number", "um/V", 0.0, 1e4, open_low=True)
     bimorph_file: Path | None = _f(None, "path")

@@ -104,8 +104,9 @@ def first_mode_hz(G0) -> float:
     zeta = -p.real / np.maximum(wn, 1e-300)
     sel = (np.abs(p.imag) > 0) & (zeta < 0.5)
     if not np.any(sel):
-        raise SynthesisError("G0 has no lightly damped mode (zeta < 0.5) to place the default "
-                             "crossover above: give crossover_hz")
+        raise SynthesisError("a design model with a lightly damped mode (damping < 0.5): PI + double-lead "
+                             "places its crossover at %.2g x the first one" % CROSSOVER_PER_FIRST_MODE,
+                             key="damping")
     return float(np.min(wn[sel]) / (2 * math.pi))
 
 
@@ -208,12 +209,14 @@ def pi_double_lead_design(G0, crossover_hz: Optional[float] = None,
     G = as_siso_ss(G0)
     if G.isdtime(strict=True):
         raise SynthesisError("G0 must be continuous-time: give the continuous design model (um/V)")
+    # with the default crossover, what the loop rate cannot support is the loop rate's (the user's key)
+    rate_key = "loop_rate_hz" if crossover_hz is None else None
     if crossover_hz is None:
         crossover_hz = CROSSOVER_PER_FIRST_MODE * first_mode_hz(G)
     wc = 2 * math.pi * float(crossover_hz)
     if not 0 < wc < math.pi * fs:
         raise SynthesisError("crossover_hz = %.4g must lie between 0 and the Nyquist frequency "
-                             "%.4g Hz" % (crossover_hz, fs / 2))
+                             "%.4g Hz" % (crossover_hz, fs / 2), key=rate_key)
     if not 0 < phase_margin_deg < 90:
         raise SynthesisError("phase_margin_deg must be in (0, 90) deg, got %r" % (phase_margin_deg,))
     if int(delay_samples) != delay_samples or delay_samples < 0:
@@ -238,6 +241,14 @@ def pi_double_lead_design(G0, crossover_hz: Optional[float] = None,
             "crossover_hz on that mass line (default: %.2g x first mode)"
             % (crossover_hz, arg_plant, CROSSOVER_PER_FIRST_MODE))
     if phi > max_lead_deg:
+        # without the delays' phase, would the leads do? then the loop rate is what is short
+        phi_no_delay = ((phase_needed - delay_deg + 180.0) % 360.0 - 180.0) / 2.0
+        if rate_key is not None and 0 < phi_no_delay < max_lead_deg:
+            fs_needed = delay_deg * fs / (2.0 * (max_lead_deg - phi_no_delay))  # the delays' phase goes as 1 / fs
+            raise SynthesisError("each lead would need %.1f deg (> %.1f) at %.3g Hz, %.1f deg of it for the "
+                                 "delays of sampling at %g Hz: a loop rate of at least %.3g Hz"
+                                 % (phi, max_lead_deg, crossover_hz, delay_deg / 2.0, fs, fs_needed),
+                                 key=rate_key)
         raise SynthesisError("each lead would need %.1f deg (> %.1f) at %.3g Hz (plant phase "
                              "%.1f deg): choose a crossover where the plant phase is near "
                              "-180 deg or a lower phase margin"
@@ -263,7 +274,7 @@ def pi_double_lead_design(G0, crossover_hz: Optional[float] = None,
     stable_d = is_stable(ct.feedback(Ld, 1))
     if not stable_d:
         raise SynthesisError("PI + double-lead at %.3g Hz is unstable after sampling at %g Hz: "
-                             "lower the crossover or sample faster" % (crossover_hz, fs))
+                             "lower the crossover or sample faster" % (crossover_hz, fs), key=rate_key)
     mc = margins_dense(Lc)
     md = margins_dense(Ld, fs=fs)
     ts = settling_time(ct.feedback(Lc, 1), 0.02, t_end=1.0)

@@ -201,11 +201,15 @@ def _plant_error(sc: Scenario, exc: DesignError) -> ScenarioError:
 
 def _option_of(sc: Scenario, key: str) -> tuple[str, object]:
     """The scenario key of a design option a design could not honour, and its value: a controller kind's
-    option (``controller_options.<id>.<key>``), else a design-model key (``plant.design.<key>``)."""
+    option (``controller_options.<id>.<key>``), else a design-model key (``plant.design.<key>``), a plant key
+    (``plant.<key>``, e.g. ``damping``) or a top-level key (``loop_rate_hz``)."""
     for name, options in sc.controller_options:
         if hasattr(options, key):
             return f"controller_options.{name}.{key}", getattr(options, key)
-    return f"plant.design.{key}", getattr(sc.plant.design, key, None)
+    for where, section in (("plant.design.", sc.plant.design), ("plant.", sc.plant), ("", sc)):
+        if hasattr(section, key):
+            return where + key, getattr(section, key)
+    return f"plant.design.{key}", None
 
 
 def truth_of(sc: Scenario, design: CompiledDesign) -> TruthAnalysis:

@@ -441,16 +441,24 @@ def validate(scenario: Scenario, reach_um: float | None = None) -> Scenario:
         fail("command.amplitude_um", f"{cmd.amplitude_um:g} um", "a positive peak-to-peak amplitude in um")
     if cmd.frequency_hz is not None and cmd.frequency_hz >= nyquist:
         fail("command.frequency_hz", f"{cmd.frequency_hz:g} Hz", f"below half the loop rate ({nyquist:g} Hz)")
+    # the key that set the run's length: duration_s, or without it what the default length is made of
+    length_key = "duration_s" if scenario.duration_explicit else {
+        "staircase": "command.dwell_s", "csv": "command.file"}.get(
+        cmd.type, "command.frequency_hz" if cmd.is_periodic else "duration_s")
+    if cmd.type == "staircase" and not cmd.dwell_s >= scenario.loop_period_s:
+        fail("command.dwell_s", f"{cmd.dwell_s:g} s", f"at least one loop period ({scenario.loop_period_s:g} s)")
     if scenario.n_samples < 2:
-        fail("duration_s", f"{scenario.duration_s:g} s", f"at least two loop periods ({2 / scenario.loop_rate_hz:g} s)")
+        fail(length_key, f"a run of {scenario.duration_s:g} s",
+             f"at least two loop periods ({2 / scenario.loop_rate_hz:g} s)")
     if cmd.start_s >= scenario.duration_s:
-        fail("command.start_s", f"{cmd.start_s:g} s", f"a start before the end of the run ({scenario.duration_s:g} s)")
+        # a default length is start_s plus the staircase's or the file's own length: then that is too short
+        fail(length_key if length_key in ("command.dwell_s", "command.file") else "command.start_s",
+             f"a command from {cmd.start_s:g} s in a run of {scenario.duration_s:g} s",
+             "a command that starts before the end of the run")
     if not scenario.duration_s <= 3600.0:
-        key = "command.dwell_s" if cmd.type == "staircase" else "command.frequency_hz" if cmd.is_periodic else \
-            "command.file" if cmd.type == "csv" else "duration_s"
-        fail(key, f"a run of {scenario.duration_s:g} s", "a run of at most 3600 s")
+        fail(length_key, f"a run of {scenario.duration_s:g} s", "a run of at most 3600 s")
     if scenario.n_samples > MAX_RUN_SAMPLES:
-        fail("duration_s", f"{scenario.n_samples} loop samples ({scenario.duration_s:g} s at "
+        fail(length_key, f"{scenario.n_samples} loop samples ({scenario.duration_s:g} s at "
              f"{scenario.loop_rate_hz:g} Hz)", f"at most {MAX_RUN_SAMPLES} samples per run")
     if cmd.type == "step" and scenario.n_samples > MAX_STEP_SAMPLES:
         fail("duration_s", f"a step record of {scenario.n_samples} loop samples ({scenario.duration_s:g} s at "

@@ -246,3 +246,54 @@ def test_export_ssp_into_a_folder_with_a_slash(capsys, tmp_path):
     assert zipfile.is_zipfile(tmp_path / "loop" / "step_100um.ssp")
     code, out, _ = run_cli(capsys, "export-ssp", str(PAPER_STEP), "-o", str(tmp_path / "loop"))  # an existing folder
     assert code == 0 and out.strip() == str(tmp_path / "loop" / "step_100um.ssp")
+
+
+def test_jobs_start_at_most_one_process_per_run(capsys, tmp_path, monkeypatch):
+    """``--jobs 64`` for one run (one scenario, one controller) runs it in this process: no pool is made."""
+    import concurrent.futures
+
+    def no_pool(*args, **kwargs):
+        raise AssertionError("a process pool for a single run")
+
+    monkeypatch.setattr(concurrent.futures, "ProcessPoolExecutor", no_pool)
+    scenario = tmp_path / "one.toml"
+    scenario.write_text('controllers = ["open_loop"]\n[command]\ntype = "step"\namplitude_um = 100.0\n')
+    code, _, err = run_cli(capsys, "run", str(scenario), "--jobs", "64", "--quiet", "--out", str(tmp_path / "out"))
+    assert code == 0, err
+    code, _, err = run_cli(capsys, "run", str(scenario), "--jobs", "1025", "--quiet")
+    assert code == 2 and "argument --jobs: found 1025, expected a value in [1, 1024]" in err
+
+
+@pytest.mark.parametrize("scenario_text, argv, key, option", [
+    ('loop_rate_hz = 1000\n', ["--rate-hz", "1000"], "loop_rate_hz: found 1000.0",
+     "--rate-hz: each lead would need"),
+    ('[plant]\ndamping = 5.0\n', ["--damping", "5"], "plant.damping: found (5.0,)",
+     "--damping: a design model with a lightly damped mode (damping < 0.5)"),
+])
+def test_a_design_that_cannot_be_made_names_the_key_the_user_wrote(capsys, tmp_path, scenario_text, argv, key,
+                                                                   option):
+    """PI + double-lead at a 1 kHz loop rate (the sampling delay eats the lead) and on over-damped modes (no
+    resonance to place the crossover above): the message names loop_rate_hz / plant.damping (--rate-hz /
+    --damping), not plant.design nor crossover_hz, which is no scenario key."""
+    scenario = tmp_path / "s.toml"
+    top, _, plant = scenario_text.partition("[plant]")
+    scenario.write_text(f'{top}controllers = ["pi_double_lead"]\n[command]\ntype = "step"\namplitude_um = 100.0\n'
+                        + (f"[plant]{plant}" if plant else ""))
+    code, _, err = run_cli(capsys, "run", str(scenario), "--quiet", "--out", str(tmp_path / "out"))
+    assert code == 2 and err.count("\n") == 1 and f"s.toml: {key}, which the design cannot honour" in err
+    assert "plant.design" not in err and "crossover_hz" not in err
+    code, _, err = run_cli(capsys, "design", *argv)
+    assert code == 2 and err.count("\n") == 1 and f"piezobench design: {option}" in err and "crossover_hz" not in err
+
+
+def test_the_lowest_loop_rate_pi_double_lead_suggests_is_enough(capsys):
+    """The rate the 1 kHz message suggests (the delays' phase scales as 1 / rate) designs: 1.2 kHz > 1.18 kHz."""
+    code, out, err = run_cli(capsys, "design", "--rate-hz", "1200", "--json")
+    assert code == 0, err
+    assert json.loads(out)["pi_double_lead"]["closed_loop_stable"]
+
+
+def test_a_mode_frequency_below_the_physical_bound_is_refused(capsys):
+    code, _, err = run_cli(capsys, "export-fmu", "--frequencies-hz", "1e-300", "600", "1800", "3500")
+    assert code == 2 and err.count("\n") == 1
+    assert "argument --frequencies-hz: found 1e-300, expected a value in [1, 1e+06] Hz" in err

@@ -275,6 +275,19 @@ def test_missing_required_keys(tmp_path, text, key):
      "controller[0].den", "a pole at s = 40000 (2 / loop period"),
     (MINIMAL + '[[controller]]\nname = "k"\nkind = "tf"\nnum = [1.0]\nden = [1.0' + ', 1.0' * 30 + ']\n',
      "controller[0].den", "a polynomial of degree 30, expected degree at most 20"),
+    # the key the user wrote, not the key of a value derived from it
+    (MINIMAL + "[plant]\nfrequencies_hz = [1e-300, 600, 1800, 3500]\n", "plant.frequencies_hz[0]",
+     "found 1e-300 Hz, expected a value in [1, 1e+06] Hz"),
+    ('[command]\ntype = "staircase"\nlevels_um = [10, 20]\ndwell_s = 1e-300\n', "command.dwell_s",
+     "found 1e-300 s, expected at least one loop period (5e-05 s)"),
+    ('[command]\ntype = "staircase"\nlevels_um = [10, 20]\ndwell_s = 1e-300\nstart_s = 0.005\n', "command.dwell_s",
+     "at least one loop period"),
+    ('duration_s = 0.05\n[command]\ntype = "step"\namplitude_um = 10\nstart_s = 0.05\n', "command.start_s",
+     "a command that starts before the end of the run"),
+    ('[command]\ntype = "staircase"\nlevels_um = [10, 20]\ndwell_s = 2000\n', "command.dwell_s",
+     "a run of 4000 s, expected a run of at most 3600 s"),
+    ('duration_s = 4000\n[command]\ntype = "staircase"\nlevels_um = [10, 20]\ndwell_s = 1\n', "duration_s",
+     "a value in (0, 3600] s"),
 ])
 def test_value_checks(tmp_path, text, key, fragment):
     error = error_of(tmp_path, text)
@@ -286,6 +299,15 @@ def test_invalid_toml_and_missing_file(tmp_path):
     assert error_of(tmp_path, "[command\n").key == "(toml)"
     with pytest.raises(ScenarioError, match="cannot be read"):
         load_scenario(tmp_path / "nope.toml")
+
+
+def test_a_csv_command_too_short_to_run_blames_its_file(tmp_path):
+    """A csv command of 1e-9 s without duration_s: the run's length is the file's, so the file is named."""
+    (tmp_path / "c.csv").write_text("time_s,position_um\n0,0\n1e-9,10\n")
+    error = error_of(tmp_path, '[command]\ntype = "csv"\nfile = "c.csv"\n')
+    assert error.key == "command.file" and "a run of 1e-09 s, expected at least two loop periods" in str(error)
+    error = error_of(tmp_path, 'duration_s = 1e-9\n[command]\ntype = "csv"\nfile = "c.csv"\n')
+    assert error.key == "duration_s"  # written: then it is the one too short
 
 
 def test_missing_csv_file(tmp_path):
