@@ -50,7 +50,8 @@ from piezobench.errors import FmuBuildError
 __all__ = ["export_fmu", "export_passthrough_fmu", "fmi2_headers_dir", "FmuBuildError", "Variable", "vr_macro",
            "plant_variables", "EXPORTER_VERSION", "GUID_PLACEHOLDER", "LAYER_FILES", "build_fmu_archive", "c_array",
            "c_double", "cflags_key", "check_everett", "content_guid", "fmu_target", "guid_define",
-           "model_description_xml", "output_target", "read_sources", "variables_header", "writable_target", "zip_member",
+           "model_description_xml", "output_target", "read_sources", "variables_header", "writable_target",
+           "zip_member",
            "MODEL_IDENTIFIER", "VARIABLES", "PASSTHROUGH_VARIABLES", "CFLAGS"]
 
 SRC_DIR = Path(__file__).resolve().parent / "src"

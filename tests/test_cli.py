@@ -64,6 +64,8 @@ def test_design_json_contract(capsys):
     (["design", "--order", "100"], "--order: found 100, expected a value in [1, 64]"),
     (["design", "--design-modes", "5"], "--design-modes: found 5, expected at most plant.modes = 4"),
     (["run", "--jobs", "0"], "--jobs"),
+    (["run", "--jobs", "99999999999999999999"], "argument --jobs: found 99999999999999999999, expected a value in"),
+    (["sweep", "x.toml", "--workers", "1025"], "argument --workers: found 1025, expected a value in [1, 1024]"),
     (["plant", "--modes", "0"], "argument --modes: found 0, expected a value in [1, 32]"),
     (["plant", "--modes", "50"], "argument --modes: found 50, expected a value in [1, 32]"),
     (["identify-fmu", "x.fmu", "--modes", "0"], "argument --modes: found 0, expected a value in [1, 32]"),
@@ -195,7 +197,8 @@ def test_identify_fmu_options_are_refused_before_the_fmu_is_opened(capsys, tmp_p
 def test_identify_fmu_grid_is_the_grid_given():
     from piezobench.testbench.cli import _grid
     assert _grid("0:60:10").tolist() == [0.0, 10.0, 20.0, 30.0, 40.0, 50.0, 60.0]
-    assert _grid("0:54:10").tolist() == [0.0, 10.0, 20.0, 30.0, 40.0, 50.0]  # 60 is more than half a step past stop: left out
+    # 60 is more than half a step past stop: left out (as np.arange(start, stop + step / 2, step))
+    assert _grid("0:54:10").tolist() == [0.0, 10.0, 20.0, 30.0, 40.0, 50.0]
     assert _grid("0:60:1").size == 61  # the largest grid accepted (defaults.FORC_MAX_GRID_POINTS)
     assert _grid("-5,0,2.5").tolist() == [-5.0, 0.0, 2.5]
 
@@ -232,8 +235,11 @@ def test_exporters_refuse_an_empty_or_too_long_output(capsys, tmp_path, monkeypa
     assert list(tmp_path.iterdir()) == []
 
 
-def test_run_refuses_a_too_long_out_folder(capsys, tmp_path):
-    code, _, err = run_cli(capsys, "run", str(PAPER_STEP), "--quiet", "--out", str(tmp_path / LONG_NAME))
+@pytest.mark.parametrize("argv", [["run", str(PAPER_STEP)],
+                                  ["sweep", str(PAPER_STEP.parents[1] / "sweeps" / "robustness_step.toml"),
+                                   "--samples", "1"]])
+def test_run_and_sweep_refuse_a_too_long_out_folder(capsys, tmp_path, argv):
+    code, _, err = run_cli(capsys, *argv, "--quiet", "--out", str(tmp_path / LONG_NAME))
     assert code == 2 and err.count("\n") == 1 and "--out: found a name of 300 bytes" in err
     assert list(tmp_path.iterdir()) == []
 
