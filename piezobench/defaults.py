@@ -36,6 +36,10 @@ NEGATIVE_DENSITY = "keep"
 PLANT_MODES = 4
 PLANT_HYSTERESIS = True
 GAIN_READING = "measured"
+#: Lowest mode frequency accepted (``plant.frequencies_hz``, ``--frequencies-hz``), Hz: a bending mode of a
+#: positioning actuator is tens of Hz and up; a calibration to far below scales the mode's gain by
+#: (f_FE / f)^2, which overflows (1e-300 Hz) long before it means anything.
+MIN_MODE_FREQUENCY_HZ = 1.0
 #: Largest modal damping ratio accepted: critically (1) and over-damped (> 1) modes are exact in the FMU's
 #: and models.reference's closed-form discretisation (series near 1, combined exponentials above).
 MAX_DAMPING = 10.0
@@ -81,6 +85,13 @@ TF_MAX_POLE_FACTOR = 1e6
 #: A pole within this relative distance of s = 2 fs is the Tustin map's singular point.
 TF_TUSTIN_POLE_CLEARANCE = 1e-9
 
+# --- identification of a plant FMU (piezobench identify-fmu) ----------------------------------------
+#: Most voltages of a FORC grid: a 1 V grid over the 0-60 V drive, 1891 reversal points (~70 times the
+#: 28 points of Table 2's 7-line grid, minutes of simulation).
+FORC_MAX_GRID_POINTS = 61
+#: Largest user FMU read, bytes (a plant FMU is a few hundred kB; its sources and binaries stay far below).
+USER_FMU_MAX_BYTES = 2**30
+
 # --- commands and scoring -------------------------------------------------------------------------
 #: Samples between a measurement and the application of the command computed from it.
 COMPUTATION_DELAY_SAMPLES = 0
@@ -105,6 +116,14 @@ SETTLE_PERIODS = 1
 CACHE_ENV = "PIEZOBENCH_CACHE"
 
 
+#: Longest name (one path component) and path the file systems in use accept, bytes (NAME_MAX and PATH_MAX
+#: of Linux; a longer ``--out`` or ``-o`` is refused before anything runs).
+MAX_NAME_BYTES = 255
+MAX_PATH_BYTES = 4095
+#: Bytes the atomic writers add to a file's name for their temporary file ``.<name>.<12 hex digits>.tmp``.
+TMP_NAME_EXTRA_BYTES = 18
+
+
 def cache_dir() -> Path:
     """Folder of generated FMUs and cached designs.
 
@@ -121,7 +140,8 @@ def cache_dir() -> Path:
 SWEEP_SAMPLES = 100
 #: Most samples (runs per controller) of one sweep.
 SWEEP_MAX_SAMPLES = 1_000_000
-#: Most worker processes ``piezobench run --jobs`` and ``sweep --workers`` start.
+#: Most worker processes ``piezobench run --jobs`` and ``sweep --workers`` accept; a run starts at most one
+#: per run (scenario x controller), a sweep at most one per chunk of samples.
 MAX_PROCESSES = 1024
 SWEEP_SEED = 1
 #: Bounded-response check: a run whose |tip| or |V_eff| leaves these bounds stops, scored unstable.
@@ -130,6 +150,10 @@ SWEEP_Y_BOUND_FACTOR = 5.0
 SWEEP_MAX_ABS_V_EFF_V = 1000.0
 #: Loop samples between two bounded-response checks (the check costs nothing in between).
 BOUND_CHECK_SAMPLES = 256
+#: Seconds ``sweep --scheduler`` waits for the scheduler to answer before it gives up (one line, exit 2).
+DASK_CONNECT_TIMEOUT_S = 20.0
+#: Seconds the sweep's Dask client, then its local cluster, may take to close at the end.
+DASK_CLOSE_TIMEOUT_S = 10.0
 #: Samples per committed chunk of a sweep's results (a kill loses at most the chunks in flight).
 SWEEP_CHUNK_SAMPLES = 4
 

@@ -209,11 +209,15 @@ def _plant_error(sc: Scenario, exc: DesignError) -> ScenarioError:
 
 def _option_of(sc: Scenario, key: str) -> tuple[str, object]:
     """The scenario key of a design option a design could not honour, and its value: a controller kind's
-    option (``controller_options.<id>.<key>``), else a design-model key (``plant.design.<key>``)."""
+    option (``controller_options.<id>.<key>``), else a design-model key (``plant.design.<key>``), a plant key
+    (``plant.<key>``, e.g. ``damping``) or a top-level key (``loop_rate_hz``)."""
     for name, options in sc.controller_options:
         if hasattr(options, key):
             return f"controller_options.{name}.{key}", getattr(options, key)
-    return f"plant.design.{key}", getattr(sc.plant.design, key, None)
+    for where, section in (("plant.design.", sc.plant.design), ("plant.", sc.plant), ("", sc)):
+        if hasattr(section, key):
+            return where + key, getattr(section, key)
+    return f"plant.design.{key}", None
 
 
 def truth_of(sc: Scenario, design: CompiledDesign) -> TruthAnalysis:
@@ -388,12 +392,13 @@ def _worker_init() -> None:
 
 
 def execute(runs: list[Run], jobs: int = 1, progress=None, runs_dir: Path | None = None) -> None:
-    """Stage 5: run every loop (``jobs`` local processes; results do not depend on it).
+    """Stage 5: run every loop (``jobs`` local processes, at most one per run; results do not depend on it).
 
     ``runs_dir`` is the output's ``runs/`` folder, where streamed runs write their time series as they run
     (None: they write none).
     """
     t0 = time.perf_counter()
+    jobs = min(jobs, len(runs))  # at most one process per run
     if jobs > 1:
         with concurrent.futures.ProcessPoolExecutor(max_workers=jobs, initializer=_worker_init) as pool:
             futures = {pool.submit(_loop, run, runs_dir): run for run in runs}
