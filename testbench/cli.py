@@ -255,8 +255,10 @@ def cmd_design(args) -> int:
         compiled = design_of(scenario)
     else:
         scenario = _scenario_of_options(args)
-        try:
+        try:  # every kind: the options describe no scenario's controllers
             compiled = compiled_design(scenario.plant, scenario.loop_rate_hz, scenario.controller_options)
+            for message, key in compiled.undesignable.values():
+                raise SynthesisError(message, key)
         except SynthesisError as exc:
             option = f"--{exc.key.replace('loop_rate_hz', 'rate_hz').replace('_', '-')}: " if exc.key else ""
             raise UsageError(f"piezobench design: {option}{exc}") from None

@@ -44,6 +44,7 @@ from functools import cached_property, lru_cache
 import control as ct
 import numpy as np
 
+from piezobench.errors import SynthesisError
 from piezobench.models.identify import holdout_subgrid, perturbed
 from piezobench.models.plant import PlantSpec, build_plant
 from piezobench.models.tables import ForcData, load_bimorph, load_forc
@@ -94,6 +95,10 @@ class DesignSet:
     identification : dict or None
         With ``from = "identified"``: ``report`` (the experiments') and ``model`` (the identified plant with
         all its fitted modes).
+    undesignable : dict
+        ``{id: (message, key)}`` of the kinds whose design cannot be made on this design model (the
+        :class:`~piezobench.errors.SynthesisError`'s text and option key), e.g. PI + double-lead on
+        over-damped modes: a run of such a kind is refused, the other kinds' runs go on.
     """
 
     plant: PlantConfig
@@ -103,6 +108,7 @@ class DesignSet:
     designs: dict
     mismatch: dict = field(default_factory=dict)
     identification: dict | None = None
+    undesignable: dict = field(default_factory=dict)
 
     @property
     def model(self) -> PlantSpec:
@@ -271,14 +277,18 @@ def design_model(cfg: PlantConfig, fs_hz: float) -> tuple[DesignModel, dict, dic
 @lru_cache(maxsize=16)
 def _design_controllers(cfg: PlantConfig, fs_hz: float, options: tuple) -> DesignSet:
     model, mismatch, identification = design_model(cfg, fs_hz)
-    designs = {}
+    designs, undesignable = {}, {}
     for kind in kinds.kinds():
         if kind.design is not None:
             kind_options = options_of(options, kind.id)
-            designs[kind.id] = kind.design(model, kind_options, fs_hz)
+            try:
+                designs[kind.id] = kind.design(model, kind_options, fs_hz)
+            except SynthesisError as exc:  # only the runs of this kind fail (runner.design_of)
+                undesignable[kind.id] = (str(exc), exc.key)
+                continue
             if kind.mismatch is not None:
                 mismatch.update(kind.mismatch(kind_options))
-    return DesignSet(cfg, fs_hz, model, options, designs, mismatch, identification)
+    return DesignSet(cfg, fs_hz, model, options, designs, mismatch, identification, undesignable)
 
 
 def _design_stack_versions() -> dict:

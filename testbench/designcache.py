@@ -81,6 +81,8 @@ class CompiledDesign:
         JSON-friendly design report (``DesignSet.report()``).
     robustness : tuple
         ``(freq_hz, {label: magnitude})``: the robustness curves of report.md (the H-infinity loop's, Fig 12).
+    undesignable : dict
+        ``{id: (message, key)}``: the kinds that cannot be designed here (``DesignSet.undesignable``).
     """
 
     key: str
@@ -92,6 +94,7 @@ class CompiledDesign:
     mismatch: dict
     report: dict
     robustness: tuple = field(repr=False)
+    undesignable: dict = field(default_factory=dict)
 
     @property
     def g0_um_per_V(self) -> float:
@@ -174,7 +177,8 @@ def compile_design(designs, key: str = "") -> CompiledDesign:
     """A :class:`~piezobench.testbench.design.DesignSet` as numbers."""
     identified = designs.identification["model"] if designs.identification else None
     return CompiledDesign(key, designs.plant, designs.fs_hz, designs.model, identified, dict(designs.feedback),
-                          dict(designs.mismatch), designs.report(), designs.robustness_curves())
+                          dict(designs.mismatch), designs.report(), designs.robustness_curves(),
+                          dict(designs.undesignable))
 
 
 def compiled_design(plant: PlantConfig, fs_hz: float = D.LOOP_RATE_HZ, options: tuple | None = None,

@@ -184,9 +184,14 @@ def design(runs: list[Run], progress=None) -> dict[str, CompiledDesign]:
 def design_of(sc: Scenario) -> CompiledDesign:
     """The scenario's designs; a design that cannot be made for the user's data or options
     (:class:`~piezobench.errors.SynthesisError`, :class:`~piezobench.errors.DesignError`) is reported against the
-    scenario's keys. Any other exception is a bug and propagates."""
+    scenario's keys; so is a listed controller whose kind could not be designed on the design model
+    (``CompiledDesign.undesignable``). Any other exception is a bug and propagates."""
     try:
-        return compiled_design(sc.plant, sc.loop_rate_hz, sc.controller_options)
+        compiled = compiled_design(sc.plant, sc.loop_rate_hz, sc.controller_options)
+        for name in sc.controllers:
+            if name in compiled.undesignable:
+                raise SynthesisError(*compiled.undesignable[name])
+        return compiled
     except SynthesisError as exc:
         if exc.key is None:
             raise ScenarioError(str(sc.source or sc.name), "plant.design", f"a design that cannot be made ({exc})",

@@ -142,6 +142,20 @@ def _minimum_phase_zpk(G0: LTI):
     return z, p
 
 
+def _quadratic_sections(roots) -> list[np.ndarray]:
+    """Real sections of ``roots``: conjugate pairs as they are, real roots paired (in order of magnitude) into
+    quadratics, so that at most one first-order section is left.
+
+    Critically or over-damped modes (damping >= 1) give real poles; paired, every zero section of a proper G0
+    then finds a pole section of at least its degree (lightly damped modes have no real root: nothing changes).
+    """
+    factors = real_factors(roots)
+    quadratic = [f for f in factors if len(f) == 3]
+    linear = sorted((f for f in factors if len(f) == 2), key=lambda f: abs(f[1]))
+    quadratic += [np.polymul(linear[i], linear[i + 1]) for i in range(0, len(linear) - 1, 2)]
+    return quadratic + linear[len(linear) - len(linear) % 2:]
+
+
 def _zpk_ss(z, p) -> ct.StateSpace:
     """Cascade of real sections with zeros z, poles p, unit DC-normalised sections.
 
@@ -149,8 +163,8 @@ def _zpk_ss(z, p) -> ct.StateSpace:
     the origin), which keeps the cascade well scaled for modal frequencies in
     the kHz range.
     """
-    zf = sorted(real_factors(z), key=len, reverse=True)
-    pf = sorted(real_factors(p), key=len, reverse=True)
+    zf = sorted(_quadratic_sections(z), key=len, reverse=True)
+    pf = sorted(_quadratic_sections(p), key=len, reverse=True)
     sys = ct.ss([], [], [], [[1.0]])
     for i, den in enumerate(pf):
         num = zf[i] if i < len(zf) else np.array([1.0])

@@ -152,6 +152,24 @@ def test_plant_damping_forms(tmp_path, damping, truth, model):
     np.testing.assert_array_equal(build_plant(**cfg.modal_kwargs(cfg.design.modes)).modal.damping, model)
 
 
+@pytest.mark.slow
+def test_critically_damped_modes_run_with_the_kinds_that_can_be_designed(tmp_path):
+    """damping = 1 (a double real pole per mode): H-infinity designs and settles, PI + double-lead (which places
+    its crossover above a lightly damped first mode) cannot be designed; only a scenario listing it is refused."""
+    from piezobench.errors import ScenarioError
+    from piezobench.testbench import runner
+    f = tmp_path / "critical.toml"
+    body = '[command]\ntype = "step"\namplitude_um = 100.0\n[plant]\ndamping = 1.0\n'
+    f.write_text('controllers = ["hinf_cancel", "open_loop"]\n' + body)
+    summary = piezobench.run(str(f)).summary.set_index("controller")
+    # an over-damped beam needs no notch: the loop settles well inside the paper's 50 ms (18.8 ms measured)
+    assert summary.loc["hinf_cancel", "settling_time_s"] < 0.05
+    f.write_text('controllers = ["pi_double_lead"]\n' + body)
+    with pytest.raises(ScenarioError, match=r"critical.toml: plant.damping: found \(1.0,\), which the design "
+                                            r"cannot honour.*lightly damped mode"):
+        runner.design_of(load_scenario(f))
+
+
 @pytest.mark.parametrize("table, key", [
     ("[plant]\nmodes = 40", "plant.modes"),
     ("[plant]\nmodes = 2\n[plant.design]\nmodes = 3", "plant.design.modes"),

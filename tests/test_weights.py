@@ -66,8 +66,18 @@ def test_weights_shapes():
     assert np.max(np.abs(p[np.abs(p.imag) > 0])) / (2 * math.pi) == pytest.approx(102.7, abs=0.1)
 
 
+def _two_mode_beam(damping: tuple[float, float]):
+    """The ``measured`` beam with other modal damping ratios (1: critically damped, a double real pole)."""
+    return ModalPlant((150.1, 940.8), damping, (0.97e-6 * 14.26, 0.03e-6 * 14.26)).state_space(unit="um")
+
+
+@pytest.mark.parametrize("damping", [None, (1.0, 1.0), (5.0, 5.0), (0.015, 2.0)],
+                         ids=["light", "critical", "over-damped", "mixed"])
 @pytest.mark.parametrize("bound", [0.1, 0.04])
-def test_weight_a_from_error_is_the_envelope_times_the_margin(measured, bound):
+def test_weight_a_from_error_is_the_envelope_times_the_margin(measured, bound, damping):
+    # damping >= 1 gives real poles (the zeros between two modes stay a complex pair): the cascade pairs
+    # them into quadratic sections so that every zero section has a pole section of its degree
+    measured = measured if damping is None else _two_mode_beam(damping)
     Wa = weight_a_from_error(measured, bound)
     # independent, finer and shifted grid than the verification grid
     w = np.geomspace(0.37, 3.3e5, 30011)
