@@ -152,7 +152,8 @@ def figure_step(runs: Runs, title: str = "Step response", step: Command | None =
             settled[label] = time_s
             at_s = start_s + time_s
             (mark,) = ax_near.plot([1e3 * at_s], [np.interp(at_s, df["t_s"], df["y_um"])], "o", mfc="none", ms=8,
-                                   mew=1.5, color=line.get_color(), label=f"{label} settled at {1e3 * time_s:.1f} ms")
+                                   mew=1.5, color=line.get_color(),
+                                   label=f"{label} settled {1e3 * time_s:.1f} ms after the step")
             mark.set_gid(f"settling:{label}")
     ax_y.set_xlim(*(1e3 * t for t in _step_window(first["t_s"], start_s, settled.values())))
     if band_um > 0.0:  # a step of zero size has no band to zoom on
