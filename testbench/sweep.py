@@ -49,6 +49,7 @@ from piezobench.errors import ScenarioError, UsageError, one_line
 from piezobench.files import read_json_object, read_user_file
 from piezobench.models.plant import PlantSpec
 from piezobench.testbench import runner
+from piezobench.testbench.criteria import passed
 from piezobench.testbench.designcache import CompiledDesign
 from piezobench.testbench.scoring import SCORE_KEYS, SCORE_TEXT_KEYS
 from piezobench.testbench.sweepfile import Sample, SweepConfig, load_sweep, samples_of
@@ -210,19 +211,6 @@ def _sample_scenario(sweep: SweepConfig, values: dict, sample: Sample):
     return replace(sc, sensor=sensor, amplifier=amplifier, loop=loop)
 
 
-def passed(row: dict, criteria) -> bool:
-    """Whether a run's row meets the criteria (a NaN score fails its bound)."""
-    if criteria.stable and not row["stable"]:
-        return False
-    for f in dataclasses.fields(criteria):
-        bound = getattr(criteria, f.name)
-        if f.name.startswith("max_") and bound is not None:
-            value = row[f.name[4:]]
-            if not (isinstance(value, (int, float)) and value <= bound):
-                return False
-    return True
-
-
 def _run_sample(ctx: SweepContext, sample: Sample) -> tuple[list[dict], float]:
     """Every controller's row for one sample, and the time spent in the loops (s)."""
     sweep = ctx.sweep
@@ -245,7 +233,7 @@ def _run_sample(ctx: SweepContext, sample: Sample) -> tuple[list[dict], float]:
                **{k: summary[k] for k in RUN_COLUMNS[:-4]},
                "unbounded_at_s": math.nan if unbounded is None else float(unbounded),
                "max_pole_magnitude": run.max_pole_magnitude}
-        row["stable"] = bool(unbounded is None and row["max_pole_magnitude"] < 1.0)
+        row["stable"] = summary["stable"]
         row["passed"] = passed(row, sweep.criteria)
         rows.append(row)
     return rows, loop_s

@@ -28,12 +28,12 @@ import numpy as np
 
 from piezobench import defaults as D
 from piezobench.errors import ScenarioError
+from piezobench.testbench.criteria import Criteria
 from piezobench.testbench.config import (
     AmplifierConfig, DesignConfig, LoopConfig, PlantConfig, Scenario, SensorConfig, _f, toml_keys,
 )
 from piezobench.testbench.scenario import load_scenario, plant_limits
 from piezobench.testbench.tomlschema import Table, describe, field_of, read_toml, section, variant_keys_check
-from piezobench.testbench.scoring import SCORE_KEYS
 
 __all__ = ["METHODS", "DISTRIBUTIONS", "PARAMETERS", "BoundsConfig", "Criteria", "Parameter", "ParameterSpec",
            "Sample", "SweepConfig", "load_sweep", "samples_of"]
@@ -191,24 +191,6 @@ class ParameterSpec:
         if self.mean is not None:
             return (self.mean - NORMAL_TRUNCATION_STD * self.std, self.mean + NORMAL_TRUNCATION_STD * self.std)
         return self.low, self.high
-
-
-def _criteria_fields() -> list:
-    """``stable`` and one ``max_<score>`` upper bound per numeric score of summary.csv."""
-    out = [("stable", bool, _f(True, "boolean", doc="the closed loop must be stable"))]
-    for key in SCORE_KEYS:
-        out.append((f"max_{key}", float | None, _f(None, "number", "", *_WIDE, doc=f"largest {key}")))
-    return out
-
-
-#: Pass criteria of a run (``[criteria]``): ``stable`` and ``max_<score>`` for every score of summary.csv.
-Criteria = dataclasses.make_dataclass("Criteria", _criteria_fields(), frozen=True)
-Criteria.__module__ = __name__  # pickled by reference (workers unpickle it from this module)
-Criteria.__doc__ = """Pass criteria of one run (``[criteria]``).
-
-A run passes if it is stable (when ``stable``) and every given ``max_<score>`` holds: the score is a
-number no larger than the bound (a NaN score, e.g. a settling time that was never verified, fails).
-"""
 
 
 @dataclass(frozen=True)

@@ -1,0 +1,106 @@
+"""Verdicts of a run: stable or not, and the pass criteria of scenario and sweep files (``[criteria]``).
+
+One definition for both users: a scenario's ``[criteria]`` (:mod:`.scenario`, judged per run in the
+summary: ``pass``, ``failed_criteria``) and a sweep file's (:mod:`.sweepfile`, judged per sample:
+``passed``). A loop is stable when it stayed inside its bounds and every pole of the sampled loop on the
+truth's linear part, with the computation delay, lies strictly inside the unit circle
+(:func:`loop_stable`); for a feed-forward controller (open loop) those are the plant's own poles.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Mapping
+
+from piezobench.testbench.config import _f
+from piezobench.testbench.scoring import SCORE_KEYS
+
+__all__ = ["Criteria", "failed_criteria", "loop_stable", "passed", "pole_text", "unstable_note"]
+
+#: Range of a ``max_<score>`` bound: any finite number (a score's unit is in its name).
+_ANY_NUMBER = (-1e300, 1e300)
+
+
+def _criteria_fields() -> list:
+    """``stable`` and one ``max_<score>`` upper bound per numeric score of summary.csv."""
+    out = [("stable", bool, _f(True, "boolean", doc="the closed loop must be stable"))]
+    for key in SCORE_KEYS:
+        out.append((f"max_{key}", float | None, _f(None, "number", "", *_ANY_NUMBER, doc=f"largest {key}")))
+    return out
+
+
+#: Pass criteria of a run (``[criteria]``): ``stable`` and ``max_<score>`` for every score of summary.csv.
+Criteria = dataclasses.make_dataclass("Criteria", _criteria_fields(), frozen=True)
+Criteria.__module__ = __name__  # pickled by reference (workers unpickle it from this module)
+Criteria.__doc__ = """Pass criteria of one run (``[criteria]``).
+
+A run passes if it is stable (when ``stable``) and every given ``max_<score>`` holds: the score is a
+number no larger than the bound (a NaN score, e.g. a settling time that was never verified, fails).
+"""
+
+
+def loop_stable(max_pole_magnitude: float, unbounded_at_s: float | None) -> bool:
+    """Whether a run's loop is stable: it stayed bounded and its largest pole magnitude is below 1.
+
+    Parameters
+    ----------
+    max_pole_magnitude : float
+        Largest |z| of the sampled loop on the truth's linear part, with the computation delay.
+    unbounded_at_s : float or None
+        When the response left the run's bounds, s (None: it stayed bounded).
+    """
+    return unbounded_at_s is None and max_pole_magnitude < 1.0
+
+
+def pole_text(max_pole_magnitude: float) -> str:
+    """A pole magnitude with the digits that tell it from 1 (``1.003``, ``0.9998``; 3 at least)."""
+    for digits in range(3, 17):
+        text = f"{max_pole_magnitude:.{digits}g}"
+        if float(text) != 1.0 or max_pole_magnitude == 1.0:
+            return text
+    return repr(max_pole_magnitude)
+
+
+def unstable_note(max_pole_magnitude: float, unbounded_at_s: float | None) -> str:
+    """The note of an unstable run: why it is judged unstable, with the largest pole magnitude."""
+    if unbounded_at_s is None or max_pole_magnitude >= 1.0:
+        note = f"unstable loop (max |pole| = {pole_text(max_pole_magnitude)} on the truth)"
+        return note if unbounded_at_s is None else f"{note}; it left its bounds at t = {unbounded_at_s:.4g} s"
+    return (f"unstable loop: the response left its bounds at t = {unbounded_at_s:.4g} s (max |pole| = "
+            f"{pole_text(max_pole_magnitude)} on the truth's linear part)")
+
+
+def failed_criteria(row: Mapping, criteria) -> list[str]:
+    """The criteria a run's summary row fails, each as short text (empty: it passes).
+
+    Parameters
+    ----------
+    row : mapping
+        With ``stable``, ``max_pole_magnitude`` and the scores.
+    criteria : Criteria
+
+    Returns
+    -------
+    list of str
+        E.g. ``"stable: max |pole| = 1.03"``, ``"settling_time_s 0.126 > 0.05"`` (``nan`` for a score
+        that is not a number).
+    """
+    failures = []
+    if criteria.stable and not row["stable"]:
+        failures.append(f"stable: max |pole| = {pole_text(row['max_pole_magnitude'])}")
+    for f in dataclasses.fields(criteria):
+        bound = getattr(criteria, f.name)
+        if f.name.startswith("max_") and bound is not None:
+            key = f.name[len("max_"):]
+            value = row[key]
+            number = isinstance(value, (int, float)) and not isinstance(value, bool)
+            if not (number and value <= bound):
+                shown = f"{value:.3g}" if number and math.isfinite(value) else "nan"
+                failures.append(f"{key} {shown} > {bound:g}")
+    return failures
+
+
+def passed(row: Mapping, criteria) -> bool:
+    """Whether a run's row meets the criteria (a NaN score fails its bound)."""
+    return not failed_criteria(row, criteria)
