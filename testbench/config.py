@@ -536,6 +536,9 @@ class Scenario:
         SHA-256 (hex) of the scenario file bytes.
     flags : tuple of str
         Warnings that do not stop the run (e.g. an inverse crime).
+    criteria : tuple of (str, Criteria)
+        The pass criteria of each controller (``[criteria]``, overridden per controller by
+        ``[criteria.<controller>]``; :class:`~.criteria.Criteria`), by controller; empty without ``[criteria]``.
     """
 
     name: str = _f(None, "name")
@@ -556,6 +559,7 @@ class Scenario:
     source: Path | None = None
     scenario_hash: str = ""
     flags: tuple[str, ...] = ()
+    criteria: tuple[tuple[str, Any], ...] = ()
 
     @property
     def loop_period_s(self) -> float:
@@ -570,6 +574,10 @@ class Scenario:
     def controller_spec(self, name: str) -> ControllerSpec | None:
         """The custom controller called ``name``, or None for a built-in id."""
         return next((c for c in self.custom_controllers if c.name == name), None)
+
+    def criteria_of(self, name: str) -> Any:
+        """The pass criteria of controller ``name`` (None: the scenario has no ``[criteria]``)."""
+        return options_of(self.criteria, name)
 
     def options(self, kind_id: str) -> Any:
         """The options of controller kind ``kind_id`` (None for a kind without options)."""

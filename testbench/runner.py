@@ -47,6 +47,7 @@ from piezobench.testbench.blocks import Amplifier, DiscreteStateSpace, Sensor
 from piezobench.testbench.canonical import canonical_ss
 from piezobench.testbench.config import PlantConfig, Scenario
 from piezobench.testbench.controllers import FeedbackController
+from piezobench.testbench.criteria import failed_criteria, loop_stable, unstable_note
 from piezobench.testbench.cosim import LOOP_COLUMNS, FmuPlant, Loop, loop_frame
 from piezobench.testbench.designcache import CompiledDesign, compiled_design
 from piezobench.testbench.output import CsvStream
@@ -397,8 +398,12 @@ def execute(runs: list[Run], jobs: int = 1, progress=None, runs_dir: Path | None
 def score(runs: list[Run]) -> pd.DataFrame:
     """Stage 6: one summary row per run (scores, then the design mismatch); the summary table.
 
-    Each row says how long the run was (``duration_s``), whether the runner extended a step's record to
-    verify its settling (``duration_extended``) and the verification window used (``settling_verify_s``).
+    Each row gives the loop's verdict (``stable``: bounded and ``max_pole_magnitude``, the largest |z| of the
+    loop on the truth with the computation delay, below 1; an unstable run's ``settling_note`` says so),
+    the scenario's ``[criteria]`` judged (``pass``: True or False, None without criteria; ``failed_criteria``:
+    what failed, ``; ``-separated), how long the run was (``duration_s``), whether the runner extended a
+    step's record to verify its settling (``duration_extended``) and the verification window used
+    (``settling_verify_s``).
     """
     score_rows(runs)
     return pd.DataFrame([run.row for run in runs])
@@ -413,13 +418,21 @@ def score_rows(runs: list[Run]) -> None:
         raw = run.scores if run.streamed else score_run(run.series, _score_params(sc, n, run.verify_s))
         # a score that overflowed (e.g. an overshoot over a vanishing step) is not a number: NaN, never inf
         scores = {k: (v if not isinstance(v, float) or math.isfinite(v) else math.nan) for k, v in raw.items()}
+        stable = loop_stable(run.max_pole_magnitude, run.unbounded_at_s)
+        if not stable:  # the verdict first: an unstable loop's settling is no question of time
+            scores["settling_note"] = unstable_note(run.max_pole_magnitude, run.unbounded_at_s)
         run.row = {"scenario": sc.name, "controller": run.controller, "command": sc.command.type,
                    "frequency_hz": sc.command.frequency_hz if sc.command.is_periodic else np.nan,
-                   **scores, "steps": n, "duration_s": duration_s,
+                   "stable": stable, "max_pole_magnitude": run.max_pole_magnitude, "pass": None,
+                   "failed_criteria": "", **scores, "steps": n, "duration_s": duration_s,
                    "duration_extended": n != sc.n_samples, "settling_verify_s": run.verify_s,
                    "computation_delay_samples": sc.loop.computation_delay_samples, "wall_s": run.wall_s,
                    **{f"mismatch_{k}": v for k, v in mismatch(run.design, run.truth).items()},
                    **sc.plant.provenance()}
+        criteria = sc.criteria_of(run.controller)
+        if criteria is not None:
+            failures = failed_criteria(run.row, criteria)
+            run.row.update({"pass": not failures, "failed_criteria": "; ".join(failures)})
 
 
 @dataclass(frozen=True)

@@ -34,6 +34,7 @@ from piezobench import defaults as D
 from piezobench.errors import ScenarioError
 from piezobench.files import read_user_file
 from piezobench.testbench import kinds
+from piezobench.testbench.criteria import Criteria
 from piezobench.testbench.tomlschema import (
     NAME_EXPECTED, Table, describe, field_of, is_name, read_toml, section, variant_keys_check,
 )
@@ -57,7 +58,7 @@ MIN_AMPLITUDE_UM = 1e-3
 _TOP_SECTIONS = {"sensor": SensorConfig, "amplifier": AmplifierConfig, "scoring": ScoringConfig,
                  "loop": LoopConfig, "output": OutputConfig}
 _TOP_KEYS = ("name", "description", "controllers", "loop_rate_hz", "duration_s", "command", "plant",
-             "controller", "controller_options") + tuple(_TOP_SECTIONS)
+             "controller", "controller_options", "criteria") + tuple(_TOP_SECTIONS)
 
 
 def _read_csv_command(file: str, table: Table, base: Path) -> tuple[Path, str, tuple, tuple]:
@@ -174,6 +175,22 @@ _BUILD_KEYS = ("modes", "hysteresis", "gain_reading", "frequencies_hz", "damping
                "bimorph_file", "forc_file")
 #: ``[plant]`` keys that only mean something for a user FMU.
 _FMU_KEYS = ("input", "output", "output_unit", "parameters")
+
+
+def _parse_criteria(file: str, data: Any, controllers: Sequence[str]) -> tuple[tuple[str, Any], ...]:
+    """``[criteria]``: the keys of :class:`~.criteria.Criteria` apply to every controller of the scenario;
+    a ``[criteria.<controller>]`` table overrides them for that controller. Returns ``(controller,
+    Criteria)`` pairs, one per controller run."""
+    keys = toml_keys(Criteria)
+    table = Table(data, "criteria", file, keys + tuple(c for c in controllers if c not in keys))
+    shared = {k: v for k, v in table.data.items() if k in keys}
+    section(Criteria, shared, "criteria", file)  # the shared keys, blamed where they are written
+    out = []
+    for name in controllers:
+        own = table.data.get(name, {})
+        section(Criteria, own, f"criteria.{name}", file)
+        out.append((name, section(Criteria, {**shared, **own}, f"criteria.{name}", file)))
+    return tuple(out)
 
 
 def _user_file(table: Table, key: str, base: Path) -> tuple[Path, bytes]:
@@ -295,11 +312,12 @@ def _parse(file: str, data: dict, raw: bytes, source: Path | None, default_name:
                  "Everett table",)
     explicit = "duration_s" in data
     scoring = sections["scoring"]
+    criteria = _parse_criteria(file, data["criteria"], controllers) if "criteria" in data else ()
     return Scenario(name=name, description=top.read(fields["description"]), controllers=controllers,
                     loop_rate_hz=top.read(fields["loop_rate_hz"]),
                     duration_s=top.read(fields["duration_s"]) if explicit else _default_duration(command, scoring),
                     duration_explicit=explicit, command=command, plant=plant, custom_controllers=custom,
-                    controller_options=options,
+                    controller_options=options, criteria=criteria,
                     source=source, scenario_hash=hashlib.sha256(raw).hexdigest(), flags=flags, **sections)
 
 
