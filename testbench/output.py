@@ -2,11 +2,12 @@
 
 Folder ``DIR`` (``--out``) holds::
 
-    summary.csv            one row per scenario x controller (rows of scenarios not rerun are kept)
+    summary.csv            one row per scenario x controller (rows of scenarios not rerun are kept), by
+                           scenario name
     runs/<scenario>__<controller>.csv   time series at the loop rate (every ``[output] decimate``-th
                            sample; none with ``[output] time_series = "none"``)
     <scenario>_*.png, robustness_*.png  plots
-    report.md              scores and figures
+    report.md              scores and figures of every scenario the folder holds (by name)
     manifest.json          written last, ``"complete": true``: versions (the run's packages; each design's
                            with it), the code's git commit (``source``), seeds, FMU and scenario hashes,
                            the files of each scenario, and every file's size, time and SHA-256 (``digests``)
@@ -476,8 +477,13 @@ def _sha256(path: Path) -> str:
 
 
 def _merged_summary(out: Path, summary: pd.DataFrame, previous: dict) -> pd.DataFrame:
-    """This run's rows, after the earlier rows of scenarios this run did not rerun (read from the summary
-    the earlier manifest lists, only if it is the file that manifest recorded)."""
+    """This run's rows and the earlier rows of scenarios this run did not rerun (read from the summary the
+    earlier manifest lists, only if it is the file that manifest recorded), sorted by scenario name (each
+    scenario's controllers in their order): the same table whatever order the scenarios were run in."""
+    return _merge(out, summary, previous).sort_values("scenario", kind="stable", ignore_index=True)
+
+
+def _merge(out: Path, summary: pd.DataFrame, previous: dict) -> pd.DataFrame:
     names = set(summary["scenario"])
     kept = {s["name"] for s in previous.get("scenarios", [])} - names
     entry = previous.get("digests", {}).get(SUMMARY, {})
@@ -487,7 +493,7 @@ def _merged_summary(out: Path, summary: pd.DataFrame, previous: dict) -> pd.Data
               "are not kept")
         return summary
     try:
-        earlier = pd.read_csv(path) if kept else None
+        earlier = pd.read_csv(path, dtype={"scenario": str, "controller": str}) if kept else None
     except (OSError, ValueError, pd.errors.ParserError):
         earlier = None
     if earlier is None or "scenario" not in earlier:
@@ -515,6 +521,7 @@ def write(folder: OutputFolder, scenarios, runs, summary: pd.DataFrame, designs:
 
 def _write(out: Path, scenarios, runs, summary, designs, jobs) -> list[str]:
     from piezobench.testbench import report
+    from piezobench.testbench.claims import claims_section
     from piezobench.testbench.scoring import score_params, steady_window
 
     previous = _previous_manifest(out)
@@ -567,17 +574,18 @@ def _write(out: Path, scenarios, runs, summary, designs, jobs) -> list[str]:
     merged = _merged_summary(out, summary, previous)
     report.write_summary(merged, out)
     writer.record(SUMMARY)
-    plots = {}
-    for sc in scenarios:
-        for rel in files[sc.name]:
-            if rel.endswith(".png"):
-                plots[f"{sc.name}: {Path(rel).stem.split('_')[-1]}"] = out / rel
-    plots.update({f"robustness (design {i})": out / rel for i, rel in enumerate(robustness, 1)})
-    report.write_report_md(merged, plots, out, notes=notes, designs=[d.report for d in designs.values()])
-    writer.record("report.md")
-
     earlier = {s["name"]: s for s in previous.get("scenarios", [])}
     kept = set(merged["scenario"]) - set(files)  # scenarios of earlier runs whose rows were kept
+    plots = {}  # every scenario's figures in the folder, in the summary's order (by name)
+    for name in dict.fromkeys(merged["scenario"]):
+        for rel in files[name] if name in files else earlier[name]["files"]:
+            if rel.endswith(".png") and _safe_relative(rel) == rel and _regular_inside(out, rel) is not None:
+                plots[f"{name}: {Path(rel).stem.split('_')[-1]}"] = out / rel
+    plots.update({f"robustness (design {i})": out / rel for i, rel in enumerate(robustness, 1)})
+    report.write_report_md(merged, plots, out, notes=notes, designs=[d.report for d in designs.values()],
+                           claims=claims_section(merged))
+    writer.record("report.md")
+
     entries = [e for name, e in earlier.items() if name in kept]
     entries += [{"name": sc.name, "file": str(sc.source), "sha256": sc.scenario_hash,
                  "sensor_seed": sc.sensor.seed, "design_seed": sc.plant.design.seed,

@@ -28,6 +28,7 @@ import pandas as pd
 
 from piezobench.atomic import save_figure_atomic, write_csv_atomic, write_text_atomic
 from piezobench.testbench import kinds
+from piezobench.testbench.criteria import pole_text
 from piezobench.testbench.scoring import SETTLING_VERIFY_S
 
 if TYPE_CHECKING:  # matplotlib is imported only when a figure is drawn (a warm rerun draws none)
@@ -35,6 +36,7 @@ if TYPE_CHECKING:  # matplotlib is imported only when a figure is drawn (a warm 
     from matplotlib.text import Text
 
 __all__ = [
+    "COMMAND_TABLES",
     "TABLE_COLUMNS",
     "figure_loops",
     "figure_robustness",
@@ -43,6 +45,7 @@ __all__ = [
     "format_table",
     "linear_residual",
     "markdown_table",
+    "overview_table",
     "plot_loops",
     "plot_robustness",
     "plot_step",
@@ -51,10 +54,21 @@ __all__ = [
     "write_summary",
 ]
 
-#: Columns :func:`format_table` shows by default (those present in the summary).
-TABLE_COLUMNS = ("scenario", "controller", "settling_time_s", "overshoot_pct", "steady_state_error_um",
+#: Columns :func:`format_table` shows for a summary without a ``command`` column (those present).
+TABLE_COLUMNS = ("scenario", "controller", "stable", "settling_time_s", "overshoot_pct", "steady_state_error_um",
                  "rms_error_um", "max_error_um", "loop_area_um2", "voltage_loop_area_V_um",
-                 "vhat_loop_area_V_um", "peak_voltage_V", "peak_slew_V_per_s")
+                 "vhat_loop_area_V_um", "peak_voltage_V", "peak_slew_V_per_s", "pass")
+#: The tables :func:`format_table` prints, one per kind of command: (title, command types, columns). The
+#: other scores are in summary.csv and report.md.
+COMMAND_TABLES = (
+    ("step", ("step",), ("scenario", "controller", "stable", "settling_time_s", "overshoot_pct",
+                         "steady_state_error_um", "peak_voltage_V", "peak_slew_V_per_s", "pass")),
+    ("sine, triangle", ("sine", "triangle"), ("scenario", "controller", "stable", "rms_error_um", "max_error_um",
+                                             "loop_area_um2", "voltage_loop_area_V_um", "vhat_loop_area_V_um",
+                                             "peak_voltage_V", "pass")),
+    ("staircase, csv", ("staircase", "csv"), ("scenario", "controller", "stable", "rms_error_um", "max_error_um",
+                                             "peak_voltage_V", "peak_slew_V_per_s", "pass")),
+)
 
 Runs = Mapping[str, pd.DataFrame]
 Window = tuple[float, float] | None
@@ -232,51 +246,100 @@ def plot_robustness(freq_hz: np.ndarray, curves: Mapping[str, np.ndarray], path:
 def _cell(value: object) -> str:
     if isinstance(value, (float, np.floating)):
         return "-" if math.isnan(value) else f"{value:.4g}"
-    return str(value)
+    return "-" if value is None or value == "" else str(value)  # nothing: as a CSV reads it back, NaN
 
 
 #: Shown for a step that never entered (or stayed in) its settling band during the run.
 NOT_SETTLED = "not settled"
+#: Shown for an unstable loop's settling time, and in the ``stable`` column.
+UNSTABLE = "unstable"
+#: How the ``stable`` and ``pass`` verdicts are shown (a run of a scenario without criteria: ``-``).
+_VERDICTS = {"stable": {True: "yes", False: "NO"}, "pass": {True: "pass", False: "FAIL"}}
+
+
+def _verdict(column: str, value: object) -> str:
+    """A ``stable`` or ``pass`` cell: True, False (also as read back from a CSV), or nothing."""
+    if isinstance(value, str) and value in ("True", "False"):
+        value = value == "True"
+    return _VERDICTS[column].get(value, "-") if isinstance(value, (bool, np.bool_)) else "-"
 
 
 def _cells(summary: pd.DataFrame, columns: Sequence[str] | None) -> tuple[list[str], list[list[str]]]:
     if columns is None:
         columns = [c for c in TABLE_COLUMNS if c in summary.columns] or list(summary.columns)
     columns = list(columns)
-    rows = [[_cell(v) for v in row] for row in summary[columns].itertuples(index=False)]
+    rows = [[_verdict(c, v) if c in _VERDICTS else pole_text(v) if c == "max_pole_magnitude" and not math.isnan(v)
+             else _cell(v) for c, v in zip(columns, row)]
+            for row in summary[columns].itertuples(index=False)]
     if "settling_time_s" in columns and "command" in summary.columns:
         k = columns.index("settling_time_s")
-        for row, command, value in zip(rows, summary["command"], summary["settling_time_s"]):
+        stable = summary["stable"] if "stable" in summary.columns else [True] * len(summary)
+        for row, command, value, ok in zip(rows, summary["command"], summary["settling_time_s"], stable):
             if command == "step" and math.isnan(value):
-                row[k] = NOT_SETTLED
+                row[k] = NOT_SETTLED if _verdict("stable", ok) != "NO" else UNSTABLE
     return columns, rows
 
 
+def _header_lines(name: str, width: int) -> tuple[str, str]:
+    """A column name on two lines, split after an underscore, when it is wider than its cells (``width``)
+    and splitting narrows it; else ``("", name)``."""
+    cuts = [i + 1 for i, c in enumerate(name) if c == "_"]
+    if len(name) <= max(width, 8) or not cuts:
+        return "", name
+    cut = min(cuts, key=lambda i: max(i, len(name) - i))
+    return name[:cut], name[cut:]
+
+
+def _plain_table(summary: pd.DataFrame, columns: Sequence[str] | None) -> list[str]:
+    """The lines of one plain-text table: a two-line header (long names split), a rule, a line per run."""
+    names, rows = _cells(summary, columns)
+    cells = [max((len(r[i]) for r in rows), default=0) for i in range(len(names))]
+    header = [_header_lines(h, w) for h, w in zip(names, cells)]
+    widths = [max(w, len(top), len(bottom)) for w, (top, bottom) in zip(cells, header)]
+    numeric = [pd.api.types.is_numeric_dtype(summary[h]) and not pd.api.types.is_bool_dtype(summary[h])
+               for h in names]
+
+    def line(cells: Sequence[str]) -> str:
+        return "  ".join(c.rjust(w) if n else c.ljust(w) for c, w, n in zip(cells, widths, numeric)).rstrip()
+
+    tops = [top for top, _ in header]
+    lines = [line(tops)] if any(tops) else []
+    return lines + [line([bottom for _, bottom in header]), "  ".join("-" * w for w in widths)] + \
+        [line(r) for r in rows]
+
+
 def format_table(summary: pd.DataFrame, columns: Sequence[str] | None = None) -> str:
-    """Plain-text table for the terminal, one line per run.
+    """Plain-text tables for the terminal, one line per run, at most about 120 characters wide.
 
     Parameters
     ----------
     summary : pandas.DataFrame
         One row per run.
     columns : sequence of str, optional
-        Columns shown; default the :data:`TABLE_COLUMNS` present in ``summary`` (or all of them if none is).
+        Columns shown, in one table. Default: with a ``command`` column, one table per kind of command
+        present (:data:`COMMAND_TABLES`: step, sine and triangle, staircase and csv; each titled, with the
+        columns that apply to it, ``pass`` only when a run of it has criteria); without one, the
+        :data:`TABLE_COLUMNS` present (or all of them if none is).
 
     Returns
     -------
     str
-        Header line, a rule, then one line per run; numbers with 4 significant digits, NaN as ``-``
-        (the metric does not apply to the command) except a step's settling time, shown as
-        :data:`NOT_SETTLED` when the step never settled; columns right-aligned except text columns.
+        Per table: a header (a long column name split over two lines after an underscore), a rule, then
+        one line per run; numbers with 4 significant digits, NaN as ``-`` (the metric does not apply to the
+        command) except a step's settling time, shown as :data:`NOT_SETTLED` when the step never settled
+        and :data:`UNSTABLE` when its loop is unstable; ``stable`` as ``yes``/``NO``, ``pass`` as
+        ``pass``/``FAIL`` (``-``: no criteria); columns right-aligned except text columns.
     """
-    header, rows = _cells(summary, columns)
-    widths = [max(len(h), *(len(r[i]) for r in rows)) if rows else len(h) for i, h in enumerate(header)]
-    numeric = [pd.api.types.is_numeric_dtype(summary[h]) for h in header]
-
-    def line(cells: Sequence[str]) -> str:
-        return "  ".join(c.rjust(w) if n else c.ljust(w) for c, w, n in zip(cells, widths, numeric)).rstrip()
-
-    return "\n".join([line(header), "  ".join("-" * w for w in widths)] + [line(r) for r in rows])
+    if columns is not None or "command" not in summary.columns:
+        return "\n".join(_plain_table(summary, columns))
+    blocks = []
+    for title, types, wanted in COMMAND_TABLES:
+        rows = summary[summary["command"].isin(types)]
+        if not len(rows):
+            continue
+        shown = [c for c in wanted if c in rows.columns and (c != "pass" or rows[c].notna().any())]
+        blocks.append("\n".join([f"{title}:", *_plain_table(rows, shown)]))
+    return "\n\n".join(blocks)
 
 
 def markdown_table(summary: pd.DataFrame, columns: Sequence[str] | None = None) -> str:
@@ -313,11 +376,11 @@ METRICS = {
 }
 
 #: Columns shown per command type in report.md (those present).
-_STEP_COLUMNS = ("controller", "settling_time_s", "rise_time_s", "overshoot_pct", "steady_state_error_um",
+_STEP_COLUMNS = ("controller", "stable", "max_pole_magnitude", "settling_time_s", "rise_time_s", "overshoot_pct", "steady_state_error_um",
                  "peak_voltage_V", "peak_slew_V_per_s", "saturation_time_s", "duration_s")
-_PERIODIC_COLUMNS = ("controller", "rms_error_um", "max_error_um", "loop_area_um2", "voltage_loop_area_V_um",
+_PERIODIC_COLUMNS = ("controller", "stable", "max_pole_magnitude", "rms_error_um", "max_error_um", "loop_area_um2", "voltage_loop_area_V_um",
                      "vhat_loop_area_V_um", "peak_voltage_V", "peak_slew_V_per_s", "saturation_time_s")
-_OTHER_COLUMNS = ("controller", "rms_error_um", "max_error_um", "peak_voltage_V", "peak_slew_V_per_s",
+_OTHER_COLUMNS = ("controller", "stable", "max_pole_magnitude", "rms_error_um", "max_error_um", "peak_voltage_V", "peak_slew_V_per_s",
                   "saturation_time_s")
 
 
@@ -333,10 +396,33 @@ def _scenario_section(rows: pd.DataFrame) -> list[str]:
         parts += ["Design-model mismatch: " + ", ".join(f"{c[len('mismatch_'):]} = {_cell(first[c])}"
                                                           for c in mismatch) + ".", ""]
     if "settling_note" in rows.columns:
-        parts += [f"- {row['controller']}: not settled: {row['settling_note']}" for _, row in rows.iterrows()
+        parts += [f"- {row['controller']}: " + ("" if _verdict("stable", row.get("stable")) == "NO" else "not settled: ")
+                  + row["settling_note"] for _, row in rows.iterrows()
                   if isinstance(row["settling_note"], str) and row["settling_note"]]
         parts.append("")
-    return parts
+    failed = [f"- {row['controller']}: fails its criteria: {row['failed_criteria']}" for _, row in rows.iterrows()
+              if _verdict("pass", row.get("pass")) == "FAIL"]
+    return parts + (failed + [""] if failed else [])
+
+
+#: The key score of each command type in report.md's overview.
+_KEY_SCORES = {"step": "settling_time_s", "sine": "rms_error_um", "triangle": "rms_error_um",
+               "staircase": "rms_error_um", "csv": "rms_error_um"}
+
+
+def overview_table(summary: pd.DataFrame) -> pd.DataFrame:
+    """One row per run across scenarios and controllers: the verdicts and the key score of its command.
+
+    Columns ``scenario``, ``controller``, ``command``, ``stable``, ``max_pole_magnitude``, the key score of each
+    command type present (:data:`_KEY_SCORES`: ``settling_time_s`` for a step, ``rms_error_um`` otherwise; NaN
+    in the rows of other commands), ``pass`` and ``failed_criteria`` (those present in ``summary``).
+    """
+    keys = list(dict.fromkeys(_KEY_SCORES[c] for c in summary.get("command", ()) if c in _KEY_SCORES))
+    columns = ["scenario", "controller", "command", "stable", "max_pole_magnitude", *keys, "pass", "failed_criteria"]
+    table = summary[[c for c in columns if c in summary.columns]].copy()
+    for key in keys:  # a step's rms error is NaN anyway; a periodic run's settling time too
+        table.loc[table["command"].map(_KEY_SCORES) != key, key] = math.nan
+    return table
 
 
 #: Where a design's loop is analysed (``DesignSet.report()``), and what report.md calls it.
@@ -358,8 +444,9 @@ def margins_table(designs: Sequence[Mapping]) -> pd.DataFrame:
 
 def write_report_md(summary: pd.DataFrame, plots: Mapping[str, str | Path], out_dir: str | Path,
                     title: str = "piezobench report", notes: Sequence[str] = (),
-                    designs: Sequence[Mapping] = ()) -> Path:
-    """Write ``out_dir/report.md``: a score table per scenario, the metrics' definitions and the plots.
+                    designs: Sequence[Mapping] = (), claims: Sequence[str] = ()) -> Path:
+    """Write ``out_dir/report.md``: an overview of every run, the claims, a score table per scenario, the
+    metrics' definitions and the plots.
 
     Parameters
     ----------
@@ -376,6 +463,8 @@ def write_report_md(summary: pd.DataFrame, plots: Mapping[str, str | Path], out_
     designs : sequence of dict, optional
         The designs' reports (``DesignSet.report()``): their margins are tabled under "Designs", on the
         design model, on the truth and on the truth with one sample of computation delay.
+    claims : sequence of str, optional
+        Markdown lines placed after the overview (the paper's claims judged: :func:`~.claims.claims_section`).
 
     Returns
     -------
@@ -384,9 +473,16 @@ def write_report_md(summary: pd.DataFrame, plots: Mapping[str, str | Path], out_
     """
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    parts = [f"# {title}", "", "## Scores", "",
-             "One table per scenario; units are in the column names (`_um` micrometres, `_s` seconds, `_V` volts, "
-             "`_pct` percent, `_V_um` volt-micrometres); '-' where a metric does not apply.", ""]
+    parts = [f"# {title}", "", "## Overview", "",
+             "Every run: `stable` is the loop's verdict on the truth plant (bounded, and every pole of the sampled "
+             "loop with the scenario's computation delay inside the unit circle, `max_pole_magnitude` < 1; for "
+             "the open loop the plant's own poles), the key score of its command, and `pass` against the "
+             "scenario's `[criteria]` ('-': the scenario has none).", "",
+             markdown_table(overview_table(summary)), ""]
+    parts += list(claims)
+    parts += ["## Scores", "",
+              "One table per scenario; units are in the column names (`_um` micrometres, `_s` seconds, `_V` volts, "
+              "`_pct` percent, `_V_um` volt-micrometres); '-' where a metric does not apply.", ""]
     for _, rows in summary.groupby("scenario", sort=False):
         parts += _scenario_section(rows)
     margins = margins_table(designs)

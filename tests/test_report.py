@@ -78,14 +78,68 @@ def test_summary_csv_round_trips(tmp_path, summary):
 
 
 def test_format_table_has_one_row_per_run(summary):
+    # a name wider than its cells is split after an underscore over the two header lines
     lines = format_table(summary).splitlines()
-    assert len(lines) == 2 + len(summary)
-    assert lines[0].split() == ["scenario", "controller", "settling_time_s", "rms_error_um", "loop_area_um2"]
-    assert set(lines[1]) <= {"-", " "}
-    for line, name in zip(lines[2:], CONTROLLERS):
+    assert len(lines) == 3 + len(summary)
+    assert lines[0].split() == ["settling_", "rms_", "loop_"]
+    assert lines[1].split() == ["scenario", "controller", "time_s", "error_um", "area_um2"]
+    assert set(lines[2]) <= {"-", " "}
+    for line, name in zip(lines[3:], CONTROLLERS):
         assert name in line and line.split()[2] == "-"
-    assert "3.25" in lines[3]
+    assert "3.25" in lines[4]
     assert format_table(summary, columns=["controller"]).splitlines()[2] == "hinf_cancel"
+
+
+def verdict_summary() -> pd.DataFrame:
+    """Runs of each kind of command, one unstable, the step's scenario with criteria (one run failing)."""
+    nan = math.nan
+    return pd.DataFrame({
+        "scenario": ["a_step_scenario_name", "a_step_scenario_name", "sine", "stairs"],
+        "controller": ["hinf_cancel", "my_custom_controller", "pi_double_lead", "open_loop"],
+        "command": ["step", "step", "sine", "staircase"], "frequency_hz": [nan, nan, 10.0, nan],
+        "stable": [True, False, True, True], "max_pole_magnitude": [0.99996, 1.0302, 0.9, 0.5],
+        "pass": [True, False, None, None], "failed_criteria": ["", "stable: max |pole| = 1.03", "", ""],
+        "settling_time_s": [0.02712345, nan, nan, nan], "overshoot_pct": [1.5, 1046.1, nan, nan],
+        "steady_state_error_um": [0.01, nan, nan, nan], "rms_error_um": [nan, nan, 3.123456, 0.5],
+        "max_error_um": [nan, nan, 9.87654, 1.5], "loop_area_um2": [nan, nan, 2185.35, nan],
+        "voltage_loop_area_V_um": [nan, nan, 3.4025, nan], "vhat_loop_area_V_um": [nan, nan, 2.5888, nan],
+        "peak_voltage_V": [10.2047, 37.78, 7.65777, 1.0], "peak_slew_V_per_s": [1369.666, 1.01e5, 675.5, 1.0],
+        "settling_note": ["", "unstable loop (max |pole| = 1.03 on the truth)", "", ""],
+    })
+
+
+def test_format_table_prints_one_table_per_command_type_with_its_verdicts():
+    text = format_table(verdict_summary())
+    blocks = text.split("\n\n")
+    assert [b.splitlines()[0] for b in blocks] == ["step:", "sine, triangle:", "staircase, csv:"]
+    step, sine, stairs = (b.splitlines() for b in blocks)
+    header = " ".join(step[1:3]).split()
+    assert {"stable", "pass", "time_s", "pct", "error_um"} <= set(header)
+    assert "stable" in " ".join(sine[1:3]).split() and "pass" not in " ".join(sine[1:3])  # no criteria there
+    assert "yes" in step[4] and "pass" in step[4] and "0.02712" in step[4]
+    assert "NO" in step[5] and "unstable" in step[5] and "FAIL" in step[5]  # the unstable run's settling says so
+    assert "2185" in sine[4] and "3.402" in sine[4] and "settling" not in " ".join(sine)
+    assert "0.5" in stairs[4] and "loop_" not in " ".join(stairs)
+    # readable in a terminal: the longest line of these (long names included) stays within 120 characters
+    assert max(len(line) for line in text.splitlines()) <= 120
+
+
+def test_report_md_opens_with_one_table_of_every_run_and_lists_failures(tmp_path):
+    summary = verdict_summary()
+    text = write_report_md(summary, {}, tmp_path).read_text()
+    overview = text[text.index("## Overview"):text.index("## Scores")]
+    rows = [line for line in overview.splitlines() if line.startswith("| ")]
+    assert rows[0] == ("| scenario | controller | command | stable | max_pole_magnitude | settling_time_s | "
+                       "rms_error_um | pass | failed_criteria |")
+    assert len(rows) == 2 + len(summary)
+    # 0.99996 is shown with the digits that tell it from 1; the unstable run's settling time says why it is missing
+    assert "| a_step_scenario_name | hinf_cancel | step | yes | 0.99996 | 0.02712 | - | pass | - |" in rows
+    assert "| a_step_scenario_name | my_custom_controller | step | NO | 1.03 | unstable | - | FAIL | stable: max " \
+           "\\|pole\\| = 1.03 |" in rows
+    assert "| sine | pi_double_lead | sine | yes | 0.9 | - | 3.123 | - | - |" in rows
+    assert "- my_custom_controller: unstable loop (max |pole| = 1.03 on the truth)" in text
+    assert "- my_custom_controller: fails its criteria: stable: max |pole| = 1.03" in text
+    assert "not settled: unstable" not in text
 
 
 def test_report_md_embeds_every_plot_and_the_table(tmp_path, runs, summary):
@@ -98,7 +152,8 @@ def test_report_md_embeds_every_plot_and_the_table(tmp_path, runs, summary):
     assert path == out / "report.md"
     assert "![Step responses](step.png)" in text
     assert "![Loops](../figs/loops.png)" in text
-    table = [line for line in text.splitlines() if line.startswith("|")]
+    scores = text[text.index("## Scores"):]
+    table = [line for line in scores.splitlines() if line.startswith("|")]
     assert len(table) == 2 + len(summary)  # one scenario: one table, header + alignment + a row per run
     assert "### sine_10hz" in text and table[0].startswith("| controller |")
     assert markdown_table(summary, ["controller", "rms_error_um", "settling_time_s", "loop_area_um2"]) in text
@@ -164,9 +219,9 @@ def test_unsettled_step_is_not_shown_as_not_applicable():
     summary = pd.DataFrame({"scenario": ["s", "s", "p"], "controller": ["a", "b", "a"],
                             "command": ["step", "step", "sine"],
                             "settling_time_s": [0.02, math.nan, math.nan]})
-    lines = format_table(summary).splitlines()[2:]
-    assert "0.02" in lines[0] and NOT_SETTLED in lines[1]
-    assert NOT_SETTLED not in lines[2] and lines[2].rstrip().endswith("-")
+    step, sine = (block.split("\n---")[1].splitlines()[1:] for block in format_table(summary).split("\n\n"))
+    assert "0.02" in step[0] and NOT_SETTLED in step[1]
+    assert len(sine) == 1 and NOT_SETTLED not in sine[0]  # a sine's table has no settling time
 
 
 # ------------------------------------------------------------------ matplotlib hygiene and the loop panels
