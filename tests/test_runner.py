@@ -78,6 +78,65 @@ def test_summary_columns_and_rows(serial):
     assert on_disk["mismatch_inverse_crime"].eq(False).all()
 
 
+def test_every_run_has_its_verdict_on_the_truth(serial):
+    # the loops of this suite are stable on the truth with the scenario's delay (the open loop: the plant's own
+    # poles, damped modes inside the unit circle); no [criteria]: pass is neither True nor False
+    summary, out = serial
+    on_disk = pd.read_csv(out / "summary.csv")
+    for table in (summary, on_disk):
+        assert table["stable"].astype(bool).all()
+        assert ((0.0 < table["max_pole_magnitude"]) & (table["max_pole_magnitude"] < 1.0)).all()
+        assert table["pass"].isna().all()
+        assert (table["failed_criteria"].isna() | table["failed_criteria"].eq("")).all()  # "" read back as NaN
+    assert list(on_disk.columns[4:8]) == ["stable", "max_pole_magnitude", "pass", "failed_criteria"]
+
+
+UNSTABLE_PI = """
+controllers = ["my_pi"]
+duration_s = 0.1
+[command]
+type = "step"
+amplitude_um = 100.0
+[[controller]]
+name = "my_pi"
+kind = "tf"
+num = [0.05, 20.0]
+den = [1.0, 0.0]
+"""
+
+
+def test_an_unstable_custom_controller_says_so_in_the_summary_and_the_report(tmp_path):
+    # the PI scenarios/README.md used to document: at mode 1 (150 Hz, peak ~33 x the 14.3 um/V gain) its
+    # |K| = 0.05 V/um makes |L| ~ 24 > 1 without a notch: a pole of the loop on the truth lies outside |z| = 1
+    from piezobench.testbench.criteria import pole_text
+    from piezobench.testbench.report import format_table
+    (tmp_path / "pi.toml").write_text(UNSTABLE_PI)
+    summary = run_suite([tmp_path / "pi.toml"], out_dir=tmp_path / "out", progress=False)
+    row = summary.iloc[0]
+    assert not row["stable"] and row["max_pole_magnitude"] > 1.0
+    assert row["settling_note"] == f"unstable loop (max |pole| = {pole_text(row['max_pole_magnitude'])} on the truth)"
+    assert pole_text(row["max_pole_magnitude"]) != "1"  # shown with the digits that tell it from 1
+    assert "off by" not in row["settling_note"]
+    step = format_table(summary).splitlines()[-1].split()
+    assert step[2:4] == ["NO", "unstable"]
+    report = (tmp_path / "out" / "report.md").read_text()
+    assert "| pi | my_pi | step | NO |" in report and "- my_pi: unstable loop (max |pole| = " in report
+
+
+def test_a_run_stopped_by_its_bounds_is_unstable_with_where_it_stopped(tmp_path):
+    # the sweep's bounded-response check, through the runner's stages: the unstable PI leaves |y| < 200 um
+    from piezobench.testbench import runner
+    (tmp_path / "pi.toml").write_text(UNSTABLE_PI)
+    runs = runner.plan(runner.load([tmp_path / "pi.toml"]))
+    runner.design(runs), runner.build(runs)
+    runs[0].bounds = (200.0, float("inf"))
+    runner.execute(runs)
+    row = runner.score(runs).iloc[0]
+    assert runs[0].unbounded_at_s is not None and runs[0].unbounded_at_s < 0.1
+    assert not row["stable"] and row["settling_note"].startswith("unstable loop (max |pole| = ")
+    assert f"left its bounds at t = {runs[0].unbounded_at_s:.4g} s" in row["settling_note"]
+
+
 def test_files_manifest_and_report(serial, scenario_dir):
     _, out = serial
     assert sorted(p.name for p in (out / "runs").glob("*.csv")) == sorted(
@@ -198,6 +257,24 @@ def test_rerun_of_a_subset_keeps_the_other_scenarios_results(scenario_dir, tmp_p
     assert sorted(zip(merged["scenario"], merged["controller"])) == sorted(zip(first["scenario"], first["controller"]))
     assert (out / "notes.txt").read_text() == "the user's own file"
     assert set(json.loads((out / "manifest.json").read_text())["files"]) >= {"summary.csv", "report.md"}
+
+
+def test_report_md_describes_the_whole_folder_in_one_order_whatever_the_run_order(scenario_dir, tmp_path):
+    # scenario A then B into one folder, B then A into another: both report.md list both scenarios with their
+    # figures, sorted by scenario name, and are the same text; so are the summaries (but the wall times)
+    a, b = scenario_dir / "a_step.toml", scenario_dir / "b_sine.toml"
+    for name, order in (("ab", (a, b)), ("ba", (b, a))):
+        for path in order:
+            run_suite([path], out_dir=tmp_path / name, progress=False)
+    ab, ba = ((tmp_path / name / "report.md").read_text() for name in ("ab", "ba"))
+    assert ab == ba
+    for figure in ("a_step_step.png", "b_sine_tracking.png", "b_sine_loops.png"):
+        assert f"]({figure})" in ab and (tmp_path / "ab" / figure).is_file()
+    assert ab.index("### a_step") < ab.index("### b_sine") < ab.index("## Figures")
+    assert ab.index("### a_step: step") < ab.index("### b_sine: tracking")
+    first, second = (pd.read_csv(tmp_path / name / "summary.csv").drop(columns="wall_s") for name in ("ab", "ba"))
+    pd.testing.assert_frame_equal(first, second)
+    assert list(first["scenario"]) == ["a_step"] * 3 + ["b_sine"] * 2
 
 
 def _step_scenario(folder, plant_table: str):
