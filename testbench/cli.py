@@ -272,7 +272,12 @@ def cmd_run(args) -> int:
     summary = run_suite(args.scenarios or None, out_dir=args.out, jobs=args.jobs, progress=not args.quiet)
     print(format_table(summary))
     print(f"results in {args.out}/ (summary.csv, report.md, runs/, plots)")
-    return 0
+    if not args.check:
+        return 0
+    failed = summary[summary["pass"].eq(False)]  # None (no [criteria]) neither passes nor fails
+    for _, row in failed.iterrows():
+        print(f"failed: {row['scenario']} / {row['controller']}: {row['failed_criteria']}", file=sys.stderr)
+    return 1 if len(failed) else 0
 
 
 def _interop_scenario(path):
@@ -517,6 +522,8 @@ def _parser() -> argparse.ArgumentParser:
     sp.add_argument("--out", default="results", metavar="DIR", help="output folder (default results/)")
     sp.add_argument("--jobs", type=_PROCESSES, default=1, help="parallel processes (results do not depend on it)")
     sp.add_argument("--quiet", action="store_true", help="no progress lines")
+    sp.add_argument("--check", action="store_true",
+                    help="exit 1 when a run fails its scenario's [criteria] (one line per failure on stderr)")
     sp.set_defaults(func=cmd_run)
     _add_identify_fmu(sub)
     _sweep_parser(sub)
