@@ -395,3 +395,28 @@ def test_critically_and_over_damped_modes_run_exactly(tmp_path):
     assert np.ptp(want) > 1e-5
     assert np.max(np.abs(np.subtract(got, want))) <= 1e-9 * np.ptp(want)
     assert error_of(tmp_path, MINIMAL + "[plant]\ndamping = 11.0\n").key == "plant.damping"
+
+
+# ------------------------------------------------------------------ documented examples
+
+
+def _toml_block_after(text: str, marker: str) -> str:
+    """The first fenced ```toml block after ``marker`` in ``text`` (its lines, with their newline)."""
+    start = text.index("```toml\n", text.index(marker)) + len("```toml\n")
+    return text[start:text.index("```", start)]
+
+
+def test_the_documented_custom_controller_is_the_shipped_file_and_stable_on_the_truth(tmp_path):
+    # scenarios/README.md's [[controller]] example is extra/custom_tf_step.toml verbatim; run, its loop is
+    # stable on the truth (every pole inside |z| = 1 with the delay) and its step settles without a large
+    # overshoot (the 2 % band: a stable PI whose integral crossover is ~3.4 Hz overshoots by far less)
+    from piezobench.testbench.runner import run_suite
+    shipped = ROOT / "scenarios" / "extra" / "custom_tf_step.toml"
+    readme = (ROOT / "scenarios" / "README.md").read_text()
+    assert _toml_block_after(readme, "shipped as `extra/custom_tf_step.toml`") == shipped.read_text()
+    sc = load_scenario(shipped)
+    assert [c.name for c in sc.custom_controllers] == ["my_pi"] and sc.controllers == ("my_pi",)
+    row = run_suite([shipped], out_dir=tmp_path, progress=False).iloc[0]
+    assert row["stable"] and row["max_pole_magnitude"] < 1.0
+    assert math.isfinite(row["settling_time_s"]) and row["overshoot_pct"] < 2.0
+    assert 0.0 < row["peak_voltage_V"] < 60.0  # inside the amplifier's range
