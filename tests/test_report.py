@@ -289,3 +289,15 @@ def test_report_tables_the_margins_on_the_truth(tmp_path):
     assert "## Designs" in text
     assert "| 1 | hinf | truth (all its modes) | 38 | 88 | 21 |" in text
     assert "| 1 | hinf | truth, 1 sample of delay | 38 | 87 | 22 |" in text
+
+
+def test_readme_shows_the_printed_tables_of_the_committed_paper_summary():
+    # README.md's score tables are what `piezobench run` prints for the paper suite: format_table of the
+    # committed summary (tests/data/paper_summary.csv, which every paper run is compared with), all columns
+    from pathlib import Path
+    root = Path(__file__).resolve().parents[1]
+    readme = (root / "README.md").read_text()
+    printed = format_table(pd.read_csv(root / "tests" / "data" / "paper_summary.csv"))
+    start = readme.index("```\nstep:\n") + len("```\n")
+    assert readme[start:readme.index("```", start)] == printed + "\n"
+    assert max(len(line) for line in printed.splitlines()) <= 120
