@@ -48,7 +48,10 @@ def test_write_gives_the_files_of_the_command_line(results, tmp_path):
     files = results.write(tmp_path / "out")
     assert {"summary.csv", "report.md", "runs/api_step__hinf_cancel.csv", "api_sine_loops.png"} <= set(files)
     on_disk = pd.read_csv(tmp_path / "out" / "summary.csv")
-    assert list(on_disk["controller"]) == list(results.summary["controller"])
+    # the folder's summary lists its scenarios by name (each one's controllers in the scenario's order)
+    in_name_order = results.summary.sort_values("scenario", kind="stable")
+    assert list(zip(on_disk["scenario"], on_disk["controller"])) == \
+        list(zip(in_name_order["scenario"], in_name_order["controller"]))
 
 
 def test_import_piezobench_stays_light():
