@@ -1,6 +1,6 @@
 """The ``piezobench`` command.
 
-    piezobench run [SCENARIO_OR_FOLDER ...] [--out DIR] [--jobs N]   the paper's suite by default
+    piezobench run [SCENARIO_OR_FOLDER ...] [--out DIR] [--jobs N] [--check]   the paper's suite by default
     piezobench plant [--json]        FE summary (frequencies, static gain)
     piezobench identify [--json]     Preisach identification report
     piezobench design [--scenario FILE] [--json]   controller designs (cached, as a run's)
@@ -14,6 +14,7 @@
 
 Every command exits with status 2 and a one-line reason on bad input (a
 ``piezobench.errors.PiezobenchError``); anything else is a bug and shows its traceback.
+``run --check`` exits 1 when a run fails its scenario's ``[criteria]``.
 The design stack is imported only by the commands that need it.
 """
 
