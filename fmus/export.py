@@ -50,7 +50,8 @@ from piezobench.errors import FmuBuildError
 __all__ = ["export_fmu", "export_passthrough_fmu", "fmi2_headers_dir", "FmuBuildError", "Variable", "vr_macro",
            "plant_variables", "EXPORTER_VERSION", "GUID_PLACEHOLDER", "LAYER_FILES", "build_fmu_archive", "c_array",
            "c_double", "cflags_key", "check_everett", "content_guid", "fmu_target", "guid_define",
-           "model_description_xml", "read_sources", "variables_header", "writable_target", "zip_member",
+           "model_description_xml", "output_target", "read_sources", "variables_header", "writable_target",
+           "zip_member",
            "MODEL_IDENTIFIER", "VARIABLES", "PASSTHROUGH_VARIABLES", "CFLAGS"]
 
 SRC_DIR = Path(__file__).resolve().parent / "src"
@@ -96,9 +97,12 @@ VARIABLES = [Variable(*v) for v in (
     ("tip_displacement", 1, "Real", "output", "continuous", "calculated", "m", "um",
      "tip displacement sum_i y_i at the end of the step"),
     ("V_eff", 2, "Real", "output", "continuous", "calculated", "V", None,
-     "effective voltage V + 0.5 h_p alphaP(V) (Eq 23) applied over the last step"),
+     "effective voltage driving the modes at the end of the last step: with creep off (creep_pct_per_decade = 0) "
+     "the Preisach output V + 0.5 h_p alphaP(V) (Eq 23), held over the step; with creep on, that output through "
+     "the creep relaxations (it includes the creep)"),
     ("polarization_term", 3, "Real", "output", "continuous", "calculated", "V", None,
-     "V_eff - V_applied, the hysteretic part 0.5 h_p alphaP(V)"),
+     "V_eff - V_applied: with creep off the hysteretic part 0.5 h_p alphaP(V); with creep on that part plus "
+     "the creep's part of V_eff"),
     ("V_applied", 4, "Real", "output", "continuous", "calculated", "V", None,
      "the input actually applied over the last step, clamp(V)"),
     ("input_min", 10, "Real", "calculatedParameter", "fixed", "calculated", "V", None,
@@ -108,7 +112,7 @@ VARIABLES = [Variable(*v) for v in (
     ("deadband", 12, "Real", "calculatedParameter", "fixed", "calculated", "V", None,
      "Preisach minor loops narrower than this are forgotten; an extremum within it of the input is not counted"),
     ("hysteresis", 20, "Boolean", "parameter", "fixed", "exact", None, None,
-     "true: Preisach operator V -> V_eff; false: V_eff = clamp(V)"),
+     "true: Preisach operator on clamp(V); false: none, V_eff = clamp(V) (through the creep when it is on)"),
     ("input_clamped", 21, "Boolean", "output", "discrete", "calculated", None, None,
      "true if V was outside [input_min, input_max] over the last step (V_applied is the clamped value)"),
     ("creep_pct_per_decade", 13, "Real", "parameter", "fixed", "exact", None, None,
@@ -511,16 +515,32 @@ def zip_member(name: str, mode: int) -> zipfile.ZipInfo:
 
 
 def fmu_target(path, identifier: str) -> Path:
-    """The .fmu file that ``path`` names: a directory (existing, or written with a trailing slash) means
-    ``<directory>/<identifier>.fmu``; checked to be a regular file or a new path, its folder created."""
+    """The .fmu file that ``path`` names (:func:`output_target`, ``<identifier>.fmu`` in a folder); None: the
+    cache folder's."""
     if path is None:
-        target = cache_dir() / f"{identifier}.fmu"
-    else:
-        raw = os.fspath(path)
-        target = Path(raw)
-        if raw.endswith(("/", os.sep)) or target.is_dir():
-            target = target / f"{identifier}.fmu"
-    return writable_target(target, "the FMU")
+        return writable_target(cache_dir() / f"{identifier}.fmu", "the FMU")
+    return output_target(path, f"{identifier}.fmu", "the FMU")
+
+
+def output_target(path, file_name: str, what: str) -> Path:
+    """The file an exporter's ``path`` names: a directory (existing, or written with a trailing slash) means
+    ``<directory>/<file_name>``; checked to be a regular file or a new path, its folder created.
+
+    Raises
+    ------
+    FmuBuildError
+        For an empty path (it would mean the current folder), a name the system refuses (too long), or a
+        target that is not a regular file or a new path.
+    """
+    raw = os.fspath(path)
+    if raw == "":
+        raise FmuBuildError(f"cannot write {what} to an empty path: give a file, or a folder ending in /")
+    target = Path(raw)
+    try:
+        folder = raw.endswith(("/", os.sep)) or target.is_dir()
+    except OSError as e:  # e.g. a name longer than the file system allows
+        raise FmuBuildError(f"cannot write {what} to {target}: {e}") from e
+    return writable_target(target / file_name if folder else target, what)
 
 
 def writable_target(target: Path, what: str) -> Path:

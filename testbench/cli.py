@@ -5,13 +5,17 @@
     piezobench plant [--json]        FE summary (frequencies, static gain)
     piezobench identify [--json]     Preisach identification report
     piezobench design [--scenario FILE] [--json]   controller designs (cached, as a run's)
-    piezobench export-fmu [-o PATH]  the plant FMU for other tools
-    piezobench export-controller NAME [--scenario FILE] -o K.fmu   a designed controller as an FMU
-    piezobench export-ssp SCENARIO [--controller NAME] -o loop.ssp the closed loop as SSP 1.0
+    piezobench export-fmu [-o PATH] [--json]  the plant FMU for other tools
+    piezobench export-controller NAME [--scenario FILE] -o K.fmu [--json]   a designed controller as an FMU
+    piezobench export-ssp SCENARIO [--controller NAME] -o loop.ssp [--json] the closed loop as SSP 1.0
     piezobench plant --scenario FILE / identify --scenario FILE   the same for a scenario's own plant
     piezobench identify-fmu FMU --input V --output tip_displacement [--grid-V 0:60:10] [--json]
                                      identification experiments through any plant FMU
     piezobench sweep SWEEP [--out DIR] [--samples N] [--workers N | --scheduler ADDRESS] [--seed S]
+
+Every command takes ``--json``: its result as one strict JSON document on stdout (a non-finite number is
+``null``): ``run`` the summary rows and the output folder, ``sweep`` the yields, the exporters the path
+written (``{"path": ...}``), the reports their report.
 
 A scenario or sweep argument is a path, or the name of a shipped one (``paper``, ``step_100um``,
 ``paper/step_100um``, ``robustness_step``); an existing path wins (:mod:`piezobench.testbench.catalog`).
@@ -121,6 +125,11 @@ def _print(report: dict, as_json: bool, title: str) -> None:
                 print(f"    {str(k2):30s} {_fmt(v2)}")
         else:
             print(f"  {key:32s} {_fmt(value)}")
+
+
+def _print_path(path, as_json: bool) -> None:
+    """An exporter's result: the file written (``{"path": ...}`` with ``--json``)."""
+    print(json.dumps({"path": str(path)}) if as_json else path)
 
 
 def _jsonable(x):
@@ -250,7 +259,7 @@ def cmd_design(args) -> int:
         try:
             compiled = compiled_design(scenario.plant, scenario.loop_rate_hz, scenario.controller_options)
         except SynthesisError as exc:
-            option = f"--{exc.key.replace('_', '-')}: " if exc.key else ""
+            option = f"--{exc.key.replace('loop_rate_hz', 'rate_hz').replace('_', '-')}: " if exc.key else ""
             raise UsageError(f"piezobench design: {option}{exc}") from None
         title = "Controller designs, judged on the design model and on the truth plant"
     _print(design_report(compiled, truth_of(scenario, compiled)), args.json, title)
@@ -263,7 +272,7 @@ def cmd_export_fmu(args) -> int:
     cfg = _scenario_of_options(args).plant
     spec = build_plant(**cfg.modal_kwargs(cfg.modes))
     path = export_fmu(spec, args.output, hysteresis_default=not args.no_hysteresis)
-    print(path)
+    _print_path(path, args.json)
     return 0
 
 
@@ -274,8 +283,11 @@ def cmd_run(args) -> int:
     # full collections the runs trigger (~0.05 s of a warm rerun of the paper suite)
     gc.freeze()
     summary = run_suite(args.scenarios or None, out_dir=args.out, jobs=args.jobs, progress=not args.quiet)
-    print(format_table(summary))
-    print(f"results in {args.out}/ (summary.csv, report.md, runs/, plots)")
+    if args.json:
+        _print({"out": args.out, "summary": summary.to_dict("records")}, True, "")
+    else:
+        print(format_table(summary))
+        print(f"results in {args.out}/ (summary.csv, report.md, runs/, plots)")
     if not args.check:
         return 0
     failed = summary[summary["pass"].eq(False)]  # None (no [criteria]) neither passes nor fails
@@ -336,32 +348,46 @@ def cmd_export_controller(args) -> int:
     from piezobench.testbench.runner import design_of
     scenario = _interop_scenario(args.scenario)
     name = _interop_controller(args.command, scenario, args.name)
-    print(export_controller_fmu(controller_plan(scenario, name, design_of(scenario)), args.output))
+    _print_path(export_controller_fmu(controller_plan(scenario, name, design_of(scenario)), args.output), args.json)
     return 0
 
 
 def cmd_export_ssp(args) -> int:
     from piezobench.testbench.interop import export_ssp
     scenario = _interop_scenario(args.scenario)
-    print(export_ssp(scenario, _interop_controller(args.command, scenario, args.controller), args.output))
+    _print_path(export_ssp(scenario, _interop_controller(args.command, scenario, args.controller), args.output),
+                args.json)
     return 0
 
 
 def _add_parents_option(sp) -> None:
     """``--parents``: create the missing folders of ``-o`` (else a missing folder is refused)."""
     sp.add_argument("--parents", action="store_true", help="create the missing folders of -o (as mkdir -p)")
+    sp.add_argument("--json", action="store_true", help='machine-readable output: {"path": ...}')
 
 
 def _check_output_folder(args) -> None:
-    """Refuse an exporter's ``-o`` whose folder does not exist, unless ``--parents`` is given.
+    """Refuse an exporter's ``-o`` that is empty (it would mean the current folder), whose names are too long
+    for the file system, or whose folder does not exist unless ``--parents`` is given.
 
     The folder is ``-o`` itself when it ends with a slash (a folder to write into), else its parent.
     """
     from pathlib import Path
-    if args.output is None or args.parents:
+
+    from piezobench.files import long_name
+    if args.output is None:
         return
     text = str(args.output)
-    folder = Path(text) if text.endswith(("/", "\\")) else Path(text).parent
+    into_folder = text.endswith(("/", "\\"))
+    if text == "":
+        raise UsageError(f"piezobench {args.command}: -o: found an empty path, expected a file to write, or a "
+                         "folder ending in /")
+    problem = long_name(text, 0 if into_folder else D.TMP_NAME_EXTRA_BYTES)
+    if problem is not None:
+        raise UsageError(f"piezobench {args.command}: -o: found {problem}")
+    if args.parents:
+        return
+    folder = Path(text) if into_folder else Path(text).parent
     if not folder.is_dir():
         raise UsageError(f"piezobench {args.command}: -o: found {text!r} in a folder that does not exist "
                          f"({folder}), expected an existing folder (or give --parents)")
@@ -383,38 +409,65 @@ def _add_interop_commands(sub) -> None:
     sp = sub.add_parser("export-ssp", help="write a scenario's closed loop (plant + controller FMUs) as SSP 1.0")
     sp.add_argument("scenario", metavar="SCENARIO", help="scenario TOML or shipped name (piezobench scenarios)")
     sp.add_argument("--controller", metavar="NAME", help="controller id (default: the scenario's first)")
-    sp.add_argument("-o", "--output", metavar="PATH", required=True, help="the .ssp to write")
+    sp.add_argument("-o", "--output", metavar="PATH", required=True,
+                    help="the .ssp to write (or a folder/: <scenario name>.ssp in it)")
     _add_parents_option(sp)
     sp.set_defaults(func=cmd_export_ssp)
 
 
-def _grid(text: str):
-    """``start:stop:step`` (stop included) or ``v0,v1,...`` in volts."""
+def _grid(text: str) -> np.ndarray:
+    """``--grid-V``: ``start:stop:step`` (stop included) or ``v0,v1,...`` in volts, finite, strictly ascending, of
+    at least 2 and at most :data:`~piezobench.defaults.FORC_MAX_GRID_POINTS` voltages (counted before any array
+    is made)."""
+    def refuse(found: str, expected: str = "START:STOP:STEP (e.g. 0:60:10) or a comma-separated list of volts"):
+        raise UsageError(f"piezobench identify-fmu: --grid-V: found {found}, expected {expected}")
     try:
-        if ":" in text:
-            start, stop, step = (float(x) for x in text.split(":"))
-            if step <= 0 or stop <= start:
-                raise ValueError
-            return np.arange(start, stop + 0.5 * step, step)
-        return np.array([float(x) for x in text.split(",")])
+        values = [float(x) for x in text.split(":" if ":" in text else ",")]
     except ValueError:
-        raise UsageError(f"piezobench identify-fmu: --grid-V: found {text!r}, expected START:STOP:STEP "
-                         "(e.g. 0:60:10) or a comma-separated list of volts") from None
+        refuse(repr(text))
+    if not all(math.isfinite(v) for v in values):
+        refuse(repr(text), "finite voltages")
+    if ":" in text:
+        if len(values) != 3:
+            refuse(repr(text))
+        start, stop, step = values
+        if step <= 0 or stop <= start:
+            refuse(repr(text), "STOP above START and a positive STEP")
+        count = math.ceil((stop - start) / step + 0.5)  # np.arange(start, stop + step / 2, step)'s length
+        if not 2 <= count <= D.FORC_MAX_GRID_POINTS:
+            refuse(f"{text!r} ({count:.3g} voltages)", f"2 to {D.FORC_MAX_GRID_POINTS} voltages")
+        return start + step * np.arange(count)
+    if len(values) > D.FORC_MAX_GRID_POINTS:
+        refuse(f"{len(values)} voltages", f"at most {D.FORC_MAX_GRID_POINTS} voltages")
+    if len(values) < 2 or any(b <= a for a, b in zip(values, values[1:])):
+        refuse(repr(text), "at least 2 strictly ascending voltages")
+    return np.array(values)
 
 
 def cmd_identify_fmu(args) -> int:
     import time
+    from piezobench.files import check_regular_file
     from piezobench.testbench.cosim import FmuMismatch, FmuPlant, check_fmu
     from piezobench.testbench.experiments import identify_fmu
+    grid = None if args.grid_V is None else _grid(args.grid_V)  # before the FMU is opened
+    try:  # a FIFO or device would block the FMU reader forever
+        check_regular_file(args.fmu, D.USER_FMU_MAX_BYTES)
+    except OSError as exc:
+        raise UsageError(f"piezobench identify-fmu: FMU: found {args.fmu!r}, which cannot be read "
+                         f"({exc.strerror or exc}), expected a regular .fmu file") from None
     try:
         interface = check_fmu(args.fmu, args.input, args.output, args.output_unit)
     except FmuMismatch as exc:
         option = {"fmu": "FMU", "output_unit": "--output-unit"}.get(exc.key, f"--{exc.key}")
         raise UsageError(f"piezobench identify-fmu: {option}: found {exc.found}, expected {exc.expected}") from None
-    if args.grid_V is not None:
-        grid = _grid(args.grid_V)
-    elif interface.input_min_V is not None and interface.input_max_V is not None:
-        grid = np.linspace(interface.input_min_V, interface.input_max_V, 7)
+    low, high = interface.input_min_V, interface.input_max_V
+    if grid is not None:
+        if (low is not None and grid[0] < low) or (high is not None and grid[-1] > high):
+            declared = f"[{'-inf' if low is None else f'{low:g}'}, {'inf' if high is None else f'{high:g}'}] V"
+            raise UsageError(f"piezobench identify-fmu: --grid-V: found {grid[0]:g}-{grid[-1]:g} V, expected "
+                             f"voltages in {declared}, the range the FMU declares for its input {args.input!r}")
+    elif low is not None and high is not None:
+        grid = np.linspace(low, high, 7)
     else:
         grid = np.linspace(D.AMPLIFIER_MIN_V, D.AMPLIFIER_MAX_V, 7)
     t0 = time.perf_counter()
@@ -433,8 +486,9 @@ def _add_identify_fmu(sub) -> None:
     sp.add_argument("--input", default="V", help="the drive voltage input (default V)")
     sp.add_argument("--output", default="tip_displacement", help="the tip displacement output")
     sp.add_argument("--output-unit", choices=("m", "um"), default="m", help="unit of the output (default m)")
-    sp.add_argument("--grid-V", metavar="START:STOP:STEP", help="FORC grid, V (default 7 lines over the "
-                    "input's declared min-max, else 0-60 V)")
+    sp.add_argument("--grid-V", metavar="START:STOP:STEP", help="FORC grid, V, or v0,v1,...: at most "
+                    f"{D.FORC_MAX_GRID_POINTS} voltages in the input's declared min-max (default 7 lines over it, "
+                    "else 0-60 V)")
     sp.add_argument("--modes", type=Bounded.of(PlantConfig, "modes"),
                     help=f"modes to fit, at most {MAX_MODES} (default: every resonance found)")
     sp.add_argument("--rate-hz", type=Bounded.of(Scenario, "loop_rate_hz"), default=D.LOOP_RATE_HZ,
@@ -451,6 +505,9 @@ def cmd_sweep(args) -> int:
     from piezobench.testbench.sweep import run_sweep, yields
     table = run_sweep(args.sweep, out_dir=args.out, samples=args.samples, workers=args.workers,
                       scheduler=args.scheduler, seed=args.seed, progress=not args.quiet)
+    if args.json:
+        _print({"yields": yields(table, table["controller"].unique()).to_dict("records")}, True, "")
+        return 0
     for _, row in yields(table, table["controller"].unique()).iterrows():
         print(f"{row.controller:20s} yield {100 * row['yield']:5.1f} % ({row.passed}/{row.runs}; 95 % CI "
               f"{100 * row.ci_low:.1f}-{100 * row.ci_high:.1f} %), unstable {row.unstable}")
@@ -466,10 +523,13 @@ def _sweep_parser(sub) -> None:
     sp.add_argument("--samples", type=Bounded(True, 1, D.SWEEP_MAX_SAMPLES),
                     help="number of samples (a grid: its first N points)")
     where = sp.add_mutually_exclusive_group()
-    where.add_argument("--workers", type=_PROCESSES, help="local worker processes (default: the machine's cores)")
-    where.add_argument("--scheduler", metavar="ADDRESS", help="an existing Dask scheduler, tcp://HOST:PORT")
+    where.add_argument("--workers", type=_PROCESSES, help=f"local worker processes, 1-{D.MAX_PROCESSES} (default: the "
+                       "machine's cores); at most one per chunk of samples is started")
+    where.add_argument("--scheduler", metavar="ADDRESS", help="an existing Dask scheduler, tcp://HOST:PORT (given up "
+                       f"after {D.DASK_CONNECT_TIMEOUT_S:g} s)")
     sp.add_argument("--seed", type=Bounded.of(DesignConfig, "seed"), help="seed of the sweep (default: the file's)")
     sp.add_argument("--quiet", action="store_true", help="no progress bar")
+    sp.add_argument("--json", action="store_true", help="machine-readable output: the yields")
     sp.set_defaults(func=cmd_sweep)
 
 
@@ -558,10 +618,12 @@ def _parser() -> argparse.ArgumentParser:
     sp.add_argument("scenarios", nargs="*", metavar="SCENARIO_OR_FOLDER",
                     help="TOML files or folders, or shipped suites and scenarios by name (piezobench scenarios)")
     sp.add_argument("--out", default="results", metavar="DIR", help="output folder (default results/)")
-    sp.add_argument("--jobs", type=_PROCESSES, default=1, help="parallel processes (results do not depend on it)")
+    sp.add_argument("--jobs", type=_PROCESSES, default=1, help=f"parallel processes, 1-{D.MAX_PROCESSES}; at most one "
+                    "per run (scenario x controller) is started (results do not depend on it)")
     sp.add_argument("--quiet", action="store_true", help="no progress lines")
     sp.add_argument("--check", action="store_true",
                     help="exit 1 when a run fails its scenario's [criteria] (one line per failure on stderr)")
+    sp.add_argument("--json", action="store_true", help="machine-readable output: the summary rows and the folder")
     sp.set_defaults(func=cmd_run)
     sp = sub.add_parser("scenarios", help="list the shipped suites, scenarios and sweeps (the names run and sweep take)")
     sp.add_argument("--json", action="store_true", help="machine-readable output")

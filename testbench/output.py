@@ -57,7 +57,7 @@ import pandas as pd
 from piezobench import defaults as D
 from piezobench.atomic import check_replaceable, write_csv_atomic, write_text_atomic
 from piezobench.errors import PiezobenchError
-from piezobench.files import read_json_object
+from piezobench.files import long_name, read_json_object
 
 __all__ = ["CsvStream", "OutputError", "OutputFolder", "frame_digest", "prepare", "read_result_set", "source_revision",
            "write"]
@@ -174,15 +174,19 @@ def prepare(out_dir: str | Path, subfolder: str = "runs") -> OutputFolder:
     Raises
     ------
     OutputError
-        For an empty path, a path that is a file or device, a folder that cannot be created or written,
-        a ``subfolder`` that is a symbolic link or a file, or a folder in use by another run.
+        For an empty path, a name longer than the file system allows, a path that is a file or device, a
+        folder that cannot be created or written, a ``subfolder`` that is a symbolic link or a file, or a
+        folder in use by another run.
     """
     if str(out_dir) == "":
         raise OutputError("--out: an empty path; give a folder for the results")
+    problem = long_name(out_dir)
+    if problem is not None:
+        raise OutputError(f"--out: found {problem}")
     out = Path(out_dir)
-    if out.exists() and not out.is_dir():
-        raise OutputError(f"{out}: not a folder (--out names the folder the results go to)")
     try:
+        if out.exists() and not out.is_dir():
+            raise OutputError(f"{out}: not a folder (--out names the folder the results go to)")
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise OutputError(f"{out}: cannot create the output folder ({exc.strerror})") from exc
@@ -502,8 +506,12 @@ def _merge(out: Path, summary: pd.DataFrame, previous: dict) -> pd.DataFrame:
     return pd.concat([earlier, summary], ignore_index=True) if len(earlier) else summary
 
 
-def write(folder: OutputFolder, scenarios, runs, summary: pd.DataFrame, designs: dict, jobs: int) -> list[str]:
+def write(folder: OutputFolder, scenarios, runs, summary: pd.DataFrame, designs: dict, jobs: int,
+          progress=None) -> list[str]:
     """Write the results of ``runs`` into ``folder``; returns the files of this run (relative paths).
+
+    ``progress`` (a callable, or None) gets one line per file group as it goes: ``time series n/N``,
+    ``plots n/N``, then ``summary, report and manifest``.
 
     Raises
     ------
@@ -511,7 +519,7 @@ def write(folder: OutputFolder, scenarios, runs, summary: pd.DataFrame, designs:
         When the disk is full or a file cannot be written (nothing half-written is left).
     """
     try:
-        return _write(folder.path, scenarios, runs, summary, designs, jobs)
+        return _write(folder.path, scenarios, runs, summary, designs, jobs, progress or (lambda message: None))
     except OSError as exc:
         where = exc.filename or folder.path
         if exc.errno == errno.ENOSPC:
@@ -519,7 +527,7 @@ def write(folder: OutputFolder, scenarios, runs, summary: pd.DataFrame, designs:
         raise OutputError(f"{where}: cannot write the results ({exc.strerror or exc})") from exc
 
 
-def _write(out: Path, scenarios, runs, summary, designs, jobs) -> list[str]:
+def _write(out: Path, scenarios, runs, summary, designs, jobs, say) -> list[str]:
     from piezobench.testbench import report
     from piezobench.testbench.claims import claims_section
     from piezobench.testbench.scoring import score_params, steady_window
@@ -528,7 +536,8 @@ def _write(out: Path, scenarios, runs, summary, designs, jobs) -> list[str]:
     writer = _Writer(out, previous)
     files: dict[str, list[str]] = {sc.name: [] for sc in scenarios}
     digests, notes = {}, []
-    for run in runs:
+    for done, run in enumerate(runs, 1):
+        say(f"time series {done}/{len(runs)}: runs/{run.label}.csv")
         # a streamed run's digest was computed while its CSV was written (its series holds only the
         # steady-state window, or nothing); without its temporary file (run without an output folder,
         # or written already) it has no CSV to write
@@ -547,7 +556,8 @@ def _write(out: Path, scenarios, runs, summary, designs, jobs) -> list[str]:
                               write_csv_atomic(df, path))
         files[run.scenario.name].append(rel)
 
-    for sc in scenarios:
+    for done, sc in enumerate(scenarios, 1):
+        say(f"plots {done}/{len(scenarios) + len(designs)}: {sc.name}")
         series = {run.controller: run.series for run in runs if run.scenario is sc}
         title = sc.description or sc.name
         key = "|".join(digests[f"{sc.name}__{name}"] for name in series) + title
@@ -563,14 +573,19 @@ def _write(out: Path, scenarios, runs, summary, designs, jobs) -> list[str]:
                     f"{sc.name}_{kind}.png", f"{kind}|{key}|{window}",
                     lambda path, plot=plot: plot(series, path, window, title=title)))
         else:
-            files[sc.name].append(writer.file(f"{sc.name}_step.png", f"step|{key}",
-                                              lambda path: report.plot_step(series, path, title=title)))
+            band_pct = sc.scoring.settling_band_pct
+            settling_s = {run.controller: run.row["settling_time_s"] for run in runs if run.scenario is sc}
+            files[sc.name].append(writer.file(
+                f"{sc.name}_step.png", f"step|{key}|{band_pct!r}|{sorted(settling_s.items())}",
+                lambda path: report.plot_step(series, path, title, sc.command, band_pct, settling_s)))
     robustness = []
     for i, d in enumerate(designs.values(), 1):
+        say(f"plots {len(scenarios) + i}/{len(scenarios) + len(designs)}: robustness of design {i}")
         f_hz, curves = d.robustness
         robustness.append(writer.file(f"robustness_{i}.png", f"robustness|{d.key}",
                                       lambda path, f_hz=f_hz, curves=curves: report.plot_robustness(f_hz, curves, path)))
 
+    say("summary, report and manifest")
     merged = _merged_summary(out, summary, previous)
     report.write_summary(merged, out)
     writer.record(SUMMARY)

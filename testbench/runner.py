@@ -49,7 +49,7 @@ from piezobench.testbench.config import PlantConfig, Scenario
 from piezobench.testbench.controllers import FeedbackController
 from piezobench.testbench.criteria import failed_criteria, loop_stable, unstable_note
 from piezobench.testbench.cosim import LOOP_COLUMNS, FmuPlant, Loop, loop_frame
-from piezobench.testbench.designcache import CompiledDesign, compiled_design
+from piezobench.testbench.designcache import CompiledDesign, cache_file, compiled_design, design_key
 from piezobench.testbench.output import CsvStream
 from piezobench.testbench.scenario import load_scenarios
 from piezobench.testbench.scoring import (ScoreParams, StreamScore, next_step_duration_s, score_params, score_run,
@@ -166,13 +166,17 @@ def plan(scenarios: list[Scenario]) -> list[Run]:
 
 
 def design(runs: list[Run], progress=None) -> dict[str, CompiledDesign]:
-    """Stage 3: the designs of each distinct (plant, loop rate, controller options), shared by the runs that use it."""
+    """Stage 3: the designs of each distinct (plant, loop rate, controller options), shared by the runs that use it.
+
+    ``progress`` (a callable, or None) gets one line per distinct design: from the cache, or being designed.
+    """
     designs: dict[tuple, CompiledDesign] = {}
     for run in runs:
         key = (run.scenario.plant, run.scenario.loop_rate_hz, run.scenario.controller_options)
         if key not in designs:
-            _say(progress, f"designing the controllers for plant {run.scenario.plant.key()} "
-                           f"at {run.scenario.loop_rate_hz:g} Hz")
+            what = f"plant {run.scenario.plant.key()} at {run.scenario.loop_rate_hz:g} Hz"
+            cached = cache_file("designs", design_key(*key)).is_file()
+            _say(progress, f"designs for {what} from the cache" if cached else f"designing the controllers for {what}")
             designs[key] = design_of(run.scenario)
         run.design = designs[key]
     return {d.key: d for d in designs.values()}
@@ -206,11 +210,15 @@ def _plant_error(sc: Scenario, exc: DesignError) -> ScenarioError:
 
 def _option_of(sc: Scenario, key: str) -> tuple[str, object]:
     """The scenario key of a design option a design could not honour, and its value: a controller kind's
-    option (``controller_options.<id>.<key>``), else a design-model key (``plant.design.<key>``)."""
+    option (``controller_options.<id>.<key>``), else a design-model key (``plant.design.<key>``), a plant key
+    (``plant.<key>``, e.g. ``damping``) or a top-level key (``loop_rate_hz``)."""
     for name, options in sc.controller_options:
         if hasattr(options, key):
             return f"controller_options.{name}.{key}", getattr(options, key)
-    return f"plant.design.{key}", getattr(sc.plant.design, key, None)
+    for where, section in (("plant.design.", sc.plant.design), ("plant.", sc.plant), ("", sc)):
+        if hasattr(section, key):
+            return where + key, getattr(section, key)
+    return f"plant.design.{key}", None
 
 
 def truth_of(sc: Scenario, design: CompiledDesign) -> TruthAnalysis:
@@ -229,7 +237,11 @@ def plant_fmu(cfg: PlantConfig, truth: TruthAnalysis) -> Path:
 
 
 def build(runs: list[Run], progress=None) -> dict[str, Path]:
-    """Stage 4: the truth plants: one plant FMU per distinct truth plant, each design judged on its truth."""
+    """Stage 4: the truth plants: one plant FMU per distinct truth plant, each design judged on its truth.
+
+    ``progress`` (a callable, or None) gets one line per plant FMU: built now, from the cache, or the
+    scenario's own.
+    """
     fmus: dict[str, Path] = {}
     truths: dict[tuple, TruthAnalysis] = {}
     for run in runs:
@@ -240,8 +252,14 @@ def build(runs: list[Run], progress=None) -> dict[str, Path]:
         run.truth = truths[pair]
         key = cfg.truth_key()
         if key not in fmus:
-            _say(progress, f"building the plant FMU {key}")
+            started_ns, t0 = time.time_ns(), time.perf_counter()
             fmus[key] = plant_fmu(cfg, run.truth)
+            if cfg.fmu is not None:
+                _say(progress, f"plant FMU {cfg.fmu} (the scenario's own)")
+            elif fmus[key].stat().st_mtime_ns >= started_ns:  # written now: exported and compiled
+                _say(progress, f"built the plant FMU {key} in {time.perf_counter() - t0:.1f} s")
+            else:
+                _say(progress, f"plant FMU {key} from the cache")
         run.fmu_path = fmus[key]
     return fmus
 
@@ -375,12 +393,13 @@ def _worker_init() -> None:
 
 
 def execute(runs: list[Run], jobs: int = 1, progress=None, runs_dir: Path | None = None) -> None:
-    """Stage 5: run every loop (``jobs`` local processes; results do not depend on it).
+    """Stage 5: run every loop (``jobs`` local processes, at most one per run; results do not depend on it).
 
     ``runs_dir`` is the output's ``runs/`` folder, where streamed runs write their time series as they run
     (None: they write none).
     """
     t0 = time.perf_counter()
+    jobs = min(jobs, len(runs))  # at most one process per run
     if jobs > 1:
         with concurrent.futures.ProcessPoolExecutor(max_workers=jobs, initializer=_worker_init) as pool:
             futures = {pool.submit(_loop, run, runs_dir): run for run in runs}
@@ -521,7 +540,8 @@ class Results:
             raise ValueError(f"scenario {scenario!r}: its runs were streamed (over {STREAM_MIN_SAMPLES} samples) "
                              "and only their scores were kept; the time series are in runs/ of the output folder")
         if sc.command.type == "step":
-            return report.figure_step(series, title)
+            settling_s = {run.controller: run.row["settling_time_s"] for run in self.runs if run.scenario is sc}
+            return report.figure_step(series, title, sc.command, sc.scoring.settling_band_pct, settling_s)
         window = steady_window(score_params(sc), sc.duration_s) if sc.command.is_periodic else None
         return report.figure_tracking(series, window, title)
 
@@ -583,7 +603,7 @@ def run(scenarios=None, out_dir=None, jobs: int = 1, progress: bool = False) -> 
         execute(runs, jobs, say, folder.path / "runs")
         results = Results(score(runs), runs, scenarios, designs)
         _say(say, f"writing results to {folder.path}")
-        output.write(folder, scenarios, runs, results.summary, designs, jobs)
+        output.write(folder, scenarios, runs, results.summary, designs, jobs, say)
     return results
 
 
