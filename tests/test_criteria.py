@@ -122,3 +122,17 @@ def test_run_check_exits_1_with_a_line_per_failure_and_0_when_all_pass(tmp_path,
     path.write_text(CHECKED.format(shared=60.0))
     assert main(["run", str(path), "--out", str(out), "--quiet", "--check"]) == 0
     assert "failed:" not in capsys.readouterr().err
+
+
+def test_run_json_check_prints_the_rows_and_exits_1_on_a_failure(tmp_path, capsys):
+    # --json with --check: the summary rows as JSON on stdout (pass and failed_criteria among them), the
+    # failures on stderr, exit 1 (the same 1 V bound on a 50 um step as above)
+    import json
+    path = tmp_path / "checked.toml"
+    path.write_text(CHECKED.format(shared=1.0))
+    assert main(["run", str(path), "--out", str(tmp_path / "out"), "--quiet", "--json", "--check"]) == 1
+    captured = capsys.readouterr()
+    rows = {r["controller"]: r for r in json.loads(captured.out)["summary"]}
+    assert rows["hinf_cancel"]["pass"] is False and rows["open_loop"]["pass"] is True
+    assert rows["hinf_cancel"]["stable"] is True and 0.0 < rows["hinf_cancel"]["max_pole_magnitude"] < 1.0
+    assert captured.err.startswith("failed: checked / hinf_cancel: peak_voltage_V ")
