@@ -1,6 +1,6 @@
 """The ``piezobench`` command.
 
-    piezobench run [SCENARIO_OR_FOLDER ...] [--out DIR] [--jobs N]   the paper's suite by default
+    piezobench run [SCENARIO_OR_FOLDER ...] [--out DIR] [--jobs N] [--check]   the paper's suite by default
     piezobench scenarios [--json]    the shipped suites, scenarios and sweeps (names for run and sweep)
     piezobench plant [--json]        FE summary (frequencies, static gain)
     piezobench identify [--json]     Preisach identification report
@@ -21,6 +21,7 @@ A scenario or sweep argument is a path, or the name of a shipped one (``paper``,
 ``paper/step_100um``, ``robustness_step``); an existing path wins (:mod:`piezobench.testbench.catalog`).
 Every command exits with status 2 and a one-line reason on bad input (a
 ``piezobench.errors.PiezobenchError``); anything else is a bug and shows its traceback.
+``run --check`` exits 1 when a run fails its scenario's ``[criteria]``.
 The design stack is imported only by the commands that need it.
 """
 
@@ -286,10 +287,15 @@ def cmd_run(args) -> int:
     summary = run_suite(args.scenarios or None, out_dir=args.out, jobs=args.jobs, progress=not args.quiet)
     if args.json:
         _print({"out": args.out, "summary": summary.to_dict("records")}, True, "")
+    else:
+        print(format_table(summary))
+        print(f"results in {args.out}/ (summary.csv, report.md, runs/, plots)")
+    if not args.check:
         return 0
-    print(format_table(summary))
-    print(f"results in {args.out}/ (summary.csv, report.md, runs/, plots)")
-    return 0
+    failed = summary[summary["pass"].eq(False)]  # None (no [criteria]) neither passes nor fails
+    for _, row in failed.iterrows():
+        print(f"failed: {row['scenario']} / {row['controller']}: {row['failed_criteria']}", file=sys.stderr)
+    return 1 if len(failed) else 0
 
 
 def cmd_scenarios(args) -> int:
@@ -617,6 +623,8 @@ def _parser() -> argparse.ArgumentParser:
     sp.add_argument("--jobs", type=_PROCESSES, default=1, help=f"parallel processes, 1-{D.MAX_PROCESSES}; at most one "
                     "per run (scenario x controller) is started (results do not depend on it)")
     sp.add_argument("--quiet", action="store_true", help="no progress lines")
+    sp.add_argument("--check", action="store_true",
+                    help="exit 1 when a run fails its scenario's [criteria] (one line per failure on stderr)")
     sp.add_argument("--json", action="store_true", help="machine-readable output: the summary rows and the folder")
     sp.set_defaults(func=cmd_run)
     sp = sub.add_parser("scenarios", help="list the shipped suites, scenarios and sweeps (the names run and sweep take)")
