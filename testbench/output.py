@@ -249,7 +249,12 @@ def _previous_manifest(out: Path) -> dict:
     kept = {rel: v for rel, v in digests.items() if isinstance(v, dict)} if isinstance(digests, dict) else {}
     if not isinstance(digests, dict) or len(kept) < len(digests):
         _warn(f"{path}: digests: entries that are not objects; ignored")
-    return {**found, "scenarios": good, "digests": kept}
+    designs = found.get("designs", [])
+    good_designs = [d for d in designs if isinstance(d, dict) and isinstance(d.get("key"), str)
+                    and isinstance(d.get("figure", ""), str)] if isinstance(designs, list) else []
+    if not isinstance(designs, list) or len(good_designs) < len(designs):
+        _warn(f"{path}: designs: entries without a key string; ignored")
+    return {**found, "scenarios": good, "digests": kept, "designs": good_designs}
 
 
 def _safe_relative(name: object) -> str | None:
@@ -578,12 +583,13 @@ def _write(out: Path, scenarios, runs, summary, designs, jobs, say) -> list[str]
             files[sc.name].append(writer.file(
                 f"{sc.name}_step.png", f"step|{key}|{band_pct!r}|{sorted(settling_s.items())}",
                 lambda path: report.plot_step(series, path, title, sc.command, band_pct, settling_s)))
-    robustness = []
+    figure_of_design = {}  # design key -> its robustness figure (named by the key: stable across reruns)
     for i, d in enumerate(designs.values(), 1):
         say(f"plots {len(scenarios) + i}/{len(scenarios) + len(designs)}: robustness of design {i}")
         f_hz, curves = d.robustness
-        robustness.append(writer.file(f"robustness_{i}.png", f"robustness|{d.key}",
-                                      lambda path, f_hz=f_hz, curves=curves: report.plot_robustness(f_hz, curves, path)))
+        figure_of_design[d.key] = writer.file(
+            f"robustness_{d.key}.png", f"robustness|{d.key}",
+            lambda path, f_hz=f_hz, curves=curves: report.plot_robustness(f_hz, curves, path))
 
     say("summary, report and manifest")
     merged = _merged_summary(out, summary, previous)
@@ -591,22 +597,37 @@ def _write(out: Path, scenarios, runs, summary, designs, jobs, say) -> list[str]
     writer.record(SUMMARY)
     earlier = {s["name"]: s for s in previous.get("scenarios", [])}
     kept = set(merged["scenario"]) - set(files)  # scenarios of earlier runs whose rows were kept
-    plots = {}  # every scenario's figures in the folder, in the summary's order (by name)
-    for name in dict.fromkeys(merged["scenario"]):
-        for rel in files[name] if name in files else earlier[name]["files"]:
+    design_of = {run.scenario.name: f"{run.design.key}-{run.truth.key}" for run in runs}  # DesignReport.key
+    entries = {name: earlier[name] for name in kept}
+    entries.update({sc.name: {"name": sc.name, "file": str(sc.source), "sha256": sc.scenario_hash,
+                              "sensor_seed": sc.sensor.seed, "design_seed": sc.plant.design.seed,
+                              "flags": list(sc.flags), "files": files[sc.name], "design": design_of[sc.name]}
+                    for sc in scenarios})
+    entries = [entries[name] for name in dict.fromkeys(merged["scenario"])]  # in the summary's order (by name)
+    # the folder's designs: this run's, and the kept scenarios' from the earlier manifest (with their figure)
+    now = {d.key: {"key": d.key, "plant": asdict(d.plant), **d.report, "figure": figure_of_design[d.key]}
+           for d in designs.values()}
+    before = {d["key"]: d for d in previous.get("designs", []) if report.is_design_report(d)}
+    folder_designs = {}
+    for key in dict.fromkeys(e.get("design") for e in entries):
+        if key in now or key in before:
+            folder_designs[key] = now.get(key) or before[key]
+    plots = {}  # every scenario's figures in the folder, then the designs' (in the summary's order)
+    for e in entries:
+        for rel in e["files"]:
             if rel.endswith(".png") and _safe_relative(rel) == rel and _regular_inside(out, rel) is not None:
-                plots[f"{name}: {Path(rel).stem.split('_')[-1]}"] = out / rel
-    plots.update({f"robustness (design {i})": out / rel for i, rel in enumerate(robustness, 1)})
-    report.write_report_md(merged, plots, out, notes=notes, designs=[d.report for d in designs.values()],
+                plots[f"{e['name']}: {Path(rel).stem.split('_')[-1]}"] = out / rel
+    for i, d in enumerate(folder_designs.values(), 1):
+        rel = _safe_relative(d.get("figure"))
+        if rel and _regular_inside(out, rel) is not None:
+            plots[f"robustness (design {i})"] = out / rel
+    report.write_report_md(merged, plots, out, notes=notes, designs=list(folder_designs.values()),
                            claims=claims_section(merged))
     writer.record("report.md")
 
-    entries = [e for name, e in earlier.items() if name in kept]
-    entries += [{"name": sc.name, "file": str(sc.source), "sha256": sc.scenario_hash,
-                 "sensor_seed": sc.sensor.seed, "design_seed": sc.plant.design.seed,
-                 "flags": list(sc.flags), "files": files[sc.name]} for sc in scenarios]
+    kept_figures = {d["figure"] for key, d in folder_designs.items() if key not in now and "figure" in d}
     kept_digests = {rel: v for rel, v in previous.get("digests", {}).items()
-                    if any(rel in e["files"] for e in entries if e["name"] not in files)}
+                    if rel in kept_figures or any(rel in e["files"] for e in entries if e["name"] not in files)}
     manifest = {
         "complete": True,
         "created_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
@@ -616,14 +637,16 @@ def _write(out: Path, scenarios, runs, summary, designs, jobs, say) -> list[str]
         "jobs": jobs,
         "scenarios": entries,
         "fmus": [{"path": str(p), "sha256": _sha256(p)} for p in sorted({run.fmu_path for run in runs})],
-        "designs": [{"key": d.key, "plant": asdict(d.plant), **d.report} for d in designs.values()],
-        "files": sorted({SUMMARY, "report.md", *robustness, *(f for e in entries for f in e.get("files", []))}),
+        "designs": list(folder_designs.values()),
+        "files": sorted({SUMMARY, "report.md", *(d["figure"] for d in folder_designs.values() if "figure" in d),
+                         *(f for e in entries for f in e.get("files", []))}),
         "digests": {**kept_digests, **writer.digests},
     }
     write_text_atomic(out / MANIFEST, json.dumps(manifest, indent=2, default=_json_default))
 
     for name in files:  # files an earlier run wrote for the scenarios rerun now, not written again
         remove_stale(out, earlier.get(name, {}).get("files", []), set(manifest["files"]))
+    remove_stale(out, [d.get("figure") for d in before.values()], set(manifest["files"]))  # designs no longer used
     return manifest["files"]
 
 

@@ -45,6 +45,7 @@ __all__ = [
     "figure_step",
     "figure_tracking",
     "format_table",
+    "is_design_report",
     "linear_residual",
     "markdown_table",
     "overview_table",
@@ -500,6 +501,16 @@ _LOOP_MODELS = {"design_model": "design model", "truth": "truth (all its modes)"
                 "truth_delay_1": "truth, 1 sample of delay"}
 _MARGIN_KEYS = ("crossover_hz", "phase_margin_deg", "gain_margin_db", "closed_loop_stable", "max_pole_magnitude",
                 "input_disturbance_peak_um_per_V")
+
+
+def is_design_report(design: object) -> bool:
+    """Whether ``design`` has the shape :func:`margins_table` reads (a design report read back from an earlier
+    manifest is untrusted input): a dict whose kinds' entries are dicts of dicts per loop model."""
+    names = [kind.report_name for kind in kinds.kinds() if kind.report_name is not None]
+    return isinstance(design, dict) and all(
+        isinstance(design[name], dict) and all(isinstance(design[name][m], dict) for m in _LOOP_MODELS
+                                               if m in design[name])
+        for name in names if name in design)
 
 
 def margins_table(designs: Sequence[Mapping]) -> pd.DataFrame:

@@ -295,6 +295,30 @@ def test_report_md_describes_the_whole_folder_in_one_order_whatever_the_run_orde
     assert list(first["scenario"]) == ["a_step"] * 3 + ["b_sine"] * 2
 
 
+@pytest.mark.slow
+def test_a_rerun_keeps_the_designs_of_the_scenarios_it_did_not_rerun(scenario_dir, tmp_path):
+    # two scenarios on two design models (b: other damping): after rerunning only a, report.md still tables
+    # and shows both designs; after b is changed to a third design, its old robustness figure is gone
+    b = tmp_path / "b_other.toml"
+    b.write_text(SINE + "[plant]\ndamping = 0.02\n")
+    out = tmp_path / "out"
+    run_suite([scenario_dir / "a_step.toml", b], out_dir=out, progress=False)
+    figures = sorted(p.name for p in out.glob("robustness_*.png"))
+    assert len(figures) == 2
+    run_suite([scenario_dir / "a_step.toml"], out_dir=out, progress=False)
+    text = (out / "report.md").read_text()
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert all(f"]({name})" in text for name in figures) and "robustness (design 2)" in text
+    assert sorted(d["figure"] for d in manifest["designs"]) == figures
+    assert {e["design"] for e in manifest["scenarios"]} == {d["key"] for d in manifest["designs"]}
+    b.write_text(SINE + "[plant]\ndamping = 0.03\n")
+    run_suite([b], out_dir=out, progress=False)
+    now = sorted(p.name for p in out.glob("robustness_*.png"))
+    assert len(now) == 2 and len(set(now) & set(figures)) == 1  # a's design kept, b's old one removed
+    assert sorted(json.loads((out / "manifest.json").read_text())["files"]) == sorted(
+        str(p.relative_to(out)) for p in out.rglob("*") if p.is_file() and p.name != "manifest.json")
+
+
 def _step_scenario(folder, plant_table: str):
     path = folder / "s.toml"
     path.write_text('[command]\ntype = "step"\namplitude_um = 10\n' + plant_table)
