@@ -11,8 +11,11 @@ GUID, atomic write) from ``fmus/src/controller/`` and two GENERATED headers: ``v
 The FMU is the Python block of :mod:`piezobench.testbench.controllers` at the loop period:
 
 * inputs ``reference`` and ``y_measured`` (m), output ``V`` (V, the command before the amplifier);
-* a fixed communication step, the scenario's loop period (``canHandleVariableCommunicationStepSize``
-  is false; another step size fails the step with fmi2Error);
+* its own clock at the scenario's loop period T: sample k at ``startTime + k T`` is computed by the
+  communication step during which it falls (a sample at the step's end, to within ``1e-4 T``, by the next
+  one) and ``V`` is held between samples, so any step pattern works
+  (``canHandleVariableCommunicationStepSize`` is true): steps of T, a master's shortened last step, steps
+  that drift by some ulps, shorter or longer steps (with the inputs held over each step);
 * no direct feedthrough: the ``V`` read after ``fmi2DoStep(t_k, h)`` is the command computed from the
   inputs set before that step, so a master that steps the controller and then the plant (with that
   ``V``) reproduces the testbench's loop (:func:`piezobench.testbench.cosim.run_loop`) exactly;
@@ -60,7 +63,7 @@ CONTROLLER_VARIABLES = [Variable(*v) for v in (
      "output of the linear part of the last step: the wanted effective voltage (with the canceller), "
      "else the command itself, before the computation delay"),
     ("loop_period", 10, "Real", "calculatedParameter", "fixed", "calculated", "s", None,
-     "the only communication step size accepted (the controller's sample time)"),
+     "the controller's sample time: sample k at startTime + k loop_period (the default step size)"),
     ("computation_delay_samples", 11, "Integer", "calculatedParameter", "fixed", "calculated", None, None,
      "samples between the inputs and the output V computed from them, beyond the step itself"),
     ("n_states", 12, "Integer", "calculatedParameter", "fixed", "calculated", None, None,
@@ -86,7 +89,7 @@ class ControllerPlan:
     feedback : bool
         The input of the linear part is r - y_meas (True) or r (False), um.
     loop_period_s : float
-        Sample time and the FMU's fixed communication step, s.
+        Sample time of the controller's clock (the FMU's default communication step), s.
     delay_samples : int
         Computation delay inside the FMU, samples.
     canceller : object or None
@@ -190,7 +193,7 @@ def export_controller_fmu(plan: ControllerPlan, path) -> Path:
     xml_template = model_description_xml(
         CONTROLLER_IDENTIFIER, GUID_PLACEHOLDER, description, CONTROLLER_VARIABLES,
         starts={"reference": "0.0", "y_measured": "0.0"}, units=True,
-        stop_time=1.0, step_size=plan.loop_period_s, variable_step=False)
+        stop_time=1.0, step_size=plan.loop_period_s)
     parts = [EXPORTER_VERSION.encode(), body.encode(), xml_template.encode(), cflags_key()]
     parts += [name.encode() + b"\0" + files[name] for name in sorted(files)]
     guid = content_guid(*parts)

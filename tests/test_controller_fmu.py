@@ -187,7 +187,7 @@ def test_model_description_and_fmpy_validate(hinf_fmu, step_run):
     assert hinf_fmu.name == "BimorphController.fmu"
     assert validate_fmu(str(hinf_fmu)) == []
     md = read_model_description(str(hinf_fmu))
-    assert md.coSimulation.canHandleVariableCommunicationStepSize is False
+    assert md.coSimulation.canHandleVariableCommunicationStepSize is True  # its own clock: any step pattern
     assert float(md.defaultExperiment.stepSize) == sc.loop_period_s
     var = {v.name: v for v in md.modelVariables}
     assert (var["reference"].causality, var["reference"].unit) == ("input", "m")
@@ -259,6 +259,11 @@ def test_fmu_state_round_trip(hinf_fmu, step_run):
 
 def logged_errors(path, calls):
     """Run ``calls(slave)`` on a fresh instance whose logger records; the fmi2Error messages logged."""
+    return [m for s, m in logged_messages(path, calls) if s == ERROR]
+
+
+def logged_messages(path, calls):
+    """Run ``calls(slave)`` on a fresh instance whose logger records; every (status, message) logged."""
     from fmpy import calloc, free
     from fmpy.fmi2 import (fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE, fmi2CallbackFunctions,
                            fmi2CallbackLoggerTYPE)
@@ -277,7 +282,7 @@ def logged_errors(path, calls):
     finally:
         fmu.freeInstance()
         shutil.rmtree(unzipped, ignore_errors=True)
-    return [m for s, m in messages if s == ERROR]
+    return messages
 
 
 def initialise(fmu):
@@ -304,8 +309,8 @@ def test_non_finite_input_is_rejected_and_not_stored(hinf_fmu, bad, input_name, 
     assert len(errors) == 1 and f"{input_name} must be finite" in errors[0]
 
 
-@pytest.mark.parametrize("factor", [2.0, 0.5, 1.0 + 1e-6])
-def test_other_step_sizes_fail_the_step(hinf_fmu, factor, step_run):
+@pytest.mark.parametrize("h", [0.0, -5e-5, math.nan, math.inf])
+def test_non_positive_or_non_finite_steps_fail(hinf_fmu, h, step_run):
     dt = step_run[0].loop_period_s
 
     def calls(fmu):
@@ -314,7 +319,7 @@ def test_other_step_sizes_fail_the_step(hinf_fmu, factor, step_run):
         fmu.doStep(0.0, dt)
         before = fmu.getReal([VR["V"], VR["V_hat"]])
         with pytest.raises(FMICallException) as e:
-            fmu.doStep(dt, dt * factor)
+            fmu.doStep(dt, h)
         assert e.value.status == ERROR
         assert fmu.getReal([VR["V"], VR["V_hat"]]) == before  # the state was not changed
         fmu.reset()  # the documented way on: fmi2Reset, then as new
@@ -322,7 +327,103 @@ def test_other_step_sizes_fail_the_step(hinf_fmu, factor, step_run):
         fmu.doStep(0.0, dt)
 
     errors = logged_errors(hinf_fmu, calls)
-    assert len(errors) == 1 and "is not the controller's loop period" in errors[0]
+    assert len(errors) == 1 and "communicationStepSize must be finite and > 0" in errors[0]
+
+
+def test_a_step_over_too_many_samples_fails(hinf_fmu, step_run):
+    dt = step_run[0].loop_period_s
+
+    def calls(fmu):
+        initialise(fmu)
+        with pytest.raises(FMICallException) as e:
+            fmu.doStep(0.0, 1e6)  # 2e10 samples in one call
+        assert e.value.status == ERROR
+        fmu.reset()
+        initialise(fmu)
+        fmu.doStep(0.0, dt)
+
+    errors = logged_errors(hinf_fmu, calls)
+    assert len(errors) == 1 and "spans more than 1000000 samples" in errors[0]
+
+
+# ------------------------------------------------------------------------------------------
+# a master's step pattern: the controller computes on the hits of its own clock
+# ------------------------------------------------------------------------------------------
+
+STOP_S = 0.1  # the 0.1 s run of issue 22, where OMSimulator's last step is 2.9e-15 s
+
+
+def sample_inputs(k):
+    """reference and y_measured (m) of sample k: steps up and down (canceller reversals), a lagging y."""
+    r = 1e-4 if (k // 500) % 2 else 2e-5
+    return [r, r * (1.0 - 0.995 ** (k % 500 + 1))]
+
+
+def run_pattern(path, steps, dt):
+    """Step a fresh controller through ``steps`` (t, h) pairs, the inputs of the sample at t set before each
+    step, as a master that holds its inputs; returns (t + h, V, status) per step and the messages logged."""
+    rows = []
+
+    def calls(fmu):
+        initialise(fmu)
+        for t, h in steps:
+            fmu.setReal([VR["reference"], VR["y_measured"]], sample_inputs(round(t / dt)))
+            status = fmu.dll.fmi2DoStep(fmu.component, t, h, 0)  # the raw status
+            rows.append((t + h, fmu.getReal([VR["V"]])[0], status))
+
+    messages = logged_messages(path, calls)
+    return rows, messages
+
+
+def omsimulator_steps(dt, stop):
+    """OMSimulator's fixed-step master: t += h each step, the last step shortened to hit ``stop``."""
+    steps, t = [], 0.0
+    while t < stop:
+        h = min(dt, stop - t)
+        steps.append((t, h))
+        t += h
+    return steps
+
+
+def test_omsimulator_and_jittered_step_patterns_equal_the_regular_run(hinf_fmu, step_run):
+    dt = step_run[0].loop_period_s
+    n = round(STOP_S / dt)
+    regular, _ = run_pattern(hinf_fmu, [(k * dt, dt) for k in range(n)], dt)
+    V_regular = [V for _, V, _ in regular]
+    assert np.ptp(V_regular) > 1.0  # the command does move
+
+    oms = omsimulator_steps(dt, STOP_S)
+    assert len(oms) == n + 1 and 0.0 < oms[-1][1] < 1e-12  # the pattern of issue 22: 2.9e-15 s at the end
+    rows, messages = run_pattern(hinf_fmu, oms, dt)
+    assert messages == [] and all(status == 0 for *_, status in rows)  # fmi2OK everywhere, nothing logged
+    assert [V for _, V, _ in rows[:n]] == V_regular  # bit for bit: the same samples on the same inputs
+    assert rows[-1][1] == V_regular[-1]  # the shortened step computes no sample: V held
+    assert rows[-1][0] == STOP_S
+
+    # jitter: every communication point off k dt by up to 8 ulps either way (a master adding h, or
+    # computing t from another time base); the steps are the differences
+    rng = np.random.default_rng(22)
+    points = [k * dt for k in range(n + 1)]
+    points = [points[0]] + [float(t + rng.integers(-8, 9) * np.spacing(t)) for t in points[1:]]
+    jittered = [(a, b - a) for a, b in zip(points, points[1:])]
+    assert any(h != dt for _, h in jittered)
+    rows, messages = run_pattern(hinf_fmu, jittered, dt)
+    assert messages == [] and all(status == 0 for *_, status in rows)
+    assert [V for _, V, _ in rows] == V_regular
+
+
+def test_sub_steps_compute_on_the_sample_hits_and_hold_between(hinf_fmu, step_run):
+    """Four steps a sample (t = (4k + j) dt / 4): the sample is computed in the step that starts at it and V
+    is held over the other three, so V at every sample point is the regular run's."""
+    dt = step_run[0].loop_period_s
+    n = 400
+    regular, _ = run_pattern(hinf_fmu, [(k * dt, dt) for k in range(n)], dt)
+    quarter = [(i * dt / 4, dt / 4) for i in range(4 * n)]
+    rows, messages = run_pattern(hinf_fmu, quarter, dt)
+    assert messages == [] and all(status == 0 for *_, status in rows)
+    V = np.array([V for _, V, _ in rows]).reshape(n, 4)
+    assert np.all(V == V[:, :1])  # held between the hits
+    assert list(V[:, 0]) == [V for _, V, _ in regular]
 
 
 def test_a_step_within_rounding_of_the_period_is_accepted(hinf_fmu, step_run):

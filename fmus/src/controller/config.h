@@ -25,6 +25,18 @@
 #define MODEL_GET_BOOLEAN
 #define MODEL_CHECK_DATA
 
+/* The controller's own clock: sample k at t_k = startTime + k * T (T =
+ * CTRL_LOOP_PERIOD_S). A step from t to t + h computes every sample not yet
+ * computed with t_k < t + h - CTRL_SAMPLE_RTOL * T, i.e. the samples inside the
+ * step, a sample at its end (to within that tolerance) being left to the next
+ * step, whose inputs it needs. The tolerance is far above the drift of a master
+ * that accumulates t += h (n ulp(t): below 1e-10 T after 1e5 steps of 50 us)
+ * and far below any step a master means (a fraction 1e-4 of the period). */
+#define CTRL_SAMPLE_RTOL 1e-4
+/* at most this many samples in one fmi2DoStep (50 s at 20 kHz): a longer step
+ * is refused rather than run for minutes inside one call */
+#define CTRL_MAX_SAMPLES_PER_STEP 1000000
+
 #if CTRL_CANCEL
 /* the stack may transiently hold capacity + 1 entries inside commit() */
 #define STACK_SIZE (CTRL_MEMORY_CAPACITY + 2)
@@ -42,6 +54,8 @@ typedef struct {
     /* computation delay: the last CTRL_DELAY_SAMPLES commands, oldest at delay_head */
     double delay[CTRL_DELAY_ALLOC];
     int32_t delay_head;
+    int32_t reserved;                    /* zero: keeps next_sample 8-byte aligned */
+    int64_t next_sample;                 /* index k of the next sample to compute */
 #if CTRL_CANCEL
     /* the canceller's Preisach memory (preisach.h): ext[0..n], out[0..n] */
     int32_t n;

@@ -9,11 +9,20 @@
  *   V_k     = canceller(V_hat_k) (CTRL_CANCEL) or V_hat_k
  *   V       = V_{k-d}, d = CTRL_DELAY_SAMPLES (0 V for k < d)
  *
+ * The controller runs on its own clock (config.h): sample k at
+ * t_k = startTime + k T, computed by the step during which it falls, with the
+ * inputs as set before that step (held over the step); a sample at the step's
+ * end, to within CTRL_SAMPLE_RTOL T, belongs to the next step. V is held
+ * between samples. So fmi2DoStep(t_k, T) computes sample k, as above, and so
+ * does any other pattern of steps that reaches t_k: a master's shortened last
+ * step (which then computes nothing), steps of T that drift by some ulps,
+ * shorter or longer steps. Non-finite or non-positive steps are refused by the
+ * layer; a step over more than CTRL_MAX_SAMPLES_PER_STEP samples here.
+ *
  * There is no direct feedthrough: setting an input changes no output, and the
  * V read after fmi2DoStep(t_k, T) is the command from the inputs of t_k, to be
  * held over [t_k, t_k + T] by a master that steps the controller before the
  * plant (Gauss-Seidel; a master that steps both in parallel adds one sample).
- * Any other step size than T (to 1e-9 relative) fails the step (fmi2Error).
  *
  * The canceller is testbench.controllers.HysteresisCanceller: it solves
  * P_hat(V) = V_hat exactly on its own Preisach memory of the design model
@@ -29,8 +38,6 @@
 
 #define CTRL_DATA_TABLES
 #include "controller_data.h"
-
-#define STEP_RTOL 1e-9
 
 #if CTRL_CANCEL
 /* the shared Preisach operator (preisach.h) on the design model's table */
@@ -177,6 +184,8 @@ void model_initialize(ModelInstance *inst) {
     memset(d->x, 0, sizeof d->x);
     memset(d->delay, 0, sizeof d->delay);
     d->delay_head = 0;
+    d->reserved = 0;
+    d->next_sample = 0;
     d->V = 0.0;
     d->V_hat = 0.0;
 #if CTRL_CANCEL
@@ -234,22 +243,15 @@ fmi2Status model_get_boolean(ModelInstance *inst, fmi2ValueReference vr, fmi2Boo
     return fmi2Error;
 }
 
-/* fmi2Error for a step size other than the loop period, or a non-finite
- * result (an unstable controller): ModelData is then unchanged */
-fmi2Status model_do_step(ModelInstance *inst, double h) {
-    ModelData *d = &inst->data;
+/* one sample of the controller on the inputs in d: fmi2OK, or fmi2Error for
+ * a non-finite result (an unstable controller), d then partly updated */
+static fmi2Status sample(ModelInstance *inst, ModelData *d) {
     const double r_um = d->reference * 1e6, y_um = d->y_measured * 1e6;
     const double u = CTRL_FEEDBACK ? r_um - y_um : r_um;
     double x_new[CTRL_N_STATES_ALLOC];
     double cx = 0.0, V_hat, V;
     int i, j;
 
-    if (fabs(h - CTRL_LOOP_PERIOD_S) > STEP_RTOL * CTRL_LOOP_PERIOD_S) {
-        fmu_log(inst, fmi2Error, LOG_STATUS_ERROR,
-                "fmi2DoStep: communicationStepSize %.17g s is not the controller's loop period %.17g s "
-                "(fixed step); the state was not changed.", h, CTRL_LOOP_PERIOD_S);
-        return fmi2Error;
-    }
     for (i = 0; i < CTRL_N_STATES; i++) {
         double ax = 0.0;
         cx += CTRL_C[i] * d->x[i];
@@ -259,8 +261,9 @@ fmi2Status model_do_step(ModelInstance *inst, double h) {
     V_hat = CTRL_D * u + cx;
     if (!isfinite(V_hat) || !fmu_all_finite(x_new, CTRL_N_STATES)) {
         fmu_log(inst, fmi2Error, LOG_STATUS_ERROR,
-                "fmi2DoStep: non-finite controller state or output (reference %.17g m, y_measured %.17g m); "
-                "the state was not changed.", d->reference, d->y_measured);
+                "fmi2DoStep: non-finite controller state or output at sample %lld (reference %.17g m, "
+                "y_measured %.17g m); the state was not changed.", (long long)d->next_sample, d->reference,
+                d->y_measured);
         return fmi2Error;
     }
     memcpy(d->x, x_new, sizeof(double) * CTRL_N_STATES);
@@ -277,6 +280,34 @@ fmi2Status model_do_step(ModelInstance *inst, double h) {
     } else {
         d->V = V;
     }
+    d->next_sample++;
+    return fmi2OK;
+}
+
+/* the time of sample k on the controller's clock */
+static double sample_time(const ModelInstance *inst, int64_t k) {
+    return inst->startTime + (double)k * CTRL_LOOP_PERIOD_S;
+}
+
+/* every sample due in the step from inst->time to inst->time + h (config.h);
+ * fmi2Error for too many of them or a non-finite result: ModelData is then
+ * unchanged */
+fmi2Status model_do_step(ModelInstance *inst, double h) {
+    const double end = inst->time + h - CTRL_SAMPLE_RTOL * CTRL_LOOP_PERIOD_S;
+    const int64_t first = inst->data.next_sample;
+    ModelData d;
+
+    if (sample_time(inst, first + CTRL_MAX_SAMPLES_PER_STEP) < end) {
+        fmu_log(inst, fmi2Error, LOG_STATUS_ERROR,
+                "fmi2DoStep: communicationStepSize %.17g s spans more than %d samples of %.17g s "
+                "(CTRL_MAX_SAMPLES_PER_STEP); the state was not changed.", h, CTRL_MAX_SAMPLES_PER_STEP,
+                CTRL_LOOP_PERIOD_S);
+        return fmi2Error;
+    }
+    memcpy(&d, &inst->data, sizeof d);
+    while (sample_time(inst, d.next_sample) < end)
+        if (sample(inst, &d) != fmi2OK) return fmi2Error;
+    memcpy(&inst->data, &d, sizeof d);
     return fmi2OK;
 }
 
@@ -287,6 +318,7 @@ fmi2Status model_check_data(ModelInstance *inst, const ModelData *d) {
     else if (!fmu_all_finite(d->x, CTRL_N_STATES)) why = "non-finite controller state";
     else if (!fmu_all_finite(d->delay, CTRL_DELAY_ALLOC) || d->delay_head < 0 || d->delay_head >= CTRL_DELAY_ALLOC)
         why = "delay line";
+    else if (d->next_sample < 0 || d->reserved != 0) why = "sample counter";
 #if CTRL_CANCEL
     else why = preisach_check(d);
 #endif

@@ -64,7 +64,8 @@ int main(int argc, char **argv) {
         EXPECT_ERROR(f.setReal(c, vin, 1, &nan));
         EXPECT_ERROR(f.setReal(c, &vout, 1, &V));
         TRY(state_round_trip(&f, c, d, &s));
-        EXPECT_ERROR(f.doStep(c, t, 2.0 * h, fmi2False)); /* not the loop period: the step fails */
+        EXPECT_ERROR(f.doStep(c, t, 0.0, fmi2False)); /* a non-positive step fails */
+        EXPECT_ERROR(f.doStep(c, t, nan, fmi2False));
         TRY(end_round(&f, c, d));
     }
     dlclose(lib);
