@@ -63,7 +63,7 @@ DEFAULT_STOP_TIME_S = 1.0
 
 _FMI_HEADERS = ["fmi2Functions.h", "fmi2FunctionTypes.h", "fmi2TypesPlatform.h"]  # from fmpy: fmi2_headers_dir
 #: The generic FMI layer every exported FMU is compiled with (files of ``fmus/src``).
-LAYER_FILES = ["fmi2_layer.c", "fmu_layer.h"]
+LAYER_FILES = ["fmi2_layer.c", "fmu_layer.h", "fmu_common.h"]
 _PLANT_FILES = ["model.c", "config.h", "preisach.h"]
 _PASSTHROUGH_FILES = ["passthrough/model.c", "passthrough/config.h"]
 _C_SOURCES = ["fmi2_layer.c", "model.c"]

@@ -6,7 +6,9 @@
  * rejected argument is one REJECT_IF), the state machine, logging, the value-reference
  * bookkeeping against the generated variable table and the FMU state
  * (get/set/serialize); the model-specific part is reached only through the
- * hooks of fmu_layer.h, with defaults here for the optional ones.
+ * hooks of fmu_layer.h; what it shares with the FMI 3.0 layer (the table
+ * lookups, the state checks, the default hooks, the FMU state and its
+ * serialized form) is in fmu_common.h.
  *
  * Conventions:
  *  - a rejected call returns fmi2Error, logs why, and leaves the instance
@@ -21,81 +23,11 @@
 
 #include "fmu_layer.h"
 
-#define MODEL_VARIABLE_TABLE /* this translation unit holds MODEL_VARIABLES */
-#include "variables.h"
-
-#define STATE_MAGIC 0x53504D42u      /* "BMPS" in memory: live FMU state */
-#define SERIAL_MAGIC 0x5A504D42u     /* "BMPZ": serialized FMU state */
-#define SERIAL_VERSION 2u            /* 2: FNV-1a 64 checksum in the header */
-
-static const char *const LOG_CATEGORY_NAMES[LOG_N_CATEGORIES] = {
-    "logEvents", "logStatusWarning", "logStatusError"};
-
-#define ALL_STATES (ST_INSTANTIATED | ST_INIT_MODE | ST_STEP_COMPLETE | ST_STEP_FAILED | ST_TERMINATED)
-#define GET_STATES (ST_INIT_MODE | ST_STEP_COMPLETE | ST_STEP_FAILED | ST_TERMINATED)
-/* fmi2SetFMUstate: not after fmi2Terminate (fmi2Reset or fmi2FreeInstance then);
- * in StepFailed it restores the data but the instance stays StepFailed */
-#define SET_STATE_STATES (ST_INSTANTIATED | ST_INIT_MODE | ST_STEP_COMPLETE | ST_STEP_FAILED)
-
-/* --------------------------------------------------------------------------
- * FMU state object (fmi2FMUstate) and its serialized form
- * ------------------------------------------------------------------------ */
-
-typedef struct {
-    double time;
-    double startTime;
-    int32_t fmuState;
-    int32_t reserved;
-    ModelData data;
-} StatePayload;
-
-typedef struct {
-    uint32_t magic;
-    uint32_t reserved;
-    StatePayload payload;
-} FmuStateObject;
-
-/* checksum: FNV-1a 64 over every serialized byte but its own 8, i.e. the
- * header from magic to guidHash and the whole payload. Each byte step
- * (xor, then multiply by an odd prime mod 2^64) is a bijection of the hash
- * state, so any change of a single byte changes the checksum for certain. */
-typedef struct {
-    uint32_t magic;
-    uint32_t version;
-    uint64_t totalSize;
-    uint64_t guidHash;
-    uint64_t checksum;
-} SerialHeader;
-
-#define SERIAL_SIZE (sizeof(SerialHeader) + sizeof(StatePayload))
-#define FNV_OFFSET 1469598103934665603ull
-#define FNV_PRIME 1099511628211ull
-
-static uint64_t fnv1a(uint64_t h, const unsigned char *p, size_t n) {
-    size_t i;
-    for (i = 0; i < n; i++) {
-        h ^= (uint64_t)p[i];
-        h *= FNV_PRIME;
-    }
-    return h;
-}
-
-static uint64_t guid_hash(void) {
-    /* FNV-1a 64 of the GUID: a serialized state only loads into the build
-     * (same data + sources) that wrote it */
-    return fnv1a(FNV_OFFSET, (const unsigned char *)MODEL_GUID, strlen(MODEL_GUID));
-}
-
-/* the checksum is the header's last field: nothing lies between it and the payload */
-typedef char serial_header_checksum_is_last[
-    sizeof(SerialHeader) == offsetof(SerialHeader, checksum) + sizeof(uint64_t) ? 1 : -1];
-
-static uint64_t serial_checksum(const fmi2Byte *serialized) {
-    const unsigned char *p = (const unsigned char *)serialized;
-    const size_t at = offsetof(SerialHeader, checksum);
-    uint64_t h = fnv1a(FNV_OFFSET, p, at);
-    return fnv1a(h, p + sizeof(SerialHeader), sizeof(StatePayload));
-}
+#define FMU_API "fmi2"
+#define FMU_ERROR fmi2Error
+#define FMU_TYPE_NAMES {"Real", "Integer", "Boolean", "String"}
+#define FMU_ALLOC(inst, size) ((inst)->cb.allocateMemory(1, (size)))
+#include "fmu_common.h"
 
 /* --------------------------------------------------------------------------
  * logging
@@ -125,94 +57,6 @@ void fmu_log(ModelInstance *inst, fmi2Status status, LogCategory category,
     inst->cb.logger(inst->cb.componentEnvironment,
                     inst->instanceName ? inst->instanceName : "?", status,
                     LOG_CATEGORY_NAMES[category], msg);
-}
-
-#define LOG_ERR(inst, ...) fmu_log((inst), fmi2Error, LOG_STATUS_ERROR, __VA_ARGS__)
-/* if cond: log the message as an error and return ret (REJECT_IF: fmi2Error) */
-#define FAIL_IF(inst, cond, ret, ...) do { if (cond) { LOG_ERR((inst), __VA_ARGS__); return (ret); } } while (0)
-#define REJECT_IF(inst, cond, ...) FAIL_IF((inst), (cond), fmi2Error, __VA_ARGS__)
-
-static const char *state_name(FmuState s) {
-    switch (s) {
-    case ST_INSTANTIATED: return "Instantiated";
-    case ST_INIT_MODE: return "InitializationMode";
-    case ST_STEP_COMPLETE: return "StepComplete";
-    case ST_STEP_FAILED: return "StepFailed";
-    case ST_TERMINATED: return "Terminated";
-    }
-    return "?";
-}
-
-/* returns 1 if the call is allowed in the current state, else logs */
-static int check_state(ModelInstance *inst, const char *fname, unsigned allowed) {
-    if (inst == NULL) return 0;
-    if (((unsigned)inst->state & allowed) == 0) {
-        LOG_ERR(inst, "%s: not allowed in state %s.", fname, state_name(inst->state));
-        return 0;
-    }
-    return 1;
-}
-
-static const VarInfo *find_var(fmi2ValueReference vr) {
-    size_t i;
-    for (i = 0; i < MODEL_N_VARIABLES; i++)
-        if (MODEL_VARIABLES[i].vr == vr) return &MODEL_VARIABLES[i];
-    return NULL;
-}
-
-static const char *type_name(VarType t) {
-    switch (t) {
-    case VT_REAL: return "Real";
-    case VT_INTEGER: return "Integer";
-    case VT_BOOLEAN: return "Boolean";
-    case VT_STRING: return "String";
-    }
-    return "?";
-}
-
-static const VarInfo *lookup(ModelInstance *inst, const char *fname,
-                             fmi2ValueReference vr, VarType type) {
-    const VarInfo *v = find_var(vr);
-    if (v == NULL) {
-        LOG_ERR(inst, "%s: unknown value reference %u.", fname, (unsigned)vr);
-        return NULL;
-    }
-    if (v->type != type) {
-        LOG_ERR(inst, "%s: value reference %u (%s) is of type %s.", fname,
-                (unsigned)vr, v->name, type_name(v->type));
-        return NULL;
-    }
-    return v;
-}
-
-/* may variable v be set in the current state? */
-static int check_settable(ModelInstance *inst, const char *fname, const VarInfo *v) {
-    unsigned allowed = 0;
-    if (v->causality == VC_INPUT) {
-        allowed = ST_INSTANTIATED | ST_INIT_MODE | ST_STEP_COMPLETE;
-    } else if (v->causality == VC_PARAMETER && v->variability == VV_FIXED) {
-        allowed = ST_INSTANTIATED | ST_INIT_MODE;
-    } else if (v->causality == VC_PARAMETER && v->variability == VV_TUNABLE) {
-        allowed = ST_INSTANTIATED | ST_INIT_MODE | ST_STEP_COMPLETE;
-    } else {
-        LOG_ERR(inst, "%s: variable %s (vr %u) cannot be set (it is not an input or a parameter).",
-                fname, v->name, (unsigned)v->vr);
-        return 0;
-    }
-    if (((unsigned)inst->state & allowed) == 0) {
-        LOG_ERR(inst, "%s: variable %s (vr %u) cannot be set in state %s%s.", fname,
-                v->name, (unsigned)v->vr, state_name(inst->state),
-                v->causality == VC_PARAMETER ? " (fixed parameters only before fmi2ExitInitializationMode)" : "");
-        return 0;
-    }
-    return 1;
-}
-
-static int check_args(ModelInstance *inst, const char *fname, const void *vr,
-                      size_t nvr, const void *value) {
-    FAIL_IF(inst, nvr > 0 && (vr == NULL || value == NULL), 0,
-            "%s: NULL value reference or value array with nvr = %lu.", fname, (unsigned long)nvr);
-    return 1;
 }
 
 /* --------------------------------------------------------------------------
@@ -248,15 +92,6 @@ fmi2Status fmi2SetDebugLogging(fmi2Component c, fmi2Boolean loggingOn,
     return fmi2OK;
 }
 
-/* the instance as fmi2Instantiate leaves it (also fmi2Reset) */
-static void start_over(ModelInstance *inst) {
-    inst->state = ST_INSTANTIATED;
-    inst->time = 0.0;
-    inst->startTime = 0.0;
-    inst->warnedFlags = 0;
-    model_set_start_values(inst);
-    model_initialize(inst);
-}
 
 fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType,
                               fmi2String fmuGUID, fmi2String fmuResourceLocation,
@@ -355,63 +190,11 @@ fmi2Status fmi2Reset(fmi2Component c) {
     return fmi2OK;
 }
 
-/* --------------------------------------------------------------------------
- * default model hooks (fmu_layer.h): used when config.h does not define the
- * macro of the same name
- * ------------------------------------------------------------------------ */
-
-static fmi2Status no_hook(ModelInstance *inst, const char *what, VarType type, fmi2ValueReference vr) {
-    LOG_ERR(inst, "model: %s %s variable with vr %u.", what, type_name(type), (unsigned)vr);
-    return fmi2Error;
-}
-
-/* a default getter or setter: there is no hook for a variable of this type */
-#define NO_HOOK(FN, CTYPE, WHAT, VT)                                                  \
-    fmi2Status FN(ModelInstance *inst, fmi2ValueReference vr, CTYPE value) {         \
-        (void)value;                                                                 \
-        return no_hook(inst, WHAT, VT, vr);                                          \
-    }
-#ifndef MODEL_SET_REAL
-NO_HOOK(model_set_real, fmi2Real, "no setter for the", VT_REAL)
-#endif
-#ifndef MODEL_GET_INTEGER
-NO_HOOK(model_get_integer, fmi2Integer *, "no getter for the", VT_INTEGER)
-#endif
-#ifndef MODEL_SET_INTEGER
-NO_HOOK(model_set_integer, fmi2Integer, "no setter for the", VT_INTEGER)
-#endif
-#ifndef MODEL_GET_BOOLEAN
-NO_HOOK(model_get_boolean, fmi2Boolean *, "no getter for the", VT_BOOLEAN)
-#endif
-#ifndef MODEL_SET_BOOLEAN
-NO_HOOK(model_set_boolean, fmi2Boolean, "no setter for the", VT_BOOLEAN)
-#endif
-#ifndef MODEL_GET_STRING
-NO_HOOK(model_get_string, fmi2String *, "no getter for the", VT_STRING)
-#endif
-#ifndef MODEL_SET_STRING
-NO_HOOK(model_set_string, fmi2String, "no setter for the", VT_STRING)
-#endif
-#ifndef MODEL_CHECK_DATA
-fmi2Status model_check_data(ModelInstance *inst, const ModelData *data) {
-    (void)inst;
-    (void)data;
-    return fmi2OK;
-}
-#endif
-#ifndef MODEL_DATA_REPLACED
-void model_data_replaced(ModelInstance *inst) { (void)inst; }
-#endif
 
 /* --------------------------------------------------------------------------
  * get / set
  * ------------------------------------------------------------------------ */
 
-/* after a parameter changed in initialization mode the initial state is
- * recomputed so that the outputs seen in initialization mode are consistent */
-static void after_set(ModelInstance *inst, const VarInfo *v) {
-    if (inst->state == ST_INIT_MODE && v->causality == VC_PARAMETER) model_initialize(inst);
-}
 
 /* fmi2Get<T> and fmi2Set<T> of one FMI type T (C type CTYPE, table type VT):
  * state and argument checks, then per value reference the table lookup, the
@@ -450,44 +233,6 @@ FMI2_GET_SET(Integer, fmi2Integer, VT_INTEGER, model_get_integer, model_set_inte
 FMI2_GET_SET(Boolean, fmi2Boolean, VT_BOOLEAN, model_get_boolean, model_set_boolean)
 FMI2_GET_SET(String, fmi2String, VT_STRING, model_get_string, model_set_string)
 
-/* --------------------------------------------------------------------------
- * FMU state
- * ------------------------------------------------------------------------ */
-
-static void capture(const ModelInstance *inst, StatePayload *p) {
-    memset(p, 0, sizeof *p);
-    p->time = inst->time;
-    p->startTime = inst->startTime;
-    p->fmuState = (int32_t)inst->state;
-    memcpy(&p->data, &inst->data, sizeof(ModelData));
-}
-
-static fmi2Status check_payload(ModelInstance *inst, const char *fname, const StatePayload *p) {
-    int32_t s = p->fmuState;
-    REJECT_IF(inst, s != ST_INSTANTIATED && s != ST_INIT_MODE && s != ST_STEP_COMPLETE && s != ST_STEP_FAILED &&
-              s != ST_TERMINATED, "%s: corrupt FMU state (state machine value %d).", fname, (int)s);
-    REJECT_IF(inst, !isfinite(p->time) || !isfinite(p->startTime), "%s: corrupt FMU state (non-finite time).", fname);
-    return model_check_data(inst, &p->data);
-}
-
-static FmuStateObject *as_state(ModelInstance *inst, const char *fname, fmi2FMUstate s) {
-    FmuStateObject *o = (FmuStateObject *)s;
-    FAIL_IF(inst, o == NULL, NULL, "%s: FMU state is NULL.", fname);
-    FAIL_IF(inst, o->magic != STATE_MAGIC, NULL, "%s: the pointer is not an FMU state of %s.", fname,
-            MODEL_IDENTIFIER_STR);
-    return o;
-}
-
-/* the FMU state object to write into: *FMUstate re-used, or a new one if it is NULL */
-static FmuStateObject *state_to_write(ModelInstance *inst, const char *fname, fmi2FMUstate *FMUstate) {
-    FmuStateObject *o;
-    if (*FMUstate != NULL) return as_state(inst, fname, *FMUstate);
-    o = (FmuStateObject *)inst->cb.allocateMemory(1, sizeof(FmuStateObject));
-    FAIL_IF(inst, o == NULL, NULL, "%s: out of memory.", fname);
-    memset(o, 0, sizeof *o);
-    o->magic = STATE_MAGIC;
-    return o;
-}
 
 fmi2Status fmi2GetFMUstate(fmi2Component c, fmi2FMUstate *FMUstate) {
     ModelInstance *inst = (ModelInstance *)c;
@@ -545,22 +290,13 @@ fmi2Status fmi2SerializeFMUstate(fmi2Component c, fmi2FMUstate FMUstate,
                                  fmi2Byte serializedState[], size_t size) {
     ModelInstance *inst = (ModelInstance *)c;
     FmuStateObject *o;
-    SerialHeader h;
     if (!check_state(inst, "fmi2SerializeFMUstate", ALL_STATES)) return fmi2Error;
     o = as_state(inst, "fmi2SerializeFMUstate", FMUstate);
     if (o == NULL) return fmi2Error;
     REJECT_IF(inst, serializedState == NULL, "fmi2SerializeFMUstate: serializedState is NULL.");
     REJECT_IF(inst, size < SERIAL_SIZE, "fmi2SerializeFMUstate: buffer of %lu bytes is too small (%lu needed).",
               (unsigned long)size, (unsigned long)SERIAL_SIZE);
-    memset(&h, 0, sizeof h);
-    h.magic = SERIAL_MAGIC;
-    h.version = SERIAL_VERSION;
-    h.totalSize = (uint64_t)SERIAL_SIZE;
-    h.guidHash = guid_hash();
-    memcpy(serializedState, &h, sizeof h);
-    memcpy(serializedState + sizeof h, &o->payload, sizeof(StatePayload));
-    h.checksum = serial_checksum(serializedState);
-    memcpy(serializedState, &h, sizeof h);
+    serialize_state(o, (unsigned char *)serializedState);
     return fmi2OK;
 }
 
@@ -568,25 +304,11 @@ fmi2Status fmi2DeSerializeFMUstate(fmi2Component c, const fmi2Byte serializedSta
                                    size_t size, fmi2FMUstate *FMUstate) {
     ModelInstance *inst = (ModelInstance *)c;
     const char *fn = "fmi2DeSerializeFMUstate";
-    SerialHeader h;
     StatePayload p;
     FmuStateObject *o;
     if (!check_state(inst, fn, ALL_STATES)) return fmi2Error;
     REJECT_IF(inst, serializedState == NULL || FMUstate == NULL, "%s: NULL argument.", fn);
-    REJECT_IF(inst, size != SERIAL_SIZE, "%s: serialized state has %lu bytes, expected %lu.", fn,
-              (unsigned long)size, (unsigned long)SERIAL_SIZE);
-    memcpy(&h, serializedState, sizeof h);
-    REJECT_IF(inst, h.magic != SERIAL_MAGIC, "%s: not a serialized %s state (bad magic).", fn, MODEL_IDENTIFIER_STR);
-    REJECT_IF(inst, h.version != SERIAL_VERSION, "%s: serialized state version %u, this binary reads version %u.",
-              fn, (unsigned)h.version, (unsigned)SERIAL_VERSION);
-    REJECT_IF(inst, h.totalSize != (uint64_t)SERIAL_SIZE, "%s: serialized state declares %lu bytes, expected %lu.",
-              fn, (unsigned long)h.totalSize, (unsigned long)SERIAL_SIZE);
-    REJECT_IF(inst, h.guidHash != guid_hash(),
-              "%s: serialized state was written by a different build (GUID hash mismatch).", fn);
-    REJECT_IF(inst, h.checksum != serial_checksum(serializedState),
-              "%s: serialized state is corrupt (checksum mismatch).", fn);
-    memcpy(&p, serializedState + sizeof h, sizeof p);
-    if (check_payload(inst, fn, &p) != fmi2OK) return fmi2Error;
+    if (deserialize_payload(inst, fn, (const unsigned char *)serializedState, size, &p) != fmi2OK) return fmi2Error;
     o = state_to_write(inst, fn, FMUstate);
     if (o == NULL) return fmi2Error;
     memcpy(&o->payload, &p, sizeof p);
