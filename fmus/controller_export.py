@@ -40,10 +40,11 @@ from pathlib import Path
 
 import numpy as np
 
+from piezobench import defaults as D
 from piezobench.errors import FmuBuildError
-from piezobench.fmus.export import (EXPORTER_VERSION, GUID_PLACEHOLDER, LAYER_FILES, Variable, build_fmu_archive,
-                                    c_array, c_double, cflags_key, check_everett, content_guid, fmu_target,
-                                    guid_define, model_description_xml, read_sources, variables_header)
+from piezobench.fmus.export import (EXPORTER_VERSION, GUID_PLACEHOLDER, Variable, build_fmu_archive, c_array,
+                                    c_double, cflags_key, check_everett, content_guid, fmu_target, guid_define)
+from piezobench.fmus.fmi3 import fmi_layer
 
 __all__ = ["CONTROLLER_IDENTIFIER", "CONTROLLER_VARIABLES", "ControllerPlan", "export_controller_fmu"]
 
@@ -157,8 +158,8 @@ def _data_header_body(plan: ControllerPlan) -> str:
 """
 
 
-def export_controller_fmu(plan: ControllerPlan, path) -> Path:
-    """Write a controller as an FMI 2.0 Co-Simulation FMU (``BimorphController``).
+def export_controller_fmu(plan: ControllerPlan, path, *, fmi_version: int = D.FMI_VERSION) -> Path:
+    """Write a controller as an FMI 2.0 (or 3.0) Co-Simulation FMU (``BimorphController``).
 
     Parameters
     ----------
@@ -167,6 +168,8 @@ def export_controller_fmu(plan: ControllerPlan, path) -> Path:
     path : str or Path
         Target .fmu file; an existing directory, or a path written with a trailing slash, means
         ``<directory>/BimorphController.fmu``.
+    fmi_version : int
+        2 or 3: the FMI version (:mod:`piezobench.fmus.fmi3`), from the same model sources.
 
     Returns
     -------
@@ -182,15 +185,16 @@ def export_controller_fmu(plan: ControllerPlan, path) -> Path:
     for what, m in (("A", plan.A), ("B", plan.B), ("C", plan.C), ("D", plan.D)):
         if not np.all(np.isfinite(m)):
             raise FmuBuildError(f"controller {plan.name}: non-finite entries in {what}")
+    layer = fmi_layer(fmi_version)
     body = _data_header_body(plan)
     path = fmu_target(path, CONTROLLER_IDENTIFIER)
-    files = read_sources(LAYER_FILES + _CONTROLLER_FILES)
-    files["variables.h"] = variables_header(CONTROLLER_IDENTIFIER, CONTROLLER_VARIABLES).encode()
+    files = layer.sources(_CONTROLLER_FILES)
+    files["variables.h"] = layer.variables_header(CONTROLLER_IDENTIFIER, CONTROLLER_VARIABLES).encode()
     kind = ("feedback on r - y" if plan.feedback else "feed-forward on r") + \
         (" behind the hysteresis canceller" if plan.canceller is not None else "")
     description = (f"piezobench controller {plan.name!r}: {plan.A.shape[0]}-state discrete {kind}, "
                    f"sample time {plan.loop_period_s!r} s, computation delay {plan.delay_samples} samples")
-    xml_template = model_description_xml(
+    xml_template = layer.model_description(
         CONTROLLER_IDENTIFIER, GUID_PLACEHOLDER, description, CONTROLLER_VARIABLES,
         starts={"reference": "0.0", "y_measured": "0.0"}, units=True,
         stop_time=1.0, step_size=plan.loop_period_s)
@@ -198,4 +202,5 @@ def export_controller_fmu(plan: ControllerPlan, path) -> Path:
     parts += [name.encode() + b"\0" + files[name] for name in sorted(files)]
     guid = content_guid(*parts)
     files["controller_data.h"] = (body + guid_define(guid)).encode()
-    return build_fmu_archive(CONTROLLER_IDENTIFIER, files, xml_template.replace(GUID_PLACEHOLDER, guid), path)
+    return build_fmu_archive(CONTROLLER_IDENTIFIER, files, xml_template.replace(GUID_PLACEHOLDER, guid), path,
+                             layer.c_sources, layer.platform)

@@ -50,7 +50,7 @@ from piezobench.errors import FmuBuildError
 __all__ = ["export_fmu", "export_passthrough_fmu", "fmi2_headers_dir", "FmuBuildError", "Variable", "vr_macro",
            "plant_variables", "EXPORTER_VERSION", "GUID_PLACEHOLDER", "LAYER_FILES", "build_fmu_archive", "c_array",
            "c_double", "cflags_key", "check_everett", "content_guid", "fmu_target", "guid_define",
-           "model_description_xml", "read_sources", "variables_header", "writable_target", "zip_member",
+           "model_description_xml", "read_sources", "variables_header", "writable_target", "zip_member", "C_SOURCES",
            "MODEL_IDENTIFIER", "VARIABLES", "PASSTHROUGH_VARIABLES", "CFLAGS"]
 
 SRC_DIR = Path(__file__).resolve().parent / "src"
@@ -66,7 +66,8 @@ _FMI_HEADERS = ["fmi2Functions.h", "fmi2FunctionTypes.h", "fmi2TypesPlatform.h"]
 LAYER_FILES = ["fmi2_layer.c", "fmu_layer.h", "fmu_common.h"]
 _PLANT_FILES = ["model.c", "config.h", "preisach.h"]
 _PASSTHROUGH_FILES = ["passthrough/model.c", "passthrough/config.h"]
-_C_SOURCES = ["fmi2_layer.c", "model.c"]
+#: The C files the FMI 2.0 binary is compiled from (the FMI 3.0 ones: :mod:`piezobench.fmus.fmi3`).
+C_SOURCES = ["fmi2_layer.c", "model.c"]
 #: Version of the exporters' generated code, hashed into every GUID.
 EXPORTER_VERSION = "4"
 
@@ -430,7 +431,7 @@ def model_description_xml(identifier: str, guid: str, description: str, variable
              ' canBeInstantiatedOnlyOncePerProcess="false" canNotUseMemoryManagementFunctions="false"'
              ' canGetAndSetFMUstate="true" canSerializeFMUstate="true" providesDirectionalDerivative="false">',
              '    <SourceFiles>']
-    lines += [f'      <File name="{s}"/>' for s in _C_SOURCES]
+    lines += [f'      <File name="{s}"/>' for s in C_SOURCES]
     lines += ['    </SourceFiles>', '  </CoSimulation>']
     if units:
         lines += ['  <UnitDefinitions>',
@@ -534,9 +535,12 @@ def writable_target(target: Path, what: str) -> Path:
     return target
 
 
-def build_fmu_archive(identifier: str, files: dict[str, bytes], model_description: str, path: Path) -> Path:
-    """Compile the sources and write the .fmu atomically, unless ``path`` already holds this build."""
+def build_fmu_archive(identifier: str, files: dict[str, bytes], model_description: str, path: Path,
+                      c_sources: list[str] = C_SOURCES, platform: str | None = None) -> Path:
+    """Compile the sources (``c_sources`` of ``files``) into ``binaries/<platform>/`` (default: the FMI 2.0
+    platform name) and write the .fmu atomically, unless ``path`` already holds this build."""
     plat, ext = _platform()
+    plat = platform or plat
     binary_member = f"binaries/{plat}/{identifier}{ext}"
     if _is_current(path, model_description, binary_member):
         return path  # same content already built here
@@ -549,7 +553,7 @@ def build_fmu_archive(identifier: str, files: dict[str, bytes], model_descriptio
             (src / name).write_bytes(content)
         lib = tmp / f"{identifier}{ext}"
         cmd = [cc, *CFLAGS, "-I", str(src), "-o", str(lib),
-               *[str(src / s) for s in _C_SOURCES], "-lm"]
+               *[str(src / s) for s in c_sources], "-lm"]
         try:
             proc = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
         except OSError as e:
@@ -593,8 +597,8 @@ def read_sources(names: list[str]) -> dict[str, bytes]:
     return files
 
 
-def export_fmu(spec, path=None, *, hysteresis_default: bool = True) -> Path:
-    """Write the plant as an FMI 2.0 Co-Simulation FMU.
+def export_fmu(spec, path=None, *, hysteresis_default: bool = True, fmi_version: int = D.FMI_VERSION) -> Path:
+    """Write the plant as an FMI 2.0 (or 3.0) Co-Simulation FMU.
 
     Parameters
     ----------
@@ -606,6 +610,8 @@ def export_fmu(spec, path=None, *, hysteresis_default: bool = True) -> Path:
         missing), means ``<directory>/BimorphPlant.fmu``.
     hysteresis_default : bool
         Start value of the fixed Boolean parameter ``hysteresis``.
+    fmi_version : int
+        2 or 3: the FMI version (:mod:`piezobench.fmus.fmi3`), from the same model sources.
 
     Returns
     -------
@@ -619,17 +625,19 @@ def export_fmu(spec, path=None, *, hysteresis_default: bool = True) -> Path:
         Invalid plant data, a target that is not a regular file or a new path (a device, a
         FIFO, ...), no C compiler, or a compile error (with the compiler output).
     """
+    from piezobench.fmus.fmi3 import fmi_layer
+    layer = fmi_layer(fmi_version)
     data = _check_spec(spec)
     path = fmu_target(path, MODEL_IDENTIFIER)
     body = _plant_header_body(data, bool(hysteresis_default))
-    files = read_sources(LAYER_FILES + _PLANT_FILES)
+    files = layer.sources(_PLANT_FILES)
     n = len(data["f"])
     variables = plant_variables(n)
-    files["variables.h"] = variables_header(MODEL_IDENTIFIER, variables).encode()
+    files["variables.h"] = layer.variables_header(MODEL_IDENTIFIER, variables).encode()
     description = (f"Piezoelectric bimorph plant of Chao et al. (2011): {n} bending modes driven by the "
                    "Preisach effective voltage, exact zero-order-hold stepping")
     # the description with a placeholder for the GUID is part of what the GUID hashes
-    xml_template = model_description_xml(
+    xml_template = layer.model_description(
         MODEL_IDENTIFIER, GUID_PLACEHOLDER, description, variables,
         starts={"V": "0.0", "hysteresis": "true" if hysteresis_default else "false", "gain_scale": "1.0",
                 "creep_pct_per_decade": c_double(data["creep_pct"]), "preisach_density": str(data["density"]),
@@ -642,7 +650,7 @@ def export_fmu(spec, path=None, *, hysteresis_default: bool = True) -> Path:
     guid = content_guid(*parts)
     files["plant_data.h"] = (body + guid_define(guid)).encode()
     xml = xml_template.replace(GUID_PLACEHOLDER, guid)
-    return build_fmu_archive(MODEL_IDENTIFIER, files, xml, path)
+    return build_fmu_archive(MODEL_IDENTIFIER, files, xml, path, layer.c_sources, layer.platform)
 
 
 def export_passthrough_fmu(path=None) -> Path:

@@ -132,3 +132,7 @@ SWEEP_CHUNK_SAMPLES = 4
 OUTPUT_MANIFEST_MAX_BYTES = 16 * 2**20
 #: Seconds a ``git`` query for the manifest's source commit may take before it is given up.
 GIT_TIMEOUT_S = 5.0
+
+# --- FMU export (piezobench export-fmu / export-controller --fmi) -----------------------------------
+#: The FMI version the exporters write unless told otherwise (2 or 3: fmus/fmi3.py).
+FMI_VERSION = 2

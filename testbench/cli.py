@@ -261,7 +261,7 @@ def cmd_export_fmu(args) -> int:
     from piezobench.models.plant import build_plant
     cfg = _scenario_of_options(args).plant
     spec = build_plant(**cfg.modal_kwargs(cfg.modes))
-    path = export_fmu(spec, args.output, hysteresis_default=not args.no_hysteresis)
+    path = export_fmu(spec, args.output, hysteresis_default=not args.no_hysteresis, fmi_version=args.fmi)
     print(path)
     return 0
 
@@ -330,7 +330,8 @@ def cmd_export_controller(args) -> int:
     from piezobench.testbench.runner import design_of
     scenario = _interop_scenario(args.scenario)
     name = _interop_controller(args.command, scenario, args.name)
-    print(export_controller_fmu(controller_plan(scenario, name, design_of(scenario)), args.output))
+    print(export_controller_fmu(controller_plan(scenario, name, design_of(scenario)), args.output,
+                                fmi_version=args.fmi))
     return 0
 
 
@@ -344,6 +345,12 @@ def cmd_export_ssp(args) -> int:
 def _add_parents_option(sp) -> None:
     """``--parents``: create the missing folders of ``-o`` (else a missing folder is refused)."""
     sp.add_argument("--parents", action="store_true", help="create the missing folders of -o (as mkdir -p)")
+
+
+def _add_fmi_option(sp) -> None:
+    """``--fmi {2,3}``: the FMI version of the exported FMU (the same model either way)."""
+    sp.add_argument("--fmi", type=int, choices=(2, 3), default=D.FMI_VERSION,
+                    help=f"FMI version of the Co-Simulation FMU (default {D.FMI_VERSION})")
 
 
 def _check_output_folder(args) -> None:
@@ -372,6 +379,7 @@ def _add_interop_commands(sub) -> None:
                     "100 um step)")
     sp.add_argument("-o", "--output", metavar="PATH", required=True, help="the .fmu to write (or a folder/)")
     _add_parents_option(sp)
+    _add_fmi_option(sp)
     sp.set_defaults(func=cmd_export_controller)
 
     sp = sub.add_parser("export-ssp", help="write a scenario's closed loop (plant + controller FMUs) as SSP 1.0")
@@ -545,6 +553,7 @@ def _parser() -> argparse.ArgumentParser:
     sp.add_argument("-o", "--output", metavar="PATH", help="the .fmu to write (default: the cache folder, $PIEZOBENCH_CACHE or ~/.cache/piezobench)")
     sp.add_argument("--no-hysteresis", action="store_true", help="export with the hysteresis parameter off")
     _add_parents_option(sp)
+    _add_fmi_option(sp)
     sp.set_defaults(func=cmd_export_fmu)
     _add_interop_commands(sub)
 

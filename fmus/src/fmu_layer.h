@@ -1,5 +1,7 @@
-/* fmu_layer.h -- contract between the generic FMI 2.0 Co-Simulation layer
- * (fmi2_layer.c) and one model (model.c + config.h).
+/* fmu_layer.h -- contract between a generic Co-Simulation layer (fmi2_layer.c
+ * for FMI 2.0, fmi3_layer.c for FMI 3.0, both on fmu_common.h) and one model
+ * (model.c + config.h). The model is written in FMI 2.0 types (fmi2Status,
+ * fmi2Real, ...); the FMI 3.0 layer maps them.
  *
  * The layer owns: instantiation, the FMI state machine, logging, the
  * value-reference checks (unknown vr, wrong type, causality/variability vs.
