@@ -416,17 +416,16 @@ def content_guid(*parts: bytes) -> str:
 # ----------------------------------------------------------------------------------------
 
 def model_description_xml(identifier: str, guid: str, description: str, variables, *,
-                       starts: dict, units: bool, stop_time: float, step_size: float,
-                       variable_step: bool = True) -> str:
-    """``modelDescription.xml`` of an FMU: FMI 2.0 Co-Simulation, ``variables`` (:class:`Variable`) with their
-    ``starts`` (name -> start text), the SI units when ``units``, the default experiment (``stop_time``,
-    ``step_size``, s) and whether the communication step may vary."""
+                       starts: dict, units: bool, stop_time: float, step_size: float) -> str:
+    """``modelDescription.xml`` of an FMU: FMI 2.0 Co-Simulation (any communication step), ``variables``
+    (:class:`Variable`) with their ``starts`` (name -> start text), the SI units when ``units``, the default
+    experiment (``stop_time``, ``step_size``, s)."""
     lines = ['<?xml version="1.0" encoding="UTF-8"?>',
              f'<fmiModelDescription fmiVersion="2.0" modelName={quote_attribute(identifier)} guid="{guid}"',
              f'  description={quote_attribute(description)}',
              '  generationTool="piezobench fmus.export" variableNamingConvention="flat" numberOfEventIndicators="0">',
              f'  <CoSimulation modelIdentifier="{identifier}" needsExecutionTool="false"'
-             f' canHandleVariableCommunicationStepSize="{str(variable_step).lower()}" canInterpolateInputs="false"'
+             ' canHandleVariableCommunicationStepSize="true" canInterpolateInputs="false"'
              ' maxOutputDerivativeOrder="0" canRunAsynchronuously="false"'
              ' canBeInstantiatedOnlyOncePerProcess="false" canNotUseMemoryManagementFunctions="false"'
              ' canGetAndSetFMUstate="true" canSerializeFMUstate="true" providesDirectionalDerivative="false">',

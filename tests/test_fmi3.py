@@ -20,7 +20,7 @@ import numpy as np
 import pytest
 from fmpy import extract, read_model_description
 from fmpy.fmi1 import FMICallException
-from fmpy.fmi3 import FMU3Slave
+from fmpy.fmi3 import FMU3Model, FMU3ScheduledExecution, FMU3Slave
 from fmpy.validation import validate_fmu
 
 from fmu_instance import LoggedInstance
@@ -400,6 +400,12 @@ def test_instantiation_refused_with_a_message(plants):
             fmu.instantiate(eventModeUsed=True,
                             logMessage=lambda env, status, cat, msg: messages.append((status, msg.decode())))
         assert "no event mode" in messages[-1][1]
+        for cls, words in ((FMU3Model, "fmi3InstantiateModelExchange"), (FMU3ScheduledExecution,
+                                                                          "fmi3InstantiateScheduledExecution")):
+            fmu = cls(guid=md.guid, unzipDirectory=unzipped, modelIdentifier="BimorphPlant", instanceName="m")
+            with pytest.raises(Exception, match="Failed to instantiate"):
+                fmu.instantiate(logMessage=lambda env, status, cat, msg: messages.append((status, msg.decode())))
+            assert messages[-1] == (ERROR, f"{words}: BimorphPlant supports Co-Simulation only.")
     finally:
         shutil.rmtree(unzipped, ignore_errors=True)
 
