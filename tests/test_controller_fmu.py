@@ -346,6 +346,56 @@ def test_a_step_over_too_many_samples_fails(hinf_fmu, step_run):
     assert len(errors) == 1 and "spans more than 1000000 samples" in errors[0]
 
 
+def test_a_failing_sample_inside_a_long_step_leaves_the_state_unchanged(step_run, tmp_path):
+    """x[k+1] = 2 x[k] + u overflows after some samples: a step over them fails at the first non-finite
+    sample and undoes the samples before it, so the FMU state is as before the step."""
+    from piezobench.testbench.scenario import scenario_from_mapping
+    _, design, _ = step_run
+    sc = scenario_from_mapping({
+        "controllers": ["growing"], "duration_s": 0.01, "command": {"type": "step", "amplitude_um": 50.0},
+        "controller": [{"name": "growing", "kind": "ss_discrete", "A": [[2.0]], "B": [[1.0]], "C": [[1.0]],
+                        "D": [[0.0]]}]})
+    fmu = export_controller_fmu(controller_plan(sc, "growing", design), tmp_path / "K.fmu")
+    dt, huge = sc.loop_period_s, [1e290, 0.0]  # u = 1e296 um: 2^k u overflows within some tens of samples
+    first_bad = []
+
+    def regular(fmu):
+        initialise(fmu)
+        fmu.setReal([VR["reference"], VR["y_measured"]], huge)
+        for k in range(100):
+            try:
+                fmu.doStep(k * dt, dt)
+            except FMICallException:
+                first_bad.append(k)
+                return
+
+    logged_errors(fmu, regular)
+    j, = first_bad
+    assert j >= 2  # samples 0 .. j-1 are finite: a step over j + 1 samples has some to undo
+
+    def long_step(fmu):
+        initialise(fmu)
+        fmu.setReal([VR["reference"], VR["y_measured"]], huge)
+        before = fmu.serializeFMUstate(fmu.getFMUstate())
+        with pytest.raises(FMICallException) as e:
+            fmu.doStep(0.0, (j + 1) * dt)
+        assert e.value.status == ERROR
+        after = fmu.serializeFMUstate(fmu.getFMUstate())
+        # the payload after the 32-byte header: time, startTime, the state machine (now StepFailed), the data
+        assert after[32:48] == before[32:48] and after[56:] == before[56:]
+
+    errors = logged_errors(fmu, long_step)
+    assert len(errors) == 1 and f"non-finite controller state or output at sample {j}" in errors[0]
+
+    def shorter_step(fmu):  # the samples before the failing one, in one step
+        initialise(fmu)
+        fmu.setReal([VR["reference"], VR["y_measured"]], huge)
+        fmu.doStep(0.0, j * dt)
+        assert math.isfinite(fmu.getReal([VR["V"]])[0])
+
+    assert logged_errors(fmu, shorter_step) == []
+
+
 # ------------------------------------------------------------------------------------------
 # a master's step pattern: the controller computes on the hits of its own clock
 # ------------------------------------------------------------------------------------------

@@ -67,8 +67,11 @@ typedef struct {
 #endif
 } ModelData;
 
+/* nothing derived from parameters; the scratch space of a step (not FMU state,
+ * never serialized) */
 typedef struct {
-    int32_t unused;                      /* nothing derived: the step size is fixed */
+    ModelData before;                    /* ModelData before a step over several samples, restored if a
+                                            later one fails (a step of one sample fails before changing it) */
 } ModelCache;
 
 #endif /* CONFIG_H */

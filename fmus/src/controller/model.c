@@ -244,7 +244,7 @@ fmi2Status model_get_boolean(ModelInstance *inst, fmi2ValueReference vr, fmi2Boo
 }
 
 /* one sample of the controller on the inputs in d: fmi2OK, or fmi2Error for
- * a non-finite result (an unstable controller), d then partly updated */
+ * a non-finite result (an unstable controller), d then unchanged */
 static fmi2Status sample(ModelInstance *inst, ModelData *d) {
     const double r_um = d->reference * 1e6, y_um = d->y_measured * 1e6;
     const double u = CTRL_FEEDBACK ? r_um - y_um : r_um;
@@ -294,8 +294,9 @@ static double sample_time(const ModelInstance *inst, int64_t k) {
  * unchanged */
 fmi2Status model_do_step(ModelInstance *inst, double h) {
     const double end = inst->time + h - CTRL_SAMPLE_RTOL * CTRL_LOOP_PERIOD_S;
-    const int64_t first = inst->data.next_sample;
-    ModelData d;
+    ModelData *d = &inst->data;
+    const int64_t first = d->next_sample;
+    int64_t due = 0, k;
 
     if (sample_time(inst, first + CTRL_MAX_SAMPLES_PER_STEP) < end) {
         fmu_log(inst, fmi2Error, LOG_STATUS_ERROR,
@@ -304,10 +305,14 @@ fmi2Status model_do_step(ModelInstance *inst, double h) {
                 CTRL_LOOP_PERIOD_S);
         return fmi2Error;
     }
-    memcpy(&d, &inst->data, sizeof d);
-    while (sample_time(inst, d.next_sample) < end)
-        if (sample(inst, &d) != fmi2OK) return fmi2Error;
-    memcpy(&inst->data, &d, sizeof d);
+    while (sample_time(inst, first + due) < end) due++;
+    if (due > 1) memcpy(&inst->cache.before, d, sizeof *d);
+    for (k = 0; k < due; k++) {
+        if (sample(inst, d) != fmi2OK) {
+            if (k > 0) memcpy(d, &inst->cache.before, sizeof *d);
+            return fmi2Error;
+        }
+    }
     return fmi2OK;
 }
 
