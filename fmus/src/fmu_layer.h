@@ -8,8 +8,9 @@
  * state) against the variable table, FMU-state get/set/serialize, reset and
  * doStep argument checks.
  * The model owns: ModelData (its complete, plain-old-data state: parameters,
- * inputs, outputs, internal states), ModelCache (derived data that is a pure
- * function of the parameters, e.g. discretisations; never serialized) and the
+ * inputs, outputs, internal states), ModelCache (what is not FMU state:
+ * derived data that is a pure function of the parameters, e.g.
+ * discretisations, or a step's scratch space; never serialized) and the
  * physics.
  * The variables (value references VR_<NAME> and the table MODEL_VARIABLES)
  * are in variables.h, which fmus/export.py GENERATES from the same list it
@@ -94,7 +95,7 @@ typedef struct ModelInstance {
     double startTime;
     unsigned warnedFlags;  /* model's "warn once" bookkeeping; not FMU state */
     ModelData data;        /* complete model state, plain old data */
-    ModelCache cache;      /* derived from parameters only */
+    ModelCache cache;      /* not FMU state: derived from parameters, or scratch */
 } ModelInstance;
 
 /* --- provided by the layer ------------------------------------------------ */
