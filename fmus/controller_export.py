@@ -11,8 +11,11 @@ GUID, atomic write) from ``fmus/src/controller/`` and two GENERATED headers: ``v
 The FMU is the Python block of :mod:`piezobench.testbench.controllers` at the loop period:
 
 * inputs ``reference`` and ``y_measured`` (m), output ``V`` (V, the command before the amplifier);
-* a fixed communication step, the scenario's loop period (``canHandleVariableCommunicationStepSize``
-  is false; another step size fails the step with fmi2Error);
+* its own clock at the scenario's loop period T: sample k at ``startTime + k T`` is computed by the
+  communication step during which it falls (a sample at the step's end, to within ``1e-4 T``, by the next
+  one) and ``V`` is held between samples, so any step pattern works
+  (``canHandleVariableCommunicationStepSize`` is true): steps of T, a master's shortened last step, steps
+  that drift by some ulps, shorter or longer steps (with the inputs held over each step);
 * no direct feedthrough: the ``V`` read after ``fmi2DoStep(t_k, h)`` is the command computed from the
   inputs set before that step, so a master that steps the controller and then the plant (with that
   ``V``) reproduces the testbench's loop (:func:`piezobench.testbench.cosim.run_loop`) exactly;
@@ -37,10 +40,11 @@ from pathlib import Path
 
 import numpy as np
 
+from piezobench import defaults as D
 from piezobench.errors import FmuBuildError
-from piezobench.fmus.export import (EXPORTER_VERSION, GUID_PLACEHOLDER, LAYER_FILES, Variable, build_fmu_archive,
-                                    c_array, c_double, cflags_key, check_everett, content_guid, fmu_target,
-                                    guid_define, model_description_xml, read_sources, variables_header)
+from piezobench.fmus.export import (EXPORTER_VERSION, GUID_PLACEHOLDER, Variable, build_fmu_archive, c_array,
+                                    c_double, cflags_key, check_everett, content_guid, fmu_target, guid_define)
+from piezobench.fmus.fmi3 import fmi_layer
 
 __all__ = ["CONTROLLER_IDENTIFIER", "CONTROLLER_VARIABLES", "ControllerPlan", "export_controller_fmu"]
 
@@ -60,7 +64,7 @@ CONTROLLER_VARIABLES = [Variable(*v) for v in (
      "output of the linear part of the last step: the wanted effective voltage (with the canceller), "
      "else the command itself, before the computation delay"),
     ("loop_period", 10, "Real", "calculatedParameter", "fixed", "calculated", "s", None,
-     "the only communication step size accepted (the controller's sample time)"),
+     "the controller's sample time: sample k at startTime + k loop_period (the default step size)"),
     ("computation_delay_samples", 11, "Integer", "calculatedParameter", "fixed", "calculated", None, None,
      "samples between the inputs and the output V computed from them, beyond the step itself"),
     ("n_states", 12, "Integer", "calculatedParameter", "fixed", "calculated", None, None,
@@ -86,7 +90,7 @@ class ControllerPlan:
     feedback : bool
         The input of the linear part is r - y_meas (True) or r (False), um.
     loop_period_s : float
-        Sample time and the FMU's fixed communication step, s.
+        Sample time of the controller's clock (the FMU's default communication step), s.
     delay_samples : int
         Computation delay inside the FMU, samples.
     canceller : object or None
@@ -154,8 +158,8 @@ def _data_header_body(plan: ControllerPlan) -> str:
 """
 
 
-def export_controller_fmu(plan: ControllerPlan, path) -> Path:
-    """Write a controller as an FMI 2.0 Co-Simulation FMU (``BimorphController``).
+def export_controller_fmu(plan: ControllerPlan, path, *, fmi_version: int = D.FMI_VERSION) -> Path:
+    """Write a controller as an FMI 2.0 (or 3.0) Co-Simulation FMU (``BimorphController``).
 
     Parameters
     ----------
@@ -164,6 +168,8 @@ def export_controller_fmu(plan: ControllerPlan, path) -> Path:
     path : str or Path
         Target .fmu file; an existing directory, or a path written with a trailing slash, means
         ``<directory>/BimorphController.fmu``.
+    fmi_version : int
+        2 or 3: the FMI version (:mod:`piezobench.fmus.fmi3`), from the same model sources.
 
     Returns
     -------
@@ -179,20 +185,22 @@ def export_controller_fmu(plan: ControllerPlan, path) -> Path:
     for what, m in (("A", plan.A), ("B", plan.B), ("C", plan.C), ("D", plan.D)):
         if not np.all(np.isfinite(m)):
             raise FmuBuildError(f"controller {plan.name}: non-finite entries in {what}")
+    layer = fmi_layer(fmi_version)
     body = _data_header_body(plan)
     path = fmu_target(path, CONTROLLER_IDENTIFIER)
-    files = read_sources(LAYER_FILES + _CONTROLLER_FILES)
-    files["variables.h"] = variables_header(CONTROLLER_IDENTIFIER, CONTROLLER_VARIABLES).encode()
+    files = layer.sources(_CONTROLLER_FILES)
+    files["variables.h"] = layer.variables_header(CONTROLLER_IDENTIFIER, CONTROLLER_VARIABLES).encode()
     kind = ("feedback on r - y" if plan.feedback else "feed-forward on r") + \
         (" behind the hysteresis canceller" if plan.canceller is not None else "")
     description = (f"piezobench controller {plan.name!r}: {plan.A.shape[0]}-state discrete {kind}, "
                    f"sample time {plan.loop_period_s!r} s, computation delay {plan.delay_samples} samples")
-    xml_template = model_description_xml(
+    xml_template = layer.model_description(
         CONTROLLER_IDENTIFIER, GUID_PLACEHOLDER, description, CONTROLLER_VARIABLES,
         starts={"reference": "0.0", "y_measured": "0.0"}, units=True,
-        stop_time=1.0, step_size=plan.loop_period_s, variable_step=False)
+        stop_time=1.0, step_size=plan.loop_period_s)
     parts = [EXPORTER_VERSION.encode(), body.encode(), xml_template.encode(), cflags_key()]
     parts += [name.encode() + b"\0" + files[name] for name in sorted(files)]
     guid = content_guid(*parts)
     files["controller_data.h"] = (body + guid_define(guid)).encode()
-    return build_fmu_archive(CONTROLLER_IDENTIFIER, files, xml_template.replace(GUID_PLACEHOLDER, guid), path)
+    return build_fmu_archive(CONTROLLER_IDENTIFIER, files, xml_template.replace(GUID_PLACEHOLDER, guid), path,
+                             layer.c_sources, layer.platform)

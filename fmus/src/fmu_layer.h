@@ -1,13 +1,16 @@
-/* fmu_layer.h -- contract between the generic FMI 2.0 Co-Simulation layer
- * (fmi2_layer.c) and one model (model.c + config.h).
+/* fmu_layer.h -- contract between a generic Co-Simulation layer (fmi2_layer.c
+ * for FMI 2.0, fmi3_layer.c for FMI 3.0, both on fmu_common.h) and one model
+ * (model.c + config.h). The model is written in FMI 2.0 types (fmi2Status,
+ * fmi2Real, ...); the FMI 3.0 layer maps them.
  *
  * The layer owns: instantiation, the FMI state machine, logging, the
  * value-reference checks (unknown vr, wrong type, causality/variability vs.
  * state) against the variable table, FMU-state get/set/serialize, reset and
  * doStep argument checks.
  * The model owns: ModelData (its complete, plain-old-data state: parameters,
- * inputs, outputs, internal states), ModelCache (derived data that is a pure
- * function of the parameters, e.g. discretisations; never serialized) and the
+ * inputs, outputs, internal states), ModelCache (what is not FMU state:
+ * derived data that is a pure function of the parameters, e.g.
+ * discretisations, or a step's scratch space; never serialized) and the
  * physics.
  * The variables (value references VR_<NAME> and the table MODEL_VARIABLES)
  * are in variables.h, which fmus/export.py GENERATES from the same list it
@@ -92,7 +95,7 @@ typedef struct ModelInstance {
     double startTime;
     unsigned warnedFlags;  /* model's "warn once" bookkeeping; not FMU state */
     ModelData data;        /* complete model state, plain old data */
-    ModelCache cache;      /* derived from parameters only */
+    ModelCache cache;      /* not FMU state: derived from parameters, or scratch */
 } ModelInstance;
 
 /* --- provided by the layer ------------------------------------------------ */
