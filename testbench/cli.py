@@ -371,7 +371,7 @@ def _add_parents_option(sp) -> None:
 
 def _add_fmi_option(sp) -> None:
     """``--fmi {2,3}``: the FMI version of the exported FMU (the same model either way)."""
-    sp.add_argument("--fmi", type=int, choices=(2, 3), default=D.FMI_VERSION,
+    sp.add_argument("--fmi", type=Bounded(True, 2, 3), choices=(2, 3), default=D.FMI_VERSION,
                     help=f"FMI version of the Co-Simulation FMU (default {D.FMI_VERSION})")
 
 

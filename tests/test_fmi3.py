@@ -447,4 +447,4 @@ def test_cli_fmi_default_is_2_and_bad_version_is_one_line(capsys, tmp_path):
     capsys.readouterr()
     assert main(["export-fmu", "--fmi", "4", "-o", str(tmp_path / "Q.fmu")]) == 2
     err = capsys.readouterr().err
-    assert err.count("\n") == 1 and "--fmi" in err and "invalid choice: 4" in err and "2, 3" in err
+    assert err.count("\n") == 1 and "--fmi: found 4, expected a value in [2, 3]" in err
