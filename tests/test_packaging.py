@@ -91,15 +91,14 @@ def test_an_installed_copy_runs_shipped_scenarios_by_name_from_any_folder(tmp_pa
     assert listing.returncode == 0, listing.stderr
     assert {e["name"] for e in json.loads(listing.stdout)["sweeps"]} == {"robustness_step"}
     assert all(Path(e["path"]).is_relative_to(package) for e in json.loads(listing.stdout)["scenarios"])
-    # one shipped scenario by name (the cheapest that exercises a whole run: a step, three controllers,
-    # ~10 s warm; the paper suite's two sinusoids would take ~1 min more for the same code path)
-    done = installed("run", "step_100um", "--quiet", "--out", "out")
+    # a shipped suite by name: the paper's (three scenarios, three controllers each; ~15 s warm)
+    done = installed("run", "paper", "--quiet", "--out", "out")
     assert done.returncode == 0 and not done.stderr, done.stderr
     out = elsewhere / "out"
     summary = pd.read_csv(out / "summary.csv")
-    assert list(summary["scenario"]) == ["step_100um"] * 3
-    assert sorted(p.name for p in (out / "runs").iterdir()) == [
-        f"step_100um__{c}.csv" for c in sorted(summary["controller"])]
+    assert sorted(set(summary["scenario"])) == sorted(p.stem for p in (ROOT / "scenarios" / "paper").glob("*.toml"))
+    assert sorted(p.name for p in (out / "runs").iterdir()) == sorted(
+        f"{s}__{c}.csv" for s, c in zip(summary["scenario"], summary["controller"]))
     assert (out / "report.md").is_file() and json.loads((out / "manifest.json").read_text())["complete"] is True
     assert sorted(os.listdir(elsewhere)) == ["out"]  # nothing written beside it
 

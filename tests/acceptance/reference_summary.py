@@ -9,7 +9,8 @@ be excluded: a controller coefficient whose exact value lies within the ~2e-13 r
 kernel from a rounding boundary of the canonical realisation rounds one quantum (2^-28) apart on a
 kernel that lands on the other side (about one coefficient in 10^4). What one such quantum does to
 the scores was measured by moving one random coefficient of the paper suite's designs by one quantum
-(nine trials, docs/design_notes.md): the largest changes are :data:`ONE_QUANTUM`; the sensor's 0.1 um
+(nine trials, docs/design_notes.md; ``measure_one_quantum.py`` beside this file repeats it): the largest
+changes are :data:`ONE_QUANTUM`; the sensor's 0.1 um
 quantisation turns a flipped reading into such steps. The tolerance is ten times that for the rows of
 feedback controllers (the ones with rounded coefficients), and for every row a relative 1e-12 for the
 sums whose order a CPU's SIMD width may change; a change of behaviour moves the scores by orders of
@@ -33,6 +34,8 @@ ONE_QUANTUM = {
     "loop_area_um2": 1.8e-2, "voltage_loop_area_V_um": 1.4e-3, "vhat_loop_area_V_um": 1.1e-3,
     "peak_voltage_V": 3.3e-5, "peak_command_voltage_V": 3.3e-5, "rms_voltage_V": 8.4e-6,
     "peak_slew_V_per_s": 4.7e-4, "settling_verify_s": 6.6e-9,
+    # periodic commands only: nine trials on paper/sine_10hz and paper/sine_1hz (measure_one_quantum.py, seed 7)
+    "steady_slew_V_per_s": 8.6e-6,
 }
 #: Controllers without rounded coefficients (feed-forward from the design model's gain): nothing of theirs
 #: can round apart, their rows must match at RTOL.
