@@ -7,7 +7,7 @@
     piezobench design [--scenario FILE] [--json]   controller designs (cached, as a run's)
     piezobench export-fmu [-o PATH] [--json]  the plant FMU for other tools
     piezobench export-controller NAME [--scenario FILE] -o K.fmu [--json]   a designed controller as an FMU
-    piezobench export-ssp SCENARIO [--controller NAME] -o loop.ssp [--json] the closed loop as SSP 1.0
+    piezobench export-ssp SCENARIO [--controller NAME] [--reference-input W] -o loop.ssp [--json] the closed loop as SSP 1.0
     piezobench plant --scenario FILE / identify --scenario FILE   the same for a scenario's own plant
     piezobench identify-fmu FMU --input V --output tip_displacement [--grid-V 0:60:10] [--json]
                                      identification experiments through any plant FMU
@@ -358,8 +358,8 @@ def cmd_export_controller(args) -> int:
 def cmd_export_ssp(args) -> int:
     from piezobench.testbench.interop import export_ssp
     scenario = _interop_scenario(args.scenario)
-    _print_path(export_ssp(scenario, _interop_controller(args.command, scenario, args.controller), args.output),
-                args.json)
+    _print_path(export_ssp(scenario, _interop_controller(args.command, scenario, args.controller), args.output,
+                           reference_input=args.reference_input), args.json)
     return 0
 
 
@@ -404,6 +404,7 @@ def _check_output_folder(args) -> None:
 
 def _add_interop_commands(sub) -> None:
     """``export-controller`` and ``export-ssp``: the loop's other half, and the whole loop, for other tools."""
+    from piezobench.fmus.ssp import REFERENCE_INPUTS
     sp = sub.add_parser("export-controller",
                         help="write a scenario's designed controller as an FMU (FMI 2.0 Co-Simulation)")
     sp.add_argument("name", metavar="NAME",
@@ -421,6 +422,10 @@ def _add_interop_commands(sub) -> None:
     sp.add_argument("--controller", metavar="NAME", help="controller id (default: the scenario's first)")
     sp.add_argument("-o", "--output", metavar="PATH", required=True,
                     help="the .ssp to write (or a folder/: <scenario name>.ssp in it)")
+    sp.add_argument("--reference-input", choices=REFERENCE_INPUTS, default=D.SSP_REFERENCE_INPUT,
+                    help="where the reference enters: the controller FMU's input, set by the master (ecos, "
+                         "OMSimulator, fmpy.ssp load it), or a system input connector (fmpy.ssp, OMSimulator; "
+                         f"ecos refuses it); default {D.SSP_REFERENCE_INPUT}")
     _add_parents_option(sp)
     sp.set_defaults(func=cmd_export_ssp)
 

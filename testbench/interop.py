@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
+from piezobench import defaults as D
 from piezobench.errors import FmuBuildError
 from piezobench.fmus.controller_export import ControllerPlan, export_controller_fmu
 from piezobench.fmus.export import output_target
@@ -64,7 +65,8 @@ def controller_plan(sc: Scenario, name: str, design: CompiledDesign) -> Controll
                           canceller=design.model if cancels else None)
 
 
-def export_ssp(sc: Scenario, controller: str, path, design: CompiledDesign | None = None) -> Path:
+def export_ssp(sc: Scenario, controller: str, path, design: CompiledDesign | None = None, *,
+               reference_input: str = D.SSP_REFERENCE_INPUT) -> Path:
     """Write the closed loop of scenario ``sc`` with one of its controllers as an SSP 1.0 archive.
 
     Parameters
@@ -77,6 +79,9 @@ def export_ssp(sc: Scenario, controller: str, path, design: CompiledDesign | Non
         slash, means ``<folder>/<scenario name>.ssp`` (as the FMU exporters).
     design : CompiledDesign, optional
         The scenario's design; default: designed (or read from the cache) now (:func:`.runner.design_of`).
+    reference_input : {"controller", "system"}
+        Where the reference enters (:data:`piezobench.fmus.ssp.REFERENCE_INPUTS`): the controller FMU's input,
+        initialised to the command's value at t = 0, or a system input connector.
 
     Returns
     -------
@@ -90,4 +95,5 @@ def export_ssp(sc: Scenario, controller: str, path, design: CompiledDesign | Non
         ctrl = export_controller_fmu(plan, Path(tmp) / "BimorphController.fmu")
         return write_ssp(path, plant, ctrl, name=sc.name, description=sc.description or sc.name,
                          step_size_s=sc.loop_period_s, stop_time_s=sc.duration_s, amplifier=sc.amplifier,
-                         delay_samples=plan.delay_samples, controller=controller)
+                         delay_samples=plan.delay_samples, controller=controller, reference_input=reference_input,
+                         reference_start_m=float(sc.command.reference(np.zeros(1))[0]) * 1e-6)
