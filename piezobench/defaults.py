@@ -166,6 +166,6 @@ GIT_TIMEOUT_S = 5.0
 # --- FMU export (piezobench export-fmu / export-controller --fmi) -----------------------------------
 #: The FMI version the exporters write unless told otherwise (2 or 3: fmus/fmi3.py).
 FMI_VERSION = 2
-#: Where ``export-ssp`` feeds the reference: the controller FMU's own input (no system connectors; every
-#: master tried loads it) or "system" (a system input connector; ecos 0.7.2 refuses it): fmus/ssp.py.
+#: Where ``export-ssp`` feeds the reference: the controller FMU's own input (no system connectors; ecos
+#: and fmpy.ssp load it) or "system" (a system input connector; ecos 0.7.2 refuses it): fmus/ssp.py.
 SSP_REFERENCE_INPUT = "controller"

@@ -423,9 +423,9 @@ def _add_interop_commands(sub) -> None:
     sp.add_argument("-o", "--output", metavar="PATH", required=True,
                     help="the .ssp to write (or a folder/: <scenario name>.ssp in it)")
     sp.add_argument("--reference-input", choices=REFERENCE_INPUTS, default=D.SSP_REFERENCE_INPUT,
-                    help="where the reference enters: the controller FMU's input, set by the master (ecos, "
-                         "OMSimulator, fmpy.ssp load it), or a system input connector (fmpy.ssp, OMSimulator; "
-                         f"ecos refuses it); default {D.SSP_REFERENCE_INPUT}")
+                    help="where the reference enters: the controller FMU's input, set by the master (ecos "
+                         "and fmpy.ssp load it), or a system input connector (fmpy.ssp, OMSimulator; ecos "
+                         f"refuses it); default {D.SSP_REFERENCE_INPUT}")
     _add_parents_option(sp)
     sp.set_defaults(func=cmd_export_ssp)
 
