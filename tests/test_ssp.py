@@ -28,6 +28,7 @@ from xml.etree import ElementTree
 import numpy as np
 import pytest
 from fmpy import read_model_description
+from fmpy.ssp import ssd as ssd_reader
 
 from piezobench import defaults as D
 from piezobench.fmus.ssp import (LOOP_ANNOTATION_TYPE, OMS_ANNOTATION_TYPE, OMS_NAMESPACE, REFERENCE_INPUTS,
@@ -37,8 +38,6 @@ from piezobench.testbench.blocks import Amplifier, Sensor
 from piezobench.testbench.cli import main
 from piezobench.testbench.cosim import FmuPlant, run_loop
 from piezobench.testbench.interop import export_ssp
-
-ssd_reader = pytest.importorskip("fmpy.ssp.ssd", reason="fmpy's SSP reader (needs lxml)")
 
 STEP = runner.PAPER_SUITE / "step_100um.toml"
 CONTROLLER = "pi_double_lead"
