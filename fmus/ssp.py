@@ -19,8 +19,8 @@ module imports nothing of the testbench), a zip archive of
 
   Where the reference enters is ``reference_input`` (:data:`REFERENCE_INPUTS`), since the masters
   disagree: ``"system"`` gives the system an input connector ``reference`` and an output
-  ``tip_displacement``, connected to the components (SSP 1.0 allows it; fmpy.ssp and OMSimulator run
-  it, ecos 0.7.2 refuses a connection to or from the system, "No element named: "). ``"controller"``
+  ``tip_displacement``, connected to the components (SSP 1.0 allows it; fmpy.ssp runs it, OMSimulator
+  did in issue 22's trial, ecos 0.7.2 refuses a connection to or from the system, "No element named: "). ``"controller"``
   has component-to-component connections only; the reference is the controller FMU's own input
   ``controller.reference``, given its initial value r(0) by a parameter binding (an inline parameter set
   named ``reference``; SSP 1.0 lets a binding set the start value of an FMU input) and set by the master
