@@ -26,7 +26,7 @@ def build_boucwen_fmu(folder: Path) -> Path:
     folder.mkdir(parents=True, exist_ok=True)
     work = folder / "src"
     work.mkdir(exist_ok=True)
-    for name in ("fmi2_layer.c", "fmu_layer.h"):
+    for name in ("fmi2_layer.c", "fmu_layer.h", "fmu_common.h"):
         shutil.copy(FMI_SRC / name, work / name)
     for name in ("fmi2Functions.h", "fmi2FunctionTypes.h", "fmi2TypesPlatform.h"):
         shutil.copy(fmi2_headers_dir() / name, work / name)
