@@ -8,7 +8,9 @@
  * (get/set/serialize); the model-specific part is reached only through the
  * hooks of fmu_layer.h; what it shares with the FMI 3.0 layer (the table
  * lookups, the state checks, the default hooks, the FMU state and its
- * serialized form) is in fmu_common.h.
+ * serialized form, and the bodies of the functions both standards have) is
+ * in fmu_common.h: this file keeps the fmi2 signatures and what only FMI 2.0
+ * has (the memory callbacks, fmi2SetupExperiment, the status queries).
  *
  * Conventions:
  *  - a rejected call returns fmi2Error, logs why, and leaves the instance
@@ -26,7 +28,7 @@
 #define FMU_API "fmi2"
 #define FMU_ERROR fmi2Error
 #define FMU_TYPE_NAMES {"Real", "Integer", "Boolean", "String"}
-#define FMU_ALLOC(inst, size) ((inst)->cb.allocateMemory(1, (size)))
+#define FMU_STATE_ARG "FMUstate"
 #include "fmu_common.h"
 
 /* --------------------------------------------------------------------------
@@ -40,11 +42,7 @@ void fmu_log(ModelInstance *inst, fmi2Status status, LogCategory category,
     va_list args;
     size_t i, k;
 
-    if (inst == NULL || inst->cb.logger == NULL) return;
-    if (status < fmi2Error) {
-        if (!inst->loggingOn) return;
-        if (!(inst->categories & (1u << category))) return;
-    }
+    if (inst == NULL || inst->cb.logger == NULL || !log_wanted(inst, status, category)) return;
     va_start(args, fmt);
     vsnprintf(raw, sizeof raw, fmt, args);
     va_end(args);
@@ -69,27 +67,7 @@ const char *fmi2GetVersion(void) { return fmi2Version; }
 
 fmi2Status fmi2SetDebugLogging(fmi2Component c, fmi2Boolean loggingOn,
                                size_t nCategories, const fmi2String categories[]) {
-    ModelInstance *inst = (ModelInstance *)c;
-    unsigned mask = 0;
-    size_t i;
-    int k;
-    if (inst == NULL) return fmi2Error;
-    REJECT_IF(inst, nCategories > 0 && categories == NULL,
-              "fmi2SetDebugLogging: categories is NULL with nCategories = %lu.", (unsigned long)nCategories);
-    for (i = 0; i < nCategories; i++) {
-        int found = 0;
-        for (k = 0; k < LOG_N_CATEGORIES; k++) {
-            if (categories[i] != NULL && strcmp(categories[i], LOG_CATEGORY_NAMES[k]) == 0) {
-                mask |= 1u << k;
-                found = 1;
-            }
-        }
-        REJECT_IF(inst, !found, "fmi2SetDebugLogging: unknown log category \"%s\".",
-                  categories[i] ? categories[i] : "(null)");
-    }
-    inst->loggingOn = loggingOn ? fmi2True : fmi2False;
-    inst->categories = nCategories == 0 ? (1u << LOG_N_CATEGORIES) - 1u : mask;
-    return fmi2OK;
+    return set_debug_logging((ModelInstance *)c, "fmi2SetDebugLogging", loggingOn, nCategories, categories);
 }
 
 
@@ -98,15 +76,13 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType,
                               const fmi2CallbackFunctions *functions,
                               fmi2Boolean visible, fmi2Boolean loggingOn) {
     ModelInstance tmp;
-    ModelInstance *inst;
-    char *name;
-    size_t len;
     (void)fmuResourceLocation;
     (void)visible;
 
     if (functions == NULL || functions->logger == NULL) return NULL; /* nobody to tell */
 
-    /* a stack instance only to route the messages below through fmu_log */
+    /* a stack instance that routes the messages below through fmu_log and
+     * that the new instance is a copy of: the importer's callbacks */
     memset(&tmp, 0, sizeof tmp);
     tmp.cb = *functions;
     tmp.instanceName = (char *)(instanceName ? instanceName : "?");
@@ -118,77 +94,30 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType,
             "fmi2Instantiate: %s supports Co-Simulation only (fmuType = %d).", MODEL_IDENTIFIER_STR, (int)fmuType);
     FAIL_IF(&tmp, fmuGUID == NULL || strcmp(fmuGUID, MODEL_GUID) != 0, NULL,
             "fmi2Instantiate: wrong GUID \"%s\", this binary is \"%s\".", fmuGUID ? fmuGUID : "(null)", MODEL_GUID);
-
-    len = strlen(instanceName);
-    inst = (ModelInstance *)functions->allocateMemory(1, sizeof(ModelInstance));
-    name = inst != NULL ? (char *)functions->allocateMemory(len + 1, 1) : NULL;
-    if (inst != NULL && name == NULL) functions->freeMemory(inst);
-    FAIL_IF(&tmp, name == NULL, NULL, "fmi2Instantiate: out of memory.");
-    memset(inst, 0, sizeof *inst);
-    inst->cb = *functions;
-    inst->instanceName = name;
-    memcpy(inst->instanceName, instanceName, len + 1);
-    inst->loggingOn = loggingOn ? fmi2True : fmi2False;
-    inst->categories = (1u << LOG_N_CATEGORIES) - 1u;
-    start_over(inst);
-    fmu_log(inst, fmi2OK, LOG_EVENTS, "fmi2Instantiate: %s instantiated.", MODEL_IDENTIFIER_STR);
-    return (fmi2Component)inst;
+    return (fmi2Component)new_instance(&tmp, sizeof tmp, "fmi2Instantiate", loggingOn);
 }
 
-void fmi2FreeInstance(fmi2Component c) {
-    ModelInstance *inst = (ModelInstance *)c;
-    fmi2CallbackFreeMemory freeMemory;
-    if (inst == NULL) return;
-    freeMemory = inst->cb.freeMemory;
-    freeMemory(inst->instanceName);
-    inst->instanceName = NULL;
-    freeMemory(inst);
-}
+void fmi2FreeInstance(fmi2Component c) { free_instance((ModelInstance *)c); }
 
 fmi2Status fmi2SetupExperiment(fmi2Component c, fmi2Boolean toleranceDefined,
                                fmi2Real tolerance, fmi2Real startTime,
                                fmi2Boolean stopTimeDefined, fmi2Real stopTime) {
-    ModelInstance *inst = (ModelInstance *)c;
     (void)toleranceDefined;
     (void)tolerance;
-    if (!check_state(inst, "fmi2SetupExperiment", ST_INSTANTIATED)) return fmi2Error;
-    REJECT_IF(inst, !isfinite(startTime), "fmi2SetupExperiment: startTime must be finite.");
-    REJECT_IF(inst, stopTimeDefined && !(stopTime >= startTime), "fmi2SetupExperiment: stopTime < startTime.");
-    inst->startTime = startTime;
-    inst->time = startTime;
-    return fmi2OK;
+    return setup_experiment((ModelInstance *)c, "fmi2SetupExperiment", startTime, stopTimeDefined, stopTime);
 }
 
 fmi2Status fmi2EnterInitializationMode(fmi2Component c) {
-    ModelInstance *inst = (ModelInstance *)c;
-    if (!check_state(inst, "fmi2EnterInitializationMode", ST_INSTANTIATED)) return fmi2Error;
-    inst->state = ST_INIT_MODE;
-    inst->time = inst->startTime;
-    model_initialize(inst);
-    return fmi2OK;
+    return enter_initialization((ModelInstance *)c, "fmi2EnterInitializationMode");
 }
 
 fmi2Status fmi2ExitInitializationMode(fmi2Component c) {
-    ModelInstance *inst = (ModelInstance *)c;
-    if (!check_state(inst, "fmi2ExitInitializationMode", ST_INIT_MODE)) return fmi2Error;
-    model_initialize(inst);
-    inst->state = ST_STEP_COMPLETE;
-    return fmi2OK;
+    return exit_initialization((ModelInstance *)c, "fmi2ExitInitializationMode");
 }
 
-fmi2Status fmi2Terminate(fmi2Component c) {
-    ModelInstance *inst = (ModelInstance *)c;
-    if (!check_state(inst, "fmi2Terminate", ST_STEP_COMPLETE | ST_STEP_FAILED)) return fmi2Error;
-    inst->state = ST_TERMINATED;
-    return fmi2OK;
-}
+fmi2Status fmi2Terminate(fmi2Component c) { return terminate_instance((ModelInstance *)c, "fmi2Terminate"); }
 
-fmi2Status fmi2Reset(fmi2Component c) {
-    ModelInstance *inst = (ModelInstance *)c;
-    if (!check_state(inst, "fmi2Reset", ALL_STATES)) return fmi2Error;
-    start_over(inst);
-    return fmi2OK;
-}
+fmi2Status fmi2Reset(fmi2Component c) { return reset_instance((ModelInstance *)c, "fmi2Reset"); }
 
 
 /* --------------------------------------------------------------------------
@@ -204,8 +133,7 @@ fmi2Status fmi2Reset(fmi2Component c) {
                           CTYPE value[]) {                                                  \
         ModelInstance *inst = (ModelInstance *)c;                                           \
         size_t i;                                                                           \
-        if (!check_state(inst, "fmi2Get" #T, GET_STATES)) return fmi2Error;                 \
-        if (!check_args(inst, "fmi2Get" #T, vr, nvr, value)) return fmi2Error;              \
+        if (!check_call(inst, "fmi2Get" #T, GET_STATES, vr, nvr, value)) return fmi2Error;  \
         for (i = 0; i < nvr; i++) {                                                         \
             if (!lookup(inst, "fmi2Get" #T, vr[i], VT)) return fmi2Error;                   \
             if (GET_HOOK(inst, vr[i], &value[i]) > fmi2Warning) return fmi2Error;           \
@@ -217,12 +145,10 @@ fmi2Status fmi2Reset(fmi2Component c) {
         ModelInstance *inst = (ModelInstance *)c;                                           \
         const VarInfo *v;                                                                   \
         size_t i;                                                                           \
-        if (!check_state(inst, "fmi2Set" #T, ALL_STATES)) return fmi2Error;                 \
-        if (!check_args(inst, "fmi2Set" #T, vr, nvr, value)) return fmi2Error;              \
+        if (!check_call(inst, "fmi2Set" #T, ALL_STATES, vr, nvr, value)) return fmi2Error;  \
         for (i = 0; i < nvr; i++) {                                                         \
-            v = lookup(inst, "fmi2Set" #T, vr[i], VT);                                      \
-            if (v == NULL || !check_settable(inst, "fmi2Set" #T, v)) return fmi2Error;      \
-            if (SET_HOOK(inst, vr[i], value[i]) > fmi2Warning) return fmi2Error;            \
+            v = settable_var(inst, "fmi2Set" #T, vr[i], VT);                                \
+            if (v == NULL || SET_HOOK(inst, vr[i], value[i]) > fmi2Warning) return fmi2Error; \
             after_set(inst, v);                                                             \
         }                                                                                   \
         return fmi2OK;                                                                      \
@@ -234,94 +160,38 @@ FMI2_GET_SET(Boolean, fmi2Boolean, VT_BOOLEAN, model_get_boolean, model_set_bool
 FMI2_GET_SET(String, fmi2String, VT_STRING, model_get_string, model_set_string)
 
 
+/* --------------------------------------------------------------------------
+ * FMU state (fmu_common.h: the same object and serialized form as FMI 3.0)
+ * ------------------------------------------------------------------------ */
+
 fmi2Status fmi2GetFMUstate(fmi2Component c, fmi2FMUstate *FMUstate) {
-    ModelInstance *inst = (ModelInstance *)c;
-    FmuStateObject *o;
-    if (!check_state(inst, "fmi2GetFMUstate", ALL_STATES)) return fmi2Error;
-    REJECT_IF(inst, FMUstate == NULL, "fmi2GetFMUstate: FMUstate is NULL.");
-    o = state_to_write(inst, "fmi2GetFMUstate", FMUstate);
-    if (o == NULL) return fmi2Error;
-    capture(inst, &o->payload);
-    *FMUstate = (fmi2FMUstate)o;
-    return fmi2OK;
+    return get_fmu_state((ModelInstance *)c, "fmi2GetFMUstate", FMUstate);
 }
 
 fmi2Status fmi2SetFMUstate(fmi2Component c, fmi2FMUstate FMUstate) {
-    ModelInstance *inst = (ModelInstance *)c;
-    FmuStateObject *o;
-    if (!check_state(inst, "fmi2SetFMUstate", SET_STATE_STATES)) return fmi2Error;
-    o = as_state(inst, "fmi2SetFMUstate", FMUstate);
-    if (o == NULL) return fmi2Error;
-    if (check_payload(inst, "fmi2SetFMUstate", &o->payload) != fmi2OK) return fmi2Error;
-    /* time and model data only: the state machine stays where it is (the saved
-     * fmuState is only validated), so a state cannot bring a terminated
-     * instance back to StepComplete */
-    inst->time = o->payload.time;
-    inst->startTime = o->payload.startTime;
-    memcpy(&inst->data, &o->payload.data, sizeof(ModelData));
-    model_data_replaced(inst);
-    return fmi2OK;
+    return set_fmu_state((ModelInstance *)c, "fmi2SetFMUstate", FMUstate);
 }
 
 fmi2Status fmi2FreeFMUstate(fmi2Component c, fmi2FMUstate *FMUstate) {
-    ModelInstance *inst = (ModelInstance *)c;
-    FmuStateObject *o;
-    if (inst == NULL) return fmi2Error;
-    REJECT_IF(inst, FMUstate == NULL, "fmi2FreeFMUstate: FMUstate is NULL.");
-    if (*FMUstate == NULL) return fmi2OK;
-    o = as_state(inst, "fmi2FreeFMUstate", *FMUstate);
-    if (o == NULL) return fmi2Error;
-    o->magic = 0;
-    inst->cb.freeMemory(o);
-    *FMUstate = NULL;
-    return fmi2OK;
+    return free_fmu_state((ModelInstance *)c, "fmi2FreeFMUstate", FMUstate);
 }
 
 fmi2Status fmi2SerializedFMUstateSize(fmi2Component c, fmi2FMUstate FMUstate, size_t *size) {
-    ModelInstance *inst = (ModelInstance *)c;
-    if (!check_state(inst, "fmi2SerializedFMUstateSize", ALL_STATES)) return fmi2Error;
-    if (as_state(inst, "fmi2SerializedFMUstateSize", FMUstate) == NULL) return fmi2Error;
-    REJECT_IF(inst, size == NULL, "fmi2SerializedFMUstateSize: size is NULL.");
-    *size = SERIAL_SIZE;
-    return fmi2OK;
+    return serialized_state_size((ModelInstance *)c, "fmi2SerializedFMUstateSize", FMUstate, size);
 }
 
 fmi2Status fmi2SerializeFMUstate(fmi2Component c, fmi2FMUstate FMUstate,
                                  fmi2Byte serializedState[], size_t size) {
-    ModelInstance *inst = (ModelInstance *)c;
-    FmuStateObject *o;
-    if (!check_state(inst, "fmi2SerializeFMUstate", ALL_STATES)) return fmi2Error;
-    o = as_state(inst, "fmi2SerializeFMUstate", FMUstate);
-    if (o == NULL) return fmi2Error;
-    REJECT_IF(inst, serializedState == NULL, "fmi2SerializeFMUstate: serializedState is NULL.");
-    REJECT_IF(inst, size < SERIAL_SIZE, "fmi2SerializeFMUstate: buffer of %lu bytes is too small (%lu needed).",
-              (unsigned long)size, (unsigned long)SERIAL_SIZE);
-    serialize_state(o, (unsigned char *)serializedState);
-    return fmi2OK;
+    return serialize_fmu_state((ModelInstance *)c, "fmi2SerializeFMUstate", FMUstate,
+                               (unsigned char *)serializedState, size);
 }
 
 fmi2Status fmi2DeSerializeFMUstate(fmi2Component c, const fmi2Byte serializedState[],
                                    size_t size, fmi2FMUstate *FMUstate) {
-    ModelInstance *inst = (ModelInstance *)c;
-    const char *fn = "fmi2DeSerializeFMUstate";
-    StatePayload p;
-    FmuStateObject *o;
-    if (!check_state(inst, fn, ALL_STATES)) return fmi2Error;
-    REJECT_IF(inst, serializedState == NULL || FMUstate == NULL, "%s: NULL argument.", fn);
-    if (deserialize_payload(inst, fn, (const unsigned char *)serializedState, size, &p) != fmi2OK) return fmi2Error;
-    o = state_to_write(inst, fn, FMUstate);
-    if (o == NULL) return fmi2Error;
-    memcpy(&o->payload, &p, sizeof p);
-    *FMUstate = (fmi2FMUstate)o;
-    return fmi2OK;
+    return deserialize_fmu_state((ModelInstance *)c, "fmi2DeSerializeFMUstate",
+                                 (const unsigned char *)serializedState, size, FMUstate);
 }
 
-/* a function of the API that this FMU does not support (its modelDescription.xml says so) */
-static fmi2Status unsupported(fmi2Component c, const char *why) {
-    if (c == NULL) return fmi2Error;
-    LOG_ERR((ModelInstance *)c, "%s", why);
-    return fmi2Error;
-}
 
 fmi2Status fmi2GetDirectionalDerivative(fmi2Component c, const fmi2ValueReference vUnknown_ref[],
                                         size_t nUnknown, const fmi2ValueReference vKnown_ref[],
@@ -353,22 +223,11 @@ fmi2Status fmi2DoStep(fmi2Component c, fmi2Real currentCommunicationPoint,
                       fmi2Real communicationStepSize,
                       fmi2Boolean noSetFMUStatePriorToCurrentPoint) {
     ModelInstance *inst = (ModelInstance *)c;
-    fmi2Status status;
-    double t = currentCommunicationPoint;
-    double h = communicationStepSize;
+    const double t = currentCommunicationPoint, h = communicationStepSize;
     (void)noSetFMUStatePriorToCurrentPoint;
     if (!check_state(inst, "fmi2DoStep", ST_STEP_COMPLETE)) return fmi2Error;
-    REJECT_IF(inst, !isfinite(h) || !(h > 0.0), "fmi2DoStep: communicationStepSize must be finite and > 0 (got %g).",
-              h);
-    REJECT_IF(inst, !isfinite(t) || fabs(t - inst->time) > 1e-9 * (1.0 + fabs(inst->time)),
-              "fmi2DoStep: currentCommunicationPoint %.17g does not match the FMU time %.17g.", t, inst->time);
-    status = model_do_step(inst, h);
-    if (status > fmi2Warning) {
-        inst->state = ST_STEP_FAILED;
-        return status;
-    }
-    inst->time = t + h;
-    return status;
+    if (check_step(inst, "fmi2DoStep", t, h) != fmi2OK) return fmi2Error;
+    return do_step(inst, t, h);
 }
 
 fmi2Status fmi2CancelStep(fmi2Component c) {

@@ -16,7 +16,13 @@
  *
  * Conventions (as the FMI 2.0 layer): a rejected call returns fmi3Error, logs
  * why and leaves the instance unchanged; no global mutable state. FMI 3.0 has
- * no memory callbacks: memory comes from calloc/free.
+ * no memory callbacks: the instance's allocator pair (cb.allocateMemory and
+ * cb.freeMemory, which fmu_common.h allocates with) is calloc/free.
+ *
+ * What both standards have is one body in fmu_common.h (the same messages but
+ * for the function's name); this file keeps the fmi3 signatures and what only
+ * FMI 3.0 has: typed variables, the independent variable, the instantiation
+ * token and the output arguments of fmi3DoStep.
  */
 #include <stdlib.h>
 
@@ -26,7 +32,7 @@
 #define FMU_API "fmi3"
 #define FMU_ERROR fmi3Error
 #define FMU_TYPE_NAMES {"Float64", "Int32", "Boolean", "String"}
-#define FMU_ALLOC(inst, size) ((void)(inst), calloc(1, (size)))
+#define FMU_STATE_ARG "FMUState"
 #include "fmu_common.h"
 
 #ifndef FMU_TIME_VR
@@ -63,11 +69,7 @@ void fmu_log(ModelInstance *inst, fmi2Status status, LogCategory category, const
     va_list args;
     size_t k;
 
-    if (inst == NULL || i3->logMessage == NULL) return;
-    if (status < fmi2Error) {
-        if (!inst->loggingOn) return;
-        if (!(inst->categories & (1u << category))) return;
-    }
+    if (inst == NULL || i3->logMessage == NULL || !log_wanted(inst, status, category)) return;
     va_start(args, fmt);
     vsnprintf(raw, sizeof raw, fmt, args);
     va_end(args);
@@ -83,12 +85,14 @@ void fmu_log(ModelInstance *inst, fmi2Status status, LogCategory category, const
     i3->logMessage(i3->env, (fmi3Status)status, LOG_CATEGORY_NAMES[category], text);
 }
 
-/* a function this FMU does not provide (its modelDescription.xml says so) */
-static fmi3Status unsupported(fmi3Instance instance, const char *why) {
-    if (instance == NULL) return fmi3Error;
-    LOG_ERR((ModelInstance *)instance, "%s", why);
-    return fmi3Error;
-}
+/* fmi3<NAME>(PARAMS), a function this FMU does not provide (its
+ * modelDescription.xml says so): USED marks its parameters but instance used;
+ * it answers fmi3Error with the log message "fmi3<NAME>: <WHY>" */
+#define UNSUPPORTED(NAME, PARAMS, USED, WHY)                                        \
+    fmi3Status fmi3##NAME PARAMS {                                                  \
+        USED;                                                                       \
+        return (fmi3Status)unsupported(instance, "fmi3" #NAME ": " WHY);            \
+    }
 
 /* --------------------------------------------------------------------------
  * common functions
@@ -98,46 +102,37 @@ const char *fmi3GetVersion(void) { return fmi3Version; }
 
 fmi3Status fmi3SetDebugLogging(fmi3Instance instance, fmi3Boolean loggingOn, size_t nCategories,
                                const fmi3String categories[]) {
-    ModelInstance *inst = (ModelInstance *)instance;
-    unsigned mask = 0;
-    size_t i;
-    int k;
-    if (inst == NULL) return fmi3Error;
-    REJECT_IF(inst, nCategories > 0 && categories == NULL,
-              "fmi3SetDebugLogging: categories is NULL with nCategories = %lu.", (unsigned long)nCategories);
-    for (i = 0; i < nCategories; i++) {
-        int found = 0;
-        for (k = 0; k < LOG_N_CATEGORIES; k++)
-            if (categories[i] != NULL && strcmp(categories[i], LOG_CATEGORY_NAMES[k]) == 0) {
-                mask |= 1u << k;
-                found = 1;
-            }
-        REJECT_IF(inst, !found, "fmi3SetDebugLogging: unknown log category \"%s\".",
-                  categories[i] ? categories[i] : "(null)");
-    }
-    inst->loggingOn = loggingOn ? fmi2True : fmi2False;
-    inst->categories = nCategories == 0 ? (1u << LOG_N_CATEGORIES) - 1u : mask;
-    return fmi3OK;
+    return (fmi3Status)set_debug_logging((ModelInstance *)instance, "fmi3SetDebugLogging", loggingOn, nCategories,
+                                         categories);
 }
 
-/* a stack instance that only routes a refused instantiation's message to the logger */
+/* a stack instance that routes a refused instantiation's message to the logger,
+ * and that a new instance is a copy of: the allocator pair calloc/free */
 static void message_only(Instance3 *tmp, fmi3String instanceName, fmi3InstanceEnvironment env,
                          fmi3LogMessageCallback logMessage) {
     memset(tmp, 0, sizeof *tmp);
     tmp->base.instanceName = (char *)(instanceName ? instanceName : "?");
+    tmp->base.cb.allocateMemory = calloc;
+    tmp->base.cb.freeMemory = free;
     tmp->env = env;
     tmp->logMessage = logMessage;
+}
+
+/* the answer of an instantiation other than Co-Simulation: NULL, and the log message why */
+static fmi3Instance co_simulation_only(const char *fname, fmi3String instanceName, fmi3InstanceEnvironment env,
+                                       fmi3LogMessageCallback logMessage) {
+    Instance3 tmp;
+    message_only(&tmp, instanceName, env, logMessage);
+    LOG_ERR(&tmp.base, "%s: %s supports Co-Simulation only.", fname, MODEL_IDENTIFIER_STR);
+    return NULL;
 }
 
 fmi3Instance fmi3InstantiateModelExchange(fmi3String instanceName, fmi3String instantiationToken,
                                           fmi3String resourcePath, fmi3Boolean visible, fmi3Boolean loggingOn,
                                           fmi3InstanceEnvironment instanceEnvironment,
                                           fmi3LogMessageCallback logMessage) {
-    Instance3 tmp;
     (void)instantiationToken; (void)resourcePath; (void)visible; (void)loggingOn;
-    message_only(&tmp, instanceName, instanceEnvironment, logMessage);
-    LOG_ERR(&tmp.base, "fmi3InstantiateModelExchange: %s supports Co-Simulation only.", MODEL_IDENTIFIER_STR);
-    return NULL;
+    return co_simulation_only("fmi3InstantiateModelExchange", instanceName, instanceEnvironment, logMessage);
 }
 
 fmi3Instance fmi3InstantiateScheduledExecution(fmi3String instanceName, fmi3String instantiationToken,
@@ -146,12 +141,9 @@ fmi3Instance fmi3InstantiateScheduledExecution(fmi3String instanceName, fmi3Stri
                                                fmi3LogMessageCallback logMessage, fmi3ClockUpdateCallback clockUpdate,
                                                fmi3LockPreemptionCallback lockPreemption,
                                                fmi3UnlockPreemptionCallback unlockPreemption) {
-    Instance3 tmp;
     (void)instantiationToken; (void)resourcePath; (void)visible; (void)loggingOn;
     (void)clockUpdate; (void)lockPreemption; (void)unlockPreemption;
-    message_only(&tmp, instanceName, instanceEnvironment, logMessage);
-    LOG_ERR(&tmp.base, "fmi3InstantiateScheduledExecution: %s supports Co-Simulation only.", MODEL_IDENTIFIER_STR);
-    return NULL;
+    return co_simulation_only("fmi3InstantiateScheduledExecution", instanceName, instanceEnvironment, logMessage);
 }
 
 fmi3Instance fmi3InstantiateCoSimulation(fmi3String instanceName, fmi3String instantiationToken,
@@ -162,9 +154,7 @@ fmi3Instance fmi3InstantiateCoSimulation(fmi3String instanceName, fmi3String ins
                                          fmi3InstanceEnvironment instanceEnvironment,
                                          fmi3LogMessageCallback logMessage,
                                          fmi3IntermediateUpdateCallback intermediateUpdate) {
-    Instance3 tmp, *i3;
-    char *name;
-    size_t len;
+    Instance3 tmp;
     (void)resourcePath; (void)visible; (void)earlyReturnAllowed; (void)requiredIntermediateVariables;
     (void)intermediateUpdate; /* never called: providesIntermediateUpdate is false */
 
@@ -180,69 +170,33 @@ fmi3Instance fmi3InstantiateCoSimulation(fmi3String instanceName, fmi3String ins
     FAIL_IF(&tmp.base, nRequiredIntermediateVariables > 0, NULL,
             "fmi3InstantiateCoSimulation: %lu required intermediate variables, but %s provides no intermediate "
             "update.", (unsigned long)nRequiredIntermediateVariables, MODEL_IDENTIFIER_STR);
-
-    len = strlen(instanceName);
-    i3 = (Instance3 *)calloc(1, sizeof(Instance3));
-    name = i3 != NULL ? (char *)calloc(len + 1, 1) : NULL;
-    if (name == NULL) free(i3);
-    FAIL_IF(&tmp.base, name == NULL, NULL, "fmi3InstantiateCoSimulation: out of memory.");
-    memcpy(name, instanceName, len + 1);
-    i3->base.instanceName = name;
-    i3->env = instanceEnvironment;
-    i3->logMessage = logMessage;
-    i3->base.loggingOn = loggingOn ? fmi2True : fmi2False;
-    i3->base.categories = (1u << LOG_N_CATEGORIES) - 1u;
-    start_over(&i3->base);
-    fmu_log(&i3->base, fmi2OK, LOG_EVENTS, "fmi3InstantiateCoSimulation: %s instantiated.", MODEL_IDENTIFIER_STR);
-    return (fmi3Instance)i3;
+    return (fmi3Instance)new_instance(&tmp.base, sizeof tmp, "fmi3InstantiateCoSimulation", loggingOn);
 }
 
-void fmi3FreeInstance(fmi3Instance instance) {
-    Instance3 *i3 = (Instance3 *)instance;
-    if (i3 == NULL) return;
-    free(i3->base.instanceName);
-    free(i3);
-}
+void fmi3FreeInstance(fmi3Instance instance) { free_instance((ModelInstance *)instance); }
 
 fmi3Status fmi3EnterInitializationMode(fmi3Instance instance, fmi3Boolean toleranceDefined, fmi3Float64 tolerance,
                                        fmi3Float64 startTime, fmi3Boolean stopTimeDefined, fmi3Float64 stopTime) {
     ModelInstance *inst = (ModelInstance *)instance;
+    const char *fname = "fmi3EnterInitializationMode";
     (void)toleranceDefined;
     (void)tolerance;
-    if (!check_state(inst, "fmi3EnterInitializationMode", ST_INSTANTIATED)) return fmi3Error;
-    REJECT_IF(inst, !isfinite(startTime), "fmi3EnterInitializationMode: startTime must be finite.");
-    REJECT_IF(inst, stopTimeDefined && !(stopTime >= startTime), "fmi3EnterInitializationMode: stopTime < startTime.");
-    inst->startTime = startTime;
-    inst->time = startTime;
-    inst->state = ST_INIT_MODE;
-    model_initialize(inst);
-    return fmi3OK;
+    if (setup_experiment(inst, fname, startTime, stopTimeDefined, stopTime) != fmi2OK) return fmi3Error;
+    return (fmi3Status)enter_initialization(inst, fname);
 }
 
 fmi3Status fmi3ExitInitializationMode(fmi3Instance instance) {
-    ModelInstance *inst = (ModelInstance *)instance;
-    if (!check_state(inst, "fmi3ExitInitializationMode", ST_INIT_MODE)) return fmi3Error;
-    model_initialize(inst);
-    inst->state = ST_STEP_COMPLETE; /* Step Mode: no event mode */
-    return fmi3OK;
+    return (fmi3Status)exit_initialization((ModelInstance *)instance, "fmi3ExitInitializationMode");
 }
 
-fmi3Status fmi3EnterEventMode(fmi3Instance instance) {
-    return unsupported(instance, "fmi3EnterEventMode: not supported (hasEventMode = false).");
-}
+UNSUPPORTED(EnterEventMode, (fmi3Instance instance), (void)0, "not supported (hasEventMode = false).")
 
 fmi3Status fmi3Terminate(fmi3Instance instance) {
-    ModelInstance *inst = (ModelInstance *)instance;
-    if (!check_state(inst, "fmi3Terminate", ST_STEP_COMPLETE | ST_STEP_FAILED)) return fmi3Error;
-    inst->state = ST_TERMINATED;
-    return fmi3OK;
+    return (fmi3Status)terminate_instance((ModelInstance *)instance, "fmi3Terminate");
 }
 
 fmi3Status fmi3Reset(fmi3Instance instance) {
-    ModelInstance *inst = (ModelInstance *)instance;
-    if (!check_state(inst, "fmi3Reset", ALL_STATES)) return fmi3Error;
-    start_over(inst);
-    return fmi3OK;
+    return (fmi3Status)reset_instance((ModelInstance *)instance, "fmi3Reset");
 }
 
 /* --------------------------------------------------------------------------
@@ -291,12 +245,11 @@ static fmi2Status set_string(ModelInstance *inst, fmi2ValueReference vr, fmi3Str
  * table type VT), as FMI2_GET_SET; IS_TIME(vr): the independent variable
  * (Float64 only), read as the FMU's time (GET_TIME(i)) and never set */
 #define FMI3_GET_SET(T, CTYPE, VT, GET_HOOK, SET_HOOK, IS_TIME, GET_TIME)                              \
-    fmi3Status fmi3Get##T(fmi3Instance instance, const fmi3ValueReference vr[], size_t nvr,          \
+    fmi3Status fmi3Get##T(fmi3Instance instance, const fmi3ValueReference vr[], size_t nvr,            \
                           CTYPE value[], size_t nValues) {                                             \
         ModelInstance *inst = (ModelInstance *)instance;                                               \
         size_t i;                                                                                      \
-        if (!check_state(inst, "fmi3Get" #T, GET_STATES)) return fmi3Error;                            \
-        if (!check_args(inst, "fmi3Get" #T, vr, nvr, value)) return fmi3Error;                         \
+        if (!check_call(inst, "fmi3Get" #T, GET_STATES, vr, nvr, value)) return fmi3Error;             \
         if (!check_counts(inst, "fmi3Get" #T, nvr, nValues)) return fmi3Error;                         \
         for (i = 0; i < nvr; i++) {                                                                    \
             GET_TIME(i)                                                                                \
@@ -305,20 +258,18 @@ static fmi2Status set_string(ModelInstance *inst, fmi2ValueReference vr, fmi3Str
         }                                                                                              \
         return fmi3OK;                                                                                 \
     }                                                                                                  \
-    fmi3Status fmi3Set##T(fmi3Instance instance, const fmi3ValueReference vr[], size_t nvr,          \
+    fmi3Status fmi3Set##T(fmi3Instance instance, const fmi3ValueReference vr[], size_t nvr,            \
                           const CTYPE value[], size_t nValues) {                                       \
         ModelInstance *inst = (ModelInstance *)instance;                                               \
         const VarInfo *v;                                                                              \
         size_t i;                                                                                      \
-        if (!check_state(inst, "fmi3Set" #T, ALL_STATES)) return fmi3Error;                            \
-        if (!check_args(inst, "fmi3Set" #T, vr, nvr, value)) return fmi3Error;                         \
+        if (!check_call(inst, "fmi3Set" #T, ALL_STATES, vr, nvr, value)) return fmi3Error;             \
         if (!check_counts(inst, "fmi3Set" #T, nvr, nValues)) return fmi3Error;                         \
         for (i = 0; i < nvr; i++) {                                                                    \
-            REJECT_IF(inst, IS_TIME(vr[i]), "fmi3Set" #T ": time (vr %u) is the independent variable; "  \
+            REJECT_IF(inst, IS_TIME(vr[i]), "fmi3Set" #T ": time (vr %u) is the independent variable; " \
                       "it cannot be set.", (unsigned)vr[i]);                                           \
-            v = lookup(inst, "fmi3Set" #T, vr[i], VT);                                                 \
-            if (v == NULL || !check_settable(inst, "fmi3Set" #T, v)) return fmi3Error;                 \
-            if (SET_HOOK(inst, vr[i], value[i]) > fmi2Warning) return fmi3Error;                       \
+            v = settable_var(inst, "fmi3Set" #T, vr[i], VT);                                           \
+            if (v == NULL || SET_HOOK(inst, vr[i], value[i]) > fmi2Warning) return fmi3Error;          \
             after_set(inst, v);                                                                        \
         }                                                                                              \
         return fmi3OK;                                                                                 \
@@ -397,83 +348,31 @@ fmi3Status fmi3SetClock(fmi3Instance instance, const fmi3ValueReference vr[], si
  * ------------------------------------------------------------------------ */
 
 fmi3Status fmi3GetFMUState(fmi3Instance instance, fmi3FMUState *FMUState) {
-    ModelInstance *inst = (ModelInstance *)instance;
-    FmuStateObject *o;
-    if (!check_state(inst, "fmi3GetFMUState", ALL_STATES)) return fmi3Error;
-    REJECT_IF(inst, FMUState == NULL, "fmi3GetFMUState: FMUState is NULL.");
-    o = state_to_write(inst, "fmi3GetFMUState", FMUState);
-    if (o == NULL) return fmi3Error;
-    capture(inst, &o->payload);
-    *FMUState = (fmi3FMUState)o;
-    return fmi3OK;
+    return (fmi3Status)get_fmu_state((ModelInstance *)instance, "fmi3GetFMUState", FMUState);
 }
 
 fmi3Status fmi3SetFMUState(fmi3Instance instance, fmi3FMUState FMUState) {
-    ModelInstance *inst = (ModelInstance *)instance;
-    FmuStateObject *o;
-    if (!check_state(inst, "fmi3SetFMUState", SET_STATE_STATES)) return fmi3Error;
-    o = as_state(inst, "fmi3SetFMUState", FMUState);
-    if (o == NULL) return fmi3Error;
-    if (check_payload(inst, "fmi3SetFMUState", &o->payload) != fmi2OK) return fmi3Error;
-    /* time and model data only: the state machine stays where it is */
-    inst->time = o->payload.time;
-    inst->startTime = o->payload.startTime;
-    memcpy(&inst->data, &o->payload.data, sizeof(ModelData));
-    model_data_replaced(inst);
-    return fmi3OK;
+    return (fmi3Status)set_fmu_state((ModelInstance *)instance, "fmi3SetFMUState", FMUState);
 }
 
 fmi3Status fmi3FreeFMUState(fmi3Instance instance, fmi3FMUState *FMUState) {
-    ModelInstance *inst = (ModelInstance *)instance;
-    FmuStateObject *o;
-    if (inst == NULL) return fmi3Error;
-    REJECT_IF(inst, FMUState == NULL, "fmi3FreeFMUState: FMUState is NULL.");
-    if (*FMUState == NULL) return fmi3OK;
-    o = as_state(inst, "fmi3FreeFMUState", *FMUState);
-    if (o == NULL) return fmi3Error;
-    o->magic = 0;
-    free(o);
-    *FMUState = NULL;
-    return fmi3OK;
+    return (fmi3Status)free_fmu_state((ModelInstance *)instance, "fmi3FreeFMUState", FMUState);
 }
 
 fmi3Status fmi3SerializedFMUStateSize(fmi3Instance instance, fmi3FMUState FMUState, size_t *size) {
-    ModelInstance *inst = (ModelInstance *)instance;
-    if (!check_state(inst, "fmi3SerializedFMUStateSize", ALL_STATES)) return fmi3Error;
-    if (as_state(inst, "fmi3SerializedFMUStateSize", FMUState) == NULL) return fmi3Error;
-    REJECT_IF(inst, size == NULL, "fmi3SerializedFMUStateSize: size is NULL.");
-    *size = SERIAL_SIZE;
-    return fmi3OK;
+    return (fmi3Status)serialized_state_size((ModelInstance *)instance, "fmi3SerializedFMUStateSize", FMUState, size);
 }
 
 fmi3Status fmi3SerializeFMUState(fmi3Instance instance, fmi3FMUState FMUState, fmi3Byte serializedState[],
                                  size_t size) {
-    ModelInstance *inst = (ModelInstance *)instance;
-    FmuStateObject *o;
-    if (!check_state(inst, "fmi3SerializeFMUState", ALL_STATES)) return fmi3Error;
-    o = as_state(inst, "fmi3SerializeFMUState", FMUState);
-    if (o == NULL) return fmi3Error;
-    REJECT_IF(inst, serializedState == NULL, "fmi3SerializeFMUState: serializedState is NULL.");
-    REJECT_IF(inst, size < SERIAL_SIZE, "fmi3SerializeFMUState: buffer of %lu bytes is too small (%lu needed).",
-              (unsigned long)size, (unsigned long)SERIAL_SIZE);
-    serialize_state(o, serializedState);
-    return fmi3OK;
+    return (fmi3Status)serialize_fmu_state((ModelInstance *)instance, "fmi3SerializeFMUState", FMUState,
+                                           serializedState, size);
 }
 
 fmi3Status fmi3DeserializeFMUState(fmi3Instance instance, const fmi3Byte serializedState[], size_t size,
                                    fmi3FMUState *FMUState) {
-    ModelInstance *inst = (ModelInstance *)instance;
-    const char *fn = "fmi3DeserializeFMUState";
-    StatePayload p;
-    FmuStateObject *o;
-    if (!check_state(inst, fn, ALL_STATES)) return fmi3Error;
-    REJECT_IF(inst, serializedState == NULL || FMUState == NULL, "%s: NULL argument.", fn);
-    if (deserialize_payload(inst, fn, serializedState, size, &p) != fmi2OK) return fmi3Error;
-    o = state_to_write(inst, fn, FMUState);
-    if (o == NULL) return fmi3Error;
-    memcpy(&o->payload, &p, sizeof p);
-    *FMUState = (fmi3FMUState)o;
-    return fmi3OK;
+    return (fmi3Status)deserialize_fmu_state((ModelInstance *)instance, "fmi3DeserializeFMUState", serializedState,
+                                             size, FMUState);
 }
 
 /* --------------------------------------------------------------------------
@@ -490,203 +389,109 @@ fmi3Status fmi3DoStep(fmi3Instance instance, fmi3Float64 currentCommunicationPoi
     if (!check_state(inst, "fmi3DoStep", ST_STEP_COMPLETE)) return fmi3Error;
     REJECT_IF(inst, eventHandlingNeeded == NULL || terminateSimulation == NULL || earlyReturn == NULL ||
               lastSuccessfulTime == NULL, "fmi3DoStep: NULL output argument.");
-    REJECT_IF(inst, !isfinite(h) || !(h > 0.0), "fmi3DoStep: communicationStepSize must be finite and > 0 (got %g).",
-              h);
-    REJECT_IF(inst, !isfinite(t) || fabs(t - inst->time) > 1e-9 * (1.0 + fabs(inst->time)),
-              "fmi3DoStep: currentCommunicationPoint %.17g does not match the FMU time %.17g.", t, inst->time);
+    if (check_step(inst, "fmi3DoStep", t, h) != fmi2OK) return fmi3Error;
     *eventHandlingNeeded = fmi3False;
     *terminateSimulation = fmi3False;
     *earlyReturn = fmi3False;
-    status = model_do_step(inst, h);
-    if (status > fmi2Warning) {
-        inst->state = ST_STEP_FAILED;
-        *lastSuccessfulTime = inst->time;
-        return (fmi3Status)status;
-    }
-    inst->time = t + h;
-    *lastSuccessfulTime = inst->time;
+    status = do_step(inst, t, h);
+    *lastSuccessfulTime = inst->time; /* t + h, or t if the step failed */
     return (fmi3Status)status;
 }
 
-fmi3Status fmi3EnterStepMode(fmi3Instance instance) {
-    return unsupported(instance, "fmi3EnterStepMode: not supported (no event mode: the FMU is in Step Mode after "
-                       "fmi3ExitInitializationMode).");
-}
+UNSUPPORTED(EnterStepMode, (fmi3Instance instance), (void)0,
+            "not supported (no event mode: the FMU is in Step Mode after fmi3ExitInitializationMode).")
 
-fmi3Status fmi3GetOutputDerivatives(fmi3Instance instance, const fmi3ValueReference vr[], size_t nvr,
-                                    const fmi3Int32 orders[], fmi3Float64 values[], size_t nValues) {
-    (void)vr; (void)nvr; (void)orders; (void)values; (void)nValues;
-    return unsupported(instance, "fmi3GetOutputDerivatives: not supported (maxOutputDerivativeOrder = 0).");
-}
+UNSUPPORTED(GetOutputDerivatives, (fmi3Instance instance, const fmi3ValueReference vr[], size_t nvr,
+                                   const fmi3Int32 orders[], fmi3Float64 values[], size_t nValues),
+            ((void)vr, (void)nvr, (void)orders, (void)values, (void)nValues),
+            "not supported (maxOutputDerivativeOrder = 0).")
 
 /* --------------------------------------------------------------------------
  * what this FMU does not provide: fmi3Error and a log message
  * ------------------------------------------------------------------------ */
 
-fmi3Status fmi3GetNumberOfVariableDependencies(fmi3Instance instance, fmi3ValueReference valueReference,
-                                               size_t *nDependencies) {
-    (void)valueReference; (void)nDependencies;
-    return unsupported(instance, "fmi3GetNumberOfVariableDependencies: not supported "
-                       "(providesPerElementDependencies = false).");
-}
+UNSUPPORTED(GetNumberOfVariableDependencies,
+            (fmi3Instance instance, fmi3ValueReference valueReference, size_t *nDependencies),
+            ((void)valueReference, (void)nDependencies), "not supported (providesPerElementDependencies = false).")
 
-fmi3Status fmi3GetVariableDependencies(fmi3Instance instance, fmi3ValueReference dependent,
-                                       size_t elementIndicesOfDependent[], fmi3ValueReference independents[],
-                                       size_t elementIndicesOfIndependents[], fmi3DependencyKind dependencyKinds[],
-                                       size_t nDependencies) {
-    (void)dependent; (void)elementIndicesOfDependent; (void)independents; (void)elementIndicesOfIndependents;
-    (void)dependencyKinds; (void)nDependencies;
-    return unsupported(instance, "fmi3GetVariableDependencies: not supported "
-                       "(providesPerElementDependencies = false).");
-}
+UNSUPPORTED(GetVariableDependencies, (fmi3Instance instance, fmi3ValueReference dependent,
+                                      size_t elementIndicesOfDependent[], fmi3ValueReference independents[],
+                                      size_t elementIndicesOfIndependents[], fmi3DependencyKind dependencyKinds[],
+                                      size_t nDependencies),
+            ((void)dependent, (void)elementIndicesOfDependent, (void)independents, (void)elementIndicesOfIndependents,
+             (void)dependencyKinds, (void)nDependencies),
+            "not supported (providesPerElementDependencies = false).")
 
-fmi3Status fmi3GetDirectionalDerivative(fmi3Instance instance, const fmi3ValueReference unknowns[], size_t nUnknowns,
-                                        const fmi3ValueReference knowns[], size_t nKnowns, const fmi3Float64 seed[],
-                                        size_t nSeed, fmi3Float64 sensitivity[], size_t nSensitivity) {
-    (void)unknowns; (void)nUnknowns; (void)knowns; (void)nKnowns; (void)seed; (void)nSeed; (void)sensitivity;
-    (void)nSensitivity;
-    return unsupported(instance, "fmi3GetDirectionalDerivative: not supported "
-                       "(providesDirectionalDerivatives = false).");
-}
+/* the parameters of fmi3GetDirectionalDerivative and fmi3GetAdjointDerivative */
+#define DERIVATIVE_PARAMS (fmi3Instance instance, const fmi3ValueReference unknowns[], size_t nUnknowns,              \
+                           const fmi3ValueReference knowns[], size_t nKnowns, const fmi3Float64 seed[], size_t nSeed, \
+                           fmi3Float64 sensitivity[], size_t nSensitivity)
+#define DERIVATIVE_USED ((void)unknowns, (void)nUnknowns, (void)knowns, (void)nKnowns, (void)seed, (void)nSeed, \
+                         (void)sensitivity, (void)nSensitivity)
+UNSUPPORTED(GetDirectionalDerivative, DERIVATIVE_PARAMS, DERIVATIVE_USED,
+            "not supported (providesDirectionalDerivatives = false).")
+UNSUPPORTED(GetAdjointDerivative, DERIVATIVE_PARAMS, DERIVATIVE_USED,
+            "not supported (providesAdjointDerivatives = false).")
 
-fmi3Status fmi3GetAdjointDerivative(fmi3Instance instance, const fmi3ValueReference unknowns[], size_t nUnknowns,
-                                    const fmi3ValueReference knowns[], size_t nKnowns, const fmi3Float64 seed[],
-                                    size_t nSeed, fmi3Float64 sensitivity[], size_t nSensitivity) {
-    (void)unknowns; (void)nUnknowns; (void)knowns; (void)nKnowns; (void)seed; (void)nSeed; (void)sensitivity;
-    (void)nSensitivity;
-    return unsupported(instance, "fmi3GetAdjointDerivative: not supported (providesAdjointDerivatives = false).");
-}
+UNSUPPORTED(EnterConfigurationMode, (fmi3Instance instance), (void)0, "not supported (no structural parameters).")
+UNSUPPORTED(ExitConfigurationMode, (fmi3Instance instance), (void)0, "not supported (no structural parameters).")
 
-fmi3Status fmi3EnterConfigurationMode(fmi3Instance instance) {
-    return unsupported(instance, "fmi3EnterConfigurationMode: not supported (no structural parameters).");
-}
+/* the clock functions (parameters: instance, vr, nvr and the ones given): the FMU has no clocks */
+#define CLOCK_PARAMS(...) (fmi3Instance instance, const fmi3ValueReference vr[], size_t nvr, __VA_ARGS__)
+#define NO_CLOCKS "not supported (the FMU has no clocks)."
+UNSUPPORTED(GetIntervalDecimal, CLOCK_PARAMS(fmi3Float64 intervals[], fmi3IntervalQualifier qualifiers[]),
+            ((void)vr, (void)nvr, (void)intervals, (void)qualifiers), NO_CLOCKS)
+UNSUPPORTED(GetIntervalFraction,
+            CLOCK_PARAMS(fmi3UInt64 counters[], fmi3UInt64 resolutions[], fmi3IntervalQualifier qualifiers[]),
+            ((void)vr, (void)nvr, (void)counters, (void)resolutions, (void)qualifiers), NO_CLOCKS)
+UNSUPPORTED(GetShiftDecimal, CLOCK_PARAMS(fmi3Float64 shifts[]), ((void)vr, (void)nvr, (void)shifts), NO_CLOCKS)
+UNSUPPORTED(GetShiftFraction, CLOCK_PARAMS(fmi3UInt64 counters[], fmi3UInt64 resolutions[]),
+            ((void)vr, (void)nvr, (void)counters, (void)resolutions), NO_CLOCKS)
+UNSUPPORTED(SetIntervalDecimal, CLOCK_PARAMS(const fmi3Float64 intervals[]),
+            ((void)vr, (void)nvr, (void)intervals), NO_CLOCKS)
+UNSUPPORTED(SetIntervalFraction, CLOCK_PARAMS(const fmi3UInt64 counters[], const fmi3UInt64 resolutions[]),
+            ((void)vr, (void)nvr, (void)counters, (void)resolutions), NO_CLOCKS)
+UNSUPPORTED(SetShiftDecimal, CLOCK_PARAMS(const fmi3Float64 shifts[]), ((void)vr, (void)nvr, (void)shifts), NO_CLOCKS)
+UNSUPPORTED(SetShiftFraction, CLOCK_PARAMS(const fmi3UInt64 counters[], const fmi3UInt64 resolutions[]),
+            ((void)vr, (void)nvr, (void)counters, (void)resolutions), NO_CLOCKS)
 
-fmi3Status fmi3ExitConfigurationMode(fmi3Instance instance) {
-    return unsupported(instance, "fmi3ExitConfigurationMode: not supported (no structural parameters).");
-}
+UNSUPPORTED(EvaluateDiscreteStates, (fmi3Instance instance), (void)0,
+            "not supported (providesEvaluateDiscreteStates = false).")
 
-#define NO_CLOCKS(instance, fname) unsupported((instance), fname ": not supported (the FMU has no clocks).")
-
-fmi3Status fmi3GetIntervalDecimal(fmi3Instance instance, const fmi3ValueReference vr[], size_t nvr,
-                                  fmi3Float64 intervals[], fmi3IntervalQualifier qualifiers[]) {
-    (void)vr; (void)nvr; (void)intervals; (void)qualifiers;
-    return NO_CLOCKS(instance, "fmi3GetIntervalDecimal");
-}
-
-fmi3Status fmi3GetIntervalFraction(fmi3Instance instance, const fmi3ValueReference vr[], size_t nvr,
-                                   fmi3UInt64 counters[], fmi3UInt64 resolutions[],
-                                   fmi3IntervalQualifier qualifiers[]) {
-    (void)vr; (void)nvr; (void)counters; (void)resolutions; (void)qualifiers;
-    return NO_CLOCKS(instance, "fmi3GetIntervalFraction");
-}
-
-fmi3Status fmi3GetShiftDecimal(fmi3Instance instance, const fmi3ValueReference vr[], size_t nvr, fmi3Float64 shifts[]) {
-    (void)vr; (void)nvr; (void)shifts;
-    return NO_CLOCKS(instance, "fmi3GetShiftDecimal");
-}
-
-fmi3Status fmi3GetShiftFraction(fmi3Instance instance, const fmi3ValueReference vr[], size_t nvr,
-                                fmi3UInt64 counters[], fmi3UInt64 resolutions[]) {
-    (void)vr; (void)nvr; (void)counters; (void)resolutions;
-    return NO_CLOCKS(instance, "fmi3GetShiftFraction");
-}
-
-fmi3Status fmi3SetIntervalDecimal(fmi3Instance instance, const fmi3ValueReference vr[], size_t nvr,
-                                  const fmi3Float64 intervals[]) {
-    (void)vr; (void)nvr; (void)intervals;
-    return NO_CLOCKS(instance, "fmi3SetIntervalDecimal");
-}
-
-fmi3Status fmi3SetIntervalFraction(fmi3Instance instance, const fmi3ValueReference vr[], size_t nvr,
-                                   const fmi3UInt64 counters[], const fmi3UInt64 resolutions[]) {
-    (void)vr; (void)nvr; (void)counters; (void)resolutions;
-    return NO_CLOCKS(instance, "fmi3SetIntervalFraction");
-}
-
-fmi3Status fmi3SetShiftDecimal(fmi3Instance instance, const fmi3ValueReference vr[], size_t nvr,
-                               const fmi3Float64 shifts[]) {
-    (void)vr; (void)nvr; (void)shifts;
-    return NO_CLOCKS(instance, "fmi3SetShiftDecimal");
-}
-
-fmi3Status fmi3SetShiftFraction(fmi3Instance instance, const fmi3ValueReference vr[], size_t nvr,
-                                const fmi3UInt64 counters[], const fmi3UInt64 resolutions[]) {
-    (void)vr; (void)nvr; (void)counters; (void)resolutions;
-    return NO_CLOCKS(instance, "fmi3SetShiftFraction");
-}
-
-fmi3Status fmi3EvaluateDiscreteStates(fmi3Instance instance) {
-    return unsupported(instance, "fmi3EvaluateDiscreteStates: not supported (providesEvaluateDiscreteStates = false).");
-}
-
-fmi3Status fmi3UpdateDiscreteStates(fmi3Instance instance, fmi3Boolean *discreteStatesNeedUpdate,
-                                    fmi3Boolean *terminateSimulation, fmi3Boolean *nominalsOfContinuousStatesChanged,
-                                    fmi3Boolean *valuesOfContinuousStatesChanged, fmi3Boolean *nextEventTimeDefined,
-                                    fmi3Float64 *nextEventTime) {
-    (void)discreteStatesNeedUpdate; (void)terminateSimulation; (void)nominalsOfContinuousStatesChanged;
-    (void)valuesOfContinuousStatesChanged; (void)nextEventTimeDefined; (void)nextEventTime;
-    return unsupported(instance, "fmi3UpdateDiscreteStates: not supported (hasEventMode = false).");
-}
+UNSUPPORTED(UpdateDiscreteStates, (fmi3Instance instance, fmi3Boolean *discreteStatesNeedUpdate,
+                                   fmi3Boolean *terminateSimulation, fmi3Boolean *nominalsOfContinuousStatesChanged,
+                                   fmi3Boolean *valuesOfContinuousStatesChanged, fmi3Boolean *nextEventTimeDefined,
+                                   fmi3Float64 *nextEventTime),
+            ((void)discreteStatesNeedUpdate, (void)terminateSimulation, (void)nominalsOfContinuousStatesChanged,
+             (void)valuesOfContinuousStatesChanged, (void)nextEventTimeDefined, (void)nextEventTime),
+            "not supported (hasEventMode = false).")
 
 /* Model Exchange and Scheduled Execution: never instantiated, so never reached
  * with an instance of this FMU; they answer as for any other instance */
-#define ME_ONLY(instance, fname) unsupported((instance), fname ": Model Exchange only; this FMU is Co-Simulation.")
+#define ME_ONLY "Model Exchange only; this FMU is Co-Simulation."
 
-fmi3Status fmi3EnterContinuousTimeMode(fmi3Instance instance) {
-    return ME_ONLY(instance, "fmi3EnterContinuousTimeMode");
-}
+UNSUPPORTED(EnterContinuousTimeMode, (fmi3Instance instance), (void)0, ME_ONLY)
+UNSUPPORTED(CompletedIntegratorStep, (fmi3Instance instance, fmi3Boolean noSetFMUStatePriorToCurrentPoint,
+                                      fmi3Boolean *enterEventMode, fmi3Boolean *terminateSimulation),
+            ((void)noSetFMUStatePriorToCurrentPoint, (void)enterEventMode, (void)terminateSimulation), ME_ONLY)
+UNSUPPORTED(SetTime, (fmi3Instance instance, fmi3Float64 time), (void)time, ME_ONLY)
+UNSUPPORTED(SetContinuousStates,
+            (fmi3Instance instance, const fmi3Float64 continuousStates[], size_t nContinuousStates),
+            ((void)continuousStates, (void)nContinuousStates), ME_ONLY)
+UNSUPPORTED(GetContinuousStateDerivatives,
+            (fmi3Instance instance, fmi3Float64 derivatives[], size_t nContinuousStates),
+            ((void)derivatives, (void)nContinuousStates), ME_ONLY)
+UNSUPPORTED(GetEventIndicators, (fmi3Instance instance, fmi3Float64 eventIndicators[], size_t nEventIndicators),
+            ((void)eventIndicators, (void)nEventIndicators), ME_ONLY)
+UNSUPPORTED(GetContinuousStates, (fmi3Instance instance, fmi3Float64 continuousStates[], size_t nContinuousStates),
+            ((void)continuousStates, (void)nContinuousStates), ME_ONLY)
+UNSUPPORTED(GetNominalsOfContinuousStates, (fmi3Instance instance, fmi3Float64 nominals[], size_t nContinuousStates),
+            ((void)nominals, (void)nContinuousStates), ME_ONLY)
+UNSUPPORTED(GetNumberOfEventIndicators, (fmi3Instance instance, size_t *nEventIndicators),
+            (void)nEventIndicators, ME_ONLY)
+UNSUPPORTED(GetNumberOfContinuousStates, (fmi3Instance instance, size_t *nContinuousStates),
+            (void)nContinuousStates, ME_ONLY)
 
-fmi3Status fmi3CompletedIntegratorStep(fmi3Instance instance, fmi3Boolean noSetFMUStatePriorToCurrentPoint,
-                                       fmi3Boolean *enterEventMode, fmi3Boolean *terminateSimulation) {
-    (void)noSetFMUStatePriorToCurrentPoint; (void)enterEventMode; (void)terminateSimulation;
-    return ME_ONLY(instance, "fmi3CompletedIntegratorStep");
-}
-
-fmi3Status fmi3SetTime(fmi3Instance instance, fmi3Float64 time) {
-    (void)time;
-    return ME_ONLY(instance, "fmi3SetTime");
-}
-
-fmi3Status fmi3SetContinuousStates(fmi3Instance instance, const fmi3Float64 continuousStates[],
-                                   size_t nContinuousStates) {
-    (void)continuousStates; (void)nContinuousStates;
-    return ME_ONLY(instance, "fmi3SetContinuousStates");
-}
-
-fmi3Status fmi3GetContinuousStateDerivatives(fmi3Instance instance, fmi3Float64 derivatives[],
-                                             size_t nContinuousStates) {
-    (void)derivatives; (void)nContinuousStates;
-    return ME_ONLY(instance, "fmi3GetContinuousStateDerivatives");
-}
-
-fmi3Status fmi3GetEventIndicators(fmi3Instance instance, fmi3Float64 eventIndicators[], size_t nEventIndicators) {
-    (void)eventIndicators; (void)nEventIndicators;
-    return ME_ONLY(instance, "fmi3GetEventIndicators");
-}
-
-fmi3Status fmi3GetContinuousStates(fmi3Instance instance, fmi3Float64 continuousStates[], size_t nContinuousStates) {
-    (void)continuousStates; (void)nContinuousStates;
-    return ME_ONLY(instance, "fmi3GetContinuousStates");
-}
-
-fmi3Status fmi3GetNominalsOfContinuousStates(fmi3Instance instance, fmi3Float64 nominals[],
-                                             size_t nContinuousStates) {
-    (void)nominals; (void)nContinuousStates;
-    return ME_ONLY(instance, "fmi3GetNominalsOfContinuousStates");
-}
-
-fmi3Status fmi3GetNumberOfEventIndicators(fmi3Instance instance, size_t *nEventIndicators) {
-    (void)nEventIndicators;
-    return ME_ONLY(instance, "fmi3GetNumberOfEventIndicators");
-}
-
-fmi3Status fmi3GetNumberOfContinuousStates(fmi3Instance instance, size_t *nContinuousStates) {
-    (void)nContinuousStates;
-    return ME_ONLY(instance, "fmi3GetNumberOfContinuousStates");
-}
-
-fmi3Status fmi3ActivateModelPartition(fmi3Instance instance, fmi3ValueReference clockReference,
-                                      fmi3Float64 activationTime) {
-    (void)clockReference; (void)activationTime;
-    return unsupported(instance, "fmi3ActivateModelPartition: Scheduled Execution only; this FMU is Co-Simulation.");
-}
+UNSUPPORTED(ActivateModelPartition,
+            (fmi3Instance instance, fmi3ValueReference clockReference, fmi3Float64 activationTime),
+            ((void)clockReference, (void)activationTime), "Scheduled Execution only; this FMU is Co-Simulation.")

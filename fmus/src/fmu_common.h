@@ -1,16 +1,22 @@
 /* fmu_common.h -- what the two generic layers (fmi2_layer.c, fmi3_layer.c)
  * share, so that both run the same model the same way: the variable table
  * lookups and the settability rules, the state-machine checks, the default
- * model hooks, and the FMU state with its serialized form (the same layout
- * and FNV-1a 64 checksum in both).
+ * model hooks, the FMU state with its serialized form (the same layout and
+ * FNV-1a 64 checksum in both), and the bodies of the API functions the two
+ * standards have in common (instantiation, initialization, terminate, reset,
+ * debug logging, the FMU-state functions, the doStep checks). Each body
+ * takes the name of the API function it serves (for its log messages) and
+ * answers fmi2Status, whose values fmi3Status shares.
  *
  * Static definitions only: a layer includes it once, after fmu_layer.h and
  * after defining
  *   FMU_API          the prefix of its function names in messages ("fmi2")
  *   FMU_ERROR        its error status (fmi2Error)
  *   FMU_TYPE_NAMES   the names of VT_REAL..VT_STRING in its API
- *   FMU_ALLOC(inst, size)   zeroed memory (what the layer frees itself)
- * and it provides fmu_log (fmu_layer.h).
+ *   FMU_STATE_ARG    its name of the FMU-state argument ("FMUstate")
+ * and it provides fmu_log (fmu_layer.h). All memory comes from the
+ * instance's cb.allocateMemory / cb.freeMemory, which the layer sets at
+ * instantiation (the importer's callbacks in FMI 2.0, calloc/free in 3.0).
  */
 #ifndef FMU_COMMON_H
 #define FMU_COMMON_H
@@ -106,6 +112,12 @@ static uint64_t serial_checksum(const void *serialized) {
 #define REJECT_IF(inst, cond, ...) FAIL_IF((inst), (cond), FMU_ERROR, __VA_ARGS__)
 #define HOOK_REJECT_IF(inst, cond, ...) FAIL_IF((inst), (cond), fmi2Error, __VA_ARGS__)
 
+/* whether fmu_log passes a message of this status and category on: an error
+ * always, any other message when logging is on and its category enabled */
+static int log_wanted(const ModelInstance *inst, fmi2Status status, LogCategory category) {
+    return status >= fmi2Error || (inst->loggingOn && (inst->categories & (1u << category)));
+}
+
 static const char *state_name(FmuState s) {
     switch (s) {
     case ST_INSTANTIATED: return "Instantiated";
@@ -184,6 +196,20 @@ static int check_args(ModelInstance *inst, const char *fname, const void *vr,
     FAIL_IF(inst, nvr > 0 && (vr == NULL || value == NULL), 0,
             "%s: NULL value reference or value array with nvr = %lu.", fname, (unsigned long)nvr);
     return 1;
+}
+
+/* the checks of a Get/Set call before its values: the state (in allowed) and
+ * the arrays for nvr values; 1 if they pass, else logs */
+static int check_call(ModelInstance *inst, const char *fname, unsigned allowed, const void *vr, size_t nvr,
+                      const void *value) {
+    return check_state(inst, fname, allowed) && check_args(inst, fname, vr, nvr, value);
+}
+
+/* the variable of value reference vr and type type that Set may set now, or
+ * NULL (logged) */
+static const VarInfo *settable_var(ModelInstance *inst, const char *fname, fmi2ValueReference vr, VarType type) {
+    const VarInfo *v = lookup(inst, fname, vr, type);
+    return v != NULL && check_settable(inst, fname, v) ? v : NULL;
 }
 
 /* the instance as instantiation leaves it (also reset) */
@@ -283,7 +309,7 @@ static FmuStateObject *as_state(ModelInstance *inst, const char *fname, void *s)
 static FmuStateObject *state_to_write(ModelInstance *inst, const char *fname, void **FMUstate) {
     FmuStateObject *o;
     if (*FMUstate != NULL) return as_state(inst, fname, *FMUstate);
-    o = (FmuStateObject *)FMU_ALLOC(inst, sizeof(FmuStateObject));
+    o = (FmuStateObject *)inst->cb.allocateMemory(1, sizeof(FmuStateObject));
     FAIL_IF(inst, o == NULL, NULL, "%s: out of memory.", fname);
     memset(o, 0, sizeof *o);
     o->magic = STATE_MAGIC;
@@ -325,6 +351,225 @@ static fmi2Status deserialize_payload(ModelInstance *inst, const char *fn, const
                    fn);
     memcpy(p, buf + sizeof h, sizeof *p);
     return check_payload(inst, fn, p);
+}
+
+/* --------------------------------------------------------------------------
+ * bodies of the API functions both standards have: fname is the API
+ * function's name (for the messages); the answer is fmi2Status (the FMI 3.0
+ * layer casts it: the values agree)
+ * ------------------------------------------------------------------------ */
+
+/* a function of the API that this FMU does not support (its
+ * modelDescription.xml says so): logs why, fmi2Error */
+static fmi2Status unsupported(void *instance, const char *why) {
+    if (instance == NULL) return fmi2Error;
+    LOG_ERR((ModelInstance *)instance, "%s", why);
+    return fmi2Error;
+}
+
+/* SetDebugLogging: logging on or off, for the nCategories named categories
+ * (all of them when nCategories is 0) */
+static fmi2Status set_debug_logging(ModelInstance *inst, const char *fname, int loggingOn, size_t nCategories,
+                                    const char *const categories[]) {
+    unsigned mask = 0;
+    size_t i;
+    int k;
+    if (inst == NULL) return fmi2Error;
+    HOOK_REJECT_IF(inst, nCategories > 0 && categories == NULL,
+                   "%s: categories is NULL with nCategories = %lu.", fname, (unsigned long)nCategories);
+    for (i = 0; i < nCategories; i++) {
+        int found = 0;
+        for (k = 0; k < LOG_N_CATEGORIES; k++) {
+            if (categories[i] != NULL && strcmp(categories[i], LOG_CATEGORY_NAMES[k]) == 0) {
+                mask |= 1u << k;
+                found = 1;
+            }
+        }
+        HOOK_REJECT_IF(inst, !found, "%s: unknown log category \"%s\".", fname,
+                       categories[i] ? categories[i] : "(null)");
+    }
+    inst->loggingOn = loggingOn ? fmi2True : fmi2False;
+    inst->categories = nCategories == 0 ? (1u << LOG_N_CATEGORIES) - 1u : mask;
+    return fmi2OK;
+}
+
+/* Instantiate, once the layer has checked its arguments: the new instance, a
+ * copy of the layer's stack instance tmp (size bytes: a ModelInstance first,
+ * then the layer's own fields) in memory of tmp's allocator, with its own
+ * copy of tmp's instanceName, at the start values; NULL (logged) if out of
+ * memory */
+static ModelInstance *new_instance(ModelInstance *tmp, size_t size, const char *fname, int loggingOn) {
+    const size_t len = strlen(tmp->instanceName);
+    ModelInstance *inst = (ModelInstance *)tmp->cb.allocateMemory(1, size);
+    char *name = inst != NULL ? (char *)tmp->cb.allocateMemory(len + 1, 1) : NULL;
+    if (inst != NULL && name == NULL) tmp->cb.freeMemory(inst);
+    FAIL_IF(tmp, name == NULL, NULL, "%s: out of memory.", fname);
+    memcpy(inst, tmp, size);
+    inst->instanceName = name;
+    memcpy(inst->instanceName, tmp->instanceName, len + 1);
+    inst->loggingOn = loggingOn ? fmi2True : fmi2False;
+    inst->categories = (1u << LOG_N_CATEGORIES) - 1u;
+    start_over(inst);
+    fmu_log(inst, fmi2OK, LOG_EVENTS, "%s: %s instantiated.", fname, MODEL_IDENTIFIER_STR);
+    return inst;
+}
+
+/* FreeInstance: the instance's memory back to its allocator */
+static void free_instance(ModelInstance *inst) {
+    fmi2CallbackFreeMemory freeMemory;
+    if (inst == NULL) return;
+    freeMemory = inst->cb.freeMemory;
+    freeMemory(inst->instanceName);
+    inst->instanceName = NULL;
+    freeMemory(inst);
+}
+
+/* the experiment's start time (FMI 2.0 SetupExperiment; the first half of
+ * FMI 3.0 EnterInitializationMode) */
+static fmi2Status setup_experiment(ModelInstance *inst, const char *fname, double startTime, int stopTimeDefined,
+                                   double stopTime) {
+    if (!check_state(inst, fname, ST_INSTANTIATED)) return fmi2Error;
+    HOOK_REJECT_IF(inst, !isfinite(startTime), "%s: startTime must be finite.", fname);
+    HOOK_REJECT_IF(inst, stopTimeDefined && !(stopTime >= startTime), "%s: stopTime < startTime.", fname);
+    inst->startTime = startTime;
+    inst->time = startTime;
+    return fmi2OK;
+}
+
+/* EnterInitializationMode: the initial state at the start time */
+static fmi2Status enter_initialization(ModelInstance *inst, const char *fname) {
+    if (!check_state(inst, fname, ST_INSTANTIATED)) return fmi2Error;
+    inst->state = ST_INIT_MODE;
+    inst->time = inst->startTime;
+    model_initialize(inst);
+    return fmi2OK;
+}
+
+/* ExitInitializationMode: the initial state for the parameters set, then
+ * StepComplete (FMI 3.0: Step Mode, there is no event mode) */
+static fmi2Status exit_initialization(ModelInstance *inst, const char *fname) {
+    if (!check_state(inst, fname, ST_INIT_MODE)) return fmi2Error;
+    model_initialize(inst);
+    inst->state = ST_STEP_COMPLETE;
+    return fmi2OK;
+}
+
+/* Terminate: after a step (completed or failed) */
+static fmi2Status terminate_instance(ModelInstance *inst, const char *fname) {
+    if (!check_state(inst, fname, ST_STEP_COMPLETE | ST_STEP_FAILED)) return fmi2Error;
+    inst->state = ST_TERMINATED;
+    return fmi2OK;
+}
+
+/* Reset: the instance as instantiation leaves it, from any state */
+static fmi2Status reset_instance(ModelInstance *inst, const char *fname) {
+    if (!check_state(inst, fname, ALL_STATES)) return fmi2Error;
+    start_over(inst);
+    return fmi2OK;
+}
+
+/* GetFMUstate: the instance's state into *FMUstate (a new FMU state object if
+ * it is NULL) */
+static fmi2Status get_fmu_state(ModelInstance *inst, const char *fname, void **FMUstate) {
+    FmuStateObject *o;
+    if (!check_state(inst, fname, ALL_STATES)) return fmi2Error;
+    HOOK_REJECT_IF(inst, FMUstate == NULL, "%s: " FMU_STATE_ARG " is NULL.", fname);
+    o = state_to_write(inst, fname, FMUstate);
+    if (o == NULL) return fmi2Error;
+    capture(inst, &o->payload);
+    *FMUstate = o;
+    return fmi2OK;
+}
+
+/* SetFMUstate: the time and model data of FMUstate; the state machine stays
+ * where it is (the saved one is only validated), so a state cannot bring a
+ * terminated instance back to StepComplete */
+static fmi2Status set_fmu_state(ModelInstance *inst, const char *fname, void *FMUstate) {
+    FmuStateObject *o;
+    if (!check_state(inst, fname, SET_STATE_STATES)) return fmi2Error;
+    o = as_state(inst, fname, FMUstate);
+    if (o == NULL) return fmi2Error;
+    if (check_payload(inst, fname, &o->payload) != fmi2OK) return fmi2Error;
+    inst->time = o->payload.time;
+    inst->startTime = o->payload.startTime;
+    memcpy(&inst->data, &o->payload.data, sizeof(ModelData));
+    model_data_replaced(inst);
+    return fmi2OK;
+}
+
+/* FreeFMUstate: *FMUstate (if not NULL) back to the allocator, then NULL */
+static fmi2Status free_fmu_state(ModelInstance *inst, const char *fname, void **FMUstate) {
+    FmuStateObject *o;
+    if (inst == NULL) return fmi2Error;
+    HOOK_REJECT_IF(inst, FMUstate == NULL, "%s: " FMU_STATE_ARG " is NULL.", fname);
+    if (*FMUstate == NULL) return fmi2OK;
+    o = as_state(inst, fname, *FMUstate);
+    if (o == NULL) return fmi2Error;
+    o->magic = 0;
+    inst->cb.freeMemory(o);
+    *FMUstate = NULL;
+    return fmi2OK;
+}
+
+/* SerializedFMUstateSize: SERIAL_SIZE, for any FMU state of this build */
+static fmi2Status serialized_state_size(ModelInstance *inst, const char *fname, void *FMUstate, size_t *size) {
+    if (!check_state(inst, fname, ALL_STATES)) return fmi2Error;
+    if (as_state(inst, fname, FMUstate) == NULL) return fmi2Error;
+    HOOK_REJECT_IF(inst, size == NULL, "%s: size is NULL.", fname);
+    *size = SERIAL_SIZE;
+    return fmi2OK;
+}
+
+/* SerializeFMUstate: the serialized form of FMUstate into the size bytes of buf */
+static fmi2Status serialize_fmu_state(ModelInstance *inst, const char *fname, void *FMUstate, unsigned char *buf,
+                                      size_t size) {
+    FmuStateObject *o;
+    if (!check_state(inst, fname, ALL_STATES)) return fmi2Error;
+    o = as_state(inst, fname, FMUstate);
+    if (o == NULL) return fmi2Error;
+    HOOK_REJECT_IF(inst, buf == NULL, "%s: serializedState is NULL.", fname);
+    HOOK_REJECT_IF(inst, size < SERIAL_SIZE, "%s: buffer of %lu bytes is too small (%lu needed).", fname,
+                   (unsigned long)size, (unsigned long)SERIAL_SIZE);
+    serialize_state(o, buf);
+    return fmi2OK;
+}
+
+/* DeSerializeFMUstate: the checked serialized state of size bytes into
+ * *FMUstate (a new FMU state object if it is NULL) */
+static fmi2Status deserialize_fmu_state(ModelInstance *inst, const char *fname, const unsigned char *buf, size_t size,
+                                        void **FMUstate) {
+    StatePayload p;
+    FmuStateObject *o;
+    if (!check_state(inst, fname, ALL_STATES)) return fmi2Error;
+    HOOK_REJECT_IF(inst, buf == NULL || FMUstate == NULL, "%s: NULL argument.", fname);
+    if (deserialize_payload(inst, fname, buf, size, &p) != fmi2OK) return fmi2Error;
+    o = state_to_write(inst, fname, FMUstate);
+    if (o == NULL) return fmi2Error;
+    memcpy(&o->payload, &p, sizeof p);
+    *FMUstate = o;
+    return fmi2OK;
+}
+
+/* the arguments of DoStep (in StepComplete, checked by the layer): a finite
+ * step h > 0 from the FMU's time t */
+static fmi2Status check_step(ModelInstance *inst, const char *fname, double t, double h) {
+    HOOK_REJECT_IF(inst, !isfinite(h) || !(h > 0.0), "%s: communicationStepSize must be finite and > 0 (got %g).",
+                   fname, h);
+    HOOK_REJECT_IF(inst, !isfinite(t) || fabs(t - inst->time) > 1e-9 * (1.0 + fabs(inst->time)),
+                   "%s: currentCommunicationPoint %.17g does not match the FMU time %.17g.", fname, t, inst->time);
+    return fmi2OK;
+}
+
+/* DoStep after check_step: the model's step from t by h; its status, and
+ * StepFailed (the time unchanged) if it is above fmi2Warning */
+static fmi2Status do_step(ModelInstance *inst, double t, double h) {
+    const fmi2Status status = model_do_step(inst, h);
+    if (status > fmi2Warning) {
+        inst->state = ST_STEP_FAILED;
+        return status;
+    }
+    inst->time = t + h;
+    return status;
 }
 
 #endif /* FMU_COMMON_H */
