@@ -419,6 +419,19 @@ def content_guid(*parts: bytes) -> str:
 # modelDescription.xml
 # ----------------------------------------------------------------------------------------
 
+def units_to_variables(units: bool, stop_s: float, step_s: float) -> list[str]:
+    """``modelDescription.xml`` lines of FMI 2.0 and 3.0: the SI units if ``units``, log categories, experiment (s)."""
+    si = ['  <UnitDefinitions>',
+          '    <Unit name="m"><BaseUnit m="1"/><DisplayUnit name="um" factor="1000000.0"/></Unit>',
+          '    <Unit name="s"><BaseUnit s="1"/></Unit>',
+          '    <Unit name="V"><BaseUnit kg="1" m="2" s="-3" A="-1"/></Unit>', '  </UnitDefinitions>']
+    return (si if units else []) + [
+        '  <LogCategories>', '    <Category name="logEvents" description="instantiation and other events"/>',
+        '    <Category name="logStatusWarning" description="warnings, e.g. the input clamp"/>',
+        '    <Category name="logStatusError" description="errors (always logged)"/>', '  </LogCategories>',
+        f'  <DefaultExperiment startTime="0.0" stopTime="{stop_s!r}" stepSize="{step_s!r}"/>', '  <ModelVariables>']
+
+
 def model_description_xml(identifier: str, guid: str, description: str, variables, *,
                        starts: dict, units: bool, stop_time: float, step_size: float) -> str:
     """``modelDescription.xml`` of an FMU: FMI 2.0 Co-Simulation (any communication step), ``variables``
@@ -435,20 +448,7 @@ def model_description_xml(identifier: str, guid: str, description: str, variable
              ' canGetAndSetFMUstate="true" canSerializeFMUstate="true" providesDirectionalDerivative="false">',
              '    <SourceFiles>']
     lines += [f'      <File name="{s}"/>' for s in C_SOURCES]
-    lines += ['    </SourceFiles>', '  </CoSimulation>']
-    if units:
-        lines += ['  <UnitDefinitions>',
-                  '    <Unit name="m"><BaseUnit m="1"/><DisplayUnit name="um" factor="1000000.0"/></Unit>',
-                  '    <Unit name="s"><BaseUnit s="1"/></Unit>',
-                  '    <Unit name="V"><BaseUnit kg="1" m="2" s="-3" A="-1"/></Unit>',
-                  '  </UnitDefinitions>']
-    lines += ['  <LogCategories>',
-              '    <Category name="logEvents" description="instantiation and other events"/>',
-              '    <Category name="logStatusWarning" description="warnings, e.g. the input clamp"/>',
-              '    <Category name="logStatusError" description="errors (always logged)"/>',
-              '  </LogCategories>',
-              f'  <DefaultExperiment startTime="0.0" stopTime="{stop_time!r}" stepSize="{step_size!r}"/>',
-              '  <ModelVariables>']
+    lines += ['    </SourceFiles>', '  </CoSimulation>'] + units_to_variables(units, stop_time, step_size)
     outputs, initial_unknowns = [], []
     for index, (name, vr, vtype, caus, var, initial, unit, disp, desc) in enumerate(variables, start=1):
         attrs = f'name="{name}" valueReference="{vr}" causality="{caus}" variability="{var}"'

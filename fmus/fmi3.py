@@ -136,20 +136,8 @@ def model_description_xml3(identifier: str, token: str, description: str, variab
              ' maxOutputDerivativeOrder="0" providesIntermediateUpdate="false" mightReturnEarlyFromDoStep="false"'
              ' canReturnEarlyAfterIntermediateUpdate="false" hasEventMode="false"'
              ' providesEvaluateDiscreteStates="false"/>']
-    if units:
-        lines += ['  <UnitDefinitions>',
-                  '    <Unit name="m"><BaseUnit m="1"/><DisplayUnit name="um" factor="1000000.0"/></Unit>',
-                  '    <Unit name="s"><BaseUnit s="1"/></Unit>',
-                  '    <Unit name="V"><BaseUnit kg="1" m="2" s="-3" A="-1"/></Unit>',
-                  '  </UnitDefinitions>']
-    lines += ['  <LogCategories>',
-              '    <Category name="logEvents" description="instantiation and other events"/>',
-              '    <Category name="logStatusWarning" description="warnings, e.g. the input clamp"/>',
-              '    <Category name="logStatusError" description="errors (always logged)"/>',
-              '  </LogCategories>',
-              f'  <DefaultExperiment startTime="0.0" stopTime="{stop_time!r}" stepSize="{step_size!r}"/>',
-              '  <ModelVariables>',
-              f'    <Float64 name="time" valueReference="{time_vr(variables)}" causality="independent"'
+    lines += fx.units_to_variables(units, stop_time, step_size)
+    lines += [f'    <Float64 name="time" valueReference="{time_vr(variables)}" causality="independent"'
               f' variability="continuous"{" unit=" + q("s") if units else ""}'
               ' description="simulation time, s (the independent variable)"/>']
     outputs, initial_unknowns = [], []
