@@ -83,8 +83,8 @@ def failed_criteria(row: Mapping, criteria) -> list[str]:
     Returns
     -------
     list of str
-        E.g. ``"stable: max |pole| = 1.03"``, ``"settling_time_s 0.126 > 0.05"`` (``nan`` for a score
-        that is not a number).
+        E.g. ``"stable: max |pole| = 1.03"``, ``"settling_time_s 0.126 > 0.05"``; a score without a value
+        (NaN: a step that did not settle) fails its bound and says so.
     """
     failures = []
     if criteria.stable and not row["stable"]:
@@ -96,8 +96,8 @@ def failed_criteria(row: Mapping, criteria) -> list[str]:
             value = row[key]
             number = isinstance(value, (int, float)) and not isinstance(value, bool)
             if not (number and value <= bound):
-                shown = f"{value:.3g}" if number and math.isfinite(value) else "nan"
-                failures.append(f"{key} {shown} > {bound:g}")
+                failures.append(f"{key} {value:.3g} > {bound:g}" if number and math.isfinite(value) else
+                                f"{key}: no value (not settled, or not defined for the command), expected <= {bound:g}")
     return failures
 
 

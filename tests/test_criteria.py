@@ -36,7 +36,8 @@ def test_failed_criteria_name_the_score_its_value_and_its_bound():
     assert failed_criteria(row(), criteria) == [] and passed(row(), criteria)
     assert failed_criteria(row(settling_time_s=0.126), criteria) == ["settling_time_s 0.126 > 0.05"]
     # a score that is not a number (a step that never settled) fails its bound
-    assert failed_criteria(row(settling_time_s=math.nan), criteria) == ["settling_time_s nan > 0.05"]
+    assert failed_criteria(row(settling_time_s=math.nan), criteria) == [
+        "settling_time_s: no value (not settled, or not defined for the command), expected <= 0.05"]
     unstable = row(stable=False, max_pole_magnitude=1.0302, peak_voltage_V=37.8)
     assert failed_criteria(unstable, criteria) == ["stable: max |pole| = 1.03", "peak_voltage_V 37.8 > 30"]
     assert passed(unstable, Criteria(stable=False))  # stable = false: instability alone does not fail
