@@ -179,7 +179,9 @@ class Catalog:
 
 
 def _strip(text: str) -> str:
-    """``text`` without a trailing ``.toml`` (``step_100um.toml`` names ``step_100um``)."""
+    """``text`` without a trailing ``.toml`` or slash (``step_100um.toml`` names ``step_100um``, ``realistic/``
+    the suite ``realistic``, as a shell completes a folder's name)."""
+    text = text.rstrip("/")
     return text[:-len(_SUFFIX)] if text.endswith(_SUFFIX) else text
 
 

@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 
 import pandas as pd
 
-__all__ = ["CLAIMS", "TRUTHS", "Claim", "claims_section", "judge"]
+__all__ = ["CLAIMS", "TRUTHS", "Claim", "claims_section", "judge", "shipped_files"]
 
 #: Scenario-name prefix of each truth's suite.
 TRUTHS = {"paper": "", "realistic": "realistic_"}
@@ -218,9 +218,24 @@ def judge(summary: pd.DataFrame) -> list[dict]:
     return out
 
 
-def claims_section(summary: pd.DataFrame) -> list[str]:
-    """report.md's section on the paper's claims (markdown lines; none when no truth's suite is complete)."""
-    verdicts = judge(summary)
+def shipped_files(scenario_sha256: Mapping[str, str]) -> list[str]:
+    """The scenarios of ``scenario_sha256`` (name -> SHA-256 of the file run) that are the shipped paper or
+    realistic file of that name, byte for byte: the only ones the paper's claims are about."""
+    import hashlib
+
+    from piezobench.testbench.catalog import shipped
+    files = {e.name: e.path for e in shipped().scenarios() if e.suite in TRUTHS}
+    return [name for name, digest in scenario_sha256.items()
+            if name in files and hashlib.sha256(files[name].read_bytes()).hexdigest() == digest]
+
+
+def claims_section(summary: pd.DataFrame, scenario_sha256: Mapping[str, str]) -> list[str]:
+    """report.md's section on the paper's claims (markdown lines; none when no truth's suite is complete).
+
+    Only the rows of the shipped scenario files count (:func:`shipped_files`): a user's own ``step_100um``
+    (another plant, delay or criteria) is not the paper's experiment.
+    """
+    verdicts = judge(summary[summary["scenario"].isin(shipped_files(scenario_sha256))])
     if not verdicts:
         return []
     lines = ["## The paper's claims", "",

@@ -32,6 +32,7 @@ import dataclasses
 import gc
 import json
 import math
+import os
 import sys
 
 import numpy as np
@@ -350,7 +351,7 @@ def cmd_export_controller(args) -> int:
     from piezobench.testbench.runner import design_of
     scenario = _interop_scenario(args.scenario)
     name = _interop_controller(args.command, scenario, args.name)
-    _print_path(export_controller_fmu(controller_plan(scenario, name, design_of(scenario)), args.output,
+    _print_path(export_controller_fmu(controller_plan(scenario, name, design_of(scenario, (name,))), args.output,
                                       fmi_version=args.fmi), args.json)
     return 0
 
@@ -448,7 +449,8 @@ def _grid(text: str) -> np.ndarray:
         start, stop, step = values
         if step <= 0 or stop <= start:
             refuse(repr(text), "STOP above START and a positive STEP")
-        count = math.ceil((stop - start) / step + 0.5)  # np.arange(start, stop + step / 2, step)'s length
+        span = (stop - start) / step  # inf for a step below the span over the largest float
+        count = math.ceil(span + 0.5) if span <= D.FORC_MAX_GRID_POINTS else span + 1  # np.arange's length
         if not 2 <= count <= D.FORC_MAX_GRID_POINTS:
             refuse(f"{text!r} ({count:.3g} voltages)", f"2 to {D.FORC_MAX_GRID_POINTS} voltages")
         return start + step * np.arange(count)
@@ -662,6 +664,9 @@ def main(argv=None) -> int:
     except KeyboardInterrupt:
         print("error: interrupted (no result file was left half-written)", file=sys.stderr)
         return 130
+    except BrokenPipeError:  # the reader of stdout went away (`piezobench scenarios | head`): nothing to say
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # no second error when Python flushes
+        return 1
 
 
 if __name__ == "__main__":

@@ -16,17 +16,20 @@ from collections.abc import Mapping
 from piezobench.testbench.config import _f
 from piezobench.testbench.scoring import SCORE_KEYS
 
-__all__ = ["Criteria", "failed_criteria", "loop_stable", "passed", "pole_text", "unstable_note"]
+__all__ = ["SIGNED_SCORES", "Criteria", "failed_criteria", "loop_stable", "passed", "pole_text", "unstable_note"]
 
-#: Range of a ``max_<score>`` bound: any finite number (a score's unit is in its name).
-_ANY_NUMBER = (-1e300, 1e300)
+#: Range of a ``max_<score>`` bound: any finite number >= 0 (a score's unit is in its name).
+_BOUND_RANGE = (0.0, 1e300)
+#: Scores with a sign (the mean of r - y): their bound is on the magnitude, ``|score| <= max_<score>``.
+SIGNED_SCORES = ("steady_state_error_um",)
 
 
 def _criteria_fields() -> list:
     """``stable`` and one ``max_<score>`` upper bound per numeric score of summary.csv."""
     out = [("stable", bool, _f(True, "boolean", doc="the closed loop must be stable"))]
     for key in SCORE_KEYS:
-        out.append((f"max_{key}", float | None, _f(None, "number", "", *_ANY_NUMBER, doc=f"largest {key}")))
+        out.append((f"max_{key}", float | None, _f(None, "number", "", *_BOUND_RANGE,
+                                                      doc=f"largest {'|' + key + '|' if key in SIGNED_SCORES else key}")))
     return out
 
 
@@ -36,7 +39,8 @@ Criteria.__module__ = __name__  # pickled by reference (workers unpickle it from
 Criteria.__doc__ = """Pass criteria of one run (``[criteria]``).
 
 A run passes if it is stable (when ``stable``) and every given ``max_<score>`` holds: the score is a
-number no larger than the bound (a NaN score, e.g. a settling time that was never verified, fails).
+number no larger than the bound (its magnitude for the :data:`SIGNED_SCORES`; a NaN score, e.g. a settling
+time that was never verified, fails).
 """
 
 
@@ -77,7 +81,8 @@ def failed_criteria(row: Mapping, criteria) -> list[str]:
     Parameters
     ----------
     row : mapping
-        With ``stable``, ``max_pole_magnitude`` and the scores.
+        With ``stable``, ``max_pole_magnitude``, the scores and, optionally, ``unbounded_at_s`` (when the
+        response left the run's bounds, s; None or NaN: it did not).
     criteria : Criteria
 
     Returns
@@ -88,15 +93,20 @@ def failed_criteria(row: Mapping, criteria) -> list[str]:
     """
     failures = []
     if criteria.stable and not row["stable"]:
-        failures.append(f"stable: max |pole| = {pole_text(row['max_pole_magnitude'])}")
+        unbounded = row.get("unbounded_at_s")  # the row's NaN (a summary read back): it stayed bounded
+        bounded = unbounded is None or (isinstance(unbounded, float) and math.isnan(unbounded))
+        failures.append(f"stable: max |pole| = {pole_text(row['max_pole_magnitude'])}" if bounded else
+                        f"stable: left its bounds at t = {unbounded:.4g} s")
     for f in dataclasses.fields(criteria):
         bound = getattr(criteria, f.name)
         if f.name.startswith("max_") and bound is not None:
             key = f.name[len("max_"):]
-            value = row[key]
+            value, name = row[key], key
             number = isinstance(value, (int, float)) and not isinstance(value, bool)
+            if number and key in SIGNED_SCORES:
+                value, name = abs(value), f"|{key}|"
             if not (number and value <= bound):
-                failures.append(f"{key} {value:.3g} > {bound:g}" if number and math.isfinite(value) else
+                failures.append(f"{name} {value:.3g} > {bound:g}" if number and math.isfinite(value) else
                                 f"{key}: no value (not settled, or not defined for the command), expected <= {bound:g}")
     return failures
 

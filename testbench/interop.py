@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from piezobench import defaults as D
-from piezobench.errors import FmuBuildError
+from piezobench.errors import FmuBuildError, SynthesisError
 from piezobench.fmus.controller_export import ControllerPlan, export_controller_fmu
 from piezobench.fmus.export import output_target
 from piezobench.fmus.ssp import write_ssp
@@ -44,11 +44,15 @@ def controller_plan(sc: Scenario, name: str, design: CompiledDesign) -> Controll
     ------
     FmuBuildError
         An unknown controller id, or a kind that does not export.
+    SynthesisError
+        A kind that could not be designed on this design model (``CompiledDesign.undesignable``).
     """
     spec, kind = sc.controller_spec(name), kinds.get(name)
     if spec is None and (kind is None or not kind.exportable):
         known = sorted({k.id for k in kinds.kinds() if k.exportable} | {c.name for c in sc.custom_controllers})
         raise FmuBuildError(f"scenario {sc.name!r} has no exportable controller {name!r} (known: {', '.join(known)})")
+    if name in design.undesignable:  # never the static inverse in its place (runner.design_of names the key)
+        raise SynthesisError(*design.undesignable[name])
     matrices = runner.controller_matrices(sc, name, design)
     feedback = matrices is not None
     if feedback:
@@ -88,7 +92,7 @@ def export_ssp(sc: Scenario, controller: str, path, design: CompiledDesign | Non
     Path
     """
     path = output_target(path, f"{sc.name}.ssp", "the SSP archive")  # before designing and building anything
-    design = runner.design_of(sc) if design is None else design
+    design = runner.design_of(sc, (controller,)) if design is None else design
     plan = controller_plan(sc, controller, design)
     plant = runner.plant_fmu(sc.plant, runner.truth_of(sc, design))
     with tempfile.TemporaryDirectory(prefix="piezobench_ssp_") as tmp:

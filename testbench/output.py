@@ -242,9 +242,10 @@ def _previous_manifest(out: Path) -> dict:
         return {}
     scenarios = found.get("scenarios")
     good = [e for e in scenarios if isinstance(e, dict) and isinstance(e.get("name"), str)
-            and _is_files(e.get("files"))] if isinstance(scenarios, list) else []
+            and _is_files(e.get("files")) and isinstance(e.get("design", ""), str)] \
+        if isinstance(scenarios, list) else []
     if not isinstance(scenarios, list) or len(good) < len(scenarios):
-        _warn(f"{path}: scenarios: entries without a name string and a list of files; ignored")
+        _warn(f"{path}: scenarios: entries without a name string, a list of files and a design key string; ignored")
     digests = found.get("digests")
     kept = {rel: v for rel, v in digests.items() if isinstance(v, dict)} if isinstance(digests, dict) else {}
     if not isinstance(digests, dict) or len(kept) < len(digests):
@@ -507,7 +508,11 @@ def _merge(out: Path, summary: pd.DataFrame, previous: dict) -> pd.DataFrame:
         earlier = None
     if earlier is None or "scenario" not in earlier:
         return summary
-    earlier = earlier[earlier["scenario"].isin(kept)]
+    earlier = earlier[earlier["scenario"].isin(kept)].copy()
+    for column in summary.columns:  # the file is untrusted: a column that is numeric now is read as a number
+        if column in earlier and pd.api.types.is_numeric_dtype(summary[column]) \
+                and not pd.api.types.is_bool_dtype(summary[column]):
+            earlier[column] = pd.to_numeric(earlier[column], errors="coerce")
     return pd.concat([earlier, summary], ignore_index=True) if len(earlier) else summary
 
 
@@ -612,6 +617,8 @@ def _write(out: Path, scenarios, runs, summary, designs, jobs, say) -> list[str]
     for key in dict.fromkeys(e.get("design") for e in entries):
         if key in now or key in before:
             folder_designs[key] = now.get(key) or before[key]
+    if any("design" not in e for e in entries):  # kept from a manifest before designs were recorded per scenario
+        folder_designs.update({key: d for key, d in before.items() if key not in folder_designs})
     plots = {}  # every scenario's figures in the folder, then the designs' (in the summary's order)
     for e in entries:
         for rel in e["files"]:
@@ -622,7 +629,7 @@ def _write(out: Path, scenarios, runs, summary, designs, jobs, say) -> list[str]
         if rel and _regular_inside(out, rel) is not None:
             plots[f"robustness (design {i})"] = out / rel
     report.write_report_md(merged, plots, out, notes=notes, designs=list(folder_designs.values()),
-                           claims=claims_section(merged))
+                           claims=claims_section(merged, {e["name"]: e.get("sha256") for e in entries}))
     writer.record("report.md")
 
     kept_figures = {d["figure"] for key, d in folder_designs.items() if key not in now and "figure" in d}
@@ -646,7 +653,9 @@ def _write(out: Path, scenarios, runs, summary, designs, jobs, say) -> list[str]
 
     for name in files:  # files an earlier run wrote for the scenarios rerun now, not written again
         remove_stale(out, earlier.get(name, {}).get("files", []), set(manifest["files"]))
-    remove_stale(out, [d.get("figure") for d in before.values()], set(manifest["files"]))  # designs no longer used
+    figures = [f for f in previous.get("files", []) if f.startswith("robustness_") and f.endswith(".png")] \
+        if _is_files(previous.get("files")) else []
+    remove_stale(out, figures, set(manifest["files"]))  # the figures of designs no scenario of the folder uses
     return manifest["files"]
 
 

@@ -332,18 +332,24 @@ def _verdict(column: str, value: object) -> str:
     return _VERDICTS[column].get(value, "-") if isinstance(value, (bool, np.bool_)) else "-"
 
 
+def _finite(value: object) -> bool:
+    """A finite real number (a value read back from an earlier run's files may be anything)."""
+    return isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, bool) \
+        and math.isfinite(value)
+
+
 def _cells(summary: pd.DataFrame, columns: Sequence[str] | None) -> tuple[list[str], list[list[str]]]:
     if columns is None:
         columns = [c for c in TABLE_COLUMNS if c in summary.columns] or list(summary.columns)
     columns = list(columns)
-    rows = [[_verdict(c, v) if c in _VERDICTS else pole_text(v) if c == "max_pole_magnitude" and not math.isnan(v)
+    rows = [[_verdict(c, v) if c in _VERDICTS else pole_text(v) if c == "max_pole_magnitude" and _finite(v)
              else _cell(v) for c, v in zip(columns, row)]
             for row in summary[columns].itertuples(index=False)]
     if "settling_time_s" in columns and "command" in summary.columns:
         k = columns.index("settling_time_s")
         stable = summary["stable"] if "stable" in summary.columns else [True] * len(summary)
         for row, command, value, ok in zip(rows, summary["command"], summary["settling_time_s"], stable):
-            if command == "step" and math.isnan(value):
+            if command == "step" and not _finite(value):
                 row[k] = NOT_SETTLED if _verdict("stable", ok) != "NO" else UNSTABLE
     return columns, rows
 

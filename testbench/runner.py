@@ -182,14 +182,15 @@ def design(runs: list[Run], progress=None) -> dict[str, CompiledDesign]:
     return {d.key: d for d in designs.values()}
 
 
-def design_of(sc: Scenario) -> CompiledDesign:
+def design_of(sc: Scenario, controllers: tuple[str, ...] | None = None) -> CompiledDesign:
     """The scenario's designs; a design that cannot be made for the user's data or options
     (:class:`~piezobench.errors.SynthesisError`, :class:`~piezobench.errors.DesignError`) is reported against the
     scenario's keys; so is a listed controller whose kind could not be designed on the design model
-    (``CompiledDesign.undesignable``). Any other exception is a bug and propagates."""
+    (``CompiledDesign.undesignable``; ``controllers``: the ones to check, default the scenario's list, e.g.
+    the one an exporter writes). Any other exception is a bug and propagates."""
     try:
         compiled = compiled_design(sc.plant, sc.loop_rate_hz, sc.controller_options)
-        for name in sc.controllers:
+        for name in sc.controllers if controllers is None else controllers:
             if name in compiled.undesignable:
                 raise SynthesisError(*compiled.undesignable[name])
         return compiled
@@ -459,7 +460,7 @@ def score_rows(runs: list[Run]) -> None:
                    **sc.plant.provenance()}
         criteria = sc.criteria_of(run.controller)
         if criteria is not None:
-            failures = failed_criteria(run.row, criteria)
+            failures = failed_criteria({**run.row, "unbounded_at_s": run.unbounded_at_s}, criteria)
             run.row.update({"pass": not failures, "failed_criteria": "; ".join(failures)})
 
 

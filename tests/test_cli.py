@@ -181,6 +181,8 @@ def test_design_of_a_scenario_prints_that_scenarios_design(capsys):
     (["--rate-hz", "1e12"], "argument --rate-hz: found 1e12, expected a value in [1000, 1e+06] Hz"),
     (["--modes", "-1"], "argument --modes: found -1, expected a value in [1, 32]"),
     (["--grid-V", "0:60:1e-9"], "--grid-V: found '0:60:1e-9' (6e+10 voltages), expected 2 to 61 voltages"),
+    (["--grid-V", "0:60:1e-320"], "--grid-V: found '0:60:1e-320' (inf voltages), expected 2 to 61 voltages"),
+    (["--grid-V", "0:1e308:1e-10"], "--grid-V: found '0:1e308:1e-10' (inf voltages), expected 2 to 61 voltages"),
     (["--grid-V", "nan,1"], "--grid-V: found 'nan,1', expected finite voltages"),
     (["--grid-V", "0:inf:1"], "--grid-V: found '0:inf:1', expected finite voltages"),
     (["--grid-V", "5,1"], "--grid-V: found '5,1', expected at least 2 strictly ascending voltages"),
@@ -303,3 +305,16 @@ def test_a_mode_frequency_below_the_physical_bound_is_refused(capsys):
     code, _, err = run_cli(capsys, "export-fmu", "--frequencies-hz", "1e-300", "600", "1800", "3500")
     assert code == 2 and err.count("\n") == 1
     assert "argument --frequencies-hz: found 1e-300, expected a value in [1, 1e+06] Hz" in err
+
+
+def test_a_reader_that_goes_away_is_no_traceback():
+    import os
+    # `piezobench scenarios | head -1`: the pipe is closed before the listing is written
+    import subprocess
+    import sys
+    read, write = os.pipe()
+    os.close(read)
+    done = subprocess.run([sys.executable, "-c", "import sys; from piezobench.testbench.cli import main; "
+                           "sys.exit(main(['scenarios']))"], stdout=write, stderr=subprocess.PIPE, text=True)
+    os.close(write)
+    assert done.returncode == 1 and done.stderr == ""

@@ -41,6 +41,21 @@ def test_failed_criteria_name_the_score_its_value_and_its_bound():
     unstable = row(stable=False, max_pole_magnitude=1.0302, peak_voltage_V=37.8)
     assert failed_criteria(unstable, criteria) == ["stable: max |pole| = 1.03", "peak_voltage_V 37.8 > 30"]
     assert passed(unstable, Criteria(stable=False))  # stable = false: instability alone does not fail
+    # a run that left its bounds says so (its linear poles may all be inside the circle)
+    diverged = row(stable=False, max_pole_magnitude=0.98, unbounded_at_s=0.0123)
+    assert failed_criteria(diverged, Criteria()) == ["stable: left its bounds at t = 0.0123 s"]
+    assert failed_criteria(row(stable=False, max_pole_magnitude=1.03, unbounded_at_s=math.nan), Criteria()) == [
+        "stable: max |pole| = 1.03"]
+
+
+def test_a_signed_score_is_bounded_in_magnitude_and_bounds_are_not_negative():
+    # the steady-state error is the mean of r - y: 1.9 um above the target fails a 0.5 um bound as 1.9 below
+    criteria = Criteria(max_steady_state_error_um=0.5)
+    assert failed_criteria(row(steady_state_error_um=-1.9), criteria) == ["|steady_state_error_um| 1.9 > 0.5"]
+    assert failed_criteria(row(steady_state_error_um=1.9), criteria) == ["|steady_state_error_um| 1.9 > 0.5"]
+    assert passed(row(steady_state_error_um=-0.3), criteria)
+    with pytest.raises(ScenarioError, match=r"criteria\.max_steady_state_error_um: found -0\.5"):
+        scenario_from_mapping({**STEP, "criteria": {"max_steady_state_error_um": -0.5}})
 
 
 def test_sweep_files_use_the_same_criteria():

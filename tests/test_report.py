@@ -301,3 +301,17 @@ def test_readme_shows_the_printed_tables_of_the_committed_paper_summary():
     start = readme.index("```\nstep:\n") + len("```\n")
     assert readme[start:readme.index("```", start)] == printed + "\n"
     assert max(len(line) for line in printed.splitlines()) <= 120
+
+
+def test_the_paper_claims_are_judged_on_the_shipped_scenario_files_only():
+    # the committed paper-suite summary, run from the shipped files: its claims section is there; the same
+    # rows from files of the same names but other contents (a user's own step_100um) get none
+    import hashlib
+
+    from piezobench.testbench.catalog import shipped
+    from piezobench.testbench.claims import claims_section
+    summary = pd.read_csv(Path(__file__).parent / "data" / "paper_summary.csv")
+    files = {e.name: e.path for e in shipped().scenarios() if e.suite == "paper"}
+    digests = {name: hashlib.sha256(path.read_bytes()).hexdigest() for name, path in files.items()}
+    assert claims_section(summary, digests)[0] == "## The paper's claims"
+    assert claims_section(summary, {**digests, "step_100um": "0" * 64}) == []

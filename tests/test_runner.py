@@ -223,6 +223,11 @@ def test_critically_damped_modes_run_with_the_kinds_that_can_be_designed(tmp_pat
     summary = piezobench.run(str(f)).summary.set_index("controller")
     # an over-damped beam needs no notch: the loop settles well inside the paper's 50 ms (18.8 ms measured)
     assert summary.loc["hinf_cancel", "settling_time_s"] < 0.05
+    # an exporter asked for the kind that cannot be designed refuses it (never the static inverse in its place)
+    from piezobench.testbench.cli import main
+    for argv in (["export-controller", "pi_double_lead", "--scenario", str(f), "-o", str(tmp_path / "k.fmu")],
+                 ["export-ssp", str(f), "--controller", "pi_double_lead", "-o", str(tmp_path / "k.ssp")]):
+        assert main(argv) == 2 and not list(tmp_path.glob("k.*"))
     f.write_text('controllers = ["pi_double_lead"]\n' + body)
     with pytest.raises(ScenarioError, match=r"critical.toml: plant.damping: found \(1.0,\), which the design "
                                             r"cannot honour.*lightly damped mode"):
@@ -317,6 +322,18 @@ def test_a_rerun_keeps_the_designs_of_the_scenarios_it_did_not_rerun(scenario_di
     assert len(now) == 2 and len(set(now) & set(figures)) == 1  # a's design kept, b's old one removed
     assert sorted(json.loads((out / "manifest.json").read_text())["files"]) == sorted(
         str(p.relative_to(out)) for p in out.rglob("*") if p.is_file() and p.name != "manifest.json")
+    # a folder written before designs were recorded per scenario (figures numbered, no keys): a rerun keeps
+    # the earlier designs' margins and removes the numbered figure no design of the folder names any more
+    manifest = json.loads((out / "manifest.json").read_text())
+    for entry in manifest["scenarios"]:
+        del entry["design"]
+    for i, d in enumerate(manifest["designs"], 1):
+        (out / d.pop("figure")).rename(out / f"robustness_{i}.png")
+    manifest["files"] = sorted({*manifest["files"], "robustness_1.png", "robustness_2.png"} - set(now))
+    (out / "manifest.json").write_text(json.dumps(manifest))
+    run_suite([b], out_dir=out, progress=False)
+    assert not list(out.glob("robustness_[0-9].png"))
+    assert "| 2 |" in (out / "report.md").read_text()  # the margins table still has the kept design
 
 
 def _step_scenario(folder, plant_table: str):
