@@ -285,8 +285,8 @@ def logged_messages(path, calls):
     return messages
 
 
-def initialise(fmu):
-    fmu.setupExperiment(startTime=0.0)
+def initialise(fmu, start=0.0):
+    fmu.setupExperiment(startTime=start)
     fmu.enterInitializationMode()
     fmu.exitInitializationMode()
 
@@ -460,6 +460,58 @@ def test_omsimulator_and_jittered_step_patterns_equal_the_regular_run(hinf_fmu, 
     rows, messages = run_pattern(hinf_fmu, jittered, dt)
     assert messages == [] and all(status == 0 for *_, status in rows)
     assert [V for _, V, _ in rows] == V_regular
+
+
+def test_a_master_summing_its_time_drifts_and_still_gets_one_sample_a_step(hinf_fmu, step_run):
+    """A master that sums t += T (ecos, OMSimulator) drifts off the controller's clock startTime + k T; the
+    controller still computes one sample a step, the regular run's, bit for bit.
+
+    From t = 0 the drift reaches the time-based rule's 1e-4 T after 2.27e7 steps at 20 kHz (t = 1136 s,
+    where the old rule first computed two samples in one step): too long for fmpy. The drift is the
+    rounding of each t + T, ulp(t) wide, so the run starts at startTime = 2^15 s, where ulp(t) = 7.3e-12 s:
+    T = 5e-5 s rounds to 6871948 ulps there, 0.33 ulp = 2.37e-12 s too long, the same in every step while
+    t stays in [2^15, 2^16). The summed time runs ahead of startTime + k T by k 2.37e-12 s and passes
+    1e-4 T = 5e-9 s at step 2106; 4000 steps take it to 1.9e-4 T."""
+    dt, start, n = step_run[0].loop_period_s, 2.0 ** 15, 4000
+    assert (start + dt) - start - dt == pytest.approx(2.3748725628733834e-12, rel=1e-9)
+    summed = [start]
+    for _ in range(n):
+        summed.append(summed[-1] + dt)
+    drift = np.array(summed) - (start + np.arange(n + 1) * dt)
+    assert drift[2105] < 1e-4 * dt < drift[2107] and drift[-1] > 1.8e-4 * dt
+
+    def run(points):
+        V = []
+
+        def calls(fmu):
+            initialise(fmu, start)
+            for k in range(n):
+                fmu.setReal([VR["reference"], VR["y_measured"]], sample_inputs(k))
+                assert fmu.dll.fmi2DoStep(fmu.component, points[k], dt, 0) == 0
+                V.append(fmu.getReal([VR["V"]])[0])
+
+        assert logged_messages(hinf_fmu, calls) == []
+        return V
+
+    regular = run([start + k * dt for k in range(n)])
+    assert np.ptp(regular) > 1.0
+    assert run(summed) == regular  # every step, bit for bit
+
+
+def test_a_communication_point_off_the_fmu_time_by_more_than_the_clock_allows_fails(hinf_fmu, step_run):
+    """check_step's tolerance for the controller: an eighth of CTRL_SAMPLE_RTOL T (6.25e-10 s at 20 kHz), not
+    the default 1e-9 (1 + |t|) s, which would let one call move the clock by 1e-3 T at t = 50 s."""
+    dt = step_run[0].loop_period_s
+
+    def calls(fmu):
+        initialise(fmu, 50.0)
+        fmu.doStep(50.0, dt)
+        fmu.doStep(50.0 + dt + 5e-10, dt)  # within 1e-5 T
+        with pytest.raises(FMICallException):
+            fmu.doStep(50.0 + 2 * dt + 5e-10 + 1e-9, dt)  # accepted before (< 5.1e-8 s), 2e-5 T now
+
+    errors = logged_errors(hinf_fmu, calls)
+    assert len(errors) == 1 and "does not match the FMU time" in errors[0]
 
 
 def test_sub_steps_compute_on_the_sample_hits_and_hold_between(hinf_fmu, step_run):

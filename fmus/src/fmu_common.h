@@ -550,12 +550,20 @@ static fmi2Status deserialize_fmu_state(ModelInstance *inst, const char *fname, 
     return fmi2OK;
 }
 
+/* how far a master's communication point may be from the FMU's time (t + h of
+ * the last step, rounding of a master that computes its points otherwise); a
+ * model whose steps depend on the exact time (the controller's clock) sets a
+ * tighter one in its config.h */
+#ifndef MODEL_TIME_MATCH_TOL
+#define MODEL_TIME_MATCH_TOL(time) (1e-9 * (1.0 + fabs(time)))
+#endif
+
 /* the arguments of DoStep (in StepComplete, checked by the layer): a finite
  * step h > 0 from the FMU's time t */
 static fmi2Status check_step(ModelInstance *inst, const char *fname, double t, double h) {
     HOOK_REJECT_IF(inst, !isfinite(h) || !(h > 0.0), "%s: communicationStepSize must be finite and > 0 (got %g).",
                    fname, h);
-    HOOK_REJECT_IF(inst, !isfinite(t) || fabs(t - inst->time) > 1e-9 * (1.0 + fabs(inst->time)),
+    HOOK_REJECT_IF(inst, !isfinite(t) || fabs(t - inst->time) > MODEL_TIME_MATCH_TOL(inst->time),
                    "%s: currentCommunicationPoint %.17g does not match the FMU time %.17g.", fname, t, inst->time);
     return fmi2OK;
 }

@@ -26,13 +26,40 @@
 #define MODEL_CHECK_DATA
 
 /* The controller's own clock: sample k at t_k = startTime + k * T (T =
- * CTRL_LOOP_PERIOD_S). A step from t to t + h computes every sample not yet
- * computed with t_k < t + h - CTRL_SAMPLE_RTOL * T, i.e. the samples inside the
- * step, a sample at its end (to within that tolerance) being left to the next
- * step, whose inputs it needs. The tolerance is far above the drift of a master
- * that accumulates t += h (n ulp(t): below 1e-10 T after 1e5 steps of 50 us)
- * and far below any step a master means (a fraction 1e-4 of the period). */
+ * CTRL_LOOP_PERIOD_S), computed by the step during which it falls, on the
+ * inputs set before that step. Two rules (model_do_step):
+ *
+ * - a regular step, |h - T| <= CTRL_REGULAR_STEP_RTOL * T, whose next sample
+ *   lies within T/2 of the step's start (before or after it) computes exactly
+ *   that one sample. A master that accumulates t += h (ecos, OMSimulator)
+ *   drifts off k T by a rounding of each step, biased within a binade of t
+ *   (summed in Python: 1e-7 T after 1e5 steps of 50 us; 1e-4 T ahead after
+ *   2.27e7 steps at 20 kHz, t = 1136 s, or 3.25e6 steps at 1 MHz, t = 3.25 s);
+ *   with this rule its samples stay one per step, the regular run's, whatever
+ *   that drift (below T/2). The tolerance
+ *   admits h computed as a difference of communication points near t = 0
+ *   and is far below any step a master means as another step size;
+ * - any other step from t to t + h computes every sample not yet computed
+ *   with t_k < t + h - CTRL_SAMPLE_RTOL * T, i.e. the samples inside the
+ *   step, a sample at its end (to within that tolerance) being left to the
+ *   next step, whose inputs it needs: OMSimulator's last step shortened to
+ *   2.9e-15 s computes nothing, sub-steps of T/4 hold V between samples,
+ *   points jittered by some ulps give the regular run. This rule holds
+ *   while the master's time is within CTRL_SAMPLE_RTOL * T of k T.
+ */
+#define CTRL_REGULAR_STEP_RTOL 1e-9
 #define CTRL_SAMPLE_RTOL 1e-4
+/* fmu_common.h check_step: how far the master's currentCommunicationPoint may
+ * be from the FMU's time (t + h of the last step). The FMU follows the
+ * master's point, so an accepted mismatch shifts the controller's clock by it:
+ * at most an eighth of CTRL_SAMPLE_RTOL * T (6.25e-10 s at 20 kHz; the
+ * default 1e-9 (1 + |t|) is 1e-3 T at t = 50 s), so that one accepted call
+ * cannot move a sample across the time-based rule's tolerance, and never
+ * below 4 eps |t| (a few ulps: a master computing startTime + k h instead of
+ * summing is accepted at any t). */
+#define MODEL_TIME_MATCH_TOL(time)                                                      \
+    fmin(1e-9 * (1.0 + fabs(time)),                                                     \
+         fmax(0.125 * CTRL_SAMPLE_RTOL * CTRL_LOOP_PERIOD_S, 4.0 * 2.220446049250313e-16 * fabs(time)))
 /* at most this many samples in one fmi2DoStep (50 s at 20 kHz): a longer step
  * is refused rather than run for minutes inside one call */
 #define CTRL_MAX_SAMPLES_PER_STEP 1000000

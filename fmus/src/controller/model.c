@@ -12,7 +12,9 @@
  * The controller runs on its own clock (config.h): sample k at
  * t_k = startTime + k T, computed by the step during which it falls, with the
  * inputs as set before that step (held over the step); a sample at the step's
- * end, to within CTRL_SAMPLE_RTOL T, belongs to the next step. V is held
+ * end, to within CTRL_SAMPLE_RTOL T, belongs to the next step, and a regular
+ * step (h = T to within CTRL_REGULAR_STEP_RTOL) computes exactly one sample,
+ * whatever the drift of a master that sums its time. V is held
  * between samples. So fmi2DoStep(t_k, T) computes sample k, as above, and so
  * does any other pattern of steps that reaches t_k: a master's shortened last
  * step (which then computes nothing), steps of T that drift by some ulps,
@@ -289,23 +291,26 @@ static double sample_time(const ModelInstance *inst, int64_t k) {
     return inst->startTime + (double)k * CTRL_LOOP_PERIOD_S;
 }
 
-/* every sample due in the step from inst->time to inst->time + h (config.h);
- * fmi2Error for too many of them or a non-finite result: ModelData is then
- * unchanged */
+/* every sample due in the step from inst->time to inst->time + h (the two
+ * rules of config.h); fmi2Error for too many of them or a non-finite result:
+ * ModelData is then unchanged */
 fmi2Status model_do_step(ModelInstance *inst, double h) {
-    const double end = inst->time + h - CTRL_SAMPLE_RTOL * CTRL_LOOP_PERIOD_S;
+    const double T = CTRL_LOOP_PERIOD_S, end = inst->time + h - CTRL_SAMPLE_RTOL * T;
     ModelData *d = &inst->data;
     const int64_t first = d->next_sample;
     int64_t due = 0, k;
 
-    if (sample_time(inst, first + CTRL_MAX_SAMPLES_PER_STEP) < end) {
+    if (fabs(h - T) <= CTRL_REGULAR_STEP_RTOL * T && fabs(sample_time(inst, first) - inst->time) <= 0.5 * T)
+        due = 1; /* a regular step at its sample: that one, whatever the master's drift */
+    else if (sample_time(inst, first + CTRL_MAX_SAMPLES_PER_STEP) < end) {
         fmu_log(inst, fmi2Error, LOG_STATUS_ERROR,
                 "fmi2DoStep: communicationStepSize %.17g s spans more than %d samples of %.17g s "
                 "(CTRL_MAX_SAMPLES_PER_STEP); the state was not changed.", h, CTRL_MAX_SAMPLES_PER_STEP,
                 CTRL_LOOP_PERIOD_S);
         return fmi2Error;
+    } else {
+        while (sample_time(inst, first + due) < end) due++;
     }
-    while (sample_time(inst, first + due) < end) due++;
     if (due > 1) memcpy(&inst->cache.before, d, sizeof *d);
     for (k = 0; k < due; k++) {
         if (sample(inst, d) != fmi2OK) {
