@@ -188,7 +188,7 @@ def export_controller_fmu(plan: ControllerPlan, path, *, fmi_version: int = D.FM
     layer = fmi_layer(fmi_version)
     body = _data_header_body(plan)
     path = fmu_target(path, CONTROLLER_IDENTIFIER)
-    files = layer.sources(_CONTROLLER_FILES)
+    files = layer.sources(_CONTROLLER_FILES, CONTROLLER_IDENTIFIER)
     files["variables.h"] = layer.variables_header(CONTROLLER_IDENTIFIER, CONTROLLER_VARIABLES).encode()
     kind = ("feedback on r - y" if plan.feedback else "feed-forward on r") + \
         (" behind the hysteresis canceller" if plan.canceller is not None else "")

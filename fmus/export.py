@@ -571,7 +571,7 @@ def build_fmu_archive(identifier: str, files: dict[str, bytes], model_descriptio
         for name, content in files.items():
             (src / name).write_bytes(content)
         lib = tmp / f"{identifier}{ext}"
-        cmd = [cc, *CFLAGS, "-I", str(src), "-o", str(lib),
+        cmd = [cc, *CFLAGS, "-I", str(src), "-I", str(fmi2_headers_dir()), "-o", str(lib),  # + fmpy's fmi3*.h
                *[str(src / s) for s in c_sources], "-lm"]
         try:
             proc = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
@@ -649,7 +649,7 @@ def export_fmu(spec, path=None, *, hysteresis_default: bool = True, fmi_version:
     data = _check_spec(spec)
     path = fmu_target(path, MODEL_IDENTIFIER)
     body = _plant_header_body(data, bool(hysteresis_default))
-    files = layer.sources(_PLANT_FILES)
+    files = layer.sources(_PLANT_FILES, MODEL_IDENTIFIER)
     n = len(data["f"])
     variables = plant_variables(n)
     files["variables.h"] = layer.variables_header(MODEL_IDENTIFIER, variables).encode()

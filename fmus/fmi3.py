@@ -5,10 +5,14 @@ An FMU's model (``model.c`` + ``config.h`` of ``fmus/src``) is compiled with one
 two FMUs of one model step the same C code and serialize their state in the same form. This module
 holds what differs for FMI 3.0: the ``modelDescription.xml`` writer (``instantiationToken``, typed
 variables ``Float64``/``Int32``/``Boolean``, the independent variable ``time``, the 3.0 capability
-flags), the layer's files and headers, and ``FMU_TIME_VR`` in the generated ``variables.h``.
+flags), the layer's files, ``sources/buildDescription.xml`` and ``FMU_TIME_VR`` in the generated
+``variables.h``.
 
-:func:`fmi_layer` gives an exporter the :class:`FmiLayer` of a version; the standard FMI 3.0 headers
-come, as the FMI 2.0 ones, from fmpy's ``c-code/`` folder (:func:`fmi3_headers_dir`).
+:func:`fmi_layer` gives an exporter the :class:`FmiLayer` of a version. The standard FMI 3.0 headers
+come, as the FMI 2.0 ones, from fmpy's ``c-code/`` folder (:func:`fmi3_headers_dir`); the binary is
+compiled with them, but ``sources/`` does not hold them (FMI 3.0, section 2.5: the importer provides
+``fmi3Functions.h``, ``fmi3FunctionTypes.h`` and ``fmi3PlatformTypes.h``). The FMI 2.0 headers are in
+``sources/``: the model hooks of ``fmu_layer.h`` are written in their types.
 """
 
 from __future__ import annotations
@@ -19,8 +23,8 @@ from typing import Callable, NamedTuple
 from piezobench.errors import FmuBuildError
 from piezobench.fmus import export as fx
 
-__all__ = ["FmiLayer", "fmi_layer", "fmi3_headers_dir", "model_description_xml3", "time_vr", "variables_header3",
-           "FMI_VERSIONS"]
+__all__ = ["FmiLayer", "build_description_xml", "fmi_layer", "fmi3_headers_dir", "model_description_xml3", "time_vr",
+           "variables_header3", "FMI_VERSIONS"]
 
 #: the FMI versions the exporters write
 FMI_VERSIONS = (2, 3)
@@ -39,8 +43,9 @@ class FmiLayer(NamedTuple):
     version : int
         2 or 3.
     sources : callable
-        ``sources(model_files)``: the map of ``sources/`` file name -> content: the layer, the standard
-        headers it is compiled with and ``model_files`` of ``fmus/src``.
+        ``sources(model_files, identifier)``: the map of ``sources/`` file name -> content: the layer,
+        the standard FMI 2.0 headers, ``model_files`` of ``fmus/src`` and (FMI 3.0) the
+        ``buildDescription.xml`` of the binary ``identifier``.
     c_sources : list of str
         The C files compiled into the binary (names inside ``sources/``).
     variables_header : callable
@@ -75,12 +80,25 @@ def fmi3_headers_dir() -> Path:
     return folder
 
 
-def _sources3(model_files: list) -> dict:
-    """``sources/`` of an FMI 3.0 FMU: the FMI 3.0 layer and headers, the FMI 2.0 headers (whose types
-    the model hooks of ``fmu_layer.h`` are written in) and ``model_files``."""
+def build_description_xml(identifier: str, c_sources=tuple(_C_SOURCES3)) -> str:
+    """``sources/buildDescription.xml`` of an FMI 3.0 FMU (FMI 3.0, section 2.5): one build configuration
+    of the binary ``identifier`` from ``c_sources`` (C99, linked with the math library). Every other
+    header is next to them in ``sources/``, found by ``#include "..."`` (no include directory), and no
+    preprocessor definition is needed; the standard FMI 3.0 headers are the importer's."""
+    files = "".join(f'      <SourceFile name="{name}"/>\n' for name in c_sources)
+    return ('<?xml version="1.0" encoding="UTF-8"?>\n<fmiBuildDescription fmiVersion="3.0">\n'
+            f'  <BuildConfiguration modelIdentifier="{identifier}">\n    <SourceFileSet language="C99">\n{files}'
+            '    </SourceFileSet>\n    <Library name="m" external="true" description="the C math library (-lm)"/>\n'
+            '  </BuildConfiguration>\n</fmiBuildDescription>\n')
+
+
+def _sources3(model_files: list, identifier: str) -> dict:
+    """``sources/`` of an FMI 3.0 FMU: the FMI 3.0 layer, the FMI 2.0 headers (whose types the model hooks
+    of ``fmu_layer.h`` are written in), ``model_files`` and ``buildDescription.xml``; not the FMI 3.0
+    headers (checked to be installed: the binary is compiled with them)."""
+    fmi3_headers_dir()
     files = fx.read_sources(_LAYER3_FILES + model_files)
-    headers = fmi3_headers_dir()
-    files.update({h: (headers / h).read_bytes() for h in _FMI3_HEADERS})
+    files["buildDescription.xml"] = build_description_xml(identifier).encode()
     return files
 
 
@@ -172,7 +190,7 @@ def fmi_layer(version: int) -> FmiLayer:
     """
     from fmpy import platform, platform_tuple
     if version == 2:
-        return FmiLayer(2, lambda names: fx.read_sources(fx.LAYER_FILES + names), fx.C_SOURCES,
+        return FmiLayer(2, lambda names, identifier: fx.read_sources(fx.LAYER_FILES + names), fx.C_SOURCES,
                         fx.variables_header, fx.model_description_xml, platform)
     if version == 3:
         return FmiLayer(3, _sources3, _C_SOURCES3, variables_header3, model_description_xml3, platform_tuple)

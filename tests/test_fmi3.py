@@ -15,10 +15,13 @@ import math
 import re
 import shutil
 import struct
+import subprocess
+from pathlib import Path
 
 import numpy as np
 import pytest
 from fmpy import extract, read_model_description
+from fmpy.model_description import read_build_description
 from fmpy.fmi1 import FMICallException
 from fmpy.fmi3 import FMU3Model, FMU3ScheduledExecution, FMU3Slave
 from fmpy.validation import validate_fmu
@@ -50,10 +53,10 @@ def fnv1a_64(data: bytes) -> int:
 class Slave3:
     """An fmpy FMU3Slave of ``path`` whose logger records (status, category, message); initialised at t = 0."""
 
-    def __init__(self, path, name="x", init=True, logging_on=False):
+    def __init__(self, path, name="x", init=True, logging_on=False, unzipped=None):
         self.md = read_model_description(str(path))
         self.vr = {v.name: v.valueReference for v in self.md.modelVariables}
-        self.dir = extract(str(path))
+        self.dir = unzipped or extract(str(path))
         self.messages = []
         self.fmu = FMU3Slave(guid=self.md.guid, unzipDirectory=self.dir,
                              modelIdentifier=self.md.coSimulation.modelIdentifier, instanceName=name)
@@ -186,6 +189,60 @@ def test_every_fmi3_function_is_exported(plants):
         assert missing == []
     finally:
         s.close()
+
+
+FMI3_HEADERS = {"fmi3Functions.h", "fmi3FunctionTypes.h", "fmi3PlatformTypes.h"}
+
+
+def rebuild_from_sources(path, folder):
+    """Unzip the FMU into ``folder`` and replace its binary by one compiled from ``sources/`` as its
+    ``buildDescription.xml`` says, with gcc (or cc) and the standard FMI 3.0 headers from fmpy's
+    ``c-code/``; the unzipped folder."""
+    unzipped = Path(extract(str(path), str(folder)))
+    shipped = {p.name for p in (unzipped / "sources").iterdir()}
+    assert "buildDescription.xml" in shipped and not shipped & FMI3_HEADERS  # FMI 3.0, section 2.5
+    config, = read_build_description(str(unzipped))  # validated against fmpy's fmi3BuildDescription.xsd
+    files, = config.sourceFileSets
+    assert config.modelIdentifier == read_model_description(str(path)).coSimulation.modelIdentifier
+    assert (files.language, files.sourceFiles) == ("C99", ["fmi3_layer.c", "model.c"])
+    assert files.includeDirectories == [] and files.preprocessorDefinitions == []  # none needed
+    binary = unzipped / "binaries" / "x86_64-linux" / f"{config.modelIdentifier}.so"
+    binary.unlink()
+    cc = shutil.which("gcc") or shutil.which("cc")
+    subprocess.run([cc, *fx.CFLAGS, "-I", str(fmi2_headers_dir()), "-o", str(binary),
+                    *[str(unzipped / "sources" / name) for name in files.sourceFiles], "-lm"], check=True)
+    return str(unzipped)
+
+
+def test_sources_build_from_the_build_description(plants, step_run, tmp_path):
+    """sources/ holds no FMI 3.0 header; compiled per buildDescription.xml against the standard ones, the
+    binary exports fmi3DoStep and runs as the shipped one (the same flags: to 0 ulp)."""
+    rng = np.random.default_rng(5)
+    volts = np.clip(np.cumsum(rng.normal(0.0, 2.0, 500)) + 30.0, -10.0, 70.0)
+    hs = np.full(500, 5e-5)
+    shipped, rebuilt = Slave3(plants[1]), Slave3(plants[1], unzipped=rebuild_from_sources(plants[1], tmp_path / "P"))
+    try:
+        assert hasattr(rebuilt.fmu.dll, "fmi3DoStep")
+        assert plant_run(rebuilt, volts, hs) == plant_run(shipped, volts, hs)
+    finally:
+        shipped.close()
+        rebuilt.close()
+
+    sc, design = step_run
+    controller = export_controller_fmu(controller_plan(sc, "hinf_cancel", design), tmp_path / "K.fmu", fmi_version=3)
+    runs = []
+    for s in (Slave3(controller), Slave3(controller, unzipped=rebuild_from_sources(controller, tmp_path / "K"))):
+        try:
+            V = []
+            for k in range(400):
+                r = 1e-4 if (k // 100) % 2 else 2e-5
+                s.set(["reference", "y_measured"], [r, r * (1.0 - 0.98 ** (k % 100 + 1))])
+                s.step(k * sc.loop_period_s, sc.loop_period_s)
+                V += s.get(["V"])
+            runs.append(V)
+        finally:
+            s.close()
+    assert runs[1] == runs[0] and np.ptp(runs[0]) > 1.0
 
 
 def test_unknown_fmi_version_is_refused(tmp_path):
