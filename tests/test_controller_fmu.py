@@ -606,6 +606,19 @@ def test_c_step_cost(hinf_fmu, step_run, tmp_path):
     assert float(out[1]) / 200000 < 5e-6
 
 
+def test_c_master_summing_its_time_over_23e6_steps(hinf_fmu, step_run, tmp_path):
+    """The drift of the review, at full length from C: 2.3e7 steps of 50 us (1150 s) from t = 0, one
+    instance at t = k h, one at t += h. The summed time passes 1e-4 T ahead at step 22,716,865, where the
+    time-based rule alone first computed two samples in one step (V differed from there on); now V is
+    the same, bit for bit, at every step."""
+    driver, lib, guid = _driver(tmp_path, hinf_fmu)
+    out = subprocess.run([str(driver), lib, guid, repr(step_run[0].loop_period_s), "drift", "23000000"],
+                         capture_output=True, text=True, check=True, timeout=300).stdout.split()
+    steps, first_differing, drift = int(out[0]), int(out[1]), float(out[2])
+    assert (steps, first_differing) == (23000000, -1)
+    assert drift > 1e-4  # in periods: past the time-based rule's tolerance
+
+
 # ------------------------------------------------------------------------------------------
 # the command line
 # ------------------------------------------------------------------------------------------

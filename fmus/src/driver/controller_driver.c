@@ -1,9 +1,12 @@
 /* controller_driver.c -- minimal C importer for the controller FMU built by
  * fmus/controller_export.py. Not part of the FMU; used by
- * tests/test_controller_fmu.py (valgrind leak check, C step cost).
+ * tests/test_controller_fmu.py (valgrind leak check, C step cost, a summing master's drift).
  *
  *   controller_driver <library.so> <guid> <step_s> leak  <rounds>   instantiate/step/state/misuse/free loops
  *   controller_driver <library.so> <guid> <step_s> bench <steps>    prints "<steps> <seconds> <checksum>"
+ *   controller_driver <library.so> <guid> <step_s> drift <steps>    two instances on the bench inputs, one at
+ *       t = k h, the other at t += h (a master summing its time): prints "<steps> <first step whose V
+ *       differs, or -1> <drift of the summed time at the end, in steps h>"
  *
  * Value references: the first three entries of
  * fmus.controller_export.CONTROLLER_VARIABLES (reference 0, y_measured 1,
@@ -42,6 +45,32 @@ int main(int argc, char **argv) {
 
     if (strcmp(argv[4], "bench") == 0) {
         TRY(bench(&f, &cb, argv[2], n, h, vin, 2, vout, bench_inputs));
+        dlclose(lib);
+        return 0;
+    }
+
+    if (strcmp(argv[4], "drift") == 0) {
+        fmi2Component a = f.instantiate("k_h", fmi2CoSimulation, argv[2], NULL, &cb, fmi2False, fmi2False);
+        fmi2Component b = f.instantiate("summed", fmi2CoSimulation, argv[2], NULL, &cb, fmi2False, fmi2False);
+        double t = 0.0, Va = 0.0, Vb = 0.0;
+        long first = -1;
+        if (!a || !b) return 3;
+        TRY(initialise(&f, a));
+        TRY(initialise(&f, b));
+        for (k = 0; k < n && first < 0; k++) {
+            bench_inputs(k, u);
+            CHECK(f.setReal(a, vin, 2, u));
+            CHECK(f.setReal(b, vin, 2, u));
+            CHECK(f.doStep(a, (double)k * h, h, fmi2True));
+            CHECK(f.doStep(b, t, h, fmi2True));
+            CHECK(f.getReal(a, &vout, 1, &Va));
+            CHECK(f.getReal(b, &vout, 1, &Vb));
+            if (memcmp(&Va, &Vb, sizeof Va) != 0) first = k;
+            t += h;
+        }
+        printf("%ld %ld %.6g\n", k, first, (t - (double)k * h) / h);
+        f.freeInstance(a);
+        f.freeInstance(b);
         dlclose(lib);
         return 0;
     }
