@@ -33,12 +33,13 @@
  *   lies within T/2 of the step's start (before or after it) computes exactly
  *   that one sample. A master that accumulates t += h (ecos, OMSimulator)
  *   drifts off k T by a rounding of each step, biased within a binade of t
- *   (summed in Python: 1e-7 T after 1e5 steps of 50 us; 1e-4 T ahead after
- *   2.27e7 steps at 20 kHz, t = 1136 s, or 3.25e6 steps at 1 MHz, t = 3.25 s);
- *   with this rule its samples stay one per step, the regular run's, whatever
- *   that drift (below T/2). The tolerance
- *   admits h computed as a difference of communication points near t = 0
- *   and is far below any step a master means as another step size;
+ *   (measured: 1e-7 T after 1e5 steps of 50 us; 1e-4 T ahead after 2.27e7
+ *   steps at 20 kHz, t = 1136 s, or 3.25e6 steps at 1 MHz, t = 3.25 s); with
+ *   this rule its samples stay one per step, the regular run's, whatever that
+ *   drift (below T/2). The tolerance is far below any step a master means as
+ *   another step size; it admits h computed as a difference of communication
+ *   points k T while ulp(t) < 1e-9 T (t < 256 s at 20 kHz), beyond which such
+ *   a master, which does not drift, is served by the rule below;
  * - any other step from t to t + h computes every sample not yet computed
  *   with t_k < t + h - CTRL_SAMPLE_RTOL * T, i.e. the samples inside the
  *   step, a sample at its end (to within that tolerance) being left to the
