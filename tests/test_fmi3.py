@@ -22,11 +22,10 @@ import numpy as np
 import pytest
 from fmpy import extract, read_model_description
 from fmpy.model_description import read_build_description
-from fmpy.fmi1 import FMICallException
 from fmpy.fmi3 import FMU3Model, FMU3ScheduledExecution, FMU3Slave
 from fmpy.validation import validate_fmu
 
-from fmu_instance import LoggedInstance
+from fmu_instance import ERROR, LoggedInstance, rejected
 from piezobench.fmus.controller_export import export_controller_fmu
 from piezobench.fmus import export as fx
 from piezobench.fmus.export import export_fmu, fmi2_headers_dir
@@ -37,7 +36,6 @@ from piezobench.testbench import runner
 from piezobench.testbench.cli import main
 from piezobench.testbench.interop import controller_plan
 
-ERROR = 3
 HEADER = struct.Struct("<IIQQQ")  # SerialHeader: magic, version, totalSize, guidHash, checksum
 CHECKSUM_OFFSET = 24
 OUTPUTS = ["tip_displacement", "V_eff", "polarization_term", "V_applied"]
@@ -79,15 +77,7 @@ class Slave3:
 
     def rejects(self, call, *args, match=None):
         """call(*args) fails with fmi3Error and logs an error message (containing ``match``)."""
-        before = len(self.messages)
-        with pytest.raises(FMICallException) as e:
-            call(*args)
-        assert e.value.status == ERROR
-        new = self.messages[before:]
-        assert new and all(m[0] == ERROR and m[1] == "logStatusError" for m in new), new
-        if match:
-            assert any(match in m[2] for m in new), new
-        return new
+        return rejected(self.messages, call, *args, match=match)
 
     def close(self):
         self.fmu.freeInstance()

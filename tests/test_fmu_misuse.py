@@ -15,16 +15,14 @@ import struct
 
 import pytest
 from fmpy import extract, read_model_description
-from fmpy.fmi1 import FMICallException
 from fmpy.fmi2 import fmi2CoSimulation, fmi2FMUstate, fmi2ModelExchange, fmi2Real, fmi2ValueReference
 
-from fmu_instance import LoggedInstance
+from fmu_instance import ERROR, LoggedInstance, rejected
 from piezobench.fmus.export import VARIABLES, export_fmu
 from piezobench.models.plant import build_plant
 
 VR = {name: vr for name, vr, *_ in VARIABLES}
 V, TIP, HYST = VR["V"], VR["tip_displacement"], VR["hysteresis"]
-ERROR = 3
 HEADER = struct.Struct("<IIQQQ")  # SerialHeader: magic, version, totalSize, guidHash, checksum
 CHECKSUM_OFFSET = 24
 
@@ -69,15 +67,7 @@ class Instance(LoggedInstance):
 
     def rejects(self, call, *args, match=None):
         """call(*args) must fail with fmi2Error and log an error message."""
-        before = len(self.messages)
-        with pytest.raises(FMICallException) as e:
-            call(*args)
-        assert e.value.status == ERROR
-        new = self.messages[before:]
-        assert new and all(m[0] == ERROR and m[1] == "logStatusError" for m in new), new
-        if match:
-            assert any(match in m[2] for m in new), new
-        return new
+        return rejected(self.messages, call, *args, match=match)
 
     def raw_status(self, name, *args):
         before = len(self.messages)

@@ -307,6 +307,7 @@ def test_the_paper_claims_are_judged_on_the_shipped_scenario_files_only():
     # the committed paper-suite summary, run from the shipped files: its claims section is there; the same
     # rows from files of the same names but other contents (a user's own step_100um) get none
     import hashlib
+    from pathlib import Path
 
     from piezobench.testbench.catalog import shipped
     from piezobench.testbench.claims import claims_section
