@@ -41,7 +41,7 @@ from piezobench import defaults as D
 from piezobench.errors import PiezobenchError, ScenarioError, UsageError
 from piezobench.testbench import kinds
 from piezobench.testbench.config import MAX_MODES, DesignConfig, PlantConfig, Scenario, toml_key, toml_keys
-from piezobench.testbench.tomlschema import range_text
+from piezobench.testbench.tomlschema import in_range, range_text
 
 __all__ = ["main"]
 
@@ -81,8 +81,7 @@ class Bounded:
         except ValueError:
             raise argparse.ArgumentTypeError(f"found {text!r}, expected {'an integer' if self.integer else 'a number'}"
                                              ) from None
-        low, high = self.meta["low"], self.meta["high"]
-        if not (math.isfinite(value) and (value > low if self.meta["open_low"] else value >= low) and value <= high):
+        if not (math.isfinite(value) and in_range(value, self.meta)):
             raise argparse.ArgumentTypeError(f"found {text}, expected {range_text(self.meta)}")
         return value
 
@@ -259,8 +258,7 @@ def cmd_design(args) -> int:
         scenario = _scenario_of_options(args)
         try:  # every kind: the options describe no scenario's controllers
             compiled = compiled_design(scenario.plant, scenario.loop_rate_hz, scenario.controller_options)
-            for message, key in compiled.undesignable.values():
-                raise SynthesisError(message, key)
+            compiled.require()
         except SynthesisError as exc:
             option = f"--{exc.key.replace('loop_rate_hz', 'rate_hz').replace('_', '-')}: " if exc.key else ""
             raise UsageError(f"piezobench design: {option}{exc}") from None

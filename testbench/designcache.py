@@ -31,6 +31,7 @@ from pathlib import Path
 
 from piezobench import defaults as D
 from piezobench.atomic import write_bytes_atomic
+from piezobench.errors import SynthesisError
 from piezobench.models.plant import PlantSpec
 from piezobench.testbench import kinds
 from piezobench.testbench.blocks import Amplifier
@@ -95,6 +96,13 @@ class CompiledDesign:
     report: dict
     robustness: tuple = field(repr=False)
     undesignable: dict = field(default_factory=dict)
+
+    def require(self, names=None) -> None:
+        """Raise the :class:`~piezobench.errors.SynthesisError` of the first kind of ``names`` (default: every
+        kind) that could not be designed here (:attr:`undesignable`); nothing if all were."""
+        for name in self.undesignable if names is None else names:
+            if name in self.undesignable:
+                raise SynthesisError(*self.undesignable[name])
 
     @property
     def g0_um_per_V(self) -> float:

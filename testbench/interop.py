@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from piezobench import defaults as D
-from piezobench.errors import FmuBuildError, SynthesisError
+from piezobench.errors import FmuBuildError
 from piezobench.fmus.controller_export import ControllerPlan, export_controller_fmu
 from piezobench.fmus.export import output_target
 from piezobench.fmus.ssp import write_ssp
@@ -51,8 +51,7 @@ def controller_plan(sc: Scenario, name: str, design: CompiledDesign) -> Controll
     if spec is None and (kind is None or not kind.exportable):
         known = sorted({k.id for k in kinds.kinds() if k.exportable} | {c.name for c in sc.custom_controllers})
         raise FmuBuildError(f"scenario {sc.name!r} has no exportable controller {name!r} (known: {', '.join(known)})")
-    if name in design.undesignable:  # never the static inverse in its place (runner.design_of names the key)
-        raise SynthesisError(*design.undesignable[name])
+    design.require((name,))  # never the static inverse in its place (runner.design_of names the key)
     matrices = runner.controller_matrices(sc, name, design)
     feedback = matrices is not None
     if feedback:

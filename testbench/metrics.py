@@ -551,8 +551,7 @@ class EffortStats:
         self.peak_command_V = float(np.maximum(self.peak_command_V, np.max(np.abs(v_cmd))))
         tt, vv = (t, v) if self._last is None else (np.r_[self._last[0], t], np.r_[self._last[1], v])
         if tt.size > 1:
-            self.peak_slew_V_per_s = float(np.maximum(self.peak_slew_V_per_s,
-                                                      np.max(np.abs(np.diff(vv) / np.diff(tt)))))
+            self.peak_slew_V_per_s = float(np.maximum(self.peak_slew_V_per_s, peak_slew_V_per_s(tt, vv)))
         self._last = (float(t[-1]), float(v[-1]))
 
     def result(self, interval_s: float) -> dict[str, float]:

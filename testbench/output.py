@@ -478,7 +478,8 @@ def _json_default(x):
 
 
 def _sha256(path: Path) -> str:
-    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+    with open(path, "rb") as handle:  # in chunks: a streamed run's CSV may be far larger than memory wants
+        return hashlib.file_digest(handle, "sha256").hexdigest()
 
 
 # --------------------------------------------------------------------------------------------------

@@ -190,9 +190,7 @@ def design_of(sc: Scenario, controllers: tuple[str, ...] | None = None) -> Compi
     the one an exporter writes). Any other exception is a bug and propagates."""
     try:
         compiled = compiled_design(sc.plant, sc.loop_rate_hz, sc.controller_options)
-        for name in sc.controllers if controllers is None else controllers:
-            if name in compiled.undesignable:
-                raise SynthesisError(*compiled.undesignable[name])
+        compiled.require(sc.controllers if controllers is None else controllers)
         return compiled
     except SynthesisError as exc:
         if exc.key is None:

@@ -23,8 +23,8 @@ from piezobench.errors import ScenarioError
 from piezobench.files import read_user_file
 from piezobench.testbench.config import NAME_PATTERN, toml_key, toml_keys
 
-__all__ = ["MAX_DESCRIPTION_CHARS", "NAME_EXPECTED", "NAME_RE", "Table", "describe", "field_of", "is_name", "read_toml",
-           "section", "variant_keys_check"]
+__all__ = ["MAX_DESCRIPTION_CHARS", "NAME_EXPECTED", "NAME_RE", "Table", "describe", "field_of", "in_range", "is_name",
+           "read_toml", "section", "variant_keys_check"]
 
 #: Longest description, characters.
 MAX_DESCRIPTION_CHARS = 2000
@@ -89,6 +89,12 @@ def _is_number(value: Any) -> bool:
     return isinstance(value, (int, float)) and not isinstance(value, bool)
 
 
+def in_range(value: float, meta: Mapping[str, Any]) -> bool:
+    """Whether ``value`` lies in the range of a field's metadata (``low``, ``high``, ``open_low``)."""
+    low, high = meta["low"], meta["high"]
+    return (value > low if meta["open_low"] else value >= low) and value <= high
+
+
 def range_text(meta: Mapping[str, Any]) -> str:
     """``a value in [low, high] unit`` (``(low`` if open_low) of a config field's metadata."""
     low, high, unit = meta["low"], meta["high"], meta["unit"]
@@ -120,8 +126,7 @@ class Table:
             raise ScenarioError(self.file, where, describe(value), "a finite number" if "[" in where else "a number")
         if not integer and not math.isfinite(value):
             raise ScenarioError(self.file, where, describe(value), "a finite number")
-        low, high = meta.get("low"), meta.get("high")
-        if low is not None and not ((value > low if meta["open_low"] else value >= low) and value <= high):
+        if meta.get("low") is not None and not in_range(value, meta):
             unit = f" {meta['unit']}" if meta["unit"] else ""
             raise ScenarioError(self.file, where, f"{value:g}{unit}", range_text(meta))
         return int(value) if integer else float(value)
