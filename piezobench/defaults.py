@@ -73,6 +73,21 @@ HINF_ORDER = 7
 HINF_WN_HZ = 40.0
 EPS_E = 1e-3   # W_e's low-frequency parameter (Eq 33)
 EPS_U = 0.05   # W_u's high-frequency parameter (Eq 34)
+#: PI + double-lead's rule (testbench.pidlead): the design crossover starts at this many times the design
+#: model's first mode and steps down by PIDL_CROSSOVER_STEP (to PIDL_MIN_CROSSOVER_PER_FIRST_MODE at least)
+#: until the loop on the design model, with PIDL_DELAY_SAMPLES of computation delay, keeps the minimum margins.
+PIDL_CROSSOVER_PER_FIRST_MODE = 1.1
+PIDL_CROSSOVER_STEP = 0.01
+PIDL_MIN_CROSSOVER_PER_FIRST_MODE = 1.01
+#: Phase margin at the design crossover, deg, with the delays budgeted; crossover / PI-zero ratio.
+PIDL_PHASE_MARGIN_DEG = 30.0
+PIDL_PI_RATIO = 1.5
+#: Computation delay budgeted in the leads' phase and in the margin check, samples.
+PIDL_DELAY_SAMPLES = 1
+#: The minimum margins of every feedback loop on the truth, with the run's computation delay (a run whose
+#: loop keeps less is refused: testbench.runner), and the margins PI + double-lead's rule designs for.
+MIN_GAIN_MARGIN_DB = 6.0
+MIN_PHASE_MARGIN_DEG = 15.0
 #: Significant bits of every coefficient of a controller the loop runs (testbench.canonical): the
 #: rounding that makes a design the same bits on every CPU and BLAS kernel.
 CANONICAL_BITS = 28

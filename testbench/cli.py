@@ -263,8 +263,42 @@ def cmd_design(args) -> int:
             option = f"--{exc.key.replace('loop_rate_hz', 'rate_hz').replace('_', '-')}: " if exc.key else ""
             raise UsageError(f"piezobench design: {option}{exc}") from None
         title = "Controller designs, judged on the design model and on the truth plant"
-    _print(design_report(compiled, truth_of(scenario, compiled)), args.json, title)
+    truth = truth_of(scenario, compiled)
+    report = {**design_report(compiled, truth), "minimum_margins": _minimum_margins(scenario, compiled, truth)}
+    if args.json:
+        _print(report, True, title)
+        return 0
+    from piezobench.testbench.report import LOOP_MODELS, margins_table
+    report["minimum_margins"] = {
+        name: (f"meets {m['min_gain_margin_db']:g} dB / {m['min_phase_margin_deg']:g} deg" if m["meets"] else
+               f"refused: {m['shortfall']}") + f" on the truth with {m['delay_samples']} sample(s) of delay"
+        for name, m in report["minimum_margins"].items()}
+    _print({key: {k: v for k, v in value.items() if k not in LOOP_MODELS} if isinstance(value, dict) else value
+            for key, value in report.items()}, False, title)
+    table = margins_table([report]).drop(columns="design")
+    if len(table):
+        print("  margins (every gain crossover, Hz; the phase margin is the least over them):")
+        text = table.to_string(index=False, float_format=lambda x: f"{x:.4g}")
+        print("\n".join("    " + line for line in text.splitlines()))
     return 0
+
+
+def _minimum_margins(scenario: Scenario, compiled, truth) -> dict:
+    """Per designed kind: whether its loop on the truth, with the scenario's computation delay, keeps
+    ``[loop] min_gain_margin_db`` / ``min_phase_margin_deg`` (a run of it is refused if not)."""
+    from piezobench.testbench.runner import margin_shortfall
+    from piezobench.testbench.truth import margins_on_truth
+    loop, out = scenario.loop, {}
+    for name in compiled.feedback:
+        kind = kinds.get(name)
+        if kind is None or kind.report_name is None:
+            continue
+        margins = margins_on_truth(truth, compiled, name, loop.computation_delay_samples)
+        short = margin_shortfall(margins, loop.min_gain_margin_db, loop.min_phase_margin_deg)
+        out[name] = {"delay_samples": loop.computation_delay_samples, "min_gain_margin_db": loop.min_gain_margin_db,
+                     "min_phase_margin_deg": loop.min_phase_margin_deg, "meets": short is None,
+                     "shortfall": short or ""}
+    return out
 
 
 def cmd_export_fmu(args) -> int:

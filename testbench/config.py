@@ -445,9 +445,14 @@ class LoopConfig:
     computation_delay_samples : int
         Samples between the measurement and the application of the command computed from it
         (0: applied in the same sample; 1: dSPACE-like hardware, applied one sample later).
+    min_gain_margin_db, min_phase_margin_deg : float
+        The least gain (dB) and phase (deg) margin a designed controller's loop must keep on the truth with
+        ``computation_delay_samples``, or its run is refused (0 accepts any stable loop).
     """
 
     computation_delay_samples: int = _f(D.COMPUTATION_DELAY_SAMPLES, "integer", "", 0, 1000)
+    min_gain_margin_db: float = _f(D.MIN_GAIN_MARGIN_DB, "number", "dB", 0.0, 60.0)
+    min_phase_margin_deg: float = _f(D.MIN_PHASE_MARGIN_DEG, "number", "deg", 0.0, 90.0)
 
 
 @dataclass(frozen=True)

@@ -55,6 +55,13 @@ integral action fast: on the mass line the low-frequency loop gain is only
 ~0.2, so the low-frequency crossover, where tracking is decided, is set by the
 integral action.
 
+On any beam (:func:`pi_double_lead_rule`, what the ``pi_double_lead`` kind designs with). 1.1 f_1 is
+where the rule starts; on a stiffer beam the mode-2 lobe and the delays' phase there move up, and 1.1 f_1
+no longer keeps the margin (3.8 dB / 10.8 deg on the example user actuator, f_1 = 188 Hz). The rule lowers
+the crossover in steps of 0.01 f_1 until the design model, with the budgeted delay, keeps 6 dB / 15 deg
+(there: 1.07 f_1, 6.8 dB / 26.8 deg on its truth), or says that no crossover down to 1.01 f_1 does
+(docs/design_notes.md, "PI + double-lead on any beam").
+
 The second mode (940 Hz) sits above crossover with |L| > 1 at its peak: it is
 phase-stabilised by the remaining lead phase, so the loop has extra gain
 crossovers on that resonance lobe.  The dense-grid margins report all of them:
@@ -77,24 +84,25 @@ from typing import Optional
 import control as ct
 import numpy as np
 
+from piezobench import defaults as D
 from piezobench.defaults import LOOP_RATE_HZ
 from piezobench.errors import SynthesisError
 from piezobench.testbench.discretise import tustin_zpk
 from piezobench.testbench.loopanalysis import (
-    DesignResult, as_siso_ss, evalfr, is_stable, margins_dense, settling_time,
+    DesignResult, as_siso_ss, evalfr, is_stable, loop_margins, margins_dense, settling_time,
 )
 
-__all__ = ["PIDoubleLeadDesign", "pi_double_lead_design", "first_mode_hz",
+__all__ = ["PIDoubleLeadDesign", "pi_double_lead_design", "pi_double_lead_rule", "first_mode_hz",
            "CROSSOVER_PER_FIRST_MODE", "PHASE_MARGIN_DEG", "PI_RATIO", "DELAY_SAMPLES"]
 
 #: default design crossover / first lightly damped mode (module docstring)
-CROSSOVER_PER_FIRST_MODE = 1.1
+CROSSOVER_PER_FIRST_MODE = D.PIDL_CROSSOVER_PER_FIRST_MODE
 #: default phase margin at the design crossover, deg, with the delays budgeted
-PHASE_MARGIN_DEG = 30.0
+PHASE_MARGIN_DEG = D.PIDL_PHASE_MARGIN_DEG
 #: default crossover / PI-zero ratio
-PI_RATIO = 1.5
+PI_RATIO = D.PIDL_PI_RATIO
 #: default computation delay budgeted in the lead phase, samples
-DELAY_SAMPLES = 1
+DELAY_SAMPLES = D.PIDL_DELAY_SAMPLES
 
 
 def first_mode_hz(G0) -> float:
@@ -165,7 +173,7 @@ def pi_double_lead_design(G0, crossover_hz: Optional[float] = None,
                           phase_margin_deg: float = PHASE_MARGIN_DEG, fs: float = LOOP_RATE_HZ,
                           pi_ratio: float = PI_RATIO, max_lead_deg: float = 65.0,
                           include_hold_delay: bool = True,
-                          delay_samples: int = DELAY_SAMPLES) -> PIDoubleLeadDesign:
+                          delay_samples: int = DELAY_SAMPLES, rate_key: Optional[str] = None) -> PIDoubleLeadDesign:
     """PI + two identical lead stages centred at the crossover.
 
     Parameters
@@ -193,6 +201,10 @@ def pi_double_lead_design(G0, crossover_hz: Optional[float] = None,
         Computation delay budgeted in the lead phase, samples (default 1: the command of
         sample k applied from sample k + 1). The returned margins are those of the loop
         without it (``DesignResult.margins(delay_samples=...)`` gives the others).
+    rate_key : str, optional
+        The key a :class:`SynthesisError` names when the loop rate is what is short (the delays' phase):
+        default ``"loop_rate_hz"`` with the default crossover (the rate is then the user's choice), None
+        with an explicit one (the crossover is).
 
     Returns
     -------
@@ -210,7 +222,8 @@ def pi_double_lead_design(G0, crossover_hz: Optional[float] = None,
     if G.isdtime(strict=True):
         raise SynthesisError("G0 must be continuous-time: give the continuous design model (um/V)")
     # with the default crossover, what the loop rate cannot support is the loop rate's (the user's key)
-    rate_key = "loop_rate_hz" if crossover_hz is None else None
+    if rate_key is None and crossover_hz is None:
+        rate_key = "loop_rate_hz"
     if crossover_hz is None:
         crossover_hz = CROSSOVER_PER_FIRST_MODE * first_mode_hz(G)
     wc = 2 * math.pi * float(crossover_hz)
@@ -229,8 +242,10 @@ def pi_double_lead_design(G0, crossover_hz: Optional[float] = None,
     arg_plant = math.degrees(np.angle(g_wc))
     # half a sample of ZOH delay (the plant is driven through a DAC hold) + computation delay
     delay_deg = math.degrees(wc / fs * ((0.5 if include_hold_delay else 0.0) + int(delay_samples)))
-    phase_needed = phase_margin_deg - 180.0 - math.degrees(np.angle(g_wc * pi_wc)) + delay_deg
-    phase_needed = (phase_needed + 180.0) % 360.0 - 180.0  # into (-180, 180]
+    # the phase of G PI taken in (-360, 0]: a lag (on the mass line ~-180 deg less the PI's), so that the
+    # delays' phase adds to the lead needed however large it is
+    arg_lag = -((-math.degrees(np.angle(g_wc * pi_wc))) % 360.0)
+    phase_needed = phase_margin_deg - 180.0 - arg_lag + delay_deg
     phi = phase_needed / 2.0
     if phi <= 0:
         raise SynthesisError(
@@ -242,7 +257,7 @@ def pi_double_lead_design(G0, crossover_hz: Optional[float] = None,
             % (crossover_hz, arg_plant, CROSSOVER_PER_FIRST_MODE))
     if phi > max_lead_deg:
         # without the delays' phase, would the leads do? then the loop rate is what is short
-        phi_no_delay = ((phase_needed - delay_deg + 180.0) % 360.0 - 180.0) / 2.0
+        phi_no_delay = (phase_needed - delay_deg) / 2.0
         if rate_key is not None and 0 < phi_no_delay < max_lead_deg:
             fs_needed = delay_deg * fs / (2.0 * (max_lead_deg - phi_no_delay))  # the delays' phase goes as 1 / fs
             raise SynthesisError("each lead would need %.1f deg (> %.1f) at %.3g Hz, %.1f deg of it for the "
@@ -291,3 +306,67 @@ def pi_double_lead_design(G0, crossover_hz: Optional[float] = None,
         design_delay_samples=int(delay_samples), phase_margin_at_crossover_deg=float(pm_d),
         lead_phase_deg=float(phi), lead_ratio=float(a), pi_zero_hz=float(wi / (2 * math.pi)),
         gain_V_per_um=float(kc))
+
+
+def pi_double_lead_rule(G0, fs: float = LOOP_RATE_HZ,
+                        crossover_per_first_mode: float = CROSSOVER_PER_FIRST_MODE,
+                        phase_margin_deg: float = PHASE_MARGIN_DEG, pi_ratio: float = PI_RATIO,
+                        delay_samples: int = DELAY_SAMPLES,
+                        min_gain_margin_db: float = D.MIN_GAIN_MARGIN_DB,
+                        min_phase_margin_deg: float = D.MIN_PHASE_MARGIN_DEG) -> PIDoubleLeadDesign:
+    """PI + double-lead by the rule that holds on any beam, or a :class:`SynthesisError` that says it does not.
+
+    The crossover starts at ``crossover_per_first_mode`` x the first mode (:func:`first_mode_hz`) and steps
+    down by ``D.PIDL_CROSSOVER_STEP`` x f_1, to ``D.PIDL_MIN_CROSSOVER_PER_FIRST_MODE`` x f_1 at least, until
+    the loop on ``G0`` with ``delay_samples`` of computation delay (:func:`loop_margins`) keeps
+    ``min_gain_margin_db`` and ``min_phase_margin_deg``; the first design that does is returned (the
+    fastest: a lower crossover settles slower). On the Table 1 beam the start already keeps them (7.4 dB,
+    17.5 deg on the truth); on a stiffer beam the delays' phase at the mode-2 lobe (~1.2 kHz) eats the lead
+    phase that stabilises it, and the rule lowers the crossover (docs/design_notes.md, "PI + double-lead on
+    any beam").
+
+    Parameters
+    ----------
+    G0 : control.StateSpace
+        Continuous design model, um/V.
+    fs : float
+        Loop rate, Hz.
+    crossover_per_first_mode, phase_margin_deg, pi_ratio, delay_samples
+        The start of the rule and the design's parameters (:func:`pi_double_lead_design`).
+    min_gain_margin_db, min_phase_margin_deg : float
+        Margins the loop on G0 with ``delay_samples`` must keep, dB and deg.
+
+    Raises
+    ------
+    SynthesisError
+        No crossover of the range keeps the margins (``key="crossover_per_first_mode"``), or none gives a
+        stable loop and one could not be made at all (the first such design's own error).
+    """
+    f1 = first_mode_hz(G0)
+    ratios = np.arange(crossover_per_first_mode, D.PIDL_MIN_CROSSOVER_PER_FIRST_MODE - 1e-9,
+                       -D.PIDL_CROSSOVER_STEP)
+    best, first_error = (-math.inf, -math.inf, math.nan), None
+    for ratio in ratios:
+        try:
+            design = pi_double_lead_design(G0, crossover_hz=float(ratio) * f1, phase_margin_deg=phase_margin_deg,
+                                           fs=fs, pi_ratio=pi_ratio, delay_samples=delay_samples,
+                                           rate_key="loop_rate_hz")
+        except SynthesisError as exc:
+            first_error = first_error or exc
+            continue
+        m = loop_margins(G0, design.K_d, fs, delay_samples)
+        gm, pm = m["gain_margin_db"], m["phase_margin_deg"]
+        if m["closed_loop_stable"] and gm >= min_gain_margin_db and pm >= min_phase_margin_deg:
+            return design
+        if m["closed_loop_stable"] and min(gm - min_gain_margin_db, pm - min_phase_margin_deg) > min(
+                best[0] - min_gain_margin_db, best[1] - min_phase_margin_deg):
+            best = (gm, pm, float(ratio))
+    if not math.isfinite(best[0]) and first_error is not None:
+        raise first_error
+    found = ("the best, at %.2f f_1, keeps %.1f dB and %.1f deg" % (best[2], best[0], best[1])
+             if math.isfinite(best[0]) else "none is stable")
+    raise SynthesisError("no PI + double-lead crossover from %.2f down to %.2f x f_1 = %.4g Hz keeps %g dB and "
+                         "%g deg on the design model with %d sample(s) of computation delay (%s): lower "
+                         "phase_margin_deg, the delay budgeted, or design another controller"
+                         % (crossover_per_first_mode, D.PIDL_MIN_CROSSOVER_PER_FIRST_MODE, f1, min_gain_margin_db,
+                            min_phase_margin_deg, delay_samples, found), key="crossover_per_first_mode")

@@ -39,6 +39,7 @@ if TYPE_CHECKING:  # matplotlib is imported only when a figure is drawn (a warm 
 
 __all__ = [
     "COMMAND_TABLES",
+    "LOOP_MODELS",
     "TABLE_COLUMNS",
     "figure_loops",
     "figure_robustness",
@@ -47,6 +48,7 @@ __all__ = [
     "format_table",
     "is_design_report",
     "linear_residual",
+    "margins_table",
     "markdown_table",
     "overview_table",
     "plot_loops",
@@ -503,10 +505,10 @@ def overview_table(summary: pd.DataFrame) -> pd.DataFrame:
 
 
 #: Where a design's loop is analysed (``DesignSet.report()``), and what report.md calls it.
-_LOOP_MODELS = {"design_model": "design model", "truth": "truth (all its modes)",
-                "truth_delay_1": "truth, 1 sample of delay"}
-_MARGIN_KEYS = ("crossover_hz", "phase_margin_deg", "gain_margin_db", "closed_loop_stable", "max_pole_magnitude",
-                "input_disturbance_peak_um_per_V")
+LOOP_MODELS = {"design_model": "design model", "truth": "truth (all its modes)",
+               "truth_delay_1": "truth, 1 sample of delay"}
+_MARGIN_KEYS = ("gain_crossovers_hz", "phase_margin_deg", "phase_margin_min_at_hz", "gain_margin_db",
+                "phase_crossover_hz", "closed_loop_stable", "max_pole_magnitude", "input_disturbance_peak_um_per_V")
 
 
 def is_design_report(design: object) -> bool:
@@ -514,7 +516,7 @@ def is_design_report(design: object) -> bool:
     manifest is untrusted input): a dict whose kinds' entries are dicts of dicts per loop model."""
     names = [kind.report_name for kind in kinds.kinds() if kind.report_name is not None]
     return isinstance(design, dict) and all(
-        isinstance(design[name], dict) and all(isinstance(design[name][m], dict) for m in _LOOP_MODELS
+        isinstance(design[name], dict) and all(isinstance(design[name][m], dict) for m in LOOP_MODELS
                                                if m in design[name])
         for name in names if name in design)
 
@@ -523,10 +525,22 @@ def margins_table(designs: Sequence[Mapping]) -> pd.DataFrame:
     """One row per design x controller x loop model: the margins of ``DesignSet.report()`` dicts (the entries
     of the registered kinds, ``ControllerKind.report_name``)."""
     names = [kind.report_name for kind in kinds.kinds() if kind.report_name is not None]
-    rows = [{"design": i, "controller": name, "loop on": label, **{k: d[name][model].get(k) for k in _MARGIN_KEYS}}
+    rows = [{"design": i, "controller": name, "loop on": label,
+             **{k: _margin_cell(k, d[name][model].get(k)) for k in _MARGIN_KEYS}}
             for i, d in enumerate(designs, 1) for name in names if name in d
-            for model, label in _LOOP_MODELS.items() if model in d[name]]
+            for model, label in LOOP_MODELS.items() if model in d[name]]
     return pd.DataFrame(rows)
+
+
+def _margin_cell(key: str, value):
+    """A margins-table cell: every gain crossover as one text (a loop may cross 0 dB several times: below
+    the first mode, at the design crossover, on a resonance lobe), a pole magnitude with the digits that
+    tell it from 1."""
+    if key == "gain_crossovers_hz" and isinstance(value, (list, tuple)):
+        return ", ".join(f"{f:.4g}" for f in value) if value else "none"
+    if key == "max_pole_magnitude" and _finite(value):
+        return pole_text(value)
+    return value
 
 
 def write_report_md(summary: pd.DataFrame, plots: Mapping[str, str | Path], out_dir: str | Path,
@@ -577,7 +591,8 @@ def write_report_md(summary: pd.DataFrame, plots: Mapping[str, str | Path], out_
         parts += ["## Designs", "", "Margins of the built-in feedback designs, judged on the design model they were "
                   "designed on, on the truth plant's linear model (all its modes) and on the truth with one sample "
                   "of computation delay (dense frequency grid, cross-checked by scaling the gain until a closed-loop "
-                  "pole reaches |z| = 1).", "", markdown_table(margins), ""]
+                  "pole reaches |z| = 1). Every gain crossover is listed; the phase margin is the least over them, "
+                  "at phase_margin_min_at_hz.", "", markdown_table(margins), ""]
     parts += ["## Metrics", ""]
     parts += [f"- `{key}`: {text.format(verify_ms=1e3 * SETTLING_VERIFY_S)}" for key, text in METRICS.items()]
     parts.append("")

@@ -30,8 +30,8 @@ from piezobench.testbench import kinds
 from piezobench.testbench.config import PlantConfig, config_hash
 from piezobench.testbench.designcache import disk_cached, sources_digest, user_files_digest
 
-__all__ = ["TRUTH_MODULES", "TruthAnalysis", "build_truth", "design_report", "mismatch", "truth_analysis",
-           "truth_fmu", "truth_plant_options"]
+__all__ = ["TRUTH_MODULES", "TruthAnalysis", "build_truth", "design_report", "margins_on_truth", "mismatch",
+           "truth_analysis", "truth_fmu", "truth_plant_options"]
 
 _FORMAT = 1
 #: The modules a truth analysis is made with (hashed into its cache key).
@@ -153,12 +153,7 @@ def _analyse(key: str, cfg: PlantConfig, design) -> TruthAnalysis:
     import control as ct  # the design stack, only when analysing
     from piezobench.testbench.loopanalysis import loop_margins
     spec = build_truth(cfg)
-    if spec is not None:
-        stand_in, truth_model = spec, "truth"
-    elif design.identified is not None:
-        stand_in, truth_model = design.identified, "identified"
-    else:
-        stand_in, truth_model = design.model, "design_model"
+    stand_in, truth_model = _stand_in(spec, design)
     G_truth = stand_in.modal.state_space(unit="um")
     dt = 1.0 / design.fs_hz
     report = {}
@@ -179,6 +174,30 @@ def _analyse(key: str, cfg: PlantConfig, design) -> TruthAnalysis:
                       "truth_gain_um_per_V": spec.static_gain_m_per_V * 1e6 if spec is not None else float("nan")}
     return TruthAnalysis(key, spec, tuple(np.asarray(M, dtype=float) for M in (zoh.A, zoh.B, zoh.C)),
                          mismatch_truth, report)
+
+
+def _stand_in(spec: PlantSpec | None, design) -> tuple[PlantSpec, str]:
+    """The plant a design's loop is judged on, and its name: the truth, else (a user FMU) the identified
+    model, else the design model."""
+    if spec is not None:
+        return spec, "truth"
+    if design.identified is not None:
+        return design.identified, "identified"
+    return design.model, "design_model"
+
+
+def margins_on_truth(truth: TruthAnalysis, design, name: str, delay_samples: int) -> dict:
+    """:func:`~piezobench.testbench.loopanalysis.loop_margins` of a designed kind's controller on the truth
+    (``truth.report["truth_model"]`` says what stood in for it) with ``delay_samples`` of computation delay:
+    the truth analysis' own entry for 0 or 1 sample, else computed now."""
+    entry = truth.report.get(kinds.get(name).report_name, {})
+    cached = {0: "truth", 1: "truth_delay_1"}.get(delay_samples)
+    if cached in entry:
+        return entry[cached]
+    import control as ct  # the design stack, only when analysing
+    from piezobench.testbench.loopanalysis import loop_margins
+    G = _stand_in(truth.spec, design)[0].modal.state_space(unit="um")
+    return loop_margins(G, ct.ss(*design.feedback[name], 1.0 / design.fs_hz), design.fs_hz, delay_samples)
 
 
 def mismatch(design, truth: TruthAnalysis) -> dict:

@@ -272,31 +272,46 @@ def test_jobs_start_at_most_one_process_per_run(capsys, tmp_path, monkeypatch):
     assert code == 2 and "argument --jobs: found 1025, expected a value in [1, 1024]" in err
 
 
-@pytest.mark.parametrize("scenario_text, argv, key, option", [
-    ('loop_rate_hz = 1000\n', ["--rate-hz", "1000"], "loop_rate_hz: found 1000.0",
-     "--rate-hz: each lead would need"),
-    ('[plant]\ndamping = 5.0\n', ["--damping", "5"], "plant.damping: found (5.0,)",
+_PIDL_DELAY_2 = "[controller_options.pi_double_lead]\ndelay_samples = 2\n"
+
+
+@pytest.mark.parametrize("top, table, argv, key, option", [
+    ("loop_rate_hz = 1000\n", _PIDL_DELAY_2, None, "loop_rate_hz: found 1000.0", None),
+    ("", "[plant]\ndamping = 5.0\n", ["--damping", "5"], "plant.damping: found (5.0,)",
      "--damping: a design model with a lightly damped mode (damping < 0.5)"),
+    ("loop_rate_hz = 2000\n", _PIDL_DELAY_2, None,
+     "controller_options.pi_double_lead.crossover_per_first_mode: found 1.1", None),
 ])
-def test_a_design_that_cannot_be_made_names_the_key_the_user_wrote(capsys, tmp_path, scenario_text, argv, key,
-                                                                   option):
-    """PI + double-lead at a 1 kHz loop rate (the sampling delay eats the lead) and on over-damped modes (no
-    resonance to place the crossover above): the message names loop_rate_hz / plant.damping (--rate-hz /
-    --damping), not plant.design nor crossover_hz, which is no scenario key."""
+def test_a_design_that_cannot_be_made_names_the_key_the_user_wrote(capsys, tmp_path, top, table, argv, key, option):
+    """PI + double-lead at a 1 kHz loop rate with 2 samples of delay budgeted (the delays' phase eats the
+    lead at every crossover the rule tries), on over-damped modes (no resonance to place the crossover
+    above) and at 2 kHz with 2 samples budgeted (the leads suffice, but no crossover keeps the minimum
+    margins: at best 5.3 dB): the message names
+    loop_rate_hz / plant.damping / the rule's start (and --damping), not plant.design nor crossover_hz, which
+    is no scenario key."""
     scenario = tmp_path / "s.toml"
-    top, _, plant = scenario_text.partition("[plant]")
     scenario.write_text(f'{top}controllers = ["pi_double_lead"]\n[command]\ntype = "step"\namplitude_um = 100.0\n'
-                        + (f"[plant]{plant}" if plant else ""))
+                        + table)
     code, _, err = run_cli(capsys, "run", str(scenario), "--quiet", "--out", str(tmp_path / "out"))
-    assert code == 2 and err.count("\n") == 1 and f"s.toml: {key}, which the design cannot honour" in err
+    assert code == 2 and err.count("\n") == 1 and f"s.toml: {key}, which the design cannot honour" in err, err
     assert "plant.design" not in err and "crossover_hz" not in err
-    code, _, err = run_cli(capsys, "design", *argv)
-    assert code == 2 and err.count("\n") == 1 and f"piezobench design: {option}" in err and "crossover_hz" not in err
+    if argv is not None:
+        code, _, err = run_cli(capsys, "design", *argv)
+        assert code == 2 and err.count("\n") == 1 and f"piezobench design: {option}" in err
+        assert "crossover_hz" not in err
 
 
-def test_the_lowest_loop_rate_pi_double_lead_suggests_is_enough(capsys):
-    """The rate the 1 kHz message suggests (the delays' phase scales as 1 / rate) designs: 1.2 kHz > 1.18 kHz."""
-    code, out, err = run_cli(capsys, "design", "--rate-hz", "1200", "--json")
+def test_the_loop_rate_pi_double_lead_suggests_is_where_its_leads_suffice(capsys, tmp_path):
+    """The 1 kHz message with 2 samples budgeted asks for 1.97 kHz (the delays' phase scales as 1 / rate):
+    a necessary rate, where the leads suffice; at 2 kHz the rule then needs margins the design model does
+    not keep (the error names its start, test above), and at 3 kHz it designs."""
+    scenario = tmp_path / "s.toml"
+    scenario.write_text('loop_rate_hz = 1000\ncontrollers = ["pi_double_lead"]\n[command]\ntype = "step"\n'
+                        'amplitude_um = 100.0\n' + _PIDL_DELAY_2)
+    code, _, err = run_cli(capsys, "design", "--scenario", str(scenario))
+    assert code == 2 and "a loop rate of at least 1.97e+03 Hz" in err
+    scenario.write_text(scenario.read_text().replace("loop_rate_hz = 1000", "loop_rate_hz = 3000"))
+    code, out, err = run_cli(capsys, "design", "--scenario", str(scenario), "--json")
     assert code == 0, err
     assert json.loads(out)["pi_double_lead"]["closed_loop_stable"]
 

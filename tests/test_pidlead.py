@@ -138,3 +138,53 @@ def test_default_design_stable_on_the_unmodelled_modes_with_one_sample_of_delay(
     # and a 300 Hz crossover is not robust to modes 3-4 even without delay
     d300 = pi_double_lead_design(G2, crossover_hz=300.0, phase_margin_deg=50.0, delay_samples=0)
     assert not loop_margins(G4, d300.K_d, 20000.0)["closed_loop_stable"]
+
+
+@pytest.fixture(scope="module")
+def stiffer_beam():
+    """The Table 1 beam with every mode 1.25 x higher (f_1 188 Hz, f_2 1176 Hz, as the example user
+    actuator's): its 2-mode design model and 4-mode truth, um/V."""
+    from piezobench.models.plant import build_plant
+    f = [1.25 * x for x in (150.1, 941.0, 2634.0, 5162.0)]
+    return (build_plant(n_modes=2, frequencies_hz=f[:2]).modal.state_space(unit="um"),
+            build_plant(n_modes=4, frequencies_hz=f).modal.state_space(unit="um"))
+
+
+def test_rule_keeps_the_minimum_margins_on_a_stiffer_beam(stiffer_beam):
+    # At the rule's start (1.1 f_1) the mode-2 lobe (~1.2 kHz) keeps < 6 dB / < 15 deg with one sample of
+    # delay: the delays' phase there (1.5 samples x 1.2 kHz / 20 kHz x 360 = 32 deg, 26 deg at the Table 1
+    # beam's 958 Hz) eats the lead phase that stabilises it. The rule lowers the crossover until the design
+    # model keeps 6 dB and 15 deg; the truth's modes 3-4 sit far above crossover, so it keeps them too
+    # (they move its margins by < 1 dB here: a slack of 0.5 dB / 1 deg below the minimum is allowed).
+    from piezobench.testbench.pidlead import pi_double_lead_rule
+    G2, G4 = stiffer_beam
+    start = pi_double_lead_design(G2)
+    m_start = loop_margins(G2, start.K_d, 20000.0, delay_samples=1)
+    assert m_start["gain_margin_db"] < 6.0 or m_start["phase_margin_deg"] < 15.0
+    d = pi_double_lead_rule(G2)
+    assert d.design_crossover_hz < start.design_crossover_hz
+    assert d.design_crossover_hz >= 1.01 * first_mode_hz(G2) * (1 - 1e-12)
+    m = loop_margins(G2, d.K_d, 20000.0, delay_samples=1)
+    assert m["gain_margin_db"] >= 6.0 and m["phase_margin_deg"] >= 15.0
+    mt = loop_margins(G4, d.K_d, 20000.0, delay_samples=1)
+    assert mt["closed_loop_stable"] and mt["gain_margin_db"] >= 5.5 and mt["phase_margin_deg"] >= 14.0
+    # one step higher would not have kept them: the rule returns the fastest crossover that does
+    higher = pi_double_lead_design(G2, crossover_hz=d.design_crossover_hz + 0.01 * first_mode_hz(G2))
+    m_hi = loop_margins(G2, higher.K_d, 20000.0, delay_samples=1)
+    assert m_hi["gain_margin_db"] < 6.0 or m_hi["phase_margin_deg"] < 15.0
+
+
+def test_rule_keeps_the_table1_default(measured):
+    # On the Table 1 beam the start keeps the margins: the rule is the former default, bit for bit
+    from piezobench.testbench.pidlead import pi_double_lead_rule
+    assert pi_double_lead_rule(measured).design_crossover_hz == pi_double_lead_design(measured).design_crossover_hz
+
+
+def test_rule_says_when_no_crossover_keeps_the_margins(stiffer_beam):
+    # 20 samples of delay budgeted: at 1.01 f_1 the loop keeps 30 deg but only ~5 dB (the delays' phase
+    # at the mode-2 lobe, 20.5 samples x 1.2 kHz, is ~440 deg); no crossover of the range keeps 6 dB, and
+    # the error names the rule's start, the key to change
+    from piezobench.testbench.pidlead import pi_double_lead_rule
+    with pytest.raises(SynthesisError, match="no PI \\+ double-lead crossover .* keeps 6 dB") as info:
+        pi_double_lead_rule(stiffer_beam[0], delay_samples=20)
+    assert info.value.key == "crossover_per_first_mode"

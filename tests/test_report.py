@@ -279,16 +279,21 @@ def test_report_lists_why_steps_did_not_settle(tmp_path):
 
 
 def test_report_tables_the_margins_on_the_truth(tmp_path):
-    loop = {"crossover_hz": 38.0, "phase_margin_deg": 88.0, "gain_margin_db": 22.0, "closed_loop_stable": True,
+    # every gain crossover is listed (a PI + double-lead loop crosses 0 dB below its first mode, at the design
+    # crossover and on the mode-2 lobe), and a pole magnitude keeps the digits that tell it from 1
+    loop = {"gain_crossovers_hz": [7.412, 165.1, 958.3], "phase_margin_deg": 88.0, "phase_margin_min_at_hz": 958.3,
+            "gain_margin_db": 22.0, "phase_crossover_hz": 986.0, "closed_loop_stable": True,
             "max_pole_magnitude": 0.999, "input_disturbance_peak_um_per_V": 443.0}
     design = {"hinf": {"design_model": loop, "truth": {**loop, "gain_margin_db": 21.0},
-                       "truth_delay_1": {**loop, "phase_margin_deg": 87.0}}}
+                       "truth_delay_1": {**loop, "phase_margin_deg": 87.0, "closed_loop_stable": False,
+                                         "max_pole_magnitude": 1.000148}}}
     summary = pd.DataFrame({"scenario": ["s"], "controller": ["hinf_cancel"], "command": ["step"],
                             "settling_time_s": [0.03]})
     text = write_report_md(summary, {}, tmp_path, designs=[design]).read_text()
     assert "## Designs" in text
-    assert "| 1 | hinf | truth (all its modes) | 38 | 88 | 21 |" in text
-    assert "| 1 | hinf | truth, 1 sample of delay | 38 | 87 | 22 |" in text
+    assert "| 1 | hinf | truth (all its modes) | 7.412, 165.1, 958.3 | 88 | 958.3 | 21 | 986 |" in text
+    assert "| 1 | hinf | truth, 1 sample of delay | 7.412, 165.1, 958.3 | 87 | 958.3 | 22 | 986 |" in text
+    assert "| 1.0001 |" in text
 
 
 def test_readme_shows_the_printed_tables_of_the_committed_paper_summary():

@@ -380,3 +380,47 @@ def test_an_internal_error_of_the_design_code_is_a_bug_not_exit_2(tmp_path, monk
     from piezobench.testbench.cli import main
     with pytest.raises(ValueError, match="an internal error"):
         main(["run", str(scenario), "--out", str(tmp_path / "out"), "--quiet"])
+
+
+_TWO_SAMPLES = '[loop]\ncomputation_delay_samples = 2\n'
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("extra, refused", [
+    ("", True),                                                    # 1 sample budgeted, 2 in the loop
+    ("[controller_options.pi_double_lead]\ndelay_samples = 2\n", False),  # the run's delay budgeted
+    ("min_gain_margin_db = 0.0\nmin_phase_margin_deg = 0.0\n", False),     # any stable loop accepted
+])
+def test_a_design_that_keeps_less_than_the_minimum_margins_on_the_truth_is_refused(tmp_path, capsys, extra, refused):
+    """PI + double-lead budgets one sample of delay; with two in the loop its mode-2 lobe keeps ~0.06 dB and
+    ~0.2 deg on the truth (measured), far below the minimum 6 dB / 15 deg: the run is refused naming the
+    margins, the option to change and the minimum's keys, and nothing is written. Budgeting the run's
+    delay, or accepting any stable loop, runs it (and the loop is stable, as its margins say)."""
+    text = 'controllers = ["pi_double_lead"]\n[command]\ntype = "step"\namplitude_um = 10\n' + _TWO_SAMPLES
+    text += extra  # a [loop] key goes on below computation_delay_samples, a table after it
+    scenario = tmp_path / "s.toml"
+    scenario.write_text(text)
+    from piezobench.testbench.cli import main
+    code = main(["run", str(scenario), "--out", str(tmp_path / "out"), "--quiet"])
+    err = capsys.readouterr().err
+    if refused:
+        assert code == 2 and err.count("\n") == 1 and "Traceback" not in err
+        assert f"{scenario}: controllers: found pi_double_lead, whose loop on the truth with 2 sample(s) of " \
+               "computation delay keeps" in err
+        assert "below 6 dB" in err and "below 15 deg" in err
+        assert "controller_options.pi_double_lead.delay_samples = 2" in err and "loop.min_gain_margin_db" in err
+        assert not (tmp_path / "out").exists()
+    else:
+        assert code == 0, err
+        summary = pd.read_csv(tmp_path / "out" / "summary.csv")
+        assert bool(summary["stable"].iloc[0])
+
+
+def test_margin_shortfall_names_what_is_short():
+    from piezobench.testbench.runner import margin_shortfall
+    ok = {"closed_loop_stable": True, "gain_margin_db": 7.4, "phase_crossover_hz": 986.0,
+          "phase_margin_deg": 17.5, "phase_margin_min_at_hz": 958.0, "max_pole_magnitude": 0.998}
+    assert margin_shortfall(ok, 6.0, 15.0) is None
+    assert margin_shortfall(ok, 8.0, 15.0) == "keeps 7.4 dB gain margin (at 986 Hz), below 8 dB"
+    assert margin_shortfall({**ok, "closed_loop_stable": False, "max_pole_magnitude": 1.000148}, 6.0, 15.0) == \
+        "is unstable (max |pole| = 1.0001)"

@@ -24,7 +24,8 @@ new kind is its module alone). A kind declares
 * whether it runs by default (``default``), and its report entry: ``report(design)`` (a JSON-friendly
   dict) under ``report_name`` in the design report, with its loop margins on the design model and the
   truth (:mod:`piezobench.testbench.design`); ``curves(design, G0)`` the robustness curves of report.md;
-  ``mismatch(options)`` extra ``mismatch_*`` columns of the summary.
+  ``mismatch(options)`` extra ``mismatch_*`` columns of the summary; ``margin_hint(options, delay)`` the
+  options to change when its loop keeps less than the minimum margins on the truth (the run is refused).
 
 Nothing else in the testbench lists controller ids: the configuration, the CLI, the report and the
 exporters read this registry. This module imports no design code.

@@ -53,6 +53,9 @@ class ControllerKind:
         ``curves(design, G0) -> (freq_hz, {label: magnitude})``: robustness curves for report.md.
     mismatch : callable or None
         ``mismatch(options) -> dict``: extra ``mismatch_<key>`` summary columns.
+    margin_hint : callable or None
+        ``margin_hint(options, delay_samples) -> str``: which of its options to change when its loop keeps
+        less than the minimum margins on the truth with ``delay_samples`` of delay (the runner's refusal).
     """
 
     id: str
@@ -70,6 +73,7 @@ class ControllerKind:
     report: Callable[[Any], dict] | None = None
     curves: Callable[..., tuple] | None = None
     mismatch: Callable[[Any], dict] | None = None
+    margin_hint: Callable[[Any, int], str] | None = None
 
 
 _KINDS: dict[str, ControllerKind] = {}
