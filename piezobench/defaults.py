@@ -89,6 +89,17 @@ TF_TUSTIN_POLE_CLEARANCE = 1e-9
 #: Most voltages of a FORC grid: a 1 V grid over the 0-60 V drive, 1891 reversal points (~70 times the
 #: 28 points of Table 2's 7-line grid, minutes of simulation).
 FORC_MAX_GRID_POINTS = 61
+#: The identification's frequency-response fit (testbench.experiments.fit_verdict), % of the measured response
+#: (100 ||H_fit - H|| / ||H||): above IDENTIFY_MAX_FIT_ERROR_PCT the identification is refused (exit 2;
+#: ``identify-fmu --max-fit-error-pct``, ``[plant.design] max_fit_error_pct``), above
+#: IDENTIFY_WARN_FIT_ERROR_PCT it is flagged. A linear FMU is fitted to round-off; the project's FMU with its
+#: hysteresis to ~0.7 % (the small-signal slope varies over the multisine's +-1 % of the range) and the
+#: Bouc-Wen fixture to ~2 %. 10 % is a loop gain off by 1 dB where the response is largest, the order of the
+#: margins a design keeps; 75 % (a mode the multisine never reached) is no model of the plant.
+IDENTIFY_MAX_FIT_ERROR_PCT = 10.0
+IDENTIFY_WARN_FIT_ERROR_PCT = 3.0
+#: Prominence of a resonance peak of the measured |H|, dB (a mode's peak; ripple of the fit is far below).
+IDENTIFY_PEAK_PROMINENCE_DB = 3.0
 #: Largest user FMU read, bytes (a plant FMU is a few hundred kB; its sources and binaries stay far below).
 USER_FMU_MAX_BYTES = 2**30
 

@@ -11,7 +11,7 @@ from __future__ import annotations
 from pathlib import Path
 
 __all__ = ["PiezobenchError", "ScenarioError", "DataFileError", "DesignError", "SynthesisError", "FmuError",
-           "FmuBuildError", "UsageError"]
+           "FmuBuildError", "IdentificationRefused", "UsageError"]
 
 
 def one_line(text: object) -> str:
@@ -114,3 +114,28 @@ class FmuError(PiezobenchError):
 
 class FmuBuildError(FmuError):
     """An FMU that cannot be built (bad plant data, no C compiler, a compile error)."""
+
+
+class IdentificationRefused(PiezobenchError):
+    """An identification whose modal fit is too far from the measured frequency response to be a model of
+    the plant (``testbench.experiments.fit_verdict``). The caller names the option or key of the limit.
+
+    Parameters
+    ----------
+    fit_error_pct, limit_pct : float
+        The fit's error and the limit it exceeds, % of the measured response.
+    frequencies_hz : sequence of float
+        The modes fitted, Hz.
+    top_line_hz : float
+        The highest line of the measured response, Hz.
+    """
+
+    def __init__(self, fit_error_pct: float, limit_pct: float, frequencies_hz, top_line_hz: float) -> None:
+        self.fit_error_pct, self.limit_pct = float(fit_error_pct), float(limit_pct)
+        self.frequencies_hz = [float(f) for f in frequencies_hz]
+        self.top_line_hz = float(top_line_hz)
+        modes = ", ".join(f"{f:.4g}" for f in self.frequencies_hz)
+        #: The fit error and what it was measured on, without the limit.
+        self.what = (f"fit error {self.fit_error_pct:.3g} % of the measured frequency response (modes {modes} Hz "
+                     f"fitted, lines up to {self.top_line_hz:.6g} Hz)")
+        super().__init__(f"{self.what} is above the limit {self.limit_pct:g} %")

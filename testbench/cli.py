@@ -461,6 +461,7 @@ def _grid(text: str) -> np.ndarray:
 
 def cmd_identify_fmu(args) -> int:
     import time
+    from piezobench.errors import IdentificationRefused
     from piezobench.files import check_regular_file
     from piezobench.testbench.cosim import FmuMismatch, FmuPlant, check_fmu
     from piezobench.testbench.experiments import identify_fmu
@@ -488,8 +489,16 @@ def cmd_identify_fmu(args) -> int:
     t0 = time.perf_counter()
     with FmuPlant(args.fmu, None, "identify-fmu", input_name=args.input, output_name=args.output,
                   output_unit=args.output_unit, require_effective_input=False) as plant:
-        report, _, _ = identify_fmu(plant, grid, 1.0 / args.rate_hz, args.modes)
+        try:
+            report, _, _ = identify_fmu(plant, grid, 1.0 / args.rate_hz, args.modes,
+                                        max_fit_error_pct=args.max_fit_error_pct)
+        except IdentificationRefused as exc:
+            raise UsageError(f"piezobench identify-fmu: {exc} (--max-fit-error-pct; more modes: --modes)") from None
     report["wall_s"] = time.perf_counter() - t0
+    if report["fit_verdict"] == "warning":
+        print(f"piezobench identify-fmu: WARNING: fit error {report['fit_error_pct']:.3g} % of the measured "
+              f"frequency response, above {report['fit_error_warning_pct']:g} % (refused above "
+              f"{report['fit_error_limit_pct']:g} %, --max-fit-error-pct): check the fitted modes", file=sys.stderr)
     _print(report, args.json, f"Identification of {args.fmu} (input {args.input!r}, output {args.output!r})")
     return 0
 
@@ -508,6 +517,11 @@ def _add_identify_fmu(sub) -> None:
                     help=f"modes to fit, at most {MAX_MODES} (default: every resonance found)")
     sp.add_argument("--rate-hz", type=Bounded.of(Scenario, "loop_rate_hz"), default=D.LOOP_RATE_HZ,
                     help="step rate (default 20 kHz)")
+    sp.add_argument("--max-fit-error-pct", type=Bounded.of(DesignConfig, "max_fit_error_pct"),
+                    default=D.IDENTIFY_MAX_FIT_ERROR_PCT,
+                    help="refuse (exit 2) a modal fit further than this from the measured frequency response, "
+                         f"%% (default {D.IDENTIFY_MAX_FIT_ERROR_PCT:g}; a warning above "
+                         f"{D.IDENTIFY_WARN_FIT_ERROR_PCT:g})")
     sp.add_argument("--json", action="store_true", help="machine-readable output")
     sp.set_defaults(func=cmd_identify_fmu)
 

@@ -284,6 +284,9 @@ class DesignConfig:
     grid_V : tuple of float or None
         FORC grid of those experiments, V (strictly ascending); ``None`` = 7 lines over the plant's input
         range.
+    max_fit_error_pct : float
+        Largest error of the identification's modal fit to the measured frequency response, % (above it
+        the identification, and so the design, is refused; :func:`~piezobench.testbench.experiments.fit_verdict`).
     """
 
     modes: int = _f(D.DESIGN_MODES, "integer", "", 1, MAX_DESIGN_MODES)
@@ -294,6 +297,7 @@ class DesignConfig:
     forc_file: Path | None = _f(None, "path")
     model_from: str = _f("files", "string", choices=MODEL_SOURCES, toml="from")
     grid_V: tuple[float, ...] | None = _f(None, "numbers", "V", -1e4, 1e4)
+    max_fit_error_pct: float = _f(D.IDENTIFY_MAX_FIT_ERROR_PCT, "number", "%", 0.0, 100.0, open_low=True)
 
 
 @dataclass(frozen=True)

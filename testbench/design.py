@@ -38,6 +38,7 @@ describe the amplifier and the sensor and are not scaled.
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass, field
 from functools import cached_property, lru_cache
 
@@ -56,7 +57,11 @@ from piezobench.testbench.loopanalysis import loop_margins
 from piezobench.testbench.truth import build_truth, truth_fmu, truth_plant_options
 from piezobench import defaults as D
 
-__all__ = ["DesignModel", "DesignSet", "design_controllers", "design_model"]
+__all__ = ["DesignModel", "DesignSet", "IdentificationWarning", "design_controllers", "design_model"]
+
+
+class IdentificationWarning(UserWarning):
+    """An identification whose modal fit is between the warning level and the limit of its fit error."""
 
 
 @dataclass(frozen=True)
@@ -213,12 +218,21 @@ def identification_grid_V(cfg: PlantConfig) -> np.ndarray:
 def identify_truth(cfg: PlantConfig, fs_hz: float):
     """Run the identification experiments through the truth plant's FMU, as on a bench (the one place the
     design stage needs the truth: its FMU, :func:`piezobench.testbench.truth.truth_fmu`): (report, ModalFit,
-    ForcData)."""
+    ForcData); a fit above ``[plant.design] max_fit_error_pct`` raises
+    :class:`~piezobench.errors.IdentificationRefused`, one above the warning level warns
+    (:class:`IdentificationWarning`)."""
     from piezobench.testbench.cosim import FmuPlant
     from piezobench.testbench.experiments import identify_fmu
     fmu = truth_fmu(cfg, build_truth(cfg))
     with FmuPlant(fmu, instance_name="identification", **truth_plant_options(cfg)) as plant:
-        return identify_fmu(plant, identification_grid_V(cfg), 1.0 / fs_hz)
+        report, fit, forc = identify_fmu(plant, identification_grid_V(cfg), 1.0 / fs_hz,
+                                         max_fit_error_pct=cfg.design.max_fit_error_pct)
+    if report["fit_verdict"] == "warning":
+        warnings.warn(f"identification of {fmu}: fit error {report['fit_error_pct']:.3g} % of the measured frequency "
+                      f"response, above {report['fit_error_warning_pct']:g} % (refused above "
+                      f"{report['fit_error_limit_pct']:g} %, [plant.design] max_fit_error_pct): the design model "
+                      "may be far from the plant", IdentificationWarning, stacklevel=2)
+    return report, fit, forc
 
 
 def design_controllers(cfg: PlantConfig, fs_hz: float = D.LOOP_RATE_HZ, options: tuple | None = None) -> DesignSet:

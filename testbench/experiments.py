@@ -7,13 +7,19 @@ step. Two experiments:
 
 (b) small-signal frequency response (:func:`frf_experiment`), run first: the input rises smoothly to a
     bias (the middle of the grid) and dwells there; then a periodic multisine (every line k / period_s
-    from 1 / period_s up to 0.4 x the sample rate, Schroeder phases, peak ``amplitude_V``) is repeated
-    until two consecutive periods of the output agree to 1e-4 of its range (the transient has died out,
-    measured), and the next ``averages`` periods are averaged. Input and output spectra at the excited
-    lines give the FRF, in um/V. :func:`fit_modes` fits N modes to it (frequencies, damping ratios,
-    static gains / residues) by variable-projection least squares on the complex FRF (scipy): the model
-    is the *exact* zero-order-hold sampled sum of second-order modes plus a static residual, so the
-    half-sample delay of the held input does not bias the damping;
+    from 1 / period_s up to the last line below the Nyquist frequency, Schroeder phases, peak
+    ``amplitude_V``) is repeated until two consecutive periods of the output agree to 1e-4 of its range
+    (the transient has died out, measured), and the next ``averages`` periods are averaged. Input and
+    output spectra at the excited lines give the FRF, in um/V. :func:`fit_modes` fits modes to it
+    (frequencies, damping ratios, static gains / residues) by variable-projection least squares on the
+    complex FRF (scipy): the model is the *exact* zero-order-hold sampled sum of second-order modes plus
+    a static residual, so the half-sample delay of the held input does not bias the damping. The whole
+    band up to Nyquist is excited because a mode the multisine does not reach still shapes the top of the
+    band, where neither a mode nor the static residual can follow it (a 4-mode beam with its last mode at
+    8.7 kHz, excited to 8 kHz: 75 % fit error); a response still rising at the band's top line counts as a
+    resonance there too, and what lies above Nyquist is left to the static residual. The fit is judged
+    (:func:`fit_verdict`): above ``max_fit_error_pct`` the identification is refused, above the warning
+    level it is flagged;
 (a) the quasi-static FORC experiment (:func:`forc_experiment`) of the paper: for each row alpha, reset
     the FMU (the bench's "start from the reference state"), move to the grid's lowest voltage, rise to
     alpha, then descend through every beta <= alpha, each move a raised-cosine ramp of ``ramp_s``
@@ -37,15 +43,15 @@ import scipy.optimize
 import scipy.signal
 
 from piezobench import defaults as D
-from piezobench.errors import PiezobenchError
+from piezobench.errors import IdentificationRefused, PiezobenchError
 from piezobench.models.exact import round_significant
 from piezobench.models.identify import identify
 from piezobench.models.modal import ModalPlant
 from piezobench.models.plant import PlantSpec
 from piezobench.models.tables import ForcData
 
-__all__ = ["FrfData", "ModalFit", "forc_experiment", "frf_experiment", "fit_modes", "identify_fmu",
-           "identified_plant"]
+__all__ = ["FrfData", "ModalFit", "forc_experiment", "frf_experiment", "fit_modes", "fit_verdict",
+           "identify_fmu", "identified_plant", "resonance_peaks"]
 
 #: Most modes :func:`fit_modes` looks for.
 MAX_FIT_MODES = 8
@@ -139,12 +145,13 @@ def frf_experiment(bench: _Bench, bias_V: float, amplitude_V: float, period_s: f
     max_periods : int
         Give up settling after this many periods (PiezobenchError).
     f_max_hz : float, optional
-        Highest line, Hz (default 0.4 x the sample rate).
+        Highest line, Hz (default: the last line below the Nyquist frequency; the Nyquist line itself
+        carries no phase).
     """
     dt = bench.dt_s
     n = int(round(period_s / dt))
-    f_max_hz = 0.4 / dt if f_max_hz is None else f_max_hz
-    k = np.arange(1, int(f_max_hz * n * dt) + 1)
+    top = (n - 1) // 2 if f_max_hz is None else min(int(f_max_hz * n * dt), (n - 1) // 2)
+    k = np.arange(1, top + 1)
     phase = -np.pi * k * (k - 1) / k.size  # Schroeder: low crest factor
     t = np.arange(n) * dt
     u = np.cos(2 * np.pi * np.outer(t, k / (n * dt)) + phase).sum(axis=1)
@@ -190,9 +197,12 @@ class ModalFit:
     mode_gains_um_per_V : ndarray
         Static gain of each mode, um/V (the residue is w_i^2 times it, ``residues_um_per_V_s2``).
     residual_um_per_V : float
-        Static residual of the modes above the band, um/V.
+        Static residual of the modes above the band and of the modes fitted but not kept, um/V.
     fit_error_pct : float
-        ``100 ||H_fit - H|| / ||H||`` over the lines.
+        ``100 ||H_fit - H|| / ||H||`` over the lines, % (H the measured response, H_fit the kept model's).
+    lowest_line_gain_um_per_V : float
+        |H| measured at the lowest line, um/V: the static gain the fit must reproduce when that line is far
+        below the first mode.
     """
 
     frequencies_hz: np.ndarray
@@ -200,6 +210,7 @@ class ModalFit:
     mode_gains_um_per_V: np.ndarray
     residual_um_per_V: float
     fit_error_pct: float
+    lowest_line_gain_um_per_V: float
 
     @property
     def residues_um_per_V_s2(self) -> np.ndarray:
@@ -212,30 +223,53 @@ class ModalFit:
         return float(self.mode_gains_um_per_V.sum() + self.residual_um_per_V)
 
 
+def resonance_peaks(mag_db: np.ndarray, prominence_db: float = D.IDENTIFY_PEAK_PROMINENCE_DB) -> np.ndarray:
+    """Line indices of the resonances of a measured |H| (dB), ascending.
+
+    The peaks of ``prominence_db`` prominence (scipy.signal.find_peaks), and the band's top line when the
+    response still rises there, by ``prominence_db`` over its lowest value since the last peak: a mode at
+    or just above the last line below Nyquist, which find_peaks (interior maxima only) cannot see.
+    """
+    peaks, _ = scipy.signal.find_peaks(mag_db, prominence=prominence_db)
+    tail = mag_db[peaks[-1] if peaks.size else 0:]
+    if mag_db.size > 2 and mag_db[-1] > mag_db[-2] and mag_db[-1] - tail.min() >= prominence_db:
+        peaks = np.append(peaks, mag_db.size - 1)
+    return peaks
+
+
 def fit_modes(frf: FrfData, n_modes: int | None = None) -> ModalFit:
     """Fit modes to an FRF: variable projection, least squares on the relative complex error.
 
-    Starting values: the peaks of |H| (scipy.signal.find_peaks, 3 dB prominence), damping from each peak's
-    half-power width. For given frequencies and damping ratios the mode gains and the static residual
-    enter linearly and are solved for exactly; scipy.optimize.least_squares adjusts the frequencies and
-    damping ratios (in logarithms).
+    Every resonance found (:func:`resonance_peaks`, at most :data:`MAX_FIT_MODES`: the highest) is fitted,
+    whatever ``n_modes``: a resonance left out of the fit would be fitted by the others (the relative
+    error there is large), pulling them off their own peaks. Starting values: the peaks' frequencies,
+    damping from each peak's half-power width. For given frequencies and damping ratios the mode gains and
+    the static residual enter linearly and are solved for exactly; scipy.optimize.least_squares adjusts
+    the frequencies and damping ratios (in logarithms). With ``n_modes`` below the resonances found, the
+    ``n_modes`` lowest are kept and the static gains of the others join the static residual (the static
+    correction of a truncated modal model), so the kept model's static gain is the fitted one.
 
     Parameters
     ----------
     frf : FrfData
     n_modes : int, optional
-        Modes to fit (default: every peak found, at most 8).
+        Modes kept (default: every resonance found).
+
+    Returns
+    -------
+    ModalFit
+        Its ``fit_error_pct`` is the kept model's (the dropped modes' peaks count as error).
     """
     f, H, dt = frf.frequency_hz, frf.response_um_per_V, frf.dt_s
     z = np.exp(2j * np.pi * f * dt)
     mag_db = 20 * np.log10(np.abs(H))
-    peaks, _ = scipy.signal.find_peaks(mag_db, prominence=3.0)
-    if n_modes is None:
-        n_modes = min(max(len(peaks), 1), MAX_FIT_MODES)
-    peaks = peaks[np.argsort(mag_db[peaks])[::-1][:n_modes]]
-    if len(peaks) < n_modes:
-        raise PiezobenchError(f"frequency response: found {len(peaks)} resonance peaks, {n_modes} modes asked for")
-    peaks = np.sort(peaks)
+    peaks = resonance_peaks(mag_db)
+    peaks = np.sort(peaks[np.argsort(mag_db[peaks])[::-1][:MAX_FIT_MODES]])
+    n_fit = len(peaks)
+    n_keep = n_fit if n_modes is None else int(n_modes)
+    if not 1 <= n_keep <= n_fit:
+        raise PiezobenchError(f"frequency response: found {n_fit} resonance peaks up to {f[-1]:g} Hz, "
+                              f"{max(n_keep, 1)} modes asked for")
     zeta0 = []
     for p in peaks:  # half-power width of the peak
         half = mag_db[p] - 3.0
@@ -248,7 +282,7 @@ def fit_modes(frf: FrfData, n_modes: int | None = None) -> ModalFit:
     weight = 1.0 / np.abs(H)
 
     def basis(theta):
-        w, zeta = np.exp(theta[:n_modes]), np.exp(theta[n_modes:])
+        w, zeta = np.exp(theta[:n_fit]), np.exp(theta[n_fit:])
         columns = [_mode_basis(wi, zi, z, dt) for wi, zi in zip(w, zeta)] + [1.0 / z]
         return np.stack(columns, axis=1)
 
@@ -262,15 +296,26 @@ def fit_modes(frf: FrfData, n_modes: int | None = None) -> ModalFit:
     theta0 = np.concatenate([np.log(2 * np.pi * f[peaks]), np.log(zeta0)])
     result = scipy.optimize.least_squares(lambda th: solve(th)[1], theta0, x_scale=1.0, xtol=1e-12, ftol=1e-12)
     coef, _ = solve(result.x)
-    H_fit = basis(result.x) @ coef
-    order = np.argsort(result.x[:n_modes])
-    w = np.exp(result.x[:n_modes])[order]
-    zeta = np.exp(result.x[n_modes:])[order]
+    order = np.argsort(result.x[:n_fit])
+    kept, dropped = order[:n_keep], order[n_keep:]
+    residual = coef[-1] + coef[dropped].sum()  # the dropped modes' static gains (they are the higher ones)
+    H_fit = basis(result.x)[:, kept] @ coef[kept] + residual / z
+    w = np.exp(result.x[:n_fit])[kept]
+    zeta = np.exp(result.x[n_fit:])[kept]
     # rounded to 28 bits: the fit's round-off (its iterations, LAPACK) differs between BLAS kernels, the
     # design model made of it must not (docs/design_notes.md, "Same numbers on every machine")
     return ModalFit(round_significant(w / (2 * np.pi)), round_significant(zeta),
-                    round_significant(coef[:n_modes][order]), float(round_significant(coef[-1])),
-                    float(100 * np.linalg.norm(H_fit - H) / np.linalg.norm(H)))
+                    round_significant(coef[kept]), float(round_significant(residual)),
+                    float(100 * np.linalg.norm(H_fit - H) / np.linalg.norm(H)), float(abs(H[0])))
+
+
+def fit_verdict(fit_error_pct: float, max_fit_error_pct: float = D.IDENTIFY_MAX_FIT_ERROR_PCT,
+                warn_fit_error_pct: float = D.IDENTIFY_WARN_FIT_ERROR_PCT) -> str:
+    """``"refused"`` above ``max_fit_error_pct`` (or a NaN error), ``"warning"`` above ``warn_fit_error_pct``
+    (at most the limit), else ``"ok"`` (errors in % of the measured frequency response, ``ModalFit``)."""
+    if not fit_error_pct <= max_fit_error_pct:
+        return "refused"
+    return "warning" if fit_error_pct > min(warn_fit_error_pct, max_fit_error_pct) else "ok"
 
 
 def forc_experiment(bench: _Bench, grid_V: np.ndarray, ramp_s: float, window_s: float,
@@ -303,8 +348,9 @@ def forc_experiment(bench: _Bench, grid_V: np.ndarray, ramp_s: float, window_s: 
 
 
 def identify_fmu(plant, grid_V, dt_s: float = 1.0 / D.LOOP_RATE_HZ, n_modes: int | None = None,
-                 amplitude_V: float | None = None) -> tuple[dict, ModalFit, ForcData]:
-    """Run both experiments on a plant and report them.
+                 amplitude_V: float | None = None,
+                 max_fit_error_pct: float = D.IDENTIFY_MAX_FIT_ERROR_PCT) -> tuple[dict, ModalFit, ForcData]:
+    """Run both experiments on a plant and report them; refuse a modal fit the measurement contradicts.
 
     Parameters
     ----------
@@ -317,18 +363,28 @@ def identify_fmu(plant, grid_V, dt_s: float = 1.0 / D.LOOP_RATE_HZ, n_modes: int
         Modes to fit (default: every resonance found).
     amplitude_V : float, optional
         Multisine peak (default 1 % of the grid's span).
+    max_fit_error_pct : float
+        Largest fit error accepted, % of the measured response (:func:`fit_verdict`; the warning level is
+        ``piezobench.defaults.IDENTIFY_WARN_FIT_ERROR_PCT``).
 
     Returns
     -------
     report : dict
         ``natural_frequencies_hz``, ``damping``, ``mode_gains_um_per_V``, ``residues_um_per_V_s2``,
         ``static_gain_um_per_V`` (the secant of the quasi-static rise over the grid),
-        ``small_signal_gain_um_per_V`` (the FRF fit's, at the bias), ``fit_error_pct``, ``frf`` (bias,
-        amplitude, lines, periods to settle), ``forc`` (``grid_V``, ``displacement_um``: rows alpha,
+        ``small_signal_gain_um_per_V`` (the FRF fit's, at the bias), ``lowest_line_gain_um_per_V`` (|H|
+        measured at the lowest line), ``fit_error_pct``, ``fit_error_limit_pct``, ``fit_error_warning_pct``,
+        ``fit_verdict`` (``ok`` or ``warning``), ``frf`` (bias, amplitude, lines, resolution, top line, periods
+        to settle), ``forc`` (``grid_V``, ``displacement_um``: rows alpha,
         columns beta, None above the diagonal), ``forc_dwell_s_max``, ``forc_unsettled_points``,
         ``simulated_s``.
     fit : ModalFit
     forc : ForcData
+
+    Raises
+    ------
+    IdentificationRefused
+        When the fit error exceeds ``max_fit_error_pct`` (before the FORC experiment is run).
     """
     grid = np.asarray(grid_V, dtype=float)
     if grid.ndim != 1 or grid.size < 2 or np.any(np.diff(grid) <= 0):
@@ -338,6 +394,9 @@ def identify_fmu(plant, grid_V, dt_s: float = 1.0 / D.LOOP_RATE_HZ, n_modes: int
     amplitude = 0.01 * span if amplitude_V is None else float(amplitude_V)
     frf = frf_experiment(bench, 0.5 * (grid[0] + grid[-1]), amplitude)
     fit = fit_modes(frf, n_modes)
+    verdict = fit_verdict(fit.fit_error_pct, max_fit_error_pct)
+    if verdict == "refused":
+        raise IdentificationRefused(fit.fit_error_pct, max_fit_error_pct, fit.frequencies_hz, frf.frequency_hz[-1])
     period_s = 1.0 / fit.frequencies_hz[0]
     forc, info = forc_experiment(bench, grid, ramp_s=10 * period_s, window_s=2 * period_s)
     secant = (forc.displacement_um[-1, -1] - forc.displacement_um[0, 0]) / span
@@ -350,9 +409,14 @@ def identify_fmu(plant, grid_V, dt_s: float = 1.0 / D.LOOP_RATE_HZ, n_modes: int
         "static_residual_um_per_V": fit.residual_um_per_V,
         "static_gain_um_per_V": float(secant),
         "small_signal_gain_um_per_V": fit.static_gain_um_per_V,
+        "lowest_line_gain_um_per_V": fit.lowest_line_gain_um_per_V,
         "fit_error_pct": fit.fit_error_pct,
+        "fit_error_limit_pct": float(max_fit_error_pct),
+        "fit_error_warning_pct": float(min(D.IDENTIFY_WARN_FIT_ERROR_PCT, max_fit_error_pct)),
+        "fit_verdict": verdict,
         "frf": {"bias_V": frf.bias_V, "amplitude_V": frf.amplitude_V, "lines": int(frf.frequency_hz.size),
-                "resolution_hz": float(frf.frequency_hz[0]), "periods_to_settle": frf.periods_to_settle},
+                "resolution_hz": float(frf.frequency_hz[0]), "top_line_hz": float(frf.frequency_hz[-1]),
+                "periods_to_settle": frf.periods_to_settle},
         "forc": {"grid_V": grid.tolist(), "displacement_um": rows},
         "forc_dwell_s_max": info["dwell_s_max"],
         "forc_unsettled_points": info["unsettled_points"],

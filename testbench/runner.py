@@ -42,7 +42,7 @@ import numpy as np
 import pandas as pd
 
 from piezobench import defaults as D
-from piezobench.errors import DesignError, ScenarioError, SynthesisError
+from piezobench.errors import DesignError, IdentificationRefused, ScenarioError, SynthesisError
 from piezobench.testbench.blocks import Amplifier, DiscreteStateSpace, Sensor
 from piezobench.testbench.canonical import canonical_ss
 from piezobench.testbench.config import PlantConfig, Scenario
@@ -201,6 +201,11 @@ def design_of(sc: Scenario, controllers: tuple[str, ...] | None = None) -> Compi
                             str(exc)) from exc
     except DesignError as exc:
         raise _plant_error(sc, exc) from exc
+    except IdentificationRefused as exc:
+        raise ScenarioError(str(sc.source or sc.name), "plant.design.max_fit_error_pct",
+                            f"{exc.limit_pct:g} %, below the identification's {exc.what}",
+                            "a fit within the limit (the identified model is no model of the plant; raise the "
+                            "limit only if the fitted modes are right)") from exc
 
 
 def _plant_error(sc: Scenario, exc: DesignError) -> ScenarioError:
