@@ -504,7 +504,11 @@ def overview_table(summary: pd.DataFrame) -> pd.DataFrame:
 
 #: Where a design's loop is analysed (``DesignSet.report()``), and what report.md calls it.
 _LOOP_MODELS = {"design_model": "design model", "truth": "truth (all its modes)",
-                "truth_delay_1": "truth, 1 sample of delay"}
+                "truth_delay_1": "truth, 1 sample of delay", "identified": "identified model (not the FMU)",
+                "identified_delay_1": "identified model, 1 sample of delay"}
+#: The label of a loop measured on a user FMU's own response (``measured_on``, testbench.measuredloop).
+_MEASURED_LABELS = {"truth": "the FMU itself (its measured response)",
+                    "truth_delay_1": "the FMU itself (its measured response), 1 sample of delay"}
 _MARGIN_KEYS = ("crossover_hz", "phase_margin_deg", "gain_margin_db", "closed_loop_stable", "max_pole_magnitude",
                 "input_disturbance_peak_um_per_V")
 
@@ -523,7 +527,9 @@ def margins_table(designs: Sequence[Mapping]) -> pd.DataFrame:
     """One row per design x controller x loop model: the margins of ``DesignSet.report()`` dicts (the entries
     of the registered kinds, ``ControllerKind.report_name``)."""
     names = [kind.report_name for kind in kinds.kinds() if kind.report_name is not None]
-    rows = [{"design": i, "controller": name, "loop on": label, **{k: d[name][model].get(k) for k in _MARGIN_KEYS}}
+    rows = [{"design": i, "controller": name,
+             "loop on": _MEASURED_LABELS[model] if d[name][model].get("measured_on") else label,
+             **{k: d[name][model].get(k) for k in _MARGIN_KEYS}}
             for i, d in enumerate(designs, 1) for name in names if name in d
             for model, label in _LOOP_MODELS.items() if model in d[name]]
     return pd.DataFrame(rows)
@@ -577,7 +583,11 @@ def write_report_md(summary: pd.DataFrame, plots: Mapping[str, str | Path], out_
         parts += ["## Designs", "", "Margins of the built-in feedback designs, judged on the design model they were "
                   "designed on, on the truth plant's linear model (all its modes) and on the truth with one sample "
                   "of computation delay (dense frequency grid, cross-checked by scaling the gain until a closed-loop "
-                  "pole reaches |z| = 1).", "", markdown_table(margins), ""]
+                  "pole reaches |z| = 1). For a user FMU the truth's rows are measured on the FMU itself: its "
+                  "frequency response (up to Nyquist, through the design's canceller for the cancelling kinds) "
+                  "times the controller, over the measured band; stability is not judged from a response ('-'), "
+                  "it is judged on the identified model, whose own rows say 'identified model'.", "",
+                  markdown_table(margins), ""]
     parts += ["## Metrics", ""]
     parts += [f"- `{key}`: {text.format(verify_ms=1e3 * SETTLING_VERIFY_S)}" for key, text in METRICS.items()]
     parts.append("")

@@ -30,13 +30,17 @@ from piezobench.testbench import kinds
 from piezobench.testbench.config import PlantConfig, config_hash
 from piezobench.testbench.designcache import disk_cached, sources_digest, user_files_digest
 
+#: What a user FMU's margins on the truth are measured on (by :mod:`piezobench.testbench.measuredloop`).
+MEASURED_ON = "fmu_frequency_response"
+
 __all__ = ["TRUTH_MODULES", "TruthAnalysis", "build_truth", "design_report", "mismatch", "truth_analysis",
            "truth_fmu", "truth_plant_options"]
 
-_FORMAT = 1
+_FORMAT = 2
 #: The modules a truth analysis is made with (hashed into its cache key).
 TRUTH_MODULES = ("piezobench.testbench.truth", "piezobench.testbench.loopanalysis", "piezobench.testbench.config",
-                 "piezobench.testbench.kinds.base", "piezobench.models", "piezobench.defaults")
+                 "piezobench.testbench.kinds.base", "piezobench.models", "piezobench.defaults",
+                 "piezobench.testbench.measuredloop", "piezobench.testbench.experiments")
 #: The mismatch entries of the truth (the others are the design's), in the order of the summary's columns.
 _TRUTH_MISMATCH = ("truth_modes", "gain_reading", "truth_gain_um_per_V")
 _MISMATCH_ORDER = ("truth_modes", "design_modes", "preisach_data", "inverse_crime", "gain_reading",
@@ -61,9 +65,14 @@ class TruthAnalysis:
         The truth's side of the design mismatch: ``truth_modes``, ``gain_reading``, ``truth_gain_um_per_V``.
     report : dict
         Per report entry (``ControllerKind.report_name``): ``closed_loop_stable`` and
-        ``truth_max_pole_magnitude`` (of ``truth``), ``truth`` and ``truth_delay_1``
-        (:func:`~piezobench.testbench.loopanalysis.loop_margins` on the truth, without and with one sample of
-        computation delay); and ``truth_model``: ``truth``, ``identified`` or ``design_model`` (what stood in).
+        ``truth_max_pole_magnitude`` (the loop's poles on ``closed_loop_stable_on``: the truth model, or for a
+        user FMU the model that stands in for it), ``truth`` and ``truth_delay_1`` (the margins on the truth,
+        without and with one sample of computation delay: :func:`~piezobench.testbench.loopanalysis.loop_margins`
+        on the truth model; for a user FMU :func:`~piezobench.testbench.measuredloop.measured_margins` on the
+        FMU's own measured response, ``measured_on`` saying so) and, for a user FMU with an identified design
+        model, ``identified`` and ``identified_delay_1`` (``loop_margins`` on the identified model). Then
+        ``truth_model``: ``truth``, ``identified`` or ``design_model`` (what the poles are computed on) and
+        ``truth_margins_on``: ``truth_model`` or :data:`MEASURED_ON`.
     """
 
     key: str
@@ -168,10 +177,17 @@ def _analyse(key: str, cfg: PlantConfig, design) -> TruthAnalysis:
             continue
         K_d = ct.ss(*matrices, dt)
         truth = loop_margins(G_truth, K_d, design.fs_hz)
-        report[kind.report_name] = {"closed_loop_stable": truth["closed_loop_stable"],
-                                    "truth_max_pole_magnitude": truth["max_pole_magnitude"], "truth": truth,
-                                    "truth_delay_1": loop_margins(G_truth, K_d, design.fs_hz, 1)}
+        entry = {"closed_loop_stable": truth["closed_loop_stable"], "truth_max_pole_magnitude": truth["max_pole_magnitude"],
+                 "closed_loop_stable_on": truth_model}
+        if spec is not None:
+            entry.update(truth=truth, truth_delay_1=loop_margins(G_truth, K_d, design.fs_hz, 1))
+        else:  # a user FMU: margins measured on its own response, the stand-in's beside them under its name
+            entry.update(_measured_entries(cfg, design, kind, K_d, G_truth))
+            if truth_model == "identified":
+                entry.update(identified=truth, identified_delay_1=loop_margins(G_truth, K_d, design.fs_hz, 1))
+        report[kind.report_name] = entry
     report["truth_model"] = truth_model
+    report["truth_margins_on"] = "truth_model" if spec is not None else MEASURED_ON
     known = spec if spec is not None else design.model  # the loop's poles: for a user FMU, on the design model
     zoh = ct.sample_system(known.modal.state_space(unit="um"), dt, "zoh")
     mismatch_truth = {"truth_modes": cfg.modes,
@@ -179,6 +195,15 @@ def _analyse(key: str, cfg: PlantConfig, design) -> TruthAnalysis:
                       "truth_gain_um_per_V": spec.static_gain_m_per_V * 1e6 if spec is not None else float("nan")}
     return TruthAnalysis(key, spec, tuple(np.asarray(M, dtype=float) for M in (zoh.A, zoh.B, zoh.C)),
                          mismatch_truth, report)
+
+
+def _measured_entries(cfg: PlantConfig, design, kind, K_d, model) -> dict:
+    """``truth`` and ``truth_delay_1`` of a user FMU: :func:`~piezobench.testbench.measuredloop.measured_margins`
+    on its measured response (through a fresh canceller of the design when the kind cancels), ``model`` (the
+    stand-in, um/V) interpolating between the lines."""
+    from piezobench.testbench.measuredloop import fmu_response, measured_margins
+    frf = fmu_response(cfg, design.fs_hz, design.canceller() if kind.cancels else None)
+    return {"truth": measured_margins(frf, K_d, 0, model), "truth_delay_1": measured_margins(frf, K_d, 1, model)}
 
 
 def mismatch(design, truth: TruthAnalysis) -> dict:
@@ -192,13 +217,16 @@ def mismatch(design, truth: TruthAnalysis) -> dict:
 
 def design_report(design, truth: TruthAnalysis) -> dict:
     """The design report of a run (manifest, report.md, ``piezobench design``): the design's, each entry with
-    its margins on the truth, ``closed_loop_stable`` judged on the truth, and the whole mismatch."""
+    its margins on the truth (for a user FMU measured on its own response, and on the identified model beside
+    them: :class:`TruthAnalysis`), ``closed_loop_stable`` with the model it is judged on, the whole mismatch,
+    ``truth_model`` and ``truth_margins_on``."""
     out = {}
     for name, entry in design.report.items():
         extra = truth.report.get(name) if isinstance(entry, dict) else None
         out[name] = {**entry, **extra} if extra is not None else entry
     out["mismatch"] = mismatch(design, truth)
     out["truth_model"] = truth.report["truth_model"]
+    out["truth_margins_on"] = truth.report.get("truth_margins_on", "truth_model")
     return out
 
 
