@@ -24,6 +24,7 @@ from functools import lru_cache
 
 import control as ct
 import numpy as np
+import scipy.optimize
 
 from piezobench.testbench.config import PlantConfig
 from piezobench.testbench.truth import MEASURED_ON
@@ -72,13 +73,16 @@ def _measure(cfg: PlantConfig, fs_hz: float, canceller):
 
 
 def _response(sys: ct.StateSpace, z: np.ndarray) -> np.ndarray:
-    """SISO discrete ``sys`` at the points ``z`` of the unit circle."""
-    w = np.angle(z) / sys.dt
-    return np.asarray(ct.frequency_response(sys, w).complex).reshape(-1)
+    """SISO discrete ``sys`` at the points ``z``: ``C (z I - A)^-1 B + D``, one batched solve."""
+    A, B, C, D = (np.asarray(m, dtype=float) for m in (sys.A, sys.B, sys.C, sys.D))
+    if A.shape[0] == 0:
+        return np.full(z.shape, D[0, 0], dtype=complex)
+    x = np.linalg.solve(z[:, None, None] * np.eye(A.shape[0]) - A, np.broadcast_to(B[:, :1], (z.size,) + B[:, :1].shape))
+    return (C[:1] @ x)[:, 0, 0] + D[0, 0]
 
 
 def _crossings(f: np.ndarray, g: np.ndarray) -> list[int]:
-    """Indices k with a sign change of ``g`` between f[k] and f[k + 1]."""
+    """Indices k with a sign change of ``g`` (sampled at f) between f[k] and f[k + 1]."""
     return list(np.nonzero(np.sign(g[:-1]) * np.sign(g[1:]) < 0)[0])
 
 
@@ -110,27 +114,36 @@ def measured_margins(frf, K_d: ct.StateSpace, delay_samples: int = 0, model: ct.
         1 / |1 + L| over the band) and ``closed_loop_stable``, ``max_pole_magnitude``: None (not measured).
     """
     f_lines, H, dt = np.asarray(frf.frequency_hz), np.asarray(frf.response_um_per_V), float(frf.dt_s)
+    d = int(delay_samples)
+    K_d = ct.ss(K_d)
+    G_zoh = None if model is None else ct.ss(ct.sample_system(model, dt, "zoh"))
+    ratio = H if G_zoh is None else H / _response(G_zoh, np.exp(2j * np.pi * f_lines * dt))
+
+    def loop(f: np.ndarray) -> np.ndarray:
+        """L at the frequencies f (Hz) of the measured band: the interpolated response times K z^-d."""
+        z = np.exp(2j * np.pi * f * dt)
+        H_f = np.interp(f, f_lines, ratio.real) + 1j * np.interp(f, f_lines, ratio.imag)
+        if G_zoh is not None:
+            H_f = H_f * _response(G_zoh, z)
+        return H_f * _response(K_d, z) * z ** (-d)
+
     step = np.arange(points_per_line) / points_per_line
     f = np.append((f_lines[:-1, None] + np.diff(f_lines)[:, None] * step[None, :]).reshape(-1), f_lines[-1])
-    z = np.exp(2j * np.pi * f * dt)
-    if model is not None:
-        G_zoh = ct.ss(ct.sample_system(model, dt, "zoh"))
-        shape = _response(G_zoh, z)
-        at_lines = _response(G_zoh, np.exp(2j * np.pi * f_lines * dt))
-        ratio = H / at_lines
-        H_dense = shape * (np.interp(f, f_lines, ratio.real) + 1j * np.interp(f, f_lines, ratio.imag))
-    else:
-        H_dense = np.interp(f, f_lines, H.real) + 1j * np.interp(f, f_lines, H.imag)
-    d = int(delay_samples)
-    L = H_dense * _response(ct.ss(K_d), z) * z ** (-d)
+    L = loop(f)
 
-    def at(k: int, g: np.ndarray) -> tuple[float, complex]:
-        """Frequency and L where g crosses zero between k and k + 1 (linear)."""
-        s = g[k] / (g[k] - g[k + 1])
-        return float(f[k] + s * (f[k + 1] - f[k])), complex(L[k] + s * (L[k + 1] - L[k]))
+    def at(k: int, g) -> tuple[float, complex]:
+        """Frequency and L where g(L) crosses zero between f[k] and f[k + 1] (Brent's method)."""
+        fx = scipy.optimize.brentq(lambda x: g(loop(np.array([x]))[0]), f[k], f[k + 1], xtol=1e-9 * f[k])
+        return float(fx), complex(loop(np.array([fx]))[0])
 
-    gain_x = [at(k, np.abs(L) - 1.0) for k in _crossings(f, np.abs(L) - 1.0)]
-    phase_x = [at(k, L.imag) for k in _crossings(f, L.imag) if L.real[k] < 0 and L.real[k + 1] < 0]
+    def gain(l):
+        return np.abs(l) - 1.0
+
+    def imag(l):
+        return np.imag(l)
+
+    gain_x = [at(k, gain) for k in _crossings(f, gain(L))]
+    phase_x = [at(k, imag) for k in _crossings(f, L.imag) if L.real[k] < 0 and L.real[k + 1] < 0]
     pms = [(180.0 - abs(math.degrees(np.angle(l))), fx) for fx, l in gain_x]
     pm, f_pm = min(pms) if pms else (math.inf, math.nan)
     up, f_up, down = math.inf, math.nan, -math.inf
