@@ -101,3 +101,51 @@ def test_identify_fmu_grid_outside_the_declared_input_range_is_refused(boucwen_f
     err = capsys.readouterr().err
     assert code == 2 and err.count("\n") == 1
     assert "--grid-V: found" in err and "voltages in [0, 50] V, the range the FMU declares for its input 'drive'" in err
+
+
+@pytest.fixture(scope="module")
+def second_beam_fmu(tmp_path_factory):
+    """The project's FMU of a second beam whose last mode (8736 Hz) lies between 8 kHz and Nyquist (10 kHz)."""
+    spec = build_plant(frequencies_hz=[254.0, 1592.0, 4457.0, 8736.0], static_gain_um_per_V=9.39)
+    return spec, export_fmu(spec, tmp_path_factory.mktemp("second") / "second.fmu")
+
+
+def test_identify_fmu_fits_a_mode_near_nyquist(second_beam_fmu, capsys):
+    spec, fmu = second_beam_fmu
+    assert main(["identify-fmu", str(fmu), "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    # the issue's tolerances for the project's FMU (1 % frequencies, 20 % damping); measured here 0.003 % and
+    # 0.1 %: the 0.7 % fit error is the hysteresis (the bias 30 V is a node of Table 2's grid, where the
+    # small-signal slope changes), not a missed mode
+    np.testing.assert_allclose(out["natural_frequencies_hz"], spec.modal.frequencies_hz, rtol=0.01)
+    np.testing.assert_allclose(out["damping"], spec.modal.damping, rtol=0.2)
+    # the fitted static gain is the measured one at 2 Hz ((2 / 254)^2 of dynamics): within the fit error
+    assert out["small_signal_gain_um_per_V"] == pytest.approx(out["lowest_line_gain_um_per_V"], rel=0.01)
+    assert out["fit_verdict"] == "ok" and out["fit_error_pct"] < out["fit_error_warning_pct"]
+    assert out["frf"]["top_line_hz"] == 9998.0 and out["fit_error_limit_pct"] == 10.0
+
+
+def test_identify_fmu_refuses_a_fit_above_the_limit_in_one_line(boucwen_fmu, capsys):
+    code = main(["identify-fmu", str(boucwen_fmu), "--input", "drive", "--output", "position_um",
+                 "--output-unit", "um", "--grid-V", "0:50:10", "--max-fit-error-pct", "0.01"])
+    captured = capsys.readouterr()
+    assert code == 2 and captured.out == "" and captured.err.count("\n") == 1
+    assert captured.err.startswith("error: piezobench identify-fmu: fit error ")
+    assert "is above the limit 0.01 % (--max-fit-error-pct" in captured.err and "(modes 220.3 Hz fitted, lines up to 9998 Hz)" in captured.err
+
+
+def test_design_on_a_foreign_fmu_says_which_margins_are_measured_on_it(second_beam_fmu, tmp_path, capsys):
+    _, fmu = second_beam_fmu
+    shutil.copy(fmu, tmp_path / "second.fmu")
+    (tmp_path / "s.toml").write_text('controllers = ["pi_double_lead"]\n[command]\ntype = "step"\namplitude_um = 50\n'
+                                     '[plant]\nfmu = "second.fmu"\ninput = "V"\noutput = "tip_displacement"\noutput_unit = "m"\n[plant.design]\nfrom = "identified"\n')
+    assert main(["design", "--scenario", str(tmp_path / "s.toml"), "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["truth_model"] == "identified" and out["truth_margins_on"] == "fmu_frequency_response"
+    pi = out["pi_double_lead"]
+    assert pi["truth"]["measured_on"] == "fmu_frequency_response" and pi["closed_loop_stable_on"] == "identified"
+    assert "measured_on" not in pi["identified"]
+    # the PI loop has no canceller: the FMU's small-signal gain at 30 V (11.0 um/V) is below the identified
+    # model's secant (14.3 um/V), 2.3 dB, so its gain margin measured on the FMU is ~2 dB above the model's
+    # (measured: 13.6 against 11.3 dB); a margin copied from the model would be equal
+    assert pi["truth"]["gain_margin_db"] - pi["identified"]["gain_margin_db"] > 1.0
