@@ -26,6 +26,7 @@ import control as ct
 import numpy as np
 import scipy.optimize
 
+from piezobench import defaults as D
 from piezobench.testbench.config import PlantConfig
 from piezobench.testbench.truth import MEASURED_ON
 
@@ -86,8 +87,8 @@ def _crossings(f: np.ndarray, g: np.ndarray) -> list[int]:
     return list(np.nonzero(np.sign(g[:-1]) * np.sign(g[1:]) < 0)[0])
 
 
-def measured_margins(frf, K_d: ct.StateSpace, delay_samples: int = 0, model: ct.StateSpace | None = None,
-                     points_per_line: int = 8) -> dict:
+def measured_margins(frf, K_d: ct.StateSpace, delay_samples: int = D.COMPUTATION_DELAY_SAMPLES,
+                     model: ct.StateSpace | None = None, points_per_line: int = 8) -> dict:
     """Margins of a discrete controller on a measured frequency response (module docstring).
 
     Parameters
