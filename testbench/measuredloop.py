@@ -78,7 +78,8 @@ def _response(sys: ct.StateSpace, z: np.ndarray) -> np.ndarray:
     A, B, C, D = (np.asarray(m, dtype=float) for m in (sys.A, sys.B, sys.C, sys.D))
     if A.shape[0] == 0:
         return np.full(z.shape, D[0, 0], dtype=complex)
-    x = np.linalg.solve(z[:, None, None] * np.eye(A.shape[0]) - A, np.broadcast_to(B[:, :1], (z.size,) + B[:, :1].shape))
+    b = np.broadcast_to(B[:, :1], (z.size,) + B[:, :1].shape)
+    x = np.linalg.solve(z[:, None, None] * np.eye(A.shape[0]) - A, b)
     return (C[:1] @ x)[:, 0, 0] + D[0, 0]
 
 

@@ -177,7 +177,8 @@ def _analyse(key: str, cfg: PlantConfig, design) -> TruthAnalysis:
             continue
         K_d = ct.ss(*matrices, dt)
         truth = loop_margins(G_truth, K_d, design.fs_hz)
-        entry = {"closed_loop_stable": truth["closed_loop_stable"], "truth_max_pole_magnitude": truth["max_pole_magnitude"],
+        entry = {"closed_loop_stable": truth["closed_loop_stable"],
+                 "truth_max_pole_magnitude": truth["max_pole_magnitude"],
                  "closed_loop_stable_on": truth_model}
         if spec is not None:
             entry.update(truth=truth, truth_delay_1=loop_margins(G_truth, K_d, design.fs_hz, 1))

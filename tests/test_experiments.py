@@ -18,7 +18,8 @@ def exact_frf(frequencies_hz, damping, gains_um_per_V, top_hz, resolution_hz=2.0
     """The exact ZOH-sampled response of a sum of modes (plus a static residual) at the multisine's lines."""
     f = np.arange(resolution_hz, top_hz + resolution_hz / 2, resolution_hz)
     z = np.exp(2j * np.pi * f * DT_S)
-    H = sum(g * _mode_basis(2 * np.pi * fn, zeta, z, DT_S) for fn, zeta, g in zip(frequencies_hz, damping, gains_um_per_V))
+    H = sum(g * _mode_basis(2 * np.pi * fn, zeta, z, DT_S)
+            for fn, zeta, g in zip(frequencies_hz, damping, gains_um_per_V))
     return FrfData(f, H + residual_um_per_V / z, DT_S, 30.0, 0.6, 2)
 
 
