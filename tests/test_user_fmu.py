@@ -45,14 +45,20 @@ def test_own_fmu_as_a_black_box(tmp_path, calibration):
 def test_identify_fmu_cli_json(boucwen_fmu, capsys):
     assert main(["identify-fmu", str(boucwen_fmu), "--input", "drive", "--output", "position_um",
                  "--output-unit", "um", "--grid-V", "0:50:10", "--json"]) == 0
-    out = json.loads(capsys.readouterr().out)
+    captured = capsys.readouterr()
+    out = json.loads(captured.out)
     # the fixture's mode: 220 Hz, zeta 0.02 (model.c); its Bouc-Wen loop makes the small-signal response
     # slightly amplitude dependent, hence 1 % / 20 % as for the project's FMU
     assert out["natural_frequencies_hz"] == pytest.approx([220.0], rel=0.01)
     assert out["damping"] == pytest.approx([0.02], rel=0.2)
     assert out["forc"]["grid_V"] == [0.0, 10.0, 20.0, 30.0, 40.0, 50.0]
     assert out["forc"]["displacement_um"][0][1] is None  # above the diagonal
-    assert out["fit_error_pct"] < 10.0 and out["simulated_s"] > 0
+    assert out["simulated_s"] > 0
+    # that amplitude dependence is what no linear fit follows: 5.5 % (0.6 % at a tenth of the amplitude), above
+    # the warning level and below the limit, so the result comes with a warning on stderr, and says so
+    assert out["fit_error_warning_pct"] < out["fit_error_pct"] < out["fit_error_limit_pct"]
+    assert out["fit_verdict"] == "warning"
+    assert captured.err.count("\n") == 1 and "WARNING: fit error 5.5" in captured.err
 
 
 @pytest.mark.parametrize("text, key", [
@@ -91,6 +97,10 @@ def test_hinf_cancel_designed_from_the_foreign_fmus_identification_settles(boucw
     assert "hinf" in json.dumps(manifest)
     # stable on the identified model and settles the 50 um step within the run (2 % band)
     assert np.isfinite(row["settling_time_s"]) and row["settling_time_s"] < 0.1
+    # report.md says which margins are the FMU's own and which the identified model's
+    report = (tmp_path / "out" / "report.md").read_text()
+    assert "| the FMU itself (its measured response) |" in report
+    assert "| identified model (not the FMU) |" in report and "| truth (all its modes) |" not in report
 
 
 @pytest.mark.parametrize("grid", ["0:60:10", "-10,0,10"])
