@@ -93,9 +93,9 @@ FORC_MAX_GRID_POINTS = 61
 #: (100 ||H_fit - H|| / ||H||): above IDENTIFY_MAX_FIT_ERROR_PCT the identification is refused (exit 2;
 #: ``identify-fmu --max-fit-error-pct``, ``[plant.design] max_fit_error_pct``), above
 #: IDENTIFY_WARN_FIT_ERROR_PCT it is flagged. A linear FMU is fitted to round-off; the project's FMU with its
-#: hysteresis to ~0.7 % (the small-signal slope changes at the bias); the Bouc-Wen fixture's hysteresis makes
-#: its small-signal response amplitude dependent (5.5 % at the multisine's 1 % of the range, 0.6 % at 0.1 %):
-#: flagged, as a linear model of it is. 10 % is a loop gain off by ~1 dB where the response is largest, the
+#: hysteresis to 0.56 % (Table 1 beam) and 0.72 % (a second beam): the small-signal slope changes at the bias.
+#: The Bouc-Wen fixture's hysteresis makes its small-signal response amplitude dependent (5.5 % at the
+#: multisine's 1 % of the range, 0.6 % at 0.1 %): flagged, as a linear model of it is. 10 % is a loop gain off by ~1 dB where the response is largest, the
 #: order of the margins a design keeps; 75 % (a mode the multisine never reached) is no model of the plant.
 IDENTIFY_MAX_FIT_ERROR_PCT = 10.0
 IDENTIFY_WARN_FIT_ERROR_PCT = 3.0
