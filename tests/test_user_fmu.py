@@ -159,3 +159,14 @@ def test_design_on_a_foreign_fmu_says_which_margins_are_measured_on_it(second_be
     # model's secant (14.3 um/V), 2.3 dB, so its gain margin measured on the FMU is ~2 dB above the model's
     # (measured: 13.6 against 11.3 dB); a margin copied from the model would be equal
     assert pi["truth"]["gain_margin_db"] - pi["identified"]["gain_margin_db"] > 1.0
+
+
+def test_a_design_on_a_refused_identification_names_the_key(boucwen_fmu, tmp_path, capsys):
+    shutil.copy(boucwen_fmu, tmp_path / "actuator.fmu")
+    (tmp_path / "s.toml").write_text('[command]\ntype = "step"\namplitude_um = 50\n[plant]\nfmu = "actuator.fmu"\n'
+                                     'input = "drive"\noutput = "position_um"\noutput_unit = "um"\n'
+                                     '[plant.design]\nfrom = "identified"\nmodes = 1\nmax_fit_error_pct = 1\n')
+    assert main(["design", "--scenario", str(tmp_path / "s.toml")]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1  # the fixture's 5.5 % fit (above) is above the 1 % asked for
+    assert "s.toml: plant.design.max_fit_error_pct: found 1 %, below the identification's fit error 5.5" in err
