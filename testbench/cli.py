@@ -9,8 +9,8 @@
     piezobench export-controller NAME [--scenario FILE] -o K.fmu [--json]   a designed controller as an FMU
     piezobench export-ssp SCENARIO [--controller NAME] [--reference-input W] -o loop.ssp [--json] the closed loop as SSP 1.0
     piezobench plant --scenario FILE / identify --scenario FILE   the same for a scenario's own plant
-    piezobench identify-fmu FMU --input V --output tip_displacement [--grid-V 0:60:10] [--json]
-                                     identification experiments through any plant FMU
+    piezobench identify-fmu FMU --input V --output tip_displacement [--grid-V 0:60:10] [--max-fit-error-pct 10] [--json]
+                                     identification experiments through any plant FMU (exit 2 above the fit limit)
     piezobench sweep SWEEP [--out DIR] [--samples N] [--workers N | --scheduler ADDRESS] [--seed S]
 
 Every command takes ``--json``: its result as one strict JSON document on stdout (a non-finite number is
