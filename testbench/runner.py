@@ -42,7 +42,7 @@ import numpy as np
 import pandas as pd
 
 from piezobench import defaults as D
-from piezobench.errors import DesignError, ScenarioError, SynthesisError
+from piezobench.errors import DesignError, IdentificationRefused, ScenarioError, SynthesisError
 from piezobench.testbench.blocks import Amplifier, DiscreteStateSpace, Sensor
 from piezobench.testbench.canonical import canonical_ss
 from piezobench.testbench.config import PlantConfig, Scenario
@@ -202,6 +202,11 @@ def design_of(sc: Scenario, controllers: tuple[str, ...] | None = None) -> Compi
                             str(exc)) from exc
     except DesignError as exc:
         raise _plant_error(sc, exc) from exc
+    except IdentificationRefused as exc:
+        raise ScenarioError(str(sc.source or sc.name), "plant.design.max_fit_error_pct",
+                            f"{exc.limit_pct:g} %, below the identification's {exc.what}",
+                            "a fit within the limit (the identified model is no model of the plant; raise the "
+                            "limit only if the fitted modes are right)") from exc
 
 
 def _plant_error(sc: Scenario, exc: DesignError) -> ScenarioError:
@@ -271,8 +276,9 @@ def build(runs: list[Run], progress=None) -> dict[str, Path]:
 
 def margin_shortfall(margins: dict, min_gain_margin_db: float, min_phase_margin_deg: float) -> str | None:
     """What a loop's margins (:func:`~.loopanalysis.loop_margins`) lack of the minimum, in words; None if
-    nothing."""
-    if not margins["closed_loop_stable"]:
+    nothing. A loop measured on a user FMU's response has no stability verdict (``closed_loop_stable`` None):
+    its margins are judged."""
+    if margins["closed_loop_stable"] is False:
         return f"is unstable (max |pole| = {pole_text(margins['max_pole_magnitude'])})"
     short = [f"keeps {margins[key]:.3g} {unit} {what} margin (at {margins[at]:.4g} Hz), below {low:g} {unit}"
              for key, at, what, unit, low in (
