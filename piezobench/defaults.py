@@ -95,6 +95,9 @@ USER_FMU_MAX_BYTES = 2**30
 # --- commands and scoring -------------------------------------------------------------------------
 #: Samples between a measurement and the application of the command computed from it.
 COMPUTATION_DELAY_SAMPLES = 0
+#: The loop engine ([loop] engine): "python" (the co-simulation blocks, testbench.cosim) or "native" (the whole
+#: loop compiled with the plant FMU's sources, testbench.native; the same numbers).
+LOOP_ENGINE = "python"
 #: First record length of a step run without an explicit duration_s, s; the runner doubles it until
 #: the settling is verified, up to STEP_MAX_DURATION_S.
 STEP_DURATION_S = 0.1

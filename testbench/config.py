@@ -28,7 +28,7 @@ PREISACH_DENSITIES = ("paper", "smooth")
 __all__ = [
     "COMMAND_TYPES", "CONTROLLER_KINDS", "MAX_RUN_SAMPLES",
     "MAX_STEP_SAMPLES", "MODEL_SOURCES", "NAME_PATTERN", "OUTPUT_UNITS", "PERIODIC_TYPES", "PREISACH_DATA",
-    "TIME_SERIES_FORMATS", "AmplifierConfig", "Command", "ControllerSpec", "DesignConfig",
+    "TIME_SERIES_FORMATS", "LOOP_ENGINES", "AmplifierConfig", "Command", "ControllerSpec", "DesignConfig",
     "LoopConfig", "OutputConfig", "PlantConfig", "Scenario",
     "ScoringConfig", "SensorConfig", "config_field", "config_hash", "options_of", "toml_keys",
 ]
@@ -55,6 +55,8 @@ MAX_RUN_SAMPLES = 72_000_000
 MAX_STEP_SAMPLES = 1_200_000
 #: What ``[output] time_series`` may ask for.
 TIME_SERIES_FORMATS = ("csv", "none")
+#: The loop engines of ``[loop] engine`` (:mod:`~piezobench.testbench.native`).
+LOOP_ENGINES = ("python", "native")
 #: Bending modes of the FE model: the most a plant may keep.
 MAX_MODES = 32
 #: Most modes of a design model: the H-infinity generalized plant has 2 states per mode plus the weights'.
@@ -445,9 +447,15 @@ class LoopConfig:
     computation_delay_samples : int
         Samples between the measurement and the application of the command computed from it
         (0: applied in the same sample; 1: dSPACE-like hardware, applied one sample later).
+    engine : str
+        ``python``: the co-simulation blocks step the plant FMU through fmpy (default; a user's own Python
+        block runs there); ``native``: the built-in blocks and the plant's C sources in one compiled loop
+        (:mod:`~piezobench.testbench.native`), the same numbers; a run that cannot go native says why and
+        runs on ``python``.
     """
 
     computation_delay_samples: int = _f(D.COMPUTATION_DELAY_SAMPLES, "integer", "", 0, 1000)
+    engine: str = _f(D.LOOP_ENGINE, "string", choices=LOOP_ENGINES)
 
 
 @dataclass(frozen=True)

@@ -48,8 +48,9 @@ from piezobench.testbench.canonical import canonical_ss
 from piezobench.testbench.config import PlantConfig, Scenario
 from piezobench.testbench.controllers import FeedbackController
 from piezobench.testbench.criteria import failed_criteria, loop_stable, unstable_note
-from piezobench.testbench.cosim import LOOP_COLUMNS, FmuPlant, Loop, loop_frame
+from piezobench.testbench.cosim import LOOP_COLUMNS, FmuPlant, loop_frame
 from piezobench.testbench.designcache import CompiledDesign, cache_file, compiled_design, design_key
+from piezobench.testbench.native import make_loop
 from piezobench.testbench.output import CsvStream
 from piezobench.testbench.scenario import load_scenarios
 from piezobench.testbench.scoring import (ScoreParams, StreamScore, next_step_duration_s, score_params, score_run,
@@ -111,6 +112,9 @@ class Run:
     bounds : tuple of float
         ``(max_abs_y_um, max_abs_V_eff_V)``: the loop stops when the response leaves them
         (:class:`~piezobench.testbench.cosim.Loop`); ``inf`` = no check.
+    engine_demanded : bool
+        The scenario's ``[loop] engine`` was demanded (``--engine``): a run that cannot go native is an error
+        (:class:`~piezobench.testbench.native.NativeUnavailable`) instead of a notice and the python engine.
     """
 
     scenario: Scenario
@@ -131,6 +135,7 @@ class Run:
     row: dict | None = None
     fmu_parameters: dict = field(default_factory=dict)
     bounds: tuple[float, float] = (math.inf, math.inf)
+    engine_demanded: bool = False
 
     @property
     def label(self) -> str:
@@ -355,8 +360,9 @@ def _loop(run: Run, runs_dir: Path | None = None) -> dict:
     extendable = sc.command.type == "step" and not sc.duration_explicit
     duration_s = sc.duration_s
     n_max = int(round(max(duration_s, D.STEP_MAX_DURATION_S if extendable else 0.0) * sc.loop_rate_hz))
-    loop = Loop(_plant(run.fmu_path, sc.plant, run.fmu_parameters), controller, Sensor(dt, n_max, **asdict(sc.sensor)),
-                amplifier, dt, delay, max_abs_y_um=run.bounds[0], max_abs_V_eff_V=run.bounds[1])
+    loop = make_loop(sc.loop.engine, _plant(run.fmu_path, sc.plant, run.fmu_parameters), controller,
+                     Sensor(dt, n_max, **asdict(sc.sensor)), amplifier, dt, delay, demanded=run.engine_demanded,
+                     max_abs_y_um=run.bounds[0], max_abs_V_eff_V=run.bounds[1])
     if sc.command.type != "step" and sc.n_samples > STREAM_MIN_SAMPLES:
         n = sc.n_samples
         scorer = StreamScore(_score_params(sc, n, verify_s), n, dt)
