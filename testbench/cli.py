@@ -40,7 +40,8 @@ import numpy as np
 from piezobench import defaults as D
 from piezobench.errors import PiezobenchError, ScenarioError, UsageError
 from piezobench.testbench import kinds
-from piezobench.testbench.config import MAX_MODES, DesignConfig, PlantConfig, Scenario, toml_key, toml_keys
+from piezobench.testbench.config import (LOOP_ENGINES, MAX_MODES, DesignConfig, PlantConfig, Scenario, toml_key,
+                                         toml_keys)
 from piezobench.testbench.tomlschema import in_range, range_text
 
 __all__ = ["main"]
@@ -283,7 +284,8 @@ def cmd_run(args) -> int:
     # the modules' objects live as long as this process: the collector need not scan them again in the
     # full collections the runs trigger (~0.05 s of a warm rerun of the paper suite)
     gc.freeze()
-    summary = run_suite(args.scenarios or None, out_dir=args.out, jobs=args.jobs, progress=not args.quiet)
+    summary = run_suite(args.scenarios or None, out_dir=args.out, jobs=args.jobs, progress=not args.quiet,
+                        engine=args.engine)
     if args.json:
         _print({"out": args.out, "summary": summary.to_dict("records")}, True, "")
     else:
@@ -519,7 +521,7 @@ def _add_scenario_option(sp) -> None:
 def cmd_sweep(args) -> int:
     from piezobench.testbench.sweep import run_sweep, yields
     table = run_sweep(args.sweep, out_dir=args.out, samples=args.samples, workers=args.workers,
-                      scheduler=args.scheduler, seed=args.seed, progress=not args.quiet)
+                      scheduler=args.scheduler, seed=args.seed, progress=not args.quiet, engine=args.engine)
     if args.json:
         _print({"yields": yields(table, table["controller"].unique()).to_dict("records")}, True, "")
         return 0
@@ -545,6 +547,8 @@ def _sweep_parser(sub) -> None:
     sp.add_argument("--seed", type=Bounded.of(DesignConfig, "seed"), help="seed of the sweep (default: the file's)")
     sp.add_argument("--quiet", action="store_true", help="no progress bar")
     sp.add_argument("--json", action="store_true", help="machine-readable output: the yields")
+    sp.add_argument("--engine", choices=LOOP_ENGINES, help="loop engine, demanded (native: exit 2 if a run cannot "
+                    "go native); default: native when every run can (the same numbers), else python")
     sp.set_defaults(func=cmd_sweep)
 
 
@@ -640,6 +644,9 @@ def _parser() -> argparse.ArgumentParser:
     sp.add_argument("--check", action="store_true",
                     help="exit 1 when a run fails its scenario's [criteria] (one line per failure on stderr)")
     sp.add_argument("--json", action="store_true", help="machine-readable output: the summary rows and the folder")
+    sp.add_argument("--engine", choices=LOOP_ENGINES, help="loop engine of every run, demanded: with native, a run "
+                    "that cannot go native is an error (exit 2); default: each scenario's [loop] engine, whose "
+                    "native falls back to python with a one-line notice")
     sp.set_defaults(func=cmd_run)
     sp = sub.add_parser("scenarios", help="list the shipped suites, scenarios and sweeps (the names run and sweep take)")
     sp.add_argument("--json", action="store_true", help="machine-readable output")

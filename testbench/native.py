@@ -168,6 +168,8 @@ def _declare(lib: ctypes.CDLL) -> None:
 def why_not_native(plant, controller, sensor, amplifier) -> str | None:
     """Why these blocks cannot run on the native engine (one line), or None if they can.
 
+    ``plant`` is the :class:`~.cosim.FmuPlant`, or the path of its FMU (a check before any is loaded).
+
     Native runs the built-in blocks exactly as they are (:class:`~.blocks.Sensor`, :class:`~.blocks.Amplifier`,
     :class:`~.controllers.FeedbackController` on a :class:`~.blocks.DiscreteStateSpace`,
     :class:`~.controllers.FeedforwardController`, either behind a :class:`~.controllers.HysteresisCanceller`)
@@ -177,7 +179,7 @@ def why_not_native(plant, controller, sensor, amplifier) -> str | None:
     for block, kinds, what in ((controller, (FeedbackController, FeedforwardController), "controller"),
                                (sensor, (Sensor,), "sensor"), (amplifier, (Amplifier,), "amplifier"),
                                (plant, (FmuPlant,), "plant")):
-        if type(block) not in kinds:
+        if type(block) not in kinds and not (what == "plant" and isinstance(block, (str, Path))):
             return f"the {what} is a {type(block).__name__}, not a built-in block"
     if isinstance(controller, FeedbackController) and type(controller.K) is not DiscreteStateSpace:
         return f"the controller's K is a {type(controller.K).__name__}, not a DiscreteStateSpace"
@@ -185,7 +187,7 @@ def why_not_native(plant, controller, sensor, amplifier) -> str | None:
     if canceller is not None and type(canceller) is not HysteresisCanceller:
         return f"the canceller is a {type(canceller).__name__}, not a HysteresisCanceller"
     try:
-        library(plant.path)
+        library(plant.path if isinstance(plant, FmuPlant) else plant)
     except NativeUnavailable as exc:
         return str(exc)
     return None

@@ -42,15 +42,15 @@ import numpy as np
 import pandas as pd
 
 from piezobench import defaults as D
-from piezobench.errors import DesignError, ScenarioError, SynthesisError
+from piezobench.errors import DesignError, ScenarioError, SynthesisError, UsageError
 from piezobench.testbench.blocks import Amplifier, DiscreteStateSpace, Sensor
 from piezobench.testbench.canonical import canonical_ss
-from piezobench.testbench.config import PlantConfig, Scenario
+from piezobench.testbench.config import LOOP_ENGINES, PlantConfig, Scenario
 from piezobench.testbench.controllers import FeedbackController
 from piezobench.testbench.criteria import failed_criteria, loop_stable, unstable_note
 from piezobench.testbench.cosim import LOOP_COLUMNS, FmuPlant, loop_frame
 from piezobench.testbench.designcache import CompiledDesign, cache_file, compiled_design, design_key
-from piezobench.testbench.native import make_loop
+from piezobench.testbench.native import NativeUnavailable, make_loop, why_not_native
 from piezobench.testbench.output import CsvStream
 from piezobench.testbench.scenario import load_scenarios
 from piezobench.testbench.scoring import (ScoreParams, StreamScore, next_step_duration_s, score_params, score_run,
@@ -328,6 +328,38 @@ def _close_plants() -> None:
         _PLANTS.popitem()[1].close()
 
 
+def with_engine(scenarios: list[Scenario], engine: str | None) -> list[Scenario]:
+    """The scenarios with ``[loop] engine`` replaced by ``engine`` (None: as they are)."""
+    if engine is None:
+        return scenarios
+    if engine not in LOOP_ENGINES:
+        raise UsageError(f"--engine: found {engine!r}, expected one of {', '.join(LOOP_ENGINES)}")
+    return [replace(sc, loop=replace(sc.loop, engine=engine)) for sc in scenarios]
+
+
+def why_not_native_run(sc: Scenario, controller: str, design: CompiledDesign, fmu_path: Path) -> str | None:
+    """Why a run of ``controller`` cannot go native (:func:`~.native.why_not_native`), before any loop is made."""
+    amplifier = Amplifier(sc.loop_period_s, **asdict(sc.amplifier))
+    block = build_controller(sc, controller, design, amplifier)
+    return why_not_native(fmu_path, block, Sensor(sc.loop_period_s, 1, **asdict(sc.sensor)), amplifier)
+
+
+def require_native(runs: list[Run]) -> None:
+    """Check, before any loop runs, that every run can go native ("native" demanded: ``--engine native``), and
+    mark each run demanded (a run that still cannot is then an error, never a fallback).
+
+    Raises
+    ------
+    NativeUnavailable
+        For the first run that cannot, saying why (the command line's exit 2).
+    """
+    for run in runs:
+        reason = why_not_native_run(run.scenario, run.controller, run.design, run.fmu_path)
+        if reason is not None:
+            raise NativeUnavailable(f"--engine native: {run.label}: {reason}")
+        run.engine_demanded = True
+
+
 def _score_params(sc: Scenario, n_samples: int, verify_s: float) -> ScoreParams:
     """What a run of ``n_samples`` is scored with (the command's end clipped to the run's)."""
     return replace(score_params(sc), end_s=min(sc.command.end_s, n_samples * sc.loop_period_s),
@@ -571,7 +603,7 @@ class Results:
             return output.write(folder, self.scenarios, self.runs, self.summary, self.designs, jobs)
 
 
-def run(scenarios=None, out_dir=None, jobs: int = 1, progress: bool = False) -> Results:
+def run(scenarios=None, out_dir=None, jobs: int = 1, progress: bool = False, engine: str | None = None) -> Results:
     """Run scenarios: the one-call API (``from piezobench import run``).
 
     Parameters
@@ -585,6 +617,10 @@ def run(scenarios=None, out_dir=None, jobs: int = 1, progress: bool = False) -> 
         Parallel worker processes (results do not depend on it).
     progress : bool
         Print what is happening on stderr.
+    engine : {"python", "native"}, optional
+        Every scenario's ``[loop] engine`` replaced, and demanded: with "native", a run that cannot go native
+        is an error (:class:`~.native.NativeUnavailable`) before any loop runs. None (default): each
+        scenario's key, where "native" falls back to "python" with a one-line notice.
 
     Returns
     -------
@@ -601,10 +637,12 @@ def run(scenarios=None, out_dir=None, jobs: int = 1, progress: bool = False) -> 
     from piezobench.testbench import output
 
     say = _stderr if progress else None
-    scenarios = load(scenarios)
+    scenarios = with_engine(load(scenarios), engine)
     runs = plan(scenarios)
     design(runs, say)
     build(runs, say)
+    if engine == "native":
+        require_native(runs)
     designs = design_reports(runs)
     if out_dir is None:
         execute(runs, jobs, say)
@@ -617,7 +655,7 @@ def run(scenarios=None, out_dir=None, jobs: int = 1, progress: bool = False) -> 
     return results
 
 
-def run_suite(paths=None, out_dir="results", jobs: int = 1, progress=True) -> pd.DataFrame:
+def run_suite(paths=None, out_dir="results", jobs: int = 1, progress=True, engine: str | None = None) -> pd.DataFrame:
     """Run scenarios and write the results (``piezobench run``); returns the summary table of this run.
 
     Parameters
@@ -631,8 +669,10 @@ def run_suite(paths=None, out_dir="results", jobs: int = 1, progress=True) -> pd
         Parallel worker processes (results do not depend on it).
     progress : bool
         Print what is happening, and one line per finished run, on stderr.
+    engine : {"python", "native"}, optional
+        As :func:`run` (``piezobench run --engine``).
     """
-    return run(paths, out_dir=out_dir, jobs=jobs, progress=progress).summary
+    return run(paths, out_dir=out_dir, jobs=jobs, progress=progress, engine=engine).summary
 
 
 def _stderr(message: str) -> None:

@@ -57,7 +57,7 @@ from piezobench.testbench.sweepfile import Sample, SweepConfig, load_sweep, samp
 from piezobench.testbench.truth import TruthAnalysis
 
 __all__ = ["FMU_PARAMETERS", "RUN_COLUMNS", "SweepContext", "influence", "modal_zoh", "passed", "run_chunk", "run_sweep",
-           "sample_plant", "wilson_interval", "write_report", "yields"]
+           "sample_plant", "sweep_engine", "wilson_interval", "write_report", "yields"]
 
 #: Columns of a run's row after the parameters: the scores of summary.csv, then the sweep's own.
 RUN_COLUMNS = SCORE_KEYS + SCORE_TEXT_KEYS + ("steps", "duration_s", "duration_extended", "settling_verify_s",
@@ -427,9 +427,26 @@ def _execute(client, ctx: SweepContext, todo: list[Sample], out: Path, progress:
     return totals
 
 
+def sweep_engine(sweep: SweepConfig, design: CompiledDesign, fmu_path: Path, engine: str | None = None,
+                 say=None) -> str:
+    """The loop engine of a sweep's runs: ``engine`` if given (a UsageError if "native" cannot run every
+    controller), else "native" when every controller can go native on the sweep's plant FMU (the samples
+    change numbers, not blocks), else "python", with one line (``say``) saying why."""
+    if engine == "python":
+        return engine
+    for name in sweep.controllers:
+        reason = runner.why_not_native_run(sweep.scenario, name, design, fmu_path)
+        if reason is not None:
+            if engine == "native":
+                raise UsageError(f"piezobench sweep: --engine native: {name}: {reason}")
+            runner._say(say, f"engine python: {name}: {reason}")
+            return "python"
+    return "native"
+
+
 def run_sweep(path, out_dir=None, samples: int | None = None, workers: int | None = None,
               scheduler: str | None = None, seed: int | None = None, progress: bool = True,
-              chunk_samples: int = D.SWEEP_CHUNK_SAMPLES) -> pd.DataFrame:
+              chunk_samples: int = D.SWEEP_CHUNK_SAMPLES, engine: str | None = None) -> pd.DataFrame:
     """Run a sweep and write its table and report; returns the table.
 
     Parameters
@@ -449,6 +466,9 @@ def run_sweep(path, out_dir=None, samples: int | None = None, workers: int | Non
         A progress bar and what is happening on stderr.
     chunk_samples : int
         Samples per task and per committed part file (results do not depend on it).
+    engine : {"python", "native"}, optional
+        The loop engine, demanded ("native": a UsageError before anything runs if a run cannot go native).
+        None (default): "native" when every run can (:func:`sweep_engine`; the same numbers), else "python".
 
     Returns
     -------
@@ -471,6 +491,8 @@ def run_sweep(path, out_dir=None, samples: int | None = None, workers: int | Non
     truth = runner.truth_of(sweep.scenario, design)
     _check_frequencies(sweep, truth)
     fmu_path = runner.plant_fmu(sweep.scenario.plant, truth)
+    sweep = replace(sweep, scenario=runner.with_engine([sweep.scenario],
+                                                      sweep_engine(sweep, design, fmu_path, engine, say))[0])
     fmu_bytes = fmu_path.read_bytes()
     fmu_sha = hashlib.sha256(fmu_bytes).hexdigest()
     out = Path(out_dir) if out_dir is not None else Path("results") / f"sweep_{sweep.name}"

@@ -175,3 +175,31 @@ def test_the_paper_suite_is_the_same_on_both_engines():
 @pytest.mark.parametrize("suite", ["realistic", "extra"])
 def test_the_realistic_and_extra_suites_are_the_same_on_both_engines(suite):
     _suite_both_ways(suite, _COMPARED_S)
+
+
+# ------------------------------------------------------------------------------------------
+# the command line: the scenario key is a preference, --engine native a demand
+# ------------------------------------------------------------------------------------------
+
+_SCENARIO = ('name = "s"\ncontrollers = ["open_loop"]\nduration_s = 0.01\n[command]\ntype = "step"\n'
+             'amplitude_um = 10.0\n[loop]\nengine = "native"\n[output]\ntime_series = "none"\n')
+
+
+@pytest.mark.slow
+def test_cli_engine_native_is_demanded_and_the_key_falls_back(tmp_path, capsys, monkeypatch, default_design):
+    from piezobench.testbench.cli import main
+    (tmp_path / "s.toml").write_text(_SCENARIO)
+    assert main(["run", str(tmp_path / "s.toml"), "--engine", "native", "--out", str(tmp_path / "a"), "--quiet"]) == 0
+
+    def unavailable(path):
+        raise NativeUnavailable("the plant FMU x.fmu carries no C sources (['model.c'])")
+    monkeypatch.setattr(native, "library", unavailable)
+    monkeypatch.setattr(native, "_NOTICED", set())
+    capsys.readouterr()
+    assert main(["run", str(tmp_path / "s.toml"), "--engine", "native", "--out", str(tmp_path / "b"), "--quiet"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--engine native: s__open_loop: the plant FMU x.fmu carries no C sources" in err[0]
+    # the key alone: one line, and the run on python
+    assert main(["run", str(tmp_path / "s.toml"), "--out", str(tmp_path / "c"), "--quiet"]) == 0
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == ["engine native: the plant FMU x.fmu carries no C sources (['model.c']); this run runs on python"]
