@@ -92,11 +92,11 @@ def library(fmu_path) -> ctypes.CDLL:
     NativeUnavailable
         An FMU without sources, not piezobench's plant, or sources that do not compile.
     """
-    fmu_path = Path(fmu_path)
-    stat = fmu_path.stat()
-    seen = (str(fmu_path.resolve()), stat.st_mtime_ns, stat.st_size)  # this file as last read: no second read
+    stat = os.stat(fmu_path)
+    seen = (os.fspath(fmu_path), stat.st_mtime_ns, stat.st_size)  # this file as last read: no second read
     if seen in _LIBRARIES:
         return _LIBRARIES[seen]
+    fmu_path = Path(fmu_path)
     files, c_files = _fmu_sources(fmu_path)
     loop_c = LOOP_SOURCE.read_bytes()
     digest = hashlib.sha256(export.cflags_key() + b"\0" + loop_c)
@@ -204,9 +204,10 @@ def make_loop(engine: str, plant, controller, sensor, amplifier, dt_s: float, co
     args = (plant, controller, sensor, amplifier, dt_s, computation_delay_samples)
     bounds = dict(max_abs_y_um=max_abs_y_um, max_abs_V_eff_V=max_abs_V_eff_V)
     if engine == "native":
-        reason = why_not_native(plant, controller, sensor, amplifier)
-        if reason is None:
+        try:
             return NativeLoop(*args, **bounds)
+        except NativeUnavailable as exc:
+            reason = str(exc)
         if demanded:
             raise NativeUnavailable(f"engine native: {reason}")
         (notice or _notice_once)(f"engine native: {reason}; this run runs on python")
@@ -226,9 +227,17 @@ def _notice_once(message: str) -> None:
 # The loop
 # --------------------------------------------------------------------------------------------------
 
+_DOUBLE_P = ctypes.POINTER(ctypes.c_double)
+
+
 def _doubles(values) -> ctypes.Array:
-    values = [float(v) for v in values]
-    return (ctypes.c_double * max(1, len(values)))(*values)
+    """A C array of doubles (at least one entry) for native_loop_new, which copies what it keeps."""
+    values = np.ascontiguousarray(values, dtype=float).ravel()
+    if values.size == 0:
+        values = np.zeros(1)
+    array = values.ctypes.data_as(_DOUBLE_P)
+    array._keep = values  # the buffer lives as long as the pointer
+    return array
 
 
 def _amplifier_args(amp: Amplifier) -> ctypes.Array:
@@ -245,7 +254,8 @@ def _state_space_args(K: DiscreteStateSpace | None) -> tuple:
         return 0, 1, 0, (ctypes.c_int * 1)(), _doubles([]), 0.0
     if K._blocks is None:
         A, B, C, _ = K._matrices
-        return (K.n_states, 0, 0, (ctypes.c_int * 1)(), _doubles([*A.ravel(), *B.ravel(), *C.ravel()]), K.D)
+        return (K.n_states, 0, 0, (ctypes.c_int * 1)(), _doubles(np.concatenate([A.ravel(), B.ravel(), C.ravel()])),
+                K.D)
     ordered = [b for b in K._blocks if len(b) == 8] + [b for b in K._blocks if len(b) == 3]
     sizes = [2 if len(b) == 8 else 1 for b in ordered]
     return (K.n_states, 1, len(ordered), (ctypes.c_int * max(1, len(sizes)))(*sizes),
@@ -309,7 +319,7 @@ class NativeLoop:
             op = canceller.model
             ev = op.everett
             m = len(ev._nodes)
-            ev_args = (m, _doubles(ev._nodes), _doubles([v for row in ev._v for v in row]), _doubles(ev._inv_width),
+            ev_args = (m, _doubles(ev.nodes_V), _doubles(ev.values_V), _doubles(ev._inv_width),
                        _doubles([ev.input_min_V, ev.input_max_V, op.deadband_V]), op.memory_capacity)
             amp = canceller.amplifier
             amp_args = (0, _doubles([])) if amp is None else (1, _amplifier_args(Amplifier(
