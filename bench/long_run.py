@@ -12,6 +12,7 @@ The runs go one after another in this process (``jobs = 1``), so the peak is tha
 designs (cached), the FMU, the loop, scoring, CSV and plots.
 
     python3 bench/long_run.py [duration_s] [controller ...] [--decimate N] [--time-series csv|none]
+                              [--engine python|native]
 
 e.g. ``python3 bench/long_run.py 600 hinf_cancel`` (the issue's 10 minutes) or
 ``python3 bench/long_run.py 60 hinf_cancel pi_double_lead open_loop`` (the issue's 60 s case).
@@ -50,17 +51,19 @@ def main() -> None:
     parser.add_argument("controllers", nargs="*", default=["hinf_cancel"])
     parser.add_argument("--decimate", type=int, default=None)
     parser.add_argument("--time-series", choices=("csv", "none"), default=None)
+    parser.add_argument("--engine", choices=("python", "native"), default=None, help="loop engine (demanded)")
     args = parser.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "long_sine.toml"
         path.write_text(scenario_text(args.duration_s, args.controllers, args.decimate, args.time_series))
         t0 = time.perf_counter()
-        results = run(path, out_dir=Path(tmp) / "out")
+        results = run(path, out_dir=Path(tmp) / "out", engine=args.engine)
         total_s = time.perf_counter() - t0
         csv_bytes = sum(f.stat().st_size for f in (Path(tmp) / "out" / "runs").glob("*.csv"))
     peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
     n_runs = len(results.summary)
-    print(f"{args.duration_s:g} s simulated at 20 kHz, {n_runs} run(s): {', '.join(args.controllers)}")
+    print(f"{args.duration_s:g} s simulated at 20 kHz, {n_runs} run(s): {', '.join(args.controllers)}, engine "
+          f"{args.engine or 'python'}")
     for _, row in results.summary.iterrows():
         print(f"  {row['controller']:15s} loop {row['wall_s']:8.1f} s = {row['wall_s'] / args.duration_s:6.3f} s "
               f"per simulated s; rms_error_um {row['rms_error_um']:.6g}")

@@ -203,3 +203,21 @@ def test_cli_engine_native_is_demanded_and_the_key_falls_back(tmp_path, capsys, 
     assert main(["run", str(tmp_path / "s.toml"), "--out", str(tmp_path / "c"), "--quiet"]) == 0
     err = capsys.readouterr().err.strip().splitlines()
     assert err == ["engine native: the plant FMU x.fmu carries no C sources (['model.c']); this run runs on python"]
+
+
+def test_a_sweep_goes_native_when_every_controller_can(tmp_path, default_design, plant_fmu_path):
+    from piezobench.errors import UsageError
+    from piezobench.fmus.export import export_passthrough_fmu
+    from piezobench.testbench.sweep import sweep_engine
+    from piezobench.testbench.sweepfile import load_sweep
+    from piezobench.testbench.catalog import shipped
+    sweep = load_sweep(shipped().sweep_file("robustness_step", "test"), 2)
+    design = runner.design_of(sweep.scenario)
+    assert sweep_engine(sweep, design, plant_fmu_path) == "native"
+    assert sweep_engine(sweep, design, plant_fmu_path, "python") == "python"
+    foreign = export_passthrough_fmu(tmp_path / "p.fmu")
+    said = []
+    assert sweep_engine(sweep, design, foreign, None, said.append) == "python"
+    assert said == ["engine python: hinf_cancel: the plant FMU p.fmu is not piezobench's BimorphPlant"]
+    with pytest.raises(UsageError, match="--engine native: hinf_cancel: the plant FMU p.fmu"):
+        sweep_engine(sweep, design, foreign, "native")

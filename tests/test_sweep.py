@@ -218,6 +218,15 @@ def test_table_is_identical_with_one_and_two_workers(small):
 
 
 @pytest.mark.slow
+def test_table_is_identical_on_both_engines(small):
+    # the sweep goes native by itself (every controller can); --engine python gives the same table, bit for bit
+    from piezobench.testbench.sweep import run_sweep
+    path, folder, native = small
+    python = run_sweep(path, out_dir=folder / "python", workers=1, progress=False, engine="python")
+    pd.testing.assert_frame_equal(python, native, check_exact=True)
+
+
+@pytest.mark.slow
 def test_table_rows_and_report(small):
     from piezobench.testbench.sweep import wilson_interval
     path, folder, table = small
