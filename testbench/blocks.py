@@ -170,7 +170,7 @@ class DiscreteStateSpace:
     n_states : int
     step : callable
         ``step(u) -> y``: y[k] for the input u[k], then the state advanced to x[k+1] (the compiled
-        step, an attribute of each block).
+        step, an attribute of each block, compiled when first used).
     step_source : str
         The Python source of ``step``, as compiled.
     """
@@ -194,9 +194,16 @@ class DiscreteStateSpace:
             ordered = [b for b in self._blocks if len(b) == 8] + [b for b in self._blocks if len(b) == 3]
             self.step_source = _modal_step_source(ordered, D)
         self._x = [0.0] * n
+
+    def __getattr__(self, name: str):
+        # ``step`` is compiled on first use (a block the native engine reads is never compiled: ~1-2 ms a run);
+        # then it is an attribute of the instance and this is not called again
+        if name != "step" or "_x" not in self.__dict__:
+            raise AttributeError(name)
         namespace: dict = {}
-        exec(compile(self.step_source, f"<DiscreteStateSpace step, n = {n}>", "exec"), namespace)
+        exec(compile(self.step_source, f"<DiscreteStateSpace step, n = {self.n_states}>", "exec"), namespace)
         self.step = namespace["make_step"](self._x)
+        return self.step
 
     def __reduce__(self):
         # the compiled step is a closure, which does not pickle: a copy is made again, then given the state

@@ -176,6 +176,18 @@ def why_not_native(plant, controller, sensor, amplifier) -> str | None:
     and piezobench's own plant FMU with its sources; anything else (a user's Python block, a foreign FMU,
     ``models.reference``) runs on "python".
     """
+    reason = _block_reason(plant, controller, sensor, amplifier)
+    if reason is not None:
+        return reason
+    try:
+        library(plant.path if isinstance(plant, FmuPlant) else plant)
+    except NativeUnavailable as exc:
+        return str(exc)
+    return None
+
+
+def _block_reason(plant, controller, sensor, amplifier) -> str | None:
+    """:func:`why_not_native` without the plant FMU's sources: a block that is not a built-in one."""
     for block, kinds, what in ((controller, (FeedbackController, FeedforwardController), "controller"),
                                (sensor, (Sensor,), "sensor"), (amplifier, (Amplifier,), "amplifier"),
                                (plant, (FmuPlant,), "plant")):
@@ -186,10 +198,6 @@ def why_not_native(plant, controller, sensor, amplifier) -> str | None:
     canceller = controller.canceller
     if canceller is not None and type(canceller) is not HysteresisCanceller:
         return f"the canceller is a {type(canceller).__name__}, not a HysteresisCanceller"
-    try:
-        library(plant.path if isinstance(plant, FmuPlant) else plant)
-    except NativeUnavailable as exc:
-        return str(exc)
     return None
 
 
@@ -302,10 +310,10 @@ class NativeLoop:
         d = operator.index(computation_delay_samples)
         if d < 0:
             raise ValueError(f"computation_delay_samples must be >= 0, got {d}")
-        reason = why_not_native(plant, controller, sensor, amplifier)
+        reason = _block_reason(plant, controller, sensor, amplifier)
         if reason is not None:
             raise NativeUnavailable(reason)
-        self._lib = lib = library(plant.path)
+        self._lib = lib = library(plant.path)  # NativeUnavailable for an FMU without sources
         self.dt_s, self.delay = float(dt_s), d
         self._bound_m, self._bound_V = max_abs_y_um * 1e-6, float(max_abs_V_eff_V)
         self._sensor, self._noise_rms_um = sensor, sensor._noise_rms_um
@@ -329,7 +337,7 @@ class NativeLoop:
             amp_args = (0, _doubles([]))
         inv_gain = 0.0 if feedback else controller._inv_gain
         n_par, par_vr, par_type, par_value = _parameters(plant)
-        resources = (Path(plant._unzipdir) / "resources").resolve().as_uri().encode()
+        resources = Path(os.path.abspath(os.path.join(plant._unzipdir, "resources"))).as_uri().encode()
         self._ctx = lib.native_loop_new(
             plant._fmu.guid.encode(), resources, plant._vr_in[0], plant._vr_out[0], plant._vr_out[1],
             plant._output_scale, n_par, par_vr, par_type, par_value,
