@@ -108,9 +108,12 @@ def library(fmu_path) -> ctypes.CDLL:
             _LIBRARIES[seen] = _LIBRARIES[key]
             return _LIBRARIES[key]
         target = D.cache_dir() / "native" / f"loop-{key}.so"
-        if not target.is_file():
-            _compile(files, c_files, loop_c, target)
-        lib = ctypes.CDLL(str(target))
+        try:
+            if not target.is_file():
+                _compile(files, c_files, loop_c, target)
+            lib = ctypes.CDLL(str(target))
+        except OSError as exc:  # an unwritable cache, a library that does not load
+            raise NativeUnavailable(f"the native loop cannot be built or loaded at {target}: {exc}") from exc
         _declare(lib)
         _LIBRARIES[key] = _LIBRARIES[seen] = lib
         return lib
