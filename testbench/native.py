@@ -38,20 +38,16 @@ import numpy as np
 from piezobench import defaults as D
 from piezobench.errors import FmuError, UsageError
 from piezobench.fmus import export
-from piezobench.testbench.config import LOOP_ENGINES
 from piezobench.testbench.blocks import Amplifier, DiscreteStateSpace, Sensor
 from piezobench.testbench.controllers import FeedbackController, FeedforwardController, HysteresisCanceller
 from piezobench.testbench.cosim import CHUNK_SAMPLES, FmuPlant, Loop
 
-__all__ = ["ENGINES", "NativeLoop", "NativeUnavailable", "library", "make_loop", "why_not_native"]
-
-#: The loop engines ``[loop] engine`` and ``--engine`` take.
-ENGINES = LOOP_ENGINES
+__all__ = ["NativeLoop", "NativeUnavailable", "library", "make_loop", "why_not_native"]
 
 LOOP_SOURCE = Path(export.SRC_DIR) / "native" / "loop.c"
 
-_STATUS = ("OK", "Warning", "Discard", "Error", "Fatal", "Pending")
-_NONFINITE, _FMU_ERROR = 2, 1
+_STATUS = ("OK", "Warning", "Discard", "Error", "Fatal", "Pending")  # fmi2Status names, as cosim's
+_NONFINITE, _FMU_ERROR = 2, 1  # loop.c's NATIVE_NONFINITE, NATIVE_FMU_ERROR
 
 
 class NativeUnavailable(UsageError):

@@ -52,6 +52,7 @@ def test_wheel_installs_one_namespace_with_its_data(tmp_path):
                    "piezobench/models/data/forc_table2.csv", "piezobench/models/data/apc856_bimorph.toml",
                    "piezobench/fmus/src/fmi2_layer.c", "piezobench/fmus/src/model.c",
                    "piezobench/fmus/src/fmi3_layer.c", "piezobench/fmus/src/fmu_common.h",
+                   "piezobench/fmus/src/native/loop.c",
                    "piezobench/testbench/cli.py", "piezobench/testbench/kinds/hinf_cancel.py"):
         assert needed in names
     assert not [n for n in names if "/build/" in n or n.endswith((".fmu", ".so", ".pkl"))]
