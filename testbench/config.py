@@ -28,7 +28,7 @@ PREISACH_DENSITIES = ("paper", "smooth")
 __all__ = [
     "COMMAND_TYPES", "CONTROLLER_KINDS", "MAX_RUN_SAMPLES",
     "MAX_STEP_SAMPLES", "MODEL_SOURCES", "NAME_PATTERN", "OUTPUT_UNITS", "PERIODIC_TYPES", "PREISACH_DATA",
-    "TIME_SERIES_FORMATS", "AmplifierConfig", "Command", "ControllerSpec", "DesignConfig",
+    "TIME_SERIES_FORMATS", "LOOP_ENGINES", "AmplifierConfig", "Command", "ControllerSpec", "DesignConfig",
     "LoopConfig", "OutputConfig", "PlantConfig", "Scenario",
     "ScoringConfig", "SensorConfig", "config_field", "config_hash", "options_of", "toml_keys",
 ]
@@ -55,6 +55,8 @@ MAX_RUN_SAMPLES = 72_000_000
 MAX_STEP_SAMPLES = 1_200_000
 #: What ``[output] time_series`` may ask for.
 TIME_SERIES_FORMATS = ("csv", "none")
+#: The loop engines of ``[loop] engine`` (:mod:`~piezobench.testbench.native`).
+LOOP_ENGINES = ("python", "native")
 #: Bending modes of the FE model: the most a plant may keep.
 MAX_MODES = 32
 #: Most modes of a design model: the H-infinity generalized plant has 2 states per mode plus the weights'.
@@ -452,11 +454,17 @@ class LoopConfig:
     min_gain_margin_db, min_phase_margin_deg : float
         The least gain (dB) and phase (deg) margin a designed controller's loop must keep on the truth with
         ``computation_delay_samples``, or its run is refused (0 accepts any stable loop).
+    engine : str
+        ``python``: the co-simulation blocks step the plant FMU through fmpy (default; a user's own Python
+        block runs there); ``native``: the built-in blocks and the plant's C sources in one compiled loop
+        (:mod:`~piezobench.testbench.native`), the same numbers; a run that cannot go native says why and
+        runs on ``python``.
     """
 
     computation_delay_samples: int = _f(D.COMPUTATION_DELAY_SAMPLES, "integer", "", 0, 1000)
     min_gain_margin_db: float = _f(D.MIN_GAIN_MARGIN_DB, "number", "dB", 0.0, 60.0)
     min_phase_margin_deg: float = _f(D.MIN_PHASE_MARGIN_DEG, "number", "deg", 0.0, 90.0)
+    engine: str = _f(D.LOOP_ENGINE, "string", choices=LOOP_ENGINES)
 
 
 @dataclass(frozen=True)
