@@ -73,6 +73,15 @@ HINF_ORDER = 7
 HINF_WN_HZ = 40.0
 EPS_E = 1e-3   # W_e's low-frequency parameter (Eq 33)
 EPS_U = 0.05   # W_u's high-frequency parameter (Eq 34)
+#: hinf_robust (testbench.kinds.hinf_robust): the design model's first mode placed this far below its nominal, %
+#: (below the lowest first mode of the robustness sweep's +-10 %, with margin).
+ROBUST_MODE1_LOW_PCT = 13.0
+#: hinf_robust: corner of the effort weight's shelf over the design model's first mode (300 Hz on Table 1's beam).
+ROBUST_EFFORT_CORNER_RATIO = 2.0
+#: hinf_robust: the shelf's upper corner over its lower one (the weight rises by this ratio squared).
+ROBUST_EFFORT_SHELF_RATIO = 33.0
+#: hinf_robust: reduced order of its controller (the full one has 13 states).
+ROBUST_HINF_ORDER = 9
 #: Significant bits of every coefficient of a controller the loop runs (testbench.canonical): the
 #: rounding that makes a design the same bits on every CPU and BLAS kernel.
 CANONICAL_BITS = 28
