@@ -54,10 +54,10 @@ def proportional():
 
 
 def test_the_shipped_kinds_are_registered_in_order():
-    assert kinds.ids() == ("hinf_cancel", "pi_double_lead", "open_loop", "cancel_only")
+    assert kinds.ids() == ("hinf_cancel", "hinf_robust", "pi_double_lead", "open_loop", "cancel_only")
     assert kinds.default_ids() == ("hinf_cancel", "pi_double_lead", "open_loop")
-    assert [k.id for k in kinds.kinds() if k.cancels] == ["hinf_cancel", "cancel_only"]
-    assert [name for name, _ in kinds.complete_options(())] == ["hinf_cancel"]
+    assert [k.id for k in kinds.kinds() if k.cancels] == ["hinf_cancel", "hinf_robust", "cancel_only"]
+    assert [name for name, _ in kinds.complete_options(())] == ["hinf_cancel", "hinf_robust"]
     with pytest.raises(ValueError, match="registered already"):
         kinds.register(kinds.get("open_loop"))
     with pytest.raises(ValueError, match="unknown controller 'nope'"):
