@@ -153,8 +153,9 @@ def test_feedforward_rejects_non_positive_gain():
 
 def test_design_controller_ids(default_design):
     blocks = {name: type(default_design.controller(name)) for name in kinds.ids()}
-    assert blocks == {"hinf_cancel": FeedbackController, "pi_double_lead": FeedbackController,
-                     "open_loop": FeedforwardController, "cancel_only": FeedforwardController}
+    assert blocks == {"hinf_cancel": FeedbackController, "hinf_robust": FeedbackController,
+                      "pi_double_lead": FeedbackController,
+                      "open_loop": FeedforwardController, "cancel_only": FeedforwardController}
     # every call gives a fresh block (no state shared between runs)
     a, b = default_design.controller("hinf_cancel"), default_design.controller("hinf_cancel")
     assert a.K is not b.K and a.canceller is not b.canceller

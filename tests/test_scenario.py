@@ -131,7 +131,8 @@ def test_to_dict_is_json_and_complete(tmp_path):
     assert d["custom_controllers"][1]["cancel"] is True
     assert d["scenario_hash"] == s.scenario_hash
     assert d["plant"]["design"]["preisach_data"] == "holdout20"
-    assert d["controller_options"] == [["hinf_cancel", {"order": 7, "eps_e": 1e-3, "eps_u": 0.05, "weights": "derived"}]]
+    assert d["controller_options"] == [["hinf_cancel", {"order": 7, "eps_e": 1e-3, "eps_u": 0.05, "weights": "derived"}],
+                                       ["hinf_robust", {"mode1_low_pct": 13.0, "effort_corner_ratio": 2.0}]]
 
 
 def test_scenario_from_mapping():
