@@ -18,7 +18,7 @@ to mode shifts"):
   small enough for the loop gain to stay below 1 on mode 2's resonance peak at any damping of the range.
 
 The full-order controller is reduced to ``piezobench.defaults.ROBUST_HINF_ORDER`` states (balanced
-truncation) and Tustin-sampled as ``hinf_cancel``'s.
+truncation; kept whole when its minimal realisation is smaller) and Tustin-sampled as ``hinf_cancel``'s.
 
 Options: ``[controller_options.hinf_robust]`` ``mode1_low_pct``, ``effort_corner_ratio``.
 """
@@ -88,12 +88,21 @@ def effort_weight(corner_hz: float):
 
 def design(model, options: RobustHinfOptions, fs_hz: float):
     """The H-infinity design (:class:`~piezobench.testbench.hinf.HinfDesign`) on the shaped design problem."""
+    from piezobench.errors import SynthesisError
     from piezobench.testbench.hinf import hinf_design  # the design stack, only when designing
     modal = model.spec.modal
     corner_hz = options.effort_corner_ratio * float(modal.frequencies_hz[0])
     wn = 2 * np.pi * D.HINF_WN_HZ * model.first_mode_scale
-    return hinf_design(shaped_design_model(modal, options.mode1_low_pct), weights={"Wu": effort_weight(corner_hz)},
-                       order=D.ROBUST_HINF_ORDER, fs=fs_hz, delta_bound=model.delta_bound, wn=wn)
+    problem = dict(G0=shaped_design_model(modal, options.mode1_low_pct), weights={"Wu": effort_weight(corner_hz)},
+                   fs=fs_hz, delta_bound=model.delta_bound, wn=wn)
+    try:
+        return hinf_design(order=D.ROBUST_HINF_ORDER, **problem)
+    except SynthesisError as exc:
+        if exc.key != "order":
+            raise
+    # the full controller's minimal realisation is already below ROBUST_HINF_ORDER (e.g. over-damped modes):
+    # nothing to reduce, and no option of this kind to name
+    return hinf_design(order=None, **problem)
 
 
 KIND = ControllerKind(
