@@ -88,6 +88,15 @@ PIDL_DELAY_SAMPLES = 1
 #: loop keeps less is refused: testbench.runner), and the margins PI + double-lead's rule designs for.
 MIN_GAIN_MARGIN_DB = 6.0
 MIN_PHASE_MARGIN_DEG = 15.0
+#: hinf_robust (testbench.kinds.hinf_robust): the design model's first mode placed this far below its nominal, %
+#: (below the lowest first mode of the robustness sweep's +-10 %, with margin).
+ROBUST_MODE1_LOW_PCT = 13.0
+#: hinf_robust: corner of the effort weight's shelf over the design model's first mode (300 Hz on Table 1's beam).
+ROBUST_EFFORT_CORNER_RATIO = 2.0
+#: hinf_robust: the shelf's upper corner over its lower one (the weight rises by this ratio squared).
+ROBUST_EFFORT_SHELF_RATIO = 33.0
+#: hinf_robust: reduced order of its controller (the full one has 13 states).
+ROBUST_HINF_ORDER = 9
 #: Significant bits of every coefficient of a controller the loop runs (testbench.canonical): the
 #: rounding that makes a design the same bits on every CPU and BLAS kernel.
 CANONICAL_BITS = 28
