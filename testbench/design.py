@@ -246,9 +246,11 @@ def design_controllers(cfg: PlantConfig, fs_hz: float = D.LOOP_RATE_HZ, options:
     fs_hz : float
         Loop (controller sampling) rate, Hz.
     options : tuple of (str, options), optional
-        The kinds' options (``Scenario.controller_options``); default: every kind's defaults.
+        The options of the kinds to design (a kind with options is designed when it is a default kind or has
+        an entry); default: every kind, with its defaults.
     """
-    return _design_controllers(cfg, float(fs_hz), kinds.complete_options(() if options is None else options))
+    return _design_controllers(cfg, float(fs_hz),
+                               kinds.complete_options(options or (), ids=None if options is None else ()))
 
 
 def design_model(cfg: PlantConfig, fs_hz: float) -> tuple[DesignModel, dict, dict | None]:
@@ -292,8 +294,9 @@ def design_model(cfg: PlantConfig, fs_hz: float) -> tuple[DesignModel, dict, dic
 def _design_controllers(cfg: PlantConfig, fs_hz: float, options: tuple) -> DesignSet:
     model, mismatch, identification = design_model(cfg, fs_hz)
     designs, undesignable = {}, {}
+    given = dict(options)
     for kind in kinds.kinds():
-        if kind.design is not None:
+        if kind.design is not None and (kind.options is None or kind.id in given):
             kind_options = options_of(options, kind.id)
             try:
                 designs[kind.id] = kind.design(model, kind_options, fs_hz)

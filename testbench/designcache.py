@@ -170,9 +170,10 @@ def design_view(plant: PlantConfig) -> dict:
 
 
 def design_key(plant: PlantConfig, fs_hz: float, options: tuple | None = None) -> str:
-    """Cache key of the designs of ``plant`` at ``fs_hz`` with the kinds' ``options`` (default: theirs):
+    """Cache key of the designs of ``plant`` at ``fs_hz`` with the kinds' ``options`` (default: every kind's;
+    given: the default kinds' and the kinds of the entries, :func:`~piezobench.testbench.kinds.complete_options`):
     configuration, rate, options, design code and user files."""
-    options = kinds.complete_options(() if options is None else options)
+    options = kinds.complete_options(options or (), ids=None if options is None else ())
     key = {"format": _FORMAT, "plant": design_view(plant), "fs_hz": float(fs_hz),
            "options": _designed_options(options), "code": sources_digest(_design_modules())}
     files = user_files_digest(plant)
@@ -199,11 +200,12 @@ def compiled_design(plant: PlantConfig, fs_hz: float = D.LOOP_RATE_HZ, options: 
     fs_hz : float
         Loop rate, Hz.
     options : tuple of (str, options), optional
-        The kinds' options (``Scenario.controller_options``); default: every kind's defaults.
+        The options of the kinds to design (:func:`~piezobench.testbench.kinds.designed_options`), the
+        default kinds' filled in; default: every kind, with its defaults.
     cache : bool
         Read and write ``<cache>/designs/<key>.pkl`` (:func:`piezobench.defaults.cache_dir`).
     """
-    options = kinds.complete_options(() if options is None else options)
+    options = kinds.complete_options(options or (), ids=None if options is None else ())
     key = design_key(plant, fs_hz, options)
 
     def make() -> CompiledDesign:

@@ -178,7 +178,8 @@ def design(runs: list[Run], progress=None) -> dict[str, CompiledDesign]:
     """
     designs: dict[tuple, CompiledDesign] = {}
     for run in runs:
-        key = (run.scenario.plant, run.scenario.loop_rate_hz, run.scenario.controller_options)
+        sc = run.scenario
+        key = (sc.plant, sc.loop_rate_hz, kinds.designed_options(sc.controller_options, sc.controllers))
         if key not in designs:
             what = f"plant {run.scenario.plant.key()} at {run.scenario.loop_rate_hz:g} Hz"
             cached = cache_file("designs", design_key(*key)).is_file()
@@ -194,9 +195,11 @@ def design_of(sc: Scenario, controllers: tuple[str, ...] | None = None) -> Compi
     scenario's keys; so is a listed controller whose kind could not be designed on the design model
     (``CompiledDesign.undesignable``; ``controllers``: the ones to check, default the scenario's list, e.g.
     the one an exporter writes). Any other exception is a bug and propagates."""
+    listed = sc.controllers if controllers is None else controllers
     try:
-        compiled = compiled_design(sc.plant, sc.loop_rate_hz, sc.controller_options)
-        compiled.require(sc.controllers if controllers is None else controllers)
+        compiled = compiled_design(sc.plant, sc.loop_rate_hz,
+                                   kinds.designed_options(sc.controller_options, (*sc.controllers, *listed)))
+        compiled.require(listed)
         return compiled
     except SynthesisError as exc:
         if exc.key is None:

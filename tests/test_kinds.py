@@ -99,3 +99,14 @@ def test_a_scenario_built_in_code_gets_the_default_set_and_options():
     bare = validate(replace(sc, controllers=(), controller_options=()))
     assert bare.controllers == kinds.default_ids() and bare.controller_options == sc.controller_options
     assert bare.options("hinf_cancel").order == 7
+
+
+def test_a_kind_outside_the_default_set_is_designed_only_for_the_scenarios_that_run_it():
+    # hinf_robust's synthesis costs seconds per plant configuration: a design set makes the default kinds
+    # and the listed ones, so a scenario that does not run it does not pay for it
+    everything = kinds.complete_options(())
+    assert "hinf_robust" in dict(everything)
+    assert "hinf_robust" not in dict(kinds.designed_options(everything, ("hinf_cancel", "open_loop")))
+    assert "hinf_robust" in dict(kinds.designed_options(everything, ("hinf_robust",)))
+    assert [name for name, _ in kinds.complete_options((), ids=())] == [
+        k.id for k in kinds.kinds() if k.options is not None and k.default]

@@ -36,11 +36,11 @@ from __future__ import annotations
 import importlib
 import pkgutil
 
-from piezobench.testbench.kinds.base import (ControllerKind, block, complete_options, default_ids, get, ids, kinds,
-                                             register, unregister)
+from piezobench.testbench.kinds.base import (ControllerKind, block, complete_options, default_ids, designed_options,
+                                             get, ids, kinds, register, unregister)
 
-__all__ = ["ControllerKind", "block", "builtin_modules", "complete_options", "default_ids", "get", "ids", "kinds",
-           "register", "unregister"]
+__all__ = ["ControllerKind", "block", "builtin_modules", "complete_options", "default_ids", "designed_options", "get",
+           "ids", "kinds", "register", "unregister"]
 
 
 def builtin_modules() -> list:

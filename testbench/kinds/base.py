@@ -12,7 +12,7 @@ from typing import Any
 from piezobench.testbench.blocks import Amplifier, DiscreteStateSpace
 from piezobench.testbench.controllers import FeedbackController, FeedforwardController
 
-__all__ = ["ControllerKind", "block", "complete_options", "default_ids", "get", "ids", "kinds",
+__all__ = ["ControllerKind", "block", "complete_options", "default_ids", "designed_options", "get", "ids", "kinds",
            "register", "unregister"]
 
 
@@ -114,11 +114,22 @@ def default_ids() -> tuple[str, ...]:
     return tuple(k.id for k in _KINDS.values() if k.default)
 
 
-def complete_options(options: tuple) -> tuple[tuple[str, Any], ...]:
-    """``((id, options), ...)`` of every kind with options: those given (``Scenario.controller_options``), the
-    kind's defaults for the others, in registration order."""
+def complete_options(options: tuple, ids=None) -> tuple[tuple[str, Any], ...]:
+    """``((id, options), ...)`` of the kinds with options, in registration order: those given
+    (``Scenario.controller_options``), the kind's defaults for the others -- every kind (``ids`` None), or
+    only the default kinds and those of ``ids``."""
     given = dict(options)
-    return tuple((k.id, given.get(k.id) or k.options()) for k in _KINDS.values() if k.options is not None)
+    return tuple((k.id, given.get(k.id) or k.options()) for k in _KINDS.values() if k.options is not None
+                 and (ids is None or k.id in given or k.default or k.id in ids))
+
+
+def designed_options(options: tuple, ids) -> tuple[tuple[str, Any], ...]:
+    """The entries of ``options`` (complete, :func:`complete_options`) of the kinds a design set makes for
+    the controllers ``ids``: the default kinds and those listed. A kind outside the default set (e.g.
+    ``hinf_robust``) is designed only for the scenarios that run it, so that the others do not pay for its
+    synthesis."""
+    return tuple((name, value) for name, value in options
+                 if name in ids or (get(name) is not None and get(name).default))
 
 
 def block(kind_id: str, design, amplifier: Amplifier | None = None):
