@@ -19,7 +19,7 @@ from piezobench import defaults as D
 __all__ = [
     "SETTLING_VERIFY_S", "STEP_MAX_DURATION_S", "EffortStats", "ErrorStats", "Settling", "control_effort",
     "loop_area", "max_error_um", "mean_loop_area", "median_interval_s", "next_step_duration_s", "overshoot_pct",
-    "peak_slew_V_per_s", "rise_time_s",
+    "peak_slew_V_per_s", "phase_lag_deg", "residual_hysteresis_pct", "rise_time_s",
     "rms_error_um", "sample_interval_s", "settling", "steady_state_error_um", "verify_window_s", "window_mask",
 ]
 
@@ -470,6 +470,58 @@ def mean_loop_area(t_s: np.ndarray, x: np.ndarray, y: np.ndarray, t0_s: float, p
         one = window_mask(t, t0_s + i * period_s, t0_s + (i + 1) * period_s, interval_s)
         areas.append(loop_area(x[one], y[one]))
     return float(np.mean(areas))
+
+
+def residual_hysteresis_pct(r: np.ndarray, y: np.ndarray, range_um: float) -> float:
+    """Residual hysteresis of one period of a loop ``y`` vs ``r``: its widest vertical opening once the straight
+    line is removed, percent of the range.
+
+    ``d = y - (a + b r)`` with ``(a, b)`` the least-squares line through the samples; the period is cut at
+    ``r``'s minimum and maximum into its rising and its falling branch (a command rises monotonically on one
+    and falls on the other), each read as ``d`` piecewise linear in ``r``; the width is
+    ``max |d_fall(r) - d_rise(r)|`` over every sample's ``r`` both branches cover (exact for the polygons).
+
+    Parameters
+    ----------
+    r, y : array_like, shape (n,)
+        One period of the command and the response, um (``r`` not constant).
+    range_um : float
+        The scanned range, um.
+
+    Returns
+    -------
+    float
+        ``100 width / range_um``; 0 for a straight line, ``100 |sin phi|`` for the ellipse
+        ``y = A sin(wt - phi)`` against ``r = A sin(wt)`` (range 2A); NaN if a sample is NaN.
+    """
+    r, y = np.asarray(r, float), np.asarray(y, float)
+    if not (np.all(np.isfinite(r)) and np.all(np.isfinite(y))) or np.ptp(r) == 0:
+        return math.nan
+    b, a = np.polyfit(r, y, 1)
+    d = y - (a + b * r)
+    lo, hi = int(np.argmin(r)), int(np.argmax(r))
+    rr, dd = np.roll(r, -lo), np.roll(d, -lo)  # the period from its minimum: rising to hi, then falling
+    top = (hi - lo) % r.size
+    rise_r, rise_d = rr[:top + 1], dd[:top + 1]
+    fall_r, fall_d = np.r_[rr[top:], rr[:1]][::-1], np.r_[dd[top:], dd[:1]][::-1]
+    rise_r, fall_r = np.maximum.accumulate(rise_r), np.maximum.accumulate(fall_r)  # np.interp needs them sorted
+    levels = np.unique(np.r_[rise_r, fall_r])
+    levels = levels[(levels >= max(rise_r[0], fall_r[0])) & (levels <= min(rise_r[-1], fall_r[-1]))]
+    width = np.abs(np.interp(levels, fall_r, fall_d) - np.interp(levels, rise_r, rise_d))
+    return 100.0 * float(width.max()) / range_um
+
+
+def phase_lag_deg(t_s: np.ndarray, r: np.ndarray, y: np.ndarray, frequency_hz: float) -> float:
+    """Phase lag of ``y`` behind ``r`` at the command frequency, deg: single-bin DFT over whole periods.
+
+    ``R = sum r_k exp(-i w t_k)``, ``Y`` likewise (``w = 2 pi frequency_hz``; the samples span whole
+    periods, uniformly sampled), and the lag is ``-arg(Y / R)`` in (-180, 180]: a pure delay tau gives
+    ``360 f tau`` (wrapped), a first-order lag of time constant T ``atan(w T)``; NaN if a sample is NaN.
+    """
+    t, r, y = (np.asarray(a, float) for a in (t_s, r, y))
+    phasor = np.exp(-2j * np.pi * frequency_hz * t)
+    ratio = np.sum(y * phasor) / np.sum(r * phasor)
+    return -math.degrees(math.atan2(ratio.imag, ratio.real)) if np.isfinite(ratio) else math.nan
 
 
 # --------------------------------------------------------------------------------------------------

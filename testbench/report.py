@@ -69,7 +69,7 @@ COMMAND_TABLES = (
     ("step", ("step",), ("scenario", "controller", "stable", "settling_time_s", "overshoot_pct",
                          "steady_state_error_um", "peak_voltage_V", "peak_slew_V_per_s", "pass")),
     ("sine, triangle", ("sine", "triangle"), ("scenario", "controller", "stable", "rms_error_um", "max_error_um",
-                                             "loop_area_um2", "voltage_loop_area_V_um", "vhat_loop_area_V_um",
+                                             "residual_hysteresis_pct", "phase_lag_deg", "loop_area_um2", "voltage_loop_area_V_um", "vhat_loop_area_V_um",
                                              "peak_voltage_V", "pass")),
     ("staircase, csv", ("staircase", "csv"), ("scenario", "controller", "stable", "rms_error_um", "max_error_um",
                                              "peak_voltage_V", "peak_slew_V_per_s", "pass")),
@@ -438,6 +438,13 @@ METRICS = {
     "rms_error_um": "Periodic: RMS of r - y over the scored steady-state periods (staircase, csv: the active "
                     "window); rms_error_pct in percent of the command's range.",
     "max_error_um": "Largest |r - y| over the same window; max_error_pct in percent of the range.",
+    "residual_hysteresis_pct": "Periodic: widest vertical opening of the r-y loop once its least-squares line is "
+                               "removed (rising branch against falling branch at the same r), percent of the "
+                               "command's range, per period, averaged over the scored periods: the hysteresis "
+                               "left, apart from gain error and lag's tilt (a pure lag phi still opens the loop "
+                               "by 100 |sin phi| %: read it beside phase_lag_deg).",
+    "phase_lag_deg": "Periodic: phase of y behind r at the command frequency (single-bin DFT over the scored "
+                     "periods), deg; positive = y lags: a delay tau gives 360 f tau.",
     "loop_area_um2": "Periodic: area enclosed by the command-displacement loop (r vs y), each lobe counted "
                      "positive, per period, averaged over the scored periods.",
     "voltage_loop_area_V_um": "Periodic: the same for the applied voltage V vs y: the paper's Figs 18-19.",
@@ -457,8 +464,8 @@ METRICS = {
 #: Columns shown per command type in report.md (those present).
 _STEP_COLUMNS = ("controller", "stable", "max_pole_magnitude", "settling_time_s", "rise_time_s", "overshoot_pct", "steady_state_error_um",
                  "peak_voltage_V", "peak_slew_V_per_s", "saturation_time_s", "duration_s")
-_PERIODIC_COLUMNS = ("controller", "stable", "max_pole_magnitude", "rms_error_um", "max_error_um", "loop_area_um2", "voltage_loop_area_V_um",
-                     "vhat_loop_area_V_um", "peak_voltage_V", "peak_slew_V_per_s", "saturation_time_s")
+_PERIODIC_COLUMNS = ("controller", "stable", "max_pole_magnitude", "rms_error_um", "max_error_um",
+                     "residual_hysteresis_pct", "phase_lag_deg", "loop_area_um2", "voltage_loop_area_V_um", "vhat_loop_area_V_um", "peak_voltage_V", "peak_slew_V_per_s", "saturation_time_s")
 _OTHER_COLUMNS = ("controller", "stable", "max_pole_magnitude", "rms_error_um", "max_error_um", "peak_voltage_V", "peak_slew_V_per_s",
                   "saturation_time_s")
 

@@ -21,7 +21,8 @@ from piezobench import defaults as D
 from piezobench.testbench.config import PERIODIC_TYPES, Scenario
 from piezobench.testbench.metrics import (  # the metrics, re-exported: a run's scores are made of them
     SETTLING_VERIFY_S, STEP_MAX_DURATION_S, EffortStats, ErrorStats, Settling, control_effort, loop_area,
-    max_error_um, mean_loop_area, next_step_duration_s, overshoot_pct, peak_slew_V_per_s, rise_time_s, rms_error_um,
+    max_error_um, mean_loop_area, next_step_duration_s, overshoot_pct, peak_slew_V_per_s, phase_lag_deg,
+    residual_hysteresis_pct, rise_time_s, rms_error_um,
     median_interval_s, sample_interval_s, settling, steady_state_error_um, verify_window_s, window_mask,
 )
 
@@ -41,6 +42,8 @@ __all__ = [
     "next_step_duration_s",
     "max_error_um",
     "overshoot_pct",
+    "phase_lag_deg",
+    "residual_hysteresis_pct",
     "rise_time_s",
     "rms_error_um",
     "sample_interval_s",
@@ -55,7 +58,7 @@ __all__ = [
 #: Keys of the dict returned by :func:`score_run`, in table order.
 SCORE_KEYS = (
     "settling_time_s", "rise_time_s", "overshoot_pct", "steady_state_error_um",
-    "rms_error_um", "rms_error_pct", "max_error_um", "max_error_pct",
+    "rms_error_um", "rms_error_pct", "max_error_um", "max_error_pct", "residual_hysteresis_pct", "phase_lag_deg",
     "loop_area_um2", "voltage_loop_area_V_um", "vhat_loop_area_V_um",
     "peak_voltage_V", "peak_command_voltage_V", "rms_voltage_V", "peak_slew_V_per_s", "steady_slew_V_per_s",
     "saturation_time_s", "saturation_fraction",
@@ -186,8 +189,10 @@ def score_run(df: pd.DataFrame, spec: Scenario | ScoreParams | Mapping[str, Any]
           ``overshoot_pct`` and ``steady_state_error_um`` (:func:`steady_state_error_um`: mean ``e`` over
           the verification window after the settling time; NaN if not settled); NaN for other commands.
         - sine/triangle: ``rms_error_um``, ``max_error_um`` over :func:`steady_window` and the same in
-          percent of ``range_um``; three loops by :func:`mean_loop_area`, per period averaged over the
-          ``steady_periods`` periods of that window: ``loop_area_um2`` (``r_um`` vs ``y``),
+          percent of ``range_um``; ``residual_hysteresis_pct`` (:func:`residual_hysteresis_pct` of ``r_um``
+          vs ``y`` per period, in percent of ``range_um``, averaged over the ``steady_periods`` periods);
+          ``phase_lag_deg`` (:func:`phase_lag_deg` of ``y`` behind ``r_um`` over the whole window); three
+          loops by :func:`mean_loop_area`, per period averaged over the ``steady_periods`` periods of that window: ``loop_area_um2`` (``r_um`` vs ``y``),
           ``voltage_loop_area_V_um`` (applied voltage ``V_V`` vs ``y``) and ``vhat_loop_area_V_um``
           (``V_hat_V`` vs ``y``: the plant as the linear controller sees it; NaN without that column);
           ``steady_slew_V_per_s``: :func:`peak_slew_V_per_s` of ``V_V`` over the same window (the steady
@@ -265,7 +270,12 @@ def _steady_scores(p: ScoreParams, t_end_s: float, interval_s: float, df: pd.Dat
     errors = ErrorStats()
     errors.add(r[window] - y[window])
     slew = peak_slew_V_per_s(t[window], df["V_V"].to_numpy(float)[window])
-    return {**scores, **_error_scores(p, errors), "steady_slew_V_per_s": slew}
+    period_s = 1.0 / p.frequency_hz
+    periods = [window_mask(t, t0 + i * period_s, t0 + (i + 1) * period_s, interval_s) for i in range(p.steady_periods)]
+    residual = float(np.mean([residual_hysteresis_pct(r[one], y[one], p.range_um) for one in periods]))
+    lag = phase_lag_deg(t[window], r[window], y[window], p.frequency_hz)
+    return {**scores, **_error_scores(p, errors), "steady_slew_V_per_s": slew, "residual_hysteresis_pct": residual,
+            "phase_lag_deg": lag}
 
 
 class StreamScore:
