@@ -68,6 +68,14 @@ PREISACH_DATA = "holdout20"
 PERTURBATION_UM = 3.1
 DESIGN_SEED = 1
 WEIGHTS = "derived"
+#: Hysteresis canceller of the cancelling kinds (hinf_cancel, cancel_only): "preisach" (Eq 28),
+#: "prandtl_ishlinskii" (models.prandtl_ishlinskii's modified operator) or "none".
+CANCELLER = "preisach"
+#: The Prandtl-Ishlinskii canceller's fit: output dead-zones of the modified operator (Kuhnen 2003), its
+#: alternations, and the floor of the linear play's weight (V_eff per V), which keeps the inverse defined.
+PI_DEAD_ZONES = 4
+PI_FIT_ITERATIONS = 30
+PI_MIN_LINEAR_WEIGHT = 0.05
 HINF_ORDER = 7
 #: W_e's closed-loop natural frequency on the Table 1 beam, Hz (scaled by the beam's first mode for others).
 HINF_WN_HZ = 40.0

@@ -40,8 +40,7 @@ import numpy as np
 from piezobench import defaults as D
 from piezobench.errors import PiezobenchError, ScenarioError, UsageError
 from piezobench.testbench import kinds
-from piezobench.testbench.config import (LOOP_ENGINES, MAX_MODES, DesignConfig, PlantConfig, Scenario, toml_key,
-                                         toml_keys)
+from piezobench.testbench.config import LOOP_ENGINES, MAX_MODES, DesignConfig, PlantConfig, Scenario, toml_key
 from piezobench.testbench.tomlschema import in_range, range_text
 
 __all__ = ["main"]
@@ -91,9 +90,15 @@ _ELEMENTS = Bounded(True, D.FE_MIN_ELEMENTS, D.FE_MAX_ELEMENTS)
 _PROCESSES = Bounded(True, 1, D.MAX_PROCESSES)
 
 
+def _design_fields(kind) -> tuple:
+    """A kind's options that change its design (``piezobench design`` flags; not e.g. the canceller)."""
+    return tuple(f for f in dataclasses.fields(kind.options) if f.metadata.get("design", True)) \
+        if kind.options is not None else ()
+
+
 def _design_option_keys() -> tuple[str, ...]:
     """``piezobench design``'s options that describe the plant and the designs (``--scenario`` gives them)."""
-    options = [key for kind in kinds.kinds() if kind.options is not None for key in toml_keys(kind.options)]
+    options = [toml_key(f) for kind in kinds.kinds() for f in _design_fields(kind)]
     return ("modes", "gain_reading", "frequencies_hz", "damping", "static_gain_um_per_V", "design_modes",
             "preisach_data", "rate_hz", *options)
 
@@ -225,8 +230,8 @@ def _scenario_of_options(args):
     plant["design"] = design
     options = {}
     for kind in kinds.kinds():
-        given = {key: getattr(args, key) for key in toml_keys(kind.options) if getattr(args, key, None) is not None} \
-            if kind.options is not None else {}
+        given = {toml_key(f): getattr(args, toml_key(f)) for f in _design_fields(kind)
+                 if getattr(args, toml_key(f), None) is not None}
         if given:
             options[kind.id] = given
     data = {"command": {"type": "step", "amplitude_um": 100.0}, "plant": plant, "controller_options": options,
@@ -663,7 +668,7 @@ def _parser() -> argparse.ArgumentParser:
     sp.add_argument("--preisach-data", choices=("holdout20", "perturbed", "exact"),
                     help=f"data of the design model's Everett table (default {D.PREISACH_DATA})")
     for kind in kinds.kinds():  # each kind's options, e.g. --order of [controller_options.hinf_cancel]
-        for f in dataclasses.fields(kind.options) if kind.options is not None else ():
+        for f in _design_fields(kind):
             meta = f.metadata
             numeric = meta["kind"] in ("integer", "number")
             sp.add_argument("--" + toml_key(f).replace("_", "-"), type=Bounded.of(kind.options, f.name) if numeric else str,

@@ -65,14 +65,17 @@ MAX_DESIGN_MODES = 8
 
 def config_field(default: Any, kind: str, unit: str = "", low: float | None = None, high: float | None = None, *,
                  open_low: bool = False, types: tuple[str, ...] = (), choices: tuple[str, ...] = (), doc: str = "",
-                 toml: str | None = None) -> Any:
+                 toml: str | None = None, design: bool = True) -> Any:
     """A config field with its TOML kind, unit and documented range ``[low, high]`` (``(low`` if open_low).
+
+    ``design=False``: a controller kind's option that does not change its design (the canceller it runs
+    behind): left out of the design cache key (:mod:`piezobench.testbench.designcache`).
 
     ``toml`` is the TOML key when it cannot be the field's name (``from``, a Python keyword). The sections
     of this module and a controller kind's options (:mod:`piezobench.testbench.kinds`) are made of them.
     """
     meta = {"kind": kind, "unit": unit, "low": low, "high": high, "open_low": open_low, "types": types,
-            "choices": choices, "doc": doc}
+            "choices": choices, "doc": doc, "design": design}
     if toml is not None:
         meta["toml"] = toml
     if isinstance(default, (list, dict, set)):

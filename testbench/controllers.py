@@ -12,6 +12,11 @@ for the amplifier, through ``reset()`` and ``step(r_um, y_meas_um) -> V_cmd_V``:
 * ``open_loop``      V = r / g0 (the design model's static gain), no feedback.
 * ``cancel_only``    V_hat = r / g0 through the canceller: cancellation feed-forward.
 
+``canceller = "prandtl_ishlinskii"`` (an option of the cancelling kinds) puts
+:class:`PrandtlIshlinskiiCanceller` in the Preisach canceller's place: the inverse of a modified
+Prandtl-Ishlinskii operator fitted to the same FORC points as the design model's Everett table
+(:mod:`piezobench.models.prandtl_ishlinskii`); ``"none"`` runs the kind without a canceller.
+
 The canceller only knows the *design* model's Everett table (identified from other data
 than the plant's), never the plant's: see ``testbench.design``. It knows the amplifier it
 drives (range and slew limit) and keeps its Preisach memory on the voltage the amplifier
@@ -24,11 +29,19 @@ records it.
 
 from __future__ import annotations
 
+import numpy as np
+
 from piezobench import defaults as D
+from piezobench.models.prandtl_ishlinskii import (PrandtlIshlinskii, fit_everett, inverse_play_states,
+                                                  inverse_superposition)
 from piezobench.models.preisach import EverettTable, PreisachOperator
 from piezobench.testbench.blocks import Amplifier, DiscreteStateSpace
 
-__all__ = ["HysteresisCanceller", "FeedbackController", "FeedforwardController"]
+__all__ = ["CANCELLERS", "HysteresisCanceller", "FeedbackController", "FeedforwardController",
+           "PrandtlIshlinskiiCanceller", "make_canceller"]
+
+#: The hysteresis cancellers a cancelling kind can run behind (its option ``canceller``).
+CANCELLERS = ("preisach", "prandtl_ishlinskii", "none")
 
 
 class HysteresisCanceller:
@@ -100,6 +113,89 @@ class HysteresisCanceller:
             model.set_state(before)
             model.step(applied)
         return command
+
+
+class PrandtlIshlinskiiCanceller:
+    """Hysteresis cancellation by the analytic inverse of a (modified) Prandtl-Ishlinskii operator.
+
+    The operator ``P: V -> V_eff`` stands in for the design model's Preisach operator; the command for a wanted
+    effective voltage ``V_hat`` is ``V = P^-1(S^-1(V_hat))`` (:mod:`piezobench.models.prandtl_ishlinskii`): the
+    output function's inverse, then the inverse plays started from the state matching the operator's own
+    (:func:`~piezobench.models.prandtl_ishlinskii.inverse_play_states`), so the canceller keeps one memory,
+    the operator's plays, advanced on the voltage the amplifier applies (clipped to the identified range,
+    slewing as the amplifier modelled; as :class:`HysteresisCanceller`). A command beyond the range is the
+    range's end plus the missing effective voltage, so the saturation shows.
+
+    Parameters
+    ----------
+    operator : PrandtlIshlinskii
+        The fitted operator (V -> V of V_eff).
+    input_min_V, input_max_V : float
+        The identified input range, V.
+    amplifier : Amplifier, optional
+        As :class:`HysteresisCanceller`.
+    """
+
+    def __init__(self, operator: PrandtlIshlinskii, input_min_V: float, input_max_V: float,
+                 amplifier: Amplifier | None = None):
+        self.operator = operator
+        self._r, self._w = operator.thresholds_V, operator.weights
+        self._r_inv, self._w_inv = inverse_superposition(self._r, self._w)
+        self._lo, self._hi = float(input_min_V), float(input_max_V)
+        ideal = amplifier is None or (not amplifier.slew_V_per_s and amplifier.min_V <= self._lo
+                                      and amplifier.max_V >= self._hi)
+        self.amplifier = None if ideal else Amplifier(amplifier.dt_s, amplifier.min_V, amplifier.max_V,
+                                                      amplifier.slew_V_per_s)
+        self.reset()
+
+    def reset(self) -> None:
+        self._z = self.operator.initial_states()
+        if self.amplifier is not None:
+            self.amplifier.reset()
+
+    @property
+    def output(self) -> float:
+        """The operator's output (V_eff, V) at the current memory."""
+        return float(self.operator.output(self._z))
+
+    def _advanced(self, v: float) -> np.ndarray:
+        return np.maximum(v - self._r, np.minimum(v + self._r, self._z))
+
+    def step(self, V_hat: float) -> float:
+        """The command for the wanted effective voltage ``V_hat`` (V); advances the memory."""
+        x = float(self.operator.inverse_output(float(V_hat)))
+        z_inv = inverse_play_states(self._w, self._z)
+        V = float(self._w_inv @ np.maximum(x - self._r_inv, np.minimum(x + self._r_inv, z_inv)))
+        command = V
+        if not self._lo <= V <= self._hi:
+            end = self._lo if V < self._lo else self._hi
+            command = end + V_hat - float(self.operator.output(self._advanced(end)))
+        applied = command if self.amplifier is None else self.amplifier.step(command)
+        self._z = self._advanced(min(max(applied, self._lo), self._hi))  # as the plant clamps it
+        return command
+
+
+_PI_FITS: dict = {}
+
+
+def make_canceller(kind: str, model, amplifier: Amplifier | None = None):
+    """A fresh canceller of ``kind`` (:data:`CANCELLERS`) on a design model (a ``PlantSpec``: its Everett
+    table, dead-band and memory capacity), modelling ``amplifier``; None for "none".
+
+    The Prandtl-Ishlinskii operator is fitted to the table's FORC points once per table
+    (:func:`~piezobench.models.prandtl_ishlinskii.fit_everett`) and kept for the process.
+    """
+    everett = model.everett
+    if kind == "preisach":
+        return HysteresisCanceller(everett, model.deadband_V, model.memory_capacity, amplifier=amplifier)
+    if kind == "prandtl_ishlinskii":
+        key = (everett.nodes_V.tobytes(), everett.values_V.tobytes(), everett.input_min_V, everett.input_max_V)
+        if key not in _PI_FITS:
+            _PI_FITS[key] = fit_everett(everett).operator
+        return PrandtlIshlinskiiCanceller(_PI_FITS[key], everett.input_min_V, everett.input_max_V, amplifier)
+    if kind == "none":
+        return None
+    raise ValueError(f"canceller must be one of {', '.join(CANCELLERS)}, got {kind!r}")
 
 
 class FeedbackController:

@@ -52,7 +52,7 @@ from piezobench.models.tables import ForcData, load_bimorph, load_forc
 from piezobench.testbench import kinds
 from piezobench.testbench.canonical import canonical_ss
 from piezobench.testbench.config import PlantConfig, options_of
-from piezobench.testbench.controllers import HysteresisCanceller
+from piezobench.testbench.controllers import make_canceller
 from piezobench.testbench.loopanalysis import loop_margins
 from piezobench.testbench.truth import build_truth, truth_fmu, truth_plant_options
 from piezobench import defaults as D
@@ -158,14 +158,13 @@ class DesignSet:
         return {**out, "mismatch": self.mismatch, "delta_bound": self.design_model.delta_bound,
                 "versions": _design_stack_versions(), **extra}
 
-    def canceller(self, amplifier=None) -> HysteresisCanceller:
-        """A fresh hysteresis canceller on the design model's Everett table (see ``CompiledDesign``)."""
-        return HysteresisCanceller(self.model.everett, self.model.deadband_V, self.model.memory_capacity,
-                                   amplifier=amplifier)
+    def canceller(self, amplifier=None, kind: str = D.CANCELLER):
+        """A fresh hysteresis canceller of ``kind`` on the design model (see ``CompiledDesign``)."""
+        return make_canceller(kind, self.model, amplifier)
 
-    def controller(self, name: str, amplifier=None):
+    def controller(self, name: str, amplifier=None, canceller: str | None = None):
         """A fresh controller block of a registered kind (:func:`piezobench.testbench.kinds.block`)."""
-        return kinds.block(name, self, amplifier)
+        return kinds.block(name, self, amplifier, canceller)
 
     def robustness_curves(self) -> tuple[np.ndarray, dict]:
         """The robustness curves of the first designed kind that draws them (``ControllerKind.curves``;

@@ -36,7 +36,7 @@ from piezobench.models.plant import PlantSpec
 from piezobench.testbench import kinds
 from piezobench.testbench.blocks import Amplifier
 from piezobench.testbench.config import PlantConfig, config_hash
-from piezobench.testbench.controllers import HysteresisCanceller
+from piezobench.testbench.controllers import make_canceller
 
 __all__ = ["DESIGN_MODULES", "TRUTH_ONLY_KEYS", "CompiledDesign", "cache_file", "compile_design", "compiled_design", "design_key",
            "design_view", "disk_cached", "sources_digest", "user_files_digest"]
@@ -109,18 +109,18 @@ class CompiledDesign:
         """Static gain of the design model, um/V."""
         return self.model.static_gain_m_per_V * 1e6
 
-    def canceller(self, amplifier: Amplifier | None = None) -> HysteresisCanceller:
-        """A fresh hysteresis canceller on the design model's Everett table.
+    def canceller(self, amplifier: Amplifier | None = None, kind: str = D.CANCELLER):
+        """A fresh hysteresis canceller of ``kind`` (:data:`~piezobench.testbench.controllers.CANCELLERS`) on the
+        design model (:func:`~piezobench.testbench.controllers.make_canceller`; None for "none").
 
         ``amplifier``: the loop's amplifier, whose clipping and slew the canceller models so that its
-        Preisach memory follows the voltage actually applied (None: an ideal amplifier).
+        memory follows the voltage actually applied (None: an ideal amplifier).
         """
-        return HysteresisCanceller(self.model.everett, self.model.deadband_V, self.model.memory_capacity,
-                                   amplifier=amplifier)
+        return make_canceller(kind, self.model, amplifier)
 
-    def controller(self, name: str, amplifier: Amplifier | None = None):
+    def controller(self, name: str, amplifier: Amplifier | None = None, canceller: str | None = None):
         """A fresh controller block of a registered kind (:func:`piezobench.testbench.kinds.block`)."""
-        return kinds.block(name, self, amplifier)
+        return kinds.block(name, self, amplifier, canceller)
 
 
 def _module_files(name: str) -> list[Path]:
@@ -150,8 +150,12 @@ def _design_modules() -> tuple[str, ...]:
 
 
 def _designed_options(options: tuple) -> tuple:
-    """The options of the kinds that are designed (a feed-forward kind's options do not change a design)."""
-    return tuple((name, value) for name, value in options
+    """The options of the kinds that are designed (a feed-forward kind's options do not change a design), those
+    that do not change the design (``config_field(design=False)``: the canceller) at their defaults."""
+    def design_only(value):
+        loose = {f.name: f.default for f in dataclasses.fields(value) if not f.metadata.get("design", True)}
+        return dataclasses.replace(value, **loose) if loose else value
+    return tuple((name, design_only(value)) for name, value in options
                  if kinds.get(name) is not None and kinds.get(name).design is not None)
 
 

@@ -196,7 +196,8 @@ def _block_reason(plant, controller, sensor, amplifier) -> str | None:
         return f"the controller's K is a {type(controller.K).__name__}, not a DiscreteStateSpace"
     canceller = controller.canceller
     if canceller is not None and type(canceller) is not HysteresisCanceller:
-        return f"the canceller is a {type(canceller).__name__}, not a HysteresisCanceller"
+        return (f"the canceller is a {type(canceller).__name__}: the native engine ports only the Preisach "
+                "canceller (HysteresisCanceller)")
     return None
 
 

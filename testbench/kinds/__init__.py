@@ -36,10 +36,10 @@ from __future__ import annotations
 import importlib
 import pkgutil
 
-from piezobench.testbench.kinds.base import (ControllerKind, block, complete_options, default_ids, get, ids, kinds,
-                                             register, unregister)
+from piezobench.testbench.kinds.base import (ControllerKind, block, canceller_of, complete_options, default_ids, get,
+                                             ids, kinds, register, unregister)
 
-__all__ = ["ControllerKind", "block", "builtin_modules", "complete_options", "default_ids", "get", "ids", "kinds",
+__all__ = ["ControllerKind", "block", "builtin_modules", "canceller_of", "complete_options", "default_ids", "get", "ids", "kinds",
            "register", "unregister"]
 
 

@@ -9,10 +9,11 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
+from piezobench import defaults as D
 from piezobench.testbench.blocks import Amplifier, DiscreteStateSpace
 from piezobench.testbench.controllers import FeedbackController, FeedforwardController
 
-__all__ = ["ControllerKind", "block", "complete_options", "default_ids", "get", "ids", "kinds",
+__all__ = ["ControllerKind", "block", "canceller_of", "complete_options", "default_ids", "get", "ids", "kinds",
            "register", "unregister"]
 
 
@@ -121,11 +122,22 @@ def complete_options(options: tuple) -> tuple[tuple[str, Any], ...]:
     return tuple((k.id, given.get(k.id) or k.options()) for k in _KINDS.values() if k.options is not None)
 
 
-def block(kind_id: str, design, amplifier: Amplifier | None = None):
+def canceller_of(kind_id: str, options: Any = None) -> str:
+    """The canceller a kind runs behind with its ``options``: their ``canceller`` (default
+    :data:`piezobench.defaults.CANCELLER`) if the kind cancels, else "none"."""
+    kind = _KINDS.get(kind_id)
+    if kind is None or not kind.cancels:
+        return "none"
+    return getattr(options, "canceller", D.CANCELLER)
+
+
+def block(kind_id: str, design, amplifier: Amplifier | None = None, canceller: str | None = None):
     """A fresh controller block of a registered kind on a design (``CompiledDesign`` or ``DesignSet``).
 
     Feedback on the kind's matrices (``design.feedback[kind_id]``), or the static inverse of the design
-    model's gain ``r / g0``; behind a fresh canceller when the kind cancels (modelling ``amplifier``).
+    model's gain ``r / g0``; behind a fresh canceller when the kind cancels (modelling ``amplifier``): of
+    the kind ``canceller`` (:data:`~piezobench.testbench.controllers.CANCELLERS`; None: the kind's default
+    options', "preisach").
 
     Raises
     ------
@@ -135,7 +147,9 @@ def block(kind_id: str, design, amplifier: Amplifier | None = None):
     kind = _KINDS.get(kind_id)
     if kind is None:
         raise ValueError(f"unknown controller {kind_id!r}")
-    canceller = design.canceller(amplifier) if kind.cancels else None
+    if canceller is None:
+        canceller = canceller_of(kind_id, kind.options() if kind.options is not None else None)
+    canceller = design.canceller(amplifier, canceller) if kind.cancels else None
     if kind.design is None:
         return FeedforwardController(design.g0_um_per_V, canceller)
     return FeedbackController(DiscreteStateSpace(*design.feedback[kind_id]), canceller)

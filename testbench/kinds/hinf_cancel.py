@@ -7,7 +7,8 @@ with W_e (Eq 33, ``eps_e``; its closed-loop natural frequency ``wn = 40 Hz x f1 
 model's first mode and f1_ref = 150.1 Hz the Table 1 FE beam's), W_u (Eq 34, ``eps_u``) and W_a from the
 identification error (``weights = "derived"``, Eqs 29a-31b) or Eq 32 verbatim (``"paper"``).
 
-Options: ``[controller_options.hinf_cancel]`` ``order``, ``eps_e``, ``eps_u``, ``weights``.
+Options: ``[controller_options.hinf_cancel]`` ``order``, ``eps_e``, ``eps_u``, ``weights``, and ``canceller``
+(``"preisach"``, ``"prandtl_ishlinskii"`` or ``"none"``: which canceller K runs behind; it does not change K).
 """
 
 from __future__ import annotations
@@ -18,6 +19,7 @@ import numpy as np
 
 from piezobench import defaults as D
 from piezobench.testbench.config import config_field
+from piezobench.testbench.controllers import CANCELLERS
 from piezobench.testbench.kinds.base import ControllerKind
 
 __all__ = ["KIND", "WEIGHT_SOURCES", "HinfOptions"]
@@ -38,12 +40,15 @@ class HinfOptions:
         Parameters of W_e (Eq 33) and W_u (Eq 34).
     weights : str
         ``derived`` (W_a from the identification error, Eqs 29a-31b) or ``paper`` (Eq 32 verbatim).
+    canceller : str
+        The canceller K runs behind (:data:`~piezobench.testbench.controllers.CANCELLERS`).
     """
 
     order: int = config_field(D.HINF_ORDER, "integer", "", 1, 64)
     eps_e: float = config_field(D.EPS_E, "number", "", 0.0, 0.5, open_low=True)
     eps_u: float = config_field(D.EPS_U, "number", "", 0.0, 1.0, open_low=True)
     weights: str = config_field(D.WEIGHTS, "string", choices=WEIGHT_SOURCES)
+    canceller: str = config_field(D.CANCELLER, "string", choices=CANCELLERS, design=False)
 
 
 def design(model, options: HinfOptions, fs_hz: float):
