@@ -58,7 +58,12 @@ def controller_plan(sc: Scenario, name: str, design: CompiledDesign) -> Controll
         A, B, C, D = matrices
     else:  # a feed-forward kind: the static inverse gain
         A, B, C, D = np.zeros((0, 0)), np.zeros(0), np.zeros(0), 1.0 / design.g0_um_per_V
-    cancels = spec.cancel if spec is not None else kind.cancels
+    canceller = runner.canceller_of(sc, name)
+    if canceller == "prandtl_ishlinskii":
+        raise FmuBuildError(f"scenario {sc.name!r}: {name} runs behind the Prandtl-Ishlinskii canceller "
+                            f"(controller_options.{name}.canceller), which the controller FMU does not carry "
+                            "(it carries the Preisach canceller only)")
+    cancels = canceller == "preisach"
     A = np.atleast_2d(np.asarray(A, dtype=float)) if np.size(A) else np.zeros((0, 0))
     n = A.shape[0]
     return ControllerPlan(name=name, A=A.reshape(n, n), B=np.asarray(B, dtype=float).reshape(n),

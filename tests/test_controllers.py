@@ -249,3 +249,75 @@ def test_controllers_behind_the_canceller_expose_v_hat(default_design):
     assert ff.V_hat_V == 300.0 * (1.0 / default_design.g0_um_per_V)
     for name in ("pi_double_lead", "open_loop"):  # no canceller: V_hat is the command itself
         assert not hasattr(default_design.controller(name), "V_hat_V")
+
+
+# ------------------------------------------------------------------ the Prandtl-Ishlinskii canceller
+
+
+def test_the_prandtl_ishlinskii_canceller_cancels_its_own_operator(default_design):
+    """Inside the range the command V solves P(V) = V_hat on the canceller's own memory: the operator stepped
+    along the commands gives back the targets (analytic inverse: rounding, 1e-12 V on ~60 V)."""
+    canceller = default_design.canceller(None, "prandtl_ishlinskii")
+    P = canceller.operator
+    # reachable: 10-52 V of V_eff, below P(60 V) and above the remanence at 0 V (a few V after 52 V)
+    targets = 31.0 + 21.0 * np.sin(np.linspace(0.0, 9.0, 1500)) * np.exp(-np.linspace(0.0, 1.0, 1500))
+    commands = np.array([canceller.step(v) for v in targets])
+    assert np.all((commands >= 0.0) & (commands <= 60.0))
+    np.testing.assert_allclose(P(commands), targets, rtol=0, atol=1e-12)
+
+
+def test_the_prandtl_ishlinskii_canceller_shows_an_unreachable_target(default_design):
+    """A target below the output at 0 V after the beam was driven (the remanence): the command is 0 V minus the
+    missing effective voltage, below the amplifier's range (saturation shows), and the memory stays at 0 V."""
+    canceller = default_design.canceller(None, "prandtl_ishlinskii")
+    canceller.step(40.0)
+    command = canceller.step(-1.0)
+    remanent = float(canceller.output)  # the memory's output at 0 V
+    assert command == pytest.approx(-1.0 - remanent, abs=1e-12) and remanent > 0
+    assert canceller.step(remanent) == pytest.approx(0.0, abs=1e-12)
+
+
+def test_the_cancellers_by_name(default_design):
+    from piezobench.testbench.controllers import PrandtlIshlinskiiCanceller
+    assert type(default_design.controller("cancel_only").canceller) is HysteresisCanceller  # the default
+    assert type(default_design.controller("cancel_only", None, "prandtl_ishlinskii").canceller) is \
+        PrandtlIshlinskiiCanceller
+    assert default_design.controller("hinf_cancel", None, "none").canceller is None
+    assert default_design.controller("pi_double_lead", None, "prandtl_ishlinskii").canceller is None  # no canceller
+    with pytest.raises(ValueError, match="canceller must be one of preisach, prandtl_ishlinskii, none"):
+        default_design.canceller(None, "bouc_wen")
+
+
+@pytest.mark.slow
+def test_a_10hz_sine_with_each_canceller(tmp_path, capsys):
+    """The paper's 10 Hz sine through cancel_only and hinf_cancel behind each canceller, asking for the native
+    engine: the summary says which canceller ran, the Prandtl-Ishlinskii runs fall back to python with one line
+    each, every loop tracks, and neither canceller opens the feed-forward loop by more than its model's error.
+
+    Bounds. hinf_cancel's 10 Hz error is its closed loop's lag (the paper's 10.3 % of range), whichever
+    canceller: below 15 %. The truth's loop over this scan (0.7-7.7 V) is nearly closed (one diagonal cell of
+    Table 2, where Eq 9 is linear in alpha - beta), so cancel_only's residual hysteresis is what its canceller
+    adds: at most its model's error against the truth, which on Table 2 stays below 3 % of range (the design
+    model's hold-out error ~2.9 %, the PI fit's ~2 %)."""
+    from dataclasses import replace
+    from pathlib import Path
+    from piezobench.testbench import native, runner
+    from piezobench.testbench.scenario import load_scenario
+    from piezobench.testbench.kinds.cancel_only import CancelOptions
+    from piezobench.testbench.kinds.hinf_cancel import HinfOptions
+    base = load_scenario(Path(__file__).resolve().parents[1] / "scenarios" / "paper" / "sine_10hz.toml")
+    scenarios = [replace(base, name=f"sine_{c}", controllers=("hinf_cancel", "cancel_only"),
+                         loop=replace(base.loop, engine="native"),
+                         controller_options=(("hinf_cancel", HinfOptions(canceller=c)),
+                                             ("cancel_only", CancelOptions(canceller=c))))
+                 for c in ("preisach", "prandtl_ishlinskii", "none")]
+    native._NOTICED.clear()
+    summary = runner.run(scenarios, out_dir=tmp_path).summary.set_index(["scenario", "controller"])
+    notices = [line for line in capsys.readouterr().err.splitlines() if line.startswith("engine native:")]
+    assert notices and all("PrandtlIshlinskiiCanceller" in line and line.endswith("this run runs on python")
+                           for line in notices)
+    for c in ("preisach", "prandtl_ishlinskii", "none"):
+        assert set(summary.loc[f"sine_{c}", "mismatch_canceller"]) == {c}
+        assert summary.loc[(f"sine_{c}", "hinf_cancel"), "rms_error_pct"] < 15
+    residual = summary.xs("cancel_only", level="controller")["residual_hysteresis_pct"]
+    assert (residual < 3).all()

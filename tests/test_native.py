@@ -109,6 +109,10 @@ def test_what_cannot_go_native_says_why(fmu, default_design):
     assert "controller is a _UserController" in why_not_native(fmu, _UserController(), sensor, amp)
     reference = ReferencePlant(build_truth(default_design.plant))
     assert "plant is a ReferencePlant" in why_not_native(reference, default_design.controller("open_loop"), sensor, amp)
+    behind_pi = default_design.controller("hinf_cancel", amp, "prandtl_ishlinskii")
+    assert why_not_native(fmu, behind_pi, sensor, amp) == ("the canceller is a PrandtlIshlinskiiCanceller: the native "
+                                                           "engine ports only the Preisach canceller (HysteresisCanceller)")
+    assert why_not_native(fmu, default_design.controller("hinf_cancel", amp, "none"), sensor, amp) is None
 
 
 def test_a_foreign_fmu_runs_on_python_with_one_line(tmp_path, capsys, fmu, default_design, monkeypatch):
