@@ -57,7 +57,7 @@ def test_the_shipped_kinds_are_registered_in_order():
     assert kinds.ids() == ("hinf_cancel", "pi_double_lead", "open_loop", "cancel_only")
     assert kinds.default_ids() == ("hinf_cancel", "pi_double_lead", "open_loop")
     assert [k.id for k in kinds.kinds() if k.cancels] == ["hinf_cancel", "cancel_only"]
-    assert [name for name, _ in kinds.complete_options(())] == ["hinf_cancel", "pi_double_lead"]
+    assert [name for name, _ in kinds.complete_options(())] == ["hinf_cancel", "pi_double_lead", "cancel_only"]
     with pytest.raises(ValueError, match="registered already"):
         kinds.register(kinds.get("open_loop"))
     with pytest.raises(ValueError, match="unknown controller 'nope'"):

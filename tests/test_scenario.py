@@ -131,7 +131,11 @@ def test_to_dict_is_json_and_complete(tmp_path):
     assert d["custom_controllers"][1]["cancel"] is True
     assert d["scenario_hash"] == s.scenario_hash
     assert d["plant"]["design"]["preisach_data"] == "holdout20"
-    assert d["controller_options"] == [["hinf_cancel", {"order": 7, "eps_e": 1e-3, "eps_u": 0.05, "weights": "derived"}]]
+    assert d["controller_options"] == [
+        ["hinf_cancel", {"order": 7, "eps_e": 1e-3, "eps_u": 0.05, "weights": "derived", "canceller": "preisach"}],
+        ["pi_double_lead", {"crossover_per_first_mode": 1.1, "phase_margin_deg": 30.0, "pi_ratio": 1.5,
+                            "delay_samples": 1}],
+        ["cancel_only", {"canceller": "preisach"}]]
 
 
 def test_scenario_from_mapping():
