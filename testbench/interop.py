@@ -58,7 +58,7 @@ def controller_plan(sc: Scenario, name: str, design: CompiledDesign) -> Controll
         A, B, C, D = matrices
     else:  # a feed-forward kind: the static inverse gain
         A, B, C, D = np.zeros((0, 0)), np.zeros(0), np.zeros(0), 1.0 / design.g0_um_per_V
-    canceller = runner.canceller_of(sc, name)
+    canceller = kinds.scenario_canceller(sc, name)
     if canceller == "prandtl_ishlinskii":
         raise FmuBuildError(f"scenario {sc.name!r}: {name} runs behind the Prandtl-Ishlinskii canceller "
                             f"(controller_options.{name}.canceller), which the controller FMU does not carry "

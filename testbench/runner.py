@@ -45,7 +45,7 @@ from piezobench import defaults as D
 from piezobench.errors import DesignError, IdentificationRefused, ScenarioError, SynthesisError, UsageError
 from piezobench.testbench.blocks import Amplifier, DiscreteStateSpace, Sensor
 from piezobench.testbench.canonical import canonical_ss
-from piezobench.testbench.config import LOOP_ENGINES, PlantConfig, Scenario, options_of
+from piezobench.testbench.config import LOOP_ENGINES, PlantConfig, Scenario
 from piezobench.testbench.controllers import FeedbackController
 from piezobench.testbench import kinds
 from piezobench.testbench.criteria import failed_criteria, loop_stable, pole_text, unstable_note
@@ -341,16 +341,6 @@ def controller_matrices(sc: Scenario, name: str, design: CompiledDesign) -> tupl
     return canonical_ss(spec.A, spec.B, spec.C, spec.D)
 
 
-def canceller_of(sc: Scenario, name: str) -> str:
-    """The canceller a run of controller ``name`` goes through (:data:`~.controllers.CANCELLERS`): a built-in
-    kind's option ``canceller`` (:func:`~.kinds.canceller_of`), "preisach" for a scenario's own controller with
-    ``cancel = true``, else "none"."""
-    spec = sc.controller_spec(name)
-    if spec is not None:
-        return "preisach" if spec.cancel else "none"
-    return kinds.canceller_of(name, options_of(sc.controller_options, name))
-
-
 def build_controller(sc: Scenario, name: str, design: CompiledDesign, amplifier: Amplifier | None = None,
                      feedback: tuple | None = None):
     """A fresh controller block for a built-in id or one of the scenario's own controllers.
@@ -360,7 +350,7 @@ def build_controller(sc: Scenario, name: str, design: CompiledDesign, amplifier:
     """
     spec = sc.controller_spec(name)
     if spec is None:
-        return design.controller(name, amplifier, canceller_of(sc, name))
+        return design.controller(name, amplifier, kinds.scenario_canceller(sc, name))
     canceller = design.canceller(amplifier) if spec.cancel else None
     matrices = feedback if feedback is not None else controller_matrices(sc, name, design)
     return FeedbackController(DiscreteStateSpace(*matrices), canceller)
@@ -553,7 +543,7 @@ def score_rows(runs: list[Run]) -> None:
                    "duration_extended": n != sc.n_samples, "settling_verify_s": run.verify_s,
                    "computation_delay_samples": sc.loop.computation_delay_samples, "wall_s": run.wall_s,
                    **{f"mismatch_{k}": v for k, v in mismatch(run.design, run.truth).items()},
-                   "mismatch_canceller": canceller_of(sc, run.controller),
+                   "mismatch_canceller": kinds.scenario_canceller(sc, run.controller),
                    **sc.plant.provenance()}
         criteria = sc.criteria_of(run.controller)
         if criteria is not None:

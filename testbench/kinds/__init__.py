@@ -37,10 +37,10 @@ import importlib
 import pkgutil
 
 from piezobench.testbench.kinds.base import (ControllerKind, block, canceller_of, complete_options, default_ids, get,
-                                             ids, kinds, register, unregister)
+                                             ids, kinds, register, scenario_canceller, unregister)
 
 __all__ = ["ControllerKind", "block", "builtin_modules", "canceller_of", "complete_options", "default_ids", "get", "ids", "kinds",
-           "register", "unregister"]
+           "register", "scenario_canceller", "unregister"]
 
 
 def builtin_modules() -> list:

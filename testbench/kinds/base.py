@@ -14,7 +14,7 @@ from piezobench.testbench.blocks import Amplifier, DiscreteStateSpace
 from piezobench.testbench.controllers import FeedbackController, FeedforwardController
 
 __all__ = ["ControllerKind", "block", "canceller_of", "complete_options", "default_ids", "get", "ids", "kinds",
-           "register", "unregister"]
+           "register", "scenario_canceller", "unregister"]
 
 
 @dataclass(frozen=True)
@@ -129,6 +129,16 @@ def canceller_of(kind_id: str, options: Any = None) -> str:
     if kind is None or not kind.cancels:
         return "none"
     return getattr(options, "canceller", D.CANCELLER)
+
+
+def scenario_canceller(scenario, name: str) -> str:
+    """The canceller a scenario's runs of controller ``name`` go through: a registered kind's option
+    (:func:`canceller_of` on ``scenario.controller_options``), "preisach" for the scenario's own controller with
+    ``cancel = true``, else "none"."""
+    spec = scenario.controller_spec(name)
+    if spec is not None:
+        return "preisach" if spec.cancel else "none"
+    return canceller_of(name, dict(scenario.controller_options).get(name))
 
 
 def block(kind_id: str, design, amplifier: Amplifier | None = None, canceller: str | None = None):
