@@ -649,3 +649,16 @@ def test_the_canceller_exports_from_the_design_model_s_own_table(step_run, tmp_p
                                                               tmp_path / f"{i}.fmu"))).guid
              for i, d in enumerate((design, identified))]
     assert guids[0] == guids[1]
+
+
+def test_a_controller_behind_the_prandtl_ishlinskii_canceller_is_not_exported(step_run):
+    """The controller FMU carries the Preisach canceller only: a plan behind another one is refused, naming the
+    option; behind none it is the bare controller."""
+    from piezobench.errors import FmuBuildError
+    from piezobench.testbench.kinds.hinf_cancel import HinfOptions
+    sc, design, _ = step_run
+    behind_pi = dataclasses.replace(sc, controller_options=(("hinf_cancel", HinfOptions(canceller="prandtl_ishlinskii")),))
+    with pytest.raises(FmuBuildError, match=r"controller_options\.hinf_cancel\.canceller"):
+        controller_plan(behind_pi, "hinf_cancel", design)
+    bare = dataclasses.replace(sc, controller_options=(("hinf_cancel", HinfOptions(canceller="none")),))
+    assert controller_plan(bare, "hinf_cancel", design).canceller is None

@@ -70,3 +70,14 @@ def test_a_truth_only_change_reuses_the_cached_design_and_judges_it_on_the_new_t
     assert creeping.spec.creep.active and not nominal.spec.creep.active
     assert creeping.report["hinf"]["truth"]["phase_margin_deg"] == pytest.approx(
         nominal.report["hinf"]["truth"]["phase_margin_deg"])  # creep is not in the linear model
+
+
+def test_the_canceller_option_does_not_change_the_design_key():
+    """The canceller a kind runs behind is no part of its design (``config_field(design=False)``)."""
+    from piezobench.testbench.kinds.cancel_only import CancelOptions
+    from piezobench.testbench.kinds.hinf_cancel import HinfOptions
+    base = PlantConfig()
+    key = design_key(base, 20000.0)
+    swapped = (("hinf_cancel", HinfOptions(canceller="prandtl_ishlinskii")), ("cancel_only", CancelOptions("none")))
+    assert design_key(base, 20000.0, swapped) == key
+    assert design_key(base, 20000.0, (("hinf_cancel", HinfOptions(order=6)),)) != key
