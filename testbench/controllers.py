@@ -32,8 +32,7 @@ from __future__ import annotations
 import numpy as np
 
 from piezobench import defaults as D
-from piezobench.models.prandtl_ishlinskii import (PrandtlIshlinskii, fit_everett, inverse_play_states,
-                                                  inverse_superposition)
+from piezobench.models.prandtl_ishlinskii import PrandtlIshlinskii, fit_everett, inverse_superposition
 from piezobench.models.preisach import EverettTable, PreisachOperator
 from piezobench.testbench.blocks import Amplifier, DiscreteStateSpace
 
@@ -124,7 +123,8 @@ class PrandtlIshlinskiiCanceller:
     (:func:`~piezobench.models.prandtl_ishlinskii.inverse_play_states`), so the canceller keeps one memory,
     the operator's plays, advanced on the voltage the amplifier applies (clipped to the identified range,
     slewing as the amplifier modelled; as :class:`HysteresisCanceller`). A command beyond the range is the
-    range's end plus the missing effective voltage, so the saturation shows.
+    range's end plus the missing effective voltage, so the saturation shows. One step works on Python floats
+    (a few plays: faster than arrays), the same formulas as the module's array functions.
 
     Parameters
     ----------
@@ -139,8 +139,13 @@ class PrandtlIshlinskiiCanceller:
     def __init__(self, operator: PrandtlIshlinskii, input_min_V: float, input_max_V: float,
                  amplifier: Amplifier | None = None):
         self.operator = operator
-        self._r, self._w = operator.thresholds_V, operator.weights
-        self._r_inv, self._w_inv = inverse_superposition(self._r, self._w)
+        r_inv, w_inv = inverse_superposition(operator.thresholds_V, operator.weights)
+        d_inv, g_inv = inverse_superposition(operator.dead_zones, operator.dead_zone_weights)
+        self._r, self._w = tuple(operator.thresholds_V.tolist()), tuple(operator.weights.tolist())
+        self._W = tuple(np.cumsum(operator.weights).tolist())
+        self._r_inv, self._w_inv = tuple(r_inv.tolist()), tuple(w_inv.tolist())
+        self._S = tuple(zip(operator.dead_zones.tolist(), operator.dead_zone_weights.tolist()))
+        self._S_inv = tuple(zip(d_inv.tolist(), g_inv.tolist()))
         self._lo, self._hi = float(input_min_V), float(input_max_V)
         ideal = amplifier is None or (not amplifier.slew_V_per_s and amplifier.min_V <= self._lo
                                       and amplifier.max_V >= self._hi)
@@ -149,27 +154,38 @@ class PrandtlIshlinskiiCanceller:
         self.reset()
 
     def reset(self) -> None:
-        self._z = self.operator.initial_states()
+        self._z = self.operator.initial_states().tolist()
         if self.amplifier is not None:
             self.amplifier.reset()
+
+    @staticmethod
+    def _dead_zone(x: float, pieces: tuple) -> float:
+        (_, g0), rest = pieces[0], pieces[1:]
+        return g0 * x + sum(g * (x - d) for d, g in rest if x > d)
+
+    def _output(self, z: list) -> float:
+        return self._dead_zone(sum(w * zi for w, zi in zip(self._w, z)), self._S)
+
+    def _advanced(self, v: float) -> list:
+        return [max(v - r, min(v + r, zi)) for r, zi in zip(self._r, self._z)]
 
     @property
     def output(self) -> float:
         """The operator's output (V_eff, V) at the current memory."""
-        return float(self.operator.output(self._z))
-
-    def _advanced(self, v: float) -> np.ndarray:
-        return np.maximum(v - self._r, np.minimum(v + self._r, self._z))
+        return self._output(self._z)
 
     def step(self, V_hat: float) -> float:
         """The command for the wanted effective voltage ``V_hat`` (V); advances the memory."""
-        x = float(self.operator.inverse_output(float(V_hat)))
-        z_inv = inverse_play_states(self._w, self._z)
-        V = float(self._w_inv @ np.maximum(x - self._r_inv, np.minimum(x + self._r_inv, z_inv)))
+        x = self._dead_zone(float(V_hat), self._S_inv)
+        wz = [w * zi for w, zi in zip(self._w, self._z)]
+        above, V = sum(wz), 0.0
+        for W, zi, wzi, r, w in zip(self._W, self._z, wz, self._r_inv, self._w_inv):
+            above -= wzi  # sum_{j > i} w_j z_j
+            V += w * max(x - r, min(x + r, W * zi + above))  # the inverse's play i from its matching state
         command = V
         if not self._lo <= V <= self._hi:
             end = self._lo if V < self._lo else self._hi
-            command = end + V_hat - float(self.operator.output(self._advanced(end)))
+            command = end + V_hat - self._output(self._advanced(end))
         applied = command if self.amplifier is None else self.amplifier.step(command)
         self._z = self._advanced(min(max(applied, self._lo), self._hi))  # as the plant clamps it
         return command
