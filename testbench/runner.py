@@ -353,7 +353,7 @@ def build_controller(sc: Scenario, name: str, design: CompiledDesign, amplifier:
     """
     spec = sc.controller_spec(name)
     if spec is None:
-        return design.controller(name, amplifier)
+        return design.controller(name, amplifier, kinds.scenario_canceller(sc, name))
     canceller = design.canceller(amplifier) if spec.cancel else None
     matrices = feedback if feedback is not None else controller_matrices(sc, name, design)
     return FeedbackController(DiscreteStateSpace(*matrices), canceller)
@@ -546,6 +546,7 @@ def score_rows(runs: list[Run]) -> None:
                    "duration_extended": n != sc.n_samples, "settling_verify_s": run.verify_s,
                    "computation_delay_samples": sc.loop.computation_delay_samples, "wall_s": run.wall_s,
                    **{f"mismatch_{k}": v for k, v in mismatch(run.design, run.truth).items()},
+                   "mismatch_canceller": kinds.scenario_canceller(sc, run.controller),
                    **sc.plant.provenance()}
         criteria = sc.criteria_of(run.controller)
         if criteria is not None:

@@ -36,11 +36,12 @@ from __future__ import annotations
 import importlib
 import pkgutil
 
-from piezobench.testbench.kinds.base import (ControllerKind, block, complete_options, default_ids, designed_options,
-                                             get, ids, kinds, register, unregister)
+from piezobench.testbench.kinds.base import (ControllerKind, block, canceller_of, complete_options, default_ids,
+                                             designed_options, get, ids, kinds, register, scenario_canceller,
+                                             unregister)
 
-__all__ = ["ControllerKind", "block", "builtin_modules", "complete_options", "default_ids", "designed_options", "get",
-           "ids", "kinds", "register", "unregister"]
+__all__ = ["ControllerKind", "block", "builtin_modules", "canceller_of", "complete_options", "default_ids",
+           "designed_options", "get", "ids", "kinds", "register", "scenario_canceller", "unregister"]
 
 
 def builtin_modules() -> list:

@@ -9,11 +9,12 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
+from piezobench import defaults as D
 from piezobench.testbench.blocks import Amplifier, DiscreteStateSpace
 from piezobench.testbench.controllers import FeedbackController, FeedforwardController
 
-__all__ = ["ControllerKind", "block", "complete_options", "default_ids", "designed_options", "get", "ids", "kinds",
-           "register", "unregister"]
+__all__ = ["ControllerKind", "block", "canceller_of", "complete_options", "default_ids", "designed_options", "get",
+           "ids", "kinds", "register", "scenario_canceller", "unregister"]
 
 
 @dataclass(frozen=True)
@@ -132,11 +133,32 @@ def designed_options(options: tuple, ids) -> tuple[tuple[str, Any], ...]:
                  if name in ids or (get(name) is not None and get(name).default))
 
 
-def block(kind_id: str, design, amplifier: Amplifier | None = None):
+def canceller_of(kind_id: str, options: Any = None) -> str:
+    """The canceller a kind runs behind with its ``options``: their ``canceller`` (default
+    :data:`piezobench.defaults.CANCELLER`) if the kind cancels, else "none"."""
+    kind = _KINDS.get(kind_id)
+    if kind is None or not kind.cancels:
+        return "none"
+    return getattr(options, "canceller", D.CANCELLER)
+
+
+def scenario_canceller(scenario, name: str) -> str:
+    """The canceller a scenario's runs of controller ``name`` go through: a registered kind's option
+    (:func:`canceller_of` on ``scenario.controller_options``), "preisach" for the scenario's own controller with
+    ``cancel = true``, else "none"."""
+    spec = scenario.controller_spec(name)
+    if spec is not None:
+        return "preisach" if spec.cancel else "none"
+    return canceller_of(name, dict(scenario.controller_options).get(name))
+
+
+def block(kind_id: str, design, amplifier: Amplifier | None = None, canceller: str | None = None):
     """A fresh controller block of a registered kind on a design (``CompiledDesign`` or ``DesignSet``).
 
     Feedback on the kind's matrices (``design.feedback[kind_id]``), or the static inverse of the design
-    model's gain ``r / g0``; behind a fresh canceller when the kind cancels (modelling ``amplifier``).
+    model's gain ``r / g0``; behind a fresh canceller when the kind cancels (modelling ``amplifier``): of
+    the kind ``canceller`` (:data:`~piezobench.testbench.controllers.CANCELLERS`; None: the kind's default
+    options', "preisach").
 
     Raises
     ------
@@ -146,7 +168,9 @@ def block(kind_id: str, design, amplifier: Amplifier | None = None):
     kind = _KINDS.get(kind_id)
     if kind is None:
         raise ValueError(f"unknown controller {kind_id!r}")
-    canceller = design.canceller(amplifier) if kind.cancels else None
+    if canceller is None:
+        canceller = canceller_of(kind_id, kind.options() if kind.options is not None else None)
+    canceller = design.canceller(amplifier, canceller) if kind.cancels else None
     if kind.design is None:
         return FeedforwardController(design.g0_um_per_V, canceller)
     return FeedbackController(DiscreteStateSpace(*design.feedback[kind_id]), canceller)
