@@ -157,6 +157,29 @@ DASK_CLOSE_TIMEOUT_S = 10.0
 #: Samples per committed chunk of a sweep's results (a kill loses at most the chunks in flight).
 SWEEP_CHUNK_SAMPLES = 4
 
+# --- robustness analysis (piezobench design --robust, testbench/robust.py) ----------------------------
+#: The uncertainty set without a scenario's [uncertainty]: the shipped sweep's ranges (robustness_step.toml)
+#: and computation delays 0..1 sample.
+ROBUST_FREQUENCY_PCT = (-10.0, 10.0)
+ROBUST_DAMPING = (0.005, 0.03)
+ROBUST_STATIC_GAIN_PCT = (-10.0, 10.0)
+ROBUST_MAX_DELAY_SAMPLES = 1
+#: Largest scale of the set the worst-case search tries (it stops earlier where a plant stops being physical).
+ROBUST_MAX_SCALE = 10.0
+#: Worst-case search: random points besides the set's corners, the best ones refined, the refinement's budget
+#: (closed-loop pole computations per refinement), and the points of the performance search.
+ROBUST_RANDOM_POINTS = 256
+ROBUST_REFINE_STARTS = 4
+ROBUST_REFINE_EVALUATIONS = 400
+ROBUST_PERFORMANCE_POINTS = 48
+#: Grid points of the sensitivity peak and delay margin of one loop in the search.
+ROBUST_GRID_POINTS = 4000
+#: mu sweep: log-spaced points from 1 Hz to 0.45 fs, and points over each mode's frequency range.
+ROBUST_MU_LOG_POINTS = 120
+ROBUST_MU_MODE_POINTS = 40
+#: Seed of the worst-case search's random points.
+ROBUST_SEED = 19
+
 # --- the output folder (piezobench run / sweep --out) -------------------------------------------------
 #: Largest manifest.json or sweep.json read back, bytes (a suite's manifest is a few tens of kB).
 OUTPUT_MANIFEST_MAX_BYTES = 16 * 2**20

@@ -11,6 +11,8 @@ and by the design report (``DesignSet.report``):
 * :func:`gain_margins_by_poles` (scale the gain until a closed-loop pole reaches the stability
   boundary) and :func:`loop_margins` (a continuous plant ZOH-sampled, a discrete controller, a
   computation delay of d samples: the numbers of the design report);
+* :func:`sensitivity_peak_db` and :func:`delay_margin_samples` of one loop (the robustness analysis,
+  :mod:`piezobench.testbench.robust`, and the sweep's per-sample criteria use them);
 * :class:`DesignResult`, the base of both design results.
 
 Units: plants in um/V, controllers in V/um, loops dimensionless, frequencies in Hz unless a
@@ -32,7 +34,7 @@ from piezobench.errors import SynthesisError
 __all__ = [
     "LTI", "as_siso_ss", "freqresp", "evalfr", "log_grid", "is_stable", "max_pole_magnitude",
     "hinf_norm_grid", "Margins", "margins_dense", "settling_time", "gain_margins_by_poles",
-    "loop_margins", "DesignResult",
+    "loop_margins", "sensitivity_peak_db", "delay_margin_samples", "sampled_loop", "DesignResult",
 ]
 
 LTI = Union[ct.StateSpace, ct.TransferFunction]
@@ -416,7 +418,7 @@ def loop_margins(G: LTI, K_d: LTI, fs_hz: float, delay_samples: int = D.COMPUTAT
         raise SynthesisError("K_d must be discrete with dt = 1/fs_hz = %g s" % dt)
     Gd = ct.ss(ct.sample_system(G, dt, "zoh"))
     Dz = ct.ss(ct.tf([1.0], [1.0] + [0.0] * d, dt)) if d else ct.ss([], [], [], [[1.0]], dt)
-    L = ct.ss(Gd * K_d * Dz)
+    L = sampled_loop(Gd, K_d, fs_hz, d)
     cl = ct.feedback(L, 1)
     rho = max_pole_magnitude(cl)
     stable = rho < 1.0
@@ -449,6 +451,74 @@ def loop_margins(G: LTI, K_d: LTI, fs_hz: float, delay_samples: int = D.COMPUTAT
         "input_disturbance_peak_um_per_V": hinf_norm_grid(ct.feedback(Gd, K_d * Dz))[0] if stable else math.inf,
         "plant_peak_um_per_V": hinf_norm_grid(G)[0],
     }
+
+
+def sampled_loop(G: LTI, K_d: LTI, fs_hz: float, delay_samples: int = 0) -> ct.StateSpace:
+    """``L(z) = G_zoh(z) K_d(z) z^-d``: a continuous plant ZOH-sampled at ``fs_hz``, a discrete controller and a
+    computation delay of ``d`` samples (the loop of :func:`loop_margins`).
+
+    Parameters
+    ----------
+    G : LTI
+        Continuous SISO plant (um/V), or one already sampled at ``fs_hz`` (used as is).
+    K_d : LTI
+        Discrete SISO controller (V/um) with ``dt = 1/fs_hz``.
+    fs_hz : float
+        Loop rate, Hz.
+    delay_samples : int
+        Computation delay d >= 0, samples.
+    """
+    dt = 1.0 / float(fs_hz)
+    G = as_siso_ss(G)
+    Gd = G if G.isdtime(strict=True) else ct.ss(ct.sample_system(G, dt, "zoh"))
+    d = int(delay_samples)
+    Dz = ct.ss(ct.tf([1.0], [1.0] + [0.0] * d, dt)) if d else ct.ss([], [], [], [[1.0]], dt)
+    return ct.ss(Gd * as_siso_ss(K_d) * Dz)
+
+
+def sensitivity_peak_db(L: LTI, n: int = 4000) -> float:
+    """Peak of the sensitivity ``|S| = |1 / (1 + L)|``, dB (``inf`` if the closed loop is unstable).
+
+    Parameters
+    ----------
+    L : LTI
+        SISO loop (negative feedback), continuous or discrete.
+    n : int
+        Grid points of :func:`hinf_norm_grid` (refined around the grid's peak).
+    """
+    L = as_siso_ss(L)
+    S = ct.feedback(ct.ss([], [], [], [[1.0]], L.dt), L)
+    if not is_stable(S):
+        return math.inf
+    return 20.0 * math.log10(hinf_norm_grid(S, n=n)[0])
+
+
+def delay_margin_samples(L: LTI, n: int = 20000) -> float:
+    """Smallest extra loop delay that destabilises a stable loop, in samples of ``L.dt`` (s if continuous).
+
+    At each gain crossover ``w_c`` with ``angle L(jw_c) = phi`` in (-180, 180] deg, a delay ``tau`` adds the lag
+    ``w_c tau``; the loop reaches -1 when the lag is ``180 + phi`` deg, so the delay margin is
+    ``min_c (pi + phi_c) / w_c`` over every crossover (:func:`margins_dense` finds them all). A delay of a
+    fraction of a sample is taken as the pure phase lag ``e^{-j w tau}``; for whole samples it is exact:
+    the loop with ``z^-m`` is stable for every integer ``m`` below the margin.
+
+    Returns
+    -------
+    float
+        The margin (``inf`` if ``|L|`` never crosses 1; 0 if the closed loop is unstable).
+    """
+    L = as_siso_ss(L)
+    if not is_stable(ct.feedback(L, 1)):
+        return 0.0
+    m = margins_dense(L, n=n)
+    if not m.gain_crossovers_hz:
+        return math.inf
+    out = math.inf
+    for f in m.gain_crossovers_hz:
+        w = 2 * math.pi * f
+        lag = math.pi + float(np.angle(evalfr(L, w)))  # (0, 2 pi]
+        out = min(out, lag / w)
+    return out / L.dt if L.isdtime(strict=True) else out
 
 
 @dataclass(frozen=True)

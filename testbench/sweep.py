@@ -63,7 +63,7 @@ __all__ = ["FMU_PARAMETERS", "RUN_COLUMNS", "SweepContext", "influence", "modal_
 RUN_COLUMNS = SCORE_KEYS + SCORE_TEXT_KEYS + ("steps", "duration_s", "duration_extended", "settling_verify_s",
                                               "unbounded_at_s", "max_pole_magnitude", "stable", "passed")
 #: Parameters that change the truth plant (the FMU's parameters).
-FMU_PARAMETERS = ("frequency_pct", "damping", "static_gain_pct")
+FMU_PARAMETERS = ("frequency_pct", "frequency_scale_pct", "damping", "static_gain_pct")
 _PARTS = "parts"
 _MANIFEST = "sweep.json"
 #: The sweep's own files directly in ``--out`` (besides its plots): each is a regular file or absent.
@@ -124,8 +124,9 @@ def _per_mode(values: dict, name: str, n: int, nominal) -> np.ndarray:
 def sample_plant(truth: PlantSpec, values: dict):
     """The sample's truth plant (its linear part, from the nominal ``truth``) and the FMU parameters that give it.
 
-    Frequencies keep each mode's participation ``g_i w_i^2`` and then the nominal static gain
-    (``ModalPlant.calibrated``); ``static_gain_pct`` scales the whole output.
+    Frequencies (each mode's ``frequency_pct``, times the common ``frequency_scale_pct``) keep each mode's
+    participation ``g_i w_i^2`` and then the nominal static gain (``ModalPlant.calibrated``);
+    ``static_gain_pct`` scales the whole output.
 
     Returns
     -------
@@ -138,7 +139,8 @@ def sample_plant(truth: PlantSpec, values: dict):
     nominal = truth.modal
     n = nominal.n_modes
     pct = _per_mode(values, "frequency_pct", n, np.zeros(n))
-    f_hz = nominal.frequencies_hz * (1.0 + pct / 100.0)
+    common = 1.0 + float(values.get("frequency_scale_pct", 0.0)) / 100.0  # all modes together
+    f_hz = nominal.frequencies_hz * (1.0 + pct / 100.0) * common
     zeta = _per_mode(values, "damping", n, nominal.damping)
     scale = 1.0 + float(values.get("static_gain_pct", 0.0)) / 100.0
     modal = nominal.calibrated(f_hz, zeta, nominal.static_gain_m_per_V * scale)
