@@ -168,15 +168,15 @@ ROBUST_MAX_DELAY_SAMPLES = 1
 ROBUST_MAX_SCALE = 10.0
 #: Worst-case search: random points besides the set's corners, the best ones refined, the refinement's budget
 #: (closed-loop pole computations per refinement), and the points of the performance search.
-ROBUST_RANDOM_POINTS = 256
-ROBUST_REFINE_STARTS = 4
-ROBUST_REFINE_EVALUATIONS = 400
-ROBUST_PERFORMANCE_POINTS = 48
+ROBUST_RANDOM_POINTS = 64
+ROBUST_REFINE_STARTS = 3
+ROBUST_REFINE_EVALUATIONS = 150
+ROBUST_PERFORMANCE_POINTS = 24
 #: Grid points of the sensitivity peak and delay margin of one loop in the search.
 ROBUST_GRID_POINTS = 4000
 #: mu sweep: log-spaced points from 1 Hz to 0.45 fs, and points over each mode's frequency range.
-ROBUST_MU_LOG_POINTS = 120
-ROBUST_MU_MODE_POINTS = 40
+ROBUST_MU_LOG_POINTS = 80
+ROBUST_MU_MODE_POINTS = 30
 #: Seed of the worst-case search's random points.
 ROBUST_SEED = 19
 

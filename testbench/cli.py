@@ -4,7 +4,7 @@
     piezobench scenarios [--json]    the shipped suites, scenarios and sweeps (names for run and sweep)
     piezobench plant [--json]        FE summary (frequencies, static gain)
     piezobench identify [--json]     Preisach identification report
-    piezobench design [--scenario FILE] [--json]   controller designs (cached, as a run's)
+    piezobench design [--scenario FILE] [--robust] [--json]   controller designs (cached, as a run's)
     piezobench export-fmu [-o PATH] [--json]  the plant FMU for other tools
     piezobench export-controller NAME [--scenario FILE] -o K.fmu [--json]   a designed controller as an FMU
     piezobench export-ssp SCENARIO [--controller NAME] [--reference-input W] -o loop.ssp [--json] the closed loop as SSP 1.0
@@ -263,7 +263,19 @@ def cmd_design(args) -> int:
             option = f"--{exc.key.replace('loop_rate_hz', 'rate_hz').replace('_', '-')}: " if exc.key else ""
             raise UsageError(f"piezobench design: {option}{exc}") from None
         title = "Controller designs, judged on the design model and on the truth plant"
-    _print(design_report(compiled, truth_of(scenario, compiled)), args.json, title)
+    truth = truth_of(scenario, compiled)
+    report = design_report(compiled, truth)
+    if args.robust:
+        from piezobench.testbench.robust import design_robustness, summary_lines, uncertainty_of
+        report["robustness"] = design_robustness(compiled, truth, uncertainty_of(scenario))
+    if args.json or not args.robust:
+        _print(report, args.json, title)
+        return 0
+    robustness = report.pop("robustness")
+    _print(report, False, title)
+    print(f"Robustness over [uncertainty] {scenario.uncertainty}:")
+    for name, result in robustness.items():
+        print("\n".join(summary_lines(name, result)))
     return 0
 
 
@@ -618,6 +630,8 @@ def _parser() -> argparse.ArgumentParser:
                             choices=meta["choices"] or None,
                             help=f"{kind.id}: {toml_key(f)} (default {f.default!r}{' ' + meta['unit'] if meta['unit'] else ''})")
     sp.add_argument("--rate-hz", type=Bounded.of(Scenario, "loop_rate_hz"), help="controller sampling rate (default 20 kHz)")
+    sp.add_argument("--robust", action="store_true", help="add the robustness analysis over the scenario's "
+                    "[uncertainty] (robust-stability margin bounds, worst plant, sensitivity peak, delay margin)")
     sp.add_argument("--json", action="store_true", help="machine-readable output")
     sp.set_defaults(func=cmd_design)
 

@@ -30,7 +30,7 @@ __all__ = [
     "MAX_STEP_SAMPLES", "MODEL_SOURCES", "NAME_PATTERN", "OUTPUT_UNITS", "PERIODIC_TYPES", "PREISACH_DATA",
     "TIME_SERIES_FORMATS", "AmplifierConfig", "Command", "ControllerSpec", "DesignConfig",
     "LoopConfig", "OutputConfig", "PlantConfig", "Scenario",
-    "ScoringConfig", "SensorConfig", "config_field", "config_hash", "options_of", "toml_keys",
+    "ScoringConfig", "SensorConfig", "UncertaintyConfig", "config_field", "config_hash", "options_of", "toml_keys",
 ]
 
 #: Command types of ``[command] type``.
@@ -451,6 +451,34 @@ class LoopConfig:
 
 
 @dataclass(frozen=True)
+class UncertaintyConfig:
+    """The set of plants a design's robustness is analysed on (``[uncertainty]``,
+    :mod:`piezobench.testbench.robust`; ``piezobench design --robust``). Defaults: the shipped sweep's ranges.
+
+    Attributes
+    ----------
+    frequency_pct : (float, float)
+        Every mode's frequency range, % off the truth's (each mode its own value in it, or all together).
+    damping : (float, float)
+        Every mode's damping ratio range (widened to hold the mode's nominal damping).
+    static_gain_pct : (float, float)
+        The static gain's range, % off the truth's.
+    min_delay_samples, max_delay_samples : int
+        Computation delays analysed, samples (each one from min to max).
+    modes : str
+        ``each``: every mode's frequency moves on its own; ``together``: one factor on every mode (a beam's
+        length or modulus).
+    """
+
+    frequency_pct: tuple[float, ...] = _f(D.ROBUST_FREQUENCY_PCT, "numbers", "%", -50.0, 50.0)
+    damping: tuple[float, ...] = _f(D.ROBUST_DAMPING, "numbers", "", 0.0, 10.0)
+    static_gain_pct: tuple[float, ...] = _f(D.ROBUST_STATIC_GAIN_PCT, "numbers", "%", -90.0, 900.0)
+    min_delay_samples: int = _f(0, "integer", "", 0, 1000)
+    max_delay_samples: int = _f(D.ROBUST_MAX_DELAY_SAMPLES, "integer", "", 0, 1000)
+    modes: str = _f("each", "string", choices=("each", "together"))
+
+
+@dataclass(frozen=True)
 class OutputConfig:
     """What a run writes of its time series (``[output]``).
 
@@ -525,6 +553,8 @@ class Scenario:
     scoring : ScoringConfig
     loop : LoopConfig
     output : OutputConfig
+    uncertainty : UncertaintyConfig
+        The robustness analysis' set (``[uncertainty]``).
     custom_controllers : tuple of ControllerSpec
         The ``[[controller]]`` entries.
     controller_options : tuple of (str, options)
@@ -553,6 +583,7 @@ class Scenario:
     scoring: ScoringConfig = field(default=ScoringConfig(), metadata={"section": ScoringConfig})
     loop: LoopConfig = field(default=LoopConfig(), metadata={"section": LoopConfig})
     output: OutputConfig = field(default=OutputConfig(), metadata={"section": OutputConfig})
+    uncertainty: UncertaintyConfig = field(default=UncertaintyConfig(), metadata={"section": UncertaintyConfig})
     custom_controllers: tuple[ControllerSpec, ...] = ()
     controller_options: tuple[tuple[str, Any], ...] = ()
     duration_explicit: bool = False

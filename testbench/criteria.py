@@ -16,7 +16,7 @@ from collections.abc import Mapping
 from piezobench.testbench.config import _f
 from piezobench.testbench.scoring import SCORE_KEYS
 
-__all__ = ["SIGNED_SCORES", "Criteria", "failed_criteria", "loop_stable", "passed", "pole_text", "unstable_note"]
+__all__ = ["LOOP_CRITERIA", "SIGNED_SCORES", "Criteria", "failed_criteria", "loop_stable", "passed", "pole_text", "unstable_note"]
 
 #: Range of a ``max_<score>`` bound: any finite number >= 0 (a score's unit is in its name).
 _BOUND_RANGE = (0.0, 1e300)
@@ -30,7 +30,16 @@ def _criteria_fields() -> list:
     for key in SCORE_KEYS:
         out.append((f"max_{key}", float | None, _f(None, "number", "", *_BOUND_RANGE,
                                                       doc=f"largest {'|' + key + '|' if key in SIGNED_SCORES else key}")))
+    out.append(("max_sensitivity_peak_db", float | None,
+                _f(None, "number", "dB", -1e300, 1e300, doc="largest sensitivity peak on the truth (sweep files)")))
+    out.append(("min_delay_margin_samples", float | None,
+                _f(None, "number", "samples", *_BOUND_RANGE, doc="smallest delay margin on the truth (sweep files)")))
     return out
+
+
+#: Criteria on a sample's loop on the truth (the sweep's columns ``sensitivity_peak_db``, ``delay_margin_samples``,
+#: :func:`piezobench.testbench.sweep.loop_robustness`), not on a run's scores: sweep files only.
+LOOP_CRITERIA = ("max_sensitivity_peak_db", "min_delay_margin_samples")
 
 
 #: Pass criteria of a run (``[criteria]``): ``stable`` and ``max_<score>`` for every score of summary.csv.
@@ -40,7 +49,8 @@ Criteria.__doc__ = """Pass criteria of one run (``[criteria]``).
 
 A run passes if it is stable (when ``stable``) and every given ``max_<score>`` holds: the score is a
 number no larger than the bound (its magnitude for the :data:`SIGNED_SCORES`; a NaN score, e.g. a settling
-time that was never verified, fails).
+time that was never verified, fails). Sweep files also take the :data:`LOOP_CRITERIA`
+(``max_sensitivity_peak_db``, ``min_delay_margin_samples``), judged on each sample's loop on the truth.
 """
 
 
@@ -99,7 +109,11 @@ def failed_criteria(row: Mapping, criteria) -> list[str]:
                         f"stable: left its bounds at t = {unbounded:.4g} s")
     for f in dataclasses.fields(criteria):
         bound = getattr(criteria, f.name)
-        if f.name.startswith("max_") and bound is not None:
+        if f.name == "min_delay_margin_samples" and bound is not None:
+            value = row["delay_margin_samples"]
+            if not value >= bound:  # NaN (no loop) fails
+                failures.append(f"delay_margin_samples {value:.3g} < {bound:g}")
+        elif f.name.startswith("max_") and bound is not None:
             key = f.name[len("max_"):]
             value, name = row[key], key
             number = isinstance(value, (int, float)) and not isinstance(value, bool)

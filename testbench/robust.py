@@ -412,6 +412,20 @@ def mu_grid(uset: UncertaintySet, fs_hz: float) -> np.ndarray:
     return np.unique(np.concatenate(grid))
 
 
+def _scalar_real_mu(M, w: np.ndarray) -> tuple[float, float]:
+    """Real mu of a scalar ``M(jw)``: the largest ``|M|`` where ``Im M = 0`` (every sign change on the grid refined,
+    and w = 0), with its frequency in Hz."""
+    from piezobench.testbench.loopanalysis import evalfr
+    H = np.array([evalfr(M, x) for x in w])
+    best, at = abs(complex(np.squeeze(M(0j))).real), 0.0
+    for j in np.nonzero(np.sign(H.imag[:-1]) * np.sign(H.imag[1:]) < 0)[0]:
+        x = so.brentq(lambda v: evalfr(M, v).imag, w[j], w[j + 1], xtol=1e-12 * w[j])
+        value = abs(evalfr(M, x).real)
+        if value > best:
+            best, at = value, x / (2 * math.pi)
+    return float(best), float(at)
+
+
 def mu_bound(uset: UncertaintySet, feedback: tuple, fs_hz: float, delay: int) -> dict:
     """The peak over frequency of ab13md's upper bound on mu, and the certified margin it gives.
 
@@ -432,18 +446,18 @@ def mu_bound(uset: UncertaintySet, feedback: tuple, fs_hz: float, delay: int) ->
     w = mu_grid(uset, fs_hz)
     from piezobench.testbench.loopanalysis import freqresp
     H = freqresp(M, w)
-    nw, x, peak, at = len(channels), None, 0.0, math.nan
+    nw, peak, at = len(channels), 0.0, math.nan
+    if nw == 1:  # one real parameter: mu = |M| where M(jw) is real, else 0 (exact; ab13md would give 0 on a grid)
+        peak, at = _scalar_real_mu(M, w)
+        w = w[:0]
     for j in range(w.size):
         Z = np.asarray(H[:, :, j], dtype=complex)
-        try:
-            mu, _, _, x = ab13md(Z, [1] * nw, [1] * nw, x) if x is not None else ab13md(Z, [1] * nw, [1] * nw)
-        except Exception:  # noqa: BLE001 - SLICOT's arithmetic errors: a cold start, then the largest singular value
-            try:
-                mu, _, _, x = ab13md(Z, [1] * nw, [1] * nw)
-            except Exception:  # noqa: BLE001
-                mu, x = float(np.linalg.svd(Z, compute_uv=False)[0]), None
+        try:  # no warm start: a previous frequency's scalings sent the bound astray near sharp resonances
+            mu = float(ab13md(Z, [1] * nw, [1] * nw)[0])
+        except Exception:  # noqa: BLE001 - SLICOT's arithmetic errors: the largest singular value bounds mu too
+            mu = float(np.linalg.svd(Z, compute_uv=False)[0])
         if mu > peak:
-            peak, at = float(mu), float(w[j] / (2 * math.pi))
+            peak, at = mu, float(w[j] / (2 * math.pi))
     if not nominal_stable:
         return {"mu_peak": peak, "mu_peak_hz": at, "k_lower": 0.0, "frequencies": int(w.size)}
     if peak <= 0.0:
@@ -554,3 +568,36 @@ def design_robustness(design, truth, uset_of, names=None, **options) -> dict:
             continue
         out[kind.report_name] = analyse(uset, matrices, design.fs_hz, **options)
     return out
+
+
+def uncertainty_of(scenario):
+    """``ModalPlant -> UncertaintySet`` of a scenario's ``[uncertainty]`` (its defaults without one)."""
+    return lambda modal: UncertaintySet.from_config(scenario.uncertainty, modal)
+
+
+def _number(value: float, digits: int = 3) -> str:
+    return "none found" if value is None or (isinstance(value, float) and math.isinf(value)) else f"{value:.{digits}g}"
+
+
+def summary_lines(name: str, result: dict) -> list[str]:
+    """Markdown-friendly lines of one loop's :func:`analyse` result (the CLI, report.md and the sweep report)."""
+    if "error" in result:
+        return [f"- {name}: {result['error']}"]
+    lines = [f"- **{name}**: robust-stability margin k in [{_number(result['k_lower'])}, {_number(result['k_upper'])}]"
+             f" (lower: mu bound, certified; upper: worst-case search, up to k = {result['k_max']:.3g}); "
+             + ("robustly stable on the set" if result["robustly_stable"] else "NOT certified robustly stable on the set")
+             + ("" if result.get("consistent", True) else " (the bounds cross: the mu model's approximation failed)")]
+    plant = result["worst_plant"]
+    if plant is not None:
+        moved = {k: v for k, v in plant.items() if k in {p["name"] for p in result["parameters"]}}
+        lines.append("  - destabilising plant found: " + ", ".join(f"{k} = {v:.4g}" for k, v in moved.items())
+                     + f", delay {plant['delay_samples']} samples")
+    if result["most_influential"] is not None:
+        margins = sorted(result["parameter_margins"].items(), key=lambda kv: kv[1])
+        lines.append("  - each parameter alone: " + ", ".join(f"{k} k = {_number(v)}" for k, v in margins[:4])
+                     + f" (matters most: {result['most_influential']})")
+    if "sensitivity_peak_db" in result:
+        s, dm = result["sensitivity_peak_db"], result["delay_margin_samples"]
+        peak = "inf (the set holds an unstable loop)" if math.isinf(s["value"]) else f"{s['value']:.3g} dB"
+        lines.append(f"  - over the set: worst sensitivity peak {peak}, smallest delay margin {dm['value']:.3g} samples")
+    return lines

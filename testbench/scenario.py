@@ -34,14 +34,14 @@ from piezobench import defaults as D
 from piezobench.errors import ScenarioError
 from piezobench.files import read_user_file
 from piezobench.testbench import kinds
-from piezobench.testbench.criteria import Criteria
+from piezobench.testbench.criteria import LOOP_CRITERIA, Criteria
 from piezobench.testbench.tomlschema import (
     NAME_EXPECTED, Table, describe, field_of, is_name, read_toml, section, variant_keys_check,
 )
 from piezobench.testbench.config import (
     COMMAND_TYPES, MAX_RUN_SAMPLES, MAX_STEP_SAMPLES, AmplifierConfig,
     Command, ControllerSpec, DesignConfig, LoopConfig, OutputConfig, PlantConfig, Scenario, ScoringConfig,
-    SensorConfig, toml_keys,
+    SensorConfig, UncertaintyConfig, toml_keys,
 )
 
 
@@ -56,7 +56,7 @@ DEFAULT_REACH_UM = 855.76
 #: Smallest step or periodic amplitude scored, um (below the sensor's resolution a step has no shape).
 MIN_AMPLITUDE_UM = 1e-3
 _TOP_SECTIONS = {"sensor": SensorConfig, "amplifier": AmplifierConfig, "scoring": ScoringConfig,
-                 "loop": LoopConfig, "output": OutputConfig}
+                 "loop": LoopConfig, "output": OutputConfig, "uncertainty": UncertaintyConfig}
 _TOP_KEYS = ("name", "description", "controllers", "loop_rate_hz", "duration_s", "command", "plant",
              "controller", "controller_options", "criteria") + tuple(_TOP_SECTIONS)
 
@@ -181,13 +181,18 @@ def _parse_criteria(file: str, data: Any, controllers: Sequence[str]) -> tuple[t
     """``[criteria]``: the keys of :class:`~.criteria.Criteria` apply to every controller of the scenario;
     a ``[criteria.<controller>]`` table overrides them for that controller. Returns ``(controller,
     Criteria)`` pairs, one per controller run."""
-    keys = toml_keys(Criteria)
+    keys = tuple(k for k in toml_keys(Criteria) if k not in LOOP_CRITERIA)
     table = Table(data, "criteria", file, keys + tuple(c for c in controllers if c not in keys))
     shared = {k: v for k, v in table.data.items() if k in keys}
     section(Criteria, shared, "criteria", file)  # the shared keys, blamed where they are written
     out = []
     for name in controllers:
         own = table.data.get(name, {})
+        for key in LOOP_CRITERIA:
+            if isinstance(own, dict) and key in own:
+                raise ScenarioError(file, f"criteria.{name}.{key}", f"key '{key}', a sweep file's criterion",
+                                    "one of a run's criteria (the loop's sensitivity peak and delay margin are judged "
+                                    "per sample by a sweep, and reported by piezobench design --robust)")
         section(Criteria, own, f"criteria.{name}", file)
         out.append((name, section(Criteria, {**shared, **own}, f"criteria.{name}", file)))
     return tuple(out)
@@ -276,6 +281,19 @@ def _default_duration(command: Command, scoring: ScoringConfig) -> float:
     return D.STEP_DURATION_S
 
 
+def _check_uncertainty(file: str, unc: UncertaintyConfig) -> None:
+    """``[uncertainty]``: each range two numbers, low <= high, a frequency range and a gain range holding 0."""
+    for key in ("frequency_pct", "damping", "static_gain_pct"):
+        pair = getattr(unc, key)
+        if len(pair) != 2 or pair[0] > pair[1]:
+            raise ScenarioError(file, f"uncertainty.{key}", str(list(pair)), "a range [low, high] with low <= high")
+        if key != "damping" and not pair[0] <= 0.0 <= pair[1]:
+            raise ScenarioError(file, f"uncertainty.{key}", str(list(pair)), "a range holding 0 (the truth's value)")
+    if unc.min_delay_samples > unc.max_delay_samples:
+        raise ScenarioError(file, "uncertainty.max_delay_samples", str(unc.max_delay_samples),
+                            f"at least min_delay_samples = {unc.min_delay_samples}")
+
+
 def _parse(file: str, data: dict, raw: bytes, source: Path | None, default_name: str) -> Scenario:
     top = Table(data, "", file, _TOP_KEYS)
     data, moved = _moved_options(file, data)
@@ -287,6 +305,7 @@ def _parse(file: str, data: dict, raw: bytes, source: Path | None, default_name:
     sections = {key: section(cls, data.get(key, {}), key, file) for key, cls in _TOP_SECTIONS.items()
                 if key != "amplifier"}
     sections["amplifier"] = _parse_amplifier(file, data.get("amplifier", {}), plant)
+    _check_uncertainty(file, sections["uncertainty"])
 
     entries = data.get("controller", [])
     if not isinstance(entries, list):

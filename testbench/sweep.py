@@ -56,12 +56,13 @@ from piezobench.testbench.scoring import SCORE_KEYS, SCORE_TEXT_KEYS
 from piezobench.testbench.sweepfile import Sample, SweepConfig, load_sweep, samples_of
 from piezobench.testbench.truth import TruthAnalysis
 
-__all__ = ["FMU_PARAMETERS", "RUN_COLUMNS", "SweepContext", "influence", "modal_zoh", "passed", "run_chunk", "run_sweep",
+__all__ = ["FMU_PARAMETERS", "RUN_COLUMNS", "SweepContext", "influence", "loop_robustness", "modal_zoh", "passed", "run_chunk", "run_sweep",
            "sample_plant", "wilson_interval", "write_report", "yields"]
 
 #: Columns of a run's row after the parameters: the scores of summary.csv, then the sweep's own.
 RUN_COLUMNS = SCORE_KEYS + SCORE_TEXT_KEYS + ("steps", "duration_s", "duration_extended", "settling_verify_s",
-                                              "unbounded_at_s", "max_pole_magnitude", "stable", "passed")
+                                              "unbounded_at_s", "max_pole_magnitude", "sensitivity_peak_db",
+                                              "delay_margin_samples", "stable", "passed")
 #: Parameters that change the truth plant (the FMU's parameters).
 FMU_PARAMETERS = ("frequency_pct", "frequency_scale_pct", "damping", "static_gain_pct")
 _PARTS = "parts"
@@ -216,6 +217,22 @@ def _sample_scenario(sweep: SweepConfig, values: dict, sample: Sample):
     return replace(sc, sensor=sensor, amplifier=amplifier, loop=loop)
 
 
+def loop_robustness(modal, feedback: tuple | None, sc) -> dict:
+    """A sample's ``sensitivity_peak_db`` and ``delay_margin_samples`` on its truth (the sampled modes, the
+    scenario's delay; :func:`~piezobench.testbench.loopanalysis.sensitivity_peak_db`,
+    :func:`~piezobench.testbench.loopanalysis.delay_margin_samples`): ``inf`` and 0 for an unstable loop, NaN for
+    a feed-forward controller (no loop)."""
+    if feedback is None:
+        return {"sensitivity_peak_db": math.nan, "delay_margin_samples": math.nan}
+    import control as ct
+    from piezobench.testbench.loopanalysis import delay_margin_samples, sampled_loop, sensitivity_peak_db
+    A, B, C = modal_zoh(modal, sc.loop_period_s)
+    G = ct.ss(A, B, C, np.zeros((1, 1)), sc.loop_period_s)
+    L = sampled_loop(G, ct.ss(*feedback, sc.loop_period_s), sc.loop_rate_hz, sc.loop.computation_delay_samples)
+    return {"sensitivity_peak_db": sensitivity_peak_db(L, n=D.ROBUST_GRID_POINTS),
+            "delay_margin_samples": delay_margin_samples(L, n=D.ROBUST_GRID_POINTS)}
+
+
 def _run_sample(ctx: SweepContext, sample: Sample) -> tuple[list[dict], float]:
     """Every controller's row for one sample, and the time spent in the loops (s)."""
     sweep = ctx.sweep
@@ -235,9 +252,10 @@ def _run_sample(ctx: SweepContext, sample: Sample) -> tuple[list[dict], float]:
         summary = run.row
         unbounded = run.unbounded_at_s
         row = {"sample": sample.index, "controller": name, **values,
-               **{k: summary[k] for k in RUN_COLUMNS[:-4]},
+               **{k: summary[k] for k in RUN_COLUMNS[:-6]},
                "unbounded_at_s": math.nan if unbounded is None else float(unbounded),
-               "max_pole_magnitude": run.max_pole_magnitude}
+               "max_pole_magnitude": run.max_pole_magnitude,
+               **loop_robustness(modal, runner.controller_matrices(sc, name, design), sc)}
         row["stable"] = summary["stable"]
         row["passed"] = passed(row, sweep.criteria)
         rows.append(row)
@@ -273,16 +291,19 @@ def run_chunk(ctx: SweepContext, samples: list[Sample]) -> tuple[list[dict], flo
 def _check_frequencies(sweep: SweepConfig, truth: TruthAnalysis) -> None:
     """Every sampled mode stays below half the loop rate and the modes stay in order."""
     spec = next((s for s in sweep.vary if s.name == "frequency_pct"), None)
-    if spec is None:
+    scale = next((s for s in sweep.vary if s.name == "frequency_scale_pct"), None)
+    if spec is None and scale is None:
         return
     f = truth.spec.modal.frequencies_hz
-    low, high = (1.0 + np.array(spec.extremes) / 100.0)
+    low, high = (1.0 + np.array(spec.extremes if spec is not None else (0.0, 0.0)) / 100.0)
+    common = 1.0 + max(scale.extremes if scale is not None else (0.0,)) / 100.0
     nyquist = sweep.scenario.loop_rate_hz / 2.0
     file = str(sweep.source)
-    if f[-1] * high >= nyquist:
-        raise ScenarioError(file, "vary.frequency_pct", f"mode {len(f)} up to {f[-1] * high:g} Hz",
+    if f[-1] * high * common >= nyquist:
+        key = "vary.frequency_pct" if spec is not None else "vary.frequency_scale_pct"
+        raise ScenarioError(file, key, f"mode {len(f)} up to {f[-1] * high * common:g} Hz",
                             f"modes below half the loop rate ({nyquist:g} Hz)")
-    if spec.modes == "each" and np.any(f[1:] * low <= f[:-1] * high):
+    if spec is not None and spec.modes == "each" and np.any(f[1:] * low <= f[:-1] * high):
         raise ScenarioError(file, "vary.frequency_pct", f"a range that lets modes swap order (nominal {f.round(1)} Hz)",
                             "a range that keeps every mode below the next")
 

@@ -87,6 +87,9 @@ def _range(kind: str, unit: str, low: float, high: float, open_low: bool = False
 PARAMETERS = (
     Parameter("frequency_pct", _range("number", "%", -50.0, 50.0), per_mode=True,
               doc="each mode's natural frequency, percent off the nominal; the static gain is kept"),
+    Parameter("frequency_scale_pct", _range("number", "%", -50.0, 50.0),
+              doc="one factor on every mode's frequency (a beam's length or modulus: the modes move together), "
+                  "percent, on top of frequency_pct; the static gain is kept"),
     Parameter("damping", _meta(PlantConfig, "damping"), per_mode=True, doc="modal damping ratio"),
     Parameter("static_gain_pct", _range("number", "%", -90.0, 900.0),
               doc="the whole plant's output (linear and hysteretic part), percent off the nominal"),
