@@ -273,7 +273,7 @@ def cmd_design(args) -> int:
         return 0
     robustness = report.pop("robustness")
     _print(report, False, title)
-    print(f"Robustness over [uncertainty] {scenario.uncertainty}:")
+    print(f"Robustness over [uncertainty] {scenario.uncertainty or '(defaults)'}:")
     for name, result in robustness.items():
         print("\n".join(summary_lines(name, result)))
     return 0

@@ -553,8 +553,9 @@ class Scenario:
     scoring : ScoringConfig
     loop : LoopConfig
     output : OutputConfig
-    uncertainty : UncertaintyConfig
-        The robustness analysis' set (``[uncertainty]``).
+    uncertainty : UncertaintyConfig or None
+        The robustness analysis' set (``[uncertainty]``; None without one: ``design --robust`` then uses the
+        defaults, and report.md has no robustness section).
     custom_controllers : tuple of ControllerSpec
         The ``[[controller]]`` entries.
     controller_options : tuple of (str, options)
@@ -583,7 +584,7 @@ class Scenario:
     scoring: ScoringConfig = field(default=ScoringConfig(), metadata={"section": ScoringConfig})
     loop: LoopConfig = field(default=LoopConfig(), metadata={"section": LoopConfig})
     output: OutputConfig = field(default=OutputConfig(), metadata={"section": OutputConfig})
-    uncertainty: UncertaintyConfig = field(default=UncertaintyConfig(), metadata={"section": UncertaintyConfig})
+    uncertainty: UncertaintyConfig | None = field(default=None, metadata={"section": UncertaintyConfig})
     custom_controllers: tuple[ControllerSpec, ...] = ()
     controller_options: tuple[tuple[str, Any], ...] = ()
     duration_explicit: bool = False

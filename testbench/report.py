@@ -30,6 +30,7 @@ from piezobench import defaults as D
 from piezobench.atomic import save_figure_atomic, write_csv_atomic, write_text_atomic
 from piezobench.testbench import kinds
 from piezobench.testbench.criteria import pole_text
+from piezobench.testbench.robust import robustness_section
 from piezobench.testbench.scoring import SETTLING_VERIFY_S
 
 if TYPE_CHECKING:  # matplotlib is imported only when a figure is drawn (a warm rerun draws none)
@@ -578,6 +579,7 @@ def write_report_md(summary: pd.DataFrame, plots: Mapping[str, str | Path], out_
                   "designed on, on the truth plant's linear model (all its modes) and on the truth with one sample "
                   "of computation delay (dense frequency grid, cross-checked by scaling the gain until a closed-loop "
                   "pole reaches |z| = 1).", "", markdown_table(margins), ""]
+    parts += robustness_section(designs)
     parts += ["## Metrics", ""]
     parts += [f"- `{key}`: {text.format(verify_ms=1e3 * SETTLING_VERIFY_S)}" for key, text in METRICS.items()]
     parts.append("")

@@ -50,7 +50,8 @@ import scipy.optimize as so
 from piezobench import defaults as D
 from piezobench.models.modal import ModalPlant
 
-__all__ = ["Parameter", "UncertaintySet", "analyse", "design_robustness", "uncertain_loop"]
+__all__ = ["Parameter", "UncertaintySet", "analyse", "design_robustness", "loop_robustness", "robustness_section",
+           "summary_lines", "sweep_robustness", "uncertain_loop", "uncertainty_of"]
 
 
 @dataclass(frozen=True)
@@ -572,7 +573,27 @@ def design_robustness(design, truth, uset_of, names=None, **options) -> dict:
 
 def uncertainty_of(scenario):
     """``ModalPlant -> UncertaintySet`` of a scenario's ``[uncertainty]`` (its defaults without one)."""
-    return lambda modal: UncertaintySet.from_config(scenario.uncertainty, modal)
+    from piezobench.testbench.config import UncertaintyConfig
+    config = scenario.uncertainty if scenario.uncertainty is not None else UncertaintyConfig()
+    return lambda modal: UncertaintySet.from_config(config, modal)
+
+
+def robustness_section(designs) -> list[str]:
+    """report.md's "Robustness" lines: every design report that carries an analysis (``robustness``)."""
+    lines = []
+    for i, design in enumerate(designs, 1):
+        results = design.get("robustness") if isinstance(design, dict) else None
+        if isinstance(results, dict):
+            lines += [f"Design {i}:", ""]
+            for name, result in results.items():
+                lines += summary_lines(name, result) if isinstance(result, dict) else []
+            lines.append("")
+    if not lines:
+        return []
+    return ["## Robustness", "", "Robust-stability margin k over the scenario's `[uncertainty]` set (k = 1: the set "
+            "itself; lower bound certified by a mu upper bound, upper bound by the destabilising plant a worst-case "
+            "search found on the exact sampled loop), each parameter's own margin, and the worst sensitivity peak and "
+            "delay margin over the set (docs/design_notes.md, \"Robustness analysis\").", "", *lines]
 
 
 def _number(value: float, digits: int = 3) -> str:
@@ -601,3 +622,31 @@ def summary_lines(name: str, result: dict) -> list[str]:
         peak = "inf (the set holds an unstable loop)" if math.isinf(s["value"]) else f"{s['value']:.3g} dB"
         lines.append(f"  - over the set: worst sensitivity peak {peak}, smallest delay margin {dm['value']:.3g} samples")
     return lines
+
+
+def loop_robustness(modal, feedback: tuple | None, sc) -> dict:
+    """A sample's ``sensitivity_peak_db`` and ``delay_margin_samples`` on its truth (the sampled modes, the
+    scenario's delay; :func:`~piezobench.testbench.loopanalysis.sensitivity_peak_db`,
+    :func:`~piezobench.testbench.loopanalysis.delay_margin_samples`): ``inf`` and 0 for an unstable loop, NaN for
+    a feed-forward controller (no loop)."""
+    if feedback is None:
+        return {"sensitivity_peak_db": math.nan, "delay_margin_samples": math.nan}
+    import control as ct
+    from piezobench.testbench.loopanalysis import delay_margin_samples, sampled_loop, sensitivity_peak_db
+    from piezobench.testbench.sweep import modal_zoh
+    A, B, C = modal_zoh(modal, sc.loop_period_s)
+    G = ct.ss(A, B, C, np.zeros((1, 1)), sc.loop_period_s)
+    L = sampled_loop(G, ct.ss(*feedback, sc.loop_period_s), sc.loop_rate_hz, sc.loop.computation_delay_samples)
+    return {"sensitivity_peak_db": sensitivity_peak_db(L, n=D.ROBUST_GRID_POINTS),
+            "delay_margin_samples": delay_margin_samples(L, n=D.ROBUST_GRID_POINTS)}
+
+
+def sweep_robustness(sweep, design, truth, say=None) -> dict | None:
+    """With the sweep file's ``robustness = true``: the nominal designs' robustness over its ranges, else None."""
+    if not sweep.robustness:
+        return None
+    if say is not None:
+        say("robustness analysis of the nominal designs over the sweep's ranges")
+    delay = sweep.scenario.loop.computation_delay_samples
+    return design_robustness(design, truth, lambda modal: UncertaintySet.from_sweep(sweep, modal, delay),
+                             names=sweep.controllers)

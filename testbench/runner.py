@@ -490,8 +490,11 @@ def design_reports(runs: list[Run]) -> dict[str, DesignReport]:
     for run in runs:
         key = f"{run.design.key}-{run.truth.key}"
         if key not in reports:
-            reports[key] = DesignReport(key, run.scenario.plant, design_report(run.design, run.truth),
-                                        run.design.robustness)
+            entry = design_report(run.design, run.truth)
+            if run.scenario.uncertainty is not None:  # [uncertainty]: the robustness analysis (report.md)
+                from piezobench.testbench.robust import design_robustness, uncertainty_of
+                entry["robustness"] = design_robustness(run.design, run.truth, uncertainty_of(run.scenario))
+            reports[key] = DesignReport(key, run.scenario.plant, entry, run.design.robustness)
     return reports
 
 

@@ -303,9 +303,11 @@ def _parse(file: str, data: dict, raw: bytes, source: Path | None, default_name:
     command = _parse_command(file, data["command"], base)
     plant = _parse_plant(file, data.get("plant", {}), base)
     sections = {key: section(cls, data.get(key, {}), key, file) for key, cls in _TOP_SECTIONS.items()
-                if key != "amplifier"}
+                if key not in ("amplifier", "uncertainty")}
     sections["amplifier"] = _parse_amplifier(file, data.get("amplifier", {}), plant)
-    _check_uncertainty(file, sections["uncertainty"])
+    if "uncertainty" in data:
+        sections["uncertainty"] = section(UncertaintyConfig, data["uncertainty"], "uncertainty", file)
+        _check_uncertainty(file, sections["uncertainty"])
 
     entries = data.get("controller", [])
     if not isinstance(entries, list):

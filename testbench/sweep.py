@@ -51,12 +51,13 @@ from piezobench.models.plant import PlantSpec
 from piezobench.testbench import daskcluster, runner
 from piezobench.testbench.catalog import shipped
 from piezobench.testbench.criteria import passed
+from piezobench.testbench.robust import loop_robustness, sweep_robustness
 from piezobench.testbench.designcache import CompiledDesign
 from piezobench.testbench.scoring import SCORE_KEYS, SCORE_TEXT_KEYS
 from piezobench.testbench.sweepfile import Sample, SweepConfig, load_sweep, samples_of
 from piezobench.testbench.truth import TruthAnalysis
 
-__all__ = ["FMU_PARAMETERS", "RUN_COLUMNS", "SweepContext", "influence", "loop_robustness", "modal_zoh", "passed", "run_chunk", "run_sweep",
+__all__ = ["FMU_PARAMETERS", "RUN_COLUMNS", "SweepContext", "influence", "modal_zoh", "passed", "run_chunk", "run_sweep",
            "sample_plant", "wilson_interval", "write_report", "yields"]
 
 #: Columns of a run's row after the parameters: the scores of summary.csv, then the sweep's own.
@@ -215,22 +216,6 @@ def _sample_scenario(sweep: SweepConfig, values: dict, sample: Sample):
     loop = replace(sc.loop, computation_delay_samples=int(values.get("computation_delay_samples",
                                                                      sc.loop.computation_delay_samples)))
     return replace(sc, sensor=sensor, amplifier=amplifier, loop=loop)
-
-
-def loop_robustness(modal, feedback: tuple | None, sc) -> dict:
-    """A sample's ``sensitivity_peak_db`` and ``delay_margin_samples`` on its truth (the sampled modes, the
-    scenario's delay; :func:`~piezobench.testbench.loopanalysis.sensitivity_peak_db`,
-    :func:`~piezobench.testbench.loopanalysis.delay_margin_samples`): ``inf`` and 0 for an unstable loop, NaN for
-    a feed-forward controller (no loop)."""
-    if feedback is None:
-        return {"sensitivity_peak_db": math.nan, "delay_margin_samples": math.nan}
-    import control as ct
-    from piezobench.testbench.loopanalysis import delay_margin_samples, sampled_loop, sensitivity_peak_db
-    A, B, C = modal_zoh(modal, sc.loop_period_s)
-    G = ct.ss(A, B, C, np.zeros((1, 1)), sc.loop_period_s)
-    L = sampled_loop(G, ct.ss(*feedback, sc.loop_period_s), sc.loop_rate_hz, sc.loop.computation_delay_samples)
-    return {"sensitivity_peak_db": sensitivity_peak_db(L, n=D.ROBUST_GRID_POINTS),
-            "delay_margin_samples": delay_margin_samples(L, n=D.ROBUST_GRID_POINTS)}
 
 
 def _run_sample(ctx: SweepContext, sample: Sample) -> tuple[list[dict], float]:
@@ -524,7 +509,7 @@ def run_sweep(path, out_dir=None, samples: int | None = None, workers: int | Non
         try:
             write_bytes_atomic(out / "sweep.parquet", buffer.getvalue())
             write_csv_atomic(table, out / "sweep.csv")
-            write_report(table, sweep, design, out)
+            write_report(table, sweep, design, out, sweep_robustness(sweep, design, truth, say))
         except OSError as exc:  # e.g. a plot's name taken by a link since (atomic writers refuse it), a full disk
             from piezobench.testbench.output import OutputError
             raise OutputError(f"{exc.filename or out}: cannot write the sweep's results ({exc.strerror or exc}); "
@@ -645,8 +630,10 @@ def yields(table: pd.DataFrame, controllers) -> pd.DataFrame:
     return pd.DataFrame(rows)
 
 
-def write_report(table: pd.DataFrame, sweep: SweepConfig, design: CompiledDesign, out: Path) -> Path:
-    """``out/report.md``: yield per controller (Wilson 95 % interval), score percentiles, influence, plots."""
+def write_report(table: pd.DataFrame, sweep: SweepConfig, design: CompiledDesign, out: Path,
+                 robustness: dict | None = None) -> Path:
+    """``out/report.md``: yield per controller (Wilson 95 % interval), score percentiles, influence, plots, and
+    ``robustness`` (:func:`piezobench.testbench.robust.design_robustness` of the nominal designs), if given."""
     criteria = [f"{f.name[4:]} <= {getattr(sweep.criteria, f.name):g}" for f in dataclasses.fields(sweep.criteria)
                 if f.name.startswith("max_") and getattr(sweep.criteria, f.name) is not None]
     if sweep.criteria.stable:
@@ -688,5 +675,12 @@ def write_report(table: pd.DataFrame, sweep: SweepConfig, design: CompiledDesign
             figures.append(f"No {key} in this sweep (a {sweep.scenario.command.type} command).")
     if _plot_influence(table, sweep, score, infl, out / "influence.png"):
         figures.append("![score vs the most influential parameter](influence.png)")
+    if robustness:
+        from piezobench.testbench.robust import summary_lines
+        lines += ["", "## Robustness of the nominal designs over the sweep's ranges", "",
+                  "Robust-stability margin k (k = 1: the sweep's ranges; lower bound certified by a mu upper bound, "
+                  "upper bound by the destabilising plant a worst-case search found), each parameter's own margin, "
+                  "worst sensitivity peak and delay margin (docs/design_notes.md, \"Robustness analysis\").", ""]
+        lines += [x for name, result in robustness.items() for x in summary_lines(name, result)]
     lines += ["", "## Figures", "", *[x for f in figures for x in (f, "")]]
     return write_text_atomic(out / "report.md", "\n".join(lines))

@@ -241,6 +241,9 @@ class SweepConfig:
     redesign : bool
         ``false``: the controllers are designed once on the nominal design model; ``true``: per sample, on
         the design model calibrated to the sample's mode frequencies and damping.
+    robustness : bool
+        Add the robustness analysis of the nominal designs over the sweep's ranges to the report
+        (:mod:`piezobench.testbench.robust`; minutes per controller).
     vary : tuple of ParameterSpec
         What varies, in :data:`PARAMETERS` order.
     criteria : Criteria
@@ -258,6 +261,7 @@ class SweepConfig:
     samples: int = _f(D.SWEEP_SAMPLES, "integer", "", 1, MAX_SAMPLES, types=("random",))
     seed: int = _f(D.SWEEP_SEED, "integer", "", 0, 2**63 - 1)
     redesign: bool = _f(False, "boolean")
+    robustness: bool = _f(False, "boolean")
     vary: tuple[ParameterSpec, ...] = ()
     criteria: Criteria = field(default=Criteria(), metadata={"section": Criteria})
     bounds: BoundsConfig = field(default=BoundsConfig(), metadata={"section": BoundsConfig})
@@ -447,7 +451,7 @@ def _parse(file: str, data: dict, raw: bytes, source: Path, samples: int | None)
     sweep = SweepConfig(
         name=name, scenario=scenario, description=top.read(fields["description"]), controllers=controllers,
         method=method, samples=top.read(fields["samples"]), seed=top.read(fields["seed"]),
-        redesign=top.read(fields["redesign"]), vary=vary,
+        redesign=top.read(fields["redesign"]), robustness=top.read(fields["robustness"]), vary=vary,
         criteria=section(Criteria, data.get("criteria", {}), "criteria", file),
         bounds=section(BoundsConfig, data.get("bounds", {}), "bounds", file),
         source=source, sweep_hash=hashlib.sha256(raw).hexdigest())
