@@ -442,3 +442,32 @@ def test_the_documented_custom_controller_is_the_shipped_file_and_stable_on_the_
     assert row["stable"] and row["max_pole_magnitude"] < 1.0
     assert math.isfinite(row["settling_time_s"]) and row["overshoot_pct"] < 2.0
     assert 0.0 < row["peak_voltage_V"] < 60.0  # inside the amplifier's range
+
+
+@pytest.mark.parametrize("text, key, expected", [
+    ("[uncertainty]\nfrequency_pct = [5.0, 10.0]", "uncertainty.frequency_pct", "a range holding 0"),
+    ("[uncertainty]\ndamping = [0.03, 0.01]", "uncertainty.damping", "low <= high"),
+    ("[uncertainty]\nstatic_gain_pct = [-10.0]", "uncertainty.static_gain_pct", "a range [low, high]"),
+    ("[uncertainty]\nmin_delay_samples = 2\nmax_delay_samples = 1", "uncertainty.max_delay_samples",
+     "at least min_delay_samples"),
+    ('[uncertainty]\nmodes = "all"', "uncertainty.modes", "each"),
+    ("[uncertainty]\nfrequncy_pct = [-1.0, 1.0]", "uncertainty.frequncy_pct", "'frequency_pct'"),
+    ("[criteria]\nmax_sensitivity_peak_db = 6.0", "criteria.max_sensitivity_peak_db", ""),
+    ("[criteria.hinf_cancel]\nmin_delay_margin_samples = 1.0", "criteria.hinf_cancel.min_delay_margin_samples",
+     "one of a run's criteria"),
+])
+def test_bad_uncertainty_and_loop_criteria_name_file_and_key(tmp_path, text, key, expected):
+    path = write(tmp_path, MINIMAL + "\n" + text + "\n", "u.toml")
+    with pytest.raises(ScenarioError) as info:
+        load_scenario(path)
+    assert info.value.key == key
+    assert expected in info.value.expected
+    assert str(info.value).startswith(f"{path}: {key}: found ")
+
+
+def test_uncertainty_table_is_read():
+    s = scenario_from_mapping({"command": {"type": "step", "amplitude_um": 10.0},
+                               "uncertainty": {"frequency_pct": [-5.0, 2.0], "modes": "together"}}, name="u")
+    assert s.uncertainty.frequency_pct == (-5.0, 2.0) and s.uncertainty.modes == "together"
+    assert s.uncertainty.max_delay_samples == 1  # the default
+    assert scenario_from_mapping({"command": {"type": "step", "amplitude_um": 10.0}}, name="u").uncertainty is None

@@ -76,6 +76,11 @@ def _write(tmp_path: Path, text: str, name: str = "sweep.toml") -> Path:
     ("[vary.amplifier_max_V]\nlow = 50\nhigh = 70", "vary.amplifier_max_V", "voltages in [0, 60] V"),
     ('controllers = ["hinf"]', "controllers[0]", "a controller of the base scenario"),
     ("samples = true", "samples", "an integer"),
+    ('[vary.frequency_scale_pct]\nlow = -5\nhigh = 5\nmodes = "all"', "vary.frequency_scale_pct.modes",
+     "no 'modes' key"),
+    ("[vary.frequency_scale_pct]\nlow = -60\nhigh = 5", "vary.frequency_scale_pct.low", "a value in [-50, 50] %"),
+    ("[criteria]\nmin_delay_margin_samples = -1", "criteria.min_delay_margin_samples", "a value in [0,"),
+    ("robustness = 1", "robustness", "a boolean"),
 ])
 def test_bad_sweep_file_is_rejected_naming_the_key(tmp_path, text, key, expected):
     path = _write(tmp_path, f'scenario = "{STEP}"\n' + text)
@@ -553,3 +558,32 @@ def test_a_clean_sweep_prints_nothing_after_its_yields(tmp_path):
     assert r.returncode == 0, r.stderr
     assert [line.split()[0] for line in r.stdout.splitlines()] == ["hinf_cancel", "pi_double_lead"]
     assert "Traceback" not in r.stderr and "ERROR" not in r.stderr, r.stderr
+
+
+def test_frequency_scale_moves_every_mode_together(tmp_path):
+    """``frequency_scale_pct`` multiplies every mode's frequency by one factor, on top of ``frequency_pct``; the
+    static gain is kept (so the sweep's plant and the robustness analysis' are the same)."""
+    from piezobench.models.modal import ModalPlant
+    from piezobench.testbench.sweep import sample_plant
+
+    class Truth:
+        modal = ModalPlant([100.0, 700.0], [0.01, 0.01], [1e-6, 1e-7])
+
+    sweep = load_sweep(_write(tmp_path, f'scenario = "{STEP}"\n[vary.frequency_scale_pct]\nlow = -5\nhigh = 5\n'))
+    assert sweep.columns == ("frequency_scale_pct",)
+    modal, parameters = sample_plant(Truth, {"frequency_scale_pct": -4.0, "frequency_pct_1": 2.0,
+                                             "frequency_pct_2": 0.0})
+    # exact products of the factors (one rounding each)
+    assert modal.frequencies_hz == pytest.approx([100.0 * 1.02 * 0.96, 700.0 * 0.96], rel=1e-15)
+    assert modal.static_gain_m_per_V == pytest.approx(Truth.modal.static_gain_m_per_V, rel=1e-12)
+    assert parameters["frequency_2"] == pytest.approx(672.0, rel=1e-15)
+
+
+def test_loop_criteria_judge_the_sample_columns():
+    from piezobench.testbench.criteria import Criteria, failed_criteria
+    criteria = Criteria(max_sensitivity_peak_db=6.0, min_delay_margin_samples=1.0)
+    row = {"stable": True, "max_pole_magnitude": 0.9, "sensitivity_peak_db": 7.5, "delay_margin_samples": 0.4}
+    assert failed_criteria(row, criteria) == ["sensitivity_peak_db 7.5 > 6", "delay_margin_samples 0.4 < 1"]
+    assert failed_criteria({**row, "sensitivity_peak_db": 5.0, "delay_margin_samples": 2.0}, criteria) == []
+    nan = float("nan")  # a feed-forward controller has no loop: both fail
+    assert len(failed_criteria({**row, "sensitivity_peak_db": nan, "delay_margin_samples": nan}, criteria)) == 2
