@@ -155,21 +155,22 @@ class UncertaintySet:
 
     @classmethod
     def from_sweep(cls, sweep, nominal: ModalPlant, delay_samples: int) -> UncertaintySet:
-        """The set of a sweep file's ``[vary]`` ranges (the extremes of each draw; fixed values and parameters the
-        sweep does not vary stay nominal, a fixed value off the nominal is the nominal's value); ``delay_samples``
-        is the base scenario's delay unless the sweep varies it."""
+        """The set of a sweep file's ``[vary]`` ranges: the extremes of each draw, widened to hold the nominal (a
+        parameter the sweep does not vary stays nominal; ``frequency_pct`` with ``modes = "all"`` is the shared
+        factor, composed with ``frequency_scale_pct``; damping varies mode by mode even with ``modes = "all"``, a
+        superset); ``delay_samples`` is the base scenario's delay unless the sweep varies it."""
         n = nominal.n_modes
         freq, zeta = [(0.0, 0.0)] * n, [(float(z), float(z)) for z in nominal.damping]
         gain, scale, delay = (0.0, 0.0), (0.0, 0.0), (delay_samples, delay_samples)
+        def times(a, b):  # two frequency factors, % off 1, composed
+            return 100.0 * ((1 + a / 100) * (1 + b / 100) - 1)
+
         for spec in sweep.vary:
             low, high = (float(x) for x in spec.extremes)
-            if spec.name == "frequency_pct":
-                if spec.modes == "all":
-                    scale = (min(low, 0.0), max(high, 0.0))
-                else:
-                    freq = [(min(low, 0.0), max(high, 0.0))] * n
-            elif spec.name == "frequency_scale_pct":
-                scale = (min(scale[0], low, 0.0), max(scale[1], high, 0.0))
+            if spec.name == "frequency_scale_pct" or (spec.name == "frequency_pct" and spec.modes == "all"):
+                scale = (times(scale[0], min(low, 0.0)), times(scale[1], max(high, 0.0)))
+            elif spec.name == "frequency_pct":
+                freq = [(min(low, 0.0), max(high, 0.0))] * n
             elif spec.name == "damping":
                 zeta = [(min(low, float(z)), max(high, float(z))) for z in nominal.damping]
             elif spec.name == "static_gain_pct":

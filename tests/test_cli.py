@@ -318,3 +318,22 @@ def test_a_reader_that_goes_away_is_no_traceback():
                            "sys.exit(main(['scenarios']))"], stdout=write, stderr=subprocess.PIPE, text=True)
     os.close(write)
     assert done.returncode == 1 and done.stderr == ""
+
+
+@pytest.mark.slow
+def test_design_robust_json_reports_both_bounds(capsys, tmp_path):
+    """``design --robust --json``: every feedback design's robustness over the scenario's [uncertainty] (a small
+    set, to keep the test short: the damping ranges and +-2 % gain, no frequency shift, no delay)."""
+    path = tmp_path / "u.toml"
+    path.write_text('[command]\ntype = "step"\namplitude_um = 100\n[uncertainty]\nfrequency_pct = [0.0, 0.0]\n'
+                    'damping = [0.01, 0.015]\nstatic_gain_pct = [-2.0, 2.0]\nmax_delay_samples = 0\n')
+    code, out, _ = run_cli(capsys, "design", "--scenario", str(path), "--robust", "--json")
+    assert code == 0
+    robustness = json.loads(out)["robustness"]
+    assert set(robustness) == {"hinf", "pi_double_lead"}
+    for result in robustness.values():
+        names = {p["name"] for p in result["parameters"]}
+        assert names == {"damping_1", "damping_2", "damping_3", "damping_4", "static_gain_pct"}
+        assert result["delay_samples"] == [0, 0]
+        assert result["consistent"] and result["k_lower"] is not None
+        assert result["most_influential"] is None or result["most_influential"] in names
