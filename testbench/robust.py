@@ -628,8 +628,9 @@ def summary_lines(name: str, result: dict) -> list[str]:
 def loop_robustness(modal, feedback: tuple | None, sc) -> dict:
     """A sample's ``sensitivity_peak_db`` and ``delay_margin_samples`` on its truth (the sampled modes, the
     scenario's delay; :func:`~piezobench.testbench.loopanalysis.sensitivity_peak_db`,
-    :func:`~piezobench.testbench.loopanalysis.delay_margin_samples`): ``inf`` and 0 for an unstable loop, NaN for
-    a feed-forward controller (no loop)."""
+    :func:`~piezobench.testbench.loopanalysis.delay_margin_samples`): ``inf`` and 0 for an unstable loop, NaN
+    without ``feedback`` (a feed-forward controller, or a sweep that sets no loop criterion: they cost ~0.5 s a
+    run)."""
     if feedback is None:
         return {"sensitivity_peak_db": math.nan, "delay_margin_samples": math.nan}
     import control as ct

@@ -50,7 +50,7 @@ from piezobench.files import read_json_object, read_user_file
 from piezobench.models.plant import PlantSpec
 from piezobench.testbench import daskcluster, runner
 from piezobench.testbench.catalog import shipped
-from piezobench.testbench.criteria import passed
+from piezobench.testbench.criteria import LOOP_CRITERIA, passed
 from piezobench.testbench.robust import loop_robustness, sweep_robustness
 from piezobench.testbench.designcache import CompiledDesign
 from piezobench.testbench.scoring import SCORE_KEYS, SCORE_TEXT_KEYS
@@ -227,6 +227,7 @@ def _run_sample(ctx: SweepContext, sample: Sample) -> tuple[list[dict], float]:
     sc = _sample_scenario(sweep, values, sample)
     fmu = _worker_fmu(ctx)
     rows, loop_s = [], 0.0
+    loop_columns = any(getattr(sweep.criteria, key) is not None for key in LOOP_CRITERIA)  # ~0.5 s a run: on demand
     for name in sweep.controllers:
         run = runner.Run(sc, name, design, fmu, truth, fmu_parameters=parameters,
                          bounds=(sweep.bounds.y_bound_um(sc.command), sweep.bounds.max_abs_V_eff_V))
@@ -240,7 +241,7 @@ def _run_sample(ctx: SweepContext, sample: Sample) -> tuple[list[dict], float]:
                **{k: summary[k] for k in RUN_COLUMNS[:-6]},
                "unbounded_at_s": math.nan if unbounded is None else float(unbounded),
                "max_pole_magnitude": run.max_pole_magnitude,
-               **loop_robustness(modal, runner.controller_matrices(sc, name, design), sc)}
+               **loop_robustness(modal, runner.controller_matrices(sc, name, design) if loop_columns else None, sc)}
         row["stable"] = summary["stable"]
         row["passed"] = passed(row, sweep.criteria)
         rows.append(row)

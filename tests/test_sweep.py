@@ -587,3 +587,31 @@ def test_loop_criteria_judge_the_sample_columns():
     assert failed_criteria({**row, "sensitivity_peak_db": 5.0, "delay_margin_samples": 2.0}, criteria) == []
     nan = float("nan")  # a feed-forward controller has no loop: both fail
     assert len(failed_criteria({**row, "sensitivity_peak_db": nan, "delay_margin_samples": nan}, criteria)) == 2
+
+
+@pytest.mark.slow
+def test_loop_criteria_columns_on_the_sample_truth(tmp_path):
+    """With a loop criterion each run's row gets its loop's sensitivity peak and delay margin on the sample's
+    truth; they agree with loop_margins' grid peak of |S| on the same plant (a 20000-point grid against a refined
+    4000-point one: 0.05 dB covers the grid's miss of a peak) and decide ``passed``."""
+    import control as ct
+    from piezobench.testbench.loopanalysis import loop_margins
+    from piezobench.testbench.runner import design_of, truth_of
+    from piezobench.testbench.scenario import load_scenario
+    from piezobench.testbench.sweep import run_sweep, sample_plant
+    path = _write(tmp_path, f'scenario = "{STEP}"\ncontrollers = ["pi_double_lead"]\nsamples = 3\n'
+                  "[vary.frequency_scale_pct]\nlow = -10.0\nhigh = 10.0\n"
+                  "[criteria]\nmax_sensitivity_peak_db = 100.0\nmin_delay_margin_samples = 2.0\n")
+    table = run_sweep(path, out_dir=tmp_path / "out", workers=1, progress=False)
+    sc = load_scenario(STEP)
+    design = design_of(sc)
+    truth = truth_of(sc, design)
+    K_d = ct.ss(*design.feedback["pi_double_lead"], sc.loop_period_s)
+    for _, row in table.iterrows():
+        modal, _ = sample_plant(truth.spec, {"frequency_scale_pct": row["frequency_scale_pct"]})
+        margins = loop_margins(modal.state_space(unit="um"), K_d, sc.loop_rate_hz, 0)
+        assert row["sensitivity_peak_db"] == pytest.approx(20 * math.log10(margins["sensitivity_peak"]), abs=0.05)
+        assert 0.0 < row["delay_margin_samples"] < math.inf
+    # stable (the default criterion) and the two loop criteria are the only ones: they decide passed
+    expected = table["stable"] & (table["delay_margin_samples"] >= 2.0) & (table["sensitivity_peak_db"] <= 100.0)
+    assert (table["passed"] == expected).all()
