@@ -428,6 +428,37 @@ def _scalar_real_mu(M, w: np.ndarray) -> tuple[float, float]:
     return float(best), float(at)
 
 
+def _ab13md(Z: np.ndarray, kind: int) -> float:
+    """ab13md's upper bound with every block a real (kind 1) or a complex (kind 2) scalar; the largest singular
+    value (also an upper bound) if SLICOT fails."""
+    from slycot import ab13md
+    n = Z.shape[0]
+    try:  # no warm start: a previous frequency's scalings sent the bound astray near sharp resonances
+        return float(ab13md(np.asarray(Z, dtype=complex), [1] * n, [kind] * n)[0])
+    except Exception:  # noqa: BLE001 - SLICOT's arithmetic errors
+        return float(np.linalg.svd(Z, compute_uv=False)[0])
+
+
+def _mixed_mu_peak(H: np.ndarray, w: np.ndarray, nw: int) -> tuple[float, float]:
+    """The peak over the grid of an upper bound on real mu, and its frequency (Hz).
+
+    The complex-scalar bound (D scaling, ~30 ms a frequency) bounds the real one (D-G scaling, 1-20 s a frequency
+    here) from above, so the real bound is computed only where the complex one exceeds the largest real bound
+    found so far, highest first, at most ``ROBUST_MU_REAL_POINTS`` times; where it is not computed the complex
+    bound stands. The result is an upper bound on mu at every grid frequency either way.
+    """
+    complex_bound = np.array([_ab13md(H[:, :, j], 2) for j in range(w.size)])
+    bound = complex_bound.copy()
+    real_peak = 0.0
+    for count, j in enumerate(np.argsort(-complex_bound)):
+        if complex_bound[j] <= real_peak or count >= D.ROBUST_MU_REAL_POINTS:
+            break
+        bound[j] = min(complex_bound[j], _ab13md(H[:, :, j], 1))
+        real_peak = max(real_peak, bound[j])
+    j = int(np.argmax(bound))
+    return float(bound[j]), float(w[j] / (2 * math.pi))
+
+
 def mu_bound(uset: UncertaintySet, feedback: tuple, fs_hz: float, delay: int) -> dict:
     """The peak over frequency of ab13md's upper bound on mu, and the certified margin it gives.
 
@@ -440,7 +471,6 @@ def mu_bound(uset: UncertaintySet, feedback: tuple, fs_hz: float, delay: int) ->
     dict
         ``mu_peak``, ``mu_peak_hz``, ``k_lower`` (0 if the nominal loop is unstable), ``frequencies``.
     """
-    from slycot import ab13md
     M, channels, nominal_stable = uncertain_loop(uset, feedback, fs_hz, delay, 1.0)
     if not channels:
         return {"mu_peak": 0.0, "mu_peak_hz": math.nan, "k_lower": math.inf if nominal_stable else 0.0,
@@ -448,18 +478,11 @@ def mu_bound(uset: UncertaintySet, feedback: tuple, fs_hz: float, delay: int) ->
     w = mu_grid(uset, fs_hz)
     from piezobench.testbench.loopanalysis import freqresp
     H = freqresp(M, w)
-    nw, peak, at = len(channels), 0.0, math.nan
+    nw = len(channels)
     if nw == 1:  # one real parameter: mu = |M| where M(jw) is real, else 0 (exact; ab13md would give 0 on a grid)
         peak, at = _scalar_real_mu(M, w)
-        w = w[:0]
-    for j in range(w.size):
-        Z = np.asarray(H[:, :, j], dtype=complex)
-        try:  # no warm start: a previous frequency's scalings sent the bound astray near sharp resonances
-            mu = float(ab13md(Z, [1] * nw, [1] * nw)[0])
-        except Exception:  # noqa: BLE001 - SLICOT's arithmetic errors: the largest singular value bounds mu too
-            mu = float(np.linalg.svd(Z, compute_uv=False)[0])
-        if mu > peak:
-            peak, at = mu, float(w[j] / (2 * math.pi))
+    else:
+        peak, at = _mixed_mu_peak(H, w, nw)
     if not nominal_stable:
         return {"mu_peak": peak, "mu_peak_hz": at, "k_lower": 0.0, "frequencies": int(w.size)}
     if peak <= 0.0:
