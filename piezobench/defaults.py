@@ -177,9 +177,9 @@ ROBUST_GRID_POINTS = 4000
 #: mu sweep: log-spaced points from 1 Hz to 0.45 fs, and points over each mode's frequency range.
 ROBUST_MU_LOG_POINTS = 80
 ROBUST_MU_MODE_POINTS = 30
-#: At most this many frequencies get ab13md's real (D-G) bound; the others keep the complex one (an upper bound
-#: too, ~50x cheaper to compute here).
-ROBUST_MU_REAL_POINTS = 12
+#: At most this many frequencies get ab13md's real (D-G) bound (where the complex one could raise the peak: ~40 of
+#: 200 on the paper's loops); the others keep the complex bound, an upper bound too and cheaper.
+ROBUST_MU_REAL_POINTS = 100
 #: Seed of the worst-case search's random points.
 ROBUST_SEED = 19
 

@@ -442,10 +442,10 @@ def _ab13md(Z: np.ndarray, kind: int) -> float:
 def _mixed_mu_peak(H: np.ndarray, w: np.ndarray, nw: int) -> tuple[float, float]:
     """The peak over the grid of an upper bound on real mu, and its frequency (Hz).
 
-    The complex-scalar bound (D scaling, ~30 ms a frequency) bounds the real one (D-G scaling, 1-20 s a frequency
-    here) from above, so the real bound is computed only where the complex one exceeds the largest real bound
-    found so far, highest first, at most ``ROBUST_MU_REAL_POINTS`` times; where it is not computed the complex
-    bound stands. The result is an upper bound on mu at every grid frequency either way.
+    The complex-scalar bound (D scaling) bounds the real one (D-G scaling, several times dearer) from above, so
+    the real bound is computed only where the complex one exceeds the largest real bound found so far, highest
+    first, at most ``ROBUST_MU_REAL_POINTS`` times; where it is not computed the complex bound stands. The result
+    is an upper bound on mu at every grid frequency either way.
     """
     complex_bound = np.array([_ab13md(H[:, :, j], 2) for j in range(w.size)])
     bound = complex_bound.copy()
