@@ -49,7 +49,7 @@ def main() -> None:
             t_search = time.perf_counter() - t0
             evaluations = loop.evaluations - before
             t0 = time.perf_counter()
-            perf = robust._worst_performance(loop, delay, rng)
+            perf = robust._worst_performance(loop, delay, rng, found)
             t_perf = time.perf_counter() - t0
             print(f"{name} delay {delay}: mu bound {t_mu:.1f} s ({mu['frequencies']} frequencies, "
                   f"{t_mu / mu['frequencies'] * 1e3:.0f} ms each) -> k >= {mu['k_lower']:.3g}; worst-case search "

@@ -172,6 +172,8 @@ ROBUST_RANDOM_POINTS = 64
 ROBUST_REFINE_STARTS = 3
 ROBUST_REFINE_EVALUATIONS = 150
 ROBUST_PERFORMANCE_POINTS = 24
+#: Loops evaluated by each refinement of the worst sensitivity peak and delay margin.
+ROBUST_PERFORMANCE_REFINE = 40
 #: Grid points of the sensitivity peak and delay margin of one loop in the search.
 ROBUST_GRID_POINTS = 4000
 #: mu sweep: log-spaced points from 1 Hz to 0.45 fs, and points over each mode's frequency range.

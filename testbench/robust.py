@@ -292,22 +292,39 @@ def _unit(n: int, j: int, side: float) -> np.ndarray:
     return theta
 
 
-def _worst_performance(loop: _ExactLoop, delay: int, rng: np.random.Generator) -> dict:
-    """The largest sensitivity peak (dB) and the smallest delay margin (samples) found over the set (scale 1)."""
+def _worst_performance(loop: _ExactLoop, delay: int, rng: np.random.Generator, found: dict) -> dict:
+    """The largest sensitivity peak (dB) and the smallest delay margin (samples) found over the set (scale 1).
+
+    If the stability search found an unstable plant within the set (``found["k"] <= 1``) they are ``inf`` and 0
+    there. Else the nominal, each parameter's ends, the search's most critical direction, corners and random
+    points are tried, and each worst one refined by a short Nelder-Mead: a search, not a bound.
+    """
     from piezobench.testbench.loopanalysis import delay_margin_samples, sensitivity_peak_db
-    params = loop.uset.parameters
-    n = len(params)
-    points = np.vstack([np.zeros((1, n)), _candidates(n, rng, D.ROBUST_RANDOM_POINTS)[:D.ROBUST_PERFORMANCE_POINTS]])
-    worst = {"sensitivity_peak_db": -math.inf, "delay_margin_samples": math.inf}
-    plants = {}
-    for theta in points:
-        L = loop.loop(loop.uset.values(theta, 1.0), delay)
-        s_db, dm = sensitivity_peak_db(L, n=D.ROBUST_GRID_POINTS), delay_margin_samples(L, n=D.ROBUST_GRID_POINTS)
-        if s_db > worst["sensitivity_peak_db"]:
-            worst["sensitivity_peak_db"], plants["sensitivity_peak_db"] = s_db, theta
-        if dm < worst["delay_margin_samples"]:
-            worst["delay_margin_samples"], plants["delay_margin_samples"] = dm, theta
-    return {key: {"value": worst[key], "plant": loop.uset.values(plants[key], 1.0)} for key in worst}
+    if found["k"] <= 1.0:
+        plant = loop.uset.values(found["theta"], found["k"])
+        return {"sensitivity_peak_db": {"value": math.inf, "plant": plant},
+                "delay_margin_samples": {"value": 0.0, "plant": plant}}
+    n = len(loop.uset.parameters)
+    units = [_unit(n, j, side) for j in range(n) for side in (-1.0, 1.0)]
+    points = np.vstack([np.zeros((1, n)), *[u[None] for u in units], np.clip(found["theta"], -1, 1)[None],
+                        _candidates(n, rng, D.ROBUST_RANDOM_POINTS)[:D.ROBUST_PERFORMANCE_POINTS]])
+
+    def measures(theta):
+        L = loop.loop(loop.uset.values(np.clip(theta, -1.0, 1.0), 1.0), delay)
+        return (sensitivity_peak_db(L, n=D.ROBUST_GRID_POINTS), delay_margin_samples(L, n=D.ROBUST_GRID_POINTS))
+
+    values = np.array([measures(t) for t in points])
+    out = {}
+    for key, column, sign in (("sensitivity_peak_db", 0, -1.0), ("delay_margin_samples", 1, 1.0)):
+        j = int(np.argmin(sign * values[:, column]))
+        best, theta = float(values[j, column]), points[j]
+        if n and math.isfinite(best):
+            result = so.minimize(lambda t: sign * measures(t)[column], theta, method="Nelder-Mead",
+                                 options={"maxfev": D.ROBUST_PERFORMANCE_REFINE, "xatol": 1e-2})
+            if result.fun < sign * best:
+                best, theta = float(result.fun) * sign, np.clip(result.x, -1.0, 1.0)
+        out[key] = {"value": best, "plant": loop.uset.values(np.clip(theta, -1.0, 1.0), 1.0)}
+    return out
 
 
 # --------------------------------------------------------------------------------------------------
@@ -545,7 +562,7 @@ def analyse(uset: UncertaintySet, feedback: tuple, fs_hz: float, mu: bool = True
         if mu:
             entry.update({key: v for key, v in mu_bound(uset, feedback, fs_hz, delay).items()})
         if performance:
-            entry.update(_worst_performance(loop, delay, rng))
+            entry.update(_worst_performance(loop, delay, rng, found))
         per_delay.append(entry)
     worst = min(per_delay, key=lambda e: e["k_upper"])
     margins = {p.name: min(e["parameter_margins"][p.name] for e in per_delay) for p in uset.parameters}

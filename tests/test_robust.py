@@ -9,7 +9,7 @@ import scipy.optimize as so
 
 from piezobench.models.modal import ModalPlant
 from piezobench.testbench.loopanalysis import delay_margin_samples, sensitivity_peak_db
-from piezobench.testbench.robust import UncertaintySet, analyse, summary_lines
+from piezobench.testbench.robust import UncertaintySet, analyse, robustness_section, summary_lines
 
 FS_HZ = 20_000.0
 T = 1.0 / FS_HZ
@@ -93,6 +93,9 @@ def test_robustly_stable_set_reports_margins_over_the_set():
     assert plant["frequency_pct_1"] == pytest.approx(5.0)
     assert math.isfinite(result["sensitivity_peak_db"]["value"])
     assert any("robust-stability margin" in line for line in summary_lines("static", result))
+    section = robustness_section([{"robustness": {"static": result}}, {"hinf": {}}])  # report.md's section
+    assert section[0] == "## Robustness" and "Design 1:" in section and "Design 2:" not in section
+    assert robustness_section([{"hinf": {}}]) == []
 
 
 def test_delay_margin_of_a_sampled_integrator():
