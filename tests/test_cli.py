@@ -323,10 +323,11 @@ def test_a_reader_that_goes_away_is_no_traceback():
 @pytest.mark.slow
 def test_design_robust_json_reports_both_bounds(capsys, tmp_path):
     """``design --robust --json``: every feedback design's robustness over the scenario's [uncertainty] (a small
-    set, to keep the test short: the damping ranges and +-2 % gain, no frequency shift, no delay)."""
+    set, to keep the test short: damping raised only, +-2 % gain, no frequency shift, no delay; a damping range
+    down to 0 would let the continuous mu model and the exact loop part at the very edge, zeta -> 0)."""
     path = tmp_path / "u.toml"
     path.write_text('[command]\ntype = "step"\namplitude_um = 100\n[uncertainty]\nfrequency_pct = [0.0, 0.0]\n'
-                    'damping = [0.01, 0.015]\nstatic_gain_pct = [-2.0, 2.0]\nmax_delay_samples = 0\n')
+                    'damping = [0.015, 0.02]\nstatic_gain_pct = [-2.0, 2.0]\nmax_delay_samples = 0\n')
     code, out, _ = run_cli(capsys, "design", "--scenario", str(path), "--robust", "--json")
     assert code == 0
     robustness = json.loads(out)["robustness"]
