@@ -175,7 +175,7 @@ ROBUST_PERFORMANCE_POINTS = 24
 #: Loops evaluated by each refinement of the worst sensitivity peak and delay margin.
 ROBUST_PERFORMANCE_REFINE = 40
 #: Grid points of the sensitivity peak and delay margin of one loop in the search.
-ROBUST_GRID_POINTS = 4000
+ROBUST_GRID_POINTS = 5000
 #: mu sweep: log-spaced points from 1 Hz to 0.45 fs, and points over each mode's frequency range.
 ROBUST_MU_LOG_POINTS = 80
 ROBUST_MU_MODE_POINTS = 30

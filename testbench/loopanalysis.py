@@ -453,7 +453,8 @@ def loop_margins(G: LTI, K_d: LTI, fs_hz: float, delay_samples: int = D.COMPUTAT
     }
 
 
-def sampled_loop(G: LTI, K_d: LTI, fs_hz: float, delay_samples: int = 0) -> ct.StateSpace:
+def sampled_loop(G: LTI, K_d: LTI, fs_hz: float,
+                 delay_samples: int = D.COMPUTATION_DELAY_SAMPLES) -> ct.StateSpace:
     """``L(z) = G_zoh(z) K_d(z) z^-d``: a continuous plant ZOH-sampled at ``fs_hz``, a discrete controller and a
     computation delay of ``d`` samples (the loop of :func:`loop_margins`).
 
@@ -476,7 +477,7 @@ def sampled_loop(G: LTI, K_d: LTI, fs_hz: float, delay_samples: int = 0) -> ct.S
     return ct.ss(Gd * as_siso_ss(K_d) * Dz)
 
 
-def sensitivity_peak_db(L: LTI, n: int = 4000) -> float:
+def sensitivity_peak_db(L: LTI, n: int = D.ROBUST_GRID_POINTS) -> float:
     """Peak of the sensitivity ``|S| = |1 / (1 + L)|``, dB (``inf`` if the closed loop is unstable).
 
     Parameters
