@@ -638,7 +638,9 @@ def robustness_section(designs) -> list[str]:
 
 
 def _number(value: float, digits: int = 3) -> str:
-    return "none found" if value is None or (isinstance(value, float) and math.isinf(value)) else f"{value:.{digits}g}"
+    if value is None or (isinstance(value, float) and math.isinf(value)):
+        return "inf (none found)"
+    return f"{value:.{digits}g}"
 
 
 def summary_lines(name: str, result: dict) -> list[str]:
