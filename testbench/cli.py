@@ -4,7 +4,7 @@
     piezobench scenarios [--json]    the shipped suites, scenarios and sweeps (names for run and sweep)
     piezobench plant [--json]        FE summary (frequencies, static gain)
     piezobench identify [--json]     Preisach identification report
-    piezobench design [--scenario FILE] [--json]   controller designs (cached, as a run's)
+    piezobench design [--scenario FILE] [--robust] [--json]   controller designs (cached, as a run's)
     piezobench export-fmu [-o PATH] [--json]  the plant FMU for other tools
     piezobench export-controller NAME [--scenario FILE] -o K.fmu [--json]   a designed controller as an FMU
     piezobench export-ssp SCENARIO [--controller NAME] [--reference-input W] -o loop.ssp [--json] the closed loop as SSP 1.0
@@ -271,10 +271,14 @@ def cmd_design(args) -> int:
         title = "Controller designs, judged on the design model and on the truth plant"
     truth = truth_of(scenario, compiled)
     report = {**design_report(compiled, truth), "minimum_margins": _minimum_margins(scenario, compiled, truth)}
+    if args.robust:
+        from piezobench.testbench.robust import design_robustness, summary_lines, uncertainty_of
+        report["robustness"] = design_robustness(compiled, truth, uncertainty_of(scenario))
     if args.json:
         _print(report, True, title)
         return 0
     from piezobench.testbench.report import LOOP_MODELS, margins_table
+    robustness = report.pop("robustness", None)
     report["minimum_margins"] = {
         name: (f"meets {m['min_gain_margin_db']:g} dB / {m['min_phase_margin_deg']:g} deg" if m["meets"] else
                f"refused: {m['shortfall']}") + f" on the truth with {m['delay_samples']} sample(s) of delay"
@@ -286,6 +290,10 @@ def cmd_design(args) -> int:
         print("  margins (every gain crossover, Hz; the phase margin is the least over them):")
         text = table.to_string(index=False, float_format=lambda x: f"{x:.4g}")
         print("\n".join("    " + line for line in text.splitlines()))
+    if robustness is not None:
+        print(f"Robustness over [uncertainty] {scenario.uncertainty or '(defaults)'}:")
+        for name, result in robustness.items():
+            print("\n".join(summary_lines(name, result)))
     return 0
 
 
@@ -675,6 +683,8 @@ def _parser() -> argparse.ArgumentParser:
                             choices=meta["choices"] or None,
                             help=f"{kind.id}: {toml_key(f)} (default {f.default!r}{' ' + meta['unit'] if meta['unit'] else ''})")
     sp.add_argument("--rate-hz", type=Bounded.of(Scenario, "loop_rate_hz"), help="controller sampling rate (default 20 kHz)")
+    sp.add_argument("--robust", action="store_true", help="add the robustness analysis over the scenario's "
+                    "[uncertainty] (robust-stability margin bounds, worst plant, sensitivity peak, delay margin)")
     sp.add_argument("--json", action="store_true", help="machine-readable output")
     sp.set_defaults(func=cmd_design)
 

@@ -30,6 +30,7 @@ from piezobench import defaults as D
 from piezobench.atomic import save_figure_atomic, write_csv_atomic, write_text_atomic
 from piezobench.testbench import kinds
 from piezobench.testbench.criteria import pole_text
+from piezobench.testbench.robust import robustness_section
 from piezobench.testbench.scoring import SETTLING_VERIFY_S
 
 if TYPE_CHECKING:  # matplotlib is imported only when a figure is drawn (a warm rerun draws none)
@@ -609,6 +610,7 @@ def write_report_md(summary: pd.DataFrame, plots: Mapping[str, str | Path], out_
                   "times the controller, over the measured band; stability is not judged from a response ('-'), "
                   "it is judged on the identified model, whose own rows say 'identified model'.", "",
                   markdown_table(margins), ""]
+    parts += robustness_section(designs)
     parts += ["## Metrics", ""]
     parts += [f"- `{key}`: {text.format(verify_ms=1e3 * SETTLING_VERIFY_S)}" for key, text in METRICS.items()]
     parts.append("")

@@ -50,7 +50,8 @@ from piezobench.files import read_json_object, read_user_file
 from piezobench.models.plant import PlantSpec
 from piezobench.testbench import daskcluster, runner
 from piezobench.testbench.catalog import shipped
-from piezobench.testbench.criteria import passed
+from piezobench.testbench.criteria import LOOP_CRITERIA, passed
+from piezobench.testbench.robust import loop_robustness, sweep_robustness
 from piezobench.testbench.designcache import CompiledDesign
 from piezobench.testbench.scoring import SCORE_KEYS, SCORE_TEXT_KEYS
 from piezobench.testbench.sweepfile import Sample, SweepConfig, load_sweep, samples_of
@@ -61,9 +62,10 @@ __all__ = ["FMU_PARAMETERS", "RUN_COLUMNS", "SweepContext", "influence", "modal_
 
 #: Columns of a run's row after the parameters: the scores of summary.csv, then the sweep's own.
 RUN_COLUMNS = SCORE_KEYS + SCORE_TEXT_KEYS + ("steps", "duration_s", "duration_extended", "settling_verify_s",
-                                              "unbounded_at_s", "max_pole_magnitude", "stable", "passed")
+                                              "unbounded_at_s", "max_pole_magnitude", "sensitivity_peak_db",
+                                              "delay_margin_samples", "stable", "passed")
 #: Parameters that change the truth plant (the FMU's parameters).
-FMU_PARAMETERS = ("frequency_pct", "damping", "static_gain_pct")
+FMU_PARAMETERS = ("frequency_pct", "frequency_scale_pct", "damping", "static_gain_pct")
 _PARTS = "parts"
 _MANIFEST = "sweep.json"
 #: The sweep's own files directly in ``--out`` (besides its plots): each is a regular file or absent.
@@ -124,8 +126,9 @@ def _per_mode(values: dict, name: str, n: int, nominal) -> np.ndarray:
 def sample_plant(truth: PlantSpec, values: dict):
     """The sample's truth plant (its linear part, from the nominal ``truth``) and the FMU parameters that give it.
 
-    Frequencies keep each mode's participation ``g_i w_i^2`` and then the nominal static gain
-    (``ModalPlant.calibrated``); ``static_gain_pct`` scales the whole output.
+    Frequencies (each mode's ``frequency_pct``, times the common ``frequency_scale_pct``) keep each mode's
+    participation ``g_i w_i^2`` and then the nominal static gain (``ModalPlant.calibrated``);
+    ``static_gain_pct`` scales the whole output.
 
     Returns
     -------
@@ -138,7 +141,8 @@ def sample_plant(truth: PlantSpec, values: dict):
     nominal = truth.modal
     n = nominal.n_modes
     pct = _per_mode(values, "frequency_pct", n, np.zeros(n))
-    f_hz = nominal.frequencies_hz * (1.0 + pct / 100.0)
+    common = 1.0 + float(values.get("frequency_scale_pct", 0.0)) / 100.0  # all modes together
+    f_hz = nominal.frequencies_hz * (1.0 + pct / 100.0) * common
     zeta = _per_mode(values, "damping", n, nominal.damping)
     scale = 1.0 + float(values.get("static_gain_pct", 0.0)) / 100.0
     modal = nominal.calibrated(f_hz, zeta, nominal.static_gain_m_per_V * scale)
@@ -223,6 +227,7 @@ def _run_sample(ctx: SweepContext, sample: Sample) -> tuple[list[dict], float]:
     sc = _sample_scenario(sweep, values, sample)
     fmu = _worker_fmu(ctx)
     rows, loop_s = [], 0.0
+    loop_columns = any(getattr(sweep.criteria, key) is not None for key in LOOP_CRITERIA)  # ~0.5 s a run: on demand
     for name in sweep.controllers:
         run = runner.Run(sc, name, design, fmu, truth, fmu_parameters=parameters,
                          bounds=(sweep.bounds.y_bound_um(sc.command), sweep.bounds.max_abs_V_eff_V))
@@ -233,9 +238,10 @@ def _run_sample(ctx: SweepContext, sample: Sample) -> tuple[list[dict], float]:
         summary = run.row
         unbounded = run.unbounded_at_s
         row = {"sample": sample.index, "controller": name, **values,
-               **{k: summary[k] for k in RUN_COLUMNS[:-4]},
+               **{k: summary[k] for k in RUN_COLUMNS[:-6]},
                "unbounded_at_s": math.nan if unbounded is None else float(unbounded),
-               "max_pole_magnitude": run.max_pole_magnitude}
+               "max_pole_magnitude": run.max_pole_magnitude,
+               **loop_robustness(modal, runner.controller_matrices(sc, name, design) if loop_columns else None, sc)}
         row["stable"] = summary["stable"]
         row["passed"] = passed(row, sweep.criteria)
         rows.append(row)
@@ -271,16 +277,19 @@ def run_chunk(ctx: SweepContext, samples: list[Sample]) -> tuple[list[dict], flo
 def _check_frequencies(sweep: SweepConfig, truth: TruthAnalysis) -> None:
     """Every sampled mode stays below half the loop rate and the modes stay in order."""
     spec = next((s for s in sweep.vary if s.name == "frequency_pct"), None)
-    if spec is None:
+    scale = next((s for s in sweep.vary if s.name == "frequency_scale_pct"), None)
+    if spec is None and scale is None:
         return
     f = truth.spec.modal.frequencies_hz
-    low, high = (1.0 + np.array(spec.extremes) / 100.0)
+    low, high = (1.0 + np.array(spec.extremes if spec is not None else (0.0, 0.0)) / 100.0)
+    common = 1.0 + max(scale.extremes if scale is not None else (0.0,)) / 100.0
     nyquist = sweep.scenario.loop_rate_hz / 2.0
     file = str(sweep.source)
-    if f[-1] * high >= nyquist:
-        raise ScenarioError(file, "vary.frequency_pct", f"mode {len(f)} up to {f[-1] * high:g} Hz",
+    if f[-1] * high * common >= nyquist:
+        key = "vary.frequency_pct" if spec is not None else "vary.frequency_scale_pct"
+        raise ScenarioError(file, key, f"mode {len(f)} up to {f[-1] * high * common:g} Hz",
                             f"modes below half the loop rate ({nyquist:g} Hz)")
-    if spec.modes == "each" and np.any(f[1:] * low <= f[:-1] * high):
+    if spec is not None and spec.modes == "each" and np.any(f[1:] * low <= f[:-1] * high):
         raise ScenarioError(file, "vary.frequency_pct", f"a range that lets modes swap order (nominal {f.round(1)} Hz)",
                             "a range that keeps every mode below the next")
 
@@ -523,7 +532,7 @@ def run_sweep(path, out_dir=None, samples: int | None = None, workers: int | Non
         try:
             write_bytes_atomic(out / "sweep.parquet", buffer.getvalue())
             write_csv_atomic(table, out / "sweep.csv")
-            write_report(table, sweep, design, out)
+            write_report(table, sweep, design, out, sweep_robustness(sweep, design, truth, say))
         except OSError as exc:  # e.g. a plot's name taken by a link since (atomic writers refuse it), a full disk
             from piezobench.testbench.output import OutputError
             raise OutputError(f"{exc.filename or out}: cannot write the sweep's results ({exc.strerror or exc}); "
@@ -644,8 +653,10 @@ def yields(table: pd.DataFrame, controllers) -> pd.DataFrame:
     return pd.DataFrame(rows)
 
 
-def write_report(table: pd.DataFrame, sweep: SweepConfig, design: CompiledDesign, out: Path) -> Path:
-    """``out/report.md``: yield per controller (Wilson 95 % interval), score percentiles, influence, plots."""
+def write_report(table: pd.DataFrame, sweep: SweepConfig, design: CompiledDesign, out: Path,
+                 robustness: dict | None = None) -> Path:
+    """``out/report.md``: yield per controller (Wilson 95 % interval), score percentiles, influence, plots, and
+    ``robustness`` (:func:`piezobench.testbench.robust.design_robustness` of the nominal designs), if given."""
     criteria = [f"{f.name[4:]} <= {getattr(sweep.criteria, f.name):g}" for f in dataclasses.fields(sweep.criteria)
                 if f.name.startswith("max_") and getattr(sweep.criteria, f.name) is not None]
     if sweep.criteria.stable:
@@ -687,5 +698,12 @@ def write_report(table: pd.DataFrame, sweep: SweepConfig, design: CompiledDesign
             figures.append(f"No {key} in this sweep (a {sweep.scenario.command.type} command).")
     if _plot_influence(table, sweep, score, infl, out / "influence.png"):
         figures.append("![score vs the most influential parameter](influence.png)")
+    if robustness:
+        from piezobench.testbench.robust import summary_lines
+        lines += ["", "## Robustness of the nominal designs over the sweep's ranges", "",
+                  "Robust-stability margin k (k = 1: the sweep's ranges; lower bound certified by a mu upper bound, "
+                  "upper bound by the destabilising plant a worst-case search found), each parameter's own margin, "
+                  "worst sensitivity peak and delay margin (docs/design_notes.md, \"Robustness analysis\").", ""]
+        lines += [x for name, result in robustness.items() for x in summary_lines(name, result)]
     lines += ["", "## Figures", "", *[x for f in figures for x in (f, "")]]
     return write_text_atomic(out / "report.md", "\n".join(lines))

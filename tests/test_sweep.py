@@ -76,6 +76,11 @@ def _write(tmp_path: Path, text: str, name: str = "sweep.toml") -> Path:
     ("[vary.amplifier_max_V]\nlow = 50\nhigh = 70", "vary.amplifier_max_V", "voltages in [0, 60] V"),
     ('controllers = ["hinf"]', "controllers[0]", "a controller of the base scenario"),
     ("samples = true", "samples", "an integer"),
+    ('[vary.frequency_scale_pct]\nlow = -5\nhigh = 5\nmodes = "all"', "vary.frequency_scale_pct.modes",
+     "no 'modes' key"),
+    ("[vary.frequency_scale_pct]\nlow = -60\nhigh = 5", "vary.frequency_scale_pct.low", "a value in [-50, 50] %"),
+    ("[criteria]\nmin_delay_margin_samples = -1", "criteria.min_delay_margin_samples", "a value in [0,"),
+    ("robustness = 1", "robustness", "a boolean"),
 ])
 def test_bad_sweep_file_is_rejected_naming_the_key(tmp_path, text, key, expected):
     path = _write(tmp_path, f'scenario = "{STEP}"\n' + text)
@@ -562,3 +567,60 @@ def test_a_clean_sweep_prints_nothing_after_its_yields(tmp_path):
     assert r.returncode == 0, r.stderr
     assert [line.split()[0] for line in r.stdout.splitlines()] == ["hinf_cancel", "pi_double_lead"]
     assert "Traceback" not in r.stderr and "ERROR" not in r.stderr, r.stderr
+
+
+def test_frequency_scale_moves_every_mode_together(tmp_path):
+    """``frequency_scale_pct`` multiplies every mode's frequency by one factor, on top of ``frequency_pct``; the
+    static gain is kept (so the sweep's plant and the robustness analysis' are the same)."""
+    from piezobench.models.modal import ModalPlant
+    from piezobench.testbench.sweep import sample_plant
+
+    class Truth:
+        modal = ModalPlant([100.0, 700.0], [0.01, 0.01], [1e-6, 1e-7])
+
+    sweep = load_sweep(_write(tmp_path, f'scenario = "{STEP}"\n[vary.frequency_scale_pct]\nlow = -5\nhigh = 5\n'))
+    assert sweep.columns == ("frequency_scale_pct",)
+    modal, parameters = sample_plant(Truth, {"frequency_scale_pct": -4.0, "frequency_pct_1": 2.0,
+                                             "frequency_pct_2": 0.0})
+    # exact products of the factors (one rounding each)
+    assert modal.frequencies_hz == pytest.approx([100.0 * 1.02 * 0.96, 700.0 * 0.96], rel=1e-15)
+    assert modal.static_gain_m_per_V == pytest.approx(Truth.modal.static_gain_m_per_V, rel=1e-12)
+    assert parameters["frequency_2"] == pytest.approx(672.0, rel=1e-15)
+
+
+def test_loop_criteria_judge_the_sample_columns():
+    from piezobench.testbench.criteria import Criteria, failed_criteria
+    criteria = Criteria(max_sensitivity_peak_db=6.0, min_delay_margin_samples=1.0)
+    row = {"stable": True, "max_pole_magnitude": 0.9, "sensitivity_peak_db": 7.5, "delay_margin_samples": 0.4}
+    assert failed_criteria(row, criteria) == ["sensitivity_peak_db 7.5 > 6", "delay_margin_samples 0.4 < 1"]
+    assert failed_criteria({**row, "sensitivity_peak_db": 5.0, "delay_margin_samples": 2.0}, criteria) == []
+    nan = float("nan")  # a feed-forward controller has no loop: both fail
+    assert len(failed_criteria({**row, "sensitivity_peak_db": nan, "delay_margin_samples": nan}, criteria)) == 2
+
+
+@pytest.mark.slow
+def test_loop_criteria_columns_on_the_sample_truth(tmp_path):
+    """With a loop criterion each run's row gets its loop's sensitivity peak and delay margin on the sample's
+    truth; they agree with loop_margins' grid peak of |S| on the same plant (a 20000-point grid against a refined
+    4000-point one: 0.05 dB covers the grid's miss of a peak) and decide ``passed``."""
+    import control as ct
+    from piezobench.testbench.loopanalysis import loop_margins
+    from piezobench.testbench.runner import design_of, truth_of
+    from piezobench.testbench.scenario import load_scenario
+    from piezobench.testbench.sweep import run_sweep, sample_plant
+    path = _write(tmp_path, f'scenario = "{STEP}"\ncontrollers = ["pi_double_lead"]\nsamples = 3\n'
+                  "[vary.frequency_scale_pct]\nlow = -10.0\nhigh = 10.0\n"
+                  "[criteria]\nmax_sensitivity_peak_db = 100.0\nmin_delay_margin_samples = 2.0\n")
+    table = run_sweep(path, out_dir=tmp_path / "out", workers=1, progress=False)
+    sc = load_scenario(STEP)
+    design = design_of(sc)
+    truth = truth_of(sc, design)
+    K_d = ct.ss(*design.feedback["pi_double_lead"], sc.loop_period_s)
+    for _, row in table.iterrows():
+        modal, _ = sample_plant(truth.spec, {"frequency_scale_pct": row["frequency_scale_pct"]})
+        margins = loop_margins(modal.state_space(unit="um"), K_d, sc.loop_rate_hz, 0)
+        assert row["sensitivity_peak_db"] == pytest.approx(20 * math.log10(margins["sensitivity_peak"]), abs=0.05)
+        assert 0.0 < row["delay_margin_samples"] < math.inf
+    # stable (the default criterion) and the two loop criteria are the only ones: they decide passed
+    expected = table["stable"] & (table["delay_margin_samples"] >= 2.0) & (table["sensitivity_peak_db"] <= 100.0)
+    assert (table["passed"] == expected).all()
