@@ -41,49 +41,9 @@ from piezobench import defaults as D
 from piezobench.errors import PiezobenchError, ScenarioError, UsageError
 from piezobench.testbench import kinds
 from piezobench.testbench.config import LOOP_ENGINES, MAX_MODES, DesignConfig, PlantConfig, Scenario, toml_key
-from piezobench.testbench.tomlschema import in_range, range_text
+from piezobench.testbench.tomlschema import Bounded
 
 __all__ = ["main"]
-
-
-class Bounded:
-    """The argparse type of a numeric option: an integer or a finite number in a documented range.
-
-    Parameters
-    ----------
-    integer : bool
-        An integer (else a finite float).
-    low, high : float
-        The range ``[low, high]`` (``(low, high]`` if ``open_low``).
-    unit : str, optional
-        The unit the range is in, for the message.
-    open_low : bool, optional
-        Whether ``low`` itself is refused.
-
-    Notes
-    -----
-    A value outside is refused by argparse: ``argument --modes: found 0, expected a value in [1, 32]``
-    (exit 2). Every numeric option of every subcommand has one (tests/test_cli.py checks).
-    """
-
-    def __init__(self, integer: bool, low: float, high: float, unit: str = "", open_low: bool = False):
-        self.integer, self.meta = integer, {"low": low, "high": high, "unit": unit, "open_low": open_low}
-
-    @classmethod
-    def of(cls, section: type, name: str) -> "Bounded":
-        """The range of config field ``name`` of ``section`` (the one its scenario key has)."""
-        meta = next(f.metadata for f in dataclasses.fields(section) if f.name == name)
-        return cls(meta["kind"] == "integer", meta["low"], meta["high"], meta["unit"], meta["open_low"])
-
-    def __call__(self, text: str):
-        try:
-            value = int(text) if self.integer else float(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"found {text!r}, expected {'an integer' if self.integer else 'a number'}"
-                                             ) from None
-        if not (math.isfinite(value) and in_range(value, self.meta)):
-            raise argparse.ArgumentTypeError(f"found {text}, expected {range_text(self.meta)}")
-        return value
 
 
 _ELEMENTS = Bounded(True, D.FE_MIN_ELEMENTS, D.FE_MAX_ELEMENTS)
@@ -250,6 +210,7 @@ def cmd_design(args) -> int:
     options, from the design cache a run uses (designed and cached on a miss)."""
     from piezobench.errors import SynthesisError
     from piezobench.testbench.designcache import compiled_design
+    from piezobench.testbench.margincheck import minimum_margins
     from piezobench.testbench.runner import design_of, truth_of
     from piezobench.testbench.truth import design_report
     if args.scenario is not None:
@@ -270,7 +231,7 @@ def cmd_design(args) -> int:
             raise UsageError(f"piezobench design: {option}{exc}") from None
         title = "Controller designs, judged on the design model and on the truth plant"
     truth = truth_of(scenario, compiled)
-    report = {**design_report(compiled, truth), "minimum_margins": _minimum_margins(scenario, compiled, truth)}
+    report = {**design_report(compiled, truth), "minimum_margins": minimum_margins(scenario, compiled, truth)}
     if args.robust:
         from piezobench.testbench.robust import design_robustness, summary_lines, uncertainty_of
         report["robustness"] = design_robustness(compiled, truth, uncertainty_of(scenario))
@@ -295,24 +256,6 @@ def cmd_design(args) -> int:
         for name, result in robustness.items():
             print("\n".join(summary_lines(name, result)))
     return 0
-
-
-def _minimum_margins(scenario: Scenario, compiled, truth) -> dict:
-    """Per designed kind: whether its loop on the truth, with the scenario's computation delay, keeps
-    ``[loop] min_gain_margin_db`` / ``min_phase_margin_deg`` (a run of it is refused if not)."""
-    from piezobench.testbench.runner import margin_shortfall
-    from piezobench.testbench.truth import margins_on_truth
-    loop, out = scenario.loop, {}
-    for name in compiled.feedback:
-        kind = kinds.get(name)
-        if kind is None or kind.report_name is None:
-            continue
-        margins = margins_on_truth(truth, compiled, name, loop.computation_delay_samples)
-        short = margin_shortfall(margins, loop.min_gain_margin_db, loop.min_phase_margin_deg)
-        out[name] = {"delay_samples": loop.computation_delay_samples, "min_gain_margin_db": loop.min_gain_margin_db,
-                     "min_phase_margin_deg": loop.min_phase_margin_deg, "meets": short is None,
-                     "shortfall": short or ""}
-    return out
 
 
 def cmd_export_fmu(args) -> int:
@@ -580,7 +523,8 @@ def _add_scenario_option(sp) -> None:
     sp.add_argument("--scenario", metavar="FILE", help="a scenario file or shipped name: its [plant] bimorph_file "
                     "and forc_file")
 def cmd_sweep(args) -> int:
-    from piezobench.testbench.sweep import run_sweep, yields
+    from piezobench.testbench.sweep import run_sweep
+    from piezobench.testbench.sweepreport import yields
     table = run_sweep(args.sweep, out_dir=args.out, samples=args.samples, workers=args.workers,
                       scheduler=args.scheduler, seed=args.seed, progress=not args.quiet, engine=args.engine)
     if args.json:

@@ -31,6 +31,7 @@ import tempfile
 import threading
 import time
 import zipfile
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -39,10 +40,11 @@ from piezobench import defaults as D
 from piezobench.errors import FmuError, UsageError
 from piezobench.fmus import export
 from piezobench.testbench.blocks import Amplifier, DiscreteStateSpace, Sensor
+from piezobench.testbench.config import LOOP_ENGINES
 from piezobench.testbench.controllers import FeedbackController, FeedforwardController, HysteresisCanceller
 from piezobench.testbench.cosim import CHUNK_SAMPLES, FmuPlant, Loop
 
-__all__ = ["NativeLoop", "NativeUnavailable", "library", "make_loop", "why_not_native"]
+__all__ = ["NativeLoop", "NativeUnavailable", "library", "make_loop", "why_not_native", "with_engine"]
 
 LOOP_SOURCE = Path(export.SRC_DIR) / "native" / "loop.c"
 
@@ -403,3 +405,13 @@ class NativeLoop:
                   "V_eff_V": v_eff[:ran]})
             if self.unbounded_at_s is not None:
                 return
+
+
+def with_engine(scenarios: list, engine: str | None) -> list:
+    """The scenarios (:class:`~piezobench.testbench.config.Scenario`) with ``[loop] engine`` replaced by ``engine``
+    (None: as they are)."""
+    if engine is None:
+        return scenarios
+    if engine not in LOOP_ENGINES:
+        raise UsageError(f"--engine: found {engine!r}, expected one of {', '.join(LOOP_ENGINES)}")
+    return [replace(sc, loop=replace(sc.loop, engine=engine)) for sc in scenarios]

@@ -42,13 +42,13 @@ import numpy as np
 import pandas as pd
 
 from piezobench import defaults as D
-from piezobench.errors import DesignError, IdentificationRefused, ScenarioError, SynthesisError, UsageError
+from piezobench.errors import DesignError, IdentificationRefused, ScenarioError, SynthesisError
 from piezobench.testbench.blocks import Amplifier, DiscreteStateSpace, Sensor
 from piezobench.testbench.canonical import canonical_ss
-from piezobench.testbench.config import LOOP_ENGINES, PlantConfig, Scenario
+from piezobench.testbench.config import PlantConfig, Scenario
 from piezobench.testbench.controllers import FeedbackController
-from piezobench.testbench import kinds
-from piezobench.testbench.criteria import failed_criteria, loop_stable, pole_text, unstable_note
+from piezobench.testbench import kinds, margincheck, native
+from piezobench.testbench.criteria import failed_criteria, loop_stable, unstable_note
 from piezobench.testbench.cosim import LOOP_COLUMNS, FmuPlant, loop_frame
 from piezobench.testbench.designcache import CompiledDesign, cache_file, compiled_design, design_key
 from piezobench.testbench.native import NativeUnavailable, make_loop, why_not_native
@@ -56,12 +56,12 @@ from piezobench.testbench.output import CsvStream
 from piezobench.testbench.scenario import load_scenarios
 from piezobench.testbench.scoring import (ScoreParams, StreamScore, next_step_duration_s, score_params, score_run,
                                           settling, verify_window_s)
-from piezobench.testbench.truth import (TruthAnalysis, design_report, margins_on_truth, mismatch, truth_analysis,
+from piezobench.testbench.truth import (TruthAnalysis, design_report, mismatch, truth_analysis,
                                         truth_fmu, truth_plant_options)
 
 __all__ = ["PAPER_SUITE", "STREAM_MIN_SAMPLES", "DesignReport", "Results", "Run", "run", "build", "build_controller",
-           "controller_matrices", "design", "design_of", "design_reports", "execute", "load", "margin_shortfall",
-           "plan", "plant_fmu", "require_margins", "run_suite", "score", "truth_of"]
+           "controller_matrices", "design", "design_of", "design_reports", "execute", "load",
+           "plan", "plant_fmu", "run_suite", "score", "truth_of"]
 
 #: The paper's scenario suite (shipped as package data).
 PAPER_SUITE = Path(str(resources.files("piezobench.scenarios") / "paper"))
@@ -282,50 +282,6 @@ def build(runs: list[Run], progress=None) -> dict[str, Path]:
     return fmus
 
 
-def margin_shortfall(margins: dict, min_gain_margin_db: float, min_phase_margin_deg: float) -> str | None:
-    """What a loop's margins (:func:`~.loopanalysis.loop_margins`) lack of the minimum, in words; None if
-    nothing. A loop measured on a user FMU's response has no stability verdict (``closed_loop_stable`` None):
-    its margins are judged."""
-    if margins["closed_loop_stable"] is False:
-        return f"is unstable (max |pole| = {pole_text(margins['max_pole_magnitude'])})"
-    short = [f"keeps {margins[key]:.3g} {unit} {what} margin (at {margins[at]:.4g} Hz), below {low:g} {unit}"
-             for key, at, what, unit, low in (
-                 ("gain_margin_db", "phase_crossover_hz", "gain", "dB", min_gain_margin_db),
-                 ("phase_margin_deg", "phase_margin_min_at_hz", "phase", "deg", min_phase_margin_deg))
-             if margins[key] < low]
-    return " and ".join(short) or None
-
-
-def require_margins(runs: list[Run]) -> None:
-    """Stage 4b: refuse a run whose designed controller (a registered kind's design, not a scenario's own
-    controller: that one runs and its verdict is shown) keeps less than ``[loop] min_gain_margin_db`` /
-    ``min_phase_margin_deg`` on the truth with the scenario's computation delay
-    (:func:`~.truth.margins_on_truth`): a :class:`~piezobench.errors.ScenarioError` naming the margin, the
-    kind's options to change and the minimum's key."""
-    checked = set()
-    for run in runs:
-        sc, name = run.scenario, run.controller
-        kind = kinds.get(name)
-        if sc.controller_spec(name) is not None or kind is None or kind.report_name is None:
-            continue
-        loop = sc.loop
-        key = (run.design.key, run.truth.key, name, loop)
-        if key in checked:
-            continue
-        checked.add(key)
-        d = loop.computation_delay_samples
-        short = margin_shortfall(margins_on_truth(run.truth, run.design, name, d), loop.min_gain_margin_db,
-                                 loop.min_phase_margin_deg)
-        if short is None:
-            continue
-        hint = (kind.margin_hint(sc.options(name), d) if kind.margin_hint is not None
-                else f"a slower design (controller_options.{name}) or more plant.design.modes")
-        raise ScenarioError(str(sc.source or sc.name), "controllers",
-                            f"{name}, whose loop on the {run.truth.report['truth_model']} with {d} sample(s) "
-                            f"of computation delay {short}",
-                            f"{hint}; or accept less with loop.min_gain_margin_db / loop.min_phase_margin_deg")
-
-
 def controller_matrices(sc: Scenario, name: str, design: CompiledDesign) -> tuple | None:
     """The discrete feedback matrices ``(A, B, C, D)`` of a controller (None for a feed-forward one).
 
@@ -379,15 +335,6 @@ def _plant(fmu_path: Path, cfg: PlantConfig, parameters: dict | None = None) -> 
 def _close_plants() -> None:
     while _PLANTS:
         _PLANTS.popitem()[1].close()
-
-
-def with_engine(scenarios: list[Scenario], engine: str | None) -> list[Scenario]:
-    """The scenarios with ``[loop] engine`` replaced by ``engine`` (None: as they are)."""
-    if engine is None:
-        return scenarios
-    if engine not in LOOP_ENGINES:
-        raise UsageError(f"--engine: found {engine!r}, expected one of {', '.join(LOOP_ENGINES)}")
-    return [replace(sc, loop=replace(sc.loop, engine=engine)) for sc in scenarios]
 
 
 def why_not_native_run(sc: Scenario, controller: str, design: CompiledDesign, fmu_path: Path) -> str | None:
@@ -694,11 +641,11 @@ def run(scenarios=None, out_dir=None, jobs: int = 1, progress: bool = False, eng
     from piezobench.testbench import output
 
     say = _stderr if progress else None
-    scenarios = with_engine(load(scenarios), engine)
+    scenarios = native.with_engine(load(scenarios), engine)
     runs = plan(scenarios)
     design(runs, say)
     build(runs, say)
-    require_margins(runs)
+    margincheck.require_margins(runs)
     if engine == "native":
         require_native(runs)
     designs = design_reports(runs)

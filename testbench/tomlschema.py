@@ -8,6 +8,7 @@ checks every value; :class:`Table` gives typed access with the key path for mess
 
 from __future__ import annotations
 
+import argparse
 import dataclasses
 import datetime
 import difflib
@@ -23,7 +24,7 @@ from piezobench.errors import ScenarioError
 from piezobench.files import read_user_file
 from piezobench.testbench.config import NAME_PATTERN, toml_key, toml_keys
 
-__all__ = ["MAX_DESCRIPTION_CHARS", "NAME_EXPECTED", "NAME_RE", "Table", "describe", "field_of", "in_range", "is_name",
+__all__ = ["Bounded", "MAX_DESCRIPTION_CHARS", "NAME_EXPECTED", "NAME_RE", "Table", "describe", "field_of", "in_range", "is_name",
            "read_toml", "section", "variant_keys_check"]
 
 #: Longest description, characters.
@@ -243,3 +244,44 @@ def read_toml(path: str | Path, what: str) -> tuple[dict, bytes]:
     except RecursionError as exc:
         raise ScenarioError(file, "(toml)", "invalid TOML (arrays or tables nested too deeply)",
                             "a valid TOML 1.0 document") from exc
+
+
+class Bounded:
+    """The argparse type of a numeric command-line option: an integer or a finite number in a documented range,
+    tested as the scenario keys are (:func:`in_range`).
+
+    Parameters
+    ----------
+    integer : bool
+        An integer (else a finite float).
+    low, high : float
+        The range ``[low, high]`` (``(low, high]`` if ``open_low``).
+    unit : str, optional
+        The unit the range is in, for the message.
+    open_low : bool, optional
+        Whether ``low`` itself is refused.
+
+    Notes
+    -----
+    A value outside is refused by argparse: ``argument --modes: found 0, expected a value in [1, 32]``
+    (exit 2). Every numeric option of every subcommand has one (tests/test_cli.py checks).
+    """
+
+    def __init__(self, integer: bool, low: float, high: float, unit: str = "", open_low: bool = False):
+        self.integer, self.meta = integer, {"low": low, "high": high, "unit": unit, "open_low": open_low}
+
+    @classmethod
+    def of(cls, section: type, name: str) -> "Bounded":
+        """The range of config field ``name`` of ``section`` (the one its scenario key has)."""
+        meta = next(f.metadata for f in dataclasses.fields(section) if f.name == name)
+        return cls(meta["kind"] == "integer", meta["low"], meta["high"], meta["unit"], meta["open_low"])
+
+    def __call__(self, text: str):
+        try:
+            value = int(text) if self.integer else float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"found {text!r}, expected {'an integer' if self.integer else 'a number'}"
+                                             ) from None
+        if not (math.isfinite(value) and in_range(value, self.meta)):
+            raise argparse.ArgumentTypeError(f"found {text}, expected {range_text(self.meta)}")
+        return value

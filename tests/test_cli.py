@@ -84,7 +84,8 @@ def test_bad_input_exits_2_with_one_line(capsys, argv, words):
 
 def test_every_numeric_option_has_a_bound():
     """Every option that takes a number, of every subcommand, refuses values outside a documented range."""
-    from piezobench.testbench.cli import Bounded, _parser
+    from piezobench.testbench.cli import _parser
+    from piezobench.testbench.tomlschema import Bounded
     subparsers = next(a for a in _parser()._actions if isinstance(a, argparse._SubParsersAction))
     numeric = 0
     for name, sp in subparsers.choices.items():

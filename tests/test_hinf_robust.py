@@ -87,7 +87,8 @@ def test_a_reduced_sweep_meets_the_yield_and_the_nominal_settling(tmp_path):
     probability ~1e-7.
     """
     import piezobench
-    from piezobench.testbench.sweep import run_sweep, yields
+    from piezobench.testbench.sweep import run_sweep
+    from piezobench.testbench.sweepreport import yields
     table = run_sweep("robust_step", out_dir=tmp_path / "sweep", samples=40, workers=1, progress=False)
     row = yields(table, ["hinf_robust"]).iloc[0]
     assert row["runs"] == 40

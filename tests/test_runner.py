@@ -417,7 +417,7 @@ def test_a_design_that_keeps_less_than_the_minimum_margins_on_the_truth_is_refus
 
 
 def test_margin_shortfall_names_what_is_short():
-    from piezobench.testbench.runner import margin_shortfall
+    from piezobench.testbench.margincheck import margin_shortfall
     ok = {"closed_loop_stable": True, "gain_margin_db": 7.4, "phase_crossover_hz": 986.0,
           "phase_margin_deg": 17.5, "phase_margin_min_at_hz": 958.0, "max_pole_magnitude": 0.998}
     assert margin_shortfall(ok, 6.0, 15.0) is None

@@ -133,7 +133,7 @@ def test_grid_enumerates_the_product_last_parameter_fastest(tmp_path):
 
 
 def test_wilson_interval_closed_forms():
-    from piezobench.testbench.sweep import wilson_interval
+    from piezobench.testbench.sweepreport import wilson_interval
     z2 = 1.959963984540054 ** 2
     assert wilson_interval(0, 10) == (0.0, pytest.approx(z2 / (10 + z2)))  # no success: upper = z^2/(n+z^2)
     assert wilson_interval(10, 10) == (pytest.approx(10 / (10 + z2)), pytest.approx(1.0))
@@ -233,7 +233,7 @@ def test_table_is_identical_on_both_engines(small):
 
 @pytest.mark.slow
 def test_table_rows_and_report(small):
-    from piezobench.testbench.sweep import wilson_interval
+    from piezobench.testbench.sweepreport import wilson_interval
     path, folder, table = small
     assert list(table["sample"]) == [i for i in range(10) for _ in range(2)]
     csv = pd.read_csv(folder / "two" / "sweep.csv")
