@@ -43,7 +43,6 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.optimize import lsq_linear
 
 from piezobench import defaults as D
 from piezobench.models.identify import forc_response
@@ -232,6 +231,7 @@ def forc_play_states(alpha_V: np.ndarray, beta_V: np.ndarray, thresholds_V: np.n
 
 def _nnls(A: np.ndarray, y: np.ndarray, min_first: float) -> np.ndarray:
     """``min |A w - y|`` with ``w >= 0`` and ``w_0 >= min_first``."""
+    from scipy.optimize import lsq_linear  # only a fit needs scipy (a run behind the Preisach canceller never fits)
     low = np.zeros(A.shape[1])
     low[0] = min_first
     return lsq_linear(A, y, bounds=(low, np.inf), method="bvls").x

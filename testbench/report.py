@@ -70,8 +70,8 @@ COMMAND_TABLES = (
     ("step", ("step",), ("scenario", "controller", "stable", "settling_time_s", "overshoot_pct",
                          "steady_state_error_um", "peak_voltage_V", "peak_slew_V_per_s", "pass")),
     ("sine, triangle", ("sine", "triangle"), ("scenario", "controller", "stable", "rms_error_um", "max_error_um",
-                                             "residual_hysteresis_pct", "phase_lag_deg", "loop_area_um2", "voltage_loop_area_V_um", "vhat_loop_area_V_um",
-                                             "peak_voltage_V", "pass")),
+                                             "residual_hysteresis_pct", "phase_lag_deg", "loop_area_um2",
+                                             "voltage_loop_area_V_um", "peak_voltage_V", "pass")),
     ("staircase, csv", ("staircase", "csv"), ("scenario", "controller", "stable", "rms_error_um", "max_error_um",
                                              "peak_voltage_V", "peak_slew_V_per_s", "pass")),
 )
@@ -466,7 +466,8 @@ METRICS = {
 _STEP_COLUMNS = ("controller", "stable", "max_pole_magnitude", "settling_time_s", "rise_time_s", "overshoot_pct", "steady_state_error_um",
                  "peak_voltage_V", "peak_slew_V_per_s", "saturation_time_s", "duration_s")
 _PERIODIC_COLUMNS = ("controller", "stable", "max_pole_magnitude", "rms_error_um", "max_error_um",
-                     "residual_hysteresis_pct", "phase_lag_deg", "loop_area_um2", "voltage_loop_area_V_um", "vhat_loop_area_V_um", "peak_voltage_V", "peak_slew_V_per_s", "saturation_time_s")
+                     "residual_hysteresis_pct", "phase_lag_deg", "loop_area_um2", "voltage_loop_area_V_um",
+                     "vhat_loop_area_V_um", "peak_voltage_V", "peak_slew_V_per_s", "saturation_time_s")
 _OTHER_COLUMNS = ("controller", "stable", "max_pole_magnitude", "rms_error_um", "max_error_um", "peak_voltage_V", "peak_slew_V_per_s",
                   "saturation_time_s")
 

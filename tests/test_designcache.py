@@ -77,7 +77,7 @@ def test_the_canceller_option_does_not_change_the_design_key():
     from piezobench.testbench.kinds.cancel_only import CancelOptions
     from piezobench.testbench.kinds.hinf_cancel import HinfOptions
     base = PlantConfig()
-    key = design_key(base, 20000.0)
+    key = design_key(base, 20000.0, (("hinf_cancel", HinfOptions()), ("cancel_only", CancelOptions())))
     swapped = (("hinf_cancel", HinfOptions(canceller="prandtl_ishlinskii")), ("cancel_only", CancelOptions("none")))
     assert design_key(base, 20000.0, swapped) == key
     assert design_key(base, 20000.0, (("hinf_cancel", HinfOptions(order=6)),)) != key

@@ -90,7 +90,7 @@ def test_an_installed_copy_runs_shipped_scenarios_by_name_from_any_folder(tmp_pa
 
     listing = installed("scenarios", "--json")
     assert listing.returncode == 0, listing.stderr
-    assert {e["name"] for e in json.loads(listing.stdout)["sweeps"]} == {"robustness_step"}
+    assert {e["name"] for e in json.loads(listing.stdout)["sweeps"]} == {"robust_step", "robustness_step"}
     assert all(Path(e["path"]).is_relative_to(package) for e in json.loads(listing.stdout)["scenarios"])
     # a shipped suite by name: the paper's (three scenarios, three controllers each; ~15 s warm)
     done = installed("run", "paper", "--quiet", "--out", "out")

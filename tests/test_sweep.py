@@ -387,10 +387,14 @@ def test_sampled_truth_zoh_gives_the_designs_loop_poles_at_the_nominal(default_d
 
 def test_shipped_sweeps_load():
     sweeps = sorted((ROOT / "scenarios" / "sweeps").glob("*.toml"))
-    assert [p.name for p in sweeps] == ["robustness_step.toml"]
-    sweep = load_sweep(sweeps[0])
-    assert sweep.controllers == ("hinf_cancel", "pi_double_lead") and sweep.samples == 200
-    assert sweep.scenario.name == "step_100um" and not sweep.redesign
+    assert [p.name for p in sweeps] == ["robust_step.toml", "robustness_step.toml"]
+    robust, paper = (load_sweep(p) for p in sweeps)
+    assert paper.controllers == ("hinf_cancel", "pi_double_lead") and paper.samples == 200
+    assert paper.scenario.name == "step_100um" and not paper.redesign
+    # the robust loop's sweep: the same ranges, with one sample of computation delay
+    assert robust.controllers == ("hinf_robust", "hinf_cancel") and robust.samples == 200
+    assert robust.scenario.name == "robust_step_100um" and robust.scenario.loop.computation_delay_samples == 1
+    assert {v for v in robust.vary if v.name != "computation_delay_samples"} == set(paper.vary)
 
 
 @pytest.mark.slow

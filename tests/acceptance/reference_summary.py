@@ -30,12 +30,13 @@ REFERENCE_SUMMARY = Path(__file__).resolve().parents[1] / "data" / "paper_summar
 #: suite's designs is moved by one quantum of the canonical rounding (in the column's unit).
 ONE_QUANTUM = {
     "settling_time_s": 1.7e-6, "rise_time_s": 1.9e-6, "overshoot_pct": 4.1e-4, "steady_state_error_um": 2.6e-4,
-    "rms_error_um": 7.4e-5, "rms_error_pct": 7.4e-5, "max_error_um": 5.3e-4, "max_error_pct": 5.3e-4,
+    "rms_error_um": 7.4e-5, "rms_error_pct": 7.4e-5, "max_error_um": 9.1e-4, "max_error_pct": 9.1e-4,
     "loop_area_um2": 1.8e-2, "voltage_loop_area_V_um": 1.4e-3, "vhat_loop_area_V_um": 1.1e-3,
     "peak_voltage_V": 3.3e-5, "peak_command_voltage_V": 3.3e-5, "rms_voltage_V": 8.4e-6,
     "peak_slew_V_per_s": 4.7e-4, "settling_verify_s": 6.6e-9,
-    # periodic commands only: nine trials on paper/sine_10hz and paper/sine_1hz (measure_one_quantum.py, seed 7)
-    "steady_slew_V_per_s": 8.6e-6,
+    # periodic commands only: nine trials on paper/sine_10hz and paper/sine_1hz (measure_one_quantum.py, seed 7;
+    # the same trials moved max_error by 9.1e-4, the larger of the two measurements above)
+    "steady_slew_V_per_s": 8.6e-6, "residual_hysteresis_pct": 1.2e-3, "phase_lag_deg": 4.4e-5,
 }
 #: Controllers without rounded coefficients (feed-forward from the design model's gain): nothing of theirs
 #: can round apart, their rows must match at RTOL.
