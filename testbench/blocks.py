@@ -130,6 +130,10 @@ class Amplifier:
     def reset(self) -> None:
         self._V = min(max(0.0, self.min_V), self.max_V)
 
+    def copy(self) -> "Amplifier":
+        """A fresh amplifier of the same limits and slew, reset (a model of this one that keeps its own state)."""
+        return Amplifier(self.dt_s, self.min_V, self.max_V, self.slew_V_per_s)
+
     def step(self, V_cmd: float) -> float:
         # min(max(V_cmd, min_V), max_V) written out (builtin calls cost more than the
         # comparisons); the same result, NaN passing through included

@@ -82,8 +82,7 @@ class HysteresisCanceller:
         self._lo, self._hi = everett.input_min_V, everett.input_max_V
         ideal = amplifier is None or (not amplifier.slew_V_per_s and amplifier.min_V <= self._lo
                                       and amplifier.max_V >= self._hi)
-        self.amplifier = None if ideal else Amplifier(amplifier.dt_s, amplifier.min_V, amplifier.max_V,
-                                                      amplifier.slew_V_per_s)
+        self.amplifier = None if ideal else amplifier.copy()
         if self.amplifier is not None:
             self.step = self._step_through_amplifier  # replaces the ideal amplifier's step
 
@@ -149,8 +148,7 @@ class PrandtlIshlinskiiCanceller:
         self._lo, self._hi = float(input_min_V), float(input_max_V)
         ideal = amplifier is None or (not amplifier.slew_V_per_s and amplifier.min_V <= self._lo
                                       and amplifier.max_V >= self._hi)
-        self.amplifier = None if ideal else Amplifier(amplifier.dt_s, amplifier.min_V, amplifier.max_V,
-                                                      amplifier.slew_V_per_s)
+        self.amplifier = None if ideal else amplifier.copy()
         self.reset()
 
     def reset(self) -> None:

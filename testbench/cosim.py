@@ -423,6 +423,26 @@ def _column(values: list, m: int) -> np.ndarray:
     return np.array(values if m == len(values) else values[:m], dtype=float)
 
 
+
+def delay_samples(computation_delay_samples) -> int:
+    """A loop's computation delay as an int, checked (>= 0): :class:`Loop`'s and the native engine's."""
+    d = operator.index(computation_delay_samples)
+    if d < 0:
+        raise ValueError(f"computation_delay_samples must be >= 0, got {d}")
+    return d
+
+
+def advance_counts(done: int, n_samples, chunk_samples, sensor) -> tuple[int, int]:
+    """``(n, chunk)`` of a loop's ``advance`` after ``done`` samples, checked: a chunk of at least one sample, and
+    a sensor whose noise sequence (``n_samples``, if it has one) reaches ``done + n``."""
+    n = operator.index(n_samples)
+    chunk = operator.index(CHUNK_SAMPLES if chunk_samples is None else chunk_samples)
+    if chunk < 1:
+        raise ValueError(f"chunk_samples must be >= 1, got {chunk}")
+    if getattr(sensor, "n_samples", done + n) < done + n:
+        raise ValueError(f"the sensor's noise sequence has {sensor.n_samples} samples, the reference {done + n}")
+    return n, chunk
+
 class Loop:
     """The fixed-rate loop of one run, advanced segment by segment (:meth:`advance`).
 
@@ -458,9 +478,7 @@ class Loop:
     def __init__(self, plant, controller, sensor, amplifier, dt_s: float,
                  computation_delay_samples: int = D.COMPUTATION_DELAY_SAMPLES, *,
                  max_abs_y_um: float = math.inf, max_abs_V_eff_V: float = math.inf):
-        d = operator.index(computation_delay_samples)
-        if d < 0:
-            raise ValueError(f"computation_delay_samples must be >= 0, got {d}")
+        d = delay_samples(computation_delay_samples)
         self._blocks = plant, controller, sensor, amplifier
         self.dt_s, self.delay = float(dt_s), d
         self._bound_m, self._bound_V = max_abs_y_um * 1e-6, max_abs_V_eff_V
@@ -485,14 +503,8 @@ class Loop:
         chunk_samples : int, optional
             Samples per chunk (default: :data:`CHUNK_SAMPLES`); the result does not depend on it.
         """
-        n = operator.index(n_samples)
-        chunk = operator.index(CHUNK_SAMPLES if chunk_samples is None else chunk_samples)
-        if chunk < 1:
-            raise ValueError(f"chunk_samples must be >= 1, got {chunk}")
         plant, controller, sensor, amplifier = self._blocks
-        if getattr(sensor, "n_samples", self.samples + n) < self.samples + n:
-            raise ValueError(f"the sensor's noise sequence has {sensor.n_samples} samples, the reference "
-                             f"{self.samples + n}")
+        n, chunk = advance_counts(self.samples, n_samples, chunk_samples, sensor)
         if self.unbounded_at_s is not None:
             return
         dt_s, d, pending, y = self.dt_s, self.delay, self._pending, self._y

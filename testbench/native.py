@@ -23,7 +23,6 @@ from __future__ import annotations
 import ctypes
 import hashlib
 import math
-import operator
 import os
 import subprocess
 import sys
@@ -42,7 +41,7 @@ from piezobench.fmus import export
 from piezobench.testbench.blocks import Amplifier, DiscreteStateSpace, Sensor
 from piezobench.testbench.config import LOOP_ENGINES
 from piezobench.testbench.controllers import FeedbackController, FeedforwardController, HysteresisCanceller
-from piezobench.testbench.cosim import CHUNK_SAMPLES, FmuPlant, Loop
+from piezobench.testbench.cosim import FmuPlant, Loop, advance_counts, delay_samples
 
 __all__ = ["NativeLoop", "NativeUnavailable", "library", "make_loop", "why_not_native", "with_engine"]
 
@@ -250,9 +249,9 @@ def _doubles(values) -> ctypes.Array:
     return array
 
 
-def _amplifier_args(amp: Amplifier) -> ctypes.Array:
-    """min_V, max_V, max_dV, the initial output, slew (1.0 / 0.0), as Amplifier has them."""
-    amp.reset()
+def _amplifier_args(amplifier: Amplifier) -> ctypes.Array:
+    """min_V, max_V, max_dV, the initial output, slew (1.0 / 0.0), as a fresh copy of ``amplifier`` has them."""
+    amp = amplifier.copy()
     return _doubles([amp.min_V, amp.max_V, amp._max_dV if amp.slew_V_per_s else 0.0, amp._V,
                      1.0 if amp.slew_V_per_s else 0.0])
 
@@ -309,9 +308,7 @@ class NativeLoop:
     def __init__(self, plant, controller, sensor, amplifier, dt_s: float,
                  computation_delay_samples: int = D.COMPUTATION_DELAY_SAMPLES, *,
                  max_abs_y_um: float = math.inf, max_abs_V_eff_V: float = math.inf):
-        d = operator.index(computation_delay_samples)
-        if d < 0:
-            raise ValueError(f"computation_delay_samples must be >= 0, got {d}")
+        d = delay_samples(computation_delay_samples)
         reason = _block_reason(plant, controller, sensor, amplifier)
         if reason is not None:
             raise NativeUnavailable(reason)
@@ -332,8 +329,7 @@ class NativeLoop:
             ev_args = (m, _doubles(ev.nodes_V), _doubles(ev.values_V), _doubles(ev._inv_width),
                        _doubles([ev.input_min_V, ev.input_max_V, op.deadband_V]), op.memory_capacity)
             amp = canceller.amplifier
-            amp_args = (0, _doubles([])) if amp is None else (1, _amplifier_args(Amplifier(
-                amp.dt_s, amp.min_V, amp.max_V, amp.slew_V_per_s)))
+            amp_args = (0, _doubles([])) if amp is None else (1, _amplifier_args(amp))
         else:
             ev_args = (0, _doubles([]), _doubles([]), _doubles([]), _doubles([0, 0, 0]), 0)
             amp_args = (0, _doubles([]))
@@ -343,8 +339,7 @@ class NativeLoop:
         self._ctx = lib.native_loop_new(
             plant._fmu.guid.encode(), resources, plant._vr_in[0], plant._vr_out[0], plant._vr_out[1],
             plant._output_scale, n_par, par_vr, par_type, par_value,
-            sensor._pole, sensor.resolution_um, _amplifier_args(Amplifier(
-                amplifier.dt_s, amplifier.min_V, amplifier.max_V, amplifier.slew_V_per_s)), d,
+            sensor._pole, sensor.resolution_um, _amplifier_args(amplifier), d,
             1 if feedback else 0, inv_gain, n, modal, n_blocks, sizes, coef, D_,
             1 if canceller is not None else 0, *ev_args, *amp_args)
         if not self._ctx:
@@ -362,13 +357,7 @@ class NativeLoop:
 
     def advance(self, reference_um, n_samples: int, sink, chunk_samples: int | None = None) -> None:
         """As :meth:`.cosim.Loop.advance`: the next ``n_samples`` samples, handed to ``sink`` chunk by chunk."""
-        n = operator.index(n_samples)
-        chunk = operator.index(CHUNK_SAMPLES if chunk_samples is None else chunk_samples)
-        if chunk < 1:
-            raise ValueError(f"chunk_samples must be >= 1, got {chunk}")
-        if self._sensor.n_samples < self.samples + n:
-            raise ValueError(f"the sensor's noise sequence has {self._sensor.n_samples} samples, the reference "
-                             f"{self.samples + n}")
+        n, chunk = advance_counts(self.samples, n_samples, chunk_samples, self._sensor)
         if self.unbounded_at_s is not None:
             return
         pointer = ctypes.POINTER(ctypes.c_double)
